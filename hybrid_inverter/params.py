@@ -1,0 +1,305 @@
+"""Parameter records: plant, reference, controller model and run settings.
+
+Every record is a frozen dataclass registered as a JAX PyTree, so a record whose
+leaves are arrays describes a whole batch of systems and passes through ``jit`` and
+``vmap`` unchanged.  The raw constructors do no checking, because JAX rebuilds the
+records from tracers inside transformations; users build them through the validating
+factories :meth:`Params.create` (by the paper's parameter names) or the ``create``
+classmethod of each record.
+
+Defaults are the paper's Table I and the Fig. 3 convergence experiment
+(v_C(0) = 70 V, i_L(0) = 0 A, 4 s at f_s = 1 MHz).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import numpy as np
+
+__all__ = [
+    "ParameterError",
+    "ParamInfo",
+    "PARAMETERS",
+    "Plant",
+    "Reference",
+    "ControllerModel",
+    "RunSettings",
+    "Params",
+    "parse_value",
+]
+
+
+class ParameterError(ValueError):
+    """A parameter value outside its allowed range (the message is one line)."""
+
+
+@dataclass(frozen=True)
+class ParamInfo:
+    """What a parameter is: its record, default, unit, meaning and allowed range."""
+
+    name: str
+    record: str  # "plant", "reference", "controller", "run"
+    default: float | None
+    unit: str
+    description: str
+    minimum: float | None  # None: any finite value
+    strict: bool = True  # True: value > minimum, False: value >= minimum
+
+    def range_text(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        if self.minimum is None:
+            return "a finite number"
+        op = ">" if self.strict else ">="
+        return f"a finite number {op} {self.minimum:g}{unit}"
+
+
+_TWO_PI = 2.0 * math.pi
+
+#: Every parameter the simulator knows, by the paper's symbol.  ``f`` is an alias
+#: for ``omega = 2 pi f``; the controller-model entries default to the plant's value.
+PARAMETERS: dict[str, ParamInfo] = {
+    p.name: p
+    for p in [
+        ParamInfo("R", "plant", 50.0, "ohm", "load resistance", 0.0),
+        ParamInfo("L", "plant", 450e-6, "H", "filter inductance", 0.0),
+        ParamInfo("C", "plant", 2.5e-3, "F", "filter capacitance", 0.0),
+        ParamInfo("V_DC", "plant", 1200.0, "V", "DC supply voltage", 0.0),
+        ParamInfo("V_m", "reference", 177.0, "V", "reference amplitude", 0.0, strict=False),
+        ParamInfo("omega", "reference", _TWO_PI * 60.0, "rad/s", "reference angular frequency",
+                  0.0),
+        ParamInfo("f", "reference", 60.0, "Hz", "reference frequency (omega = 2 pi f)", 0.0),
+        ParamInfo("R_hat", "controller", None, "ohm", "controller's model of R", 0.0),
+        ParamInfo("L_hat", "controller", None, "H", "controller's model of L", 0.0),
+        ParamInfo("C_hat", "controller", None, "F", "controller's model of C", 0.0),
+        ParamInfo("alpha", "controller", 1.0, "", "Lyapunov weight (Q = -alpha I)", 0.0),
+        ParamInfo("f_s", "run", 1e6, "Hz", "sampling and switching frequency", 0.0),
+        ParamInfo("t_end", "run", 4.0, "s", "simulated horizon", 0.0),
+        ParamInfo("v_C0", "run", 70.0, "V", "initial capacitor voltage", None),
+        ParamInfo("i_L0", "run", 0.0, "A", "initial inductor current", None),
+    ]
+}
+
+_HAT_OF = {"R_hat": "R", "L_hat": "L", "C_hat": "C"}
+
+
+def _as_float_array(name: str, value: Any) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} = {value!r} is not a number") from None
+    return arr
+
+
+def _check(name: str, value: Any) -> np.ndarray:
+    """Return ``value`` as a float64 array, or raise a one-line ParameterError."""
+    info = PARAMETERS[name]
+    arr = _as_float_array(name, value)
+    bad = ~np.isfinite(arr)
+    if info.minimum is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= (arr <= info.minimum) if info.strict else (arr < info.minimum)
+    if np.any(bad):
+        idx = tuple(int(i) for i in np.argwhere(bad)[0]) if arr.ndim else ()
+        shown = arr[idx] if idx else arr
+        where = f" (at index {idx[0] if len(idx) == 1 else idx})" if idx else ""
+        raise ParameterError(
+            f"{name} = {float(shown):g}{where} is out of range: {info.description} "
+            f"must be {info.range_text()}"
+        )
+    return arr
+
+
+def parse_value(name: str, text: str) -> float:
+    """Parse the text of ``NAME=VALUE`` (``--set``) for a known parameter."""
+    if name not in PARAMETERS:
+        known = ", ".join(PARAMETERS)
+        raise ParameterError(f"unknown parameter {name!r}: known parameters are {known}")
+    try:
+        return float(text)
+    except ValueError:
+        raise ParameterError(
+            f"{name} = {text!r} is not a number: {PARAMETERS[name].description} must be "
+            f"{PARAMETERS[name].range_text()}"
+        ) from None
+
+
+def _pytree(cls):
+    fields = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+@_pytree
+@dataclass(frozen=True)
+class Plant:
+    """The half-bridge inverter and its load: R (ohm), L (H), C (F), V_DC (V)."""
+
+    R: Any
+    L: Any
+    C: Any
+    V_DC: Any
+
+    @classmethod
+    def create(cls, R=50.0, L=450e-6, C=2.5e-3, V_DC=1200.0) -> Plant:
+        """Validated plant (Table I defaults). Raises ParameterError."""
+        return cls(R=_check("R", R), L=_check("L", L), C=_check("C", C),
+                   V_DC=_check("V_DC", V_DC))
+
+
+@_pytree
+@dataclass(frozen=True)
+class Reference:
+    """The reference v_C,ref = V_m sin(omega t): V_m (V), omega (rad/s)."""
+
+    V_m: Any
+    omega: Any
+
+    @classmethod
+    def create(cls, V_m=177.0, omega=None, f=None) -> Reference:
+        """Validated reference; give ``omega`` or ``f`` (Hz), not both. Raises ParameterError."""
+        if omega is not None and f is not None:
+            raise ParameterError("give either omega or f, not both (omega = 2 pi f)")
+        if f is not None:
+            omega = _TWO_PI * _check("f", f)
+        elif omega is None:
+            omega = _TWO_PI * 60.0
+        return cls(V_m=_check("V_m", V_m), omega=_check("omega", omega))
+
+    @property
+    def f(self):
+        """Reference frequency in Hz."""
+        return self.omega / _TWO_PI
+
+
+@_pytree
+@dataclass(frozen=True)
+class ControllerModel:
+    """What the controller believes: R_hat, L_hat, C_hat and the Lyapunov weight alpha.
+
+    The switching law u = -sign(B_hat^T P_hat e) and the reference current
+    i_L,ref = (Pi_hat z)_2 are built from these values, not from the plant.
+    """
+
+    R_hat: Any
+    L_hat: Any
+    C_hat: Any
+    alpha: Any
+
+    @classmethod
+    def create(cls, R_hat, L_hat, C_hat, alpha=1.0) -> ControllerModel:
+        """Validated controller model. Raises ParameterError."""
+        return cls(R_hat=_check("R_hat", R_hat), L_hat=_check("L_hat", L_hat),
+                   C_hat=_check("C_hat", C_hat), alpha=_check("alpha", alpha))
+
+
+@_pytree
+@dataclass(frozen=True)
+class RunSettings:
+    """Sampling rate f_s (Hz), horizon t_end (s) and the initial state v_C0 (V), i_L0 (A)."""
+
+    f_s: Any
+    t_end: Any
+    v_C0: Any
+    i_L0: Any
+
+    @classmethod
+    def create(cls, f_s=1e6, t_end=4.0, v_C0=70.0, i_L0=0.0) -> RunSettings:
+        """Validated run settings (Fig. 3 defaults). Raises ParameterError."""
+        f_s, t_end = _check("f_s", f_s), _check("t_end", t_end)
+        n = np.rint(np.asarray(t_end) * np.asarray(f_s))
+        if np.any(n < 1):
+            raise ParameterError(
+                f"t_end = {float(np.min(t_end)):g} s is shorter than one sample: t_end must be "
+                f">= 1/f_s"
+            )
+        return cls(f_s=f_s, t_end=t_end, v_C0=_check("v_C0", v_C0), i_L0=_check("i_L0", i_L0))
+
+    @property
+    def n_steps(self) -> np.ndarray:
+        """Number of sampling periods, round(t_end * f_s), as int64."""
+        return np.rint(np.asarray(self.t_end) * np.asarray(self.f_s)).astype(np.int64)
+
+
+_RECORDS = ("plant", "reference", "controller", "run")
+
+
+@_pytree
+@dataclass(frozen=True)
+class Params:
+    """Everything one simulated system (or a batch, when leaves are arrays) needs."""
+
+    plant: Plant
+    reference: Reference
+    controller: ControllerModel
+    run: RunSettings
+
+    @classmethod
+    def create(cls, values: Mapping[str, Any] | None = None, /, **kwargs: Any) -> Params:
+        """Validated parameters by the paper's names; anything not given is Table I.
+
+        Values may be scalars or arrays; arrays broadcast together into a batch.
+        ``R_hat``, ``L_hat``, ``C_hat`` not given follow the plant's ``R``, ``L``, ``C``.
+
+        Raises:
+            ParameterError: an unknown name, a value out of range, or both f and omega.
+        """
+        given = dict(values or {})
+        given.update(kwargs)
+        for name in given:
+            if name not in PARAMETERS:
+                known = ", ".join(PARAMETERS)
+                raise ParameterError(f"unknown parameter {name!r}: known parameters are {known}")
+
+        def pick(name):
+            return given.get(name, PARAMETERS[name].default)
+
+        plant = Plant.create(R=pick("R"), L=pick("L"), C=pick("C"), V_DC=pick("V_DC"))
+        reference = Reference.create(V_m=pick("V_m"), omega=given.get("omega"),
+                                     f=given.get("f"))
+        hats = {h: given.get(h, getattr(plant, p)) for h, p in _HAT_OF.items()}
+        controller = ControllerModel.create(**hats, alpha=pick("alpha"))
+        run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
+                                 i_L0=pick("i_L0"))
+        return cls(plant=plant, reference=reference, controller=controller, run=run)
+
+    # -- views ---------------------------------------------------------------------------
+    def as_dict(self) -> dict[str, Any]:
+        """Flat mapping from the paper's names to values (``f`` derived from ``omega``)."""
+        out: dict[str, Any] = {}
+        for rec in _RECORDS:
+            for field in dataclasses.fields(getattr(self, rec)):
+                out[field.name] = getattr(getattr(self, rec), field.name)
+        out["f"] = self.reference.omega / _TWO_PI
+        return out
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Broadcast shape of the batch (``()`` for a single system)."""
+        leaves = jax.tree_util.tree_leaves(self)
+        return np.broadcast_shapes(*(np.shape(x) for x in leaves))
+
+    def broadcast(self) -> Params:
+        """The same parameters with every leaf broadcast to :attr:`shape` (float64 numpy)."""
+        shape = self.shape
+        return jax.tree_util.tree_map(
+            lambda x: np.broadcast_to(np.asarray(x, dtype=np.float64), shape), self
+        )
+
+    def flat(self) -> Params:
+        """Every leaf broadcast and flattened to shape ``(n_systems,)``."""
+        return jax.tree_util.tree_map(lambda x: np.ascontiguousarray(x).reshape(-1),
+                                      self.broadcast())
+
+    def __getitem__(self, index) -> Params:
+        """One system (or a sub-batch) of a broadcast batch."""
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[index], self.broadcast())
+
+    @property
+    def n_steps(self) -> np.ndarray:
+        """Sampling periods per system, round(t_end * f_s)."""
+        return self.run.n_steps

@@ -1,0 +1,183 @@
+"""Runs of one system or a batch: metrics, and optionally a decimated trace."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import kernel, model
+from .params import Params
+
+__all__ = ["SimulationResult", "simulate", "progress_enabled", "progress_bar", "METRIC_NAMES"]
+
+#: Per-system outputs of a run, in the order they are reported.
+METRIC_NAMES = (
+    "tracking_error",
+    "rms_error",
+    "switchings",
+    "switching_frequency",
+    "peak_i_L",
+    "v_C_final",
+    "i_L_final",
+    "status",
+    "predicted_margin",
+    "predicted_stable",
+)
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Outcome of :func:`simulate`.
+
+    Attributes:
+        params: the parameters, broadcast to the batch shape ``S``.
+        metrics: name -> array of shape ``S`` (see :data:`METRIC_NAMES`); ``status`` is
+            an int code (0 ok, 1 non-finite), ``switching_frequency`` is the mean
+            switching rate switchings / t_end (Hz).
+        trace: an ``xarray.Dataset`` with ``t``, ``v_C``, ``i_L``, ``v_C_ref``, ``i_L_ref``,
+            ``u`` when a trace was asked for, else None.
+    """
+
+    params: Params
+    metrics: dict[str, np.ndarray]
+    trace: Any = None
+
+    def summary(self, index=()) -> dict[str, Any]:
+        """Metrics and parameters of one system as plain Python values (JSON-ready)."""
+        out: dict[str, Any] = {}
+        for name in METRIC_NAMES:
+            value = np.asarray(self.metrics[name])[index]
+            if name == "status":
+                out[name] = kernel.STATUS_NAMES[int(value)]
+            elif value.dtype == bool:
+                out[name] = bool(value)
+            elif np.issubdtype(value.dtype, np.integer):
+                out[name] = int(value)
+            else:
+                out[name] = float(value)
+        out["n_steps"] = int(np.asarray(self.params.n_steps)[index])
+        for name, value in self.params.as_dict().items():
+            out[name] = float(np.asarray(value)[index])
+        return out
+
+
+def progress_enabled() -> bool:
+    """A progress bar only on an interactive terminal, never in CI."""
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+@contextmanager
+def progress_bar(total: int, enabled: bool | None = None, desc: str = "simulating"):
+    """Yield a callback ``advance(n_steps)`` that drives a tqdm bar (or does nothing)."""
+    if enabled is None:
+        enabled = progress_enabled()
+    if not enabled:
+        yield lambda n: None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False) as bar:
+        yield bar.update
+
+
+def simulate(
+    params: Params | None = None,
+    *,
+    save_every: int | None = None,
+    block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
+    progress: bool | Callable[[int], None] | None = False,
+) -> SimulationResult:
+    """Simulate one system, or every system of a batch, with the exact sampled-data kernel.
+
+    Args:
+        params: parameters (default: Table I, the Fig. 3 experiment); array leaves make a
+            batch of shape ``S``.
+        save_every: record every ``save_every``-th sample (and the last) into a trace;
+            None records none.
+        block_steps: steps per compiled block; results do not depend on it.
+        progress: True for a progress bar, None for one only on a terminal, or a callback
+            taking the number of steps done.
+
+    Returns:
+        A :class:`SimulationResult` with metrics of shape ``S``.
+    """
+    if params is None:
+        params = Params.create()
+    params = params.broadcast()
+    shape = params.shape
+    c = kernel.make_coeffs(params)
+    s = kernel.init_state(params, c)
+    total = int(np.max(params.n_steps))
+
+    def run(advance):
+        if save_every is None:
+            return kernel.integrate(c, s, block_steps=block_steps, progress=advance), None
+        return kernel.integrate_trace(c, s, save_every=save_every, block_steps=block_steps,
+                                      progress=advance)
+
+    if callable(progress):
+        final, raw = run(progress)
+    else:
+        with progress_bar(total, None if progress is None else bool(progress)) as advance:
+            final, raw = run(advance)
+
+    m = kernel.finalize(c, final)
+    metrics = {
+        "tracking_error": np.asarray(m.tracking_error).reshape(shape),
+        "rms_error": np.asarray(m.rms_error).reshape(shape),
+        "switchings": np.asarray(m.switchings).reshape(shape),
+        "peak_i_L": np.asarray(m.peak_i_L).reshape(shape),
+        "v_C_final": np.asarray(m.v_C_final).reshape(shape),
+        "i_L_final": np.asarray(m.i_L_final).reshape(shape),
+        "status": np.asarray(m.status).reshape(shape),
+    }
+    metrics["switching_frequency"] = metrics["switchings"] / np.asarray(params.run.t_end)
+    margin = np.asarray(model.margin_of(params))
+    metrics["predicted_margin"] = margin
+    metrics["predicted_stable"] = margin < 1.0
+    trace = None if raw is None else _trace_dataset(params, raw)
+    return SimulationResult(params=params, metrics=metrics, trace=trace)
+
+
+def _trace_dataset(params: Params, raw: dict[str, np.ndarray]):
+    """Build the labelled trace; i_L_ref is the controller's reference (Pi_hat z)_2."""
+    import xarray as xr
+
+    p = params.flat()
+    t = raw["k"][:, None] / p.run.f_s[None, :]  # (m, n): systems may have different f_s
+    z1, z2 = raw["z1"], raw["z2"]
+    i_ref = z1 / p.controller.R_hat + p.reference.omega * p.controller.C_hat * z2
+    single = params.shape == ()
+    dims = ("t",) if single else ("t", "system")
+
+    def arr(x):
+        return x[:, 0] if single else x
+
+    time = arr(t) if single or np.all(p.run.f_s == p.run.f_s[0]) else None
+    data = {
+        "v_C": (dims, arr(raw["v_C"]), {"units": "V", "long_name": "capacitor voltage"}),
+        "i_L": (dims, arr(raw["i_L"]), {"units": "A", "long_name": "inductor current"}),
+        "v_C_ref": (dims, arr(z1), {"units": "V", "long_name": "reference voltage"}),
+        "i_L_ref": (dims, arr(i_ref),
+                    {"units": "A", "long_name": "reference current of the controller's model"}),
+        "u": (dims, arr(raw["u"]).astype(np.int8),
+              {"long_name": "switch input held from this sample (+1 / -1)"}),
+    }
+    coords: dict[str, Any] = {"k": ("t", raw["k"], {"long_name": "sample index"})}
+    if time is not None:
+        coords["t"] = ("t", time if single else time[:, 0], {"units": "s"})
+    else:
+        data["time"] = (dims, t, {"units": "s"})
+    ds = xr.Dataset(data, coords=coords)
+    for name, value in params.as_dict().items():
+        if single:
+            ds.attrs[name] = float(value)
+        else:
+            ds[name] = ("system", np.asarray(value).reshape(-1))
+    return ds

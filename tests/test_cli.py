@@ -1,0 +1,94 @@
+"""The installed command line, run as a user would."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+SCRIPT = shutil.which("hybrid-inverter") or os.path.join(os.path.dirname(sys.executable),
+                                                         "hybrid-inverter")
+
+
+def run(*args, cwd=None, script=False):
+    cmd = [SCRIPT, *args] if script else [sys.executable, "-m", "hybrid_inverter", *args]
+    env = dict(os.environ, CI="1")
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env, timeout=600)
+
+
+def test_default_run_is_fig3_and_writes_figure_and_trace(tmp_path):
+    """The main job: no flags, the installed console script, files in the current folder."""
+    proc = run("simulate", cwd=tmp_path, script=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "tracking error" in proc.stdout and "predicted stable" in proc.stdout
+    png = tmp_path / "fig3.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ds = xr.open_dataset(tmp_path / "fig3.nc", engine="h5netcdf")
+    for name in ("v_C", "i_L", "v_C_ref", "i_L_ref", "u"):
+        assert name in ds
+    assert ds["t"].values[-1] == pytest.approx(4.0)
+    assert ds.attrs["R"] == 50.0 and ds.attrs["v_C0"] == 70.0 and ds.attrs["f_s"] == 1e6
+    assert ds["v_C"].values[0] == 70.0
+    assert np.abs(ds["v_C"] - ds["v_C_ref"]).values[-100:].max() < 2.0
+    ds.close()
+
+
+def test_json_output_and_csv_trace(tmp_path):
+    proc = run("simulate", "--set", "t_end=0.02", "--set", "R=60", "--json",
+               "--out-dir", str(tmp_path / "out"), "--out", "tr.csv", "--save-every", "10")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    for key in ("tracking_error", "rms_error", "switchings", "peak_i_L", "status", "R", "V_m",
+                "omega", "f_s", "t_end", "predicted_margin"):
+        assert key in data
+    assert data["R"] == 60.0 and data["R_hat"] == 60.0 and data["status"] == "ok"
+    lines = (tmp_path / "out" / "tr.csv").read_text().splitlines()
+    header = [ln for ln in lines if not ln.startswith("#")][0]
+    assert header == "t,v_C,i_L,v_C_ref,i_L_ref,u"
+    assert "# R = 60.0" in lines
+    rows = [ln for ln in lines if not ln.startswith("#")][1:]
+    assert len(rows) == 20_000 // 10 + 1
+    assert (tmp_path / "out" / "simulate.png").exists()
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--set", "R=-5"], "R = -5 is out of range"),
+        (["--set", "V_m=abc"], "V_m = 'abc' is not a number"),
+        (["--set", "Rload=3"], "unknown parameter 'Rload'"),
+        (["--set", "R"], "expected NAME=VALUE"),
+        (["--set", "f=50", "--set", "omega=300"], "either omega or f"),
+        (["--set", "t_end=inf"], "t_end = inf is out of range"),
+        (["--save-every", "0"], "--save-every 0"),
+        (["--out", "trace.txt"], "must end in .nc"),
+        (["--figure", "fig.jpg"], "must end in .png, .svg or .pdf"),
+        (["--bogus"], "unrecognized arguments: --bogus"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_no_traceback(tmp_path, args, fragment):
+    proc = run("simulate", *args, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert fragment in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_bad_input_does_not_touch_existing_results(tmp_path):
+    (tmp_path / "fig3.nc").write_text("earlier result")
+    proc = run("simulate", "--set", "C=0", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert (tmp_path / "fig3.nc").read_text() == "earlier result"
+
+
+def test_help_has_examples():
+    proc = run("simulate", "--help")
+    assert proc.returncode == 0
+    assert "examples:" in proc.stdout and "--set NAME=VALUE" in proc.stdout
+    top = run("--help", script=True)
+    assert top.returncode == 0 and "simulate" in top.stdout
