@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from . import kernel, model
+from . import engines, kernel, model
 from .params import Params
 
 __all__ = ["SimulationResult", "simulate", "progress_enabled", "progress_bar", "METRIC_NAMES"]
@@ -42,11 +42,13 @@ class SimulationResult:
             switching rate switchings / t_end (Hz).
         trace: an ``xarray.Dataset`` with ``t``, ``v_C``, ``i_L``, ``v_C_ref``, ``i_L_ref``,
             ``u`` when a trace was asked for, else None.
+        engine: the engine that ran the loop (``xla`` or ``numba``).
     """
 
     params: Params
     metrics: dict[str, np.ndarray]
     trace: Any = None
+    engine: str = "xla"
 
     def summary(self, index=()) -> dict[str, Any]:
         """Metrics and parameters of one system as plain Python values (JSON-ready)."""
@@ -92,6 +94,7 @@ def simulate(
     save_every: int | None = None,
     block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
     progress: bool | Callable[[int], None] | None = False,
+    engine: str = "auto",
 ) -> SimulationResult:
     """Simulate one system, or every system of a batch, with the exact sampled-data kernel.
 
@@ -103,6 +106,9 @@ def simulate(
         block_steps: steps per compiled block; results do not depend on it.
         progress: True for a progress bar, None for one only on a terminal, or a callback
             taking the number of steps done.
+        engine: ``auto``, ``xla`` or ``numba`` (see :mod:`hybrid_inverter.engines`) for
+            runs without a trace; a trace is always recorded by the reference engine,
+            ``xla``, which stores samples from inside its loop.
 
     Returns:
         A :class:`SimulationResult` with metrics of shape ``S``.
@@ -114,10 +120,12 @@ def simulate(
     c = kernel.make_coeffs(params)
     s = kernel.init_state(params, c)
     total = int(np.max(params.n_steps))
+    used = "xla" if save_every is not None else engines.resolve(engine)
 
     def run(advance):
         if save_every is None:
-            return kernel.integrate(c, s, block_steps=block_steps, progress=advance), None
+            return engines.integrate(c, s, engine=used, block_steps=block_steps,
+                                     progress=advance), None
         return kernel.integrate_trace(c, s, save_every=save_every, block_steps=block_steps,
                                       progress=advance)
 
@@ -142,7 +150,7 @@ def simulate(
     metrics["predicted_margin"] = margin
     metrics["predicted_stable"] = margin < 1.0
     trace = None if raw is None else _trace_dataset(params, raw)
-    return SimulationResult(params=params, metrics=metrics, trace=trace)
+    return SimulationResult(params=params, metrics=metrics, trace=trace, engine=used)
 
 
 def _trace_dataset(params: Params, raw: dict[str, np.ndarray]):

@@ -1,0 +1,56 @@
+"""Interchangeable back ends for the hot loop; every engine gives the reference's metrics.
+
+* ``xla``: the reference, :func:`hybrid_inverter.kernel.integrate` (``vmap`` of the one
+  step definition, ``lax.fori_loop`` over time). Runs wherever JAX runs.
+* ``numba``: :mod:`hybrid_inverter.engines.numba_cpu`, the time loop inside a compiled
+  CPU kernel with blocks of systems in registers; several times faster on CPUs.
+* ``auto`` (default): ``numba`` when JAX's default backend is the CPU and numba imports,
+  otherwise ``xla``.
+
+Engines agree within the tolerances stated in ``tests/test_engines.py``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+
+from .. import kernel
+from ..kernel import Coeffs, State
+
+__all__ = ["ENGINES", "resolve", "integrate"]
+
+ENGINES = ("auto", "xla", "numba")
+
+
+class EngineError(ValueError):
+    """An unknown or unavailable engine (one-line message)."""
+
+
+def resolve(engine: str = "auto") -> str:
+    """The concrete engine ``engine`` stands for on this machine."""
+    from . import numba_cpu
+
+    if engine not in ENGINES:
+        raise EngineError(f"engine {engine!r} is unknown: choose one of {', '.join(ENGINES)}")
+    if engine == "auto":
+        cpu = jax.default_backend() == "cpu"
+        return "numba" if cpu and numba_cpu.available() else "xla"
+    if engine == "numba" and not numba_cpu.available():
+        raise EngineError("engine 'numba' needs the numba package (pip install numba)")
+    return engine
+
+
+def integrate(c: Coeffs, s: State, *, engine: str = "auto", k_start: int = 0,
+              k_stop: int | None = None, block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
+              progress: Callable[[int], None] | None = None) -> State:
+    """Advance a batch with the chosen engine (see :func:`hybrid_inverter.kernel.integrate`)."""
+    name = resolve(engine)
+    if name == "numba":
+        from . import numba_cpu
+
+        return numba_cpu.integrate(c, s, k_start=k_start, k_stop=k_stop,
+                                   block_steps=block_steps, progress=progress)
+    return kernel.integrate(c, s, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
+                            progress=progress)

@@ -1,0 +1,83 @@
+"""Every engine against the reference engine (xla), and engine selection."""
+
+import numpy as np
+import pytest
+
+from hybrid_inverter import Params, engines, kernel, simulate
+from hybrid_inverter.engines import EngineError, numba_cpu
+
+#: The switching law is discontinuous: engines that round differently (XLA may contract
+#: a multiply-add into an FMA, numba does not) can flip a decision where B^T P e is within
+#: rounding of zero.  Trajectories then differ by one switching instant, so metrics agree
+#: to a relative tolerance and switching counts to a few switchings.
+RTOL_ENGINE = 1e-6
+SWITCHINGS_ATOL = 4
+
+pytestmark = pytest.mark.skipif(not numba_cpu.available(), reason="numba is not installed")
+
+
+def varied_batch(n=45):
+    rng = np.random.default_rng(3)
+    return Params.create(
+        R=rng.uniform(10, 120, n), V_m=rng.uniform(50, 900, n), f=rng.uniform(30, 120, n),
+        f_s=rng.choice([2e5, 5e5, 1e6], n), t_end=rng.uniform(0.005, 0.03, n),
+        v_C0=rng.uniform(-100, 100, n), i_L0=rng.uniform(-20, 20, n),
+        R_hat=rng.uniform(10, 120, n),
+    )
+
+
+def assert_metrics_agree(a, b):
+    np.testing.assert_array_equal(a.metrics["status"], b.metrics["status"])
+    ok = a.metrics["status"] == kernel.STATUS_OK
+    for name in ("tracking_error", "rms_error", "peak_i_L"):
+        np.testing.assert_allclose(b.metrics[name][ok], a.metrics[name][ok], rtol=RTOL_ENGINE,
+                                   err_msg=name)
+    diff = np.abs(a.metrics["switchings"].astype(np.int64) - b.metrics["switchings"])
+    assert np.all(diff[ok] <= SWITCHINGS_ATOL), diff
+
+
+def test_numba_engine_matches_reference_on_a_varied_batch():
+    p = varied_batch()
+    assert_metrics_agree(simulate(p, engine="xla"), simulate(p, engine="numba"))
+
+
+def test_numba_engine_single_system_and_non_finite_point():
+    p = Params.create(L=np.array([450e-6, 1e-300, 450e-6]), V_m=np.array([177.0, 177.0, 800.0]),
+                      t_end=0.02)
+    a, b = simulate(p, engine="xla"), simulate(p, engine="numba")
+    assert b.summary(1)["status"] == "non-finite"
+    assert_metrics_agree(a, b)
+    one = Params.create(t_end=0.01)
+    assert_metrics_agree(simulate(one, engine="xla"), simulate(one, engine="numba"))
+
+
+def test_numba_results_do_not_depend_on_blocking_threads_or_batch_mates():
+    import numba
+
+    p = varied_batch(70)
+    ref = simulate(p, engine="numba")
+    blocked = simulate(p, engine="numba", block_steps=1234)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        serial = simulate(p, engine="numba")
+    finally:
+        numba.set_num_threads(threads)
+    sub = simulate(p.flat()[np.arange(5, 12)], engine="numba")
+    for name in ref.metrics:
+        np.testing.assert_array_equal(ref.metrics[name], blocked.metrics[name])
+        np.testing.assert_array_equal(ref.metrics[name], serial.metrics[name])
+        np.testing.assert_array_equal(ref.metrics[name][5:12], sub.metrics[name])
+
+
+def test_engine_selection(monkeypatch):
+    assert engines.resolve("xla") == "xla"
+    assert engines.resolve("auto") == "numba"  # the CPU backend, numba installed
+    assert simulate(Params.create(t_end=1e-3)).engine == "numba"
+    assert simulate(Params.create(t_end=1e-3), save_every=10).engine == "xla"
+    with pytest.raises(EngineError, match="unknown"):
+        engines.resolve("pallas-cpu")
+    monkeypatch.setattr(numba_cpu, "available", lambda: False)
+    assert engines.resolve("auto") == "xla"
+    with pytest.raises(EngineError, match="needs the numba package"):
+        engines.resolve("numba")
