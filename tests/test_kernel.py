@@ -156,3 +156,14 @@ def test_block_plan_splits_evenly():
     assert kernel.block_plan(100_000, 65_536) == (2, 50_000)
     n_blocks, per = kernel.block_plan(4_000_000, 1 << 17)
     assert n_blocks * per >= 4_000_000 and n_blocks * per - 4_000_000 < n_blocks
+
+
+def test_blocks_compile_once_and_do_not_retrace():
+    """The block program is compiled once per (batch size, block length, window) and
+    reused for every block of a long horizon and for new parameter values."""
+    p = Params.create(R=np.array([40.0, 60.0]), t_end=0.03)
+    simulate(p, engine="xla", block_steps=10_000)  # 3 blocks: lean, lean, window
+    before = kernel._run_block._cache_size()
+    simulate(Params.create(R=np.array([45.0, 70.0]), t_end=0.03), engine="xla",
+             block_steps=10_000)
+    assert kernel._run_block._cache_size() == before

@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import jax
 
-from .. import kernel
+from .. import _x64, kernel
 from ..kernel import Coeffs, State
 
 __all__ = ["ENGINES", "resolve", "integrate"]
@@ -47,6 +47,7 @@ def integrate(c: Coeffs, s: State, *, engine: str = "auto", k_start: int = 0,
               progress: Callable[[int], None] | None = None) -> State:
     """Advance a batch with the chosen engine (see :func:`hybrid_inverter.kernel.integrate`)."""
     name = resolve(engine)
+    _x64.require_float64(c.a11, s.v_C)
     if name == "numba":
         from . import numba_cpu
 
