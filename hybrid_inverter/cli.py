@@ -98,10 +98,61 @@ def _build_parser() -> argparse.ArgumentParser:
                       help="show a progress bar (default: only on a terminal, not in CI)")
     prog.add_argument("--no-progress", dest="progress", action="store_false")
     sim.set_defaults(func=_cmd_simulate)
+
+    sw = sub.add_parser("sweep", help="run (or resume) a parameter sweep from a TOML spec",
+                        description=SWEEP_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("spec", metavar="SPEC", help="TOML sweep spec (see sweeps/)")
+    sw.add_argument("--out", required=True, metavar="DIR", help="result store (a folder)")
+    sw.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a fixed value of the spec (repeatable)")
+    sw.add_argument("--overwrite", action="store_true",
+                    help="replace an existing store (even one from another spec)")
+    sw.add_argument("--engine", default="auto", choices=["auto", "xla", "numba"],
+                    help="hot-loop engine (default: auto, numba on a CPU)")
+    sw.add_argument("--chunk-points", type=int, default=None, metavar="N",
+                    help="grid points per chunk (memory in flight; default 16384)")
+    sw.add_argument("--yes", action="store_true",
+                    help="run grids larger than the limit of 250,000 points")
+    sw.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sw_prog = sw.add_mutually_exclusive_group()
+    sw_prog.add_argument("--progress", dest="progress", action="store_true", default=None,
+                         help="a progress bar (default: on a terminal; plain lines otherwise)")
+    sw_prog.add_argument("--no-progress", dest="progress", action="store_false")
+    sw.set_defaults(func=_cmd_sweep)
+
+    pl = sub.add_parser("plot", help="draw the stability map of a sweep store",
+                        description=PLOT_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pl.add_argument("store", metavar="DIR", help="a sweep store written by 'sweep'")
+    pl.add_argument("--out", default=None, metavar="FILE",
+                    help="figure file, .png, .svg or .pdf (default: DIR/map.png)")
+    pl.set_defaults(func=_cmd_plot)
     return parser
 
 
 _FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+SWEEP_HELP = f"""\
+Simulate every point of a parameter grid and store the metrics beside Theorem 1's
+prediction in a chunked zarr store (DIR), written chunk by chunk.  Interrupted
+(Ctrl-C, a killed process), the same command resumes where it stopped.  At the end it
+prints how well the prediction V_m ||Gamma|| < 1 agrees with the simulation.
+
+examples:
+  {PROG} sweep sweeps/quick.toml --out runs/quick
+  {PROG} sweep sweeps/fig5_top.toml --out runs/fig5_top --set t_end=2
+  {PROG} plot runs/quick
+"""
+
+PLOT_HELP = f"""\
+Draw a sweep: 1-D as tracking error against the axis with the predicted cutoff dotted
+(the paper's Fig. 5), 2-D as a heatmap of log10 tracking error with the predicted
+boundary over it, 3-D as small multiples of 2-D slices.
+
+example:
+  {PROG} plot runs/quick --out quick.svg
+"""
 
 
 def _cmd_simulate(args) -> int:
@@ -163,6 +214,96 @@ def _cmd_simulate(args) -> int:
     return 0 if summary["status"] == "ok" else 1
 
 
+def _cmd_sweep(args) -> int:
+    from . import spec as spec_mod
+    from . import sweep as sweep_mod
+
+    overrides = _parse_sets(args.set)
+    if args.chunk_points is not None and args.chunk_points < 1:
+        raise UsageError(f"--chunk-points {args.chunk_points}: must be an integer >= 1")
+    spec = spec_mod.load_spec(args.spec, overrides=overrides)
+    text = Path(args.spec).read_text(encoding="utf-8")
+    t0 = time.perf_counter()
+    try:
+        summary = sweep_mod.run_sweep(
+            spec, args.out, overwrite=args.overwrite, engine=args.engine,
+            chunk_points=args.chunk_points or sweep_mod.DEFAULT_CHUNK_POINTS, yes=args.yes,
+            progress=args.progress, spec_text=text)
+    except KeyboardInterrupt:
+        done = len(sweep_mod.SweepStore(args.out).done())
+        print(f"{PROG}: interrupted with {done} chunk(s) stored in {args.out}; run the same "
+              "command to resume", file=sys.stderr)
+        return 130
+    elapsed = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    _print_agreement(summary, spec, args.out, elapsed)
+    return 0
+
+
+def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
+    conf = summary["agreement"]["confusion"]
+    print(f"sweep {spec.name or spec.source}: {summary['n_points']:,} points "
+          f"({' x '.join(f'{n} {k}' for k, n in zip(spec.axes, spec.shape, strict=True))}) "
+          f"in {elapsed:.1f} s, engine {summary['engine']}, results in {out}")
+    print("Theorem 1 (V_m ||Gamma|| < 1) against the simulation "
+          f"(tracked: error < {spec.tracked_below:g} V_m):")
+    print("                      tracked   not tracked")
+    print(f"  predicted stable    {conf['predicted_stable_and_tracked']:>7}   "
+          f"{conf['predicted_stable_not_tracked']:>11}")
+    print(f"  predicted unstable  {conf['predicted_unstable_but_tracked']:>7}   "
+          f"{conf['predicted_unstable_not_tracked']:>11}")
+    print(f"  agreement {100 * conf['accuracy']:.1f} % of grid points")
+    for name, b in summary["agreement"]["boundaries"].items():
+        if b["n_with_both_boundaries"] == 0:
+            print(f"  along {name}: no line crosses both boundaries "
+                  f"({b['n_empirical_only']} lose tracking with no predicted cutoff, "
+                  f"{b['n_predicted_only']} keep tracking past the predicted cutoff)")
+            continue
+        line = (f"  along {name}: {b['n_with_both_boundaries']} of {b['n_lines']} line(s) cross "
+                f"both; empirical - predicted boundary: median "
+                f"{b['median_abs_difference_in_steps']:.2f}, max "
+                f"{b['max_abs_difference_in_steps']:.2f} grid steps "
+                f"({100 * b['fraction_within_one_step']:.0f} % within one step)")
+        if b["n_lines"] == 1:
+            line += (f"; empirical {b['empirical']:.4g}, predicted {b['predicted']:.4g} "
+                     f"(step {b['grid_step']:.4g})")
+        print(line)
+
+
+def _cmd_plot(args) -> int:
+    from . import sweep as sweep_mod
+
+    store = Path(args.store)
+    out = Path(args.out) if args.out else store / "map.png"
+    if out.suffix.lower() not in _FIGURE_SUFFIXES:
+        raise UsageError(f"--out {out}: must end in .png, .svg or .pdf")
+    if not out.parent.exists():
+        raise UsageError(f"--out {out}: folder {str(out.parent)!r} does not exist")
+    try:
+        ds = sweep_mod.open_sweep(store)
+    except sweep_mod.SweepError as exc:
+        raise UsageError(str(exc)) from None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .plot import plot_sweep, save_figure
+
+    boundaries = None
+    if "agreement" in ds.attrs:
+        boundaries = json.loads(ds.attrs["agreement"])["boundaries"]
+    if len(ds["tracking_error"].dims) > 3:
+        raise UsageError(f"{store}: a {len(ds['tracking_error'].dims)}-D sweep cannot be drawn "
+                         "(3 dimensions at most)")
+    fig, _ = plot_sweep(ds.load(), boundaries=boundaries)
+    tmp = out.with_name(out.name + ".partial" + out.suffix)
+    save_figure(fig, tmp)
+    os.replace(tmp, out)
+    print(f"wrote {out}")
+    return 0
+
+
 def _print_summary(s: dict, fh) -> None:
     verdict = "predicted stable" if s["predicted_stable"] else "NOT predicted stable"
     lines = [
@@ -186,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return 2
         return args.func(args)
-    except (UsageError, ParameterError) as exc:
+    except (UsageError, ParameterError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

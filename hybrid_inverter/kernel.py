@@ -132,6 +132,16 @@ class Metrics:
 def make_coeffs(params: Params) -> Coeffs:
     """Loop constants for every system of ``params``, flattened to shape ``(n,)``."""
     p = params.flat()
+    n_end = p.run.n_steps
+    n_period = np.maximum(1, np.rint(2.0 * math.pi * p.run.f_s / p.reference.omega))
+    k_win = np.maximum(0, n_end - n_period.astype(np.int64) + 1)
+    c = _coeffs(p)
+    return dataclasses.replace(c, n_end=jnp.asarray(n_end), k_win=jnp.asarray(k_win))
+
+
+@jax.jit
+def _coeffs(p: Params) -> Coeffs:
+    # one compiled program per batch size, instead of one per eager operation
     pl, ref, ctl, run = p.plant, p.reference, p.controller, p.run
     dt = 1.0 / run.f_s
     Ad, Bd = discretize.zoh(model.A_matrix(pl.R, pl.L, pl.C), model.B_vector(pl.L, pl.V_DC), dt)
@@ -139,14 +149,10 @@ def make_coeffs(params: Params) -> Coeffs:
     g = model.switching_gains(ctl.R_hat, ctl.L_hat, ctl.C_hat, pl.V_DC, ctl.alpha)
     Pi = model.Pi_matrix(ctl.R_hat, ctl.C_hat, ref.omega)
     h = jnp.einsum("...i,...ij->...j", g, Pi)
-    n_end = p.run.n_steps
-    n_period = np.maximum(1, np.rint(2.0 * math.pi * run.f_s / ref.omega)).astype(np.int64)
-    k_win = np.maximum(0, n_end - n_period + 1)
     return Coeffs(
         a11=Ad[:, 0, 0], a12=Ad[:, 0, 1], a21=Ad[:, 1, 0], a22=Ad[:, 1, 1],
         b1=Bd[:, 0], b2=Bd[:, 1], cos_wdt=c, sin_wdt=s,
-        g1=g[:, 0], g2=g[:, 1], h1=h[:, 0], h2=h[:, 1],
-        n_end=jnp.asarray(n_end), k_win=jnp.asarray(k_win),
+        g1=g[:, 0], g2=g[:, 1], h1=h[:, 0], h2=h[:, 1], n_end=None, k_win=None,
     )
 
 
@@ -206,6 +212,7 @@ def step(c: Coeffs, s: State, k, *, window: bool = True) -> tuple[State, Any]:
     return new, u
 
 
+@jax.jit
 def finalize(c: Coeffs, s: State) -> Metrics:
     """Metrics from the state at the last sample N (which joins the window and the peak)."""
     e = s.v_C - s.z1

@@ -81,3 +81,148 @@ def save_figure(fig, path) -> None:
 
     fig.savefig(path, dpi=150)
     plt.close(fig)
+
+
+def _label(ds, name: str) -> str:
+    units = ds[name].attrs.get("units", "")
+    return f"{name} ({units})" if units and units != "1" else name
+
+
+def _is_log(values) -> bool:
+    v = np.asarray(values, dtype=float)
+    if v.size < 3 or np.any(v <= 0):
+        return False
+    r = v[1:] / v[:-1]
+    d = np.diff(v)
+    return bool(np.allclose(r, r[0], rtol=1e-6) and not np.allclose(d, d[0], rtol=1e-6))
+
+
+def _edges(values, log: bool):
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        return np.array([v[0] * 0.9, v[0] * 1.1]) if log else np.array([v[0] - 0.5, v[0] + 0.5])
+    if log:
+        lv = np.log(v)
+        mid = 0.5 * (lv[1:] + lv[:-1])
+        return np.exp(np.concatenate([[2 * lv[0] - mid[0]], mid, [2 * lv[-1] - mid[-1]]]))
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+
+def plot_sweep_1d(ds, *, ax=None, boundary=None):
+    """Error against the axis (Fig. 5 style), the predicted cutoff as a dotted line.
+
+    Args:
+        ds: a 1-D sweep dataset (``tracking_error``, ``tracked``, ``predicted_margin``).
+        boundary: the interpolated predicted cutoff (axis value), drawn when finite.
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+    (name,) = ds["tracking_error"].dims
+    x = np.asarray(ds[name].values)
+    err = np.asarray(ds["tracking_error"].values, dtype=float)
+    tracked = np.asarray(ds["tracked"].values, bool)
+    floor = np.nanmin(err[err > 0]) if np.any(err > 0) else 1e-12
+    y = np.where(np.isfinite(err), np.maximum(err, floor), np.nan)
+    artists = ax.semilogy(x, y, color="0.3", lw=1.0)
+    artists.append(ax.scatter(x[tracked], y[tracked], s=14, color="C0", zorder=3,
+                              label="tracked"))
+    artists.append(ax.scatter(x[~tracked], y[~tracked], s=14, color="C3", marker="x", zorder=3,
+                              label="not tracked"))
+    if boundary is not None and np.isfinite(boundary):
+        artists.append(ax.axvline(boundary, color="k", ls=":", lw=1.5,
+                                  label=f"predicted cutoff V_m||Gamma|| = 1 ({boundary:.4g})"))
+    if _is_log(x):
+        ax.set_xscale("log")
+    ax.set_xlabel(_label(ds, name))
+    ax.set_ylabel("tracking error (V)")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(frameon=False, fontsize="small")
+    return ax.figure, ax, artists
+
+
+def plot_sweep_2d(ds, *, ax=None, title=None):
+    """Heatmap of log10 tracking error, the predicted boundary V_m||Gamma|| = 1 over it."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 5), layout="constrained")
+    ydim, xdim = ds["tracking_error"].dims
+    x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
+    xlog, ylog = _is_log(x), _is_log(y)
+    err = np.asarray(ds["tracking_error"].values, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.log10(np.where(err > 0, err, np.nan))
+    mesh = ax.pcolormesh(_edges(x, xlog), _edges(y, ylog), np.ma.masked_invalid(z),
+                         cmap="viridis", shading="flat")
+    cbar = ax.figure.colorbar(mesh, ax=ax)
+    cbar.set_label("log10 tracking error (V)")
+    status = np.asarray(ds["status"].values)
+    artists = [mesh]
+    if np.any(status == 1):
+        yy, xx = np.nonzero(status == 1)
+        artists.append(ax.scatter(x[xx], y[yy], marker="x", color="r", s=10,
+                                  label="non-finite"))
+    margin = np.asarray(ds["predicted_margin"].values, dtype=float)
+    if x.size > 1 and y.size > 1 and np.nanmin(margin) < 1.0 < np.nanmax(margin):
+        cs = ax.contour(x, y, margin, levels=[1.0], colors="w", linestyles=":", linewidths=2)
+        artists.append(cs)
+        ax.plot([], [], color="w", ls=":", lw=2, label="predicted boundary V_m||Gamma|| = 1")
+    tracked = np.asarray(ds["tracked"].values, dtype=float)
+    if x.size > 1 and y.size > 1 and 0 < tracked.mean() < 1:
+        cs2 = ax.contour(x, y, tracked, levels=[0.5], colors="C1", linewidths=1.2)
+        artists.append(cs2)
+        ax.plot([], [], color="C1", lw=1.2, label="empirical boundary (tracked)")
+    if xlog:
+        ax.set_xscale("log")
+    if ylog:
+        ax.set_yscale("log")
+    ax.set_xlabel(_label(ds, xdim))
+    ax.set_ylabel(_label(ds, ydim))
+    if title:
+        ax.set_title(title)
+    if ax.get_legend_handles_labels()[0]:
+        leg = ax.legend(loc="upper right", fontsize="small", framealpha=0.7)
+        leg.get_frame().set_facecolor("0.3")
+        for text in leg.get_texts():
+            text.set_color("w")
+    return ax.figure, ax, artists
+
+
+def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
+    """The figure for a sweep of any dimension: 1-D line, 2-D heatmap, 3-D small multiples.
+
+    Returns:
+        ``(figure, axes)``.
+    """
+    import matplotlib.pyplot as plt
+
+    dims = list(ds["tracking_error"].dims)
+    if len(dims) == 1:
+        b = None
+        if boundaries and dims[0] in boundaries:
+            b = boundaries[dims[0]].get("predicted")
+        fig, ax, _ = plot_sweep_1d(ds, boundary=b)
+        return fig, [ax]
+    if len(dims) == 2:
+        fig, ax, _ = plot_sweep_2d(ds)
+        return fig, [ax]
+    if len(dims) == 3:
+        lead = dims[0]
+        values = np.asarray(ds[lead].values)
+        picks = np.unique(np.linspace(0, values.size - 1, min(max_panels, values.size))
+                          .round().astype(int))
+        ncols = min(3, picks.size)
+        nrows = -(-picks.size // ncols)
+        fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows),
+                                 layout="constrained", squeeze=False)
+        units = ds[lead].attrs.get("units", "")
+        for ax, j in zip(axes.flat, picks, strict=False):
+            plot_sweep_2d(ds.isel({lead: j}), ax=ax,
+                          title=f"{lead} = {values[j]:.4g} {units}".strip())
+        for ax in list(axes.flat)[picks.size:]:
+            ax.set_visible(False)
+        return fig, list(axes.flat)
+    raise ValueError(f"cannot plot a {len(dims)}-D sweep: slice it to 3 dimensions or fewer")

@@ -1,0 +1,208 @@
+"""Sweep specs: a TOML file naming fixed values, grid axes and the tracking criterion.
+
+    [sweep]                      # optional
+    name = "Fig. 5 top"
+    [fixed]                      # anything not swept; defaults are the paper's Table I
+    t_end = 4.0
+    [axes]                       # in this order: the dimensions of the result
+    V_m = { start = 100, stop = 1000, num = 91 }      # linear; scale = "log" allowed
+    omega = [377.0, 754.0]                            # or an explicit list
+    [metrics]
+    tracked_below = 0.01         # tracked: tracking error below this fraction of V_m
+
+Any parameter of :data:`hybrid_inverter.params.PARAMETERS` may be fixed or an axis.
+Every value is validated when the spec is loaded (:class:`SpecError`, one line).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .params import PARAMETERS, ParameterError, Params
+
+__all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
+
+DEFAULT_TRACKED_BELOW = 0.01
+_SECTIONS = {"sweep", "fixed", "axes", "metrics"}
+
+
+class SpecError(ValueError):
+    """A malformed or out-of-range sweep spec (the message is one line)."""
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep: fixed values, ordered axes with their grid values, the criterion."""
+
+    fixed: dict[str, float]
+    axes: dict[str, np.ndarray]  # name -> 1-D float64 values, in dimension order
+    tracked_below: float = DEFAULT_TRACKED_BELOW
+    name: str = ""
+    description: str = ""
+    source: str = field(default="", compare=False)  # where it was read from
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for v in self.axes.values())
+
+    @property
+    def n_points(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
+    def canonical(self) -> dict[str, Any]:
+        """A JSON-ready description that identifies the grid (stored with the results)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "fixed": {k: float(v) for k, v in self.fixed.items()},
+            "axes": {k: [float(x) for x in v] for k, v in self.axes.items()},
+            "metrics": {"tracked_below": float(self.tracked_below)},
+        }
+
+    def canonical_json(self) -> str:
+        return json.dumps(self.canonical(), sort_keys=True)
+
+    def params(self, flat_index: np.ndarray | None = None) -> Params:
+        """Validated parameters of the grid points at ``flat_index`` (C order; all if None)."""
+        names = list(self.axes)
+        if flat_index is None:
+            flat_index = np.arange(self.n_points)
+        idx = np.unravel_index(np.asarray(flat_index, dtype=np.int64), self.shape)
+        values: dict[str, Any] = dict(self.fixed)
+        for name, i in zip(names, idx, strict=True):
+            values[name] = self.axes[name][i]
+        return Params.create(values)
+
+
+def _axis_values(name: str, raw: Any) -> np.ndarray:
+    where = f"axes.{name}"
+    if isinstance(raw, list):
+        if not raw:
+            raise SpecError(f"{where}: the list of values is empty (give at least one value)")
+        try:
+            values = np.asarray([float(x) for x in raw], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SpecError(f"{where}: every value must be a number, got {raw!r}") from None
+        return values
+    if not isinstance(raw, Mapping):
+        raise SpecError(f"{where}: expected a list of values or "
+                        "{{ start = ..., stop = ..., num = ... }}, got {raw!r}")
+    if "values" in raw:
+        return _axis_values(name, raw["values"])
+    unknown = set(raw) - {"start", "stop", "num", "scale"}
+    if unknown:
+        raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}: allowed are "
+                        "start, stop, num, scale (or values)")
+    missing = [k for k in ("start", "stop", "num") if k not in raw]
+    if missing:
+        raise SpecError(f"{where}: missing {', '.join(missing)} (a range needs start, stop, num)")
+    num = raw["num"]
+    if not isinstance(num, int) or isinstance(num, bool) or num < 1:
+        raise SpecError(f"{where}: num = {num!r} must be an integer >= 1")
+    try:
+        start, stop = float(raw["start"]), float(raw["stop"])
+    except (TypeError, ValueError):
+        raise SpecError(f"{where}: start and stop must be numbers") from None
+    if not (math.isfinite(start) and math.isfinite(stop)):
+        raise SpecError(f"{where}: start = {start:g} and stop = {stop:g} must be finite")
+    scale = raw.get("scale", "linear")
+    if scale == "linear":
+        return np.linspace(start, stop, num)
+    if scale == "log":
+        if start <= 0 or stop <= 0:
+            raise SpecError(f"{where}: scale = \"log\" needs start > 0 and stop > 0, got "
+                            f"start = {start:g}, stop = {stop:g}")
+        return np.geomspace(start, stop, num)
+    raise SpecError(f"{where}: scale = {scale!r} must be \"linear\" or \"log\"")
+
+
+def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None = None,
+               source: str = "") -> SweepSpec:
+    """Validate a parsed TOML document (and ``--set`` overrides of fixed values)."""
+    unknown = set(data) - _SECTIONS
+    if unknown:
+        raise SpecError(f"unknown section(s) [{'], ['.join(sorted(unknown))}]: allowed are "
+                        "[sweep], [fixed], [axes], [metrics]")
+    meta = data.get("sweep", {})
+    fixed_raw = dict(data.get("fixed", {}))
+    axes_raw = data.get("axes", {})
+    metrics = data.get("metrics", {})
+    for section, value in (("sweep", meta), ("fixed", fixed_raw), ("axes", axes_raw),
+                           ("metrics", metrics)):
+        if not isinstance(value, Mapping):
+            raise SpecError(f"[{section}] must be a table")
+    if not axes_raw:
+        raise SpecError("[axes] is empty: a sweep needs at least one axis")
+    for name in list(fixed_raw) + list(axes_raw) + list(overrides or {}):
+        if name not in PARAMETERS:
+            raise SpecError(f"unknown parameter {name!r}: known parameters are "
+                            f"{', '.join(PARAMETERS)}")
+    fixed: dict[str, float] = {}
+    for name, value in fixed_raw.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SpecError(f"fixed.{name} = {value!r} must be a number")
+        fixed[name] = float(value)
+    for name, value in (overrides or {}).items():
+        if name in axes_raw:
+            raise SpecError(f"--set {name}: {name} is an axis of this sweep, not a fixed value")
+        fixed[name] = float(value)
+    axes = {name: _axis_values(name, raw) for name, raw in axes_raw.items()}
+    names = set(fixed) | set(axes)
+    if {"f", "omega"} <= names:
+        raise SpecError("give either omega or f, not both (omega = 2 pi f)")
+    for name in fixed:
+        if name in axes:
+            raise SpecError(f"{name} is both fixed and an axis")
+    # Validate every value where it stands: the fixed ones together, each axis alone.
+    try:
+        Params.create(fixed)
+    except ParameterError as exc:
+        raise SpecError(f"[fixed] {exc}") from None
+    for name, values in axes.items():
+        try:
+            Params.create({**fixed, name: values})
+        except ParameterError as exc:
+            raise SpecError(f"axes.{name}: {exc}") from None
+    unknown_metrics = set(metrics) - {"tracked_below"}
+    if unknown_metrics:
+        raise SpecError(f"[metrics]: unknown key(s) {', '.join(sorted(unknown_metrics))}: "
+                        "allowed is tracked_below")
+    tracked_below = metrics.get("tracked_below", DEFAULT_TRACKED_BELOW)
+    if (isinstance(tracked_below, bool) or not isinstance(tracked_below, (int, float))
+            or not (0 < float(tracked_below) < math.inf)):
+        raise SpecError(f"metrics.tracked_below = {tracked_below!r} must be a number > 0 "
+                        "(a fraction of V_m)")
+    unknown_meta = set(meta) - {"name", "description"}
+    if unknown_meta:
+        raise SpecError(f"[sweep]: unknown key(s) {', '.join(sorted(unknown_meta))}: allowed "
+                        "are name, description")
+    return SweepSpec(fixed=fixed, axes=axes, tracked_below=float(tracked_below),
+                     name=str(meta.get("name", "")), description=str(meta.get("description", "")),
+                     source=source)
+
+
+def load_spec(path: str | Path, *, overrides: Mapping[str, float] | None = None) -> SweepSpec:
+    """Read and validate a TOML sweep spec. Raises SpecError (one line)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SpecError(f"{path}: no such spec file") from None
+    except OSError as exc:
+        raise SpecError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path}: malformed TOML: {exc}") from None
+    try:
+        return parse_spec(data, overrides=overrides, source=str(path))
+    except SpecError as exc:
+        raise SpecError(f"{path}: {exc}") from None

@@ -1,0 +1,443 @@
+"""Sweeps: a grid of parameter values, run chunk by chunk into a resumable zarr store.
+
+The grid of a :class:`~hybrid_inverter.spec.SweepSpec` is cut into chunks that are
+contiguous in C order (so each is one flat range of grid points and one rectangular
+block of the N-D store). Each chunk is one call of an engine on a padded batch of fixed
+size (one compiled program for every chunk), its metrics are written into the chunk's
+region of every variable, and only then is the chunk marked done. A killed sweep loses at
+most the chunks in flight; the same command resumes with the chunks not marked done.
+
+The result folder ``OUT/`` holds ``results.zarr``, a zarr v3 group that
+``xarray.open_zarr`` reads as a labelled dataset with one dimension per axis
+(:func:`open_sweep`), and ``chunks_done/``, one empty marker file per finished chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import engines, kernel, model
+from .spec import SweepSpec
+
+__all__ = [
+    "VARIABLES",
+    "SweepError",
+    "SweepStore",
+    "DEFAULT_CHUNK_POINTS",
+    "DEFAULT_MAX_POINTS",
+    "chunk_shape_for",
+    "run_sweep",
+    "open_sweep",
+    "agreement",
+]
+
+#: Grid points per chunk: bounded memory (about 0.5 KiB per point in flight).
+DEFAULT_CHUNK_POINTS = 16_384
+#: Grids larger than this need an explicit ``yes=True`` (``--yes``).
+DEFAULT_MAX_POINTS = 250_000
+
+#: Result variables: name -> (dtype, fill value, units, description).
+VARIABLES: dict[str, tuple[str, Any, str, str]] = {
+    "tracking_error": ("f8", np.nan, "V", "max |v_C - v_C_ref| over the last reference period"),
+    "rms_error": ("f8", np.nan, "V", "RMS of v_C - v_C_ref over the last reference period"),
+    "switchings": ("i8", -1, "1", "number of switchings of u over the run"),
+    "switching_frequency": ("f8", np.nan, "Hz", "mean switching frequency, switchings / t_end"),
+    "peak_i_L": ("f8", np.nan, "A", "max |i_L| over the run"),
+    "status": ("i1", -1, "1", "0 ok, 1 non-finite (-1: not computed)"),
+    "n_steps": ("i8", -1, "1", "sampling periods simulated, round(t_end f_s)"),
+    "predicted_margin": ("f8", np.nan, "1", "Theorem 1's V_m ||Gamma||_2 (plant values)"),
+    "predicted_stable": ("bool", False, "1", "predicted margin < 1"),
+    "tracked": ("bool", False, "1", "status ok and tracking error < tracked_below * V_m"),
+}
+
+_ZARR = "results.zarr"
+_DONE_DIR = "chunks_done"
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start: a store from another spec, a grid too large, ..."""
+
+
+def chunk_shape_for(shape: tuple[int, ...], chunk_points: int) -> tuple[int, ...]:
+    """The largest C-contiguous block of at most ``chunk_points`` points (>= 1 point).
+
+    The block is (1, ..., 1, c_k, n_{k+1}, ..., n_d): every chunk of the store is then one
+    contiguous flat range of grid points.
+    """
+    chunk_points = max(1, int(chunk_points))
+    out = list(shape)
+    tail = 1
+    for k in range(len(shape) - 1, -1, -1):
+        if tail * shape[k] <= chunk_points:
+            tail *= shape[k]
+            continue
+        out[k] = max(1, chunk_points // tail)
+        for j in range(k):
+            out[j] = 1
+        break
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    index: int
+    region: tuple[slice, ...]
+    flat: np.ndarray  # flat grid indices of the chunk, C order
+
+
+def _chunks(shape: tuple[int, ...], chunk: tuple[int, ...]) -> list[_Chunk]:
+    grid = [math.ceil(n / c) for n, c in zip(shape, chunk, strict=True)]
+    out = []
+    for index, pos in enumerate(np.ndindex(*grid)):
+        region = tuple(slice(p * c, min((p + 1) * c, n))
+                       for p, c, n in zip(pos, chunk, shape, strict=True))
+        ranges = np.meshgrid(*[np.arange(r.start, r.stop) for r in region], indexing="ij")
+        flat = np.ravel_multi_index([r.reshape(-1) for r in ranges], shape)
+        out.append(_Chunk(index=index, region=region, flat=flat))
+    return out
+
+
+def _versions() -> dict[str, str]:
+    import jax
+    import numpy
+    import xarray
+    import zarr
+
+    from . import __version__
+
+    v = {"hybrid_inverter": __version__, "jax": jax.__version__, "numpy": numpy.__version__,
+         "xarray": xarray.__version__, "zarr": zarr.__version__,
+         "python": sys.version.split()[0]}
+    try:
+        import numba
+
+        v["numba"] = numba.__version__
+    except ImportError:  # pragma: no cover
+        pass
+    return v
+
+
+class SweepStore:
+    """The on-disk result set of one sweep: ``DIR/results.zarr`` and ``DIR/chunks_done/``."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.zarr_path = self.path / _ZARR
+
+    # -- creation and identity --------------------------------------------------------
+    def exists(self) -> bool:
+        return (self.zarr_path / "zarr.json").exists()
+
+    def spec_json(self) -> str | None:
+        import zarr
+
+        try:
+            group = zarr.open_group(str(self.zarr_path), mode="r")
+        except Exception:  # noqa: BLE001 - not a zarr group
+            return None
+        return group.attrs.get("spec")
+
+    def create(self, spec: SweepSpec, chunk: tuple[int, ...], engine: str,
+               spec_text: str = "") -> None:
+        import jax
+        import zarr
+
+        tmp = self.path.with_name(self.path.name + ".creating")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        group = zarr.open_group(str(tmp / _ZARR), mode="w", zarr_format=3)
+        dims = list(spec.axes)
+        for name, values in spec.axes.items():
+            arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype="f8",
+                                     dimension_names=[name])
+            arr[:] = values
+            from .params import PARAMETERS
+
+            arr.attrs["units"] = PARAMETERS[name].unit
+            arr.attrs["long_name"] = PARAMETERS[name].description
+        for name, (dtype, fill, units, desc) in VARIABLES.items():
+            arr = group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
+                                     fill_value=fill, dimension_names=dims)
+            arr.attrs["units"] = units
+            arr.attrs["long_name"] = desc
+        group.attrs.update({
+            "spec": spec.canonical_json(),
+            "spec_toml": spec_text,
+            "spec_source": spec.source,
+            "versions": json.dumps(_versions()),
+            "engine": engine,
+            "device_count": jax.local_device_count(),
+            "devices": str(jax.devices()[0].platform),
+            "chunk_shape": json.dumps(list(chunk)),
+            "tracked_below": spec.tracked_below,
+            "fixed": json.dumps(spec.fixed),
+        })
+        (tmp / _DONE_DIR).mkdir()
+        if self.path.exists():
+            shutil.rmtree(self.path)
+        os.replace(tmp, self.path)
+
+    # -- progress markers ---------------------------------------------------------------
+    def done(self) -> set[int]:
+        d = self.path / _DONE_DIR
+        return {int(p.name) for p in d.iterdir() if p.name.isdigit()} if d.exists() else set()
+
+    def mark_done(self, index: int) -> None:
+        d = self.path / _DONE_DIR
+        tmp = d / f".{index}.tmp"
+        tmp.write_text("")
+        os.replace(tmp, d / str(index))
+
+    # -- data -----------------------------------------------------------------------------
+    def write(self, region: tuple[slice, ...], values: dict[str, np.ndarray]) -> None:
+        import zarr
+
+        group = zarr.open_group(str(self.zarr_path), mode="r+")
+        for name, v in values.items():
+            group[name][region] = v
+
+    def set_attrs(self, **attrs) -> None:
+        import zarr
+
+        zarr.open_group(str(self.zarr_path), mode="r+").attrs.update(attrs)
+
+    def open(self):
+        import xarray as xr
+
+        return xr.open_zarr(str(self.zarr_path), consolidated=False)
+
+
+def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
+                   block_steps: int, progress: Callable[[int], None] | None):
+    n = flat.size
+    padded = np.concatenate([flat, np.full(pad_to - n, flat[-1])]) if pad_to > n else flat
+    params = spec.params(padded)
+    c = kernel.make_coeffs(params)
+    s = kernel.init_state(params, c)
+    final = engines.integrate(c, s, engine=engine, block_steps=block_steps, progress=progress)
+    m = kernel.finalize(c, final)
+    p = params.flat()
+    err = np.asarray(m.tracking_error)[:n]
+    status = np.asarray(m.status)[:n].astype(np.int8)
+    V_m = np.asarray(p.reference.V_m)[:n]
+    margin = np.asarray(model.margin_of(p))[:n]
+    n_steps = np.asarray(p.run.n_steps)[:n]
+    switchings = np.asarray(m.switchings)[:n].astype(np.int64)
+    return {
+        "tracking_error": err,
+        "rms_error": np.asarray(m.rms_error)[:n],
+        "switchings": switchings,
+        "switching_frequency": switchings / np.asarray(p.run.t_end)[:n],
+        "peak_i_L": np.asarray(m.peak_i_L)[:n],
+        "status": status,
+        "n_steps": n_steps,
+        "predicted_margin": margin,
+        "predicted_stable": margin < 1.0,
+        "tracked": (status == kernel.STATUS_OK) & (err < spec.tracked_below * V_m),
+    }, int(np.sum(n_steps))
+
+
+class _Progress:
+    """A tqdm bar on a terminal; otherwise a plain line per chunk (at most every 10 s)."""
+
+    def __init__(self, total_points: int, done_points: int, enabled):
+        from .simulate import progress_enabled
+
+        self.tty = progress_enabled() if enabled is None else bool(enabled)
+        self.total_points = total_points
+        self.points = done_points
+        self.session_points = 0
+        self.steps = 0
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.bar = None
+        if self.tty:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total_points, initial=done_points, unit="pt",
+                            desc="sweep", leave=True, dynamic_ncols=True)
+
+    def chunk_done(self, points: int, steps: int) -> None:
+        self.points += points
+        self.steps += steps
+        rate = self.steps / max(1e-9, time.perf_counter() - self.t0)
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{rate:.3g} system-steps/s", refresh=False)
+            self.bar.update(points)
+            return
+        now = time.perf_counter() - self.t0
+        self.session_points += points
+        if now - self.last >= 10.0 or self.points == self.total_points:
+            self.last = now
+            left = self.total_points - self.points
+            eta = left * now / max(1, self.session_points)
+            print(f"sweep: {self.points:,}/{self.total_points:,} points, "
+                  f"{rate:.3g} system-steps/s, {now:.0f} s elapsed" +
+                  (f", ETA {eta:.0f} s" if left else ""), file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: str | os.PathLike,
+    *,
+    overwrite: bool = False,
+    engine: str = "auto",
+    chunk_points: int = DEFAULT_CHUNK_POINTS,
+    block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
+    yes: bool = False,
+    max_points: int = DEFAULT_MAX_POINTS,
+    progress: bool | None = None,
+    spec_text: str = "",
+    stop_after_chunks: int | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) a sweep into the store at ``out``; return the agreement summary.
+
+    Raises:
+        SweepError: ``out`` holds another spec's results (without ``overwrite``), is not a
+            sweep store, or the grid exceeds ``max_points`` without ``yes``.
+        EngineError: an unknown or unavailable engine.
+    """
+    used = engines.resolve(engine)
+    if spec.n_points > max_points and not yes:
+        raise SweepError(f"the grid has {spec.n_points:,} points, more than the limit of "
+                         f"{max_points:,}: pass --yes to run it anyway")
+    store = SweepStore(out)
+    if store.exists():
+        if store.spec_json() != spec.canonical_json() and not overwrite:
+            raise SweepError(f"{store.path} holds results of a different spec: use another "
+                             "--out, or --overwrite to replace them")
+        fresh = overwrite
+    elif store.path.exists() and (not store.path.is_dir() or any(store.path.iterdir())):
+        if not overwrite:
+            raise SweepError(f"{store.path} exists and is not a sweep store: choose another "
+                             "--out, or --overwrite to replace it")
+        fresh = True
+    else:
+        fresh = True
+    if fresh:
+        if store.path.exists() and not store.path.is_dir():
+            store.path.unlink()
+        store.create(spec, chunk_shape_for(spec.shape, chunk_points), used, spec_text)
+
+    import zarr
+
+    group = zarr.open_group(str(store.zarr_path), mode="r")
+    chunk = tuple(json.loads(group.attrs["chunk_shape"]))
+    chunks = _chunks(spec.shape, chunk)
+    done = store.done()
+    todo = [ch for ch in chunks if ch.index not in done]
+    pad_to = int(np.prod(chunk))
+    done_points = sum(ch.flat.size for ch in chunks if ch.index in done)
+    bar = _Progress(spec.n_points, done_points, progress)
+    try:
+        for count, ch in enumerate(todo):
+            if stop_after_chunks is not None and count >= stop_after_chunks:
+                break
+            values, steps = _chunk_metrics(spec, ch.flat, pad_to, used, block_steps, None)
+            shape = tuple(r.stop - r.start for r in ch.region)
+            store.write(ch.region, {k: v.reshape(shape) for k, v in values.items()})
+            store.mark_done(ch.index)
+            bar.chunk_done(ch.flat.size, steps)
+    finally:
+        bar.close()
+    complete = len(store.done()) == len(chunks)
+    summary: dict[str, Any] = {"complete": complete, "n_points": spec.n_points,
+                               "n_chunks": len(chunks), "engine": used}
+    if complete:
+        ds = store.open()
+        summary.update(agreement(ds))
+        store.set_attrs(agreement=json.dumps(summary["agreement"]), complete=True)
+    return summary
+
+
+def open_sweep(path: str | os.PathLike):
+    """The labelled N-D result set of a sweep store (``xarray.Dataset``)."""
+    store = SweepStore(path)
+    if not store.exists():
+        raise SweepError(f"{path} is not a sweep store (no {_ZARR} in it)")
+    return store.open()
+
+
+def _first_false(mask: np.ndarray, axis: int) -> np.ndarray:
+    """Index of the first False along ``axis`` after at least one True; -1 if none."""
+    m = np.moveaxis(mask, axis, -1)
+    lost = ~m
+    first_lost = np.where(lost.any(-1), lost.argmax(-1), -1)
+    # a line that starts out untracked has no boundary to report
+    return np.where(m[..., 0], first_lost, -1)
+
+
+def _predicted_crossing(margin: np.ndarray, values: np.ndarray, axis: int) -> np.ndarray:
+    """Axis value where the margin first reaches 1, linearly interpolated; NaN if never."""
+    m = np.moveaxis(margin, axis, -1)
+    above = m >= 1.0
+    idx = np.where(above.any(-1) & ~above[..., 0], above.argmax(-1), -1)
+    out = np.full(idx.shape, np.nan)
+    ok = idx > 0
+    j = idx[ok]
+    lo = np.take_along_axis(m[ok], (j - 1)[:, None], -1)[:, 0]
+    hi = np.take_along_axis(m[ok], j[:, None], -1)[:, 0]
+    frac = np.clip((1.0 - lo) / np.where(hi != lo, hi - lo, 1.0), 0.0, 1.0)
+    out[ok] = values[j - 1] + frac * (values[j] - values[j - 1])
+    return out
+
+
+def agreement(ds) -> dict[str, Any]:
+    """Theorem 1 against the simulation: a confusion matrix and boundaries per grid line."""
+    pred = np.asarray(ds["predicted_stable"].values, bool)
+    tracked = np.asarray(ds["tracked"].values, bool)
+    computed = np.asarray(ds["status"].values) >= 0
+    conf = {
+        "predicted_stable_and_tracked": int(np.sum(pred & tracked & computed)),
+        "predicted_stable_not_tracked": int(np.sum(pred & ~tracked & computed)),
+        "predicted_unstable_but_tracked": int(np.sum(~pred & tracked & computed)),
+        "predicted_unstable_not_tracked": int(np.sum(~pred & ~tracked & computed)),
+    }
+    n = max(1, int(np.sum(computed)))
+    conf["accuracy"] = (conf["predicted_stable_and_tracked"]
+                        + conf["predicted_unstable_not_tracked"]) / n
+    margin = np.asarray(ds["predicted_margin"].values)
+    dims = list(ds["tracking_error"].dims)
+    lines = {}
+    for axis, name in enumerate(dims):
+        values = np.asarray(ds[name].values)
+        if values.size < 2:
+            continue
+        first = _first_false(tracked, axis)
+        empirical = np.where(first >= 0, values[np.maximum(first, 0)], np.nan)
+        predicted = _predicted_crossing(margin, values, axis)
+        both = np.isfinite(empirical) & np.isfinite(predicted)
+        step = float(np.median(np.abs(np.diff(values))))
+        diff_steps = (empirical - predicted)[both] / step if step > 0 else np.array([])
+        lines[name] = {
+            "n_lines": int(first.size),
+            "n_with_both_boundaries": int(np.sum(both)),
+            "n_empirical_only": int(np.sum(np.isfinite(empirical) & ~np.isfinite(predicted))),
+            "n_predicted_only": int(np.sum(~np.isfinite(empirical) & np.isfinite(predicted))),
+            "grid_step": step,
+            "median_abs_difference_in_steps": (float(np.median(np.abs(diff_steps)))
+                                               if diff_steps.size else None),
+            "max_abs_difference_in_steps": (float(np.max(np.abs(diff_steps)))
+                                            if diff_steps.size else None),
+            "fraction_within_one_step": (float(np.mean(np.abs(diff_steps) <= 1.0))
+                                         if diff_steps.size else None),
+            "empirical": empirical.tolist() if empirical.ndim else float(empirical),
+            "predicted": predicted.tolist() if predicted.ndim else float(predicted),
+        }
+    return {"agreement": {"confusion": conf, "boundaries": lines}}

@@ -1,0 +1,279 @@
+"""Sweeps: specs, chunked resumable stores, agreement with the theorem, plots, CLI."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.spec import SpecError, load_spec, parse_spec
+from hybrid_inverter.sweep import (
+    SweepError,
+    SweepStore,
+    agreement,
+    chunk_shape_for,
+    open_sweep,
+    run_sweep,
+)
+
+SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
+
+
+def small_spec(**fixed):
+    data = {"fixed": {"t_end": 0.02, **fixed},
+            "axes": {"V_m": {"start": 100, "stop": 900, "num": 5},
+                     "omega": [300.0, 377.0, 2500.0]},
+            "metrics": {"tracked_below": 0.5}}
+    return parse_spec(data)
+
+
+def test_shipped_specs_load_and_have_the_promised_grids():
+    shapes = {p.stem: load_spec(p).shape for p in SWEEPS.glob("*.toml")}
+    assert shapes == {"quick": (12, 10), "fig5_top": (91,), "fig5_bottom": (59,),
+                      "map_vm_omega": (91, 60), "map_r_omega": (40, 60),
+                      "map_r_vm_omega": (5, 10, 12)}
+    r = load_spec(SWEEPS / "map_r_omega.toml").axes["R"]
+    np.testing.assert_allclose(r[1] / r[0], r[-1] / r[-2])  # log scale
+
+
+def test_chunk_shapes_are_c_contiguous_blocks():
+    assert chunk_shape_for((91, 60), 16384) == (91, 60)
+    assert chunk_shape_for((91, 60), 600) == (10, 60)
+    assert chunk_shape_for((91, 60), 50) == (1, 50)
+    assert chunk_shape_for((5, 10, 12), 30) == (1, 2, 12)
+    assert chunk_shape_for((7,), 1) == (1,)
+
+
+def test_sweep_values_equal_single_simulate_runs(tmp_path):
+    spec = small_spec()
+    summary = run_sweep(spec, tmp_path / "s", chunk_points=4)
+    assert summary["complete"]
+    ds = open_sweep(tmp_path / "s").load()
+    assert ds["tracking_error"].dims == ("V_m", "omega")
+    np.testing.assert_allclose(ds["omega"].values, [300.0, 377.0, 2500.0])
+    for i, j in [(0, 0), (2, 1), (4, 2), (1, 2)]:
+        p = Params.create(t_end=0.02, V_m=float(ds["V_m"][i]), omega=float(ds["omega"][j]))
+        single = simulate(p).summary()
+        for name in ("tracking_error", "rms_error", "switchings", "peak_i_L",
+                     "predicted_margin"):
+            assert ds[name].values[i, j] == single[name], name
+        assert bool(ds["predicted_stable"].values[i, j]) == single["predicted_stable"]
+    assert ds["switching_frequency"].values[0, 0] == ds["switchings"].values[0, 0] / 0.02
+    spec_attr = json.loads(ds.attrs["spec"])
+    assert spec_attr["fixed"] == {"t_end": 0.02}
+    assert json.loads(ds.attrs["versions"])["hybrid_inverter"]
+    assert ds.attrs["engine"] == "numba" and ds.attrs["device_count"] >= 1
+
+
+def test_horizon_and_rate_axes_run_their_own_step_counts(tmp_path):
+    spec = parse_spec({"axes": {"t_end": [0.005, 0.02], "f_s": [2e5, 1e6]},
+                       "fixed": {"V_m": 200.0}})
+    run_sweep(spec, tmp_path / "s")
+    ds = open_sweep(tmp_path / "s").load()
+    np.testing.assert_array_equal(ds["n_steps"].values, [[1000, 5000], [4000, 20000]])
+    single = simulate(Params.create(t_end=0.005, f_s=1e6, V_m=200.0)).summary()
+    assert ds["tracking_error"].values[0, 1] == single["tracking_error"]
+
+
+def test_resume_after_a_partial_run_equals_an_uninterrupted_one(tmp_path):
+    spec = small_spec()
+    full = tmp_path / "full"
+    run_sweep(spec, full, chunk_points=3)
+    part = tmp_path / "part"
+    first = run_sweep(spec, part, chunk_points=3, stop_after_chunks=2)
+    assert not first["complete"] and len(SweepStore(part).done()) == 2
+    second = run_sweep(spec, part, chunk_points=3)
+    assert second["complete"]
+    a, b = open_sweep(full).load(), open_sweep(part).load()
+    for name in a.data_vars:
+        np.testing.assert_array_equal(a[name].values, b[name].values)
+
+
+def test_a_sigkilled_sweep_resumes_to_the_same_store(tmp_path):
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text('[fixed]\nt_end = 1.0\n[axes]\nV_m = { start = 100, stop = 900, '
+                         'num = 12 }\n')
+    cmd = [sys.executable, "-m", "hybrid_inverter", "sweep", str(spec_path), "--no-progress",
+           "--chunk-points", "1", "--engine", "xla"]
+    env = dict(os.environ, CI="1")
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(cmd + ["--out", str(killed)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if len(SweepStore(killed).done()) >= 2:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_done = len(SweepStore(killed).done())
+    assert 2 <= n_done < 12, n_done  # killed mid-way
+    resumed = subprocess.run(cmd + ["--out", str(killed)], env=env, capture_output=True,
+                             text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    clean = tmp_path / "clean"
+    subprocess.run(cmd + ["--out", str(clean)], env=env, check=True, capture_output=True,
+                   timeout=600)
+    a, b = open_sweep(clean).load(), open_sweep(killed).load()
+    for name in a.data_vars:
+        np.testing.assert_array_equal(a[name].values, b[name].values)
+
+
+def test_store_from_another_spec_is_refused_unless_overwrite(tmp_path):
+    run_sweep(small_spec(), tmp_path / "s")
+    before = open_sweep(tmp_path / "s").load()
+    with pytest.raises(SweepError, match="different spec"):
+        run_sweep(small_spec(V_DC=1000.0), tmp_path / "s")
+    after = open_sweep(tmp_path / "s").load()
+    np.testing.assert_array_equal(before["tracking_error"].values,
+                                  after["tracking_error"].values)
+    run_sweep(small_spec(V_DC=1000.0), tmp_path / "s", overwrite=True)
+    assert json.loads(open_sweep(tmp_path / "s").attrs["spec"])["fixed"]["V_DC"] == 1000.0
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(SweepError, match="not a sweep store"):
+        run_sweep(small_spec(), tmp_path / "other")
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+
+
+def test_non_finite_point_is_recorded_and_the_sweep_continues(tmp_path):
+    spec = parse_spec({"fixed": {"t_end": 0.005}, "axes": {"L": [450e-6, 1e-300, 1e-3]}})
+    summary = run_sweep(spec, tmp_path / "s")
+    ds = open_sweep(tmp_path / "s").load()
+    np.testing.assert_array_equal(ds["status"].values, [0, 1, 0])
+    assert not ds["tracked"].values[1]
+    assert summary["complete"]
+
+
+def test_agreement_counts_and_boundaries():
+    import xarray as xr
+
+    V_m = np.array([100.0, 200.0, 300.0, 400.0, 500.0])
+    tracked = np.array([True, True, True, False, False])
+    margin = np.array([0.2, 0.5, 0.9, 1.1, 1.5])
+    ds = xr.Dataset({"tracked": ("V_m", tracked), "predicted_stable": ("V_m", margin < 1),
+                     "predicted_margin": ("V_m", margin), "status": ("V_m", np.zeros(5)),
+                     "tracking_error": ("V_m", np.ones(5))}, coords={"V_m": V_m})
+    a = agreement(ds)["agreement"]
+    assert a["confusion"]["predicted_stable_and_tracked"] == 3
+    assert a["confusion"]["predicted_unstable_not_tracked"] == 2
+    assert a["confusion"]["accuracy"] == 1.0
+    b = a["boundaries"]["V_m"]
+    assert b["empirical"] == 400.0
+    assert b["predicted"] == pytest.approx(350.0)  # margin 0.9 -> 1.1 crosses 1 halfway
+    assert b["median_abs_difference_in_steps"] == pytest.approx(0.5)
+
+
+def test_fig5_top_agrees_with_the_theorem_within_two_grid_steps(tmp_path):
+    """The paper's claim of 'very good agreement', in numbers (coarse grid, 4 s)."""
+    spec = parse_spec({"fixed": {"omega": 120 * np.pi, "t_end": 4.0},
+                       "axes": {"V_m": {"start": 600, "stop": 800, "num": 11}}})
+    summary = run_sweep(spec, tmp_path / "s")
+    b = summary["agreement"]["boundaries"]["V_m"]
+    assert b["predicted"] == pytest.approx(714.2, abs=0.1)
+    assert abs(b["empirical"] - b["predicted"]) <= 2 * b["grid_step"]
+
+
+@pytest.mark.parametrize("dims", [1, 2, 3])
+def test_plots_of_1d_2d_3d_sweeps(tmp_path, dims):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from hybrid_inverter.plot import plot_sweep, save_figure
+
+    axes = {"V_m": [100.0, 500.0, 900.0], "omega": [300.0, 1000.0, 2500.0],
+            "R": [20.0, 50.0]}
+    names = list(axes)[:dims]
+    spec = parse_spec({"fixed": {"t_end": 0.005}, "axes": {k: axes[k] for k in names}})
+    run_sweep(spec, tmp_path / "s")
+    fig, panels = plot_sweep(open_sweep(tmp_path / "s").load())
+    assert len(panels) == (1 if dims < 3 else 3)
+    for ax in panels:
+        assert ax.get_xlabel().endswith(")")  # units on the axis
+    save_figure(fig, tmp_path / "map.png")
+    assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("[axes]\nQ = [1.0]\n", "unknown parameter 'Q'"),
+        ("[axes]\nR = [10.0, -5.0]\n", "axes.R: R = -5 (at index 1) is out of range"),
+        ("[fixed]\nC = 0.0\n[axes]\nR = [1.0]\n", "[fixed] C = 0 is out of range"),
+        ("[axes]\nR = { start = 1, stop = 10, num = 0 }\n", "num = 0 must be an integer >= 1"),
+        ("[axes]\nR = []\n", "the list of values is empty"),
+        ("[axes]\nR = { start = 1, stop = nan, num = 3 }\n", "must be finite"),
+        ("[axes]\nR = { start = 0, stop = 10, num = 3, scale = \"log\" }\n", "needs start > 0"),
+        ("[axes\nR = [1.0]\n", "malformed TOML"),
+        ("[fixed]\nt_end = 1.0\n", "[axes] is empty"),
+        ("[axes]\nf = [50.0]\n[fixed]\nomega = 300.0\n", "either omega or f"),
+        ("[axis]\nR = [1.0]\n", "unknown section"),
+        ("[axes]\nR = [1.0]\n[metrics]\ntracked_below = -1\n", "tracked_below = -1"),
+    ],
+)
+def test_bad_specs_get_one_line_messages(tmp_path, text, fragment):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(SpecError) as info:
+        load_spec(path)
+    assert fragment in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "hybrid_inverter", *args], cwd=cwd,
+                          capture_output=True, text=True, env=dict(os.environ, CI="1"),
+                          timeout=600)
+
+
+def test_cli_sweep_and_plot(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text("[fixed]\nt_end = 0.01\n[axes]\nV_m = [100.0, 800.0]\n"
+                    "omega = [377.0, 2000.0]\n")
+    proc = run_cli("sweep", str(spec), "--out", str(tmp_path / "r"), "--set", "R=40")
+    assert proc.returncode == 0, proc.stderr
+    assert "predicted stable" in proc.stdout and "agreement" in proc.stdout
+    proc = run_cli("plot", str(tmp_path / "r"), "--out", str(tmp_path / "m.svg"))
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "m.svg").read_text().lstrip().startswith("<?xml")
+    assert json.loads(open_sweep(tmp_path / "r").attrs["fixed"]) == {"t_end": 0.01, "R": 40.0}
+
+
+@pytest.mark.parametrize(
+    "extra, fragment",
+    [
+        (["--set", "V_m=3"], "V_m is an axis of this sweep"),
+        (["--set", "R=-1"], "R = -1 is out of range"),
+        (["--chunk-points", "0"], "--chunk-points 0"),
+        (["--engine", "gpu"], "invalid choice: 'gpu'"),
+    ],
+)
+def test_cli_sweep_bad_input_is_one_line_exit_2_and_store_untouched(tmp_path, extra, fragment):
+    spec = tmp_path / "s.toml"
+    spec.write_text("[fixed]\nt_end = 0.002\n[axes]\nV_m = [100.0, 800.0]\n")
+    ok = run_cli("sweep", str(spec), "--out", str(tmp_path / "r"))
+    assert ok.returncode == 0, ok.stderr
+    before = sorted(p.name for p in (tmp_path / "r").rglob("*"))
+    proc = run_cli("sweep", str(spec), "--out", str(tmp_path / "r"), *extra)
+    assert proc.returncode == 2
+    assert fragment in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in (tmp_path / "r").rglob("*")) == before
+
+
+def test_cli_refuses_a_huge_grid_without_yes(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text("[axes]\nV_m = { start = 1, stop = 2, num = 1000 }\n"
+                    "omega = { start = 100, stop = 200, num = 1000 }\n")
+    proc = run_cli("sweep", str(spec), "--out", str(tmp_path / "r"))
+    assert proc.returncode == 2
+    assert "1,000,000 points" in proc.stderr and "--yes" in proc.stderr
+    assert not (tmp_path / "r").exists()
+    missing = run_cli("sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "r"))
+    assert missing.returncode == 2 and "no such spec file" in missing.stderr
