@@ -112,6 +112,12 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="hot-loop engine (default: auto, numba on a CPU)")
     sw.add_argument("--chunk-points", type=int, default=None, metavar="N",
                     help="grid points per chunk (memory in flight; default 16384)")
+    sw.add_argument("--executor", default="local", choices=["local", "dask"],
+                    help="run chunks here (local) or as Dask tasks (dask)")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="Dask scheduler address (default: a local cluster of --workers)")
+    sw.add_argument("--workers", type=int, default=2, metavar="N",
+                    help="worker processes of the local Dask cluster (default 2)")
     sw.add_argument("--yes", action="store_true",
                     help="run grids larger than the limit of 250,000 points")
     sw.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -142,6 +148,7 @@ prints how well the prediction V_m ||Gamma|| < 1 agrees with the simulation.
 examples:
   {PROG} sweep sweeps/quick.toml --out runs/quick
   {PROG} sweep sweeps/fig5_top.toml --out runs/fig5_top --set t_end=2
+  {PROG} sweep sweeps/map_vm_omega.toml --out runs/vm_omega --executor dask --workers 4
   {PROG} plot runs/quick
 """
 
@@ -221,6 +228,8 @@ def _cmd_sweep(args) -> int:
     overrides = _parse_sets(args.set)
     if args.chunk_points is not None and args.chunk_points < 1:
         raise UsageError(f"--chunk-points {args.chunk_points}: must be an integer >= 1")
+    if args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: must be an integer >= 1")
     spec = spec_mod.load_spec(args.spec, overrides=overrides)
     text = Path(args.spec).read_text(encoding="utf-8")
     t0 = time.perf_counter()
@@ -228,7 +237,8 @@ def _cmd_sweep(args) -> int:
         summary = sweep_mod.run_sweep(
             spec, args.out, overwrite=args.overwrite, engine=args.engine,
             chunk_points=args.chunk_points or sweep_mod.DEFAULT_CHUNK_POINTS, yes=args.yes,
-            progress=args.progress, spec_text=text)
+            progress=args.progress, spec_text=text, executor=args.executor,
+            scheduler=args.scheduler, workers=args.workers)
     except KeyboardInterrupt:
         done = len(sweep_mod.SweepStore(args.out).done())
         print(f"{PROG}: interrupted with {done} chunk(s) stored in {args.out}; run the same "

@@ -63,7 +63,8 @@ class SweepSpec:
             "name": self.name,
             "description": self.description,
             "fixed": {k: float(v) for k, v in self.fixed.items()},
-            "axes": {k: [float(x) for x in v] for k, v in self.axes.items()},
+            # a list, not a table: the order of the axes is the order of the dimensions
+            "axes": [[k, [float(x) for x in v]] for k, v in self.axes.items()],
             "metrics": {"tracked_below": float(self.tracked_below)},
         }
 

@@ -93,7 +93,17 @@ def chunk_shape_for(shape: tuple[int, ...], chunk_points: int) -> tuple[int, ...
 class _Chunk:
     index: int
     region: tuple[slice, ...]
-    flat: np.ndarray  # flat grid indices of the chunk, C order
+    shape: tuple[int, ...]  # the whole grid's
+
+    @property
+    def size(self) -> int:
+        return int(np.prod([r.stop - r.start for r in self.region]))
+
+    @property
+    def flat(self) -> np.ndarray:
+        """Flat grid indices of the chunk, C order (one contiguous range)."""
+        start = int(np.ravel_multi_index([r.start for r in self.region], self.shape))
+        return np.arange(start, start + self.size, dtype=np.int64)
 
 
 def _chunks(shape: tuple[int, ...], chunk: tuple[int, ...]) -> list[_Chunk]:
@@ -102,9 +112,7 @@ def _chunks(shape: tuple[int, ...], chunk: tuple[int, ...]) -> list[_Chunk]:
     for index, pos in enumerate(np.ndindex(*grid)):
         region = tuple(slice(p * c, min((p + 1) * c, n))
                        for p, c, n in zip(pos, chunk, shape, strict=True))
-        ranges = np.meshgrid(*[np.arange(r.start, r.stop) for r in region], indexing="ij")
-        flat = np.ravel_multi_index([r.reshape(-1) for r in ranges], shape)
-        out.append(_Chunk(index=index, region=region, flat=flat))
+        out.append(_Chunk(index=index, region=region, shape=tuple(shape)))
     return out
 
 
@@ -158,21 +166,20 @@ class SweepStore:
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
         group = zarr.open_group(str(tmp / _ZARR), mode="w", zarr_format=3)
+        from .params import PARAMETERS
+
         dims = list(spec.axes)
         for name, values in spec.axes.items():
             arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype="f8",
-                                     dimension_names=[name])
+                                     dimension_names=[name],
+                                     attributes={"units": PARAMETERS[name].unit,
+                                                 "long_name": PARAMETERS[name].description})
             arr[:] = values
-            from .params import PARAMETERS
-
-            arr.attrs["units"] = PARAMETERS[name].unit
-            arr.attrs["long_name"] = PARAMETERS[name].description
         for name, (dtype, fill, units, desc) in VARIABLES.items():
-            arr = group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
-                                     fill_value=fill, dimension_names=dims)
-            arr.attrs["units"] = units
-            arr.attrs["long_name"] = desc
-        group.attrs.update({
+            group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
+                               fill_value=fill, dimension_names=dims,
+                               attributes={"units": units, "long_name": desc})
+        group.update_attributes({
             "spec": spec.canonical_json(),
             "spec_toml": spec_text,
             "spec_source": spec.source,
@@ -211,12 +218,22 @@ class SweepStore:
     def set_attrs(self, **attrs) -> None:
         import zarr
 
-        zarr.open_group(str(self.zarr_path), mode="r+").attrs.update(attrs)
+        zarr.open_group(str(self.zarr_path), mode="r+").update_attributes(attrs)
 
     def open(self):
         import xarray as xr
 
         return xr.open_zarr(str(self.zarr_path), consolidated=False)
+
+    def load(self, names: list[str]):
+        """Some variables, read straight into memory with zarr (cheaper than ``open``)."""
+        import xarray as xr
+        import zarr
+
+        group = zarr.open_group(str(self.zarr_path), mode="r")
+        dims = [name for name, _ in json.loads(group.attrs["spec"])["axes"]]
+        coords = {d: group[d][:] for d in dims}
+        return xr.Dataset({n: (dims, group[n][...]) for n in names}, coords=coords)
 
 
 def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
@@ -249,12 +266,49 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     }, int(np.sum(n_steps))
 
 
+def _run_chunk(spec: SweepSpec, path: str, ch: _Chunk, pad_to: int, engine: str,
+               block_steps: int) -> tuple[int, int]:
+    """Compute one chunk, write its region, then mark it done. Returns (points, steps)."""
+    store = SweepStore(path)
+    values, steps = _chunk_metrics(spec, ch.flat, pad_to, engine, block_steps, None)
+    shape = tuple(r.stop - r.start for r in ch.region)
+    store.write(ch.region, {k: v.reshape(shape) for k, v in values.items()})
+    store.mark_done(ch.index)
+    return ch.size, steps
+
+
+def _run_dask(spec, store, todo, pad_to, engine, block_steps, bar, scheduler, workers):
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SweepError("executor 'dask' needs dask.distributed "
+                         "(pip install 'dask[distributed]')") from None
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = [client.submit(_run_chunk, spec, str(store.path), ch, pad_to, engine,
+                                 block_steps, pure=False) for ch in todo]
+        for future in as_completed(futures):
+            bar.chunk_done(*future.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 class _Progress:
     """A tqdm bar on a terminal; otherwise a plain line per chunk (at most every 10 s)."""
 
     def __init__(self, total_points: int, done_points: int, enabled):
         from .simulate import progress_enabled
 
+        # None: a bar on a terminal, plain lines otherwise; True: a bar; False: silent
+        self.silent = enabled is False
         self.tty = progress_enabled() if enabled is None else bool(enabled)
         self.total_points = total_points
         self.points = done_points
@@ -276,6 +330,8 @@ class _Progress:
         if self.bar is not None:
             self.bar.set_postfix_str(f"{rate:.3g} system-steps/s", refresh=False)
             self.bar.update(points)
+            return
+        if self.silent:
             return
         now = time.perf_counter() - self.t0
         self.session_points += points
@@ -305,8 +361,16 @@ def run_sweep(
     progress: bool | None = None,
     spec_text: str = "",
     stop_after_chunks: int | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int = 2,
 ) -> dict[str, Any]:
     """Run (or resume) a sweep into the store at ``out``; return the agreement summary.
+
+    ``executor="local"`` runs the chunks here, one after another (each chunk uses every
+    core through the engine); ``executor="dask"`` makes each chunk a Dask task that writes
+    its own region of the store, on the cluster at ``scheduler`` (an address) or on a
+    local cluster of ``workers`` processes.
 
     Raises:
         SweepError: ``out`` holds another spec's results (without ``overwrite``), is not a
@@ -343,24 +407,26 @@ def run_sweep(
     done = store.done()
     todo = [ch for ch in chunks if ch.index not in done]
     pad_to = int(np.prod(chunk))
-    done_points = sum(ch.flat.size for ch in chunks if ch.index in done)
+    done_points = sum(ch.size for ch in chunks if ch.index in done)
+    if stop_after_chunks is not None:
+        todo = todo[:stop_after_chunks]
     bar = _Progress(spec.n_points, done_points, progress)
     try:
-        for count, ch in enumerate(todo):
-            if stop_after_chunks is not None and count >= stop_after_chunks:
-                break
-            values, steps = _chunk_metrics(spec, ch.flat, pad_to, used, block_steps, None)
-            shape = tuple(r.stop - r.start for r in ch.region)
-            store.write(ch.region, {k: v.reshape(shape) for k, v in values.items()})
-            store.mark_done(ch.index)
-            bar.chunk_done(ch.flat.size, steps)
+        if executor == "local":
+            for ch in todo:
+                bar.chunk_done(*_run_chunk(spec, str(store.path), ch, pad_to, used, block_steps))
+        elif executor == "dask":
+            _run_dask(spec, store, todo, pad_to, used, block_steps, bar, scheduler, workers)
+        else:
+            raise SweepError(f"executor {executor!r} is unknown: choose local or dask")
     finally:
         bar.close()
     complete = len(store.done()) == len(chunks)
     summary: dict[str, Any] = {"complete": complete, "n_points": spec.n_points,
                                "n_chunks": len(chunks), "engine": used}
     if complete:
-        ds = store.open()
+        ds = store.load(["predicted_stable", "tracked", "status", "predicted_margin",
+                         "tracking_error"])
         summary.update(agreement(ds))
         store.set_attrs(agreement=json.dumps(summary["agreement"]), complete=True)
     return summary

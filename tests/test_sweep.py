@@ -25,6 +25,14 @@ from hybrid_inverter.sweep import (
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 
 
+def assert_same_store(path_a, path_b):
+    """Every variable of two sweep stores is bit-for-bit equal."""
+    a, b = open_sweep(path_a).load(), open_sweep(path_b).load()
+    assert set(a.data_vars) == set(b.data_vars)
+    for name in a.data_vars:
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+
+
 def small_spec(**fixed):
     data = {"fixed": {"t_end": 0.02, **fixed},
             "axes": {"V_m": {"start": 100, "stop": 900, "num": 5},
@@ -90,9 +98,7 @@ def test_resume_after_a_partial_run_equals_an_uninterrupted_one(tmp_path):
     assert not first["complete"] and len(SweepStore(part).done()) == 2
     second = run_sweep(spec, part, chunk_points=3)
     assert second["complete"]
-    a, b = open_sweep(full).load(), open_sweep(part).load()
-    for name in a.data_vars:
-        np.testing.assert_array_equal(a[name].values, b[name].values)
+    assert_same_store(full, part)
 
 
 def test_a_sigkilled_sweep_resumes_to_the_same_store(tmp_path):
@@ -120,9 +126,7 @@ def test_a_sigkilled_sweep_resumes_to_the_same_store(tmp_path):
     clean = tmp_path / "clean"
     subprocess.run(cmd + ["--out", str(clean)], env=env, check=True, capture_output=True,
                    timeout=600)
-    a, b = open_sweep(clean).load(), open_sweep(killed).load()
-    for name in a.data_vars:
-        np.testing.assert_array_equal(a[name].values, b[name].values)
+    assert_same_store(clean, killed)
 
 
 def test_store_from_another_spec_is_refused_unless_overwrite(tmp_path):
@@ -277,3 +281,38 @@ def test_cli_refuses_a_huge_grid_without_yes(tmp_path):
     assert not (tmp_path / "r").exists()
     missing = run_cli("sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "r"))
     assert missing.returncode == 2 and "no such spec file" in missing.stderr
+
+
+def test_dask_executor_equals_the_local_one(tmp_path):
+    pytest.importorskip("dask.distributed")
+    spec = small_spec()
+    run_sweep(spec, tmp_path / "local", chunk_points=4)
+    summary = run_sweep(spec, tmp_path / "dask", chunk_points=4, executor="dask", workers=2)
+    assert summary["complete"]
+    assert_same_store(tmp_path / "local", tmp_path / "dask")
+
+
+def test_two_virtual_devices_equal_one(tmp_path):
+    """The xla engine shards each chunk across local devices; results are identical."""
+    spec = tmp_path / "s.toml"
+    spec.write_text("[fixed]\nt_end = 0.01\n[axes]\nV_m = [100.0, 300.0, 500.0, 900.0, 700.0]\n"
+                    "omega = [377.0, 2000.0, 300.0]\n")
+    outs = {}
+    for n in (1, 2):
+        env = dict(os.environ, CI="1",
+                   XLA_FLAGS=f"--xla_force_host_platform_device_count={n}")
+        proc = subprocess.run([sys.executable, "-m", "hybrid_inverter", "sweep", str(spec),
+                               "--out", str(tmp_path / f"d{n}"), "--engine", "xla",
+                               "--chunk-points", "7"], env=env, capture_output=True,
+                              text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        outs[n] = open_sweep(tmp_path / f"d{n}").attrs["device_count"]
+    assert outs == {1: 1, 2: 2}
+    assert_same_store(tmp_path / "d1", tmp_path / "d2")
+
+
+def test_axis_order_is_part_of_the_spec(tmp_path):
+    a = parse_spec({"axes": {"V_m": [100.0, 200.0], "omega": [300.0, 400.0, 500.0]}})
+    b = parse_spec({"axes": {"omega": [300.0, 400.0, 500.0], "V_m": [100.0, 200.0]}})
+    assert a.canonical_json() != b.canonical_json()
+    assert a.shape == (2, 3) and b.shape == (3, 2)

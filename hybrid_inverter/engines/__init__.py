@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax
+import numpy as np
 
 from .. import _x64, kernel
 from ..kernel import Coeffs, State
@@ -53,5 +54,27 @@ def integrate(c: Coeffs, s: State, *, engine: str = "auto", k_start: int = 0,
 
         return numba_cpu.integrate(c, s, k_start=k_start, k_stop=k_stop,
                                    block_steps=block_steps, progress=progress)
-    return kernel.integrate(c, s, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
-                            progress=progress)
+    n = int(np.shape(c.a11)[0]) if np.ndim(c.a11) else 1
+    devices = jax.local_devices()
+    if len(devices) == 1 or n < len(devices):
+        return kernel.integrate(c, s, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
+                                progress=progress)
+    # Shard the batch across every local device (each system is independent, so the
+    # partitioned program computes exactly what one device would).
+    if k_stop is None:
+        k_stop = int(np.max(np.asarray(c.n_end)))
+    pad = -n % len(devices)
+    mesh = jax.sharding.Mesh(np.array(devices), ("systems",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("systems"))
+
+    def place(x):
+        x = np.asarray(x)
+        if pad:
+            x = np.concatenate([x, np.repeat(x[-1:], pad)])
+        return jax.device_put(x, sharding)
+
+    c2 = jax.tree_util.tree_map(place, c)
+    s2 = jax.tree_util.tree_map(place, s)
+    out = kernel.integrate(c2, s2, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
+                           progress=progress)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
