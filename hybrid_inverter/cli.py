@@ -110,8 +110,10 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="replace an existing store (even one from another spec)")
     sw.add_argument("--engine", default="auto", choices=["auto", "xla", "numba"],
                     help="hot-loop engine (default: auto, numba on a CPU)")
+    sw.add_argument("--memory-budget", type=float, default=None, metavar="MiB",
+                    help="memory for the chunk in flight (default 16 MiB = 16,384 points)")
     sw.add_argument("--chunk-points", type=int, default=None, metavar="N",
-                    help="grid points per chunk (memory in flight; default 16384)")
+                    help="grid points per chunk (overrides --memory-budget)")
     sw.add_argument("--executor", default="local", choices=["local", "dask"],
                     help="run chunks here (local) or as Dask tasks (dask)")
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -228,6 +230,8 @@ def _cmd_sweep(args) -> int:
     overrides = _parse_sets(args.set)
     if args.chunk_points is not None and args.chunk_points < 1:
         raise UsageError(f"--chunk-points {args.chunk_points}: must be an integer >= 1")
+    if args.memory_budget is not None and not (0 < args.memory_budget < float("inf")):
+        raise UsageError(f"--memory-budget {args.memory_budget:g}: must be a number of MiB > 0")
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: must be an integer >= 1")
     spec = spec_mod.load_spec(args.spec, overrides=overrides)
@@ -236,7 +240,9 @@ def _cmd_sweep(args) -> int:
     try:
         summary = sweep_mod.run_sweep(
             spec, args.out, overwrite=args.overwrite, engine=args.engine,
-            chunk_points=args.chunk_points or sweep_mod.DEFAULT_CHUNK_POINTS, yes=args.yes,
+            chunk_points=args.chunk_points or (
+                sweep_mod.chunk_points_for_budget(args.memory_budget)
+                if args.memory_budget else sweep_mod.DEFAULT_CHUNK_POINTS), yes=args.yes,
             progress=args.progress, spec_text=text, executor=args.executor,
             scheduler=args.scheduler, workers=args.workers)
     except KeyboardInterrupt:

@@ -37,13 +37,23 @@ __all__ = [
     "DEFAULT_CHUNK_POINTS",
     "DEFAULT_MAX_POINTS",
     "chunk_shape_for",
+    "chunk_points_for_budget",
     "run_sweep",
     "open_sweep",
     "agreement",
 ]
 
-#: Grid points per chunk: bounded memory (about 0.5 KiB per point in flight).
-DEFAULT_CHUNK_POINTS = 16_384
+#: Memory in flight per grid point of a chunk (parameters, coefficients, state, metrics
+#: and their padded copies; an upper bound over the engines).
+BYTES_PER_POINT = 1024
+#: Default memory budget of one chunk, and the chunk size it gives.
+DEFAULT_MEMORY_BUDGET_MIB = 16
+DEFAULT_CHUNK_POINTS = DEFAULT_MEMORY_BUDGET_MIB * 2**20 // BYTES_PER_POINT  # 16,384
+
+
+def chunk_points_for_budget(mib: float) -> int:
+    """Grid points per chunk that fit a memory budget of ``mib`` MiB (at least 1)."""
+    return max(1, int(mib * 2**20) // BYTES_PER_POINT)
 #: Grids larger than this need an explicit ``yes=True`` (``--yes``).
 DEFAULT_MAX_POINTS = 250_000
 

@@ -17,6 +17,7 @@ from hybrid_inverter.sweep import (
     SweepError,
     SweepStore,
     agreement,
+    chunk_points_for_budget,
     chunk_shape_for,
     open_sweep,
     run_sweep,
@@ -56,6 +57,7 @@ def test_chunk_shapes_are_c_contiguous_blocks():
     assert chunk_shape_for((91, 60), 50) == (1, 50)
     assert chunk_shape_for((5, 10, 12), 30) == (1, 2, 12)
     assert chunk_shape_for((7,), 1) == (1,)
+    assert chunk_points_for_budget(16) == 16_384 and chunk_points_for_budget(1e-9) == 1
 
 
 def test_sweep_values_equal_single_simulate_runs(tmp_path):
@@ -255,6 +257,7 @@ def test_cli_sweep_and_plot(tmp_path):
         (["--set", "V_m=3"], "V_m is an axis of this sweep"),
         (["--set", "R=-1"], "R = -1 is out of range"),
         (["--chunk-points", "0"], "--chunk-points 0"),
+        (["--memory-budget", "-1"], "--memory-budget -1"),
         (["--engine", "gpu"], "invalid choice: 'gpu'"),
     ],
 )
