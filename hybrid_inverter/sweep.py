@@ -412,6 +412,11 @@ def run_sweep(
     import zarr
 
     group = zarr.open_group(str(store.zarr_path), mode="r")
+    if group.attrs["engine"] != used:
+        # engines agree within tolerances, not bit for bit: never mix them in one store
+        raise SweepError(f"{store.path} was computed with engine {group.attrs['engine']!r}, "
+                         f"not {used!r}: resume with --engine {group.attrs['engine']}, or "
+                         "--overwrite to start again")
     chunk = tuple(json.loads(group.attrs["chunk_shape"]))
     chunks = _chunks(spec.shape, chunk)
     done = store.done()

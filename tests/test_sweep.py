@@ -98,6 +98,8 @@ def test_resume_after_a_partial_run_equals_an_uninterrupted_one(tmp_path):
     part = tmp_path / "part"
     first = run_sweep(spec, part, chunk_points=3, stop_after_chunks=2)
     assert not first["complete"] and len(SweepStore(part).done()) == 2
+    with pytest.raises(SweepError, match="computed with engine 'numba'"):
+        run_sweep(spec, part, engine="xla")
     second = run_sweep(spec, part, chunk_points=3)
     assert second["complete"]
     assert_same_store(full, part)
