@@ -129,6 +129,29 @@ def _build_parser() -> argparse.ArgumentParser:
     sw_prog.add_argument("--no-progress", dest="progress", action="store_false")
     sw.set_defaults(func=_cmd_sweep)
 
+    ce = sub.add_parser("certify", help="certify the Lyapunov matrix P with an SDP (cvxpy)",
+                        description=CERTIFY_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ce.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a parameter (repeatable)")
+    ce.add_argument("--robust", action="append", default=[], metavar="NAME=LOW:HIGH",
+                    help="find one P for a range of R (and L, C): e.g. R=30:80")
+    ce.add_argument("--largest-range", action="store_true",
+                    help="bisect for the widest [R/rho, R*rho] with a common P")
+    ce.add_argument("--min-decay-rate", type=float, default=1.0, metavar="RATE",
+                    help="decay rate (1/s) a common P must certify (default 1)")
+    ce.add_argument("--fixed-controller", default=None, metavar="R_hat=VALUE",
+                    help="a controller built for R_hat: the plant loads it is certified for")
+    ce.add_argument("--plant-range", default=None, metavar="R=LOW:HIGH",
+                    help="with --fixed-controller: also check this plant range")
+    ce.add_argument("--spec", default=None, metavar="SPEC",
+                    help="certify every grid point of a sweep spec into --out")
+    ce.add_argument("--out", default=None, metavar="DIR",
+                    help="with --spec: the sweep store to add certificates to")
+    ce.add_argument("--solver", default="CLARABEL", help="cvxpy solver (default CLARABEL)")
+    ce.add_argument("--json", action="store_true", help="print the results as JSON")
+    ce.set_defaults(func=_cmd_certify)
+
     pl = sub.add_parser("plot", help="draw the stability map of a sweep store",
                         description=PLOT_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -152,6 +175,21 @@ examples:
   {PROG} sweep sweeps/fig5_top.toml --out runs/fig5_top --set t_end=2
   {PROG} sweep sweeps/map_vm_omega.toml --out runs/vm_omega --executor dask --workers 4
   {PROG} plot runs/quick
+"""
+
+CERTIFY_HELP = f"""\
+Certify the closed-form Lyapunov matrix P(R, L, C, alpha) independently: cvxpy solves
+A^T P + P A = -alpha I, P > 0 as an SDP (Clarabel), and the two are compared.  Then
+go where the paper stops: one P for a whole range of loads (--robust), the widest such
+range around the nominal R (--largest-range), and the plant loads for which a controller
+built for R_hat stays certified (--fixed-controller).
+
+examples:
+  {PROG} certify
+  {PROG} certify --set R=80 --json
+  {PROG} certify --robust R=30:80 --largest-range
+  {PROG} certify --fixed-controller R_hat=50 --plant-range R=10:90
+  {PROG} certify --spec sweeps/map_r_omega.toml --out runs/r_omega
 """
 
 PLOT_HELP = f"""\
@@ -288,6 +326,139 @@ def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
         print(line)
 
 
+def _parse_range(text: str, what: str) -> tuple[str, float, float]:
+    name, sep, rng = text.partition("=")
+    lo_txt, sep2, hi_txt = rng.partition(":")
+    if not sep or not sep2:
+        raise UsageError(f"{what} {text!r}: expected NAME=LOW:HIGH, e.g. R=30:80")
+    name = name.strip()
+    if name not in ("R", "L", "C"):
+        raise UsageError(f"{what} {text!r}: ranges are for R, L or C")
+    lo, hi = parse_value(name, lo_txt), parse_value(name, hi_txt)
+    if not (0 < lo <= hi < float("inf")):
+        raise UsageError(f"{what} {text!r}: need 0 < LOW <= HIGH (finite)")
+    return name, lo, hi
+
+
+def _cmd_certify(args) -> int:
+    from . import certify as cert
+    from .params import Params
+
+    values = _parse_sets(args.set)
+    params = Params.create(values)
+    robust = [_parse_range(r, "--robust") for r in args.robust]
+    if not (0 < args.min_decay_rate < float("inf")):
+        raise UsageError(f"--min-decay-rate {args.min_decay_rate:g}: must be > 0")
+    fixed = None
+    if args.fixed_controller is not None:
+        name, sep, text = args.fixed_controller.partition("=")
+        if name.strip() != "R_hat" or not sep:
+            raise UsageError(f"--fixed-controller {args.fixed_controller!r}: expected "
+                             "R_hat=VALUE")
+        fixed = Params.create({**values, "R_hat": parse_value("R_hat", text)})
+    plant_range = _parse_range(args.plant_range, "--plant-range") if args.plant_range else None
+    if plant_range is not None and fixed is None:
+        raise UsageError("--plant-range needs --fixed-controller R_hat=VALUE")
+    if args.spec is not None and args.out is None:
+        raise UsageError("--spec needs --out DIR (the sweep store to add certificates to)")
+    d = {k: float(v) for k, v in params.as_dict().items()}
+    try:
+        if args.spec is not None:
+            from .spec import load_spec
+
+            spec = load_spec(args.spec, overrides=values)
+            summary = cert.certify_sweep(spec, args.out, solver=args.solver)
+            out = {"spec": args.spec, "out": args.out, **summary}
+            print(json.dumps(out, indent=2) if args.json else _format_map_summary(out))
+            return 0
+        result: dict = {}
+        main_cert = cert.certify_P(d["R_hat"], d["L_hat"], d["C_hat"], d["alpha"],
+                                   solver=args.solver)
+        result.update(main_cert.to_dict())
+        if robust:
+            ranges = {"R": (d["R"], d["R"]), "L": (d["L"], d["L"]), "C": (d["C"], d["C"])}
+            for name, lo, hi in robust:
+                ranges[name] = (lo, hi)
+            result["robust"] = cert.robust_common_P(
+                ranges["R"], ranges["L"], ranges["C"], solver=args.solver,
+                min_decay_rate=args.min_decay_rate).to_dict()
+        if args.largest_range:
+            result["largest_robust_range"] = cert.largest_robust_range(
+                d["R"], d["L"], d["C"], solver=args.solver, min_decay_rate=args.min_decay_rate)
+        if fixed is not None:
+            fd = {k: float(v) for k, v in fixed.as_dict().items()}
+            rng = cert.fixed_controller_range(fd["R_hat"], fd["L"], fd["C"], fd["alpha"],
+                                              L_hat=fd["L_hat"], C_hat=fd["C_hat"])
+            result["fixed_controller"] = rng.to_dict()
+            if plant_range is not None:
+                _, lo, hi = plant_range
+                result["fixed_controller"]["plant_range"] = [lo, hi]
+                result["fixed_controller"]["plant_range_certified"] = bool(
+                    rng.R_min < lo and hi < rng.R_max)
+    except cert.CertifyError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(_format_certificate(result))
+    return 0 if result["certified"] else 1
+
+
+def _format_certificate(r: dict) -> str:
+    p = r["parameters"]
+    def fmt(M):
+        return "[[{:.10g}, {:.10g}], [{:.10g}, {:.10g}]]".format(*(x for row in M for x in row))
+
+    lines = [f"Lyapunov certificate for R = {p['R']:g}, L = {p['L']:g}, C = {p['C']:g}, "
+             f"alpha = {p['alpha']:g} (the controller's model)",
+             f"  P closed form   = {fmt(r['P_closed_form'])}"]
+    if r["P_certified"] is not None:
+        lines += [f"  P from the SDP  = {fmt(r['P_certified'])}",
+                  f"  relative difference ||P_sdp - P||/||P|| = {r['relative_difference']:.3e}",
+                  f"  residual ||A^T P + P A + alpha I||/alpha = {r['residual']:.3e}",
+                  "  eig(A^T P + P A) = " + ", ".join(f"{x:.10g}" for x in r["eig_lyapunov"]),
+                  "  eig(P)           = " + ", ".join(f"{x:.6g}" for x in r["eig_P"])]
+    lines.append(f"  solver {r['solver']}, status {r['status']}, tolerances "
+                 f"residual <= {r['tolerances']['residual_tol']:g}: "
+                 + ("CERTIFIED" if r["certified"] else f"NOT certified ({r['message']})"))
+    if "robust" in r:
+        b = r["robust"]
+        rng = ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in b["ranges"].items()
+                        if lo != hi) or "a single plant"
+        lines.append(f"common P for {rng}: " + (
+            f"CERTIFIED, decay rate of V >= {b['decay_rate']:.4g} 1/s, checked at "
+            f"{b['verified_points']} plants (worst max eig {b['worst_max_eig']:.3g})"
+            if b["certified"] else f"NOT certified ({b['message']})"))
+    if "largest_robust_range" in r:
+        g = r["largest_robust_range"]
+        if g["certified"]:
+            lines.append(f"widest certified range around R = {g['R_nominal']:g}: "
+                         f"[{g['R_min']:.4g}, {g['R_max']:.4g}] ohm (rho = {g['rho']:.4g}, "
+                         f"decay rate >= {g['min_decay_rate']:g} 1/s)"
+                         + (" (the search bound)" if g.get("bounded_by_search") else ""))
+        else:
+            lines.append("no common P even for the nominal load at that decay rate")
+    if "fixed_controller" in r:
+        f = r["fixed_controller"]
+        hi = "inf" if f["R_max"] is None else f"{f['R_max']:.6g}"
+        lines.append(f"controller built for R_hat = {f['R_hat']:g}: A(R)^T P + P A(R) < 0 for "
+                     f"plant R in ({f['R_min']:.4g}, {hi}) ohm "
+                     f"({'checked on both sides' if f['checked'] else 'CHECK FAILED'})")
+        if "plant_range" in f:
+            lo, hi2 = f["plant_range"]
+            lines.append(f"  plant range [{lo:g}, {hi2:g}]: "
+                         + ("certified" if f["plant_range_certified"] else "NOT certified"))
+    return "\n".join(lines)
+
+
+def _format_map_summary(s: dict) -> str:
+    return (f"certified {s['n_points']:,} grid points of {s['spec']} into {s['out']} "
+            f"({s['n_unique']} distinct SDPs, solver {s['solver']}): P certified at "
+            f"{s['n_P_certified']}, plant certified at {s['n_plant_certified']}, "
+            f"stable by certificate at {s['n_certified_stable']}; max relative difference "
+            f"to the closed form {s['max_relative_difference']:.2e}")
+
+
 def _cmd_plot(args) -> int:
     from . import sweep as sweep_mod
 
@@ -349,6 +520,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head & co.
+        return 0
     except Exception as exc:  # a bug or an environment problem: one line unless debugging
         if os.environ.get("HYBRID_INVERTER_DEBUG"):
             raise

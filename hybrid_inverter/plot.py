@@ -134,6 +134,15 @@ def plot_sweep_1d(ds, *, ax=None, boundary=None):
     if boundary is not None and np.isfinite(boundary):
         artists.append(ax.axvline(boundary, color="k", ls=":", lw=1.5,
                                   label=f"predicted cutoff V_m||Gamma|| = 1 ({boundary:.4g})"))
+    if "certified_plant" in ds:
+        cert = np.asarray(ds["certified_plant"].values, bool)
+        if cert.any() and not cert.all():
+            i = np.flatnonzero(np.diff(cert.astype(int)))
+            edges = 0.5 * (x[i] + x[i + 1])  # between the grid points either side
+            for j, e in enumerate(edges):
+                artists.append(ax.axvline(e, color="c", ls="--", lw=1.4,
+                                          label="edge of the certified plant range"
+                                          if j == 0 else None))
     if _is_log(x):
         ax.set_xscale("log")
     ax.set_xlabel(_label(ds, name))
@@ -170,6 +179,12 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
         cs = ax.contour(x, y, margin, levels=[1.0], colors="w", linestyles=":", linewidths=2)
         artists.append(cs)
         ax.plot([], [], color="w", ls=":", lw=2, label="predicted boundary V_m||Gamma|| = 1")
+    if "certified_stable" in ds:
+        cert = np.asarray(ds["certified_stable"].values, dtype=float)
+        if x.size > 1 and y.size > 1 and 0 < cert.mean() < 1:
+            artists.append(ax.contour(x, y, cert, levels=[0.5], colors="c",
+                                      linestyles="--", linewidths=1.4))
+            ax.plot([], [], color="c", ls="--", lw=1.4, label="certified (SDP + Theorem 1)")
     tracked = np.asarray(ds["tracked"].values, dtype=float)
     if x.size > 1 and y.size > 1 and 0 < tracked.mean() < 1:
         cs2 = ax.contour(x, y, tracked, levels=[0.5], colors="C1", linewidths=1.2)

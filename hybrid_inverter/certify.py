@@ -1,0 +1,457 @@
+"""Lyapunov certificates with cvxpy: an independent check of P, and where the paper stops.
+
+* :func:`certify_P` poses A^T P + P A = -alpha I, P = P^T >= eps I as an SDP and compares
+  the solver's P with the closed form.  The problem is built once with ``cp.Parameter``
+  (DPP) and re-solved for every grid point of a map (:class:`LyapunovSDP`).
+* :func:`fixed_controller_range` gives the plant loads R for which a controller built for
+  R_hat keeps A(R)^T P + P A(R) negative definite, with P = P(R_hat).  Since A is affine in
+  g = 1/R, A(R)^T P + P A(R) = -alpha I + (g - g_hat) M1, so the range follows from the two
+  eigenvalues of M1 in closed form; it is also checked by an SDP on both sides.
+* :func:`robust_common_P` looks for one P with A(R)^T P + P A(R) < 0 on a whole interval
+  [R_1, R_2] (and boxes in L and C): the condition is affine in (1/R, 1/L, 1/C) except for
+  the product 1/(R C), which is treated as its own coordinate, so the LMIs at the vertices
+  of the box (an over-approximation of the parameter set) imply them everywhere inside.
+  :func:`largest_robust_range` bisects for the widest interval around a nominal R.
+
+Every result says whether it is certified; an infeasible or inaccurate solve is reported
+as not certified, never raised.  Solver: Clarabel (an interior-point conic solver installed
+with the package), SCS as a fallback.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "CertifyError",
+    "CertificateResult",
+    "LyapunovSDP",
+    "certify_P",
+    "fixed_controller_range",
+    "robust_common_P",
+    "largest_robust_range",
+    "DEFAULT_SOLVER",
+]
+
+DEFAULT_SOLVER = "CLARABEL"
+#: Relative residual of the Lyapunov equation accepted as a certificate.
+RESIDUAL_TOL = 1e-7
+
+
+class CertifyError(RuntimeError):
+    """cvxpy or a solver is missing (one-line message)."""
+
+
+def _cvxpy():
+    try:
+        import cvxpy as cp
+    except ImportError:  # pragma: no cover - cvxpy is a dependency
+        raise CertifyError("certification needs cvxpy (pip install cvxpy clarabel)") from None
+    return cp
+
+
+def _check_solver(cp, solver: str) -> str:
+    solver = solver.upper()
+    if solver not in cp.installed_solvers():
+        raise CertifyError(f"solver {solver!r} is not installed: installed are "
+                           f"{', '.join(cp.installed_solvers())}")
+    return solver
+
+
+def _A(R, L, C):
+    return np.array([[-1.0 / (R * C), 1.0 / C], [-1.0 / L, 0.0]])
+
+
+def _P_closed(R, L, C, alpha):
+    from . import model
+
+    return np.asarray(model.P_closed_form(R, L, C, alpha))
+
+
+@dataclass
+class CertificateResult:
+    """One certificate of P for (R, L, C, alpha)."""
+
+    certified: bool
+    status: str
+    solver: str
+    P_closed_form: list
+    P_certified: list | None
+    relative_difference: float | None
+    residual: float | None  # ||A^T P + P A + alpha I||_F / alpha for the solver's P
+    eig_lyapunov: list | None  # eigenvalues of A^T P + P A (solver's P)
+    eig_P: list | None
+    tolerances: dict = field(default_factory=dict)
+    parameters: dict = field(default_factory=dict)
+    message: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class LyapunovSDP:
+    """The SDP  find P = P^T  s.t.  A^T P + P A = -alpha I,  P >= eps I  (minimize trace P).
+
+    Built once with A and alpha as parameters (DPP), then re-solved per grid point.
+    The equality has a unique solution when A is Hurwitz, so the objective only selects a
+    well-scaled solver path; P >= eps I certifies positive definiteness with a margin.
+    """
+
+    def __init__(self, solver: str = DEFAULT_SOLVER, eps_rel: float = 1e-9):
+        cp = _cvxpy()
+        self.cp = cp
+        self.solver = _check_solver(cp, solver)
+        self.A = cp.Parameter((2, 2), name="A")
+        self.alpha = cp.Parameter(nonneg=True, name="alpha")
+        self.eps = cp.Parameter(nonneg=True, name="eps")
+        self.P = cp.Variable((2, 2), symmetric=True, name="P")
+        lyap = self.A.T @ self.P + self.P @ self.A
+        self.problem = cp.Problem(cp.Minimize(cp.trace(self.P)),
+                                  [lyap == -self.alpha * np.eye(2),
+                                   self.P >> self.eps * np.eye(2)])
+        assert self.problem.is_dpp()
+        self.eps_rel = eps_rel
+
+    def solve(self, R, L, C, alpha=1.0) -> CertificateResult:
+        """Certify P for the plant matrix A(R, L, C) against the closed form."""
+        params = {"R": float(R), "L": float(L), "C": float(C), "alpha": float(alpha)}
+        return self.solve_matrix(_A(R, L, C), alpha, _P_closed(R, L, C, alpha), params)
+
+    def solve_matrix(self, A, alpha=1.0, P0=None, params=None) -> CertificateResult:
+        """Certify a P > 0 with A^T P + P A = -alpha I for any 2x2 ``A`` (P0: a reference)."""
+        cp = self.cp
+        A = np.asarray(A, dtype=np.float64)
+        if P0 is None:
+            import scipy.linalg
+
+            P0 = scipy.linalg.solve_continuous_lyapunov(A.T, -alpha * np.eye(2))
+        params = params or {"A": A.tolist(), "alpha": float(alpha)}
+        # scale: P entries are about alpha / ||A||, so ask P >= eps_rel * that
+        scale = alpha / np.linalg.norm(A, 2)
+        self.A.value, self.alpha.value, self.eps.value = A, float(alpha), self.eps_rel * scale
+        tol = {"residual_tol": RESIDUAL_TOL, "eps_rel": self.eps_rel}
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # reported through the status
+                self.problem.solve(solver=self.solver)
+        except cp.error.SolverError as exc:
+            return CertificateResult(False, "solver_error", self.solver, P0.tolist(), None,
+                                     None, None, None, None, tol, params, str(exc).split("\n")[0])
+        status = self.problem.status
+        P = self.P.value
+        if P is None or status not in ("optimal", "optimal_inaccurate"):
+            return CertificateResult(False, status, self.solver, P0.tolist(), None, None, None,
+                                     None, None, tol, params, f"solver status {status}")
+        P = 0.5 * (P + P.T)
+        M = A.T @ P + P @ A
+        residual = float(np.linalg.norm(M + alpha * np.eye(2)) / alpha)
+        eig_M = np.linalg.eigvalsh(M)
+        eig_P = np.linalg.eigvalsh(P)
+        rel = float(np.linalg.norm(P - P0) / np.linalg.norm(P0))
+        ok = (status == "optimal" and residual <= RESIDUAL_TOL and eig_P[0] > 0
+              and eig_M[-1] < 0)
+        msg = "certified" if ok else (
+            f"not certified: status {status}, residual {residual:.2e}, "
+            f"min eig P {eig_P[0]:.3e}, max eig A^T P + P A {eig_M[-1]:.3e}")
+        return CertificateResult(bool(ok), status, self.solver, P0.tolist(), P.tolist(), rel,
+                                 residual, eig_M.tolist(), eig_P.tolist(), tol, params, msg)
+
+
+def certify_P(R=50.0, L=450e-6, C=2.5e-3, alpha=1.0, *,
+              solver: str = DEFAULT_SOLVER) -> CertificateResult:
+    """Certify the closed-form P(R, L, C, alpha) with an SDP (see :class:`LyapunovSDP`)."""
+    return LyapunovSDP(solver).solve(R, L, C, alpha)
+
+
+# -- a fixed controller on a changed plant ------------------------------------------------
+
+@dataclass
+class RangeResult:
+    """An interval of plant R certified for a fixed P, closed form and SDP-checked."""
+
+    R_hat: float
+    R_min: float
+    R_max: float  # math.inf when unbounded
+    checked: bool  # SDP/eigenvalue checks just inside (certified) and outside (not)
+    details: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["R_max"] = None if math.isinf(self.R_max) else self.R_max
+        return d
+
+
+def lyapunov_max_eig(P, R, L, C) -> float:
+    """Largest eigenvalue of A(R)^T P + P A(R) (negative: P certifies A(R))."""
+    A = _A(R, L, C)
+    return float(np.linalg.eigvalsh(A.T @ P + P @ A)[-1])
+
+
+def fixed_controller_range(R_hat=50.0, L=450e-6, C=2.5e-3, alpha=1.0, *,
+                           L_hat=None, C_hat=None, rel_check=1e-6) -> RangeResult:
+    """Plant loads R for which P = P(R_hat, L_hat, C_hat) keeps A(R)^T P + P A(R) < 0.
+
+    With L_hat = L and C_hat = C: A(R) = A(R_hat) + (g - g_hat) A1, g = 1/R,
+    A1 = [[-1/C, 0], [0, 0]], so A^T P + P A = -alpha I + (g - g_hat) M1 with
+    M1 = A1^T P + P A1; M1 has one negative and one positive eigenvalue, giving
+    g in (g_hat + alpha / lambda_min, g_hat + alpha / lambda_max).  The ends are checked
+    numerically: certified at (1 -/+ rel_check) inside, not certified outside.
+    """
+    L_hat = L if L_hat is None else L_hat
+    C_hat = C if C_hat is None else C_hat
+    P = _P_closed(R_hat, L_hat, C_hat, alpha)
+    A_hat = _A(R_hat, L, C)
+    M_hat = A_hat.T @ P + P @ A_hat  # = -alpha I when the model's L, C are the plant's
+    A1 = np.array([[-1.0 / C, 0.0], [0.0, 0.0]])
+    M1 = A1.T @ P + P @ A1
+    g_hat = 1.0 / R_hat
+    if not np.allclose(M_hat, -alpha * np.eye(2), rtol=1e-9, atol=1e-12 * alpha):
+        # L_hat or C_hat differ from the plant: solve max eig(M_hat + d M1) = 0 numerically
+        return _range_by_bisection(P, R_hat, L, C, g_hat, rel_check)
+    lam = np.linalg.eigvalsh(M1)
+    g_lo = g_hat + alpha / lam[0] if lam[0] < 0 else -math.inf
+    g_hi = g_hat + alpha / lam[-1] if lam[-1] > 0 else math.inf
+    R_min = 1.0 / g_hi if math.isfinite(g_hi) else 0.0
+    R_max = 1.0 / g_lo if g_lo > 0 else math.inf
+    checks = _check_range(P, L, C, R_min, R_max, rel_check)
+    return RangeResult(R_hat=float(R_hat), R_min=float(R_min), R_max=float(R_max),
+                       checked=all(checks.values()),
+                       details={"method": "closed form (A affine in 1/R)",
+                                "eig_M1": lam.tolist(), "checks": checks,
+                                "rel_check": rel_check})
+
+
+def _check_range(P, L, C, R_min, R_max, rel):
+    checks: dict[str, bool] = {}
+    if R_min > 0:
+        checks["certified_just_above_R_min"] = lyapunov_max_eig(P, R_min * (1 + rel), L, C) < 0
+        checks["not_certified_just_below_R_min"] = (
+            lyapunov_max_eig(P, R_min * (1 - rel), L, C) >= 0)
+    if math.isfinite(R_max):
+        checks["certified_just_below_R_max"] = lyapunov_max_eig(P, R_max * (1 - rel), L, C) < 0
+        checks["not_certified_just_above_R_max"] = (
+            lyapunov_max_eig(P, R_max * (1 + rel), L, C) >= 0)
+    return {k: bool(v) for k, v in checks.items()}
+
+
+def _range_by_bisection(P, R_hat, L, C, g_hat, rel):
+    def ok(g):
+        return g > 0 and lyapunov_max_eig(P, 1.0 / g, L, C) < 0
+
+    # The certified set of g is an interval (A^T P + P A is affine in g); find a point in it.
+    g0 = g_hat if ok(g_hat) else next(
+        (1.0 / R for R in np.geomspace(1e-4, 1e5, 2000) if ok(1.0 / R)), None)
+    if g0 is None:
+        return RangeResult(float(R_hat), math.nan, math.nan, False,
+                           {"method": "bisection",
+                            "message": "P certifies no load R in [1e-4, 1e5] ohm"})
+
+    def edge(direction):
+        lo, hi = g0, g0
+        step = g0
+        for _ in range(200):
+            hi = lo + direction * step
+            if not ok(hi):
+                break
+            lo, step = hi, step * 2
+        else:
+            return None
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        return lo
+
+    g_hi, g_lo = edge(+1), edge(-1)
+    R_min = 0.0 if g_hi is None else 1.0 / g_hi
+    R_max = math.inf if (g_lo is None or g_lo <= 0) else 1.0 / g_lo
+    checks = _check_range(P, L, C, R_min, R_max, rel)
+    return RangeResult(float(R_hat), float(R_min), float(R_max), all(checks.values()),
+                       {"method": "bisection on the largest eigenvalue", "checks": checks})
+
+
+# -- one P for a range of plants ---------------------------------------------------------------
+
+@dataclass
+class RobustResult:
+    """A common Lyapunov matrix for a box of plants, or the reason there is none."""
+
+    certified: bool
+    status: str
+    ranges: dict
+    P: list | None
+    decay_margin: float | None  # t in A_i^T P + P A_i <= -t I with P <= I
+    decay_rate: float | None  # t / lambda_max(P): V = e^T P e decays at least this fast (1/s)
+    verified_points: int
+    worst_max_eig: float | None  # over the verification points (negative: certified)
+    message: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _vertices(ranges: dict[str, tuple[float, float]]):
+    """Vertices of the box in (1/(R C), 1/C, 1/L): A = [[-w, c], [-l, 0]]."""
+    R1, R2 = ranges["R"]
+    L1, L2 = ranges["L"]
+    C1, C2 = ranges["C"]
+    ws = sorted({1.0 / (R2 * C2), 1.0 / (R1 * C1)})
+    cs = sorted({1.0 / C2, 1.0 / C1})
+    ls = sorted({1.0 / L2, 1.0 / L1})
+    return [np.array([[-w, c], [-l, 0.0]]) for w in ws for c in cs for l in ls]
+
+
+def robust_common_P(R=(40.0, 60.0), L=(450e-6, 450e-6), C=(2.5e-3, 2.5e-3), *,
+                    solver: str = DEFAULT_SOLVER, n_check: int = 200,
+                    min_decay_rate: float = 1e-3, seed: int = 0) -> RobustResult:
+    """One P with A^T P + P A < 0 for every plant in the box R x L x C.
+
+    Maximizes t subject to 1e-9 I <= P <= I and A_v^T P + P A_v <= -t I at every vertex
+    A_v of the box in (1/(R C), 1/C, 1/L) (which contains the plant set, so the vertex
+    LMIs imply the condition everywhere in it). Then dV/dt <= -t |e|^2 <= -(t/lambda_max(P)) V
+    for the homogeneous error dynamics, so t / lambda_max(P) is a certified decay rate of V.
+    Certified when the solve is optimal, that rate is at least ``min_decay_rate`` (1/s),
+    and the largest eigenvalue of A^T P + P A is negative at ``n_check`` random interior
+    plants and every corner.
+    """
+    cp = _cvxpy()
+    solver = _check_solver(cp, solver)
+    ranges = {"R": tuple(map(float, R)), "L": tuple(map(float, L)), "C": tuple(map(float, C))}
+    for name, (lo, hi) in ranges.items():
+        if not (0 < lo <= hi < math.inf):
+            raise ValueError(f"range {name} = {lo:g}:{hi:g} must satisfy 0 < low <= high")
+    verts = _vertices(ranges)
+    P = cp.Variable((2, 2), symmetric=True)
+    t = cp.Variable()
+    # P <= I normalizes the scale, so the maximal t is (close to) the certified decay rate
+    cons = [P >> 1e-9 * np.eye(2), P << np.eye(2)]
+    cons += [A.T @ P + P @ A << -t * np.eye(2) for A in verts]
+    prob = cp.Problem(cp.Maximize(t), cons)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # an inaccurate solve is reported
+            prob.solve(solver=solver)
+    except cp.error.SolverError as exc:
+        return RobustResult(False, "solver_error", ranges, None, None, None, 0, None,
+                            str(exc).split("\n")[0])
+    if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
+        return RobustResult(False, prob.status, ranges, None, None, None, 0, None,
+                            f"solver status {prob.status}")
+    Pv = 0.5 * (P.value + P.value.T)
+    rng = np.random.default_rng(seed)
+    pts = [(rng.uniform(*ranges["R"]), rng.uniform(*ranges["L"]), rng.uniform(*ranges["C"]))
+           for _ in range(n_check)]
+    pts += [(r, l_, c) for r in ranges["R"] for l_ in ranges["L"] for c in ranges["C"]]
+    worst = max(lyapunov_max_eig(Pv, r, l_, c) for r, l_, c in pts)
+    margin = float(t.value)
+    eig_P = np.linalg.eigvalsh(Pv)
+    rate = margin / eig_P[-1]
+    ok = (prob.status == "optimal" and rate >= min_decay_rate and worst < 0 and eig_P[0] > 0)
+    msg = "certified" if ok else (f"not certified: status {prob.status}, decay rate "
+                                  f"{rate:.3e} 1/s (needed {min_decay_rate:g}), worst max eig "
+                                  f"{worst:.3e}")
+    return RobustResult(bool(ok), prob.status, ranges, Pv.tolist(), margin, float(rate),
+                        len(pts), worst, msg)
+
+
+def largest_robust_range(R_nominal=50.0, L=450e-6, C=2.5e-3, *, rho_max=1e3,
+                         iterations=30, solver: str = DEFAULT_SOLVER,
+                         min_decay_rate: float = 1.0) -> dict[str, Any]:
+    """Widest [R_nominal / rho, R_nominal * rho] with a certified common P (bisection on rho).
+
+    A common P exists for every bounded interval of R > 0, but its certified decay rate
+    (see :func:`robust_common_P`) falls with the damping 1/(R_max C) of the lightest load;
+    "certifiable" therefore means "with a decay rate of at least ``min_decay_rate`` 1/s",
+    which is reported with the answer.
+    """
+    def ok(rho):
+        return robust_common_P((R_nominal / rho, R_nominal * rho), (L, L), (C, C),
+                               solver=solver, n_check=50,
+                               min_decay_rate=min_decay_rate).certified
+
+    base = {"R_nominal": R_nominal, "min_decay_rate": min_decay_rate, "rho_max": rho_max}
+    if not ok(1.0 + 1e-9):
+        return {**base, "rho": None, "R_min": None, "R_max": None, "certified": False}
+    if ok(rho_max):
+        return {**base, "rho": rho_max, "R_min": R_nominal / rho_max,
+                "R_max": R_nominal * rho_max, "certified": True, "bounded_by_search": True}
+    lo, hi = 1.0, rho_max
+    for _ in range(iterations):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return {**base, "rho": lo, "R_min": R_nominal / lo, "R_max": R_nominal * lo,
+            "certified": True, "bounded_by_search": False}
+
+
+# -- certificate maps over a sweep grid ---------------------------------------------------------
+
+#: Variables added to a sweep store by :func:`certify_sweep`.
+CERTIFICATE_VARIABLES = {
+    "certified_P": ("bool", "the SDP certifies P of the model: A^T P + P A = -alpha I"),
+    "certificate_relative_difference": ("f8", "||P_sdp - P_closed_form|| / ||P_closed_form||"),
+    "certified_plant": ("bool", "A(R, L, C)^T P_hat + P_hat A(R, L, C) < 0 for the plant"),
+    "certified_stable": ("bool", "Theorem 1 holds by certificate: P and the plant certified, "
+                                 "model = plant, predicted margin < 1"),
+}
+
+
+def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
+    """Certify every grid point of ``spec`` and store the maps beside the simulation.
+
+    One SDP per distinct controller model (R_hat, L_hat, C_hat, alpha), re-solved through
+    the same DPP problem; the plant check A(R)^T P_hat + P_hat A(R) < 0 is an eigenvalue
+    test per point.  The store at ``out`` is created when missing (its simulation variables
+    then stay "not computed" until ``sweep`` fills them).
+    """
+    import zarr
+
+    from . import engines, model
+    from .sweep import DEFAULT_CHUNK_POINTS, SweepError, SweepStore, chunk_shape_for
+
+    store = SweepStore(out)
+    if store.exists():
+        if store.spec_json() != spec.canonical_json():
+            raise SweepError(f"{store.path} holds results of a different spec")
+    else:
+        store.create(spec, chunk_shape_for(spec.shape, DEFAULT_CHUNK_POINTS),
+                     engines.resolve("auto"))
+    p = spec.params().flat()
+    ctl, pl = p.controller, p.plant
+    models = np.stack([ctl.R_hat, ctl.L_hat, ctl.C_hat, ctl.alpha], axis=1)
+    unique, inverse = np.unique(models, axis=0, return_inverse=True)
+    sdp = LyapunovSDP(solver)
+    cert_u = np.zeros(len(unique), bool)
+    diff_u = np.full(len(unique), np.nan)
+    for j, (R_hat, L_hat, C_hat, alpha) in enumerate(unique):
+        r = sdp.solve(R_hat, L_hat, C_hat, alpha)
+        cert_u[j] = r.certified
+        diff_u[j] = np.nan if r.relative_difference is None else r.relative_difference
+    inverse = inverse.reshape(-1)
+    certified_P = cert_u[inverse]
+    P = np.asarray(model.P_closed_form(ctl.R_hat, ctl.L_hat, ctl.C_hat, ctl.alpha))
+    A = np.asarray(model.A_matrix(pl.R, pl.L, pl.C))
+    M = np.swapaxes(A, -1, -2) @ P + P @ A
+    plant_ok = np.linalg.eigvalsh(M)[:, -1] < 0
+    matched = (ctl.R_hat == pl.R) & (ctl.L_hat == pl.L) & (ctl.C_hat == pl.C)
+    margin = np.asarray(model.margin_of(p))
+    stable = certified_P & plant_ok & matched & (margin < 1.0)
+    values = {"certified_P": certified_P, "certificate_relative_difference": diff_u[inverse],
+              "certified_plant": plant_ok, "certified_stable": stable}
+    group = zarr.open_group(str(store.zarr_path), mode="r+")
+    dims = list(spec.axes)
+    for name, (dtype, desc) in CERTIFICATE_VARIABLES.items():
+        if name not in group:
+            group.create_array(name, shape=spec.shape, chunks=spec.shape, dtype=dtype,
+                               dimension_names=dims, attributes={"units": "1",
+                                                                 "long_name": desc})
+        group[name][...] = values[name].reshape(spec.shape)
+    group.update_attributes({"certificate_solver": sdp.solver,
+                             "certificate_residual_tol": RESIDUAL_TOL})
+    return {"n_points": spec.n_points, "n_unique": int(len(unique)), "solver": sdp.solver,
+            "n_P_certified": int(certified_P.sum()), "n_plant_certified": int(plant_ok.sum()),
+            "n_certified_stable": int(stable.sum()),
+            "max_relative_difference": float(np.nanmax(diff_u)) if len(diff_u) else math.nan}
