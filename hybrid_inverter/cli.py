@@ -144,6 +144,9 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="a controller built for R_hat: the plant loads it is certified for")
     ce.add_argument("--plant-range", default=None, metavar="R=LOW:HIGH",
                     help="with --fixed-controller: also check this plant range")
+    ce.add_argument("--empirical", default=None, metavar="DIR",
+                    help="with --fixed-controller: a sweep store over plant R (R_hat fixed) "
+                         "to report the empirically tracked range beside the certified one")
     ce.add_argument("--spec", default=None, metavar="SPEC",
                     help="certify every grid point of a sweep spec into --out")
     ce.add_argument("--out", default=None, metavar="DIR",
@@ -359,6 +362,8 @@ def _cmd_certify(args) -> int:
     plant_range = _parse_range(args.plant_range, "--plant-range") if args.plant_range else None
     if plant_range is not None and fixed is None:
         raise UsageError("--plant-range needs --fixed-controller R_hat=VALUE")
+    if args.empirical is not None and fixed is None:
+        raise UsageError("--empirical needs --fixed-controller R_hat=VALUE")
     if args.spec is not None and args.out is None:
         raise UsageError("--spec needs --out DIR (the sweep store to add certificates to)")
     d = {k: float(v) for k, v in params.as_dict().items()}
@@ -390,6 +395,9 @@ def _cmd_certify(args) -> int:
             rng = cert.fixed_controller_range(fd["R_hat"], fd["L"], fd["C"], fd["alpha"],
                                               L_hat=fd["L_hat"], C_hat=fd["C_hat"])
             result["fixed_controller"] = rng.to_dict()
+            if args.empirical is not None:
+                result["fixed_controller"]["empirical"] = _empirical_range(args.empirical,
+                                                                           rng)
             if plant_range is not None:
                 _, lo, hi = plant_range
                 result["fixed_controller"]["plant_range"] = [lo, hi]
@@ -402,6 +410,36 @@ def _cmd_certify(args) -> int:
     else:
         print(_format_certificate(result))
     return 0 if result["certified"] else 1
+
+
+def _empirical_range(path, rng) -> dict:
+    """The tracked plant loads of a 1-D sweep over R, beside the certified range."""
+    import numpy as np
+
+    from . import sweep as sweep_mod
+
+    try:
+        ds = sweep_mod.open_sweep(path).load()
+    except sweep_mod.SweepError as exc:
+        raise UsageError(str(exc)) from None
+    if list(ds["tracked"].dims) != ["R"]:
+        raise UsageError(f"--empirical {path}: needs a 1-D sweep over R (it has axes "
+                         f"{', '.join(ds['tracked'].dims)})")
+    R = np.asarray(ds["R"].values)
+    tracked = np.asarray(ds["tracked"].values, bool)
+    if np.any(np.asarray(ds["status"].values) < 0):
+        raise UsageError(f"--empirical {path}: the sweep is not complete")
+    inside = (R > rng.R_min) & (R < rng.R_max)
+    return {
+        "store": str(path),
+        "tracked_R_min": float(R[tracked].min()) if tracked.any() else None,
+        "tracked_R_max": float(R[tracked].max()) if tracked.any() else None,
+        "n_points": int(R.size),
+        "certified_and_tracked": int(np.sum(inside & tracked)),
+        "certified_not_tracked": int(np.sum(inside & ~tracked)),
+        "tracked_not_certified": int(np.sum(~inside & tracked)),
+        "neither": int(np.sum(~inside & ~tracked)),
+    }
 
 
 def _format_certificate(r: dict) -> str:
@@ -444,6 +482,14 @@ def _format_certificate(r: dict) -> str:
         lines.append(f"controller built for R_hat = {f['R_hat']:g}: A(R)^T P + P A(R) < 0 for "
                      f"plant R in ({f['R_min']:.4g}, {hi}) ohm "
                      f"({'checked on both sides' if f['checked'] else 'CHECK FAILED'})")
+        if "empirical" in f:
+            e = f["empirical"]
+            lines.append(f"  sweep {e['store']}: tracked for R in [{e['tracked_R_min']}, "
+                         f"{e['tracked_R_max']}] ohm; of {e['n_points']} loads "
+                         f"{e['certified_and_tracked']} certified and tracked, "
+                         f"{e['certified_not_tracked']} certified but not tracked, "
+                         f"{e['tracked_not_certified']} tracked but not certified, "
+                         f"{e['neither']} neither")
         if "plant_range" in f:
             lo, hi2 = f["plant_range"]
             lines.append(f"  plant range [{lo:g}, {hi2:g}]: "

@@ -147,3 +147,23 @@ def test_cli_certify_bad_input(args, fragment):
     assert proc.returncode == 2
     assert fragment in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_cvxpy_absent_gives_a_clear_message(monkeypatch):
+    monkeypatch.setitem(sys.modules, "cvxpy", None)  # import cvxpy now raises ImportError
+    with pytest.raises(cert.CertifyError, match="needs cvxpy"):
+        cert.certify_P()
+
+
+def test_cli_fixed_controller_beside_an_empirical_sweep(tmp_path):
+    spec = parse_spec({"fixed": {"t_end": 0.01, "R_hat": 50.0},
+                       "axes": {"R": [40.0, 50.0, 58.0, 60.0, 80.0]}})
+    run_sweep(spec, tmp_path / "s")
+    proc = run_cli("--fixed-controller", "R_hat=50", "--empirical", str(tmp_path / "s"),
+                   "--json")
+    assert proc.returncode == 0, proc.stderr
+    e = json.loads(proc.stdout)["fixed_controller"]["empirical"]
+    assert e["n_points"] == 5
+    assert (e["certified_and_tracked"] + e["certified_not_tracked"]
+            + e["tracked_not_certified"] + e["neither"]) == 5
+    assert e["certified_and_tracked"] + e["certified_not_tracked"] == 3  # 40, 50, 58 < 59
