@@ -66,6 +66,10 @@ examples:
   {PROG} simulate
   {PROG} simulate --set R=60 --set t_end=1 --json
   {PROG} simulate --set V_m=800 --out-dir runs/above_cutoff --out trace.csv
+  {PROG} simulate --scenario scenarios/fig4b_80.toml
+
+A scenario file holds [fixed] values and [[events]] (t, new R / L / C / V_DC, new V_m /
+omega / f, controller = "updated" or "fixed"); --set overrides its [fixed] values.
 """
 
 
@@ -81,6 +85,8 @@ def _build_parser() -> argparse.ArgumentParser:
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                      help="override a parameter (repeatable)")
+    sim.add_argument("--scenario", default=None, metavar="FILE",
+                     help="a TOML schedule of load, reference and controller changes")
     sim.add_argument("--save-every", type=int, default=None, metavar="N",
                      help="keep every N-th sample in the trace (default: a 10 kHz trace, "
                           "N = f_s / 10 kHz)")
@@ -213,11 +219,18 @@ def _cmd_simulate(args) -> int:
         raise UsageError(f"--save-every {args.save_every}: must be an integer >= 1")
     from .params import Params
 
-    params = Params.create(values)  # validates every value (ParameterError)
+    scenario = None
+    if args.scenario is not None:
+        from .scenario import load_scenario
+
+        scenario = load_scenario(args.scenario, overrides=values)
+        params = scenario.params()
+    else:
+        params = Params.create(values)  # validates every value (ParameterError)
     out_dir = Path(args.out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out-dir {out_dir}: exists and is not a folder")
-    stem = "simulate" if values else "fig3"
+    stem = Path(args.scenario).stem if scenario else ("simulate" if values else "fig3")
     trace_path = out_dir / (args.out or f"{stem}.nc")
     figure_path = None if args.no_figure else out_dir / (args.figure or f"{stem}.png")
     if figure_path is not None and figure_path.suffix.lower() not in _FIGURE_SUFFIXES:
@@ -237,7 +250,12 @@ def _cmd_simulate(args) -> int:
     from .simulate import simulate
 
     t0 = time.perf_counter()
-    result = simulate(params, save_every=save_every, progress=args.progress)
+    if scenario is not None:
+        from .scenario import run_scenario
+
+        result = run_scenario(scenario, save_every=save_every, progress=args.progress)
+    else:
+        result = simulate(params, save_every=save_every, progress=args.progress)
     elapsed = time.perf_counter() - t0
     summary = result.summary()
 
@@ -249,7 +267,12 @@ def _cmd_simulate(args) -> int:
         matplotlib.use("Agg")
         from .plot import plot_convergence, save_figure
 
-        fig, _, _ = plot_convergence(result.trace)
+        if scenario is not None and scenario.events:
+            times = [e.t for e in scenario.events]
+            fig, _, _ = plot_convergence(result.trace, events=times,
+                                         t_zoom=(max(0.0, times[0] - 0.05), times[0] + 0.15))
+        else:
+            fig, _, _ = plot_convergence(result.trace)
         tmp = figure_path.with_name(figure_path.name + ".partial" + figure_path.suffix)
         save_figure(fig, tmp)
         os.replace(tmp, figure_path)
@@ -560,7 +583,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return 2
         return args.func(args)
-    except (UsageError, ParameterError, ValueError) as exc:
+    except (UsageError, ParameterError, ValueError) as exc:  # incl. Spec/Scenario errors
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

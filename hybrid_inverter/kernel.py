@@ -311,38 +311,51 @@ def integrate_trace(
     s: State,
     *,
     save_every: int,
+    k_start: int = 0,
     block_steps: int = DEFAULT_BLOCK_STEPS,
     progress: Callable[[int], None] | None = None,
+    include_final: bool = True,
 ) -> tuple[State, dict[str, np.ndarray]]:
-    """Like :func:`integrate` from k = 0, also recording every ``save_every``-th sample.
+    """Like :func:`integrate` from ``k_start`` to N, also recording samples.
+
+    Samples are those k in [k_start, N) that are multiples of ``save_every`` (the grid of a
+    whole run, so segments of a scheduled run line up), then the last sample N itself (its
+    ``u`` is the decision the law would take there) unless ``include_final`` is False.
 
     Returns:
         The final state and a trace: ``k`` (``(m,)``) and ``v_C``, ``i_L``, ``z1``, ``z2``,
-        ``u`` (``(m, n)``) at samples k = 0, save_every, 2 save_every, ... < N, and at the
-        last sample N itself (its ``u`` is the decision the law would take there).
+        ``u`` (``(m, n)``).
     """
     _x64.require_float64(c.a11, s.v_C)
     n_total = int(np.max(np.asarray(c.n_end)))
     save_every = max(1, int(save_every))
-    # Samples k = 0, save_every, ... < N; the last interval runs past N, where every
-    # system is frozen, so its extra steps change nothing.
-    n_saves_total = -(-n_total // save_every)
+    first = -(-k_start // save_every) * save_every  # first recorded sample
+    if first > k_start:  # reach the grid untraced
+        s = integrate(c, s, k_start=k_start, k_stop=min(first, n_total),
+                      block_steps=block_steps, progress=progress)
+    # Samples first, first + save_every, ... < N; the last interval runs past N, where
+    # every system is frozen, so its extra steps change nothing.
+    n_saves_total = max(0, -(-(n_total - first) // save_every))
     saves_per_block = max(1, block_steps // save_every)
-    n_blocks, per = block_plan(n_saves_total, saves_per_block)
+    n_blocks, per = block_plan(n_saves_total, saves_per_block) if n_saves_total else (0, 0)
     chunks: list[tuple] = []
     done = 0
     for _ in range(n_blocks):
         m = min(per, n_saves_total - done)
-        s, rec = _run_block_trace(c, s, jnp.int64(done * save_every), n_saves=per,
-                                  save_every=save_every)
+        k0 = first + done * save_every
+        s, rec = _run_block_trace(c, s, jnp.int64(k0), n_saves=per, save_every=save_every)
         chunks.append(tuple(np.asarray(r)[:m] for r in rec))
         if progress is not None:
-            progress(min(n_total, (done + m) * save_every) - min(n_total, done * save_every))
+            progress(min(n_total, k0 + m * save_every) - min(n_total, k0))
         done += m
-    final = (s.v_C, s.i_L, s.z1, s.z2, decide(c, s.v_C, s.i_L, s.z1, s.z2))
-    chunks.append(tuple(np.asarray(x)[None] for x in final))
+    ks = [first + np.arange(done, dtype=np.int64) * save_every]
+    if include_final:
+        final = (s.v_C, s.i_L, s.z1, s.z2, decide(c, s.v_C, s.i_L, s.z1, s.z2))
+        chunks.append(tuple(np.asarray(x)[None] for x in final))
+        ks.append(np.array([n_total], dtype=np.int64))
     names = ("v_C", "i_L", "z1", "z2", "u")
-    trace = {name: np.concatenate([ch[j] for ch in chunks]) for j, name in enumerate(names)}
-    ks = np.arange(done, dtype=np.int64) * save_every
-    trace["k"] = np.concatenate([ks, [n_total]])
+    n = int(np.size(s.v_C))
+    trace = {name: (np.concatenate([ch[j] for ch in chunks]) if chunks
+                    else np.zeros((0, n))) for j, name in enumerate(names)}
+    trace["k"] = np.concatenate(ks)
     return s, trace

@@ -20,7 +20,7 @@ def _period_envelope(t, err, period):
     return centers[keep], env[keep]
 
 
-def plot_convergence(trace, *, t_zoom: float = 0.5, axes=None):
+def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=()):
     """The paper's Fig. 3 layout from a single-system trace.
 
     Top: v_C and v_C,ref over [0, t_zoom]; bottom: |v_C - v_C,ref| over the whole run on a
@@ -28,8 +28,9 @@ def plot_convergence(trace, *, t_zoom: float = 0.5, axes=None):
 
     Args:
         trace: an ``xarray.Dataset`` with ``t``, ``v_C``, ``v_C_ref``.
-        t_zoom: end of the top panel's window (s).
+        t_zoom: end of the top panel's window (s), or its ``(start, end)``.
         axes: two matplotlib axes to draw into; new ones in a new figure when None.
+        events: times (s) of scheduled changes, marked in both panels.
 
     Returns:
         ``(figure, axes, lines)``.
@@ -45,14 +46,15 @@ def plot_convergence(trace, *, t_zoom: float = 0.5, axes=None):
     period = 2 * np.pi / omega if omega else None
     v = np.asarray(trace["v_C"].values)
     v_ref = np.asarray(trace["v_C_ref"].values)
-    zoom = t <= min(t_zoom, t[-1])
+    z0, z1 = (0.0, t_zoom) if np.isscalar(t_zoom) else t_zoom
+    zoom = (t >= z0) & (t <= min(z1, t[-1]))
     top, bottom = axes
     lines = []
     lines += top.plot(t[zoom], v_ref[zoom], color="0.55", lw=2.2, label=r"$v_{C,\mathrm{ref}}$")
     lines += top.plot(t[zoom], v[zoom], color="C0", lw=0.9, label=r"$v_C$")
     top.set_xlabel("time t (s)")
     top.set_ylabel("voltage (V)")
-    top.set_xlim(0, t[zoom][-1])
+    top.set_xlim(t[zoom][0], t[zoom][-1])
     top.legend(loc="upper right", ncols=2, frameon=False)
     top.set_title(r"capacitor voltage and its reference")
     err = np.abs(v - v_ref)
@@ -72,6 +74,14 @@ def plot_convergence(trace, *, t_zoom: float = 0.5, axes=None):
         bottom.set_ylim(max(positive.min(), positive.max() * 1e-8), positive.max() * 2)
     bottom.grid(True, which="major", alpha=0.3)
     bottom.set_title("absolute voltage tracking error")
+    for j, te in enumerate(events):
+        for ax in (top, bottom):
+            if ax is top and not (z0 <= te <= z1):
+                continue
+            lines.append(ax.axvline(te, color="k", ls="--", lw=0.9,
+                                    label="event" if (j == 0 and ax is bottom) else None))
+    if events:
+        bottom.legend(loc="upper right", frameon=False)
     return fig, axes, lines
 
 

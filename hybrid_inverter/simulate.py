@@ -116,7 +116,6 @@ def simulate(
     if params is None:
         params = Params.create()
     params = params.broadcast()
-    shape = params.shape
     c = kernel.make_coeffs(params)
     s = kernel.init_state(params, c)
     total = int(np.max(params.n_steps))
@@ -135,32 +134,40 @@ def simulate(
         with progress_bar(total, None if progress is None else bool(progress)) as advance:
             final, raw = run(advance)
 
-    m = kernel.finalize(c, final)
-    metrics = {
-        "tracking_error": np.asarray(m.tracking_error).reshape(shape),
-        "rms_error": np.asarray(m.rms_error).reshape(shape),
-        "switchings": np.asarray(m.switchings).reshape(shape),
-        "peak_i_L": np.asarray(m.peak_i_L).reshape(shape),
-        "v_C_final": np.asarray(m.v_C_final).reshape(shape),
-        "i_L_final": np.asarray(m.i_L_final).reshape(shape),
-        "status": np.asarray(m.status).reshape(shape),
-    }
-    metrics["switching_frequency"] = metrics["switchings"] / np.asarray(params.run.t_end)
-    margin = np.asarray(model.margin_of(params))
-    metrics["predicted_margin"] = margin
-    metrics["predicted_stable"] = margin < 1.0
+    metrics = _metrics(kernel.finalize(c, final), params)
     trace = None if raw is None else _trace_dataset(params, raw)
     return SimulationResult(params=params, metrics=metrics, trace=trace, engine=used)
 
 
-def _trace_dataset(params: Params, raw: dict[str, np.ndarray]):
-    """Build the labelled trace; i_L_ref is the controller's reference (Pi_hat z)_2."""
+def _metrics(m: kernel.Metrics, params: Params) -> dict[str, np.ndarray]:
+    """The reported metrics (:data:`METRIC_NAMES`) of a finalized run, shaped like ``params``."""
+    shape = params.shape
+    out = {name: np.asarray(getattr(m, name)).reshape(shape)
+           for name in ("tracking_error", "rms_error", "switchings", "peak_i_L", "v_C_final",
+                        "i_L_final", "status")}
+    out["switching_frequency"] = out["switchings"] / np.asarray(params.run.t_end)
+    margin = np.asarray(model.margin_of(params)).reshape(shape)
+    out["predicted_margin"] = margin
+    out["predicted_stable"] = margin < 1.0
+    return out
+
+
+def _trace_dataset(params: Params, raw: dict[str, np.ndarray], pi_from_trace: bool = False):
+    """Build the labelled trace; i_L_ref is the controller's reference (Pi_hat z)_2.
+
+    With ``pi_from_trace`` the trace carries per-sample ``omega``, ``R_hat``, ``C_hat``
+    (a scheduled run, where they change at events); otherwise they are the parameters'.
+    """
     import xarray as xr
 
     p = params.flat()
     t = raw["k"][:, None] / p.run.f_s[None, :]  # (m, n): systems may have different f_s
     z1, z2 = raw["z1"], raw["z2"]
-    i_ref = z1 / p.controller.R_hat + p.reference.omega * p.controller.C_hat * z2
+    if pi_from_trace:
+        omega, R_hat, C_hat = (raw[n][:, None] for n in ("omega", "R_hat", "C_hat"))
+    else:
+        omega, R_hat, C_hat = p.reference.omega, p.controller.R_hat, p.controller.C_hat
+    i_ref = z1 / R_hat + omega * C_hat * z2
     single = params.shape == ()
     dims = ("t",) if single else ("t", "system")
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ._toml import read_toml
 from .params import PARAMETERS, ParameterError, Params
 
 __all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
@@ -193,16 +193,7 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
 def load_spec(path: str | Path, *, overrides: Mapping[str, float] | None = None) -> SweepSpec:
     """Read and validate a TOML sweep spec. Raises SpecError (one line)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SpecError(f"{path}: no such spec file") from None
-    except OSError as exc:
-        raise SpecError(f"{path}: cannot read ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"{path}: malformed TOML: {exc}") from None
+    data = read_toml(path, SpecError, "spec")
     try:
         return parse_spec(data, overrides=overrides, source=str(path))
     except SpecError as exc:

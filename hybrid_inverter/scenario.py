@@ -1,0 +1,239 @@
+"""Scheduled runs: the plant, the reference and the controller's model change at given times.
+
+    [fixed]                  # the run's parameters (Table I defaults)
+    t_end = 4.0
+    [[events]]
+    t = 1.0                  # seconds, 0 < t < t_end, increasing
+    R = 80.0                 # new plant value(s): R, L, C, V_DC
+    controller = "fixed"     # or "updated": P, Pi, Gamma recomputed for the new plant
+    [[events]]
+    t = 2.0
+    V_m = 200.0              # new reference setpoints: V_m, omega (or f)
+
+An event at time t acts from sample k = round(t f_s): the decision at that sample already
+uses the new controller, and the plant advances with its new values from there.  A change of
+V_m rescales the oscillator state and a change of omega only changes its speed, so the
+reference stays continuous in phase.  The reference part of the controller (Pi's omega C
+term) always follows the current omega; "fixed" keeps the model's R_hat, L_hat, C_hat,
+"updated" sets them to the plant's new values.
+
+The run is a sequence of segments with constant coefficients: no branch in the step, so
+events cost nothing per step (the kernel only swaps coefficients at segment boundaries).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import engines, kernel
+from ._toml import read_toml
+from .params import PARAMETERS, ParameterError, Params
+from .simulate import SimulationResult, _metrics, _trace_dataset, progress_bar
+
+__all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenario",
+           "run_scenario"]
+
+PLANT_FIELDS = ("R", "L", "C", "V_DC")
+REFERENCE_FIELDS = ("V_m", "omega", "f")
+_EVENT_FIELDS = {"t", "controller", *PLANT_FIELDS, *REFERENCE_FIELDS}
+_HATS = {"R": "R_hat", "L": "L_hat", "C": "C_hat"}
+
+
+class ScenarioError(ValueError):
+    """A malformed scenario (one-line message)."""
+
+
+@dataclass(frozen=True)
+class Event:
+    """Changes at time ``t``: plant values, reference setpoints, and the controller mode."""
+
+    t: float
+    changes: dict[str, float]
+    controller: str = "fixed"  # "fixed" or "updated"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """The starting parameters and the events, in time order."""
+
+    values: dict[str, float]
+    events: tuple[Event, ...] = ()
+    name: str = ""
+    source: str = field(default="", compare=False)
+
+    def params(self) -> Params:
+        return Params.create(self.values)
+
+
+def _event(i: int, raw: Mapping[str, Any], t_end: float) -> Event:
+    where = f"events[{i}]"
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"{where}: each event must be a table ([[events]])")
+    unknown = set(raw) - _EVENT_FIELDS
+    if unknown:
+        raise ScenarioError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}: allowed "
+                            f"are t, controller, {', '.join(PLANT_FIELDS + REFERENCE_FIELDS)}")
+    if "t" not in raw:
+        raise ScenarioError(f"{where}: missing t (the event time in seconds)")
+    t = raw["t"]
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+        raise ScenarioError(f"{where}: t = {t!r} must be a finite number of seconds")
+    if not 0 < t < t_end:
+        raise ScenarioError(f"{where}: t = {t:g} s is out of range: events must lie in "
+                            f"0 < t < t_end = {t_end:g} s")
+    changes: dict[str, float] = {}
+    for name in raw:
+        if name in ("t", "controller"):
+            continue
+        value = raw[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{where}: {name} = {value!r} must be a number")
+        changes[name] = float(value)
+    if "f" in changes and "omega" in changes:
+        raise ScenarioError(f"{where}: give either omega or f, not both")
+    if "f" in changes:
+        changes["omega"] = 2 * math.pi * changes.pop("f")
+    for name, value in changes.items():
+        try:
+            Params.create({name: value})
+        except ParameterError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    controller = raw.get("controller")
+    if controller is None:
+        if any(n in changes for n in PLANT_FIELDS):
+            raise ScenarioError(f"{where}: a change of the plant needs controller = "
+                                "\"updated\" or \"fixed\"")
+        controller = "fixed"
+    if controller not in ("updated", "fixed"):
+        raise ScenarioError(f"{where}: controller = {controller!r} must be \"updated\" or "
+                            "\"fixed\"")
+    if not changes and controller == "fixed":
+        raise ScenarioError(f"{where}: the event changes nothing")
+    return Event(t=float(t), changes=changes, controller=controller)
+
+
+def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None = None,
+                   source: str = "") -> Scenario:
+    """Validate a parsed scenario document. Raises ScenarioError (one line)."""
+    unknown = set(data) - {"fixed", "events", "scenario"}
+    if unknown:
+        raise ScenarioError(f"unknown section(s) {', '.join(sorted(unknown))}: allowed are "
+                            "[scenario], [fixed], [[events]]")
+    values = dict(data.get("fixed", {}))
+    for name, value in values.items():
+        if name not in PARAMETERS:
+            raise ScenarioError(f"[fixed]: unknown parameter {name!r}: known parameters are "
+                                f"{', '.join(PARAMETERS)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"[fixed]: {name} = {value!r} must be a number")
+    values.update(overrides or {})
+    try:
+        p = Params.create(values)
+    except ParameterError as exc:
+        raise ScenarioError(f"[fixed] {exc}") from None
+    t_end = float(p.run.t_end)
+    raw_events = data.get("events", [])
+    if not isinstance(raw_events, list):
+        raise ScenarioError("events must be an array of tables ([[events]])")
+    events = tuple(_event(i, e, t_end) for i, e in enumerate(raw_events))
+    f_s = float(p.run.f_s)
+    for i in range(1, len(events)):
+        if round(events[i].t * f_s) <= round(events[i - 1].t * f_s):
+            raise ScenarioError(f"events[{i}]: t = {events[i].t:g} s is not after "
+                                f"events[{i - 1}] (t = {events[i - 1].t:g} s): events must be "
+                                "in increasing time order, at least one sample apart")
+    meta = data.get("scenario", {})
+    return Scenario(values={k: float(v) for k, v in values.items()}, events=events,
+                    name=str(meta.get("name", "")), source=source)
+
+
+def load_scenario(path: str | Path, *, overrides: Mapping[str, float] | None = None
+                  ) -> Scenario:
+    """Read and validate a TOML scenario. Raises ScenarioError (one line)."""
+    path = Path(path)
+    data = read_toml(path, ScenarioError, "scenario")
+    try:
+        return parse_scenario(data, overrides=overrides, source=str(path))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+
+
+def _segments(scn: Scenario):
+    """(k_start, Params) per segment, with the controller's model resolved at each event."""
+    base = scn.params()
+    d = {k: float(v) for k, v in base.as_dict().items()}
+    d.pop("f")
+    segs = [(0, dict(d))]
+    f_s = d["f_s"]
+    for ev in scn.events:
+        d = dict(d)
+        d.update(ev.changes)
+        if ev.controller == "updated":
+            for plant_name, hat in _HATS.items():
+                d[hat] = d[plant_name]
+        segs.append((int(round(ev.t * f_s)), d))
+    return [(k, Params.create(v)) for k, v in segs]
+
+
+def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = "auto",
+                 block_steps: int = kernel.DEFAULT_BLOCK_STEPS, progress=False
+                 ) -> SimulationResult:
+    """Simulate a scheduled run, segment by segment (metrics as :func:`simulate`)."""
+    segs = _segments(scn)
+    last = segs[-1][1]
+    N = int(last.n_steps)
+    final_c = kernel.make_coeffs(last)
+    used = "xla" if save_every is not None else engines.resolve(engine)
+    s = kernel.init_state(segs[0][1], kernel.make_coeffs(segs[0][1]))
+    traces = []
+    with progress_bar(N, None if progress is None else bool(progress)) as advance:
+        for j, (k0, p) in enumerate(segs):
+            k1 = segs[j + 1][0] if j + 1 < len(segs) else N
+            c = kernel.make_coeffs(p)
+            # every segment freezes at its own end and shares the run's tracking window
+            c = dataclasses.replace(c, n_end=jnp.asarray([k1]), k_win=final_c.k_win)
+            if j > 0:
+                prev = segs[j - 1][1]
+                ratio = float(p.reference.V_m) / float(prev.reference.V_m) \
+                    if float(prev.reference.V_m) != 0 else None
+                s = _rescale_reference(s, ratio, p, k0, segs[:j + 1])
+            if save_every is None:
+                s = engines.integrate(c, s, engine=used, k_start=k0, k_stop=k1,
+                                      block_steps=block_steps, progress=advance)
+            else:
+                s, tr = kernel.integrate_trace(c, s, save_every=save_every, k_start=k0,
+                                               block_steps=block_steps, progress=advance,
+                                               include_final=(j + 1 == len(segs)))
+                tr["omega"] = np.full(tr["k"].shape, float(p.reference.omega))
+                tr["R_hat"] = np.full(tr["k"].shape, float(p.controller.R_hat))
+                tr["C_hat"] = np.full(tr["k"].shape, float(p.controller.C_hat))
+                traces.append(tr)
+    metrics = _metrics(kernel.finalize(final_c, s), last.broadcast())
+    trace = None
+    if traces:
+        raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
+        trace = _trace_dataset(last, raw, pi_from_trace=True)
+        trace.attrs["events"] = repr([dataclasses.asdict(e) for e in scn.events])
+    return SimulationResult(params=last.broadcast(), metrics=metrics, trace=trace, engine=used)
+
+
+def _rescale_reference(s: kernel.State, ratio, p: Params, k0: int, segs) -> kernel.State:
+    """Keep the oscillator's phase across a change of V_m (exactly, from its state)."""
+    if ratio is None:  # the previous amplitude was 0: rebuild the phase from the segments
+        phase = 0.0
+        for (ka, pa), (kb, _) in zip(segs[:-1], segs[1:], strict=True):
+            phase += float(pa.reference.omega) * (kb - ka) / float(pa.run.f_s)
+        V = float(p.reference.V_m)
+        return dataclasses.replace(s, z1=jnp.asarray([V * math.sin(phase)]),
+                                   z2=jnp.asarray([V * math.cos(phase)]))
+    if ratio == 1.0:
+        return s
+    return dataclasses.replace(s, z1=jnp.asarray(s.z1) * ratio, z2=jnp.asarray(s.z2) * ratio)
