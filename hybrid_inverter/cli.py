@@ -161,6 +161,14 @@ def _build_parser() -> argparse.ArgumentParser:
     ce.add_argument("--json", action="store_true", help="print the results as JSON")
     ce.set_defaults(func=_cmd_certify)
 
+    f4 = sub.add_parser("fig4", help="the paper's Fig. 4: load steps, updated/fixed controller",
+                        description=FIG4_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    f4.add_argument("panel", choices=["a", "b", "c"], help="which panel")
+    f4.add_argument("--out-dir", default=".", metavar="DIR",
+                    help="where figN.png and figN.json go (created if missing)")
+    f4.set_defaults(func=_cmd_fig4)
+
     pl = sub.add_parser("plot", help="draw the stability map of a sweep store",
                         description=PLOT_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -199,6 +207,18 @@ examples:
   {PROG} certify --robust R=30:80 --largest-range
   {PROG} certify --fixed-controller R_hat=50 --plant-range R=10:90
   {PROG} certify --spec sweeps/map_r_omega.toml --out runs/r_omega
+"""
+
+FIG4_HELP = f"""\
+The paper's Fig. 4, from the Fig. 3 state (70 V offset), 4 s at 1 MHz, load step at t = 1 s:
+  a  50 -> 60 and 50 -> 80 ohm, controller updated at the step (P, Pi, Gamma for the new R)
+  b  the same with the controller fixed (R_hat = 50 ohm)
+  c  tracking error at t = 4 s against the load after the step, 10 to 90 ohm, fixed
+Writes fig4a.png (or b, c) and the numbers as fig4a.json, and prints a table.
+
+examples:
+  {PROG} fig4 a
+  {PROG} fig4 c --out-dir runs/paper
 """
 
 PLOT_HELP = f"""\
@@ -526,6 +546,57 @@ def _format_map_summary(s: dict) -> str:
             f"{s['n_P_certified']}, plant certified at {s['n_plant_certified']}, "
             f"stable by certificate at {s['n_certified_stable']}; max relative difference "
             f"to the closed form {s['max_relative_difference']:.2e}")
+
+
+def _cmd_fig4(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import paper
+    from .plot import plot_fig4_load_step, plot_fig4c, save_figure
+
+    out_dir = Path(args.out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"--out-dir {out_dir}: exists and is not a folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = f"fig4{args.panel}"
+    if args.panel in ("a", "b"):
+        mode = "updated" if args.panel == "a" else "fixed"
+        r = paper.fig4_load_step(mode)
+        rows = [{"R_after": R, "controller": mode,
+                 "tracking_error_at_4s": float(r.metrics["tracking_error"][j]),
+                 "rms_error_at_4s": float(r.metrics["rms_error"][j]),
+                 "status": int(r.metrics["status"][j])}
+                for j, R in enumerate(paper.FIG4_LOADS)]
+        fig, _, _ = plot_fig4_load_step(r.trace, paper.FIG4_LOADS,
+                                        title=f"Fig. 4 ({args.panel}): {mode} controller")
+        print(f"Fig. 4 ({args.panel}), load 50 ohm -> R at t = 1 s, {mode} controller:")
+        print("  R after (ohm)   tracking error at 4 s (V)   RMS (V)")
+        for row in rows:
+            print(f"  {row['R_after']:>13g}   {row['tracking_error_at_4s']:>25.4g}   "
+                  f"{row['rms_error_at_4s']:.4g}")
+        data = {"panel": args.panel, "rows": rows}
+    else:
+        d = paper.fig4c_sweep()
+        fig, _, _ = plot_fig4c(d)
+        tracked = d["R"][d["tracking_error"] < 0.01 * d["V_m"]]
+        data = {"panel": "c", "R": d["R"].tolist(),
+                "tracking_error_at_4s": d["tracking_error"].tolist(),
+                "certified_R_max": d["certified_R_max"],
+                "tracked_R": [float(tracked.min()), float(tracked.max())] if tracked.size
+                else None}
+        print("Fig. 4 (c), load 50 ohm -> R at t = 1 s, fixed controller, error at t = 4 s:")
+        for R, e in zip(d["R"][::5], d["tracking_error"][::5], strict=True):
+            print(f"  R = {R:5.1f} ohm: {e:10.4g} V")
+        print(f"  within 1 % of V_m for R in [{tracked.min():g}, {tracked.max():g}] ohm; "
+              f"certified (A(R)^T P + P A(R) < 0) for R < {d['certified_R_max']:.4g} ohm")
+    png = out_dir / f"{name}.png"
+    tmp = png.with_name(png.name + ".partial.png")
+    save_figure(fig, tmp)
+    os.replace(tmp, png)
+    (out_dir / f"{name}.json").write_text(json.dumps(data, indent=2))
+    print(f"wrote {png} and {out_dir / (name + '.json')}")
+    return 0
 
 
 def _cmd_plot(args) -> int:

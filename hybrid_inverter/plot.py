@@ -189,12 +189,18 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
         cs = ax.contour(x, y, margin, levels=[1.0], colors="w", linestyles=":", linewidths=2)
         artists.append(cs)
         ax.plot([], [], color="w", ls=":", lw=2, label="predicted boundary V_m||Gamma|| = 1")
-    if "certified_stable" in ds:
-        cert = np.asarray(ds["certified_stable"].values, dtype=float)
+    for name, color, label in (("certified_stable", "c", "certified (SDP + Theorem 1)"),
+                               ("certified_plant", "m", "fixed P certified for the plant")):
+        if name not in ds:
+            continue
+        if name == "certified_stable" and "certified_plant" in ds and not bool(
+                np.all(ds["certified_plant"].values)):
+            continue  # a map over a mismatched model: the fixed-P edge is the one to show
+        cert = np.asarray(ds[name].values, dtype=float)
         if x.size > 1 and y.size > 1 and 0 < cert.mean() < 1:
-            artists.append(ax.contour(x, y, cert, levels=[0.5], colors="c",
+            artists.append(ax.contour(x, y, cert, levels=[0.5], colors=color,
                                       linestyles="--", linewidths=1.4))
-            ax.plot([], [], color="c", ls="--", lw=1.4, label="certified (SDP + Theorem 1)")
+            ax.plot([], [], color=color, ls="--", lw=1.4, label=label)
     tracked = np.asarray(ds["tracked"].values, dtype=float)
     if x.size > 1 and y.size > 1 and 0 < tracked.mean() < 1:
         cs2 = ax.contour(x, y, tracked, levels=[0.5], colors="C1", linewidths=1.2)
@@ -251,3 +257,48 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
             ax.set_visible(False)
         return fig, list(axes.flat)
     raise ValueError(f"cannot plot a {len(dims)}-D sweep: slice it to 3 dimensions or fewer")
+
+
+def plot_fig4_load_step(trace, loads, *, t_event=1.0, title="", ax=None):
+    """Fig. 4 (a)/(b): |v_C - v_C,ref| (max per reference period) for each load, log scale."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+    t = np.asarray(trace["t"].values)
+    err = np.abs(np.asarray(trace["v_C"].values) - np.asarray(trace["v_C_ref"].values))
+    period = 2 * np.pi / float(np.asarray(trace["omega"].values).reshape(-1)[0])
+    artists = []
+    for j, R in enumerate(loads):
+        te, ee = _period_envelope(t, err[:, j], period)
+        artists += ax.semilogy(te, ee, lw=1.5, label=f"R: 50 -> {R:g} ohm")
+    artists.append(ax.axvline(t_event, color="k", ls="--", lw=0.9, label="load step"))
+    ax.set_xlabel("time t (s)")
+    ax.set_ylabel(r"max $|v_C - v_{C,\mathrm{ref}}|$ per period (V)")
+    ax.set_xlim(0, t[-1])
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(frameon=False)
+    if title:
+        ax.set_title(title)
+    return ax.figure, ax, artists
+
+
+def plot_fig4c(data, *, ax=None):
+    """Fig. 4 (c): tracking error at the horizon against the load after the step."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+    R, err = np.asarray(data["R"]), np.asarray(data["tracking_error"], float)
+    artists = ax.semilogy(R, err, "o-", ms=3, lw=1.0, color="C0",
+                          label="tracking error at t = 4 s (fixed controller, R_hat = 50)")
+    if np.isfinite(data.get("certified_R_max", np.nan)):
+        artists.append(ax.axvline(data["certified_R_max"], color="c", ls="--", lw=1.4,
+                                  label=f"certified up to R = {data['certified_R_max']:.3g} ohm"))
+    artists.append(ax.axhline(0.01 * data["V_m"], color="0.5", ls=":", lw=1.0,
+                              label="1 % of V_m"))
+    ax.set_xlabel("load after the step R (ohm)")
+    ax.set_ylabel("tracking error (V)")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(frameon=False, fontsize="small")
+    return ax.figure, ax, artists

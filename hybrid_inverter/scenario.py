@@ -186,11 +186,18 @@ def _segments(scn: Scenario):
 def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = "auto",
                  block_steps: int = kernel.DEFAULT_BLOCK_STEPS, progress=False
                  ) -> SimulationResult:
-    """Simulate a scheduled run, segment by segment (metrics as :func:`simulate`)."""
+    """Simulate a scheduled run, segment by segment (metrics as :func:`simulate`).
+
+    Values in ``scn.values`` and in the events' changes may be arrays: they broadcast into
+    a batch (e.g. the load after a change as an axis), all with the same event times.
+    """
     segs = _segments(scn)
+    shape = np.broadcast_shapes(*(p.shape for _, p in segs))
+    segs = [(k, _broadcast_to(p, shape)) for k, p in segs]
     last = segs[-1][1]
-    N = int(last.n_steps)
     final_c = kernel.make_coeffs(last)
+    n = int(np.prod(shape, dtype=np.int64))
+    N = int(np.max(last.n_steps))
     used = "xla" if save_every is not None else engines.resolve(engine)
     s = kernel.init_state(segs[0][1], kernel.make_coeffs(segs[0][1]))
     traces = []
@@ -199,12 +206,10 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
             k1 = segs[j + 1][0] if j + 1 < len(segs) else N
             c = kernel.make_coeffs(p)
             # every segment freezes at its own end and shares the run's tracking window
-            c = dataclasses.replace(c, n_end=jnp.asarray([k1]), k_win=final_c.k_win)
+            c = dataclasses.replace(c, n_end=jnp.full(n, k1, dtype=jnp.int64),
+                                    k_win=final_c.k_win)
             if j > 0:
-                prev = segs[j - 1][1]
-                ratio = float(p.reference.V_m) / float(prev.reference.V_m) \
-                    if float(prev.reference.V_m) != 0 else None
-                s = _rescale_reference(s, ratio, p, k0, segs[:j + 1])
+                s = _rescale_reference(s, segs[:j + 1])
             if save_every is None:
                 s = engines.integrate(c, s, engine=used, k_start=k0, k_stop=k1,
                                       block_steps=block_steps, progress=advance)
@@ -212,28 +217,45 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
                 s, tr = kernel.integrate_trace(c, s, save_every=save_every, k_start=k0,
                                                block_steps=block_steps, progress=advance,
                                                include_final=(j + 1 == len(segs)))
-                tr["omega"] = np.full(tr["k"].shape, float(p.reference.omega))
-                tr["R_hat"] = np.full(tr["k"].shape, float(p.controller.R_hat))
-                tr["C_hat"] = np.full(tr["k"].shape, float(p.controller.C_hat))
+                f = p.flat()
+                m = tr["k"].shape[0]
+                for name, value in (("omega", f.reference.omega), ("R_hat", f.controller.R_hat),
+                                    ("C_hat", f.controller.C_hat)):
+                    tr[name] = np.broadcast_to(np.asarray(value)[None, :], (m, n))
                 traces.append(tr)
-    metrics = _metrics(kernel.finalize(final_c, s), last.broadcast())
+    metrics = _metrics(kernel.finalize(final_c, s), last)
     trace = None
     if traces:
         raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
         trace = _trace_dataset(last, raw, pi_from_trace=True)
         trace.attrs["events"] = repr([dataclasses.asdict(e) for e in scn.events])
-    return SimulationResult(params=last.broadcast(), metrics=metrics, trace=trace, engine=used)
+    return SimulationResult(params=last, metrics=metrics, trace=trace, engine=used)
 
 
-def _rescale_reference(s: kernel.State, ratio, p: Params, k0: int, segs) -> kernel.State:
+def _broadcast_to(p: Params, shape) -> Params:
+    import jax
+
+    return jax.tree_util.tree_map(
+        lambda x: np.broadcast_to(np.asarray(x, dtype=np.float64), shape), p)
+
+
+def _rescale_reference(s: kernel.State, segs) -> kernel.State:
     """Keep the oscillator's phase across a change of V_m (exactly, from its state)."""
-    if ratio is None:  # the previous amplitude was 0: rebuild the phase from the segments
-        phase = 0.0
-        for (ka, pa), (kb, _) in zip(segs[:-1], segs[1:], strict=True):
-            phase += float(pa.reference.omega) * (kb - ka) / float(pa.run.f_s)
-        V = float(p.reference.V_m)
-        return dataclasses.replace(s, z1=jnp.asarray([V * math.sin(phase)]),
-                                   z2=jnp.asarray([V * math.cos(phase)]))
-    if ratio == 1.0:
+    (_, prev), (_, p) = segs[-2], segs[-1]
+    V_old = np.asarray(prev.flat().reference.V_m)
+    V_new = np.asarray(p.flat().reference.V_m)
+    if np.array_equal(V_old, V_new):
         return s
-    return dataclasses.replace(s, z1=jnp.asarray(s.z1) * ratio, z2=jnp.asarray(s.z2) * ratio)
+    z1, z2 = np.asarray(s.z1), np.asarray(s.z2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(V_old != 0, V_new / V_old, 0.0)
+    z1n, z2n = z1 * ratio, z2 * ratio
+    lost = V_old == 0
+    if np.any(lost):  # the previous amplitude was 0: rebuild the phase from the segments
+        phase = np.zeros_like(V_old)
+        for (ka, pa), (kb, _) in zip(segs[:-1], segs[1:], strict=True):
+            fa = pa.flat()
+            phase = phase + np.asarray(fa.reference.omega) * (kb - ka) / np.asarray(fa.run.f_s)
+        z1n = np.where(lost, V_new * np.sin(phase), z1n)
+        z2n = np.where(lost, V_new * np.cos(phase), z2n)
+    return dataclasses.replace(s, z1=jnp.asarray(z1n), z2=jnp.asarray(z2n))

@@ -164,7 +164,7 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], pi_from_trace: bo
     t = raw["k"][:, None] / p.run.f_s[None, :]  # (m, n): systems may have different f_s
     z1, z2 = raw["z1"], raw["z2"]
     if pi_from_trace:
-        omega, R_hat, C_hat = (raw[n][:, None] for n in ("omega", "R_hat", "C_hat"))
+        omega, R_hat, C_hat = (raw[n] for n in ("omega", "R_hat", "C_hat"))  # (m, n)
     else:
         omega, R_hat, C_hat = p.reference.omega, p.controller.R_hat, p.controller.C_hat
     i_ref = z1 / R_hat + omega * C_hat * z2

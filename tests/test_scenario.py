@@ -128,3 +128,18 @@ def test_shipped_scenarios_load():
     assert {"fig4a_80", "fig4b_80", "reference_steps"} <= set(names)
     assert names["fig4b_80"].events[0].controller == "fixed"
     assert jnp.isclose(names["reference_steps"].events[1].changes["omega"], 100 * np.pi)
+
+
+def test_cli_fig4c_table_and_files(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "hybrid_inverter", "fig4", "c", "--out-dir",
+                           str(tmp_path)], capture_output=True, text=True,
+                          env=dict(os.environ, CI="1"), timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    import json
+
+    data = json.loads((tmp_path / "fig4c.json").read_text())
+    err = dict(zip(data["R"], data["tracking_error_at_4s"], strict=True))
+    assert err[60.0] < 0.01 * 177.0 < err[80.0]  # 60 ohm still tracks, 80 ohm diverges
+    assert data["certified_R_max"] == pytest.approx(59.0, rel=1e-4)
+    assert (tmp_path / "fig4c.png").read_bytes()[:4] == b"\x89PNG"
+    assert "certified" in proc.stdout
