@@ -169,10 +169,14 @@ def load_scenario(path: str | Path, *, overrides: Mapping[str, float] | None = N
 def _segments(scn: Scenario):
     """(k_start, Params) per segment, with the controller's model resolved at each event."""
     base = scn.params()
-    d = {k: float(v) for k, v in base.as_dict().items()}
+    d = {k: np.asarray(v) for k, v in base.as_dict().items()}
     d.pop("f")
     segs = [(0, dict(d))]
-    f_s = d["f_s"]
+    f_s_all = np.unique(d["f_s"])
+    if f_s_all.size != 1:
+        raise ScenarioError("a scheduled batch needs one f_s for all its systems (the event "
+                            "samples are shared)")
+    f_s = float(f_s_all[0])
     for ev in scn.events:
         d = dict(d)
         d.update(ev.changes)

@@ -31,7 +31,7 @@ from .params import PARAMETERS, ParameterError, Params
 __all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
 
 DEFAULT_TRACKED_BELOW = 0.01
-_SECTIONS = {"sweep", "fixed", "axes", "metrics"}
+_SECTIONS = {"sweep", "fixed", "axes", "metrics", "events"}
 
 
 class SpecError(ValueError):
@@ -48,6 +48,9 @@ class SweepSpec:
     name: str = ""
     description: str = ""
     source: str = field(default="", compare=False)  # where it was read from
+    #: scheduled changes (as in a scenario); an axis named "events.I.FIELD" sweeps FIELD
+    #: of event I (e.g. the load after a step)
+    events: tuple = ()
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -66,6 +69,9 @@ class SweepSpec:
             # a list, not a table: the order of the axes is the order of the dimensions
             "axes": [[k, [float(x) for x in v]] for k, v in self.axes.items()],
             "metrics": {"tracked_below": float(self.tracked_below)},
+            "events": [{"t": e.t, "controller": e.controller,
+                        "changes": {k: float(v) for k, v in e.changes.items()}}
+                       for e in self.events],
         }
 
     def canonical_json(self) -> str:
@@ -79,8 +85,28 @@ class SweepSpec:
         idx = np.unravel_index(np.asarray(flat_index, dtype=np.int64), self.shape)
         values: dict[str, Any] = dict(self.fixed)
         for name, i in zip(names, idx, strict=True):
-            values[name] = self.axes[name][i]
+            if not name.startswith("events."):
+                values[name] = self.axes[name][i]
         return Params.create(values)
+
+    def scenario(self, flat_index: np.ndarray):
+        """The scheduled run of the grid points at ``flat_index`` (values as arrays)."""
+        import dataclasses
+
+        from .scenario import Scenario
+
+        idx = np.unravel_index(np.asarray(flat_index, dtype=np.int64), self.shape)
+        values: dict[str, Any] = dict(self.fixed)
+        events = [dataclasses.replace(e, changes=dict(e.changes)) for e in self.events]
+        for name, i in zip(self.axes, idx, strict=True):
+            v = self.axes[name][i]
+            if name.startswith("events."):
+                _, j, fld = name.split(".")
+                events[int(j)].changes["omega" if fld == "f" else fld] = (
+                    2 * math.pi * v if fld == "f" else v)
+            else:
+                values[name] = v
+        return Scenario(values=values, events=tuple(events), name=self.name)
 
 
 def _axis_values(name: str, raw: Any) -> np.ndarray:
@@ -142,7 +168,19 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
             raise SpecError(f"[{section}] must be a table")
     if not axes_raw:
         raise SpecError("[axes] is empty: a sweep needs at least one axis")
-    for name in list(fixed_raw) + list(axes_raw) + list(overrides or {}):
+    raw_events = data.get("events", [])
+    if not isinstance(raw_events, list):
+        raise SpecError("events must be an array of tables ([[events]])")
+    event_axes = [n for n in axes_raw if n.startswith("events.")]
+    for name in event_axes:
+        parts = name.split(".")
+        if (len(parts) != 3 or not parts[1].isdigit() or int(parts[1]) >= len(raw_events)
+                or parts[2] not in ("R", "L", "C", "V_DC", "V_m", "omega", "f")):
+            raise SpecError(f"axes.{name}: an event axis is named events.I.FIELD with I the "
+                            f"index of an [[events]] entry (0..{len(raw_events) - 1}) and FIELD "
+                            "one of R, L, C, V_DC, V_m, omega, f")
+    for name in list(fixed_raw) + [n for n in axes_raw if n not in event_axes] + list(
+            overrides or {}):
         if name not in PARAMETERS:
             raise SpecError(f"unknown parameter {name!r}: known parameters are "
                             f"{', '.join(PARAMETERS)}")
@@ -156,7 +194,8 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
             raise SpecError(f"--set {name}: {name} is an axis of this sweep, not a fixed value")
         fixed[name] = float(value)
     axes = {name: _axis_values(name, raw) for name, raw in axes_raw.items()}
-    names = set(fixed) | set(axes)
+    events = _events(raw_events, axes, fixed)
+    names = set(fixed) | {n for n in axes if not n.startswith("events.")}
     if {"f", "omega"} <= names:
         raise SpecError("give either omega or f, not both (omega = 2 pi f)")
     for name in fixed:
@@ -168,6 +207,13 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
     except ParameterError as exc:
         raise SpecError(f"[fixed] {exc}") from None
     for name, values in axes.items():
+        if name.startswith("events."):
+            name_ = name.split(".")[2]
+            try:
+                Params.create({name_: values})
+            except ParameterError as exc:
+                raise SpecError(f"axes.{name}: {exc}") from None
+            continue
         try:
             Params.create({**fixed, name: values})
         except ParameterError as exc:
@@ -187,7 +233,38 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
                         "are name, description")
     return SweepSpec(fixed=fixed, axes=axes, tracked_below=float(tracked_below),
                      name=str(meta.get("name", "")), description=str(meta.get("description", "")),
-                     source=source)
+                     source=source, events=events)
+
+
+def _events(raw_events, axes, fixed):
+    """Validate [[events]] of a sweep (event times before every grid point's t_end)."""
+    if not raw_events:
+        return ()
+    from .scenario import ScenarioError, _event
+
+    if "t_end" in axes or "f_s" in axes:
+        raise SpecError("a sweep with [[events]] cannot have t_end or f_s as an axis")
+    t_end = float(fixed.get("t_end", PARAMETERS["t_end"].default))
+    out = []
+    for i, raw in enumerate(raw_events):
+        if not isinstance(raw, Mapping):
+            raise SpecError(f"events[{i}]: each event must be a table ([[events]])")
+        probe = dict(raw)
+        for name, values in axes.items():  # axis-driven fields count as changes
+            if name.startswith(f"events.{i}."):
+                probe[name.split(".")[2]] = float(values[0])
+        try:
+            ev = _event(i, probe, t_end)
+        except ScenarioError as exc:
+            raise SpecError(str(exc)) from None
+        changes = {k: v for k, v in ev.changes.items()
+                   if f"events.{i}.{k}" not in axes
+                   and not (k == "omega" and f"events.{i}.f" in axes)}
+        out.append(type(ev)(t=ev.t, changes=changes, controller=ev.controller))
+    times = [e.t for e in out]
+    if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        raise SpecError("events must be in increasing time order")
+    return tuple(out)
 
 
 def load_spec(path: str | Path, *, overrides: Mapping[str, float] | None = None) -> SweepSpec:

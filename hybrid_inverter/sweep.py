@@ -180,10 +180,12 @@ class SweepStore:
 
         dims = list(spec.axes)
         for name, values in spec.axes.items():
+            info = PARAMETERS[name.split(".")[-1]]  # "events.I.R" describes R after event I
+            long_name = info.description + (
+                f" after event {name.split('.')[1]}" if name.startswith("events.") else "")
             arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype="f8",
                                      dimension_names=[name],
-                                     attributes={"units": PARAMETERS[name].unit,
-                                                 "long_name": PARAMETERS[name].description})
+                                     attributes={"units": info.unit, "long_name": long_name})
             arr[:] = values
         for name, (dtype, fill, units, desc) in VARIABLES.items():
             group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
@@ -250,12 +252,22 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
                    block_steps: int, progress: Callable[[int], None] | None):
     n = flat.size
     padded = np.concatenate([flat, np.full(pad_to - n, flat[-1])]) if pad_to > n else flat
-    params = spec.params(padded)
-    c = kernel.make_coeffs(params)
-    s = kernel.init_state(params, c)
-    final = engines.integrate(c, s, engine=engine, block_steps=block_steps, progress=progress)
-    m = kernel.finalize(c, final)
-    p = params.flat()
+    if spec.events:  # a scheduled run per point; the metrics refer to the final segment
+        from .scenario import run_scenario
+
+        r = run_scenario(spec.scenario(padded), engine=engine, block_steps=block_steps)
+        p = r.params.flat()
+        m = kernel.Metrics(**{k: np.asarray(r.metrics[k]).reshape(-1) for k in
+                              ("tracking_error", "rms_error", "switchings", "peak_i_L",
+                               "v_C_final", "i_L_final", "status")})
+    else:
+        params = spec.params(padded)
+        c = kernel.make_coeffs(params)
+        s = kernel.init_state(params, c)
+        final = engines.integrate(c, s, engine=engine, block_steps=block_steps,
+                                  progress=progress)
+        m = kernel.finalize(c, final)
+        p = params.flat()
     err = np.asarray(m.tracking_error)[:n]
     status = np.asarray(m.status)[:n].astype(np.int8)
     V_m = np.asarray(p.reference.V_m)[:n]

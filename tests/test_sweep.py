@@ -47,7 +47,7 @@ def test_shipped_specs_load_and_have_the_promised_grids():
     assert shapes == {"quick": (12, 10), "fig5_top": (91,), "fig5_bottom": (59,),
                       "map_vm_omega": (91, 60), "map_r_omega": (40, 60),
                       "map_r_vm_omega": (5, 10, 12), "fixed_controller_R": (81,),
-                      "robustness_R_Rhat": (46, 46)}
+                      "robustness_R_Rhat": (46, 46), "fig4c": (81,)}
     r = load_spec(SWEEPS / "map_r_omega.toml").axes["R"]
     np.testing.assert_allclose(r[1] / r[0], r[-1] / r[-2])  # log scale
 
@@ -322,3 +322,39 @@ def test_axis_order_is_part_of_the_spec(tmp_path):
     b = parse_spec({"axes": {"omega": [300.0, 400.0, 500.0], "V_m": [100.0, 200.0]}})
     assert a.canonical_json() != b.canonical_json()
     assert a.shape == (2, 3) and b.shape == (3, 2)
+
+
+def test_event_values_as_axes_equal_scheduled_runs(tmp_path):
+    from hybrid_inverter.scenario import parse_scenario, run_scenario
+
+    spec = parse_spec({"fixed": {"t_end": 0.03},
+                       "events": [{"t": 0.01, "controller": "fixed"},
+                                  {"t": 0.02, "V_m": 200.0}],
+                       "axes": {"events.0.R": [40.0, 80.0], "V_m": [150.0, 177.0]}})
+    run_sweep(spec, tmp_path / "s")
+    ds = open_sweep(tmp_path / "s").load()
+    assert ds["tracking_error"].dims == ("events.0.R", "V_m")
+    for i, R in enumerate([40.0, 80.0]):
+        for j, V in enumerate([150.0, 177.0]):
+            one = run_scenario(parse_scenario({"fixed": {"t_end": 0.03, "V_m": V}, "events": [
+                {"t": 0.01, "R": R, "controller": "fixed"}, {"t": 0.02, "V_m": 200.0}]}))
+            assert ds["tracking_error"].values[i, j] == one.summary()["tracking_error"]
+            assert ds["switchings"].values[i, j] == one.summary()["switchings"]
+
+
+@pytest.mark.parametrize("data, fragment", [
+    ({"events": [{"t": 0.5, "controller": "fixed"}], "axes": {"events.1.R": [1.0]}},
+     "an event axis is named events.I.FIELD"),
+    ({"events": [{"t": 0.5, "controller": "fixed"}], "axes": {"events.0.Q": [1.0]}},
+     "an event axis is named events.I.FIELD"),
+    ({"events": [{"t": 0.5, "R": 60.0, "controller": "fixed"}], "axes": {"t_end": [1.0, 2.0]}},
+     "cannot have t_end or f_s as an axis"),
+    ({"events": [{"t": 9.0, "controller": "fixed"}], "axes": {"events.0.R": [60.0]}},
+     "0 < t < t_end"),
+    ({"events": [{"t": 0.5, "controller": "fixed"}], "axes": {"events.0.R": [-1.0]}},
+     "R = -1 is out of range"),
+])
+def test_bad_event_sweeps(data, fragment):
+    with pytest.raises(SpecError) as info:
+        parse_spec({"fixed": {"t_end": 1.0}, **data})
+    assert fragment in str(info.value)
