@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from . import engines, kernel, model
+from . import engines, kernel
 from .spec import SweepSpec
 
 __all__ = [
@@ -256,36 +256,25 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
         from .scenario import run_scenario
 
         r = run_scenario(spec.scenario(padded), engine=engine, block_steps=block_steps)
-        p = r.params.flat()
-        m = kernel.Metrics(**{k: np.asarray(r.metrics[k]).reshape(-1) for k in
-                              ("tracking_error", "rms_error", "switchings", "peak_i_L",
-                               "v_C_final", "i_L_final", "status")})
+        p, metrics = r.params.flat(), r.metrics
     else:
-        params = spec.params(padded)
+        from .simulate import _metrics
+
+        params = spec.params(padded).flat()
         c = kernel.make_coeffs(params)
         s = kernel.init_state(params, c)
         final = engines.integrate(c, s, engine=engine, block_steps=block_steps,
                                   progress=progress)
-        m = kernel.finalize(c, final)
-        p = params.flat()
-    err = np.asarray(m.tracking_error)[:n]
-    status = np.asarray(m.status)[:n].astype(np.int8)
+        p, metrics = params, _metrics(kernel.finalize(c, final), params)
+    out = {name: np.asarray(metrics[name]).reshape(-1)[:n] for name in VARIABLES
+           if name in metrics}
+    out["status"] = out["status"].astype(np.int8)
+    out["switchings"] = out["switchings"].astype(np.int64)
+    out["n_steps"] = np.asarray(p.run.n_steps)[:n]
     V_m = np.asarray(p.reference.V_m)[:n]
-    margin = np.asarray(model.margin_of(p))[:n]
-    n_steps = np.asarray(p.run.n_steps)[:n]
-    switchings = np.asarray(m.switchings)[:n].astype(np.int64)
-    return {
-        "tracking_error": err,
-        "rms_error": np.asarray(m.rms_error)[:n],
-        "switchings": switchings,
-        "switching_frequency": switchings / np.asarray(p.run.t_end)[:n],
-        "peak_i_L": np.asarray(m.peak_i_L)[:n],
-        "status": status,
-        "n_steps": n_steps,
-        "predicted_margin": margin,
-        "predicted_stable": margin < 1.0,
-        "tracked": (status == kernel.STATUS_OK) & (err < spec.tracked_below * V_m),
-    }, int(np.sum(n_steps))
+    out["tracked"] = ((out["status"] == kernel.STATUS_OK)
+                      & (out["tracking_error"] < spec.tracked_below * V_m))
+    return out, int(np.sum(out["n_steps"]))
 
 
 def _run_chunk(spec: SweepSpec, path: str, ch: _Chunk, pad_to: int, engine: str,
