@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,3 +21,14 @@ def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, 
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: malformed TOML: {exc}") from None
+
+
+def load_toml(path: str | Path, error: type[Exception], what: str,
+              parse: Callable[..., Any], **kwargs) -> Any:
+    """Read ``path`` and ``parse(data, source=path, **kwargs)``; errors name the file."""
+    path = Path(path)
+    data = read_toml(path, error, what)
+    try:
+        return parse(data, source=str(path), **kwargs)
+    except error as exc:
+        raise error(f"{path}: {exc}") from None

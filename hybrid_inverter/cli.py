@@ -73,6 +73,14 @@ omega / f, controller = "updated" or "fixed"); --set overrides its [fixed] value
 """
 
 
+def _add_progress_flags(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """--progress / --no-progress into ``args.progress`` (None: decide by the terminal)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--progress", dest="progress", action="store_true", default=None,
+                       help=help_text)
+    group.add_argument("--no-progress", dest="progress", action="store_false")
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Batch simulator for the hybrid control law of "
                      "the half-bridge inverter (Colón-Reyes et al.).")
@@ -99,10 +107,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-figure", action="store_true", help="do not draw the figure")
     sim.add_argument("--json", action="store_true",
                      help="print the metrics and parameters as JSON on stdout")
-    prog = sim.add_mutually_exclusive_group()
-    prog.add_argument("--progress", dest="progress", action="store_true", default=None,
-                      help="show a progress bar (default: only on a terminal, not in CI)")
-    prog.add_argument("--no-progress", dest="progress", action="store_false")
+    _add_progress_flags(sim, "show a progress bar (default: only on a terminal, not in CI)")
     sim.set_defaults(func=_cmd_simulate)
 
     sw = sub.add_parser("sweep", help="run (or resume) a parameter sweep from a TOML spec",
@@ -129,10 +134,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--yes", action="store_true",
                     help="run grids larger than the limit of 250,000 points")
     sw.add_argument("--json", action="store_true", help="print the summary as JSON")
-    sw_prog = sw.add_mutually_exclusive_group()
-    sw_prog.add_argument("--progress", dest="progress", action="store_true", default=None,
-                         help="a progress bar (default: on a terminal; plain lines otherwise)")
-    sw_prog.add_argument("--no-progress", dest="progress", action="store_false")
+    _add_progress_flags(sw, "a progress bar (default: on a terminal; plain lines otherwise)")
     sw.set_defaults(func=_cmd_sweep)
 
     ce = sub.add_parser("certify", help="certify the Lyapunov matrix P with an SDP (cvxpy)",

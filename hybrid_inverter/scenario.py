@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import engines, kernel
-from ._toml import read_toml
+from ._toml import load_toml
 from .params import PARAMETERS, ParameterError, Params
 from .simulate import SimulationResult, _metrics, _trace_dataset, progress_bar
 
@@ -158,12 +158,7 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
 def load_scenario(path: str | Path, *, overrides: Mapping[str, float] | None = None
                   ) -> Scenario:
     """Read and validate a TOML scenario. Raises ScenarioError (one line)."""
-    path = Path(path)
-    data = read_toml(path, ScenarioError, "scenario")
-    try:
-        return parse_scenario(data, overrides=overrides, source=str(path))
-    except ScenarioError as exc:
-        raise ScenarioError(f"{path}: {exc}") from None
+    return load_toml(path, ScenarioError, "scenario", parse_scenario, overrides=overrides)
 
 
 def _segments(scn: Scenario):

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ._toml import read_toml
+from ._toml import load_toml
 from .params import PARAMETERS, ParameterError, Params
 
 __all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
@@ -269,9 +269,4 @@ def _events(raw_events, axes, fixed):
 
 def load_spec(path: str | Path, *, overrides: Mapping[str, float] | None = None) -> SweepSpec:
     """Read and validate a TOML sweep spec. Raises SpecError (one line)."""
-    path = Path(path)
-    data = read_toml(path, SpecError, "spec")
-    try:
-        return parse_spec(data, overrides=overrides, source=str(path))
-    except SpecError as exc:
-        raise SpecError(f"{path}: {exc}") from None
+    return load_toml(path, SpecError, "spec", parse_spec, overrides=overrides)
