@@ -30,6 +30,8 @@ __all__ = [
     "Reference",
     "ControllerModel",
     "RunSettings",
+    "Droop",
+    "DROOP_PARAMETERS",
     "Params",
     "parse_value",
 ]
@@ -44,7 +46,7 @@ class ParamInfo:
     """What a parameter is: its record, default, unit, meaning and allowed range."""
 
     name: str
-    record: str  # "plant", "reference", "controller", "run"
+    record: str  # "plant", "reference", "controller", "run", "droop"
     default: float | None
     unit: str
     description: str
@@ -60,6 +62,7 @@ class ParamInfo:
 
 
 _TWO_PI = 2.0 * math.pi
+_SQRT2 = math.sqrt(2.0)
 
 #: Every parameter the simulator knows, by the paper's symbol.  ``f`` is an alias
 #: for ``omega = 2 pi f``; the controller-model entries default to the plant's value.
@@ -82,8 +85,25 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("t_end", "run", 4.0, "s", "simulated horizon", 0.0),
         ParamInfo("v_C0", "run", 70.0, "V", "initial capacitor voltage", None),
         ParamInfo("i_L0", "run", 0.0, "A", "initial inductor current", None),
+        # grid-forming droop on top of the switching law (any of these turns it on)
+        ParamInfo("k_p", "droop", 0.0, "(rad/s)/W", "droop gain of omega on real power", 0.0,
+                  strict=False),
+        ParamInfo("k_q", "droop", 0.0, "V/VAR", "droop gain of V_m on reactive power", 0.0,
+                  strict=False),
+        ParamInfo("P_star", "droop", None, "W",
+                  "real-power setpoint (default V_m^2 / R of the starting values)", None),
+        ParamInfo("Q_star", "droop", 0.0, "VAR", "reactive-power setpoint", None),
+        ParamInfo("f_lpf", "droop", 10.0, "Hz", "cutoff of the power measurement's low-pass",
+                  0.0),
+        ParamInfo("k_sogi", "droop", math.sqrt(2.0), "",
+                  "gain of the SOGI quadrature filters (damping k_sogi / 2)", 0.0),
+        ParamInfo("f_droop", "droop", 1e4, "Hz",
+                  "rate of the droop law and the power filters (f_s / f_droop an integer)", 0.0),
     ]
 }
+
+#: The droop parameters; giving any of them runs the droop layer (see hybrid_inverter.droop).
+DROOP_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.record == "droop")
 
 _HAT_OF = {"R_hat": "R", "L_hat": "L", "C_hat": "C"}
 
@@ -225,6 +245,55 @@ class RunSettings:
         return np.rint(np.asarray(self.t_end) * np.asarray(self.f_s)).astype(np.int64)
 
 
+@_pytree
+@dataclass(frozen=True)
+class Droop:
+    """Grid-forming droop over the switching law (see :mod:`hybrid_inverter.droop`).
+
+    omega = omega* + k_p (P* - P) and V_m = V_m* + k_q (Q* - Q), where omega* and V_m* are
+    the reference's omega and V_m, and P, Q the filtered alpha-beta powers measured at the
+    inverter's output; evaluated every f_s / f_droop samples.
+    """
+
+    k_p: Any
+    k_q: Any
+    P_star: Any
+    Q_star: Any
+    f_lpf: Any
+    k_sogi: Any
+    f_droop: Any
+
+    @classmethod
+    def create(cls, *, P_star, k_p=0.0, k_q=0.0, Q_star=0.0, f_lpf=10.0,
+               k_sogi=_SQRT2, f_droop=1e4) -> Droop:
+        """Validated droop settings. Raises ParameterError."""
+        return cls(k_p=_check("k_p", k_p), k_q=_check("k_q", k_q),
+                   P_star=_check("P_star", P_star), Q_star=_check("Q_star", Q_star),
+                   f_lpf=_check("f_lpf", f_lpf), k_sogi=_check("k_sogi", k_sogi),
+                   f_droop=_check("f_droop", f_droop))
+
+
+def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
+    ratio = np.asarray(run.f_s) / np.asarray(droop.f_droop)
+    M = np.rint(ratio)
+    bad = (M < 1) | (np.abs(ratio - M) > 1e-9 * np.maximum(M, 1))
+    if np.any(bad):
+        i = np.argwhere(np.atleast_1d(bad))[0]
+        f = float(np.atleast_1d(np.broadcast_to(droop.f_droop, np.shape(bad)))[tuple(i)])
+        fs = float(np.atleast_1d(np.broadcast_to(run.f_s, np.shape(bad)))[tuple(i)])
+        raise ParameterError(f"f_droop = {f:g} Hz is out of range: the droop rate must divide "
+                             f"f_s = {fs:g} Hz (f_s / f_droop an integer >= 1)")
+    # the SOGI runs at the droop rate: at most 0.5 rad of reference phase per update
+    phase = np.asarray(omega) / (np.asarray(run.f_s) / M)
+    if np.any(phase > 0.5):
+        i = np.argwhere(np.atleast_1d(phase > 0.5))[0]
+        f = float(np.atleast_1d(np.broadcast_to(droop.f_droop, np.shape(phase)))[tuple(i)])
+        w = float(np.atleast_1d(np.broadcast_to(omega, np.shape(phase)))[tuple(i)])
+        raise ParameterError(f"f_droop = {f:g} Hz is out of range: the droop rate must be at "
+                             f"least 2 omega = {2 * w:g} Hz (0.5 rad of reference phase per "
+                             "update at most)")
+
+
 _RECORDS = ("plant", "reference", "controller", "run")
 
 
@@ -237,6 +306,7 @@ class Params:
     reference: Reference
     controller: ControllerModel
     run: RunSettings
+    droop: Droop | None = None  # None: the plain switching law, no droop layer
 
     @classmethod
     def create(cls, values: Mapping[str, Any] | None = None, /, **kwargs: Any) -> Params:
@@ -244,6 +314,8 @@ class Params:
 
         Values may be scalars or arrays; arrays broadcast together into a batch.
         ``R_hat``, ``L_hat``, ``C_hat`` not given follow the plant's ``R``, ``L``, ``C``.
+        Any droop parameter (:data:`DROOP_PARAMETERS`) turns the droop layer on; then
+        ``P_star`` not given is ``V_m^2 / R``, the resistive load's alpha-beta power.
 
         Raises:
             ParameterError: an unknown name, a value out of range, or both f and omega.
@@ -265,13 +337,22 @@ class Params:
         controller = ControllerModel.create(**hats, alpha=pick("alpha"))
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
                                  i_L0=pick("i_L0"))
-        return cls(plant=plant, reference=reference, controller=controller, run=run)
+        droop = None
+        if any(name in given for name in DROOP_PARAMETERS):
+            P_star = given.get("P_star")
+            if P_star is None:
+                P_star = np.asarray(reference.V_m) ** 2 / np.asarray(plant.R)
+            droop = Droop.create(P_star=P_star, **{n: pick(n) for n in DROOP_PARAMETERS
+                                                  if n != "P_star"})
+            _check_droop_rate(droop, run, reference.omega)
+        return cls(plant=plant, reference=reference, controller=controller, run=run,
+                   droop=droop)
 
     # -- views ---------------------------------------------------------------------------
     def as_dict(self) -> dict[str, Any]:
         """Flat mapping from the paper's names to values (``f`` derived from ``omega``)."""
         out: dict[str, Any] = {}
-        for rec in _RECORDS:
+        for rec in _RECORDS + (("droop",) if self.droop is not None else ()):
             for field in dataclasses.fields(getattr(self, rec)):
                 out[field.name] = getattr(getattr(self, rec), field.name)
         out["f"] = self.reference.omega / _TWO_PI

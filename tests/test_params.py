@@ -94,6 +94,6 @@ def test_records_are_pytrees_that_pass_through_jit():
 
 def test_every_parameter_has_a_record_and_unit_text():
     for info in PARAMETERS.values():
-        assert info.record in {"plant", "reference", "controller", "run"}
+        assert info.record in {"plant", "reference", "controller", "run", "droop"}
         assert info.range_text().startswith("a finite number")
     assert Reference.create(f=60.0).f == pytest.approx(60.0)
