@@ -44,6 +44,7 @@ from .params import Params
 __all__ = [
     "STATUS_OK",
     "STATUS_NONFINITE",
+    "STATUS_DROOP",
     "STATUS_NAMES",
     "Coeffs",
     "State",
@@ -56,11 +57,14 @@ __all__ = [
     "integrate",
     "integrate_trace",
     "block_plan",
+    "PlainStepper",
 ]
 
 STATUS_OK = 0
 STATUS_NONFINITE = 1
-STATUS_NAMES = {STATUS_OK: "ok", STATUS_NONFINITE: "non-finite"}
+STATUS_DROOP = 2  # the droop layer commanded an amplitude or frequency out of range
+STATUS_NAMES = {STATUS_OK: "ok", STATUS_NONFINITE: "non-finite",
+                STATUS_DROOP: "droop out of range"}
 
 #: Default number of steps per compiled block (about 0.1 s of simulated time at 1 MHz).
 DEFAULT_BLOCK_STEPS = 1 << 17
@@ -228,17 +232,40 @@ def finalize(c: Coeffs, s: State) -> Metrics:
 
 # -- the blocked loop -------------------------------------------------------------------
 
-@partial(jax.jit, static_argnames=("n_steps", "window"))
-def _run_block(c: Coeffs, s: State, k0, *, n_steps: int, window: bool) -> State:
+class PlainStepper:
+    """What the blocked loops need to know about a kind of run (here: the plain law).
+
+    A stepper names the one-system ``step``, the quantities a trace records from the
+    state (``record`` / ``names``) and the decision at a final sample (``decide``);
+    :mod:`hybrid_inverter.droop` has the droop layer's.
+    """
+
+    names = ("v_C", "i_L", "z1", "z2")
+
+    @staticmethod
+    def step(c, s, k, window):
+        return step(c, s, k, window=window)
+
+    @staticmethod
+    def record(s):
+        return (s.v_C, s.i_L, s.z1, s.z2)
+
+    @staticmethod
+    def decide(c, s):
+        return decide(c, s.v_C, s.i_L, s.z1, s.z2)
+
+
+@partial(jax.jit, static_argnames=("n_steps", "window", "stepper"))
+def _run_block(c, s, k0, *, n_steps: int, window: bool, stepper=PlainStepper):
     def body(j, st):
-        st, _ = _batched_step_w(c, st, k0 + j, window)
+        st, _ = _batched_step_w(c, st, k0 + j, window, stepper)
         return st
 
     return lax.fori_loop(0, n_steps, body, s)
 
 
-def _batched_step_w(c, s, k, window):
-    return jax.vmap(partial(step, window=window), in_axes=(0, 0, None))(c, s, k)
+def _batched_step_w(c, s, k, window, stepper=PlainStepper):
+    return jax.vmap(partial(stepper.step, window=window), in_axes=(0, 0, None))(c, s, k)
 
 
 def block_plan(n_total: int, block_steps: int) -> tuple[int, int]:
@@ -259,6 +286,7 @@ def integrate(
     k_stop: int | None = None,
     block_steps: int = DEFAULT_BLOCK_STEPS,
     progress: Callable[[int], None] | None = None,
+    stepper=PlainStepper,
 ) -> State:
     """Advance a batch from sample ``k_start`` to ``k_stop`` (default: the largest N).
 
@@ -266,6 +294,7 @@ def integrate(
         c, s: coefficients and state, fields of shape ``(n,)``.
         block_steps: steps per compiled block (results do not depend on it).
         progress: called with the number of steps done after each block.
+        stepper: the kind of run (:class:`PlainStepper`, or the droop layer's).
 
     Returns:
         The state at ``k_stop`` (systems with a smaller N are frozen at their own N).
@@ -283,22 +312,22 @@ def integrate(
     for _ in range(n_blocks):
         n = min(per, k_stop - k)
         window = k + n > first_win
-        s = _run_block(c, s, jnp.int64(k), n_steps=per, window=window)
+        s = _run_block(c, s, jnp.int64(k), n_steps=per, window=window, stepper=stepper)
         k += n
         if progress is not None:
             progress(n)
     return s
 
 
-@partial(jax.jit, static_argnames=("n_saves", "save_every"))
-def _run_block_trace(c: Coeffs, s: State, k0, *, n_saves: int, save_every: int):
+@partial(jax.jit, static_argnames=("n_saves", "save_every", "stepper"))
+def _run_block_trace(c, s, k0, *, n_saves: int, save_every: int, stepper=PlainStepper):
     def save_interval(st, m):
         k = k0 + m * save_every
-        sample = (st.v_C, st.i_L, st.z1, st.z2)
-        st, u = _batched_step_w(c, st, k, True)
+        sample = stepper.record(st)
+        st, u = _batched_step_w(c, st, k, True, stepper)
 
         def body(j, st2):
-            return _batched_step_w(c, st2, k + j, True)[0]
+            return _batched_step_w(c, st2, k + j, True, stepper)[0]
 
         st = lax.fori_loop(1, save_every, body, st)
         return st, sample + (u,)
@@ -315,6 +344,7 @@ def integrate_trace(
     block_steps: int = DEFAULT_BLOCK_STEPS,
     progress: Callable[[int], None] | None = None,
     include_final: bool = True,
+    stepper=PlainStepper,
 ) -> tuple[State, dict[str, np.ndarray]]:
     """Like :func:`integrate` from ``k_start`` to N, also recording samples.
 
@@ -324,7 +354,7 @@ def integrate_trace(
 
     Returns:
         The final state and a trace: ``k`` (``(m,)``) and ``v_C``, ``i_L``, ``z1``, ``z2``,
-        ``u`` (``(m, n)``).
+        ``u`` (``(m, n)``), and whatever else ``stepper.names`` lists.
     """
     _x64.require_float64(c.a11, s.v_C)
     n_total = int(np.max(np.asarray(c.n_end)))
@@ -332,7 +362,7 @@ def integrate_trace(
     first = -(-k_start // save_every) * save_every  # first recorded sample
     if first > k_start:  # reach the grid untraced
         s = integrate(c, s, k_start=k_start, k_stop=min(first, n_total),
-                      block_steps=block_steps, progress=progress)
+                      block_steps=block_steps, progress=progress, stepper=stepper)
     # Samples first, first + save_every, ... < N; the last interval runs past N, where
     # every system is frozen, so its extra steps change nothing.
     n_saves_total = max(0, -(-(n_total - first) // save_every))
@@ -343,18 +373,19 @@ def integrate_trace(
     for _ in range(n_blocks):
         m = min(per, n_saves_total - done)
         k0 = first + done * save_every
-        s, rec = _run_block_trace(c, s, jnp.int64(k0), n_saves=per, save_every=save_every)
+        s, rec = _run_block_trace(c, s, jnp.int64(k0), n_saves=per, save_every=save_every,
+                                  stepper=stepper)
         chunks.append(tuple(np.asarray(r)[:m] for r in rec))
         if progress is not None:
             progress(min(n_total, k0 + m * save_every) - min(n_total, k0))
         done += m
     ks = [first + np.arange(done, dtype=np.int64) * save_every]
     if include_final:
-        final = (s.v_C, s.i_L, s.z1, s.z2, decide(c, s.v_C, s.i_L, s.z1, s.z2))
+        final = stepper.record(s) + (stepper.decide(c, s),)
         chunks.append(tuple(np.asarray(x)[None] for x in final))
         ks.append(np.array([n_total], dtype=np.int64))
-    names = ("v_C", "i_L", "z1", "z2", "u")
-    n = int(np.size(s.v_C))
+    names = stepper.names + ("u",)
+    n = int(np.size(np.asarray(c.n_end)))
     trace = {name: (np.concatenate([ch[j] for ch in chunks]) if chunks
                     else np.zeros((0, n))) for j, name in enumerate(names)}
     trace["k"] = np.concatenate(ks)

@@ -18,7 +18,6 @@ import jax
 import numpy as np
 
 from .. import _x64, kernel
-from ..kernel import Coeffs, State
 
 __all__ = ["ENGINES", "resolve", "integrate"]
 
@@ -43,12 +42,19 @@ def resolve(engine: str = "auto") -> str:
     return engine
 
 
-def integrate(c: Coeffs, s: State, *, engine: str = "auto", k_start: int = 0,
+def integrate(c, s, *, engine: str = "auto", k_start: int = 0,
               k_stop: int | None = None, block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
-              progress: Callable[[int], None] | None = None) -> State:
-    """Advance a batch with the chosen engine (see :func:`hybrid_inverter.kernel.integrate`)."""
+              progress: Callable[[int], None] | None = None):
+    """Advance a batch with the chosen engine (see :func:`hybrid_inverter.kernel.integrate`).
+
+    ``c, s`` are a plain batch (``Coeffs``, ``State``) or a droop batch (``DroopCoeffs``,
+    ``DroopState`` of :mod:`hybrid_inverter.droop`).
+    """
     name = resolve(engine)
     _x64.require_float64(c.a11, s.v_C)
+    from ..droop import DroopCoeffs, DroopStepper
+
+    stepper = DroopStepper if isinstance(c, DroopCoeffs) else kernel.PlainStepper
     if name == "numba":
         from . import numba_cpu
 
@@ -58,7 +64,7 @@ def integrate(c: Coeffs, s: State, *, engine: str = "auto", k_start: int = 0,
     devices = jax.local_devices()
     if len(devices) == 1 or n < len(devices):
         return kernel.integrate(c, s, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
-                                progress=progress)
+                                progress=progress, stepper=stepper)
     # Shard the batch across every local device (each system is independent, so the
     # partitioned program computes exactly what one device would).
     if k_stop is None:
@@ -76,5 +82,5 @@ def integrate(c: Coeffs, s: State, *, engine: str = "auto", k_start: int = 0,
     c2 = jax.tree_util.tree_map(place, c)
     s2 = jax.tree_util.tree_map(place, s)
     out = kernel.integrate(c2, s2, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
-                           progress=progress)
+                           progress=progress, stepper=stepper)
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
