@@ -171,6 +171,17 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="where figN.png and figN.json go (created if missing)")
     f4.set_defaults(func=_cmd_fig4)
 
+    f6 = sub.add_parser("fig6", help="the paper's Fig. 6: droop control on top of the hybrid law",
+                        description=FIG6_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    f6.add_argument("--scenario", default=None, metavar="FILE",
+                    help="a droop scenario (default: the shipped scenarios/fig6_droop.toml)")
+    f6.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a [fixed] value of the scenario (repeatable)")
+    f6.add_argument("--out-dir", default=".", metavar="DIR",
+                    help="where fig6.png, fig6.json and fig6.nc go (created if missing)")
+    f6.set_defaults(func=_cmd_fig6)
+
     pl = sub.add_parser("plot", help="draw the stability map of a sweep store",
                         description=PLOT_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -221,6 +232,19 @@ Writes fig4a.png (or b, c) and the numbers as fig4a.json, and prints a table.
 examples:
   {PROG} fig4 a
   {PROG} fig4 c --out-dir runs/paper
+"""
+
+FIG6_HELP = f"""\
+The paper's Fig. 6: droop control sets the reference of the hybrid law,
+omega = omega* + k_p (P* - P), V_m = V_m* + k_q (Q* - Q), with k_p = 0.01 (rad/s)/W,
+k_q = 0.0025 V/VAR; at t = 0.2 s V_m* steps from 177 V to 185 V (P* = 177^2 / 50 W).
+Writes fig6.png (zoom, whole run, droop's amplitude and frequency), fig6.nc (the trace)
+and fig6.json: the settled values against the closed-form operating point, settling times.
+
+examples:
+  {PROG} fig6
+  {PROG} fig6 --scenario scenarios/fig6_droop_p_follows.toml --out-dir runs/p_follows
+  {PROG} fig6 --set k_p=0.1 --set f_lpf=5
 """
 
 PLOT_HELP = f"""\
@@ -289,7 +313,13 @@ def _cmd_simulate(args) -> int:
         matplotlib.use("Agg")
         from .plot import plot_convergence, save_figure
 
-        if scenario is not None and scenario.events:
+        if result.params.droop is not None:
+            from .plot import plot_droop
+
+            times = [e.t for e in scenario.events] if scenario is not None else []
+            fig, _ = plot_droop(result.trace, t_event=times[0] if times else None,
+                                omega_ss=summary["omega_ss"], V_m_ss=summary["V_m_ss"])
+        elif scenario is not None and scenario.events:
             times = [e.t for e in scenario.events]
             fig, _, _ = plot_convergence(result.trace, events=times,
                                          t_zoom=(max(0.0, times[0] - 0.05), times[0] + 0.15))
@@ -601,6 +631,57 @@ def _cmd_fig4(args) -> int:
     return 0
 
 
+def _cmd_fig6(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import io, paper
+    from .plot import plot_droop, save_figure
+    from .scenario import load_scenario, parse_scenario
+
+    values = _parse_sets(args.set)
+    if args.scenario is not None:
+        scn = load_scenario(args.scenario, overrides=values)
+    else:
+        base = paper.fig6_scenario()
+        scn = parse_scenario({"fixed": base.values,
+                              "events": [{"t": e.t, **e.changes} for e in base.events]},
+                             overrides=values)
+    if scn.params().droop is None:
+        raise UsageError("fig6 needs a droop scenario: give droop parameters (k_p, k_q, ...) "
+                         "in its [fixed] section")
+    out_dir = Path(args.out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"--out-dir {out_dir}: exists and is not a folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    r, rep = paper.fig6_droop(scn)
+    rep["elapsed_s"] = time.perf_counter() - t0
+    t_event = rep["t_event"] if scn.events else None
+    fig, _ = plot_droop(r.trace, t_event=t_event, omega_ss=rep["closed_form"]["omega"],
+                        V_m_ss=rep["closed_form"]["V_m"],
+                        title="Fig. 6: droop control over the hybrid switching law")
+    png, nc, js = out_dir / "fig6.png", out_dir / "fig6.nc", out_dir / "fig6.json"
+    tmp = png.with_name(png.name + ".partial.png")
+    save_figure(fig, tmp)
+    os.replace(tmp, png)
+    io.write_trace(r.trace, nc)
+    js.write_text(json.dumps(rep, indent=2))
+    cf, st, df = rep["closed_form"], rep["settled"], rep["difference"]
+    print(f"Fig. 6: droop k_p = {rep['parameters']['k_p']:g} (rad/s)/W, "
+          f"k_q = {rep['parameters']['k_q']:g} V/VAR, P* = {rep['parameters']['P_star']:g} W, "
+          f"f_lpf = {rep['parameters']['f_lpf']:g} Hz, status {rep['status']}")
+    print(f"  at t = {rep['t_end']:g} s: omega = {st['omega']:.6f} rad/s (closed form "
+          f"{cf['omega']:.6f}, difference {df['omega']:.2e}), V_m = {st['V_m']:.4f} V "
+          f"(closed form {cf['V_m']:.4f}), P = {st['P']:.3f} W (closed form {cf['P']:.3f})")
+    print(f"  amplitude of v_C {st['v_C_amplitude']:.4f} V, tracking error "
+          f"{rep['tracking_error_at_end']:.4g} V; settled after the step: omega (2 % band, "
+          f"{rep['settling_band_omega']:.3g} rad/s) in {rep['settling_time_omega']:.3f} s, "
+          f"amplitude (1 % band) in {rep['settling_time_amplitude']:.3f} s")
+    print(f"wrote {png}, {nc} and {js} ({rep['elapsed_s']:.1f} s)")
+    return 0 if rep["status"] == "ok" else 1
+
+
 def _cmd_plot(args) -> int:
     from . import sweep as sweep_mod
 
@@ -644,6 +725,17 @@ def _print_summary(s: dict, fh) -> None:
         f"switchings = {s['switchings']:,} (mean {s['switching_frequency'] / 1e3:.1f} kHz), "
         f"peak |i_L| = {s['peak_i_L']:.4g} A, status = {s['status']}",
     ]
+    if "omega_final" in s:
+        def g(name, fmt):
+            return "n/a" if s[name] is None else format(s[name], fmt)
+
+        lines[1] = (f"predicted margin at the droop's operating point = "
+                    f"{g('predicted_margin', '.4f')} ({verdict})")
+        lines.append(f"droop: k_p = {s['k_p']:g}, k_q = {s['k_q']:g}, P* = {s['P_star']:g} W, "
+                     f"Q* = {s['Q_star']:g} VAR; at the end omega = {g('omega_final', '.6f')} "
+                     f"rad/s, V_m = {g('V_m_final', '.4f')} V, P = {g('P_final', '.4f')} W "
+                     f"(closed form: {g('omega_ss', '.6f')} rad/s, {g('V_m_ss', '.4f')} V, "
+                     f"{g('P_ss', '.4f')} W); settled: {s['droop_settled']}")
     print("\n".join(lines), file=fh)
 
 

@@ -8,7 +8,8 @@ import numpy as np
 
 from .scenario import Event, Scenario, run_scenario
 
-__all__ = ["fig4_load_step", "fig4c_sweep", "FIG4_LOADS", "FIG4C_LOADS"]
+__all__ = ["fig4_load_step", "fig4c_sweep", "fig6_droop", "fig6_scenario", "FIG4_LOADS",
+           "FIG4C_LOADS"]
 
 #: Fig. 4 (a), (b): the load after the step at t = 1 s (from 50 ohm).
 FIG4_LOADS = (60.0, 80.0)
@@ -43,3 +44,65 @@ def fig4c_sweep(*, loads=FIG4C_LOADS, t_event: float = 1.0, t_end: float = 4.0,
     return {"R": np.asarray(loads, float), "tracking_error": r.metrics["tracking_error"],
             "status": r.metrics["status"], "certified_R_max": cert.R_max,
             "certified_R_min": cert.R_min, "V_m": float(p.reference.V_m[0])}
+
+
+def fig6_droop(scenario=None, *, save_every: int = 100) -> tuple[Any, dict[str, Any]]:
+    """Fig. 6: droop over the hybrid law; the run, its closed-form operating point, settling.
+
+    Args:
+        scenario: a droop :class:`~hybrid_inverter.scenario.Scenario` (default: the shipped
+            ``scenarios/fig6_droop.toml`` values, V_m* 177 -> 185 V at t = 0.2 s).
+
+    Returns:
+        ``(result, report)``: the run with its trace, and a JSON-ready dict with the settled
+        values against the closed form and the settling times after the (first) event.
+    """
+    from . import droop
+
+    scn = scenario if scenario is not None else fig6_scenario()
+    r = run_scenario(scn, save_every=save_every)
+    s = r.summary()
+    t_event = scn.events[0].t if scn.events else 0.0
+    tr = r.trace
+    t = np.asarray(tr["t"].values)
+    omega_ss, V_ss = s["omega_ss"], s["V_m_ss"]
+    amp = np.asarray(tr["v_C_amplitude"].values)
+    band_omega = 0.02 * float(np.max(np.abs(np.asarray(tr["omega_ref"].values)[t >= t_event]
+                                          - omega_ss))) if np.any(t >= t_event) else 0.0
+    band_amplitude = 0.01 * V_ss  # the tracking criterion: within 1 % of V_m
+    report = {
+        "t_event": t_event,
+        "closed_form": {"V_m": V_ss, "omega": omega_ss, "P": s["P_ss"]},
+        "settled": {"V_m": s["V_m_final"], "omega": s["omega_final"], "P": s["P_final"],
+                    "Q": s["Q_final"], "v_C_amplitude": float(amp[-1])},
+        "difference": {"omega": s["omega_final"] - omega_ss, "V_m": s["V_m_final"] - V_ss,
+                       "P_relative": (s["P_final"] - s["P_ss"]) / s["P_ss"],
+                       "v_C_amplitude": float(amp[-1]) - V_ss},
+        # settling times after the event: omega within 2 % of its largest deviation from the
+        # operating point, the amplitude of v_C within 1 % of the settled V_m
+        "settling_time_omega": droop.settling_time(t, tr["omega_ref"].values, omega_ss,
+                                                   after=t_event, band=band_omega) - t_event,
+        "settling_band_omega": band_omega,
+        "settling_time_amplitude": droop.settling_time(t, amp, V_ss, after=t_event,
+                                                       band=band_amplitude) - t_event,
+        "settling_band_amplitude": band_amplitude,
+        "tracking_error_at_end": s["tracking_error"],
+        "t_end": s["t_end"],
+        "droop_settled": s["droop_settled"],
+        "status": s["status"],
+        "parameters": {k: s[k] for k in ("k_p", "k_q", "P_star", "Q_star", "f_lpf", "k_sogi",
+                                         "f_droop", "V_m", "omega", "R")},
+    }
+    return r, report
+
+
+def fig6_scenario():
+    """The shipped Fig. 6 scenario (``scenarios/fig6_droop.toml``)."""
+    from .scenario import parse_scenario
+
+    return parse_scenario({
+        "scenario": {"name": "Fig. 6: droop, V_m* 177 -> 185 V at t = 0.2 s"},
+        "fixed": {"t_end": 2.0, "v_C0": 0.0, "i_L0": 166.8186, "k_p": 0.01, "k_q": 0.0025,
+                  "f_lpf": 10.0, "f_droop": 1e4},
+        "events": [{"t": 0.2, "V_m": 185.0}],
+    })

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_convergence", "save_figure"]
+__all__ = ["plot_convergence", "plot_droop", "save_figure"]
 
 
 def _period_envelope(t, err, period):
@@ -141,6 +141,11 @@ def plot_sweep_1d(ds, *, ax=None, boundary=None):
                               label="tracked"))
     artists.append(ax.scatter(x[~tracked], y[~tracked], s=14, color="C3", marker="x", zorder=3,
                               label="not tracked"))
+    status = np.asarray(ds["status"].values)
+    if np.any(status == 2):  # the droop layer drove the reference out of range
+        out = status == 2
+        artists.append(ax.scatter(x[out], np.full(out.sum(), floor), s=30, color="m",
+                                  marker="v", zorder=4, label="droop out of range"))
     if boundary is not None and np.isfinite(boundary):
         artists.append(ax.axvline(boundary, color="k", ls=":", lw=1.5,
                                   label=f"predicted cutoff V_m||Gamma|| = 1 ({boundary:.4g})"))
@@ -172,19 +177,31 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
     x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
     xlog, ylog = _is_log(x), _is_log(y)
     err = np.asarray(ds["tracking_error"].values, dtype=float)
+    status = np.asarray(ds["status"].values)
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.log10(np.where(err > 0, err, np.nan))
+        # a run the droop stopped early has no error over the final period: left blank
+        z = np.log10(np.where((err > 0) & (status != 2), err, np.nan))
     mesh = ax.pcolormesh(_edges(x, xlog), _edges(y, ylog), np.ma.masked_invalid(z),
                          cmap="viridis", shading="flat")
     cbar = ax.figure.colorbar(mesh, ax=ax)
     cbar.set_label("log10 tracking error (V)")
-    status = np.asarray(ds["status"].values)
     artists = [mesh]
     if np.any(status == 1):
         yy, xx = np.nonzero(status == 1)
         artists.append(ax.scatter(x[xx], y[yy], marker="x", color="r", s=10,
                                   label="non-finite"))
+    if np.any(status == 2):
+        yy, xx = np.nonzero(status == 2)
+        artists.append(ax.scatter(x[xx], y[yy], marker="v", color="m", s=12,
+                                  label="droop out of range"))
+    if "droop_settled" in ds:
+        settled = np.asarray(ds["droop_settled"].values, dtype=float)
+        if x.size > 1 and y.size > 1 and 0 < settled.mean() < 1:
+            artists.append(ax.contour(x, y, settled, levels=[0.5], colors="C2",
+                                      linewidths=1.6))
+            ax.plot([], [], color="C2", lw=1.6, label="edge of droop settling")
     margin = np.asarray(ds["predicted_margin"].values, dtype=float)
+    margin = np.where(np.isfinite(margin), margin, 1e300)  # no operating point: unstable
     if x.size > 1 and y.size > 1 and np.nanmin(margin) < 1.0 < np.nanmax(margin):
         cs = ax.contour(x, y, margin, levels=[1.0], colors="w", linestyles=":", linewidths=2)
         artists.append(cs)
@@ -302,3 +319,77 @@ def plot_fig4c(data, *, ax=None):
     ax.grid(True, which="major", alpha=0.3)
     ax.legend(frameon=False, fontsize="small")
     return ax.figure, ax, artists
+
+
+def plot_droop(trace, *, t_event=None, t_zoom=None, omega_ss=None, V_m_ss=None, title=""):
+    """The paper's Fig. 6 from a droop run's trace, plus what droop did to the reference.
+
+    Top: v_C and v_C,ref over a zoom window (the amplitude settling after the setpoint
+    step); middle: the whole run; bottom: the reference amplitude droop commands and the
+    measured amplitude of v_C (left axis), the reference frequency (right axis), with the
+    closed-form operating point dotted.
+
+    Args:
+        trace: a single-system droop trace (``t``, ``v_C``, ``v_C_ref``, ``V_m_ref``,
+            ``v_C_amplitude``, ``omega_ref``).
+        t_event: the setpoint step (s), marked; t_zoom: the top panel's (start, end).
+
+    Returns:
+        ``(figure, axes)``.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8.2), layout="constrained")
+    t = np.asarray(trace["t"].values)
+    v = np.asarray(trace["v_C"].values)
+    v_ref = np.asarray(trace["v_C_ref"].values)
+    if t_zoom is None:
+        t0 = t_event if t_event is not None else 0.0
+        t_zoom = (max(0.0, t0 - 0.03), min(t[-1], t0 + 0.12))
+    z = (t >= t_zoom[0]) & (t <= t_zoom[1])
+    top, mid, bot = axes
+    # the whole run at most ~2500 points wide: enough for the eye, small files
+    every = max(1, t.size // 2500)
+    for ax, sel in ((top, z), (mid, slice(None, None, every))):
+        ax.plot(t[sel], v_ref[sel], color="0.55", lw=2.2, label=r"$v_{C,\mathrm{ref}}$")
+        ax.plot(t[sel], v[sel], color="C0", lw=0.8, label=r"$v_C$")
+        ax.set_ylabel("voltage (V)")
+        ax.set_xlabel("time t (s)")
+        ax.set_xlim(t[sel][0], t[sel][-1])
+    amp = np.asarray(trace["V_m_ref"].values)
+    if V_m_ss is not None:
+        for sign in (1, -1):
+            top.axhline(sign * V_m_ss, color="k", ls=":", lw=0.8)
+    top.set_title("zoom: the amplitude reaches the setpoint droop commands")
+    top.legend(loc="upper right", ncols=2, frameon=False, fontsize="small")
+    mid.set_title("the whole run: the output cannot be told from its reference")
+    bot.plot(t, amp, color="C2", lw=3.0, alpha=0.6, label=r"$V_m$ set by droop")
+    bot.plot(t, np.asarray(trace["v_C_amplitude"].values), color="C0", lw=0.8,
+             label=r"amplitude of $v_C$ (measured)")
+    if V_m_ss is not None:
+        bot.axhline(V_m_ss, color="C2", ls=":", lw=1.0)
+    bot.set_ylabel("amplitude (V)")
+    bot.set_xlabel("time t (s)")
+    bot.set_xlim(t[0], t[-1])
+    lo, hi = np.nanmin(amp), np.nanmax(amp)
+    pad = max(1.0, 0.15 * (hi - lo))
+    bot.set_ylim(lo - pad, hi + pad)
+    right = bot.twinx()
+    right.plot(t, np.asarray(trace["omega_ref"].values), color="C3", lw=1.2,
+               label=r"$\omega$ set by droop")
+    if omega_ss is not None:
+        right.axhline(omega_ss, color="C3", ls=":", lw=1.0, label="closed-form operating point")
+    right.set_ylabel(r"$\omega$ (rad/s)")
+    right.ticklabel_format(useOffset=False, axis="y")
+    h1, l1 = bot.get_legend_handles_labels()
+    h2, l2 = right.get_legend_handles_labels()
+    bot.legend(h1 + h2, l1 + l2, loc="lower right", frameon=False, fontsize="small")
+    bot.set_title("droop's reference: amplitude and frequency")
+    if t_event is not None:
+        for ax in axes:
+            if ax is top and not (t_zoom[0] <= t_event <= t_zoom[1]):
+                continue
+            ax.axvline(t_event, color="k", ls="--", lw=0.9)
+    if title:
+        fig.suptitle(title)
+    return fig, list(axes) + [right]

@@ -33,17 +33,18 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from . import engines, kernel
+from . import droop, engines, kernel
 from ._toml import load_toml
 from .params import PARAMETERS, ParameterError, Params
-from .simulate import SimulationResult, _metrics, _trace_dataset, progress_bar
+from .simulate import SimulationResult, _trace_dataset, finish, progress_bar, setup
 
 __all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenario",
            "run_scenario"]
 
 PLANT_FIELDS = ("R", "L", "C", "V_DC")
 REFERENCE_FIELDS = ("V_m", "omega", "f")
-_EVENT_FIELDS = {"t", "controller", *PLANT_FIELDS, *REFERENCE_FIELDS}
+DROOP_FIELDS = ("P_star", "Q_star", "k_p", "k_q")  # setpoints and gains of the droop layer
+_EVENT_FIELDS = {"t", "controller", *PLANT_FIELDS, *REFERENCE_FIELDS, *DROOP_FIELDS}
 _HATS = {"R": "R_hat", "L": "L_hat", "C": "C_hat"}
 
 
@@ -73,14 +74,16 @@ class Scenario:
         return Params.create(self.values)
 
 
-def _event(i: int, raw: Mapping[str, Any], t_end: float) -> Event:
+def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None = None
+           ) -> Event:
     where = f"events[{i}]"
     if not isinstance(raw, Mapping):
         raise ScenarioError(f"{where}: each event must be a table ([[events]])")
     unknown = set(raw) - _EVENT_FIELDS
     if unknown:
         raise ScenarioError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}: allowed "
-                            f"are t, controller, {', '.join(PLANT_FIELDS + REFERENCE_FIELDS)}")
+                            f"are t, controller, "
+                            f"{', '.join(PLANT_FIELDS + REFERENCE_FIELDS + DROOP_FIELDS)}")
     if "t" not in raw:
         raise ScenarioError(f"{where}: missing t (the event time in seconds)")
     t = raw["t"]
@@ -106,6 +109,10 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float) -> Event:
             Params.create({name: value})
         except ParameterError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
+    if droop_on is False and any(n in changes for n in DROOP_FIELDS):
+        raise ScenarioError(f"{where}: {', '.join(n for n in DROOP_FIELDS if n in changes)} "
+                            "needs the droop layer: give droop parameters in [fixed] "
+                            "(e.g. k_p, k_q)")
     controller = raw.get("controller")
     if controller is None:
         if any(n in changes for n in PLANT_FIELDS):
@@ -143,7 +150,7 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
     raw_events = data.get("events", [])
     if not isinstance(raw_events, list):
         raise ScenarioError("events must be an array of tables ([[events]])")
-    events = tuple(_event(i, e, t_end) for i, e in enumerate(raw_events))
+    events = tuple(_event(i, e, t_end, p.droop is not None) for i, e in enumerate(raw_events))
     f_s = float(p.run.f_s)
     for i in range(1, len(events)):
         if round(events[i].t * f_s) <= round(events[i - 1].t * f_s):
@@ -189,46 +196,57 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
 
     Values in ``scn.values`` and in the events' changes may be arrays: they broadcast into
     a batch (e.g. the load after a change as an axis), all with the same event times.
+    With the droop layer, an event's V_m, omega, P_star, Q_star are new setpoints: the
+    droop's own state carries over and its law is evaluated at the event.
     """
     segs = _segments(scn)
     shape = np.broadcast_shapes(*(p.shape for _, p in segs))
     segs = [(k, _broadcast_to(p, shape)) for k, p in segs]
     last = segs[-1][1]
-    final_c = kernel.make_coeffs(last)
+    final_c = setup(last)[0]
+    is_droop = last.droop is not None
     n = int(np.prod(shape, dtype=np.int64))
     N = int(np.max(last.n_steps))
     used = "xla" if save_every is not None else engines.resolve(engine)
-    s = kernel.init_state(segs[0][1], kernel.make_coeffs(segs[0][1]))
+    _, s, stepper = setup(segs[0][1])
     traces = []
     with progress_bar(N, None if progress is None else bool(progress)) as advance:
         for j, (k0, p) in enumerate(segs):
             k1 = segs[j + 1][0] if j + 1 < len(segs) else N
-            c = kernel.make_coeffs(p)
+            c = setup(p)[0]
             # every segment freezes at its own end and shares the run's tracking window
-            c = dataclasses.replace(c, n_end=jnp.full(n, k1, dtype=jnp.int64),
-                                    k_win=final_c.k_win)
+            c = _segment_bounds(c, jnp.full(n, k1, dtype=jnp.int64), final_c.k_win)
             if j > 0:
-                s = _rescale_reference(s, segs[:j + 1])
+                s = droop.reevaluate(c, s, k0) if is_droop else _rescale_reference(
+                    s, segs[:j + 1])
             if save_every is None:
                 s = engines.integrate(c, s, engine=used, k_start=k0, k_stop=k1,
                                       block_steps=block_steps, progress=advance)
             else:
                 s, tr = kernel.integrate_trace(c, s, save_every=save_every, k_start=k0,
                                                block_steps=block_steps, progress=advance,
-                                               include_final=(j + 1 == len(segs)))
+                                               include_final=(j + 1 == len(segs)),
+                                               stepper=stepper)
                 f = p.flat()
                 m = tr["k"].shape[0]
                 for name, value in (("omega", f.reference.omega), ("R_hat", f.controller.R_hat),
                                     ("C_hat", f.controller.C_hat)):
-                    tr[name] = np.broadcast_to(np.asarray(value)[None, :], (m, n))
+                    if name not in tr:  # the droop layer records its own omega
+                        tr[name] = np.broadcast_to(np.asarray(value)[None, :], (m, n))
                 traces.append(tr)
-    metrics = _metrics(kernel.finalize(final_c, s), last)
+    metrics = finish(final_c, s, last)
     trace = None
     if traces:
         raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
         trace = _trace_dataset(last, raw, pi_from_trace=True)
         trace.attrs["events"] = repr([dataclasses.asdict(e) for e in scn.events])
     return SimulationResult(params=last, metrics=metrics, trace=trace, engine=used)
+
+
+def _segment_bounds(c, n_end, k_win):
+    if isinstance(c, droop.DroopCoeffs):
+        return dataclasses.replace(c, base=_segment_bounds(c.base, n_end, k_win))
+    return dataclasses.replace(c, n_end=n_end, k_win=k_win)
 
 
 def _broadcast_to(p: Params, shape) -> Params:

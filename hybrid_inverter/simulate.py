@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from . import engines, kernel, model
+from . import droop, engines, kernel, model
 from .params import Params
 
 __all__ = ["SimulationResult", "simulate", "progress_enabled", "progress_bar", "METRIC_NAMES"]
@@ -53,7 +53,8 @@ class SimulationResult:
     def summary(self, index=()) -> dict[str, Any]:
         """Metrics and parameters of one system as plain Python values (JSON-ready)."""
         out: dict[str, Any] = {}
-        for name in METRIC_NAMES:
+        names = METRIC_NAMES + (droop.METRIC_NAMES if "omega_final" in self.metrics else ())
+        for name in names:
             value = np.asarray(self.metrics[name])[index]
             if name == "status":
                 out[name] = kernel.STATUS_NAMES[int(value)]
@@ -62,7 +63,8 @@ class SimulationResult:
             elif np.issubdtype(value.dtype, np.integer):
                 out[name] = int(value)
             else:
-                out[name] = float(value)
+                v = float(value)
+                out[name] = v if np.isfinite(v) else None  # JSON has no NaN
         out["n_steps"] = int(np.asarray(self.params.n_steps)[index])
         for name, value in self.params.as_dict().items():
             out[name] = float(np.asarray(value)[index])
@@ -116,8 +118,7 @@ def simulate(
     if params is None:
         params = Params.create()
     params = params.broadcast()
-    c = kernel.make_coeffs(params)
-    s = kernel.init_state(params, c)
+    c, s, stepper = setup(params)
     total = int(np.max(params.n_steps))
     used = "xla" if save_every is not None else engines.resolve(engine)
 
@@ -126,7 +127,7 @@ def simulate(
             return engines.integrate(c, s, engine=used, block_steps=block_steps,
                                      progress=advance), None
         return kernel.integrate_trace(c, s, save_every=save_every, block_steps=block_steps,
-                                      progress=advance)
+                                      progress=advance, stepper=stepper)
 
     if callable(progress):
         final, raw = run(progress)
@@ -134,9 +135,37 @@ def simulate(
         with progress_bar(total, None if progress is None else bool(progress)) as advance:
             final, raw = run(advance)
 
-    metrics = _metrics(kernel.finalize(c, final), params)
-    trace = None if raw is None else _trace_dataset(params, raw)
+    metrics = finish(c, final, params)
+    trace = None
+    if raw is not None:
+        trace = _trace_dataset(params, raw, pi_from_trace=params.droop is not None)
     return SimulationResult(params=params, metrics=metrics, trace=trace, engine=used)
+
+
+def setup(params: Params):
+    """Coefficients, initial state and stepper of a batch (plain, or with the droop layer)."""
+    if params.droop is None:
+        c = kernel.make_coeffs(params)
+        return c, kernel.init_state(params, c), kernel.PlainStepper
+    c = droop.make_coeffs(params)
+    return c, droop.init_state(params, c), droop.DroopStepper
+
+
+def finish(c, s, params: Params) -> dict[str, np.ndarray]:
+    """The reported metrics of a batch's final state (with the droop's, for a droop run)."""
+    if params.droop is None:
+        return _metrics(kernel.finalize(c, s), params)
+    m, extra = droop.finalize(c, s)
+    out = _metrics(m, params)
+    out.update(droop.droop_metrics(extra, out["status"], params))
+    # Theorem 1 at the droop's settled operating point (inf where there is none)
+    p = params.broadcast()
+    margin = np.asarray(model.predicted_margin(p.plant.R, p.plant.L, p.plant.C, p.plant.V_DC,
+                                               out["V_m_ss"], out["omega_ss"]))
+    margin = np.where(np.isfinite(margin), margin, np.inf)
+    out["predicted_margin"] = margin
+    out["predicted_stable"] = margin < 1.0
+    return out
 
 
 def _metrics(m: kernel.Metrics, params: Params) -> dict[str, np.ndarray]:
@@ -163,6 +192,13 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], pi_from_trace: bo
     p = params.flat()
     t = raw["k"][:, None] / p.run.f_s[None, :]  # (m, n): systems may have different f_s
     z1, z2 = raw["z1"], raw["z2"]
+    droop_run = "V_m" in raw  # the droop layer records its omega, V_m, powers, SOGI
+    if droop_run:
+        m = raw["k"].shape[0]
+        raw = dict(raw)
+        for name in ("R_hat", "C_hat"):
+            raw.setdefault(name, np.broadcast_to(getattr(p.controller, name)[None, :],
+                                                 (m, p.controller.R_hat.size)))
     if pi_from_trace:
         omega, R_hat, C_hat = (raw[n] for n in ("omega", "R_hat", "C_hat"))  # (m, n)
     else:
@@ -184,6 +220,22 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], pi_from_trace: bo
         "u": (dims, arr(raw["u"]).astype(np.int8),
               {"long_name": "switch input held from this sample (+1 / -1)"}),
     }
+    if droop_run:
+        M = np.rint(p.run.f_s / p.droop.f_droop)[None, :]
+        G = droop.boxcar_gain(raw["omega"] / p.run.f_s[None, :], M)
+        data.update({
+            "omega_ref": (dims, arr(raw["omega"]),
+                          {"units": "rad/s", "long_name": "reference frequency set by droop"}),
+            "V_m_ref": (dims, arr(raw["V_m"]),
+                        {"units": "V", "long_name": "reference amplitude set by droop"}),
+            "P": (dims, arr(raw["P_f"]), {"units": "W", "long_name": "measured real power "
+                                          "(alpha-beta, low-passed)"}),
+            "Q": (dims, arr(raw["Q_f"]), {"units": "VAR", "long_name": "measured reactive "
+                                          "power (alpha-beta, low-passed)"}),
+            "v_C_amplitude": (dims, arr(np.hypot(raw["xv1"], raw["xv2"]) / G),
+                              {"units": "V", "long_name": "amplitude of v_C measured by the "
+                               "SOGI"}),
+        })
     coords: dict[str, Any] = {"k": ("t", raw["k"], {"long_name": "sample index"})}
     if time is not None:
         coords["t"] = ("t", time if single else time[:, 0], {"units": "s"})

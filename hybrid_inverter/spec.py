@@ -77,6 +77,14 @@ class SweepSpec:
     def canonical_json(self) -> str:
         return json.dumps(self.canonical(), sort_keys=True)
 
+    @property
+    def droop(self) -> bool:
+        """Whether the sweep runs the droop layer (any droop parameter fixed or swept)."""
+        from .params import DROOP_PARAMETERS
+
+        names = list(self.fixed) + [n.split(".")[-1] for n in self.axes]
+        return any(n in DROOP_PARAMETERS for n in names)
+
     def params(self, flat_index: np.ndarray | None = None) -> Params:
         """Validated parameters of the grid points at ``flat_index`` (C order; all if None)."""
         names = list(self.axes)

@@ -64,12 +64,33 @@ VARIABLES: dict[str, tuple[str, Any, str, str]] = {
     "switchings": ("i8", -1, "1", "number of switchings of u over the run"),
     "switching_frequency": ("f8", np.nan, "Hz", "mean switching frequency, switchings / t_end"),
     "peak_i_L": ("f8", np.nan, "A", "max |i_L| over the run"),
-    "status": ("i1", -1, "1", "0 ok, 1 non-finite (-1: not computed)"),
+    "status": ("i1", -1, "1", "0 ok, 1 non-finite, 2 droop out of range (-1: not computed)"),
     "n_steps": ("i8", -1, "1", "sampling periods simulated, round(t_end f_s)"),
     "predicted_margin": ("f8", np.nan, "1", "Theorem 1's V_m ||Gamma||_2 (plant values)"),
     "predicted_stable": ("bool", False, "1", "predicted margin < 1"),
-    "tracked": ("bool", False, "1", "status ok and tracking error < tracked_below * V_m"),
+    "tracked": ("bool", False, "1", "status ok and tracking error < tracked_below * V_m "
+                "(under droop: the droop's V_m at the end)"),
 }
+#: Added for sweeps with the droop layer (hybrid_inverter.droop).
+DROOP_VARIABLES: dict[str, tuple[str, Any, str, str]] = {
+    "omega_final": ("f8", np.nan, "rad/s", "droop's omega at the end"),
+    "V_m_final": ("f8", np.nan, "V", "droop's V_m at the end"),
+    "P_final": ("f8", np.nan, "W", "filtered real power at the end"),
+    "Q_final": ("f8", np.nan, "VAR", "filtered reactive power at the end"),
+    "omega_spread": ("f8", np.nan, "rad/s", "max - min of omega over the last reference period"),
+    "V_m_spread": ("f8", np.nan, "V", "max - min of V_m over the last reference period"),
+    "omega_ss": ("f8", np.nan, "rad/s", "closed-form settled omega (resistive load)"),
+    "V_m_ss": ("f8", np.nan, "V", "closed-form settled V_m (resistive load)"),
+    "P_ss": ("f8", np.nan, "W", "closed-form settled real power (resistive load)"),
+    "droop_settled": ("bool", False, "1", "status ok and omega, V_m spreads over the last "
+                      "period below 1e-3 of their setpoints"),
+    "t_fault": ("f8", np.nan, "s", "when the droop went out of range (NaN: never)"),
+}
+
+
+def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:
+    """The result variables of a sweep (the droop layer's too when it is on)."""
+    return {**VARIABLES, **DROOP_VARIABLES} if spec.droop else VARIABLES
 
 _ZARR = "results.zarr"
 _DONE_DIR = "chunks_done"
@@ -187,7 +208,7 @@ class SweepStore:
                                      dimension_names=[name],
                                      attributes={"units": info.unit, "long_name": long_name})
             arr[:] = values
-        for name, (dtype, fill, units, desc) in VARIABLES.items():
+        for name, (dtype, fill, units, desc) in variables_of(spec).items():
             group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
                                fill_value=fill, dimension_names=dims,
                                attributes={"units": units, "long_name": desc})
@@ -258,22 +279,23 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
         r = run_scenario(spec.scenario(padded), engine=engine, block_steps=block_steps)
         p, metrics = r.params.flat(), r.metrics
     else:
-        from .simulate import _metrics
+        from .simulate import finish, setup
 
         params = spec.params(padded).flat()
-        c = kernel.make_coeffs(params)
-        s = kernel.init_state(params, c)
+        c, s, _ = setup(params)
         final = engines.integrate(c, s, engine=engine, block_steps=block_steps,
                                   progress=progress)
-        p, metrics = params, _metrics(kernel.finalize(c, final), params)
-    out = {name: np.asarray(metrics[name]).reshape(-1)[:n] for name in VARIABLES
+        p, metrics = params, finish(c, final, params)
+    out = {name: np.asarray(metrics[name]).reshape(-1)[:n] for name in variables_of(spec)
            if name in metrics}
     out["status"] = out["status"].astype(np.int8)
     out["switchings"] = out["switchings"].astype(np.int64)
     out["n_steps"] = np.asarray(p.run.n_steps)[:n]
-    V_m = np.asarray(p.reference.V_m)[:n]
-    out["tracked"] = ((out["status"] == kernel.STATUS_OK)
-                      & (out["tracking_error"] < spec.tracked_below * V_m))
+    # relative to the reference's amplitude at the end: under droop, the droop's V_m
+    V_m = out["V_m_final"] if "V_m_final" in out else np.asarray(p.reference.V_m)[:n]
+    with np.errstate(invalid="ignore"):
+        out["tracked"] = ((out["status"] == kernel.STATUS_OK)
+                          & (out["tracking_error"] < spec.tracked_below * V_m))
     return out, int(np.sum(out["n_steps"]))
 
 
@@ -465,19 +487,26 @@ def _first_false(mask: np.ndarray, axis: int) -> np.ndarray:
     return np.where(m[..., 0], first_lost, -1)
 
 
-def _predicted_crossing(margin: np.ndarray, values: np.ndarray, axis: int) -> np.ndarray:
-    """Axis value where the margin first reaches 1, linearly interpolated; NaN if never."""
+def _predicted_crossing(margin: np.ndarray, values: np.ndarray, axis: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Where the margin first reaches 1, linearly interpolated between grid points.
+
+    Returns the axis value and the fractional grid index there (NaN where never).
+    """
     m = np.moveaxis(margin, axis, -1)
     above = m >= 1.0
     idx = np.where(above.any(-1) & ~above[..., 0], above.argmax(-1), -1)
     out = np.full(idx.shape, np.nan)
+    pos = np.full(idx.shape, np.nan)
     ok = idx > 0
     j = idx[ok]
     lo = np.take_along_axis(m[ok], (j - 1)[:, None], -1)[:, 0]
     hi = np.take_along_axis(m[ok], j[:, None], -1)[:, 0]
-    frac = np.clip((1.0 - lo) / np.where(hi != lo, hi - lo, 1.0), 0.0, 1.0)
+    with np.errstate(invalid="ignore"):  # hi = inf (no operating point): the grid point
+        frac = np.clip(np.nan_to_num((1.0 - lo) / np.where(hi != lo, hi - lo, 1.0)), 0.0, 1.0)
     out[ok] = values[j - 1] + frac * (values[j] - values[j - 1])
-    return out
+    pos[ok] = j - 1 + frac
+    return out, pos
 
 
 def agreement(ds) -> dict[str, Any]:
@@ -503,10 +532,11 @@ def agreement(ds) -> dict[str, Any]:
             continue
         first = _first_false(tracked, axis)
         empirical = np.where(first >= 0, values[np.maximum(first, 0)], np.nan)
-        predicted = _predicted_crossing(margin, values, axis)
+        predicted, predicted_pos = _predicted_crossing(margin, values, axis)
         both = np.isfinite(empirical) & np.isfinite(predicted)
         step = float(np.median(np.abs(np.diff(values))))
-        diff_steps = (empirical - predicted)[both] / step if step > 0 else np.array([])
+        # in grid steps (index units), so that log-spaced axes count steps too
+        diff_steps = (first - predicted_pos)[both]
         lines[name] = {
             "n_lines": int(first.size),
             "n_with_both_boundaries": int(np.sum(both)),
