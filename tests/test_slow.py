@@ -1,4 +1,4 @@
-"""Long checks (``python -m pytest -m slow``): the shipped Fig. 5 specs and a 10 MHz run."""
+"""Long checks (``python -m pytest -m slow``): the shipped Fig. 5 and droop specs, 10 MHz."""
 
 from pathlib import Path
 
@@ -30,3 +30,24 @@ def test_fig3_error_is_set_by_the_dynamics_not_the_sampling_rate():
     fast = simulate(Params.create(f_s=1e7)).summary()["tracking_error"]
     base = simulate(Params.create()).summary()["tracking_error"]
     assert fast == pytest.approx(base, rel=0.05)
+
+
+def test_shipped_droop_maps():
+    """The droop maps: Theorem 1 at the droop's operating point predicts the k_q limit, and
+    the paper's gains (k_p = 0.01 with a 10 Hz filter) lie well inside the settling region."""
+    import tempfile
+
+    import numpy as np
+
+    from hybrid_inverter.sweep import open_sweep
+
+    with tempfile.TemporaryDirectory() as d:
+        s = run_sweep(load_spec(SWEEPS / "droop_kp_kq.toml"), Path(d) / "kq")
+        assert s["agreement"]["confusion"]["accuracy"] > 0.9
+        run_sweep(load_spec(SWEEPS / "droop_kp_flpf.toml"), Path(d) / "flpf")
+        ds = open_sweep(Path(d) / "flpf").load()
+        near = ds.sel(k_p=0.01, f_lpf=10.0, method="nearest")
+        assert bool(near["droop_settled"]) and bool(near["tracked"])
+        # settling fails somewhere on the grid: the map is not trivially all-safe
+        assert not np.all(ds["droop_settled"].values)
+        assert np.any(ds["status"].values == 2)
