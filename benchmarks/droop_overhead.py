@@ -18,6 +18,7 @@ import statistics
 import sys
 import time
 
+import jax
 import numpy as np
 
 from hybrid_inverter import Params, engines
@@ -56,7 +57,7 @@ def main(argv=None) -> int:
     def timed(name):
         c, s = runs[name]
         t0 = time.perf_counter()
-        engines.integrate(c, s, engine=engine)
+        jax.block_until_ready(engines.integrate(c, s, engine=engine))  # xla runs async
         return time.perf_counter() - t0
 
     times = {"plain": [], "droop": []}

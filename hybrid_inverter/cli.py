@@ -667,17 +667,21 @@ def _cmd_fig6(args) -> int:
     os.replace(tmp, png)
     io.write_trace(r.trace, nc)
     js.write_text(json.dumps(rep, indent=2))
-    cf, st, df = rep["closed_form"], rep["settled"], rep["difference"]
-    print(f"Fig. 6: droop k_p = {rep['parameters']['k_p']:g} (rad/s)/W, "
-          f"k_q = {rep['parameters']['k_q']:g} V/VAR, P* = {rep['parameters']['P_star']:g} W, "
-          f"f_lpf = {rep['parameters']['f_lpf']:g} Hz, status {rep['status']}")
-    print(f"  at t = {rep['t_end']:g} s: omega = {st['omega']:.6f} rad/s (closed form "
-          f"{cf['omega']:.6f}, difference {df['omega']:.2e}), V_m = {st['V_m']:.4f} V "
-          f"(closed form {cf['V_m']:.4f}), P = {st['P']:.3f} W (closed form {cf['P']:.3f})")
-    print(f"  amplitude of v_C {st['v_C_amplitude']:.4f} V, tracking error "
-          f"{rep['tracking_error_at_end']:.4g} V; settled after the step: omega (2 % band, "
-          f"{rep['settling_band_omega']:.3g} rad/s) in {rep['settling_time_omega']:.3f} s, "
-          f"amplitude (1 % band) in {rep['settling_time_amplitude']:.3f} s")
+    cf, st = rep["closed_form"], rep["settled"]
+
+    def g(d, name, fmt):
+        return "n/a" if d.get(name) is None else format(d[name], fmt)
+
+    par = rep["parameters"]
+    print(f"Fig. 6: droop k_p = {par['k_p']:g} (rad/s)/W, k_q = {par['k_q']:g} V/VAR, "
+          f"P* = {par['P_star']:g} W, f_lpf = {par['f_lpf']:g} Hz, status {rep['status']}")
+    print(f"  at t = {rep['t_end']:g} s: omega = {g(st, 'omega', '.6f')} rad/s (closed form "
+          f"{g(cf, 'omega', '.6f')}), V_m = {g(st, 'V_m', '.4f')} V (closed form "
+          f"{g(cf, 'V_m', '.4f')}), P = {g(st, 'P', '.3f')} W (closed form {g(cf, 'P', '.3f')})")
+    print(f"  amplitude of v_C {g(st, 'v_C_amplitude', '.4f')} V, tracking error "
+          f"{g(rep, 'tracking_error_at_end', '.4g')} V; settled after the step: omega (2 % band) "
+          f"in {g(rep, 'settling_time_omega', '.3f')} s, amplitude (1 % band) in "
+          f"{g(rep, 'settling_time_amplitude', '.3f')} s")
     print(f"wrote {png}, {nc} and {js} ({rep['elapsed_s']:.1f} s)")
     return 0 if rep["status"] == "ok" else 1
 
@@ -715,27 +719,29 @@ def _cmd_plot(args) -> int:
 
 
 def _print_summary(s: dict, fh) -> None:
+    def g(name, fmt):  # summary() gives None for NaN / inf (JSON has neither)
+        return "n/a" if s[name] is None else format(s[name], fmt)
+
     verdict = "predicted stable" if s["predicted_stable"] else "NOT predicted stable"
     lines = [
         f"R = {s['R']:g} ohm, L = {s['L']:g} H, C = {s['C']:g} F, V_DC = {s['V_DC']:g} V, "
         f"V_m = {s['V_m']:g} V, f = {s['f']:g} Hz, f_s = {s['f_s']:g} Hz, t_end = {s['t_end']:g} s",
-        f"predicted margin V_m ||Gamma|| = {s['predicted_margin']:.4f} ({verdict})",
-        f"tracking error (max |v_C - v_C_ref|, last period) = {s['tracking_error']:.6g} V",
-        f"RMS error (last period)                           = {s['rms_error']:.6g} V",
-        f"switchings = {s['switchings']:,} (mean {s['switching_frequency'] / 1e3:.1f} kHz), "
-        f"peak |i_L| = {s['peak_i_L']:.4g} A, status = {s['status']}",
+        f"predicted margin V_m ||Gamma|| = {g('predicted_margin', '.4f')} ({verdict})",
+        f"tracking error (max |v_C - v_C_ref|, last period) = {g('tracking_error', '.6g')} V",
+        f"RMS error (last period)                           = {g('rms_error', '.6g')} V",
+        f"switchings = {s['switchings']:,} (mean {g('switching_frequency', ',.0f')} Hz), "
+        f"peak |i_L| = {g('peak_i_L', '.4g')} A, status = {s['status']}",
     ]
     if "omega_final" in s:
-        def g(name, fmt):
-            return "n/a" if s[name] is None else format(s[name], fmt)
-
         lines[1] = (f"predicted margin at the droop's operating point = "
                     f"{g('predicted_margin', '.4f')} ({verdict})")
         lines.append(f"droop: k_p = {s['k_p']:g}, k_q = {s['k_q']:g}, P* = {s['P_star']:g} W, "
                      f"Q* = {s['Q_star']:g} VAR; at the end omega = {g('omega_final', '.6f')} "
                      f"rad/s, V_m = {g('V_m_final', '.4f')} V, P = {g('P_final', '.4f')} W "
                      f"(closed form: {g('omega_ss', '.6f')} rad/s, {g('V_m_ss', '.4f')} V, "
-                     f"{g('P_ss', '.4f')} W); settled: {s['droop_settled']}")
+                     f"{g('P_ss', '.4f')} W); settled: {s['droop_settled']}"
+                     + ("" if s["t_fault"] is None else
+                        f"; out of range at t = {s['t_fault']:.6g} s"))
     print("\n".join(lines), file=fh)
 
 

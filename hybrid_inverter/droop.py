@@ -16,7 +16,8 @@ Power measurement (standard single-phase practice, all of it at the inverter's o
 * Each averaged channel goes through a SOGI quadrature-signal generator tuned to the
   current reference frequency, run at the droop rate and discretized as an observer of a
   sinusoid: ``x <- Rot(omega M dt) (x + [l, 0] (y - x_1))`` with ``l = k_sogi omega* M dt``.
-  Its error dynamics are the continuous SOGI's, s^2 + k_sogi omega s + omega^2
+  It rotates at the current omega (its gain uses omega*); its error dynamics are the
+  continuous SOGI's, s^2 + k_sogi omega s + omega^2
   (k_sogi = sqrt 2: damping 0.707, settled in about 20 ms at 60 Hz), and a sinusoid at the
   reference frequency is a fixed point, so in steady state the quadrature is exact.  The
   boxcar's gain G = sin(M omega dt / 2) / (M sin(omega dt / 2)) is divided out (its phase
@@ -37,14 +38,15 @@ Because the load is a resistor, i_o = v_C / R exactly and every stage before the
 is linear, so the current channel's SOGI state equals the voltage channel's divided by R;
 the kernels use that identity (the general two-channel measurement is
 :func:`measure_power`, and tests check the kernels against it).  A consequence worth
-knowing: with a purely resistive load the measured Q is zero at every instant, so k_q only
-acts through Q*.
+knowing: with a purely resistive load the measured Q is zero at every instant (to
+rounding), so k_q only acts through Q*.
 
 The reference keeps a continuous phase: omega changes the oscillator's rotation, V_m
 rescales its state.  The droop law is outside Theorem 1: if it commands V_m <= 0,
 omega <= 0 or |omega - omega*| > 0.1 f_droop (no sinusoid to track, or the rotations'
 series beyond their rounding-level range), the system stops there with status ``droop out
-of range``.  With k_p = k_q = 0 a droop run is bit for bit the plain run.
+of range``.  With k_p = k_q = 0 a droop run is the plain run (bit for bit with the numba
+engine; with xla to a few ulps, where XLA fuses multiply-adds differently).
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ __all__ = [
     "DroopCoeffs",
     "DroopState",
     "DroopStepper",
+    "stepper_for",
     "METRIC_NAMES",
     "SETTLED_RELATIVE",
     "make_coeffs",
@@ -89,8 +92,6 @@ __all__ = [
 
 #: Largest |omega - omega*| M dt the droop accepts (rotation series exact to rounding).
 DELTA_MAX = 0.1
-#: Largest omega M dt (reference phase per droop period) a droop rate may have.
-PHASE_PER_UPDATE_MAX = 0.5
 #: "droop settled": omega and the commanded V_m vary by less than this fraction of their
 #: setpoints over the tracking window (the last reference period): 0.06 Hz at 60 Hz.  The
 #: switched plant's residual tracking error makes the measured P ripple a little, so
@@ -160,8 +161,8 @@ class DroopState:
     cos_wdt: Any  # the oscillator's rotation at the current omega
     sin_wdt: Any
     h2: Any  # the switching function's h2 at the current omega
-    acc: Any  # sum of the v_C samples since the last droop update (scratch: it goes on
-    # counting after the system's end, where nothing reads it)
+    acc: Any  # sum of the v_C samples since the last droop update (the numba engine
+    # keeps counting after a system's own end, where nothing reads it: see numba_cpu)
     xv1: Any  # SOGI of the averaged v_C: in-phase (v_alpha) ...
     xv2: Any  # ... and the leading quadrature part (v_beta = -xv2)
     P_f: Any  # filtered powers
@@ -283,8 +284,9 @@ def make_coeffs(params: Params) -> DroopCoeffs:
 def init_state(params: Params, c: DroopCoeffs) -> DroopState:
     """State at k = 0: the plant as given, the measurement settled on the reference.
 
-    The SOGI starts on the reference's phasor [0, V_m(0)] (times the boxcar's gain) and
-    the filtered powers at its powers, as if the inverter had been tracking it, so the
+    The SOGI starts on its fixed point for the reference (the phasor of V_m(0) sin(theta)
+    times the boxcar's gain, lagging by its (M - 1) / 2 samples) and the filtered powers at
+    its powers, as if the inverter had been tracking the reference, so the
     law's first output is V_m(0) = V_m* + k_q Q*, omega(0) = omega* + k_p (P* - V_m(0)^2 / R).
     """
     return _init_state(c, kernel.init_state(params, c.base))
@@ -298,14 +300,17 @@ def _init_state(c: DroopCoeffs, b: State) -> DroopState:
     omega0, _ = law(c.omega_star, c.V_star, c.P_star, c.Q_star, c.k_p, c.k_q, P0, Q0)
     cos, sin, h2 = rotation_at(omega0, c.omega_star, c.cos0, c.sin0, c.h2_0, c.dt)
     ok = _in_range(c, omega0, V0)
-    G = boxcar_gain(omega0 * c.dt, c.M.astype(jnp.float64))
+    Mf = c.M.astype(jnp.float64)
+    G = boxcar_gain(omega0 * c.dt, Mf)
+    lag = 0.5 * (Mf - 1.0) * omega0 * c.dt  # the boxcar's mean lags the sample by this phase
     b = dataclasses.replace(b, z1=zero, z2=V0)
     b = dataclasses.replace(b, u_prev=kernel.decide(
         dataclasses.replace(c.base, cos_wdt=cos, sin_wdt=sin, h2=h2), b.v_C, b.i_L, b.z1, b.z2))
     big = jnp.full(b.v_C.shape, np.iinfo(np.int64).max, jnp.int64)
     inf = jnp.full_like(zero, jnp.inf)
-    return DroopState(base=b, cos_wdt=cos, sin_wdt=sin, h2=h2, acc=zero, xv1=zero,
-                      xv2=V0 * G, P_f=P0, Q_f=Q0, omega=omega0, V_m=V0,
+    return DroopState(base=b, cos_wdt=cos, sin_wdt=sin, h2=h2, acc=zero,
+                      xv1=V0 * G * jnp.sin(lag), xv2=V0 * G * jnp.cos(lag), P_f=P0, Q_f=Q0,
+                      omega=omega0, V_m=V0,
                       n_stop=jnp.where(ok, big, 0), omega_min=inf, omega_max=-inf,
                       V_min=inf, V_max=-inf)
 
@@ -349,26 +354,36 @@ def _measure_update(c: DroopCoeffs, s: DroopState):
     return x1, x2, s.P_f + c.a_lpf * (P - s.P_f), s.Q_f + c.a_lpf * (Q - s.Q_f)
 
 
-def step(c: DroopCoeffs, s: DroopState, k, *, window: bool = True):
-    """One sample of one system: droop update (at k = M, 2M, ...), switching step, boxcar.
+def control(c: DroopCoeffs, s: DroopState, k, *, window: bool = True) -> DroopState:
+    """The droop update of one system at sample k, where k = M, 2M, ... (else a no-op).
 
-    The droop update at sample k feeds the mean of v_C over samples k - M .. k - 1 to the
-    SOGI, filters the powers, evaluates the law and moves the reference, all before the
-    decision at k.  Then the plain :func:`hybrid_inverter.kernel.step` runs with the
-    current rotation and h2, and v_C at k joins the next period's sum.
+    It feeds the mean of v_C over samples k - M .. k - 1 to the SOGI, filters the powers,
+    evaluates the law and moves the reference, all before the decision at k.
     """
     live = k < jnp.minimum(c.base.n_end, s.n_stop)
     upd = live & (k % c.M == 0) & (k > 0)
     x1, x2, P_f, Q_f = _measure_update(c, s)
     s = dataclasses.replace(s, xv1=jnp.where(upd, x1, s.xv1), xv2=jnp.where(upd, x2, s.xv2),
                             acc=jnp.where(upd, 0.0, s.acc))
-    s = _apply_law(c, s, P_f, Q_f, k, upd, window)
+    return _apply_law(c, s, P_f, Q_f, k, upd, window)
+
+
+def advance(c: DroopCoeffs, s: DroopState, k, *, window: bool = True):
+    """The rest of the sample: the plain step at the current rotation and h2, the boxcar."""
     end = jnp.minimum(c.base.n_end, s.n_stop)
     cb = dataclasses.replace(c.base, cos_wdt=s.cos_wdt, sin_wdt=s.sin_wdt, h2=s.h2, n_end=end)
     nb, u = kernel.step(cb, s.base, k, window=window)
-    # the boxcar sum is scratch: it keeps counting past the system's end (where no droop
-    # update reads it), which spares the engines a select per step
-    return dataclasses.replace(s, base=nb, acc=s.acc + s.base.v_C), u
+    return dataclasses.replace(s, base=nb, acc=jnp.where(k < end, s.acc + s.base.v_C,
+                                                         s.acc)), u
+
+
+def step(c: DroopCoeffs, s: DroopState, k, *, window: bool = True):
+    """One sample of one system: :func:`control` (every M samples), then :func:`advance`.
+
+    The plain :func:`hybrid_inverter.kernel.step` runs with the current rotation and h2,
+    and v_C at k joins the next period's sum.
+    """
+    return advance(c, control(c, s, k, window=window), k, window=window)
 
 
 @jax.jit
@@ -391,6 +406,40 @@ class DroopStepper(kernel.PlainStepper):
     def step(c, s, k, window):
         return step(c, s, k, window=window)
 
+    #: the batch's droop period when every system has the same (see :func:`stepper_for`)
+    M: int | None = None
+
+    @staticmethod
+    def batched_step(c, s, k, window):
+        # the same as vmap(step): control is a no-op unless k is some system's update
+        # sample, so a batch-level cond skips it on the other M - 1 samples
+        s = lax.cond(jnp.any(k % c.M == 0), lambda st: _batched_control(c, st, k, window),
+                     lambda st: st, s)
+        return _batched_advance(c, s, k, window)
+
+    @classmethod
+    def run_steps(cls, c, s, k0, n, window):
+        if cls.M is None:  # systems with different periods: the update decided per sample
+            return super().run_steps(c, s, k0, n, window)
+        # one period M for all: the updates fall on the multiples of M, so the loop is
+        # (advance to the next multiple) then (update, advance M samples) per period, with
+        # no branch per sample; the same operations as vmap(step) in the same order
+        M = cls.M
+        k_end = k0 + n
+
+        def adv(k, st):
+            return _batched_advance(c, st, k, window)[0]
+
+        first = jnp.minimum((k0 + M - 1) // M * M, k_end)
+        s = lax.fori_loop(k0, first, adv, s)
+
+        def period(i, st):
+            m = first + i * M
+            st = _batched_control(c, st, m, window)
+            return lax.fori_loop(m, jnp.minimum(m + M, k_end), adv, st)
+
+        return lax.fori_loop(0, (k_end - first + M - 1) // M, period, s)
+
     @staticmethod
     def record(s):
         b = s.base
@@ -403,6 +452,28 @@ class DroopStepper(kernel.PlainStepper):
         return kernel.decide(cb, b.v_C, b.i_L, b.z1, b.z2)
 
 
+def _batched_control(c, s, k, window):
+    return jax.vmap(partial(control, window=window), in_axes=(0, 0, None))(c, s, k)
+
+
+def _batched_advance(c, s, k, window):
+    return jax.vmap(partial(advance, window=window), in_axes=(0, 0, None))(c, s, k)
+
+
+_STEPPERS: dict[int, type] = {}
+
+
+def stepper_for(c: DroopCoeffs) -> type:
+    """The stepper for a batch: one specialized to its period M when all systems share it."""
+    M = np.unique(np.asarray(c.M))
+    if M.size != 1:
+        return DroopStepper
+    m = int(M[0])
+    if m not in _STEPPERS:  # one class per M, so jit caches by it
+        _STEPPERS[m] = type(f"DroopStepperM{m}", (DroopStepper,), {"M": m})
+    return _STEPPERS[m]
+
+
 # -- results ---------------------------------------------------------------------------------
 
 @jax.jit
@@ -410,7 +481,9 @@ def _finalize(c: DroopCoeffs, s: DroopState):
     cb = dataclasses.replace(c.base, h2=s.h2)
     m = kernel.finalize(cb, s.base)
     fault = s.n_stop < c.base.n_end
-    status = jnp.where(fault, kernel.STATUS_DROOP, m.status).astype(jnp.int32)
+    # a plant that overflowed is non-finite, whatever the droop made of it
+    status = jnp.where(fault & (m.status == kernel.STATUS_OK), kernel.STATUS_DROOP,
+                       m.status).astype(jnp.int32)
     m = dataclasses.replace(m, status=status)
     some = s.omega_max >= s.omega_min
     extra = {
@@ -433,15 +506,20 @@ def operating_point(params: Params) -> dict[str, np.ndarray]:
 
     A resistive load draws no reactive power (Q = 0) and P = V_m^2 / R at amplitude V_m,
     so the droop equations give V_m = V_m* + k_q Q*, P = V_m^2 / R and
-    omega = omega* + k_p (P* - P) (NaN where V_m <= 0 or omega <= 0: no operating point).
+    omega = omega* + k_p (P* - P) (NaN where there is none in the droop's range: V_m <= 0,
+    omega <= 0 or |omega - omega*| > 0.1 f_droop).
     Values are those of ``params`` (after the last event, for a scheduled run).
     """
     p = params.broadcast()
     dr = p.droop
     V = np.asarray(p.reference.V_m) + np.asarray(dr.k_q) * np.asarray(dr.Q_star)
     P = V ** 2 / np.asarray(p.plant.R)
-    omega = np.asarray(p.reference.omega) + np.asarray(dr.k_p) * (np.asarray(dr.P_star) - P)
-    ok = (V > 0) & (omega > 0)
+    omega_star = np.asarray(p.reference.omega)
+    omega = omega_star + np.asarray(dr.k_p) * (np.asarray(dr.P_star) - P)
+    M = np.rint(np.asarray(p.run.f_s) / np.asarray(dr.f_droop))
+    with np.errstate(invalid="ignore"):
+        ok = (V > 0) & (omega > 0) & (np.abs(omega - omega_star) * M / np.asarray(p.run.f_s)
+                                      <= DELTA_MAX)
     nan = np.nan
     return {"V_m_ss": np.where(ok, V, nan), "P_ss": np.where(ok, P, nan),
             "omega_ss": np.where(ok, omega, nan)}
@@ -454,7 +532,7 @@ def droop_metrics(extra: dict[str, np.ndarray], status, params: Params) -> dict[
     out.update({k: v.reshape(shape) for k, v in operating_point(params).items()})
     ref = params.broadcast().reference
     tol_w = SETTLED_RELATIVE * np.asarray(ref.omega)
-    tol_v = SETTLED_RELATIVE * np.maximum(np.asarray(ref.V_m), 1e-300)
+    tol_v = SETTLED_RELATIVE * np.asarray(ref.V_m)
     with np.errstate(invalid="ignore"):
         out["droop_settled"] = ((np.asarray(status).reshape(shape) == kernel.STATUS_OK)
                                 & (out["omega_spread"] <= tol_w)

@@ -254,25 +254,39 @@ class PlainStepper:
     def decide(c, s):
         return decide(c, s.v_C, s.i_L, s.z1, s.z2)
 
+    @classmethod
+    def run_steps(cls, c, s, k0, n, window):
+        """Samples k0 .. k0 + n - 1 of a batch (n may be traced)."""
+        def body(j, st):
+            return _batched_step_w(c, st, k0 + j, window, cls)[0]
+
+        return lax.fori_loop(0, n, body, s)
+
 
 @partial(jax.jit, static_argnames=("n_steps", "window", "stepper"))
 def _run_block(c, s, k0, *, n_steps: int, window: bool, stepper=PlainStepper):
-    def body(j, st):
-        st, _ = _batched_step_w(c, st, k0 + j, window, stepper)
-        return st
-
-    return lax.fori_loop(0, n_steps, body, s)
+    return stepper.run_steps(c, s, k0, n_steps, window)
 
 
 def _batched_step_w(c, s, k, window, stepper=PlainStepper):
+    batched = getattr(stepper, "batched_step", None)  # a stepper may batch more cleverly
+    if batched is not None:
+        return batched(c, s, k, window)
     return jax.vmap(partial(stepper.step, window=window), in_axes=(0, 0, None))(c, s, k)
+
+
+def _with_n_end(c, n_end):
+    """``c`` with the systems' last sample replaced (plain Coeffs, or a layer over them)."""
+    if isinstance(c, Coeffs):
+        return dataclasses.replace(c, n_end=n_end)
+    return dataclasses.replace(c, base=_with_n_end(c.base, n_end))
 
 
 def block_plan(n_total: int, block_steps: int) -> tuple[int, int]:
     """Split ``n_total`` steps into equal blocks of at most ``block_steps``.
 
     Returns ``(n_blocks, steps_per_block)``; the last block overruns ``n_total`` by fewer
-    than ``n_blocks`` steps, which are no-ops for every system.
+    than ``n_blocks`` steps, which :func:`integrate` makes no-ops for every system.
     """
     n_blocks = max(1, -(-n_total // max(1, block_steps)))
     return n_blocks, -(-n_total // n_blocks)
@@ -300,11 +314,14 @@ def integrate(
         The state at ``k_stop`` (systems with a smaller N are frozen at their own N).
     """
     _x64.require_float64(c.a11, s.v_C)
+    n_max = int(np.max(np.asarray(c.n_end)))
     if k_stop is None:
-        k_stop = int(np.max(np.asarray(c.n_end)))
+        k_stop = n_max
     n_total = k_stop - k_start
     if n_total <= 0:
         return s
+    if k_stop < n_max:  # the last block overruns k_stop: freeze everyone there
+        c = _with_n_end(c, jnp.minimum(jnp.asarray(c.n_end), k_stop))
     n_blocks, per = block_plan(n_total, block_steps)
     # Before the earliest window starts, blocks skip the window bookkeeping.
     first_win = int(np.min(np.asarray(c.k_win)))
@@ -325,11 +342,7 @@ def _run_block_trace(c, s, k0, *, n_saves: int, save_every: int, stepper=PlainSt
         k = k0 + m * save_every
         sample = stepper.record(st)
         st, u = _batched_step_w(c, st, k, True, stepper)
-
-        def body(j, st2):
-            return _batched_step_w(c, st2, k + j, True, stepper)[0]
-
-        st = lax.fori_loop(1, save_every, body, st)
+        st = stepper.run_steps(c, st, k + 1, save_every - 1, True)
         return st, sample + (u,)
 
     return lax.scan(save_interval, s, jnp.arange(n_saves, dtype=jnp.int64))

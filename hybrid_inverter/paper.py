@@ -65,34 +65,50 @@ def fig6_droop(scenario=None, *, save_every: int = 100) -> tuple[Any, dict[str, 
     t_event = scn.events[0].t if scn.events else 0.0
     tr = r.trace
     t = np.asarray(tr["t"].values)
-    omega_ss, V_ss = s["omega_ss"], s["V_m_ss"]
+    omega_ss, V_ss = s["omega_ss"], s["V_m_ss"]  # None where there is no operating point
     amp = np.asarray(tr["v_C_amplitude"].values)
-    band_omega = 0.02 * float(np.max(np.abs(np.asarray(tr["omega_ref"].values)[t >= t_event]
-                                          - omega_ss))) if np.any(t >= t_event) else 0.0
-    band_amplitude = 0.01 * V_ss  # the tracking criterion: within 1 % of V_m
+    omega = np.asarray(tr["omega_ref"].values)
+    after = t >= t_event
+    have = omega_ss is not None and V_ss is not None and s["P_ss"] is not None
+
+    def finite(x):
+        x = float(x)
+        return x if np.isfinite(x) else None  # JSON has no NaN / inf
+
+    def minus(a, b):
+        return None if a is None or b is None else finite(a - b)
+
     report = {
         "t_event": t_event,
         "closed_form": {"V_m": V_ss, "omega": omega_ss, "P": s["P_ss"]},
         "settled": {"V_m": s["V_m_final"], "omega": s["omega_final"], "P": s["P_final"],
-                    "Q": s["Q_final"], "v_C_amplitude": float(amp[-1])},
-        "difference": {"omega": s["omega_final"] - omega_ss, "V_m": s["V_m_final"] - V_ss,
-                       "P_relative": (s["P_final"] - s["P_ss"]) / s["P_ss"],
-                       "v_C_amplitude": float(amp[-1]) - V_ss},
-        # settling times after the event: omega within 2 % of its largest deviation from the
-        # operating point, the amplitude of v_C within 1 % of the settled V_m
-        "settling_time_omega": droop.settling_time(t, tr["omega_ref"].values, omega_ss,
-                                                   after=t_event, band=band_omega) - t_event,
-        "settling_band_omega": band_omega,
-        "settling_time_amplitude": droop.settling_time(t, amp, V_ss, after=t_event,
-                                                       band=band_amplitude) - t_event,
-        "settling_band_amplitude": band_amplitude,
+                    "Q": s["Q_final"], "v_C_amplitude": finite(amp[-1])},
+        "difference": {"omega": minus(s["omega_final"], omega_ss),
+                       "V_m": minus(s["V_m_final"], V_ss),
+                       "P_relative": (minus(s["P_final"], s["P_ss"]) / s["P_ss"]
+                                      if have and s["P_final"] is not None else None),
+                       "v_C_amplitude": minus(finite(amp[-1]), V_ss)},
         "tracking_error_at_end": s["tracking_error"],
         "t_end": s["t_end"],
         "droop_settled": s["droop_settled"],
         "status": s["status"],
+        "t_fault": s["t_fault"],
         "parameters": {k: s[k] for k in ("k_p", "k_q", "P_star", "Q_star", "f_lpf", "k_sogi",
                                          "f_droop", "V_m", "omega", "R")},
     }
+    if have and np.any(after):
+        # settling after the event: omega within 2 % of its largest deviation from the
+        # operating point, the amplitude of v_C within 1 % of the settled V_m
+        band_omega = 0.02 * float(np.max(np.abs(omega[after] - omega_ss)))
+        band_amplitude = 0.01 * V_ss
+        report.update({
+            "settling_time_omega": finite(droop.settling_time(
+                t, omega, omega_ss, after=t_event, band=band_omega) - t_event),
+            "settling_band_omega": band_omega,
+            "settling_time_amplitude": finite(droop.settling_time(
+                t, amp, V_ss, after=t_event, band=band_amplitude) - t_event),
+            "settling_band_amplitude": band_amplitude,
+        })
     return r, report
 
 

@@ -273,6 +273,10 @@ class Droop:
                    f_droop=_check("f_droop", f_droop))
 
 
+#: Largest reference phase omega / f_droop per droop update (the SOGI runs at that rate).
+PHASE_PER_UPDATE_MAX = 0.5
+
+
 def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
     ratio = np.asarray(run.f_s) / np.asarray(droop.f_droop)
     M = np.rint(ratio)
@@ -285,8 +289,8 @@ def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
                              f"f_s = {fs:g} Hz (f_s / f_droop an integer >= 1)")
     # the SOGI runs at the droop rate: at most 0.5 rad of reference phase per update
     phase = np.asarray(omega) / (np.asarray(run.f_s) / M)
-    if np.any(phase > 0.5):
-        i = np.argwhere(np.atleast_1d(phase > 0.5))[0]
+    if np.any(phase > PHASE_PER_UPDATE_MAX):
+        i = np.argwhere(np.atleast_1d(phase > PHASE_PER_UPDATE_MAX))[0]
         f = float(np.atleast_1d(np.broadcast_to(droop.f_droop, np.shape(phase)))[tuple(i)])
         w = float(np.atleast_1d(np.broadcast_to(omega, np.shape(phase)))[tuple(i)])
         raise ParameterError(f"f_droop = {f:g} Hz is out of range: the droop rate must be at "
@@ -345,6 +349,9 @@ class Params:
             droop = Droop.create(P_star=P_star, **{n: pick(n) for n in DROOP_PARAMETERS
                                                   if n != "P_star"})
             _check_droop_rate(droop, run, reference.omega)
+            if np.any(np.asarray(reference.V_m) <= 0):
+                raise ParameterError(f"V_m = {float(np.min(reference.V_m)):g} is out of range: "
+                                     "with droop the amplitude setpoint must be > 0 V")
         return cls(plant=plant, reference=reference, controller=controller, run=run,
                    droop=droop)
 

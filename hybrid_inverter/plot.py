@@ -144,7 +144,7 @@ def plot_sweep_1d(ds, *, ax=None, boundary=None):
     status = np.asarray(ds["status"].values)
     if np.any(status == 2):  # the droop layer drove the reference out of range
         out = status == 2
-        artists.append(ax.scatter(x[out], np.full(out.sum(), floor), s=30, color="m",
+        artists.append(ax.scatter(x[out], np.full(out.sum(), floor), s=30, color="k",
                                   marker="v", zorder=4, label="droop out of range"))
     if boundary is not None and np.isfinite(boundary):
         artists.append(ax.axvline(boundary, color="k", ls=":", lw=1.5,
@@ -192,7 +192,7 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
                                   label="non-finite"))
     if np.any(status == 2):
         yy, xx = np.nonzero(status == 2)
-        artists.append(ax.scatter(x[xx], y[yy], marker="v", color="m", s=12,
+        artists.append(ax.scatter(x[xx], y[yy], marker="v", color="k", s=12,
                                   label="droop out of range"))
     if "droop_settled" in ds:
         settled = np.asarray(ds["droop_settled"].values, dtype=float)

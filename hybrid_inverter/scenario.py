@@ -158,8 +158,10 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
                                 f"events[{i - 1}] (t = {events[i - 1].t:g} s): events must be "
                                 "in increasing time order, at least one sample apart")
     meta = data.get("scenario", {})
-    return Scenario(values={k: float(v) for k, v in values.items()}, events=events,
-                    name=str(meta.get("name", "")), source=source)
+    scn = Scenario(values={k: float(v) for k, v in values.items()}, events=events,
+                   name=str(meta.get("name", "")), source=source)
+    _segments(scn)  # every segment's values together, validated now, not at run time
+    return scn
 
 
 def load_scenario(path: str | Path, *, overrides: Mapping[str, float] | None = None
@@ -186,7 +188,13 @@ def _segments(scn: Scenario):
             for plant_name, hat in _HATS.items():
                 d[hat] = d[plant_name]
         segs.append((int(round(ev.t * f_s)), d))
-    return [(k, Params.create(v)) for k, v in segs]
+    out = [(0, scn.params())]
+    for i, (k, v) in enumerate(segs[1:]):
+        try:
+            out.append((k, Params.create(v)))
+        except ParameterError as exc:  # e.g. a new omega too fast for the droop rate
+            raise ScenarioError(f"events[{i}] (t = {scn.events[i].t:g} s): {exc}") from None
+    return out
 
 
 def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = "auto",
@@ -200,6 +208,9 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
     droop's own state carries over and its law is evaluated at the event.
     """
     segs = _segments(scn)
+    if len({p.droop is None for _, p in segs}) > 1:
+        raise ScenarioError("droop fields in an event need the droop layer from the start: "
+                            "give droop parameters in [fixed] (e.g. k_p, k_q)")
     shape = np.broadcast_shapes(*(p.shape for _, p in segs))
     segs = [(k, _broadcast_to(p, shape)) for k, p in segs]
     last = segs[-1][1]

@@ -148,7 +148,7 @@ def setup(params: Params):
         c = kernel.make_coeffs(params)
         return c, kernel.init_state(params, c), kernel.PlainStepper
     c = droop.make_coeffs(params)
-    return c, droop.init_state(params, c), droop.DroopStepper
+    return c, droop.init_state(params, c), droop.stepper_for(c)
 
 
 def finish(c, s, params: Params) -> dict[str, np.ndarray]:

@@ -253,6 +253,9 @@ def _events(raw_events, axes, fixed):
     if "t_end" in axes or "f_s" in axes:
         raise SpecError("a sweep with [[events]] cannot have t_end or f_s as an axis")
     t_end = float(fixed.get("t_end", PARAMETERS["t_end"].default))
+    from .params import DROOP_PARAMETERS
+
+    droop_on = any(n in DROOP_PARAMETERS for n in list(fixed) + list(axes))
     out = []
     for i, raw in enumerate(raw_events):
         if not isinstance(raw, Mapping):
@@ -262,7 +265,7 @@ def _events(raw_events, axes, fixed):
             if name.startswith(f"events.{i}."):
                 probe[name.split(".")[2]] = float(values[0])
         try:
-            ev = _event(i, probe, t_end)
+            ev = _event(i, probe, t_end, droop_on)
         except ScenarioError as exc:
             raise SpecError(str(exc)) from None
         changes = {k: v for k, v in ev.changes.items()
@@ -272,6 +275,24 @@ def _events(raw_events, axes, fixed):
     times = [e.t for e in out]
     if any(b <= a for a, b in zip(times, times[1:], strict=False)):
         raise SpecError("events must be in increasing time order")
+    # every segment's values together (e.g. a new omega against the droop rate), with the
+    # first grid value of each axis
+    from .scenario import Event, Scenario, _segments
+
+    probe_values = dict(fixed)
+    probe_values.update({k: float(v[0]) for k, v in axes.items() if not k.startswith("events.")})
+    probe_events = []
+    for i, ev in enumerate(out):
+        changes = dict(ev.changes)
+        changes.update({k.split(".")[2]: float(v[0]) for k, v in axes.items()
+                        if k.startswith(f"events.{i}.")})
+        if "f" in changes:
+            changes["omega"] = 2 * math.pi * changes.pop("f")
+        probe_events.append(Event(t=ev.t, changes=changes, controller=ev.controller))
+    try:
+        _segments(Scenario(values=probe_values, events=tuple(probe_events)))
+    except ScenarioError as exc:
+        raise SpecError(str(exc)) from None
     return tuple(out)
 
 

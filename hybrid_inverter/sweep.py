@@ -66,7 +66,8 @@ VARIABLES: dict[str, tuple[str, Any, str, str]] = {
     "peak_i_L": ("f8", np.nan, "A", "max |i_L| over the run"),
     "status": ("i1", -1, "1", "0 ok, 1 non-finite, 2 droop out of range (-1: not computed)"),
     "n_steps": ("i8", -1, "1", "sampling periods simulated, round(t_end f_s)"),
-    "predicted_margin": ("f8", np.nan, "1", "Theorem 1's V_m ||Gamma||_2 (plant values)"),
+    "predicted_margin": ("f8", np.nan, "1", "Theorem 1's V_m ||Gamma||_2 (plant values; under "
+                         "droop at its closed-form operating point, inf if none)"),
     "predicted_stable": ("bool", False, "1", "predicted margin < 1"),
     "tracked": ("bool", False, "1", "status ok and tracking error < tracked_below * V_m "
                 "(under droop: the droop's V_m at the end)"),

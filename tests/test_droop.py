@@ -71,14 +71,29 @@ def test_power_measurement_of_clean_sinusoids_is_exact(load):
         assert abs(m["Q_f"][-1]) < 1e-9
 
 
+def settled_init(V, R, M=100):
+    """The filters' fixed point for V sin(omega t) and a resistor (as the kernels start)."""
+    G = droop.boxcar_gain(OMEGA * 1e-6, float(M))
+    lag = 0.5 * (M - 1) * OMEGA * 1e-6
+    x1, x2 = V * G * math.sin(lag), V * G * math.cos(lag)
+    return (x1, x2, x1 / R, x2 / R, V * V / R, 0.0)
+
+
+def test_measurement_started_on_its_fixed_point_stays_there():
+    V, R = 177.0, 50.0
+    v, _ = sinusoids(V, V / R, 0.0, seconds=0.05)
+    m = droop.measure_power(v, v / R, omega=OMEGA, init=settled_init(V, R))
+    np.testing.assert_allclose(m["P"], V * V / R, rtol=1e-12)
+    np.testing.assert_allclose(m["P_f"], V * V / R, rtol=1e-12)
+
+
 def test_kernel_measurement_equals_the_two_channel_measurement_of_its_own_samples():
     # a short droop run with zero gains (fixed reference), every sample traced
     p = Params.create(t_end=0.06, k_p=0.0, k_q=0.0).broadcast()
     r = simulate(p, save_every=1)
     v = np.asarray(r.trace["v_C"].values)[:-1]
     R, V0 = 50.0, 177.0
-    G = droop.boxcar_gain(OMEGA * 1e-6, 100.0)
-    init = (0.0, V0 * G, 0.0, V0 * G / R, V0 * V0 / R, 0.0)
+    init = settled_init(V0, R)
     m = droop.measure_power(v, v / R, omega=OMEGA, init=init)
     # the kernel's P at sample k = jM is the update made at step jM; the trace records
     # the state before step k, so the update at jM shows at sample jM + 1
@@ -202,6 +217,33 @@ def test_large_gain_goes_out_of_range_and_says_when():
 
 # -- validation and the command line ------------------------------------------------------
 
+@needs_numba
+def test_engines_agree_on_droop_scenarios_whatever_the_block_and_trace_grid():
+    # an event off every grid (sample 1501) and blocks that do not divide the segments
+    scn = parse_scenario({"fixed": fig6_like(t_end=0.004, k_p=0.5),
+                          "events": [{"t": 0.001501, "V_m": 185.0, "P_star": 500.0}]})
+    ref = run_scenario(scn, engine="numba")
+    for kw in ({"engine": "xla", "block_steps": 1000}, {"engine": "xla", "block_steps": 333},
+               {"save_every": 7}, {"save_every": 100, "block_steps": 250}):
+        other = run_scenario(scn, **kw)
+        # rounding-level differences only (XLA's FMAs); a boxcar sum that took in samples
+        # beyond a segment's end moved omega by ~1e-6 relative
+        for name in ("omega_final", "P_final", "tracking_error", "v_C_final"):
+            np.testing.assert_allclose(other.metrics[name], ref.metrics[name], rtol=1e-9,
+                                       err_msg=f"{name} with {kw}")
+
+
+def test_scenario_and_spec_events_are_validated_with_every_segment():
+    with pytest.raises(ScenarioError, match=r"events\[0\] \(t = 0.5 s\): f_droop"):
+        parse_scenario({"fixed": {"k_p": 0.01}, "events": [{"t": 0.5, "omega": 6000.0}]})
+    with pytest.raises(ScenarioError, match="V_m = 0 is out of range"):
+        parse_scenario({"fixed": {"k_p": 0.01}, "events": [{"t": 0.5, "V_m": 0.0}]})
+    from hybrid_inverter.spec import SpecError, parse_spec
+
+    with pytest.raises(SpecError, match="needs the droop layer"):
+        parse_spec({"axes": {"R": [40.0, 50.0]}, "events": [{"t": 0.5, "P_star": 100.0}]})
+
+
 def test_bad_droop_parameters_are_one_line_errors():
     with pytest.raises(ParameterError, match="k_p = -1 is out of range"):
         Params.create(k_p=-1.0)
@@ -211,6 +253,8 @@ def test_bad_droop_parameters_are_one_line_errors():
         Params.create(k_p=0.01, f_droop=500.0)
     with pytest.raises(ScenarioError, match="needs the droop layer"):
         parse_scenario({"events": [{"t": 0.5, "P_star": 100.0}]})
+    with pytest.raises(ParameterError, match="with droop the amplitude setpoint must be > 0"):
+        Params.create(k_p=0.01, V_m=0.0)
     assert Params.create().droop is None  # droop only when asked for
 
 
@@ -237,6 +281,23 @@ def test_cli_simulate_with_droop_reports_the_droop(tmp_path, capsys):
     s = json.loads(capsys.readouterr().out)
     assert {"omega_final", "omega_ss", "droop_settled", "P_star"} <= set(s)
     assert (tmp_path / "simulate.png").exists()
+
+
+def test_cli_fig6_without_an_operating_point_reports_it(tmp_path, capsys):
+    # k_p = 7: omega* + k_p (P* - V_m^2 / R) < 0, so there is no operating point
+    rc = main(["fig6", "--set", "k_p=7", "--set", "t_end=0.3", "--out-dir", str(tmp_path)])
+    assert rc == 1
+    rep = json.loads((tmp_path / "fig6.json").read_text())  # valid JSON: no NaN, no inf
+    assert rep["closed_form"]["omega"] is None and rep["status"] == "droop out of range"
+    assert "n/a" in capsys.readouterr().out
+
+
+def test_cli_prints_a_non_finite_plain_run(tmp_path, capsys):
+    rc = main(["simulate", "--set", "L=1e-300", "--set", "t_end=1e-3", "--no-figure",
+               "--out-dir", str(tmp_path)])
+    assert rc == 1
+    out = capsys.readouterr().out
+    assert "status = non-finite" in out and "n/a" in out
 
 
 def test_cli_rejects_a_non_droop_scenario_for_fig6(tmp_path, capsys):
@@ -274,3 +335,17 @@ def test_engines_integrate_accepts_droop_batches():
     s = droop.init_state(p, c)
     out = engines.integrate(c, s, engine="xla")
     assert isinstance(out, droop.DroopState)
+
+
+def test_one_period_loop_equals_the_per_sample_update():
+    """xla: the loop specialized to one droop period M does what the per-sample one does."""
+    p = Params.create(t_end=0.0123, k_p=[0.01, 0.5], v_C0=[0.0, 40.0]).broadcast()
+    c = droop.make_coeffs(p)
+    s = droop.init_state(p, c)
+    assert droop.stepper_for(c).M == 100
+    a = kernel.integrate(c, s, block_steps=997, stepper=droop.DroopStepper)
+    b = kernel.integrate(c, s, block_steps=997, stepper=droop.stepper_for(c))
+    for name in ("v_C", "i_L", "z1"):
+        np.testing.assert_allclose(getattr(b.base, name), getattr(a.base, name), rtol=1e-12)
+    np.testing.assert_allclose(b.omega, a.omega, rtol=1e-14)
+    np.testing.assert_array_equal(b.base.n_switch, a.base.n_switch)

@@ -52,9 +52,9 @@ def integrate(c, s, *, engine: str = "auto", k_start: int = 0,
     """
     name = resolve(engine)
     _x64.require_float64(c.a11, s.v_C)
-    from ..droop import DroopCoeffs, DroopStepper
+    from ..droop import DroopCoeffs, stepper_for
 
-    stepper = DroopStepper if isinstance(c, DroopCoeffs) else kernel.PlainStepper
+    stepper = stepper_for(c) if isinstance(c, DroopCoeffs) else kernel.PlainStepper
     if name == "numba":
         from . import numba_cpu
 

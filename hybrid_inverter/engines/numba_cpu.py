@@ -9,7 +9,11 @@ the thread count, the batch or the block size.
 
 It implements the contract of :func:`hybrid_inverter.kernel.step` (same formulas, same
 order of operations, sign(0) = +1, frozen after the system's own last sample) and is
-checked against it in ``tests/test_engines.py``.
+checked against it in ``tests/test_engines.py``; the droop variant implements
+:func:`hybrid_inverter.droop.step` with droop's own formula helpers, checked in
+``tests/test_droop.py``.  The compiled kernels are cached on disk (``cache=True``);
+numba invalidates that cache when this file changes, not when ``droop.py`` does: after
+editing droop's formulas, delete ``engines/__pycache__`` (installed releases are fine).
 """
 
 from __future__ import annotations
@@ -178,8 +182,10 @@ def _make_kernel(window: bool, droop: bool):
                     X[2, j] = z1n if act else z1j
                     X[3, j] = z2n if act else z2j
                     X[4, j] = u if act else X[4, j]
-                    if droop:  # v_C at k joins the period's sum (the boxcar); a scratch
-                        X[X_ACC, j] += vj  # sum, not masked: unused after the system's end
+                    if droop:  # v_C at k joins the period's sum (the boxcar).  Unmasked
+                        # (a select here costs 7 %): this kernel never runs past k1, so
+                        # a lane only counts on after its own end, where no update reads it
+                        X[X_ACC, j] += vj
             for j in range(m):
                 for r in range(nx):
                     S[r, lo + j] = X[r, j]
