@@ -119,8 +119,8 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="override a fixed value of the spec (repeatable)")
     sw.add_argument("--overwrite", action="store_true",
                     help="replace an existing store (even one from another spec)")
-    sw.add_argument("--engine", default="auto", choices=["auto", "xla", "numba"],
-                    help="hot-loop engine (default: auto, numba on a CPU)")
+    sw.add_argument("--engine", default="auto", choices=["auto", "xla", "numba", "pallas"],
+                    help="hot-loop engine (default: auto, numba on a CPU, pallas on a GPU)")
     sw.add_argument("--memory-budget", type=float, default=None, metavar="MiB",
                     help="memory for the chunk in flight (default 16 MiB = 16,384 points)")
     sw.add_argument("--chunk-points", type=int, default=None, metavar="N",

@@ -133,6 +133,13 @@ class Metrics:
     status: Any
 
 
+#: The per-system float fields of Coeffs and State, in order (for engines that keep them
+#: in rows of an array).
+COEFF_FIELDS = tuple(f.name for f in dataclasses.fields(Coeffs)
+                     if f.name not in ("n_end", "k_win"))
+STATE_FIELDS = tuple(f.name for f in dataclasses.fields(State))
+
+
 def make_coeffs(params: Params) -> Coeffs:
     """Loop constants for every system of ``params``, flattened to shape ``(n,)``."""
     p = params.flat()

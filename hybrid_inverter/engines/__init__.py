@@ -4,8 +4,12 @@
   step definition, ``lax.fori_loop`` over time). Runs wherever JAX runs.
 * ``numba``: :mod:`hybrid_inverter.engines.numba_cpu`, the time loop inside a compiled
   CPU kernel with blocks of systems in registers; several times faster on CPUs.
+* ``pallas``: :mod:`hybrid_inverter.engines.pallas_gpu`, the time loop inside a Pallas
+  kernel, one lane per system, for GPUs (where XLA pays microseconds per loop iteration
+  from the host).  Off GPU it runs in Pallas' interpret mode (slow: for tests).  Plain
+  batches only; droop batches run on ``xla``.
 * ``auto`` (default): ``numba`` when JAX's default backend is the CPU and numba imports,
-  otherwise ``xla``.
+  ``pallas`` on a GPU, otherwise ``xla``.
 
 Engines agree within the tolerances stated in ``tests/test_engines.py``.
 """
@@ -21,7 +25,7 @@ from .. import _x64, kernel
 
 __all__ = ["ENGINES", "resolve", "integrate"]
 
-ENGINES = ("auto", "xla", "numba")
+ENGINES = ("auto", "xla", "numba", "pallas")
 
 
 class EngineError(ValueError):
@@ -30,13 +34,15 @@ class EngineError(ValueError):
 
 def resolve(engine: str = "auto") -> str:
     """The concrete engine ``engine`` stands for on this machine."""
-    from . import numba_cpu
+    from . import numba_cpu, pallas_gpu
 
     if engine not in ENGINES:
         raise EngineError(f"engine {engine!r} is unknown: choose one of {', '.join(ENGINES)}")
     if engine == "auto":
-        cpu = jax.default_backend() == "cpu"
-        return "numba" if cpu and numba_cpu.available() else "xla"
+        backend = jax.default_backend()
+        if backend == "cpu" and numba_cpu.available():
+            return "numba"
+        return "pallas" if backend == "gpu" and pallas_gpu.available() else "xla"
     if engine == "numba" and not numba_cpu.available():
         raise EngineError("engine 'numba' needs the numba package (pip install numba)")
     return engine
@@ -55,6 +61,11 @@ def integrate(c, s, *, engine: str = "auto", k_start: int = 0,
     from ..droop import DroopCoeffs, stepper_for
 
     stepper = stepper_for(c) if isinstance(c, DroopCoeffs) else kernel.PlainStepper
+    if name == "pallas" and stepper is kernel.PlainStepper:
+        from . import pallas_gpu
+
+        return pallas_gpu.integrate(c, s, k_start=k_start, k_stop=k_stop,
+                                    block_steps=block_steps, progress=progress)
     if name == "numba":
         from . import numba_cpu
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import kernel
 from ..kernel import State
 
 __all__ = ["available", "integrate", "LANES"]
@@ -27,10 +28,8 @@ __all__ = ["available", "integrate", "LANES"]
 #: Systems per register block (four AVX-512 vectors of float64 per state field).
 LANES = 32
 
-_COEFF_FIELDS = ("a11", "a12", "a21", "a22", "b1", "b2", "cos_wdt", "sin_wdt",
-                 "g1", "g2", "h1", "h2")
-_STATE_FIELDS = ("v_C", "i_L", "z1", "z2", "u_prev", "n_switch", "peak_i_L", "err_max",
-                 "err_sq")
+_COEFF_FIELDS = kernel.COEFF_FIELDS
+_STATE_FIELDS = kernel.STATE_FIELDS
 # the droop layer's rows, after the plain ones (hybrid_inverter.droop)
 _DROOP_COEFF_FIELDS = ("cos0", "sin0", "h2_0", "omega_star", "V_star", "P_star", "Q_star",
                        "k_p", "k_q", "inv_R", "cosM0", "sinM0", "lM", "a_lpf", "dt", "inv_M")
