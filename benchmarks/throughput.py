@@ -1,36 +1,58 @@
-"""Throughput of the sampled-data kernel: ns per system-step, compile time apart.
+"""Throughput of the engines against the peers a user would write, in one process.
 
 Workload: a batch of systems with distinct parameters (a grid of R x omega around Table I,
-so no coefficient is shared), advanced by the exact 1 MHz kernel with its running metrics.
-Every engine available here runs in the same process on the same workload: the default
-(``auto``) and the reference (``xla``); ratios are against the reference.
+so no coefficient is shared), advanced by the exact 1 MHz update with its running metrics.
+Rows: the project's engines (``numba``, the CPU default; ``xla``, the reference; ``pallas``
+where a GPU is present) and the peers of ``benchmarks/peers.py`` (a NumPy per-step loop,
+plain ``vmap`` + ``lax.scan``, a blocked numba kernel).
 
-    python benchmarks/throughput.py                 # 4096 systems x 100,000 steps
-    python benchmarks/throughput.py --quick         # 512 x 20,000 (CI)
-    python benchmarks/throughput.py --systems 65536 --steps 10000 --repeats 5
+    python benchmarks/throughput.py                  # 4096 systems x 400,000 steps
+    python benchmarks/throughput.py --quick          # 512 x 20,000 (CI)
+    python benchmarks/throughput.py --quick --check  # and fail on a ratio (CI's gate)
 
-Prints one JSON object on stdout.  Compile time is the first call's excess over the
-median of the timed repeats (numba caches its compiled kernel on disk, so a warm cache
-shows ~0); run time is the minimum over repeats (block_until_ready).  The target for the
-foundation issue is at most 3 ns per system-step for the default engine on the 2-vCPU CI
-machine; the figure is reported, never asserted (shared machines are noisy).
+Prints a Markdown table and writes the JSON (``--out``, default ``throughput.json``).
+Per row: ns per system-step (best of the repeats), system-steps per second, compile time
+(the first call's excess over the median repeat), the peak resident memory the run added
+(sampled from /proc every 5 ms) and the ratio of its time per system-step to the fastest
+peer's.  The NumPy loop runs ``--numpy-steps`` steps only (its cost is linear in steps), and
+plain ``vmap`` + ``lax.scan`` ``--scan-steps`` (it keeps the whole carry per step in
+memory traffic): their rates are per system-step all the same.  Before timing, every row is
+checked against the reference engine on a small batch (tracking error to 1e-6 relative,
+switchings to 4).
+
+``--check`` fails (exit 1) only on ratios measured in this same run, never on a time: the
+default engine must be at least ``--min-vs-numpy`` times faster than the NumPy loop and at
+most ``--max-vs-blocked`` times slower than the blocked numba kernel.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import shutil
 import statistics
 import sys
+import threading
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
 
-from hybrid_inverter import Params, __version__, engines, kernel
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from peers import PEERS  # noqa: E402
 
-TARGET_NS = 3.0
+from hybrid_inverter import Params, __version__, engines, kernel  # noqa: E402
+
+#: Floating-point operations of one system-step of the update: the switching function
+#: (4 multiplies, 3 adds), the plant (4 multiplies, 4 adds), the oscillator (4 multiplies,
+#: 2 adds); the metrics are compares and selects, not counted.
+FLOPS_PER_SYSTEM_STEP = 21
+#: CI's gate (ratios in one run): default engine vs the NumPy loop, and vs the blocked kernel.
+MIN_SPEEDUP_VS_NUMPY = 5.0
+MAX_SLOWDOWN_VS_BLOCKED = 1.5
 
 
 def workload(n_systems: int, n_steps: int) -> Params:
@@ -41,77 +63,184 @@ def workload(n_systems: int, n_steps: int) -> Params:
     return Params.create(R=RR, omega=WW, t_end=n_steps / 1e6)
 
 
-def run_once(c, s0, block_steps, engine):
-    t0 = time.perf_counter()
-    out = engines.integrate(c, s0, engine=engine, block_steps=block_steps)
-    jax.block_until_ready(out)
-    return time.perf_counter() - t0, out
+def _rss_mib() -> float:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def measure(c, s0, engine, args):
-    first, out = run_once(c, s0, args.block_steps, engine)
-    times = [run_once(c, s0, args.block_steps, engine)[0] for _ in range(args.repeats)]
+class PeakRSS:
+    """Peak resident memory above the level at entry, sampled every 5 ms (MiB)."""
+
+    def __enter__(self):
+        self.base = self.peak = _rss_mib()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self):
+        while not self._stop.wait(0.005):
+            self.peak = max(self.peak, _rss_mib())
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, _rss_mib())
+        self.added = self.peak - self.base
+
+
+def _runner(name, c, s, n_steps, block_steps):
+    if name in PEERS:
+        return lambda: PEERS[name](c, s, n_steps)
+
+    def run():
+        out = engines.integrate(c, s, engine=name, k_stop=n_steps, block_steps=block_steps)
+        jax.block_until_ready(out)
+        return out
+    return run
+
+
+def measure(name, kind, params, n_steps, repeats, block_steps):
+    c = kernel.make_coeffs(params)
+    s = kernel.init_state(params, c)
+    run = _runner(name, c, s, n_steps, block_steps)
+    with PeakRSS() as mem:
+        t0 = time.perf_counter()
+        run()
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            run()
+            times.append(time.perf_counter() - t0)
+    n_sys = int(np.size(np.asarray(c.n_end)))
     best = min(times)
-    sys_steps = args.systems * args.steps
-    m = kernel.finalize(c, out)
-    return {
-        "engine": engine,
-        "ns_per_system_step": best / sys_steps * 1e9,
-        "system_steps_per_s": sys_steps / best,
-        "run_s_min": best,
-        "run_s_median": statistics.median(times),
-        "compile_s": max(0.0, first - statistics.median(times)),
-        "mean_tracking_error": float(np.mean(np.asarray(m.tracking_error))),
-    }
+    return {"name": name, "kind": kind, "n_systems": n_sys, "n_steps": n_steps,
+            "ns_per_system_step": best / (n_sys * n_steps) * 1e9,
+            "system_steps_per_s": n_sys * n_steps / best, "run_s_min": best,
+            "gflops": FLOPS_PER_SYSTEM_STEP * n_sys * n_steps / best / 1e9,
+            "compile_s": max(0.0, first - statistics.median(times)),
+            "peak_rss_added_mib": mem.added}
+
+
+def agreement(name, block_steps) -> dict:
+    """The row's tracking error and switchings against the reference on a small batch."""
+    p = workload(64, 5000)
+    c = kernel.make_coeffs(p)
+    s = kernel.init_state(p, c)
+    ref = kernel.finalize(c, kernel.integrate(c, s))
+    if name in PEERS:
+        err, nsw = PEERS[name](c, s, 5000)
+    else:
+        m = kernel.finalize(c, engines.integrate(c, s, engine=name, block_steps=block_steps))
+        err, nsw = np.asarray(m.tracking_error), np.asarray(m.switchings)
+    rel = np.max(np.abs(err - np.asarray(ref.tracking_error))
+                 / np.abs(np.asarray(ref.tracking_error)))
+    dsw = int(np.max(np.abs(np.asarray(nsw) - np.asarray(ref.switchings))))
+    return {"max_rel_tracking_error_diff": float(rel), "max_switchings_diff": dsw,
+            "agrees": bool(rel <= 1e-6 and dsw <= 4)}
+
+
+def ngspice_row() -> dict:
+    exe = shutil.which("ngspice")
+    if exe is None:
+        return {"name": "ngspice", "kind": "peer", "skipped": "ngspice is not installed"}
+    return {"name": "ngspice", "kind": "peer", "skipped": f"found at {exe}, but the netlist "
+            "runner is not part of this benchmark yet"}
+
+
+def table(rows) -> str:
+    out = ["| row | kind | systems x steps | ns per system-step | system-steps per s | "
+           "compile (s) | peak memory added (MiB) | vs fastest peer |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "skipped" in r:
+            out.append(f"| {r['name']} | {r['kind']} | - | - | - | - | - | {r['skipped']} |")
+            continue
+        out.append(f"| {r['name']} | {r['kind']} | {r['n_systems']:,} x {r['n_steps']:,} | "
+                   f"{r['ns_per_system_step']:.3g} | {r['system_steps_per_s']:.3g} | "
+                   f"{r['compile_s']:.2f} | {r['peak_rss_added_mib']:.0f} | "
+                   f"{r['vs_fastest_peer']:.2f}x |")
+    return "\n".join(out)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--systems", type=int, default=4096)
-    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--steps", type=int, default=400_000)
+    ap.add_argument("--numpy-steps", type=int, default=2_000)
+    ap.add_argument("--scan-steps", type=int, default=50_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--block-steps", type=int, default=kernel.DEFAULT_BLOCK_STEPS)
     ap.add_argument("--quick", action="store_true", help="512 systems x 20,000 steps")
+    ap.add_argument("--out", default="throughput.json", metavar="FILE")
+    ap.add_argument("--check", action="store_true", help="fail on the ratios (CI)")
+    ap.add_argument("--min-vs-numpy", type=float, default=MIN_SPEEDUP_VS_NUMPY)
+    ap.add_argument("--max-vs-blocked", type=float, default=MAX_SLOWDOWN_VS_BLOCKED)
     args = ap.parse_args(argv)
     if args.quick:
-        args.systems, args.steps, args.repeats = 512, 20_000, 2
-
+        args.systems, args.steps, args.repeats = 512, 20_000, 3
+        args.numpy_steps, args.scan_steps = 500, 5_000
     params = workload(args.systems, args.steps)
-    c = kernel.make_coeffs(params)
-    s0 = kernel.init_state(params, c)
-    jax.block_until_ready((c, s0))
-
     default = engines.resolve("auto")
-    names = [default] + [e for e in ("xla", "numba") if e != default]
+    names = [default] + [e for e in ("xla", "numba", "pallas") if e != default]
+    if jax.default_backend() != "gpu":
+        names = [n for n in names if n != "pallas"]  # interpret mode: a test, not a rate
     rows = []
     for name in names:
         try:
             engines.resolve(name)
         except engines.EngineError:
             continue
-        rows.append(measure(c, s0, name, args))
-    ref = next(r for r in rows if r["engine"] == "xla")
+        rows.append({**measure(name, "engine" + (" (default)" if name == default else ""),
+                               params, args.steps, args.repeats, args.block_steps),
+                     **agreement(name, args.block_steps)})
+    peer_steps = {"numpy_loop": min(args.steps, args.numpy_steps),
+                  "vmap_scan": min(args.steps, args.scan_steps), "blocked_numba": args.steps}
+    for name in PEERS:
+        rows.append({**measure(name, "peer", params, peer_steps[name], args.repeats,
+                               args.block_steps), **agreement(name, args.block_steps)})
+    fastest = min(r["ns_per_system_step"] for r in rows if r["kind"] == "peer")
     for r in rows:
-        r["speedup_vs_xla"] = ref["run_s_min"] / r["run_s_min"]
-    head = rows[0]
-    result = {
-        "benchmark": "throughput",
-        "n_systems": args.systems,
-        "n_steps": args.steps,
-        "default_engine": default,
-        "ns_per_system_step": head["ns_per_system_step"],
-        "target_ns_per_system_step": TARGET_NS,
-        "meets_target": head["ns_per_system_step"] <= TARGET_NS,
-        "engines": rows,
-        "device": jax.devices()[0].device_kind,
-        "platform": jax.default_backend(),
-        "jax": jax.__version__,
-        "hybrid_inverter": __version__,
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-    }
-    json.dump(result, sys.stdout, indent=2)
-    print()
+        r["vs_fastest_peer"] = r["ns_per_system_step"] / fastest
+    rows.append(ngspice_row())
+    by = {r["name"]: r for r in rows}
+    d = by[default]["ns_per_system_step"]
+    ratios = {"default_vs_numpy_loop_speedup": by["numpy_loop"]["ns_per_system_step"] / d,
+              "default_vs_blocked_numba_time": d / by["blocked_numba"]["ns_per_system_step"],
+              "default_vs_vmap_scan_speedup": by["vmap_scan"]["ns_per_system_step"] / d}
+    ok = (ratios["default_vs_numpy_loop_speedup"] >= args.min_vs_numpy
+          and ratios["default_vs_blocked_numba_time"] <= args.max_vs_blocked
+          and all(r.get("agrees", True) for r in rows))
+    result = {"benchmark": "throughput", "n_systems": args.systems, "n_steps": args.steps,
+              "default_engine": default, "rows": rows, "ratios": ratios,
+              "gate": {"min_speedup_vs_numpy_loop": args.min_vs_numpy,
+                       "max_time_vs_blocked_numba": args.max_vs_blocked, "passed": ok},
+              "device": jax.devices()[0].device_kind, "platform": jax.default_backend(),
+              "cpu_count": os.cpu_count(), "jax": jax.__version__,
+              "hybrid_inverter": __version__, "python": platform.python_version(),
+              "machine": platform.machine()}
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    print(table(rows))
+    print(f"\ndefault engine {default}: {by[default]['gflops']:.1f} GFLOP/s "
+          f"({FLOPS_PER_SYSTEM_STEP} flops per system-step), "
+          f"{ratios['default_vs_numpy_loop_speedup']:.1f}x the "
+          f"NumPy loop, {ratios['default_vs_vmap_scan_speedup']:.1f}x vmap + scan, "
+          f"{ratios['default_vs_blocked_numba_time']:.2f}x the blocked kernel's time; "
+          f"JSON in {args.out}")
+    if args.check and not ok:
+        print(f"benchmark gate failed: need >= {args.min_vs_numpy}x the NumPy loop, <= "
+              f"{args.max_vs_blocked}x the blocked kernel's time, and every row agreeing "
+              "with the reference", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -1,0 +1,173 @@
+"""What a user would otherwise write: the same sampled-data update, three hand-written ways.
+
+Each peer advances the same batch (coefficients from ``hybrid_inverter.kernel.make_coeffs``)
+with the same update and the same running metrics as ``hybrid_inverter.kernel.step`` (the
+switching law with sign(0) = +1, the exact ZOH plant update, the oscillator rotation, the
+switch count, the peak current and the error over the tracking window), written from
+scratch here, so the benchmark compares the project's engines with code a user could write:
+
+* ``numpy_loop``: a Python loop over time, NumPy arrays over systems.
+* ``vmap_scan``: ``jax.vmap`` of a one-system step inside ``lax.scan`` over time, jitted.
+* ``blocked_numba``: a numba kernel, ``prange`` over blocks of 32 systems, the time loop
+  outside and the 32 lanes inside, each lane's state in local arrays (it also keeps the
+  window's sum of squared errors, as the engines do for the RMS error).
+
+Every peer returns the final tracking error and switch counts, which the benchmark checks
+against the reference engine.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+__all__ = ["PEERS", "coefficient_rows"]
+
+LANES = 32
+_C = ("a11", "a12", "a21", "a22", "b1", "b2", "cos_wdt", "sin_wdt", "g1", "g2", "h1", "h2")
+
+
+def coefficient_rows(c):
+    """(12, n) float64 coefficients, n_end and k_win as NumPy arrays."""
+    return (np.stack([np.asarray(getattr(c, f), np.float64) for f in _C]),
+            np.asarray(c.n_end, np.int64), np.asarray(c.k_win, np.int64))
+
+
+def _initial(s):
+    return [np.array(getattr(s, f), np.float64) for f in ("v_C", "i_L", "z1", "z2")]
+
+
+def numpy_loop(c, s, n_steps):
+    K, n_end, k_win = coefficient_rows(c)
+    a11, a12, a21, a22, b1, b2, cw, sw, g1, g2, h1, h2 = K
+    v, i, z1, z2 = _initial(s)
+    u_prev = np.where(g1 * v + g2 * i - (h1 * z1 + h2 * z2) >= 0, -1.0, 1.0)
+    n_sw = np.zeros(v.shape, np.int64)
+    peak = np.zeros_like(v)
+    err = np.zeros_like(v)
+    for k in range(n_steps):
+        u = np.where(g1 * v + g2 * i - (h1 * z1 + h2 * z2) >= 0, -1.0, 1.0)
+        act = k < n_end
+        n_sw += act & (u != u_prev)
+        peak = np.where(act, np.maximum(peak, np.abs(i)), peak)
+        err = np.where(act & (k >= k_win), np.maximum(err, np.abs(v - z1)), err)
+        v, i = (np.where(act, a11 * v + a12 * i + b1 * u, v),
+                np.where(act, a21 * v + a22 * i + b2 * u, i))
+        z1, z2 = np.where(act, cw * z1 + sw * z2, z1), np.where(act, cw * z2 - sw * z1, z2)
+        u_prev = np.where(act, u, u_prev)
+    return np.maximum(err, np.abs(v - z1)), n_sw
+
+
+_SCAN = {}
+
+
+def _scan_runner(n_steps):
+    import jax
+    import jax.numpy as jnp
+    from jax import lax
+
+    def one(k_row, ne, kw, x0):
+        a11, a12, a21, a22, b1, b2, cw, sw, g1, g2, h1, h2 = k_row
+
+        def body(x, k):
+            v, i, z1, z2, up, nsw, pk, er = x
+            u = jnp.where(g1 * v + g2 * i - (h1 * z1 + h2 * z2) >= 0, -1.0, 1.0)
+            act = k < ne
+            nsw = nsw + (act & (u != up)).astype(jnp.int64)
+            pk = jnp.where(act, jnp.maximum(pk, jnp.abs(i)), pk)
+            er = jnp.where(act & (k >= kw), jnp.maximum(er, jnp.abs(v - z1)), er)
+            v2 = jnp.where(act, a11 * v + a12 * i + b1 * u, v)
+            i2 = jnp.where(act, a21 * v + a22 * i + b2 * u, i)
+            z1n = jnp.where(act, cw * z1 + sw * z2, z1)
+            z2n = jnp.where(act, cw * z2 - sw * z1, z2)
+            return (v2, i2, z1n, z2n, jnp.where(act, u, up), nsw, pk, er), None
+
+        v, i, z1, z2 = x0
+        up = jnp.where(g1 * v + g2 * i - (h1 * z1 + h2 * z2) >= 0, -1.0, 1.0)
+        zero = jnp.zeros((), jnp.float64)
+        x, _ = lax.scan(body, (v, i, z1, z2, up, jnp.zeros((), jnp.int64), zero, zero),
+                        jnp.arange(n_steps, dtype=jnp.int64))
+        return jnp.maximum(x[7], jnp.abs(x[0] - x[2])), x[5]
+
+    return jax.jit(jax.vmap(one, in_axes=(1, 0, 0, 0)))
+
+
+def vmap_scan(c, s, n_steps):
+    import jax
+    import jax.numpy as jnp
+
+    if n_steps not in _SCAN:  # compiled once per horizon, like a user's jitted function
+        _SCAN[n_steps] = _scan_runner(n_steps)
+    K, n_end, k_win = coefficient_rows(c)
+    x0 = tuple(jnp.asarray(a) for a in _initial(s))
+    err, nsw = jax.block_until_ready(
+        _SCAN[n_steps](jnp.asarray(K), jnp.asarray(n_end), jnp.asarray(k_win), x0))
+    return np.asarray(err), np.asarray(nsw)
+
+
+@nb.njit(parallel=True, cache=True)
+def _blocked_kernel(K, n_end, k_win, X0, n_steps, err_out, nsw_out):  # pragma: no cover
+    n = K.shape[1]
+    for blk in nb.prange((n + LANES - 1) // LANES):
+        lo = blk * LANES
+        m = min(LANES, n - lo)
+        k_ = np.empty((12, LANES))
+        x = np.empty((9, LANES))  # v, i, z1, z2, u_prev, n_switch, peak, err, err^2
+        ne = np.empty(LANES, np.int64)
+        kw = np.empty(LANES, np.int64)
+        for j in range(LANES):
+            q = lo + min(j, m - 1)
+            for r in range(12):
+                k_[r, j] = K[r, q]
+            for r in range(4):
+                x[r, j] = X0[r, q]
+            sig = (k_[8, j] * x[0, j] + k_[9, j] * x[1, j]
+                   - (k_[10, j] * x[2, j] + k_[11, j] * x[3, j]))
+            x[4, j] = -1.0 if sig >= 0 else 1.0
+            x[5, j] = 0.0
+            x[6, j] = 0.0
+            x[7, j] = 0.0
+            x[8, j] = 0.0
+            ne[j] = n_end[q]
+            kw[j] = k_win[q]
+        for k in range(n_steps):
+            for j in range(LANES):
+                v = x[0, j]
+                i = x[1, j]
+                z1 = x[2, j]
+                z2 = x[3, j]
+                sig = k_[8, j] * v + k_[9, j] * i - (k_[10, j] * z1 + k_[11, j] * z2)
+                u = -1.0 if sig >= 0 else 1.0
+                act = k < ne[j]
+                x[5, j] += 1.0 if (act and u != x[4, j]) else 0.0
+                ai = abs(i)
+                x[6, j] = ai if (act and ai > x[6, j]) else x[6, j]
+                e = v - z1
+                ae = abs(e)
+                inw = act and k >= kw[j]
+                x[7, j] = ae if (inw and ae > x[7, j]) else x[7, j]
+                x[8, j] = x[8, j] + e * e if inw else x[8, j]
+                vn = k_[0, j] * v + k_[1, j] * i + k_[4, j] * u
+                i_n = k_[2, j] * v + k_[3, j] * i + k_[5, j] * u
+                z1n = k_[6, j] * z1 + k_[7, j] * z2
+                z2n = k_[6, j] * z2 - k_[7, j] * z1
+                x[0, j] = vn if act else v
+                x[1, j] = i_n if act else i
+                x[2, j] = z1n if act else z1
+                x[3, j] = z2n if act else z2
+                x[4, j] = u if act else x[4, j]
+        for j in range(m):
+            err_out[lo + j] = max(x[7, j], abs(x[0, j] - x[2, j]))
+            nsw_out[lo + j] = x[5, j]
+
+
+def blocked_numba(c, s, n_steps):
+    K, n_end, k_win = coefficient_rows(c)
+    X0 = np.ascontiguousarray(np.stack(_initial(s)))
+    err = np.empty(K.shape[1])
+    nsw = np.empty(K.shape[1])
+    _blocked_kernel(np.ascontiguousarray(K), n_end, k_win, X0, n_steps, err, nsw)
+    return err, nsw.astype(np.int64)
+
+
+PEERS = {"numpy_loop": numpy_loop, "vmap_scan": vmap_scan, "blocked_numba": blocked_numba}

@@ -1,0 +1,51 @@
+"""The benchmark's peers compute the same update as the reference engine (else the
+comparison in benchmarks/throughput.py would mean nothing)."""
+
+import importlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hybrid_inverter import Params, kernel
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load(name):
+    # importable by name: numba's on-disk cache finds the blocked peer's module again
+    if str(ROOT / "benchmarks") not in sys.path:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+    return importlib.import_module(name)
+
+
+@pytest.mark.parametrize("peer", ["numpy_loop", "vmap_scan", "blocked_numba"])
+def test_peer_matches_the_reference(peer):
+    peers = load("peers")
+    rng = np.random.default_rng(11)
+    n = 40
+    p = Params.create(R=rng.uniform(10, 100, n), V_m=rng.uniform(50, 800, n),
+                      t_end=rng.uniform(0.002, 0.004, n), v_C0=rng.uniform(-60, 60, n)
+                      ).broadcast()
+    c = kernel.make_coeffs(p)
+    s = kernel.init_state(p, c)
+    ref = kernel.finalize(c, kernel.integrate(c, s))
+    err, nsw = peers.PEERS[peer](c, s, int(np.max(p.n_steps)))
+    np.testing.assert_allclose(err, np.asarray(ref.tracking_error), rtol=1e-6)
+    assert np.max(np.abs(nsw - np.asarray(ref.switchings))) <= 4
+
+
+def test_throughput_gate_passes_on_ratios(tmp_path):
+    tp = load("throughput")
+    out = tmp_path / "b.json"
+    rc = tp.main(["--systems", "64", "--steps", "2000", "--numpy-steps", "200",
+                  "--scan-steps", "500", "--repeats", "1", "--out", str(out),
+                  "--min-vs-numpy", "1", "--max-vs-blocked", "10", "--check"])
+    import json
+
+    result = json.loads(out.read_text())
+    assert rc == 0 and result["gate"]["passed"]
+    names = {r["name"] for r in result["rows"]}
+    assert {"numba", "xla", "numpy_loop", "vmap_scan", "blocked_numba", "ngspice"} <= names
+    assert all(r["agrees"] for r in result["rows"] if "agrees" in r)
