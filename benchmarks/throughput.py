@@ -4,7 +4,8 @@ Workload: a batch of systems with distinct parameters (a grid of R x omega aroun
 so no coefficient is shared), advanced by the exact 1 MHz update with its running metrics.
 Rows: the project's engines (``numba``, the CPU default; ``xla``, the reference; ``pallas``
 where a GPU is present) and the peers of ``benchmarks/peers.py`` (a NumPy per-step loop,
-plain ``vmap`` + ``lax.scan``, a blocked numba kernel).
+plain ``vmap`` + ``lax.scan``, a blocked numba kernel), and one short single run of the
+same circuit in ngspice where it is installed (``hybrid_inverter.spice``).
 
     python benchmarks/throughput.py                  # 4096 systems x 400,000 steps
     python benchmarks/throughput.py --quick          # 512 x 20,000 (CI)
@@ -31,7 +32,6 @@ import argparse
 import json
 import os
 import platform
-import shutil
 import statistics
 import sys
 import threading
@@ -149,12 +149,17 @@ def agreement(name, block_steps) -> dict:
             "agrees": bool(rel <= 1e-6 and dsw <= 4)}
 
 
-def ngspice_row() -> dict:
-    exe = shutil.which("ngspice")
-    if exe is None:
+def ngspice_row(n_steps: int = 2000) -> dict:
+    """One short single run of the same circuit in ngspice, if it is installed."""
+    from hybrid_inverter import spice
+
+    if spice.available() is None:
         return {"name": "ngspice", "kind": "peer", "skipped": "ngspice is not installed"}
-    return {"name": "ngspice", "kind": "peer", "skipped": f"found at {exe}, but the netlist "
-            "runner is not part of this benchmark yet"}
+    r = spice.run_ngspice(Params.create(t_end=n_steps / 1e6), t_end=n_steps / 1e6)
+    return {"name": "ngspice", "kind": "peer (1 system, own process)", "n_systems": 1,
+            "n_steps": n_steps, "ns_per_system_step": r["elapsed_s"] / n_steps * 1e9,
+            "system_steps_per_s": n_steps / r["elapsed_s"], "run_s_min": r["elapsed_s"],
+            "gflops": None, "compile_s": 0.0, "peak_rss_added_mib": None}
 
 
 def table(rows) -> str:
@@ -165,10 +170,10 @@ def table(rows) -> str:
         if "skipped" in r:
             out.append(f"| {r['name']} | {r['kind']} | - | - | - | - | - | {r['skipped']} |")
             continue
+        mem = "-" if r["peak_rss_added_mib"] is None else f"{r['peak_rss_added_mib']:.0f}"
         out.append(f"| {r['name']} | {r['kind']} | {r['n_systems']:,} x {r['n_steps']:,} | "
                    f"{r['ns_per_system_step']:.3g} | {r['system_steps_per_s']:.3g} | "
-                   f"{r['compile_s']:.2f} | {r['peak_rss_added_mib']:.0f} | "
-                   f"{r['vs_fastest_peer']:.2f}x |")
+                   f"{r['compile_s']:.2f} | {mem} | {r['vs_fastest_peer']:.2f}x |")
     return "\n".join(out)
 
 
@@ -208,10 +213,12 @@ def main(argv=None) -> int:
     for name in PEERS:
         rows.append({**measure(name, "peer", params, peer_steps[name], args.repeats,
                                args.block_steps), **agreement(name, args.block_steps)})
-    fastest = min(r["ns_per_system_step"] for r in rows if r["kind"] == "peer")
-    for r in rows:
-        r["vs_fastest_peer"] = r["ns_per_system_step"] / fastest
     rows.append(ngspice_row())
+    fastest = min(r["ns_per_system_step"] for r in rows
+                  if r["kind"].startswith("peer") and "skipped" not in r)
+    for r in rows:
+        if "skipped" not in r:
+            r["vs_fastest_peer"] = r["ns_per_system_step"] / fastest
     by = {r["name"]: r for r in rows}
     d = by[default]["ns_per_system_step"]
     ratios = {"default_vs_numpy_loop_speedup": by["numpy_loop"]["ns_per_system_step"] / d,

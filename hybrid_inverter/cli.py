@@ -182,6 +182,18 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="where fig6.png, fig6.json and fig6.nc go (created if missing)")
     f6.set_defaults(func=_cmd_fig6)
 
+    va = sub.add_parser("validate", help="compare with an independent circuit simulator",
+                        description=VALIDATE_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    va.add_argument("--spice", action="store_true", required=True,
+                    help="run the same circuit in ngspice (batch mode) and compare")
+    va.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a parameter (repeatable; default the Fig. 3 start)")
+    va.add_argument("--t-end", type=float, default=0.02, metavar="S",
+                    help="horizon in seconds (default 0.02: ngspice takes about 10 s)")
+    va.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    va.set_defaults(func=_cmd_validate)
+
     pl = sub.add_parser("plot", help="draw the stability map of a sweep store",
                         description=PLOT_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -245,6 +257,16 @@ examples:
   {PROG} fig6
   {PROG} fig6 --scenario scenarios/fig6_droop_p_follows.toml --out-dir runs/p_follows
   {PROG} fig6 --set k_p=0.1 --set f_lpf=5
+"""
+
+VALIDATE_HELP = f"""\
+Run the same circuit in ngspice (bridge as a +/- V_DC/2 source, L, C, R, the sign law
+sampled by an f_s clock through an XSPICE flip-flop) and compare v_C and the tracking
+error with this simulator.  Needs ngspice (apt-get install ngspice).
+
+examples:
+  {PROG} validate --spice
+  {PROG} validate --spice --t-end 0.005 --set R=60 --json
 """
 
 PLOT_HELP = f"""\
@@ -684,6 +706,39 @@ def _cmd_fig6(args) -> int:
           f"{g(rep, 'settling_time_amplitude', '.3f')} s")
     print(f"wrote {png}, {nc} and {js} ({rep['elapsed_s']:.1f} s)")
     return 0 if rep["status"] == "ok" else 1
+
+
+def _cmd_validate(args) -> int:
+    from . import spice
+    from .params import Params
+
+    values = _parse_sets(args.set)
+    params = Params.create(values)
+    if params.droop is not None:
+        raise UsageError("validate --spice compares plain runs (no droop parameters)")
+    if not 0 < args.t_end <= 1.0:
+        raise UsageError(f"--t-end {args.t_end:g}: must be in (0, 1] s (ngspice needs about "
+                         "0.5 ms of wall time per simulated microsecond step)")
+    try:
+        r = spice.validate(params, t_end=args.t_end)
+    except spice.SpiceError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(r, indent=2))
+        return 0
+    print(f"ngspice against hybrid_inverter, {r['n_steps']:,} samples ({r['t_end']:g} s):")
+    print(f"  v_C: max |difference| {r['max_abs_v_C_difference']:.4g} V, RMS "
+          f"{r['rms_v_C_difference']:.4g} V")
+    print(f"  tracking error over the last period: ours {r['tracking_error_ours']:.6g} V, "
+          f"ngspice {r['tracking_error_ngspice']:.6g} V (relative difference "
+          f"{r['tracking_error_relative_difference']:.2e})")
+    print(f"  i_L: max |difference| {r['max_abs_i_L_difference']:.3g} A (about one switching "
+          "ripple: the switch acts just after each sample in ngspice)")
+    print(f"  time: ngspice {r['ngspice_s']:.2f} s ({r['ngspice_ns_per_step'] / 1e3:.0f} us per "
+          f"sample); ours {r['ours_trace_s']:.3f} s with a trace of every sample, "
+          f"{r['ours_metrics_s']:.4f} s for the metrics alone")
+    return 0
 
 
 def _cmd_plot(args) -> int:
