@@ -43,8 +43,13 @@ def test_pallas_blocking_and_padding_do_not_change_results():
 def test_auto_picks_pallas_on_a_gpu_and_droop_runs_on_the_reference(monkeypatch):
     import jax
 
+    monkeypatch.setattr(pallas_gpu, "_WORKS", {})
+    assert pallas_gpu.works()  # the probe itself, here in interpret mode on the CPU
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    monkeypatch.setattr(pallas_gpu, "_WORKS", {"gpu": True})
     assert engines.resolve("auto") == "pallas"
+    monkeypatch.setattr(pallas_gpu, "_WORKS", {"gpu": False})
+    assert engines.resolve("auto") == "xla"  # a GPU stack that cannot lower the kernel
     monkeypatch.undo()
     p = Params.create(t_end=0.002, k_p=0.01)
     np.testing.assert_array_equal(simulate(p, engine="pallas").metrics["omega_final"],

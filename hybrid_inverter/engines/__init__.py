@@ -42,7 +42,8 @@ def resolve(engine: str = "auto") -> str:
         backend = jax.default_backend()
         if backend == "cpu" and numba_cpu.available():
             return "numba"
-        return "pallas" if backend == "gpu" and pallas_gpu.available() else "xla"
+        gpu_ok = backend == "gpu" and pallas_gpu.available() and pallas_gpu.works()
+        return "pallas" if gpu_ok else "xla"
     if engine == "numba" and not numba_cpu.available():
         raise EngineError("engine 'numba' needs the numba package (pip install numba)")
     return engine

@@ -43,6 +43,33 @@ def available() -> bool:
     return True
 
 
+_WORKS: dict[str, bool] = {}
+
+
+def works() -> bool:
+    """Whether the kernel compiles and runs on the default backend (probed once, tiny).
+
+    ``auto`` picks this engine on a GPU only when it does, so a JAX/Triton build that
+    cannot lower it falls back to the reference engine instead of failing the run.
+    """
+    backend = jax.default_backend()
+    if backend not in _WORKS:
+        try:
+            from ..params import Params
+
+            p = Params.create(t_end=4e-6).broadcast()
+            c = kernel.make_coeffs(p)
+            out = integrate(c, kernel.init_state(p, c), interpret=backend != "gpu")
+            _WORKS[backend] = bool(np.isfinite(np.asarray(out.v_C)).all())
+        except Exception as exc:  # noqa: BLE001 - any lowering or runtime failure
+            import warnings
+
+            warnings.warn(f"the Pallas engine does not run here ({type(exc).__name__}: "
+                          f"{exc}); using the xla engine", RuntimeWarning, stacklevel=2)
+            _WORKS[backend] = False
+    return _WORKS[backend]
+
+
 def _kernel(window: bool, n_c: int, n_s: int):
     def run(kk_ref, *refs):
         c_refs = refs[:n_c]
