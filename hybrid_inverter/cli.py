@@ -182,6 +182,15 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="where fig6.png, fig6.json and fig6.nc go (created if missing)")
     f6.set_defaults(func=_cmd_fig6)
 
+    rp = sub.add_parser("reproduce", help="every experiment of the paper, with a report",
+                        description=REPRODUCE_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    rp.add_argument("--quick", action="store_true",
+                    help="coarser grids, the same horizons (about a minute)")
+    rp.add_argument("--out-dir", default="reproduce", metavar="DIR",
+                    help="where the figures, report.md and report.json go (default reproduce)")
+    rp.set_defaults(func=_cmd_reproduce)
+
     va = sub.add_parser("validate", help="compare with an independent circuit simulator",
                         description=VALIDATE_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -257,6 +266,17 @@ examples:
   {PROG} fig6
   {PROG} fig6 --scenario scenarios/fig6_droop_p_follows.toml --out-dir runs/p_follows
   {PROG} fig6 --set k_p=0.1 --set f_lpf=5
+"""
+
+REPRODUCE_HELP = f"""\
+Run every experiment of the paper (Figs. 3, 4 a-c, 5 top and bottom, 6), the 2-D
+stability map and the certificate of P, and write the figures, report.md (each claim of
+the paper beside what was measured and its verdict, computed from the run) and
+report.json into DIR.  Exit status 0 when every claim holds, 1 otherwise.
+
+examples:
+  {PROG} reproduce
+  {PROG} reproduce --quick --out-dir runs/quick
 """
 
 VALIDATE_HELP = f"""\
@@ -706,6 +726,24 @@ def _cmd_fig6(args) -> int:
           f"{g(rep, 'settling_time_amplitude', '.3f')} s")
     print(f"wrote {png}, {nc} and {js} ({rep['elapsed_s']:.1f} s)")
     return 0 if rep["status"] == "ok" else 1
+
+
+def _cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    out = Path(args.out_dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out-dir {out}: exists and is not a folder")
+    rep = reproduce(out, quick=args.quick,
+                    log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    width = max(len(c["figure"]) for c in rep["claims"])
+    for c in rep["claims"]:
+        print(f"{c['figure']:<{width}}  {'holds' if c['holds'] else 'DOES NOT HOLD':<13}  "
+              f"{c['measured']}")
+    held = sum(c["holds"] for c in rep["claims"])
+    print(f"{held} of {len(rep['claims'])} claims hold; wrote {out / 'report.md'}, "
+          f"{out / 'report.json'} and the figures ({rep['numbers']['elapsed_s']:.0f} s)")
+    return 0 if rep["all_hold"] else 1
 
 
 def _cmd_validate(args) -> int:

@@ -51,3 +51,19 @@ def test_shipped_droop_maps():
         # settling fails somewhere on the grid: the map is not trivially all-safe
         assert not np.all(ds["droop_settled"].values)
         assert np.any(ds["status"].values == 2)
+
+
+def test_reproduce_quick_every_claim_holds(tmp_path):
+    """`hybrid-inverter reproduce --quick`: figures, report.md and report.json, all claims."""
+    import json
+
+    from hybrid_inverter.cli import main
+
+    assert main(["reproduce", "--quick", "--out-dir", str(tmp_path)]) == 0
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["all_hold"] and len(rep["claims"]) == 9
+    for c in rep["claims"]:
+        if c["image"]:
+            assert (tmp_path / c["image"]).stat().st_size > 10_000
+    text = (tmp_path / "report.md").read_text()
+    assert "DOES NOT HOLD" not in text and "\\|\\|Gamma\\|\\|" in text
