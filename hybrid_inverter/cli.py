@@ -299,6 +299,11 @@ example:
 """
 
 
+def _check_out_dir(path: Path) -> None:
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--out-dir {path}: exists and is not a folder")
+
+
 def _cmd_simulate(args) -> int:
     from . import io
 
@@ -316,8 +321,7 @@ def _cmd_simulate(args) -> int:
     else:
         params = Params.create(values)  # validates every value (ParameterError)
     out_dir = Path(args.out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UsageError(f"--out-dir {out_dir}: exists and is not a folder")
+    _check_out_dir(out_dir)
     stem = Path(args.scenario).stem if scenario else ("simulate" if values else "fig3")
     trace_path = out_dir / (args.out or f"{stem}.nc")
     figure_path = None if args.no_figure else out_dir / (args.figure or f"{stem}.png")
@@ -367,9 +371,7 @@ def _cmd_simulate(args) -> int:
                                          t_zoom=(max(0.0, times[0] - 0.05), times[0] + 0.15))
         else:
             fig, _, _ = plot_convergence(result.trace)
-        tmp = figure_path.with_name(figure_path.name + ".partial" + figure_path.suffix)
-        save_figure(fig, tmp)
-        os.replace(tmp, figure_path)
+        save_figure(fig, figure_path)
 
     info = sys.stderr if args.json else sys.stdout
     if args.json:
@@ -630,8 +632,7 @@ def _cmd_fig4(args) -> int:
     from .plot import plot_fig4_load_step, plot_fig4c, save_figure
 
     out_dir = Path(args.out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UsageError(f"--out-dir {out_dir}: exists and is not a folder")
+    _check_out_dir(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = f"fig4{args.panel}"
     if args.panel in ("a", "b"):
@@ -665,9 +666,7 @@ def _cmd_fig4(args) -> int:
         print(f"  within 1 % of V_m for R in [{tracked.min():g}, {tracked.max():g}] ohm; "
               f"certified (A(R)^T P + P A(R) < 0) for R < {d['certified_R_max']:.4g} ohm")
     png = out_dir / f"{name}.png"
-    tmp = png.with_name(png.name + ".partial.png")
-    save_figure(fig, tmp)
-    os.replace(tmp, png)
+    save_figure(fig, png)
     (out_dir / f"{name}.json").write_text(json.dumps(data, indent=2))
     print(f"wrote {png} and {out_dir / (name + '.json')}")
     return 0
@@ -679,22 +678,18 @@ def _cmd_fig6(args) -> int:
     matplotlib.use("Agg")
     from . import io, paper
     from .plot import plot_droop, save_figure
-    from .scenario import load_scenario, parse_scenario
+    from .scenario import load_scenario
 
     values = _parse_sets(args.set)
     if args.scenario is not None:
         scn = load_scenario(args.scenario, overrides=values)
     else:
-        base = paper.fig6_scenario()
-        scn = parse_scenario({"fixed": base.values,
-                              "events": [{"t": e.t, **e.changes} for e in base.events]},
-                             overrides=values)
+        scn = paper.fig6_scenario(overrides=values)
     if scn.params().droop is None:
         raise UsageError("fig6 needs a droop scenario: give droop parameters (k_p, k_q, ...) "
                          "in its [fixed] section")
     out_dir = Path(args.out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UsageError(f"--out-dir {out_dir}: exists and is not a folder")
+    _check_out_dir(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     r, rep = paper.fig6_droop(scn)
@@ -704,9 +699,7 @@ def _cmd_fig6(args) -> int:
                         V_m_ss=rep["closed_form"]["V_m"],
                         title="Fig. 6: droop control over the hybrid switching law")
     png, nc, js = out_dir / "fig6.png", out_dir / "fig6.nc", out_dir / "fig6.json"
-    tmp = png.with_name(png.name + ".partial.png")
-    save_figure(fig, tmp)
-    os.replace(tmp, png)
+    save_figure(fig, png)
     io.write_trace(r.trace, nc)
     js.write_text(json.dumps(rep, indent=2))
     cf, st = rep["closed_form"], rep["settled"]
@@ -732,8 +725,7 @@ def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
     out = Path(args.out_dir)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out-dir {out}: exists and is not a folder")
+    _check_out_dir(out)
     rep = reproduce(out, quick=args.quick,
                     log=lambda msg: print(msg, file=sys.stderr, flush=True))
     width = max(len(c["figure"]) for c in rep["claims"])
@@ -804,9 +796,7 @@ def _cmd_plot(args) -> int:
         raise UsageError(f"{store}: a {len(ds['tracking_error'].dims)}-D sweep cannot be drawn "
                          "(3 dimensions at most)")
     fig, _ = plot_sweep(ds.load(), boundaries=boundaries)
-    tmp = out.with_name(out.name + ".partial" + out.suffix)
-    save_figure(fig, tmp)
-    os.replace(tmp, out)
+    save_figure(fig, out)
     print(f"wrote {out}")
     return 0
 

@@ -112,8 +112,8 @@ def fig6_droop(scenario=None, *, save_every: int = 100) -> tuple[Any, dict[str, 
     return r, report
 
 
-def fig6_scenario():
-    """The shipped Fig. 6 scenario (``scenarios/fig6_droop.toml``)."""
+def fig6_scenario(overrides=None):
+    """The shipped Fig. 6 scenario (``scenarios/fig6_droop.toml``), ``overrides`` on [fixed]."""
     from .scenario import parse_scenario
 
     return parse_scenario({
@@ -121,4 +121,4 @@ def fig6_scenario():
         "fixed": {"t_end": 2.0, "v_C0": 0.0, "i_L0": 166.8186, "k_p": 0.01, "k_q": 0.0025,
                   "f_lpf": 10.0, "f_droop": 1e4},
         "events": [{"t": 0.2, "V_m": 185.0}],
-    })
+    }, overrides=overrides)

@@ -86,11 +86,23 @@ def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=()):
 
 
 def save_figure(fig, path) -> None:
-    """Save a figure (format from the suffix: .png, .svg or .pdf) and close it."""
+    """Save a figure (format from the suffix: .png, .svg or .pdf) and close it.
+
+    Written atomically: to a sibling ``NAME.partial.SUFFIX`` first, then renamed, so an
+    interrupted run never leaves a half-written figure.
+    """
+    import os
+    from pathlib import Path
+
     import matplotlib.pyplot as plt
 
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial" + path.suffix)
+    try:
+        fig.savefig(tmp, dpi=150)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
 
 
 def _label(ds, name: str) -> str:

@@ -53,14 +53,6 @@ class Claim:
     image: str
 
 
-def _save(fig, path: Path) -> None:
-    from .plot import save_figure
-
-    tmp = path.with_name(path.name + ".partial" + path.suffix)
-    save_figure(fig, tmp)
-    os.replace(tmp, path)
-
-
 def _spec(name, fixed, axes):
     from .spec import parse_spec
 
@@ -102,7 +94,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     early = float(np.max(err[(t >= 0.5 - period) & (t <= 0.5)]))
     final = float(r.metrics["tracking_error"])
     fig, _, _ = plot.plot_convergence(tr)
-    _save(fig, out / "fig3.png")
+    plot.save_figure(fig, out / "fig3.png")
     numbers["fig3"] = {"error_at_0.5s": early, "error_at_end": final}
     claims.append(Claim("Fig. 3", "the error converges from a 70 V initial offset",
                         f"{early:.3g} V at 0.5 s, {final:.3g} V at {t_end:g} s",
@@ -118,7 +110,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
         f4[panel] = dict(zip(("R60", "R80"), e, strict=True))
         fig, _, _ = plot.plot_fig4_load_step(r.trace, paper.FIG4_LOADS, t_event=t_step,
                                         title=f"Fig. 4 ({panel}): {mode} controller")
-        _save(fig, out / f"fig4{panel}.png")
+        plot.save_figure(fig, out / f"fig4{panel}.png")
     numbers["fig4"] = f4
     claims.append(Claim("Fig. 4 (a)", "with the controller updated, the inverter tracks "
                         "after the load steps to 60 and 80 ohm",
@@ -137,7 +129,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     loads = np.linspace(10.0, 90.0, 17 if quick else 81)
     d = paper.fig4c_sweep(loads=loads, t_event=t_step, t_end=t_end)
     fig, _, _ = plot.plot_fig4c(d)
-    _save(fig, out / "fig4c.png")
+    plot.save_figure(fig, out / "fig4c.png")
     ok = d["tracking_error"] < 0.01 * d["V_m"]
     above = loads[(loads > 50) & ~ok]
     lost = float(above.min()) if above.size else math.inf
@@ -165,7 +157,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
         b = s["agreement"]["boundaries"][axis]
         fig, _ = plot.plot_sweep(open_sweep(out / "stores" / name).load(),
                             boundaries=s["agreement"]["boundaries"])
-        _save(fig, out / f"{name}.png")
+        plot.save_figure(fig, out / f"{name}.png")
         numbers[name] = {"empirical": b["empirical"], "predicted": b["predicted"],
                          "grid_step": b["grid_step"],
                          "accuracy": s["agreement"]["confusion"]["accuracy"]}
@@ -181,17 +173,13 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
 
     # -- Fig. 6: droop on top ----------------------------------------------------------------
     step("Fig. 6")
-    scn = paper.fig6_scenario()
-    if quick:
-        from .scenario import parse_scenario
-
-        scn = parse_scenario({"fixed": {**scn.values, "t_end": 1.0},  # settled well before
-                              "events": [{"t": e.t, **e.changes} for e in scn.events]})
+    # quick: 1 s (droop has settled well before)
+    scn = paper.fig6_scenario(overrides={"t_end": 1.0} if quick else None)
     r6, rep6 = paper.fig6_droop(scn)
     fig, _ = plot.plot_droop(r6.trace, t_event=rep6["t_event"],
                              omega_ss=rep6["closed_form"]["omega"],
                              V_m_ss=rep6["closed_form"]["V_m"])
-    _save(fig, out / "fig6.png")
+    plot.save_figure(fig, out / "fig6.png")
     numbers["fig6"] = rep6
     dev = abs(rep6["closed_form"]["omega"] - 2 * math.pi * 60)
     d_omega = rep6["difference"]["omega"]
@@ -213,7 +201,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
                   "omega": {"start": 100, "stop": 3000, "num": 15 if quick else 60}})
     s = run_sweep(spec, out / "stores" / "map_vm_omega", overwrite=True, progress=False)
     fig, _ = plot.plot_sweep(open_sweep(out / "stores" / "map_vm_omega").load())
-    _save(fig, out / "map_vm_omega.png")
+    plot.save_figure(fig, out / "map_vm_omega.png")
     acc = s["agreement"]["confusion"]["accuracy"]
     numbers["map_vm_omega"] = s["agreement"]["confusion"]
     claims.append(Claim("Theorem 1 (map)", "V_m ||Gamma|| < 1 predicts where the inverter "
