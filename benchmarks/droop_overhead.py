@@ -16,13 +16,16 @@ import argparse
 import json
 import statistics
 import sys
-import time
+from pathlib import Path
 
 import jax
 import numpy as np
 
 from hybrid_inverter import Params, engines
 from hybrid_inverter.simulate import setup
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import alternating_times  # noqa: E402
 
 TARGET = 1.30
 
@@ -54,16 +57,13 @@ def main(argv=None) -> int:
         runs[name] = (c, s)
         engines.integrate(c, s, engine=engine, k_stop=200)  # compile and warm up
 
-    def timed(name):
+    def run(name):
         c, s = runs[name]
-        t0 = time.perf_counter()
-        jax.block_until_ready(engines.integrate(c, s, engine=engine))  # xla runs async
-        return time.perf_counter() - t0
+        return lambda: jax.block_until_ready(  # xla runs asynchronously
+            engines.integrate(c, s, engine=engine))
 
-    times = {"plain": [], "droop": []}
-    for _ in range(args.repeats):
-        for name in times:
-            times[name].append(timed(name))
+    times = alternating_times({name: run(name) for name in runs}, args.repeats,
+                              warm_up=False)  # warmed up on 200 steps above
     med = {k: statistics.median(v) for k, v in times.items()}
     per = {k: v / (args.systems * args.steps) * 1e9 for k, v in med.items()}
     ratio = med["droop"] / med["plain"]

@@ -13,9 +13,12 @@ import argparse
 import json
 import statistics
 import sys
-import time
+from pathlib import Path
 
 from hybrid_inverter.scenario import parse_scenario, run_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import alternating_times  # noqa: E402
 
 TARGET = 1.10
 
@@ -34,16 +37,11 @@ def main(argv=None) -> int:
               for j, t in enumerate(times)]
     scheduled = parse_scenario({"fixed": {"t_end": args.t_end}, "events": events})
 
-    def timed(scn):
-        t0 = time.perf_counter()
-        run_scenario(scn, engine=args.engine)
-        return time.perf_counter() - t0
-
-    timed(plain), timed(scheduled)
-    a, b = [], []
-    for _ in range(args.repeats):
-        a.append(timed(plain))
-        b.append(timed(scheduled))
+    times = alternating_times({"plain": lambda: run_scenario(plain, engine=args.engine),
+                               "scheduled": lambda: run_scenario(scheduled,
+                                                                 engine=args.engine)},
+                              args.repeats)
+    a, b = times["plain"], times["scheduled"]
     ratio = statistics.median(b) / statistics.median(a)
     json.dump({"benchmark": "events_overhead", "events": args.events, "t_end": args.t_end,
                "plain_s_median": statistics.median(a),

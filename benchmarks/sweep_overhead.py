@@ -15,7 +15,7 @@ import json
 import statistics
 import sys
 import tempfile
-import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -23,6 +23,9 @@ import numpy as np
 from hybrid_inverter import engines, kernel
 from hybrid_inverter.spec import parse_spec
 from hybrid_inverter.sweep import run_sweep
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import alternating_times  # noqa: E402
 
 TARGET = 1.10
 
@@ -52,16 +55,8 @@ def main(argv=None) -> int:
             run_sweep(spec, f"{tmp}/s", engine=args.engine, chunk_points=spec.n_points,
                       progress=False)
 
-    bare()
-    swept()
-    t_bare, t_sweep = [], []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        bare()
-        t_bare.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        swept()
-        t_sweep.append(time.perf_counter() - t0)
+    times = alternating_times({"bare": bare, "sweep": swept}, args.repeats)
+    t_bare, t_sweep = times["bare"], times["sweep"]
     ratio = statistics.median(t_sweep) / statistics.median(t_bare)
     json.dump({"benchmark": "sweep_overhead", "n_points": spec.n_points,
                "n_steps": args.steps, "engine": engines.resolve(args.engine),
