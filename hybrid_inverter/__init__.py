@@ -5,9 +5,8 @@ Importing the package turns on float64 in JAX (``jax_enable_x64``).
 """
 
 from . import _x64  # noqa: F401  (must come first: float64 before any array)
+from ._version import __version__
 from .params import ParameterError, Params
 from .simulate import SimulationResult, simulate
-
-__version__ = "0.1.0"
 
 __all__ = ["Params", "ParameterError", "SimulationResult", "simulate", "__version__"]

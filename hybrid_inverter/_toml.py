@@ -1,34 +1,113 @@
-"""Reading the project's TOML files (sweep specs, scenarios) with one-line errors."""
+"""Reading the project's TOML files (sweep specs, scenarios) with one-line errors.
+
+A spec or scenario is given as a path, or by the name of one shipped inside the package
+(``quick`` or ``quick.toml`` for the spec ``sweeps/quick.toml``), so that an installed
+wheel can run every shipped file from any folder.  Only regular files are read (not a
+folder, a FIFO or a device), at most :data:`MAX_BYTES` of them.
+"""
 
 from __future__ import annotations
 
+import os
+import stat
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from importlib import resources
 from pathlib import Path
 from typing import Any
+
+from ._text import printable
+
+__all__ = ["MAX_BYTES", "shipped", "resolve", "read_toml", "load_toml", "require_table",
+           "reject_unknown"]
+
+#: Largest spec or scenario file read (explicit axis lists of a million values fit).
+MAX_BYTES = 64 * 2**20
+
+#: The shipped folders inside the package, by what they hold.
+_FOLDERS = {"spec": "sweeps", "scenario": "scenarios"}
+
+
+def shipped(what: str) -> dict[str, Any]:
+    """The shipped files of a kind (``"spec"`` or ``"scenario"``): stem -> resource."""
+    folder = resources.files("hybrid_inverter") / "data" / _FOLDERS[what]
+    return {p.name[:-5]: p for p in folder.iterdir() if p.name.endswith(".toml")}
+
+
+def resolve(path: str | os.PathLike, what: str) -> Path:
+    """``path`` itself when it exists; else the shipped file of that name, if any."""
+    p = Path(path)
+    if os.path.lexists(p) or os.sep in str(path) or (os.altsep and os.altsep in str(path)):
+        return p
+    name = p.name[:-5] if p.name.endswith(".toml") else p.name
+    files = shipped(what)
+    if name in files:
+        with resources.as_file(files[name]) as real:
+            return Path(real)
+    return p
 
 
 def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, Any]:
     """Parse ``path``; a missing, unreadable or malformed file raises ``error`` (one line)."""
     path = Path(path)
+    shown = printable(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
-        raise error(f"{path}: no such {what} file") from None
+        names = ", ".join(sorted(shipped(what)))
+        raise error(f"{shown}: no such {what} file (shipped {what}s, usable by name: "
+                    f"{names})") from None
+    except IsADirectoryError:
+        raise error(f"{shown}: is a folder, not a {what} file") from None
     except OSError as exc:
-        raise error(f"{path}: cannot read ({exc.strerror})") from None
+        raise error(f"{shown}: cannot read ({exc.strerror})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+            raise error(f"{shown}: is {kind}, not a {what} file")
+        if st.st_size > MAX_BYTES:
+            raise error(f"{shown}: {st.st_size:,} bytes is too large for a {what} file "
+                        f"(at most {MAX_BYTES:,})")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            raw = fh.read(MAX_BYTES + 1)
+    except OSError as exc:
+        raise error(f"{shown}: cannot read ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise error(f"{shown}: is not UTF-8 text (a TOML {what} file is)") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise error(f"{path}: malformed TOML: {exc}") from None
+        raise error(f"{shown}: malformed TOML: {printable(exc)}") from None
 
 
 def load_toml(path: str | Path, error: type[Exception], what: str,
               parse: Callable[..., Any], **kwargs) -> Any:
-    """Read ``path`` and ``parse(data, source=path, **kwargs)``; errors name the file."""
-    path = Path(path)
+    """Read ``path`` (or a shipped file of that name) and ``parse(data, source=path, ...)``;
+    errors name the file."""
+    path = resolve(path, what)
     data = read_toml(path, error, what)
     try:
         return parse(data, source=str(path), **kwargs)
     except error as exc:
-        raise error(f"{path}: {exc}") from None
+        raise error(f"{printable(path)}: {exc}") from None
+
+
+def require_table(value: Any, where: str, error: type[Exception]) -> Mapping[str, Any]:
+    """``value`` must be a TOML table."""
+    if not isinstance(value, Mapping):
+        raise error(f"{where} must be a table, got {printable(repr(value), 60)}")
+    return value
+
+
+def reject_unknown(table: Mapping[str, Any], allowed, where: str,
+                   error: type[Exception]) -> None:
+    """Unknown keys of a table are an error naming them and the allowed ones."""
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise error(f"{where}: unknown key(s) {', '.join(printable(k, 40) for k in unknown)}: "
+                    f"allowed are {', '.join(allowed)}")

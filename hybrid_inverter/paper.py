@@ -113,12 +113,11 @@ def fig6_droop(scenario=None, *, save_every: int = 100) -> tuple[Any, dict[str, 
 
 
 def fig6_scenario(overrides=None):
-    """The shipped Fig. 6 scenario (``scenarios/fig6_droop.toml``), ``overrides`` on [fixed]."""
-    from .scenario import parse_scenario
+    """The shipped Fig. 6 scenario (``scenarios/fig6_droop.toml``), ``overrides`` on [fixed].
 
-    return parse_scenario({
-        "scenario": {"name": "Fig. 6: droop, V_m* 177 -> 185 V at t = 0.2 s"},
-        "fixed": {"t_end": 2.0, "v_C0": 0.0, "i_L0": 166.8186, "k_p": 0.01, "k_q": 0.0025,
-                  "f_lpf": 10.0, "f_droop": 1e4},
-        "events": [{"t": 0.2, "V_m": 185.0}],
-    }, overrides=overrides)
+    Read from the package's data, so it is the same file wherever the tool is installed.
+    """
+    from ._toml import shipped
+    from .scenario import load_scenario
+
+    return load_scenario(shipped("scenario")["fig6_droop"], overrides=overrides)

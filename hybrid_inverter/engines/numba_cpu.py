@@ -11,9 +11,10 @@ It implements the contract of :func:`hybrid_inverter.kernel.step` (same formulas
 order of operations, sign(0) = +1, frozen after the system's own last sample) and is
 checked against it in ``tests/test_engines.py``; the droop variant implements
 :func:`hybrid_inverter.droop.step` with droop's own formula helpers, checked in
-``tests/test_droop.py``.  The compiled kernels are cached on disk (``cache=True``);
-numba invalidates that cache when this file changes, not when ``droop.py`` does: after
-editing droop's formulas, delete ``engines/__pycache__`` (installed releases are fine).
+``tests/test_droop.py``.  The compiled kernels are cached on disk (``cache=True``).
+numba checks only the stamp of the file that calls it, so the kernels' names carry a
+hash of every file whose code they compile (:data:`SOURCE_KEY`: this file, ``droop.py``,
+``kernel.py``): an edit of any of them compiles afresh instead of serving a stale kernel.
 """
 
 from __future__ import annotations
@@ -39,6 +40,23 @@ _NK = len(_COEFF_FIELDS) + len(_DROOP_COEFF_FIELDS)
 _NX = len(_STATE_FIELDS) + len(_DROOP_STATE_FIELDS)
 
 _KERNELS: dict[tuple[bool, bool], object] = {}
+
+
+def _source_key() -> str:
+    """Hash of the sources compiled into the kernels (this file, droop.py, kernel.py)."""
+    import hashlib
+    from pathlib import Path
+
+    from .. import droop
+
+    h = hashlib.sha256()
+    for path in (__file__, droop.__file__, kernel.__file__):
+        h.update(Path(path).read_bytes())
+    return h.hexdigest()[:16]
+
+
+#: Part of every kernel's name, so numba's on-disk cache is keyed on all of its sources.
+SOURCE_KEY = _source_key()
 
 
 def available() -> bool:
@@ -78,8 +96,6 @@ def _make_kernel(window: bool, droop: bool):
     # All lane state lives in two local 2-D arrays (K: coefficients, X: state) so that the
     # loop over lanes has one base pointer per array: LLVM then proves the rows
     # independent and vectorizes it, which it does not do across two dozen 1-D arrays.
-    @nb.njit(parallel=True, cache=True, fastmath=False, boundscheck=False,
-             error_model="numpy")
     def run(C, S, n_end, k_win, n_stop, k0, k1, M):  # pragma: no cover - compiled
         n = C.shape[1]
         n_blocks = (n + LANES - 1) // LANES
@@ -190,7 +206,11 @@ def _make_kernel(window: bool, droop: bool):
                     S[r, lo + j] = X[r, j]
                 n_stop[lo + j] = NE[2, j]
 
-    return run
+    # numba names its cache files after the function's qualified name: with the sources'
+    # hash in it, a kernel compiled from other sources is never found
+    run.__qualname__ = f"run_w{int(window)}_d{int(droop)}_{SOURCE_KEY}"
+    return nb.njit(parallel=True, cache=True, fastmath=False, boundscheck=False,
+                   error_model="numpy")(run)
 
 
 def _kernel(window: bool, droop: bool = False):
