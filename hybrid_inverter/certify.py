@@ -407,18 +407,29 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
     test per point.  The store at ``out`` is created when missing (its simulation variables
     then stay "not computed" until ``sweep`` fills them).
     """
-    import zarr
-
-    from . import engines, model
+    from . import engines
     from .sweep import DEFAULT_CHUNK_POINTS, SweepError, SweepStore, chunk_shape_for
 
     store = SweepStore(out)
-    if store.exists():
-        if store.spec_json() != spec.canonical_json():
-            raise SweepError(f"{store.path} holds results of a different spec")
-    else:
-        store.create(spec, chunk_shape_for(spec.shape, DEFAULT_CHUNK_POINTS),
-                     engines.resolve("auto"))
+    store.check_usable(replacing=False)  # never deletes: a store, an empty or new folder
+    with store.lock():
+        kind = store.kind()
+        if kind == "legacy":
+            raise SweepError(f"{store.shown} was written by hybrid_inverter < 0.2: compute it "
+                             "again with 'sweep --overwrite' first")
+        if kind == "store":
+            if store.group().attrs["spec"] != spec.canonical_json():
+                raise SweepError(f"{store.shown} holds results of a different spec: choose "
+                                 "another --out")
+        else:
+            store.create(spec, chunk_shape_for(spec.shape, DEFAULT_CHUNK_POINTS),
+                         engines.resolve("auto"))
+        return _certify_into(store, spec, solver)
+
+
+def _certify_into(store, spec, solver: str) -> dict[str, Any]:
+    from . import model
+
     p = spec.params().flat()
     ctl, pl = p.controller, p.plant
     models = np.stack([ctl.R_hat, ctl.L_hat, ctl.C_hat, ctl.alpha], axis=1)
@@ -441,7 +452,7 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
     stable = certified_P & plant_ok & matched & (margin < 1.0)
     values = {"certified_P": certified_P, "certificate_relative_difference": diff_u[inverse],
               "certified_plant": plant_ok, "certified_stable": stable}
-    group = zarr.open_group(str(store.zarr_path), mode="r+")
+    group = store.group("r+")
     dims = list(spec.axes)
     for name, (dtype, desc) in CERTIFICATE_VARIABLES.items():
         if name not in group:
@@ -451,6 +462,7 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
         group[name][...] = values[name].reshape(spec.shape)
     group.update_attributes({"certificate_solver": sdp.solver,
                              "certificate_residual_tol": RESIDUAL_TOL})
+    store.record_certificates(list(CERTIFICATE_VARIABLES))
     return {"n_points": spec.n_points, "n_unique": int(len(unique)), "solver": sdp.solver,
             "n_P_certified": int(certified_P.sum()), "n_plant_certified": int(plant_ok.sum()),
             "n_certified_stable": int(stable.sum()),

@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from . import checks, jsonio, outputs
+from ._text import printable
 from .params import PARAMETERS, ParameterError, parse_value
 
 __all__ = ["main"]
@@ -106,20 +108,32 @@ def _build_parser() -> argparse.ArgumentParser:
                      help="figure file (.png, .svg or .pdf); relative to --out-dir")
     sim.add_argument("--no-figure", action="store_true", help="do not draw the figure")
     sim.add_argument("--json", action="store_true",
-                     help="print the metrics and parameters as JSON on stdout")
+                     help="print the metrics and parameters as JSON on stdout (strict JSON: "
+                          "a non-finite number is null)")
+    sim.add_argument("--yes", action="store_true",
+                     help="run even when the run is estimated to take over an hour here, or "
+                          "its trace to need over 4 GiB")
     _add_progress_flags(sim, "show a progress bar (default: only on a terminal, not in CI)")
     sim.set_defaults(func=_cmd_simulate)
 
     sw = sub.add_parser("sweep", help="run (or resume) a parameter sweep from a TOML spec",
                         description=SWEEP_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
-    sw.add_argument("spec", metavar="SPEC", help="TOML sweep spec (see sweeps/)")
-    sw.add_argument("--out", required=True, metavar="DIR", help="result store (a folder)")
+    sw.add_argument("spec", metavar="SPEC", nargs="?",
+                    help="TOML sweep spec: a path, or the name of a shipped one (quick, "
+                         "fig5_top, ...)")
+    sw.add_argument("--out", default=None, metavar="DIR", help="result store (a folder)")
+    sw.add_argument("--verify", default=None, metavar="STORE",
+                    help="check a store: metadata, coordinates and every chunk's checksums "
+                         "(exit 1 when something is damaged)")
+    sw.add_argument("--resume", default=None, metavar="STORE",
+                    help="resume a store with the spec it was made from (no SPEC needed)")
     sw.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a fixed value of the spec (repeatable)")
     sw.add_argument("--overwrite", action="store_true",
-                    help="replace an existing store (even one from another spec)")
-    sw.add_argument("--engine", default="auto", choices=["auto", "xla", "numba", "pallas"],
+                    help="replace an existing store (even one from another spec); only a "
+                         "store or an empty folder is ever replaced, nothing else")
+    sw.add_argument("--engine", default=None, choices=["auto", "xla", "numba", "pallas"],
                     help="hot-loop engine (default: auto, numba on a CPU, pallas on a GPU)")
     sw.add_argument("--memory-budget", type=float, default=None, metavar="MiB",
                     help="memory for the chunk in flight (default 16 MiB = 16,384 points)")
@@ -132,7 +146,8 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, default=2, metavar="N",
                     help="worker processes of the local Dask cluster (default 2)")
     sw.add_argument("--yes", action="store_true",
-                    help="run grids larger than the limit of 250,000 points")
+                    help="run grids larger than the limit of 250,000 points, or estimated to "
+                         "take over an hour here")
     sw.add_argument("--json", action="store_true", help="print the summary as JSON")
     _add_progress_flags(sw, "a progress bar (default: on a terminal; plain lines otherwise)")
     sw.set_defaults(func=_cmd_sweep)
@@ -225,7 +240,15 @@ examples:
   {PROG} sweep sweeps/quick.toml --out runs/quick
   {PROG} sweep sweeps/fig5_top.toml --out runs/fig5_top --set t_end=2
   {PROG} sweep sweeps/map_vm_omega.toml --out runs/vm_omega --executor dask --workers 4
+  {PROG} sweep quick --out runs/quick          # a shipped spec by name, from any folder
+  {PROG} sweep --verify runs/quick
+  {PROG} sweep --resume runs/quick
   {PROG} plot runs/quick
+
+Every chunk's completion record carries the checksums of what was written; resuming (and
+--verify) checks them, and a missing or damaged chunk is computed again.  One process
+writes a store at a time.  --overwrite replaces only a store (or an empty folder): a folder
+holding anything the tool did not write is refused, never deleted.
 """
 
 CERTIFY_HELP = f"""\
@@ -299,9 +322,8 @@ example:
 """
 
 
-def _check_out_dir(path: Path) -> None:
-    if path.exists() and not path.is_dir():
-        raise UsageError(f"--out-dir {path}: exists and is not a folder")
+def _check_out_dir(path: Path) -> Path:
+    return outputs.check_folder(path, "--out-dir")
 
 
 def _cmd_simulate(args) -> int:
@@ -320,24 +342,28 @@ def _cmd_simulate(args) -> int:
         params = scenario.params()
     else:
         params = Params.create(values)  # validates every value (ParameterError)
-    out_dir = Path(args.out_dir)
-    _check_out_dir(out_dir)
+    out_dir = _check_out_dir(Path(args.out_dir))
     stem = Path(args.scenario).stem if scenario else ("simulate" if values else "fig3")
     trace_path = out_dir / (args.out or f"{stem}.nc")
     figure_path = None if args.no_figure else out_dir / (args.figure or f"{stem}.png")
     if figure_path is not None and figure_path.suffix.lower() not in _FIGURE_SUFFIXES:
-        raise UsageError(f"--figure {figure_path}: must end in .png, .svg or .pdf")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    try:
-        io.check_trace_path(trace_path)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    if figure_path is not None and not figure_path.parent.exists():
-        raise UsageError(f"--figure {figure_path}: folder {str(figure_path.parent)!r} "
-                         "does not exist")
+        raise UsageError(f"--figure {printable(figure_path)}: must end in .png, .svg or .pdf")
+    io.check_trace_path(trace_path)
+    if figure_path is not None:
+        outputs.check_target(figure_path, "--figure")
+        if figure_path.absolute() == trace_path.absolute():
+            raise UsageError("--figure and --out name the same file")
 
     f_s = float(params.run.f_s)
     save_every = args.save_every or max(1, round(f_s / 1e4))
+    n_steps = int(params.n_steps)
+    samples = n_steps // save_every + 2
+    checks.require_affordable(checks.Cost(n_steps, trace_samples=samples), args.yes)
+    # a sample of the trace: t, k, v_C, i_L, v_C_ref, i_L_ref (8 bytes each) and u in
+    # NetCDF, six numbers of up to 17 digits in CSV
+    per_sample = 120 if trace_path.suffix.lower() == ".csv" else 49
+    outputs.check_space(trace_path.parent, samples * per_sample
+                        + (2**18 if figure_path else 0), "--out")
 
     from .simulate import simulate
 
@@ -371,58 +397,112 @@ def _cmd_simulate(args) -> int:
                                          t_zoom=(max(0.0, times[0] - 0.05), times[0] + 0.15))
         else:
             fig, _, _ = plot_convergence(result.trace)
-        save_figure(fig, figure_path)
+        save_figure(fig, figure_path, "--figure")
 
     info = sys.stderr if args.json else sys.stdout
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(jsonio.dumps(summary, indent=2))
     else:
         _print_summary(summary, info)
-    print(f"wrote {trace_path}" + (f" and {figure_path}" if figure_path else "")
+    print(f"wrote {printable(trace_path)}" + (f" and {printable(figure_path)}" if figure_path
+                                               else "")
           + f" ({summary['n_steps']:,} steps in {elapsed:.1f} s)", file=info)
     return 0 if summary["status"] == "ok" else 1
 
 
 def _cmd_sweep(args) -> int:
+    from . import _toml
     from . import spec as spec_mod
     from . import sweep as sweep_mod
 
+    modes = [m for m, v in (("SPEC --out DIR", args.spec), ("--verify", args.verify),
+                            ("--resume", args.resume)) if v is not None]
+    if args.spec is not None and args.out is None:
+        raise UsageError("SPEC needs --out DIR, the result store (see --help)")
+    if len(modes) != 1 or (args.out is not None and args.spec is None):
+        raise UsageError("give one of: SPEC --out DIR, --verify STORE, --resume STORE "
+                         "(see --help)")
+    if args.verify is not None:
+        return _verify(args.verify, args.json)
     overrides = _parse_sets(args.set)
     if args.chunk_points is not None and args.chunk_points < 1:
         raise UsageError(f"--chunk-points {args.chunk_points}: must be an integer >= 1")
     if args.memory_budget is not None and not (0 < args.memory_budget < float("inf")):
         raise UsageError(f"--memory-budget {args.memory_budget:g}: must be a number of MiB > 0")
-    if args.workers < 1:
-        raise UsageError(f"--workers {args.workers}: must be an integer >= 1")
-    spec = spec_mod.load_spec(args.spec, overrides=overrides)
-    text = Path(args.spec).read_text(encoding="utf-8")
+    if not 1 <= args.workers <= sweep_mod.MAX_WORKERS:
+        raise UsageError(f"--workers {args.workers}: must be an integer in "
+                         f"1..{sweep_mod.MAX_WORKERS}")
+    if args.resume is not None:
+        if overrides:
+            raise UsageError("--resume runs the store's own spec: --set is not allowed")
+        out = args.resume
+        store = sweep_mod.SweepStore(out)
+        if store.kind() != "store":
+            raise UsageError(f"--resume {store.shown}: not a sweep store")
+        spec = store.spec()
+        attrs = store.group().attrs
+        text, engine = attrs.get("spec_toml", ""), args.engine or attrs["engine"]
+    else:
+        out = args.out
+        spec = spec_mod.load_spec(args.spec, overrides=overrides)
+        text = _toml.resolve(args.spec, "spec").read_text(encoding="utf-8")
+        engine = args.engine or "auto"
     t0 = time.perf_counter()
     try:
         summary = sweep_mod.run_sweep(
-            spec, args.out, overwrite=args.overwrite, engine=args.engine,
+            spec, out, overwrite=args.overwrite, engine=engine,
             chunk_points=args.chunk_points or (
                 sweep_mod.chunk_points_for_budget(args.memory_budget)
                 if args.memory_budget else sweep_mod.DEFAULT_CHUNK_POINTS), yes=args.yes,
             progress=args.progress, spec_text=text, executor=args.executor,
             scheduler=args.scheduler, workers=args.workers)
     except KeyboardInterrupt:
-        done = len(sweep_mod.SweepStore(args.out).done())
-        print(f"{PROG}: interrupted with {done} chunk(s) stored in {args.out}; run the same "
-              "command to resume", file=sys.stderr)
+        done = len(sweep_mod.SweepStore(out).recorded())
+        print(f"{PROG}: interrupted with {done} chunk(s) stored in {printable(out)}; run the "
+              "same command to resume", file=sys.stderr)
         return 130
     elapsed = time.perf_counter() - t0
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(jsonio.dumps(summary, indent=2))
         return 0
-    _print_agreement(summary, spec, args.out, elapsed)
+    _print_agreement(summary, spec, out, elapsed)
     return 0
+
+
+def _verify(path, as_json: bool) -> int:
+    from . import sweep as sweep_mod
+
+    r = sweep_mod.verify_store(path)
+    if as_json:
+        print(jsonio.dumps(r, indent=2))
+        return 0 if r["intact"] else 1
+    shown = printable(path)
+    print(f"{shown}: sweep store of {printable(r['spec'], 80)}, {r['n_points']:,} points in "
+          f"{r['n_chunks']} chunk(s)")
+    print(f"  {r['verified_chunks']} chunk(s) verified against their checksums, "
+          f"{r['not_computed_chunks']} not computed yet, {len(r['damaged_chunks'])} damaged")
+    for index, why in list(r["damaged_chunks"].items())[:10]:
+        print(f"  chunk {index}: {printable(why, 120)}")
+    if len(r["damaged_chunks"]) > 10:
+        print(f"  ... and {len(r['damaged_chunks']) - 10} more")
+    if r["coordinates_rewritten"]:
+        print(f"  coordinates rewritten from the spec: {', '.join(r['coordinates_rewritten'])}")
+    if r["certificates"] is not None:
+        print(f"  certificates: {printable(r['certificates'], 120)}"
+              + ("" if r["certificates"] == "ok" else " (run 'certify --spec' again)"))
+    if r["damaged_chunks"] or r["not_computed_chunks"]:
+        print(f"  to compute what is missing or damaged: {PROG} sweep --resume {shown}")
+    return 0 if r["intact"] else 1
 
 
 def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
     conf = summary["agreement"]["confusion"]
-    print(f"sweep {spec.name or spec.source}: {summary['n_points']:,} points "
+    print(f"sweep {printable(spec.name or spec.source, 80)}: {summary['n_points']:,} points "
           f"({' x '.join(f'{n} {k}' for k, n in zip(spec.axes, spec.shape, strict=True))}) "
-          f"in {elapsed:.1f} s, engine {summary['engine']}, results in {out}")
+          f"in {elapsed:.1f} s, engine {summary['engine']}, results in {printable(out)}")
+    if summary["recomputed_chunks"]:
+        print(f"  {len(summary['recomputed_chunks'])} chunk(s) failed verification and were "
+              "computed again")
     print("Theorem 1 (V_m ||Gamma|| < 1) against the simulation "
           f"(tracked: error < {spec.tracked_below:g} V_m):")
     print("                      tracked   not tracked")
@@ -493,7 +573,7 @@ def _cmd_certify(args) -> int:
             spec = load_spec(args.spec, overrides=values)
             summary = cert.certify_sweep(spec, args.out, solver=args.solver)
             out = {"spec": args.spec, "out": args.out, **summary}
-            print(json.dumps(out, indent=2) if args.json else _format_map_summary(out))
+            print(jsonio.dumps(out, indent=2) if args.json else _format_map_summary(out))
             return 0
         result: dict = {}
         main_cert = cert.certify_P(d["R_hat"], d["L_hat"], d["C_hat"], d["alpha"],
@@ -525,7 +605,7 @@ def _cmd_certify(args) -> int:
     except cert.CertifyError as exc:
         raise UsageError(str(exc)) from None
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(jsonio.dumps(result, indent=2))
     else:
         print(_format_certificate(result))
     return 0 if result["certified"] else 1
@@ -631,10 +711,11 @@ def _cmd_fig4(args) -> int:
     from . import paper
     from .plot import plot_fig4_load_step, plot_fig4c, save_figure
 
-    out_dir = Path(args.out_dir)
-    _check_out_dir(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _check_out_dir(Path(args.out_dir))
     name = f"fig4{args.panel}"
+    png, js = out_dir / f"{name}.png", out_dir / f"{name}.json"
+    for path in (png, js):
+        outputs.check_target(path, "--out-dir")
     if args.panel in ("a", "b"):
         mode = "updated" if args.panel == "a" else "fixed"
         r = paper.fig4_load_step(mode)
@@ -665,10 +746,9 @@ def _cmd_fig4(args) -> int:
             print(f"  R = {R:5.1f} ohm: {e:10.4g} V")
         print(f"  within 1 % of V_m for R in [{tracked.min():g}, {tracked.max():g}] ohm; "
               f"certified (A(R)^T P + P A(R) < 0) for R < {d['certified_R_max']:.4g} ohm")
-    png = out_dir / f"{name}.png"
-    save_figure(fig, png)
-    (out_dir / f"{name}.json").write_text(json.dumps(data, indent=2))
-    print(f"wrote {png} and {out_dir / (name + '.json')}")
+    save_figure(fig, png, "--out-dir")
+    outputs.write_text(js, jsonio.dumps(data, indent=2) + "\n", "--out-dir")
+    print(f"wrote {printable(png)} and {printable(js)}")
     return 0
 
 
@@ -688,9 +768,10 @@ def _cmd_fig6(args) -> int:
     if scn.params().droop is None:
         raise UsageError("fig6 needs a droop scenario: give droop parameters (k_p, k_q, ...) "
                          "in its [fixed] section")
-    out_dir = Path(args.out_dir)
-    _check_out_dir(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _check_out_dir(Path(args.out_dir))
+    png, nc, js = out_dir / "fig6.png", out_dir / "fig6.nc", out_dir / "fig6.json"
+    for path in (png, nc, js):
+        outputs.check_target(path, "--out-dir")
     t0 = time.perf_counter()
     r, rep = paper.fig6_droop(scn)
     rep["elapsed_s"] = time.perf_counter() - t0
@@ -698,10 +779,9 @@ def _cmd_fig6(args) -> int:
     fig, _ = plot_droop(r.trace, t_event=t_event, omega_ss=rep["closed_form"]["omega"],
                         V_m_ss=rep["closed_form"]["V_m"],
                         title="Fig. 6: droop control over the hybrid switching law")
-    png, nc, js = out_dir / "fig6.png", out_dir / "fig6.nc", out_dir / "fig6.json"
-    save_figure(fig, png)
-    io.write_trace(r.trace, nc)
-    js.write_text(json.dumps(rep, indent=2))
+    save_figure(fig, png, "--out-dir")
+    io.write_trace(r.trace, nc, "--out-dir")
+    outputs.write_text(js, jsonio.dumps(rep, indent=2) + "\n", "--out-dir")
     cf, st = rep["closed_form"], rep["settled"]
 
     def g(d, name, fmt):
@@ -717,15 +797,16 @@ def _cmd_fig6(args) -> int:
           f"{g(rep, 'tracking_error_at_end', '.4g')} V; settled after the step: omega (2 % band) "
           f"in {g(rep, 'settling_time_omega', '.3f')} s, amplitude (1 % band) in "
           f"{g(rep, 'settling_time_amplitude', '.3f')} s")
-    print(f"wrote {png}, {nc} and {js} ({rep['elapsed_s']:.1f} s)")
+    print(f"wrote {printable(png)}, {printable(nc)} and {printable(js)} "
+          f"({rep['elapsed_s']:.1f} s)")
     return 0 if rep["status"] == "ok" else 1
 
 
 def _cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from .reproduce import check_outputs, reproduce
 
-    out = Path(args.out_dir)
-    _check_out_dir(out)
+    out = _check_out_dir(Path(args.out_dir))
+    check_outputs(out)  # every file and store it will write, before any work
     rep = reproduce(out, quick=args.quick,
                     log=lambda msg: print(msg, file=sys.stderr, flush=True))
     width = max(len(c["figure"]) for c in rep["claims"])
@@ -733,8 +814,9 @@ def _cmd_reproduce(args) -> int:
         print(f"{c['figure']:<{width}}  {'holds' if c['holds'] else 'DOES NOT HOLD':<13}  "
               f"{c['measured']}")
     held = sum(c["holds"] for c in rep["claims"])
-    print(f"{held} of {len(rep['claims'])} claims hold; wrote {out / 'report.md'}, "
-          f"{out / 'report.json'} and the figures ({rep['numbers']['elapsed_s']:.0f} s)")
+    print(f"{held} of {len(rep['claims'])} claims hold; wrote {printable(out / 'report.md')}, "
+          f"{printable(out / 'report.json')} and the figures "
+          f"({rep['numbers']['elapsed_s']:.0f} s)")
     return 0 if rep["all_hold"] else 1
 
 
@@ -755,7 +837,7 @@ def _cmd_validate(args) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(r, indent=2))
+        print(jsonio.dumps(r, indent=2))
         return 0
     print(f"ngspice against hybrid_inverter, {r['n_steps']:,} samples ({r['t_end']:g} s):")
     print(f"  v_C: max |difference| {r['max_abs_v_C_difference']:.4g} V, RMS "
@@ -772,32 +854,38 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_plot(args) -> int:
+    import numpy as np
+
     from . import sweep as sweep_mod
 
     store = Path(args.store)
     out = Path(args.out) if args.out else store / "map.png"
     if out.suffix.lower() not in _FIGURE_SUFFIXES:
-        raise UsageError(f"--out {out}: must end in .png, .svg or .pdf")
-    if not out.parent.exists():
-        raise UsageError(f"--out {out}: folder {str(out.parent)!r} does not exist")
-    try:
-        ds = sweep_mod.open_sweep(store)
-    except sweep_mod.SweepError as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(f"--out {printable(out)}: must end in .png, .svg or .pdf")
+    outputs.check_target(out, "--out")
+    ds = sweep_mod.open_sweep(store)
+    if len(ds["tracking_error"].dims) > 3:
+        raise UsageError(f"{printable(store)}: a {len(ds['tracking_error'].dims)}-D sweep cannot "
+                         "be drawn (3 dimensions at most)")
+    status = np.asarray(ds["status"].values)
+    computed = int(np.sum(status >= 0))
+    if computed == 0:
+        raise UsageError(f"{printable(store)}: no grid point is computed yet: run (or resume) "
+                         "the sweep first")
     import matplotlib
 
     matplotlib.use("Agg")
     from .plot import plot_sweep, save_figure
 
     boundaries = None
-    if "agreement" in ds.attrs:
+    if "agreement" in ds.attrs and computed == status.size:
         boundaries = json.loads(ds.attrs["agreement"])["boundaries"]
-    if len(ds["tracking_error"].dims) > 3:
-        raise UsageError(f"{store}: a {len(ds['tracking_error'].dims)}-D sweep cannot be drawn "
-                         "(3 dimensions at most)")
-    fig, _ = plot_sweep(ds.load(), boundaries=boundaries)
+    fig, _ = plot_sweep(ds, boundaries=boundaries)
     save_figure(fig, out)
-    print(f"wrote {out}")
+    if computed < status.size:
+        print(f"{PROG}: warning: {status.size - computed:,} of {status.size:,} points are not "
+              "computed yet (blank in the figure)", file=sys.stderr)
+    print(f"wrote {printable(out)}")
     return 0
 
 
@@ -845,6 +933,11 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # output piped into head & co.
         return 0
+    except OSError as exc:  # a full disk, a folder that vanished, a permission taken away
+        where = f" ({printable(exc.filename)})" if exc.filename else ""
+        why = printable(exc.strerror or exc, 160)
+        print(f"{PROG}: failed: {why}{where}; files already written are kept", file=sys.stderr)
+        return 1
     except Exception as exc:  # a bug or an environment problem: one line unless debugging
         if os.environ.get("HYBRID_INVERTER_DEBUG"):
             raise

@@ -7,35 +7,45 @@ from pathlib import Path
 
 import numpy as np
 
+from . import outputs
+from ._text import printable
+
 __all__ = ["TRACE_SUFFIXES", "check_trace_path", "write_trace"]
 
 TRACE_SUFFIXES = (".nc", ".csv")
 _CSV_COLUMNS = ("t", "v_C", "i_L", "v_C_ref", "i_L_ref", "u")
 
 
-def check_trace_path(path: str | os.PathLike) -> Path:
-    """Validate a trace path before any work is done; raise ValueError (one line)."""
+def check_trace_path(path: str | os.PathLike, what: str = "--out") -> Path:
+    """Validate a trace path before any work is done; raise ValueError (one line).
+
+    The suffix must be .nc or .csv, and the file must be one the tool may write (new, or
+    one it wrote itself: :func:`hybrid_inverter.outputs.check_target`).
+    """
     path = Path(path)
     if path.suffix.lower() not in TRACE_SUFFIXES:
         raise ValueError(
-            f"--out {path}: the trace file must end in .nc (NetCDF) or .csv, not "
-            f"{path.suffix or 'nothing'!r}"
+            f"{what} {printable(path)}: the trace file must end in .nc (NetCDF) or .csv, not "
+            f"{printable(repr(path.suffix or 'nothing'), 40)}"
         )
-    if path.parent and not path.parent.exists():
-        raise ValueError(f"--out {path}: folder {str(path.parent)!r} does not exist")
-    return path
+    return outputs.check_target(path, what)
 
 
-def write_trace(ds, path: str | os.PathLike) -> Path:
+def write_trace(ds, path: str | os.PathLike, what: str = "--out") -> Path:
     """Write a single-system trace dataset; the file appears whole or not at all."""
-    path = check_trace_path(path)
-    tmp = path.with_name(path.name + ".partial")
+    path = check_trace_path(path, what)
     if path.suffix.lower() == ".nc":
-        ds.to_netcdf(tmp, engine="h5netcdf")
-    else:
-        _write_csv(ds, tmp)
-    os.replace(tmp, path)
-    return path
+        # encoded in memory first where xarray can (2025 and later): a full disk is then a
+        # plain OSError of one write, not HDF5 failing inside an open file (which can crash
+        # the interpreter when it later closes that file)
+        try:
+            data = ds.to_netcdf(engine="h5netcdf")
+        except (TypeError, ValueError, NotImplementedError):
+            data = None
+        if data is not None:
+            return outputs.write_file(path, lambda tmp: tmp.write_bytes(data), what)
+        return outputs.write_file(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"), what)
+    return outputs.write_file(path, lambda tmp: _write_csv(ds, tmp), what)
 
 
 def _write_csv(ds, path: Path) -> None:

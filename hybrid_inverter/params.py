@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,7 +38,33 @@ __all__ = [
 
 
 class ParameterError(ValueError):
-    """A parameter value outside its allowed range (the message is one line)."""
+    """A parameter value outside its allowed range (the message is one line).
+
+    Attributes:
+        message: the message without the position of the bad value in a batch.
+        index: where the first bad value lies in ``shape`` (None for a scalar).
+        shape: the shape of the array the bad value was found in (the broadcast shape
+            of the parameters involved), or None.
+    """
+
+    def __init__(self, message: str, *, located: str | None = None, index=None, shape=None):
+        super().__init__(located or message)
+        self.message = message
+        self.index = index
+        self.shape = shape
+
+
+#: Most sampling periods one run may have: the step counters stay exact (int64 and
+#: float64 alike), and no run anywhere near it could finish anyway.
+MAX_STEPS = 2**53
+
+
+def _first_bad(bad: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(i) for i in np.argwhere(bad)[0]) if np.ndim(bad) else ()
+
+
+def _located(index: tuple[int, ...]) -> str:
+    return f" (at index {index[0] if len(index) == 1 else index})" if index else ""
 
 
 @dataclass(frozen=True)
@@ -109,29 +135,42 @@ _HAT_OF = {"R_hat": "R", "L_hat": "L", "C_hat": "C"}
 
 
 def _as_float_array(name: str, value: Any) -> np.ndarray:
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":  # strings, booleans, objects: not numbers
+        raise ParameterError(f"{name} = {_short(value)} is not a number")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ParameterError(f"{name} = {value!r} is not a number") from None
+        raise ParameterError(f"{name} = {_short(value)} is not a number") from None
     return arr
+
+
+def _short(value: Any) -> str:
+    from ._text import printable
+
+    return printable(repr(value), limit=80)
 
 
 def _check(name: str, value: Any) -> np.ndarray:
     """Return ``value`` as a float64 array, or raise a one-line ParameterError."""
     info = PARAMETERS[name]
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ParameterError(f"{name} = {value!r} is not a number: {info.description} must "
+                             f"be {info.range_text()}")
     arr = _as_float_array(name, value)
+    if arr.size == 0:
+        raise ParameterError(f"{name} is an empty array: a batch needs at least one value")
     bad = ~np.isfinite(arr)
     if info.minimum is not None:
         with np.errstate(invalid="ignore"):
             bad |= (arr <= info.minimum) if info.strict else (arr < info.minimum)
     if np.any(bad):
-        idx = tuple(int(i) for i in np.argwhere(bad)[0]) if arr.ndim else ()
-        shown = arr[idx] if idx else arr
-        where = f" (at index {idx[0] if len(idx) == 1 else idx})" if idx else ""
-        raise ParameterError(
-            f"{name} = {float(shown):g}{where} is out of range: {info.description} "
-            f"must be {info.range_text()}"
-        )
+        idx = _first_bad(bad)
+        shown = float(arr[idx] if idx else arr)
+        tail = f"is out of range: {info.description} must be {info.range_text()}"
+        raise ParameterError(f"{name} = {shown:g} {tail}",
+                             located=f"{name} = {shown:g}{_located(idx)} {tail}",
+                             index=idx, shape=bad.shape)
     return arr
 
 
@@ -232,11 +271,17 @@ class RunSettings:
         """Validated run settings (Fig. 3 defaults). Raises ParameterError."""
         f_s, t_end = _check("f_s", f_s), _check("t_end", t_end)
         n = np.rint(np.asarray(t_end) * np.asarray(f_s))
-        if np.any(n < 1):
-            raise ParameterError(
-                f"t_end = {float(np.min(t_end)):g} s is shorter than one sample: t_end must be "
-                f">= 1/f_s"
-            )
+        for bad, tail in ((n < 1, "is shorter than one sample: t_end must be >= 1/f_s"),
+                          (n > MAX_STEPS, f"gives more than 2^53 = {MAX_STEPS:.3g} samples: "
+                           "t_end * f_s must be at most 2^53")):
+            if np.any(bad):
+                idx = _first_bad(bad)
+                te = float(np.broadcast_to(t_end, bad.shape)[idx])
+                fs = float(np.broadcast_to(f_s, bad.shape)[idx])
+                msg = f"t_end = {te:g} s at f_s = {fs:g} Hz {tail}"
+                raise ParameterError(msg, index=idx, shape=bad.shape,
+                                     located=f"t_end = {te:g} s at f_s = {fs:g} Hz"
+                                             f"{_located(idx)} {tail}")
         return cls(f_s=f_s, t_end=t_end, v_C0=_check("v_C0", v_C0), i_L0=_check("i_L0", i_L0))
 
     @property
@@ -277,28 +322,53 @@ class Droop:
 PHASE_PER_UPDATE_MAX = 0.5
 
 
+def _raise_at(bad: np.ndarray, message: Callable[[tuple[int, ...]], str]) -> None:
+    """Raise a located ParameterError for the first True of ``bad`` (if any)."""
+    bad = np.asarray(bad)
+    if np.any(bad):
+        idx = _first_bad(bad)
+        msg = message(idx)
+        head, sep, tail = msg.partition(" is out of range")
+        raise ParameterError(msg, index=idx, shape=bad.shape,
+                             located=f"{head}{_located(idx)}{sep}{tail}")
+
+
+def _at(x, shape, idx) -> float:
+    return float(np.broadcast_to(x, shape)[idx])
+
+
 def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
     ratio = np.asarray(run.f_s) / np.asarray(droop.f_droop)
     M = np.rint(ratio)
     bad = (M < 1) | (np.abs(ratio - M) > 1e-9 * np.maximum(M, 1))
-    if np.any(bad):
-        i = np.argwhere(np.atleast_1d(bad))[0]
-        f = float(np.atleast_1d(np.broadcast_to(droop.f_droop, np.shape(bad)))[tuple(i)])
-        fs = float(np.atleast_1d(np.broadcast_to(run.f_s, np.shape(bad)))[tuple(i)])
-        raise ParameterError(f"f_droop = {f:g} Hz is out of range: the droop rate must divide "
-                             f"f_s = {fs:g} Hz (f_s / f_droop an integer >= 1)")
+    _raise_at(bad, lambda i: (
+        f"f_droop = {_at(droop.f_droop, bad.shape, i):g} Hz is out of range: the droop rate "
+        f"must divide f_s = {_at(run.f_s, bad.shape, i):g} Hz (f_s / f_droop an integer >= 1)"))
     # the SOGI runs at the droop rate: at most 0.5 rad of reference phase per update
     phase = np.asarray(omega) / (np.asarray(run.f_s) / M)
-    if np.any(phase > PHASE_PER_UPDATE_MAX):
-        i = np.argwhere(np.atleast_1d(phase > PHASE_PER_UPDATE_MAX))[0]
-        f = float(np.atleast_1d(np.broadcast_to(droop.f_droop, np.shape(phase)))[tuple(i)])
-        w = float(np.atleast_1d(np.broadcast_to(omega, np.shape(phase)))[tuple(i)])
-        raise ParameterError(f"f_droop = {f:g} Hz is out of range: the droop rate must be at "
-                             f"least 2 omega = {2 * w:g} Hz (0.5 rad of reference phase per "
-                             "update at most)")
+    fast = phase > PHASE_PER_UPDATE_MAX
+    _raise_at(fast, lambda i: (
+        f"f_droop = {_at(droop.f_droop, fast.shape, i):g} Hz is out of range: the droop rate "
+        f"must be at least 2 omega = {2 * _at(omega, fast.shape, i):g} Hz (0.5 rad of "
+        "reference phase per update at most)"))
 
 
 _RECORDS = ("plant", "reference", "controller", "run")
+
+
+def _check_batch(given: Mapping[str, Any]) -> None:
+    """Array values must broadcast together into one batch; name the two that do not."""
+    shape: tuple[int, ...] = ()
+    first = None
+    for name, value in given.items():
+        s = np.shape(value)
+        try:
+            shape = np.broadcast_shapes(shape, s)
+        except ValueError:
+            raise ParameterError(f"{name} has shape {s} and {first[0]} has shape {first[1]}: "
+                                 "the values of a batch must broadcast together") from None
+        if s and (first is None or len(s) >= len(first[1])):
+            first = (name, s)
 
 
 @_pytree
@@ -330,6 +400,7 @@ class Params:
             if name not in PARAMETERS:
                 known = ", ".join(PARAMETERS)
                 raise ParameterError(f"unknown parameter {name!r}: known parameters are {known}")
+        _check_batch(given)
 
         def pick(name):
             return given.get(name, PARAMETERS[name].default)
@@ -349,9 +420,10 @@ class Params:
             droop = Droop.create(P_star=P_star, **{n: pick(n) for n in DROOP_PARAMETERS
                                                   if n != "P_star"})
             _check_droop_rate(droop, run, reference.omega)
-            if np.any(np.asarray(reference.V_m) <= 0):
-                raise ParameterError(f"V_m = {float(np.min(reference.V_m)):g} is out of range: "
-                                     "with droop the amplitude setpoint must be > 0 V")
+            V_m = np.asarray(reference.V_m)
+            _raise_at(V_m <= 0, lambda i: (
+                f"V_m = {float(V_m[i] if i else V_m):g} is out of range: with droop the "
+                "amplitude setpoint must be > 0 V"))
         return cls(plant=plant, reference=reference, controller=controller, run=run,
                    droop=droop)
 

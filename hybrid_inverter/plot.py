@@ -85,22 +85,19 @@ def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=()):
     return fig, axes, lines
 
 
-def save_figure(fig, path) -> None:
+def save_figure(fig, path, what: str = "--out") -> None:
     """Save a figure (format from the suffix: .png, .svg or .pdf) and close it.
 
-    Written atomically: to a sibling ``NAME.partial.SUFFIX`` first, then renamed, so an
-    interrupted run never leaves a half-written figure.
+    Written atomically through :func:`hybrid_inverter.outputs.write_file`: an interrupted
+    run never leaves a half-written figure, and a file the tool did not write is never
+    replaced (OutputError).
     """
-    import os
-    from pathlib import Path
-
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    tmp = path.with_name(path.name + ".partial" + path.suffix)
+    from .outputs import write_file
+
     try:
-        fig.savefig(tmp, dpi=150)
-        os.replace(tmp, path)
+        write_file(path, lambda tmp: fig.savefig(tmp, dpi=150), what)
     finally:
         plt.close(fig)
 

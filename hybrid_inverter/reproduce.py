@@ -11,7 +11,6 @@ the measured quantity meets the stated criterion, nothing is written by hand.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -21,7 +20,26 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Claim", "reproduce", "ERRATA", "CONVENTIONS"]
+__all__ = ["Claim", "reproduce", "check_outputs", "OUTPUT_FILES", "STORES", "ERRATA",
+           "CONVENTIONS"]
+
+#: What a run writes into its folder: these files, and the sweep stores under stores/.
+OUTPUT_FILES = ("fig3.png", "fig4a.png", "fig4b.png", "fig4c.png", "fig5_top.png",
+                "fig5_bottom.png", "fig6.png", "map_vm_omega.png", "report.json", "report.md")
+STORES = ("fig5_top", "fig5_bottom", "map_vm_omega")
+
+
+def check_outputs(out_dir: str | os.PathLike) -> None:
+    """Refuse, before any work, a folder where a run would replace what it did not write."""
+    from .outputs import check_folder, check_target
+    from .store import SweepStore
+
+    out = check_folder(Path(out_dir), "--out-dir")
+    for name in OUTPUT_FILES:
+        check_target(out / name, "--out-dir")
+    check_folder(out / "stores", "--out-dir")
+    for name in STORES:
+        SweepStore(out / "stores" / name).check_usable(replacing=True, what="--out-dir")
 
 ERRATA = [
     "Gamma: the identity Pi Theta = A Pi + B Gamma fixes Gamma = (2/V_DC) [1 - omega^2 L C, "
@@ -68,12 +86,14 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     matplotlib.use("Agg")
     from . import paper, plot
     from .certify import certify_P
+    from .jsonio import dumps
+    from .outputs import write_text
     from .params import Params
     from .simulate import simulate
     from .sweep import open_sweep, run_sweep
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    check_outputs(out)
     # the physics is slow (A's eigenvalues -4 +/- 943j 1/s): every run keeps the paper's 4 s
     # horizon and its 1 s load step; --quick only coarsens the grids
     t_end, t_step = 4.0, 1.0
@@ -226,17 +246,9 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     report = {"claims": [c.__dict__ for c in claims], "numbers": numbers, "errata": ERRATA,
               "conventions": CONVENTIONS,
               "all_hold": all(c.holds for c in claims)}
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=_jsonable) + "\n")
-    (out / "report.md").write_text(_markdown(claims, numbers, quick))
+    write_text(out / "report.json", dumps(report, indent=2) + "\n", "--out-dir")
+    write_text(out / "report.md", _markdown(claims, numbers, quick), "--out-dir")
     return report
-
-
-def _jsonable(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return str(x)
 
 
 def _markdown(claims, numbers, quick) -> str:

@@ -33,10 +33,19 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from . import droop, engines, kernel
-from ._toml import load_toml
+from . import droop, engines, jsonio, kernel
+from ._text import printable
+from ._toml import load_toml, reject_unknown, require_table
+from .checks import ArgumentError
 from .params import PARAMETERS, ParameterError, Params
-from .simulate import SimulationResult, _trace_dataset, finish, progress_bar, setup
+from .simulate import (
+    SimulationResult,
+    _trace_dataset,
+    check_run_arguments,
+    finish,
+    progress_bar,
+    setup,
+)
 
 __all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenario",
            "run_scenario"]
@@ -74,6 +83,14 @@ class Scenario:
         return Params.create(self.values)
 
 
+def _float(value, where: str) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # a TOML integer beyond float64
+        raise ScenarioError(f"{where} = {printable(repr(value), 60)} is too large for a "
+                            "float64") from None
+
+
 def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None = None
            ) -> Event:
     where = f"events[{i}]"
@@ -81,14 +98,18 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
         raise ScenarioError(f"{where}: each event must be a table ([[events]])")
     unknown = set(raw) - _EVENT_FIELDS
     if unknown:
-        raise ScenarioError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}: allowed "
+        raise ScenarioError(f"{where}: unknown field(s) "
+                            f"{', '.join(printable(k, 40) for k in sorted(unknown))}: allowed "
                             f"are t, controller, "
                             f"{', '.join(PLANT_FIELDS + REFERENCE_FIELDS + DROOP_FIELDS)}")
     if "t" not in raw:
         raise ScenarioError(f"{where}: missing t (the event time in seconds)")
     t = raw["t"]
+    if isinstance(t, (int, float)) and not isinstance(t, bool):
+        t = _float(t, f"{where}: t")
     if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
-        raise ScenarioError(f"{where}: t = {t!r} must be a finite number of seconds")
+        raise ScenarioError(f"{where}: t = {printable(repr(t), 60)} must be a finite number of "
+                            "seconds")
     if not 0 < t < t_end:
         raise ScenarioError(f"{where}: t = {t:g} s is out of range: events must lie in "
                             f"0 < t < t_end = {t_end:g} s")
@@ -98,8 +119,9 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
             continue
         value = raw[name]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{where}: {name} = {value!r} must be a number")
-        changes[name] = float(value)
+            raise ScenarioError(f"{where}: {name} = {printable(repr(value), 60)} must be a "
+                                "number")
+        changes[name] = _float(value, f"{where}: {name}")
     if "f" in changes and "omega" in changes:
         raise ScenarioError(f"{where}: give either omega or f, not both")
     if "f" in changes:
@@ -120,8 +142,8 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
                                 "\"updated\" or \"fixed\"")
         controller = "fixed"
     if controller not in ("updated", "fixed"):
-        raise ScenarioError(f"{where}: controller = {controller!r} must be \"updated\" or "
-                            "\"fixed\"")
+        raise ScenarioError(f"{where}: controller = {printable(repr(controller), 60)} must be "
+                            "\"updated\" or \"fixed\"")
     if not changes and controller == "fixed":
         raise ScenarioError(f"{where}: the event changes nothing")
     return Event(t=float(t), changes=changes, controller=controller)
@@ -130,17 +152,25 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
 def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None = None,
                    source: str = "") -> Scenario:
     """Validate a parsed scenario document. Raises ScenarioError (one line)."""
-    unknown = set(data) - {"fixed", "events", "scenario"}
+    require_table(data, "the scenario", ScenarioError)
+    unknown = sorted(set(data) - {"events", "fixed", "scenario"})
     if unknown:
-        raise ScenarioError(f"unknown section(s) {', '.join(sorted(unknown))}: allowed are "
-                            "[scenario], [fixed], [[events]]")
-    values = dict(data.get("fixed", {}))
+        raise ScenarioError(f"unknown section(s) {', '.join(printable(k, 40) for k in unknown)}: "
+                            "allowed are [scenario], [fixed], [[events]]")
+    values = dict(require_table(data.get("fixed", {}), "[fixed]", ScenarioError))
+    meta = require_table(data.get("scenario", {}), "[scenario]", ScenarioError)
+    reject_unknown(meta, ("description", "name"), "[scenario]", ScenarioError)
+    for key in ("name", "description"):
+        if not isinstance(meta.get(key, ""), str):
+            raise ScenarioError(f"scenario.{key} = {printable(repr(meta[key]), 60)} must be a "
+                                "string")
     for name, value in values.items():
         if name not in PARAMETERS:
-            raise ScenarioError(f"[fixed]: unknown parameter {name!r}: known parameters are "
-                                f"{', '.join(PARAMETERS)}")
+            raise ScenarioError(f"[fixed]: unknown parameter {printable(repr(name), 60)}: known "
+                                f"parameters are {', '.join(PARAMETERS)}")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"[fixed]: {name} = {value!r} must be a number")
+            raise ScenarioError(f"[fixed]: {name} = {printable(repr(value), 60)} must be a "
+                                "number")
     values.update(overrides or {})
     try:
         p = Params.create(values)
@@ -157,9 +187,9 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
             raise ScenarioError(f"events[{i}]: t = {events[i].t:g} s is not after "
                                 f"events[{i - 1}] (t = {events[i - 1].t:g} s): events must be "
                                 "in increasing time order, at least one sample apart")
-    meta = data.get("scenario", {})
-    scn = Scenario(values={k: float(v) for k, v in values.items()}, events=events,
-                   name=str(meta.get("name", "")), source=source)
+    scn = Scenario(values={k: _float(v, f"[fixed]: {k}") for k, v in values.items()},
+                   events=events,
+                   name=meta.get("name", ""), source=source)
     _segments(scn)  # every segment's values together, validated now, not at run time
     return scn
 
@@ -193,7 +223,9 @@ def _segments(scn: Scenario):
         try:
             out.append((k, Params.create(v)))
         except ParameterError as exc:  # e.g. a new omega too fast for the droop rate
-            raise ScenarioError(f"events[{i}] (t = {scn.events[i].t:g} s): {exc}") from None
+            err = ScenarioError(f"events[{i}] (t = {scn.events[i].t:g} s): {exc.message}")
+            err.index, err.shape = exc.index, exc.shape  # where in a batch (sweeps name it)
+            raise err from None
     return out
 
 
@@ -207,6 +239,10 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
     With the droop layer, an event's V_m, omega, P_star, Q_star are new setpoints: the
     droop's own state carries over and its law is evaluated at the event.
     """
+    if not isinstance(scn, Scenario):
+        raise ArgumentError(f"scn must be a Scenario (load_scenario or parse_scenario), not "
+                            f"{type(scn).__name__}")
+    save_every, block_steps = check_run_arguments(scn.params(), save_every, block_steps)
     segs = _segments(scn)
     if len({p.droop is None for _, p in segs}) > 1:
         raise ScenarioError("droop fields in an event need the droop layer from the start: "
@@ -250,7 +286,7 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
     if traces:
         raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
         trace = _trace_dataset(last, raw, pi_from_trace=True)
-        trace.attrs["events"] = repr([dataclasses.asdict(e) for e in scn.events])
+        trace.attrs["events"] = jsonio.dumps([dataclasses.asdict(e) for e in scn.events])
     return SimulationResult(params=last, metrics=metrics, trace=trace, engine=used)
 
 

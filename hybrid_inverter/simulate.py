@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from . import droop, engines, kernel, model
+from . import checks, droop, engines, kernel, model
+from .checks import ArgumentError
 from .params import Params
 
 __all__ = ["SimulationResult", "simulate", "progress_enabled", "progress_bar", "METRIC_NAMES"]
@@ -114,9 +115,14 @@ def simulate(
 
     Returns:
         A :class:`SimulationResult` with metrics of shape ``S``.
+
+    Raises:
+        ArgumentError: a bad argument (named in the message); EngineError: an unknown or
+            unavailable engine.
     """
     if params is None:
         params = Params.create()
+    save_every, block_steps = check_run_arguments(params, save_every, block_steps)
     params = params.broadcast()
     c, s, stepper = setup(params)
     total = int(np.max(params.n_steps))
@@ -140,6 +146,21 @@ def simulate(
     if raw is not None:
         trace = _trace_dataset(params, raw, pi_from_trace=params.droop is not None)
     return SimulationResult(params=params, metrics=metrics, trace=trace, engine=used)
+
+
+def check_run_arguments(params, save_every, block_steps) -> tuple[int | None, int]:
+    """Check the arguments :func:`simulate` and scheduled runs share (ArgumentError).
+
+    Returns ``save_every`` and ``block_steps`` as ints, capped at the run's length (a
+    larger value means the same: the first and last samples, one block).
+    """
+    if not isinstance(params, Params):
+        raise ArgumentError(f"params must be a Params record (Params.create(...)), not "
+                            f"{type(params).__name__}")
+    longest = max(1, int(np.max(params.n_steps)))
+    if save_every is not None:
+        save_every = min(checks.integer("save_every", save_every), longest)
+    return save_every, min(checks.integer("block_steps", block_steps), longest)
 
 
 def setup(params: Params):

@@ -25,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from ._toml import load_toml
+from . import jsonio
+from ._text import printable
+from ._toml import load_toml, reject_unknown, require_table
 from .params import PARAMETERS, ParameterError, Params
 
 __all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
@@ -58,7 +60,79 @@ class SweepSpec:
 
     @property
     def n_points(self) -> int:
-        return int(np.prod(self.shape, dtype=np.int64))
+        """Grid points (an exact Python integer, whatever the grid's size)."""
+        return math.prod(len(v) for v in self.axes.values())
+
+    @property
+    def system_steps(self) -> int:
+        """Sampling periods summed over every grid point: the sweep's cost."""
+        values, _ = self._values_and_events(self._grid())
+        t_end = np.asarray(values.get("t_end", PARAMETERS["t_end"].default), dtype=np.float64)
+        f_s = np.asarray(values.get("f_s", PARAMETERS["f_s"].default), dtype=np.float64)
+        n = np.rint(t_end * f_s)
+        return int(np.sum(n, dtype=np.float64)) * (self.n_points // max(1, n.size))
+
+    def _grid(self) -> dict[str, np.ndarray]:
+        """Each axis's values shaped to broadcast over the grid: (1, .., n_k, .., 1)."""
+        nd = len(self.axes)
+        return {name: v.reshape([v.size if j == k else 1 for j in range(nd)])
+                for k, (name, v) in enumerate(self.axes.items())}
+
+    def _values_and_events(self, axis_values: Mapping[str, np.ndarray]):
+        """The parameter values and events for some values of every axis."""
+        import dataclasses
+
+        values: dict[str, Any] = dict(self.fixed)
+        events = [dataclasses.replace(e, changes=dict(e.changes)) for e in self.events]
+        for name, v in axis_values.items():
+            if name.startswith("events."):
+                _, j, fld = name.split(".")
+                events[int(j)].changes["omega" if fld == "f" else fld] = (
+                    2 * math.pi * v if fld == "f" else v)
+            else:
+                values[name] = v
+        return values, tuple(events)
+
+    def _at_point(self, exc: Exception) -> str:
+        """The grid point a located error of :meth:`validate_points` refers to."""
+        idx, shape = getattr(exc, "index", None), getattr(exc, "shape", None)
+        if idx is None or shape is None or len(shape) != len(self.axes) or not idx:
+            return ""
+        parts = [f"{name} = {values[i]:g}" for (name, values), i, n
+                 in zip(self.axes.items(), idx, shape, strict=True) if n > 1 or values.size == 1]
+        return f"at the grid point {', '.join(parts)}: " if parts else ""
+
+    def validate_points(self) -> None:
+        """Validate every grid point (and every segment of its schedule) as one batch.
+
+        The axes broadcast against each other, so the cost is that of the largest product
+        of the axes that one check involves, not of the grid.  Raises SpecError naming the
+        first invalid grid point.
+        """
+        from .scenario import Scenario, ScenarioError, _segments
+
+        values, events = self._values_and_events(self._grid())
+        try:
+            if events:
+                _segments(Scenario(values=values, events=events))
+            else:
+                Params.create(values)
+        except (ParameterError, ScenarioError) as exc:
+            text = getattr(exc, "message", None) or str(exc)
+            raise SpecError(f"{self._at_point(exc)}{text}") from None
+
+    @classmethod
+    def from_canonical(cls, text: str, source: str = "") -> SweepSpec:
+        """The spec a store was made from, rebuilt from its :meth:`canonical_json`."""
+        from .scenario import Event
+
+        d = json.loads(text)
+        return cls(fixed={k: float(v) for k, v in d["fixed"].items()},
+                   axes={k: np.asarray(v, dtype=np.float64) for k, v in d["axes"]},
+                   tracked_below=float(d["metrics"]["tracked_below"]), name=d["name"],
+                   description=d["description"], source=source,
+                   events=tuple(Event(t=float(e["t"]), changes=dict(e["changes"]),
+                                      controller=e["controller"]) for e in d["events"]))
 
     def canonical(self) -> dict[str, Any]:
         """A JSON-ready description that identifies the grid (stored with the results)."""
@@ -75,7 +149,7 @@ class SweepSpec:
         }
 
     def canonical_json(self) -> str:
-        return json.dumps(self.canonical(), sort_keys=True)
+        return jsonio.dumps(self.canonical(), sort_keys=True)
 
     @property
     def droop(self) -> bool:
@@ -85,67 +159,71 @@ class SweepSpec:
         names = list(self.fixed) + [n.split(".")[-1] for n in self.axes]
         return any(n in DROOP_PARAMETERS for n in names)
 
+    def _axis_values_at(self, flat_index) -> dict[str, np.ndarray]:
+        idx = np.unravel_index(np.asarray(flat_index, dtype=np.int64), self.shape)
+        return {name: self.axes[name][i] for name, i in zip(self.axes, idx, strict=True)}
+
     def params(self, flat_index: np.ndarray | None = None) -> Params:
         """Validated parameters of the grid points at ``flat_index`` (C order; all if None)."""
-        names = list(self.axes)
         if flat_index is None:
             flat_index = np.arange(self.n_points)
-        idx = np.unravel_index(np.asarray(flat_index, dtype=np.int64), self.shape)
-        values: dict[str, Any] = dict(self.fixed)
-        for name, i in zip(names, idx, strict=True):
-            if not name.startswith("events."):
-                values[name] = self.axes[name][i]
+        values, _ = self._values_and_events(self._axis_values_at(flat_index))
         return Params.create(values)
 
     def scenario(self, flat_index: np.ndarray):
         """The scheduled run of the grid points at ``flat_index`` (values as arrays)."""
-        import dataclasses
-
         from .scenario import Scenario
 
-        idx = np.unravel_index(np.asarray(flat_index, dtype=np.int64), self.shape)
-        values: dict[str, Any] = dict(self.fixed)
-        events = [dataclasses.replace(e, changes=dict(e.changes)) for e in self.events]
-        for name, i in zip(self.axes, idx, strict=True):
-            v = self.axes[name][i]
-            if name.startswith("events."):
-                _, j, fld = name.split(".")
-                events[int(j)].changes["omega" if fld == "f" else fld] = (
-                    2 * math.pi * v if fld == "f" else v)
-            else:
-                values[name] = v
-        return Scenario(values=values, events=tuple(events), name=self.name)
+        values, events = self._values_and_events(self._axis_values_at(flat_index))
+        return Scenario(values=values, events=events, name=self.name)
+
+
+#: Most values one axis may have, and most points a grid may have (even with ``--yes``):
+#: far beyond any grid that could run, small enough that every count stays exact.
+MAX_AXIS_VALUES = 10_000_000
+MAX_GRID_POINTS = 2**40
+
+
+def _number(value: Any, where: str) -> float:
+    """A TOML number (integer or float), never a string or a boolean."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{where} = {printable(repr(value), 60)} must be a number")
+    try:
+        return float(value)
+    except OverflowError:  # a TOML integer beyond float64
+        raise SpecError(f"{where} = {printable(repr(value), 60)} is too large for a "
+                        "float64") from None
 
 
 def _axis_values(name: str, raw: Any) -> np.ndarray:
-    where = f"axes.{name}"
+    where = f"axes.{printable(name, 60)}"
     if isinstance(raw, list):
         if not raw:
             raise SpecError(f"{where}: the list of values is empty (give at least one value)")
-        try:
-            values = np.asarray([float(x) for x in raw], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise SpecError(f"{where}: every value must be a number, got {raw!r}") from None
-        return values
+        if len(raw) > MAX_AXIS_VALUES:
+            raise SpecError(f"{where}: {len(raw):,} values, more than the limit of "
+                            f"{MAX_AXIS_VALUES:,} per axis")
+        for i, x in enumerate(raw):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise SpecError(f"{where}[{i}] = {printable(repr(x), 60)} must be a number "
+                                "(every value of an axis is a number)")
+        return np.asarray([_number(x, f"{where}[{i}]") for i, x in enumerate(raw)],
+                          dtype=np.float64)
     if not isinstance(raw, Mapping):
         raise SpecError(f"{where}: expected a list of values or "
-                        "{{ start = ..., stop = ..., num = ... }}, got {raw!r}")
+                        f"{{ start = ..., stop = ..., num = ... }}, got {printable(repr(raw), 60)}")
     if "values" in raw:
+        reject_unknown(raw, ("values",), where, SpecError)
         return _axis_values(name, raw["values"])
-    unknown = set(raw) - {"start", "stop", "num", "scale"}
-    if unknown:
-        raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}: allowed are "
-                        "start, stop, num, scale (or values)")
+    reject_unknown(raw, ("start", "stop", "num", "scale"), where, SpecError)
     missing = [k for k in ("start", "stop", "num") if k not in raw]
     if missing:
         raise SpecError(f"{where}: missing {', '.join(missing)} (a range needs start, stop, num)")
     num = raw["num"]
-    if not isinstance(num, int) or isinstance(num, bool) or num < 1:
-        raise SpecError(f"{where}: num = {num!r} must be an integer >= 1")
-    try:
-        start, stop = float(raw["start"]), float(raw["stop"])
-    except (TypeError, ValueError):
-        raise SpecError(f"{where}: start and stop must be numbers") from None
+    if not isinstance(num, int) or isinstance(num, bool) or not 1 <= num <= MAX_AXIS_VALUES:
+        raise SpecError(f"{where}: num = {printable(repr(num), 60)} must be an integer >= 1 "
+                        f"(at most {MAX_AXIS_VALUES:,})")
+    start, stop = _number(raw["start"], f"{where}.start"), _number(raw["stop"], f"{where}.stop")
     if not (math.isfinite(start) and math.isfinite(stop)):
         raise SpecError(f"{where}: start = {start:g} and stop = {stop:g} must be finite")
     scale = raw.get("scale", "linear")
@@ -156,24 +234,37 @@ def _axis_values(name: str, raw: Any) -> np.ndarray:
             raise SpecError(f"{where}: scale = \"log\" needs start > 0 and stop > 0, got "
                             f"start = {start:g}, stop = {stop:g}")
         return np.geomspace(start, stop, num)
-    raise SpecError(f"{where}: scale = {scale!r} must be \"linear\" or \"log\"")
+    raise SpecError(f"{where}: scale = {printable(repr(scale), 40)} must be \"linear\" or "
+                    "\"log\"")
+
+
+def _text_field(meta: Mapping[str, Any], key: str, where: str) -> str:
+    value = meta.get(key, "")
+    if not isinstance(value, str):
+        raise SpecError(f"{where}.{key} = {printable(repr(value), 60)} must be a string")
+    return value
 
 
 def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None = None,
                source: str = "") -> SweepSpec:
-    """Validate a parsed TOML document (and ``--set`` overrides of fixed values)."""
-    unknown = set(data) - _SECTIONS
+    """Validate a parsed TOML document (and ``--set`` overrides of fixed values).
+
+    Every table is checked for unknown keys and every value for its type (a string or a
+    boolean where a number belongs is an error); then every grid point is validated as a
+    batch (cheaply, by broadcasting the axes), so that no invalid combination of axis
+    values (``t_end`` x ``f_s`` shorter than a sample, say) is found only at run time.
+    """
+    require_table(data, "the spec", SpecError)
+    unknown = sorted(set(data) - _SECTIONS)
     if unknown:
-        raise SpecError(f"unknown section(s) [{'], ['.join(sorted(unknown))}]: allowed are "
-                        "[sweep], [fixed], [axes], [metrics]")
-    meta = data.get("sweep", {})
-    fixed_raw = dict(data.get("fixed", {}))
-    axes_raw = data.get("axes", {})
-    metrics = data.get("metrics", {})
-    for section, value in (("sweep", meta), ("fixed", fixed_raw), ("axes", axes_raw),
-                           ("metrics", metrics)):
-        if not isinstance(value, Mapping):
-            raise SpecError(f"[{section}] must be a table")
+        raise SpecError(f"unknown section(s) [{'], ['.join(printable(k, 40) for k in unknown)}]: "
+                        "allowed are [sweep], [fixed], [axes], [metrics], [[events]]")
+    meta = require_table(data.get("sweep", {}), "[sweep]", SpecError)
+    fixed_raw = require_table(data.get("fixed", {}), "[fixed]", SpecError)
+    axes_raw = require_table(data.get("axes", {}), "[axes]", SpecError)
+    metrics = require_table(data.get("metrics", {}), "[metrics]", SpecError)
+    reject_unknown(meta, ("name", "description"), "[sweep]", SpecError)
+    reject_unknown(metrics, ("tracked_below",), "[metrics]", SpecError)
     if not axes_raw:
         raise SpecError("[axes] is empty: a sweep needs at least one axis")
     raw_events = data.get("events", [])
@@ -184,24 +275,27 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
         parts = name.split(".")
         if (len(parts) != 3 or not parts[1].isdigit() or int(parts[1]) >= len(raw_events)
                 or parts[2] not in ("R", "L", "C", "V_DC", "V_m", "omega", "f")):
-            raise SpecError(f"axes.{name}: an event axis is named events.I.FIELD with I the "
-                            f"index of an [[events]] entry (0..{len(raw_events) - 1}) and FIELD "
-                            "one of R, L, C, V_DC, V_m, omega, f")
+            raise SpecError(f"axes.{printable(name, 60)}: an event axis is named "
+                            "events.I.FIELD with I the index of an [[events]] entry "
+                            f"(0..{len(raw_events) - 1}) and FIELD one of R, L, C, V_DC, V_m, "
+                            "omega, f")
     for name in list(fixed_raw) + [n for n in axes_raw if n not in event_axes] + list(
             overrides or {}):
         if name not in PARAMETERS:
-            raise SpecError(f"unknown parameter {name!r}: known parameters are "
-                            f"{', '.join(PARAMETERS)}")
+            raise SpecError(f"unknown parameter {printable(repr(name), 60)}: known parameters "
+                            f"are {', '.join(PARAMETERS)}")
     fixed: dict[str, float] = {}
     for name, value in fixed_raw.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SpecError(f"fixed.{name} = {value!r} must be a number")
-        fixed[name] = float(value)
+        fixed[name] = _number(value, f"fixed.{name}")
     for name, value in (overrides or {}).items():
         if name in axes_raw:
             raise SpecError(f"--set {name}: {name} is an axis of this sweep, not a fixed value")
         fixed[name] = float(value)
     axes = {name: _axis_values(name, raw) for name, raw in axes_raw.items()}
+    n_points = math.prod(len(v) for v in axes.values())
+    if n_points > MAX_GRID_POINTS:
+        raise SpecError(f"the grid has {n_points:,} points, more than any store can hold "
+                        f"(at most 2^40 = {MAX_GRID_POINTS:,})")
     events = _events(raw_events, axes, fixed)
     names = set(fixed) | {n for n in axes if not n.startswith("events.")}
     if {"f", "omega"} <= names:
@@ -226,22 +320,17 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
             Params.create({**fixed, name: values})
         except ParameterError as exc:
             raise SpecError(f"axes.{name}: {exc}") from None
-    unknown_metrics = set(metrics) - {"tracked_below"}
-    if unknown_metrics:
-        raise SpecError(f"[metrics]: unknown key(s) {', '.join(sorted(unknown_metrics))}: "
-                        "allowed is tracked_below")
     tracked_below = metrics.get("tracked_below", DEFAULT_TRACKED_BELOW)
     if (isinstance(tracked_below, bool) or not isinstance(tracked_below, (int, float))
             or not (0 < float(tracked_below) < math.inf)):
-        raise SpecError(f"metrics.tracked_below = {tracked_below!r} must be a number > 0 "
-                        "(a fraction of V_m)")
-    unknown_meta = set(meta) - {"name", "description"}
-    if unknown_meta:
-        raise SpecError(f"[sweep]: unknown key(s) {', '.join(sorted(unknown_meta))}: allowed "
-                        "are name, description")
-    return SweepSpec(fixed=fixed, axes=axes, tracked_below=float(tracked_below),
-                     name=str(meta.get("name", "")), description=str(meta.get("description", "")),
+        raise SpecError(f"metrics.tracked_below = {printable(repr(tracked_below), 60)} must "
+                        "be a number > 0 (a fraction of V_m)")
+    spec = SweepSpec(fixed=fixed, axes=axes, tracked_below=float(tracked_below),
+                     name=_text_field(meta, "name", "sweep"),
+                     description=_text_field(meta, "description", "sweep"),
                      source=source, events=events)
+    spec.validate_points()
+    return spec
 
 
 def _events(raw_events, axes, fixed):
@@ -275,24 +364,6 @@ def _events(raw_events, axes, fixed):
     times = [e.t for e in out]
     if any(b <= a for a, b in zip(times, times[1:], strict=False)):
         raise SpecError("events must be in increasing time order")
-    # every segment's values together (e.g. a new omega against the droop rate), with the
-    # first grid value of each axis
-    from .scenario import Event, Scenario, _segments
-
-    probe_values = dict(fixed)
-    probe_values.update({k: float(v[0]) for k, v in axes.items() if not k.startswith("events.")})
-    probe_events = []
-    for i, ev in enumerate(out):
-        changes = dict(ev.changes)
-        changes.update({k.split(".")[2]: float(v[0]) for k, v in axes.items()
-                        if k.startswith(f"events.{i}.")})
-        if "f" in changes:
-            changes["omega"] = 2 * math.pi * changes.pop("f")
-        probe_events.append(Event(t=ev.t, changes=changes, controller=ev.controller))
-    try:
-        _segments(Scenario(values=probe_values, events=tuple(probe_events)))
-    except ScenarioError as exc:
-        raise SpecError(str(exc)) from None
     return tuple(out)
 
 

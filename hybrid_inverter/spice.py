@@ -29,7 +29,8 @@ import numpy as np
 from . import kernel
 from .params import Params
 
-__all__ = ["SpiceError", "available", "netlist", "run_ngspice", "validate"]
+__all__ = ["SpiceError", "available", "netlist", "run_ngspice", "validate", "check_representable",
+           "default_max_step", "F_S_MAX"]
 
 
 class SpiceError(RuntimeError):
@@ -41,11 +42,50 @@ def available() -> str | None:
     return shutil.which("ngspice")
 
 
-def netlist(params: Params, *, t_end: float, max_step: float = 50e-9,
-            out_step: float = 1e-6, out_file: str = "out.txt") -> str:
-    """The ngspice netlist of one system of ``params`` (a plain run, no droop)."""
+#: The netlist's time resolution: the flip-flop's and converters' delays (1 ps).  A clock
+#: edge must be much longer than that, and the clock's edges are dt / EDGE_FRACTION.
+DIGITAL_DELAY = 1e-12
+EDGE_FRACTION = 1000
+#: Largest ngspice time step, as a fraction of the sampling period (and at most 50 ns).
+STEPS_PER_SAMPLE = 20
+MAX_STEP = 50e-9
+#: Highest sampling rate the netlist represents: edges of dt / 1000 stay >= 10 x the 1 ps
+#: digital delays.
+F_S_MAX = 1.0 / (10 * DIGITAL_DELAY * EDGE_FRACTION)
+
+
+def default_max_step(f_s: float) -> float:
+    """ngspice's largest time step for sampling rate ``f_s``: min(50 ns, dt / 20)."""
+    return min(MAX_STEP, 1.0 / (f_s * STEPS_PER_SAMPLE))
+
+
+def check_representable(f_s: float, max_step: float) -> None:
+    """Refuse (SpiceError) a run the netlist cannot represent faithfully."""
+    dt = 1.0 / f_s
+    if f_s > F_S_MAX:
+        raise SpiceError(f"f_s = {f_s:g} Hz is too fast for the ngspice netlist: its clock "
+                         f"edges (dt / {EDGE_FRACTION}) would not be well above the 1 ps "
+                         f"delays of its digital parts (at most f_s = {F_S_MAX:g} Hz)")
+    if not 0 < max_step <= dt / STEPS_PER_SAMPLE:
+        raise SpiceError(f"max_step = {max_step:g} s is coarser than the sampling period "
+                         f"allows: ngspice's time step must be at most dt / {STEPS_PER_SAMPLE} "
+                         f"= {dt / STEPS_PER_SAMPLE:g} s")
+
+
+def netlist(params: Params, *, t_end: float, max_step: float | None = None,
+            out_step: float | None = None, out_file: str = "out.txt") -> str:
+    """The ngspice netlist of one system of ``params`` (a plain run, no droop).
+
+    Its clock, time step and output step follow the sampling period dt = 1 / f_s: clock
+    edges of dt / 1000, a step of at most min(50 ns, dt / 20), one output point per sample.
+    Raises SpiceError where the netlist cannot represent the run (:func:`check_representable`).
+    """
     if params.shape != () or params.droop is not None:
         raise ValueError("the ngspice netlist is for one system without droop")
+    f_s = float(np.asarray(params.run.f_s))
+    max_step = default_max_step(f_s) if max_step is None else float(max_step)
+    check_representable(f_s, max_step)
+    out_step = 1.0 / f_s if out_step is None else float(out_step)
     p = params.broadcast()
     c = kernel.make_coeffs(p)
     g1, g2, h1, h2 = (float(np.asarray(getattr(c, f)).reshape(-1)[0])
@@ -53,13 +93,14 @@ def netlist(params: Params, *, t_end: float, max_step: float = 50e-9,
     pl, ref, run = p.plant, p.reference, p.run
     V_m, omega, f_s = float(ref.V_m), float(ref.omega), float(run.f_s)
     dt = 1.0 / f_s
+    edge = dt / EDGE_FRACTION
     sigma = (f"{g1!r}*V(out) + {g2!r}*I(Vsense) - {h1 * V_m!r}*sin({omega!r}*time) "
              f"- {h2 * V_m!r}*cos({omega!r}*time)")
     u0 = -1.0 if g1 * float(run.v_C0) + g2 * float(run.i_L0) - h2 * V_m >= 0 else 1.0
     return f"""* hybrid_inverter: half-bridge inverter under the sampled sign law
 .options noacct interp
-* the 1 MHz sampling clock: a rising edge just after every t_k = k / f_s
-Vclk clk 0 PULSE(0 1 0 1n 1n {dt / 2 - 1e-9!r} {dt!r})
+* the sampling clock: a rising edge just after every t_k = k / f_s
+Vclk clk 0 PULSE(0 1 0 {edge!r} {edge!r} {dt / 2 - edge!r} {dt!r})
 * the switching function B^T P e (the controller's model), from the measured v_C and i_L
 Bsig sig 0 V = {sigma}
 aadc [sig] [dsig] adc_zero
@@ -89,8 +130,8 @@ quit
 """
 
 
-def run_ngspice(params: Params, *, t_end: float, max_step: float = 50e-9,
-                out_step: float = 1e-6, timeout: float = 600.0) -> dict[str, Any]:
+def run_ngspice(params: Params, *, t_end: float, max_step: float | None = None,
+                out_step: float | None = None, timeout: float = 600.0) -> dict[str, Any]:
     """Run the netlist in ngspice's batch mode; the trace and the wall time."""
     exe = available()
     if exe is None:
@@ -114,7 +155,7 @@ def run_ngspice(params: Params, *, t_end: float, max_step: float = 50e-9,
 
 
 def validate(params: Params | None = None, *, t_end: float = 0.02,
-             max_step: float = 50e-9) -> dict[str, Any]:
+             max_step: float | None = None) -> dict[str, Any]:
     """Our simulator against ngspice on the same circuit: v_C and the tracking error.
 
     Both traces are compared at every sample t_k (ngspice's output interpolated there); the
@@ -129,6 +170,11 @@ def validate(params: Params | None = None, *, t_end: float = 0.02,
         params = Params.create()
     p = Params.create({**{k: float(v) for k, v in params.as_dict().items() if k != "f"},
                        "t_end": t_end})
+    f_s = float(p.run.f_s)
+    max_step = default_max_step(f_s) if max_step is None else float(max_step)
+    check_representable(f_s, max_step)  # before anything runs
+    if p.droop is not None:
+        raise SpiceError("the ngspice netlist is for plain runs (no droop parameters)")
     spice = run_ngspice(p, t_end=t_end, max_step=max_step)
     simulate(p, save_every=1)  # compile first: the times below are warm runs
     t0 = time.perf_counter()

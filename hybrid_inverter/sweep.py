@@ -7,9 +7,12 @@ size (one compiled program for every chunk), its metrics are written into the ch
 region of every variable, and only then is the chunk marked done. A killed sweep loses at
 most the chunks in flight; the same command resumes with the chunks not marked done.
 
-The result folder ``OUT/`` holds ``results.zarr``, a zarr v3 group that
+The result folder is a :class:`~hybrid_inverter.store.SweepStore`: a zarr v3 group that
 ``xarray.open_zarr`` reads as a labelled dataset with one dimension per axis
-(:func:`open_sweep`), and ``chunks_done/``, one empty marker file per finished chunk.
+(:func:`open_sweep`), the store's identity, and one completion record per chunk that carries
+the checksums of what was written.  Resuming verifies every record against the data: a
+chunk that is missing, truncated or changed is computed again, never trusted.  One process
+writes a store at a time (an advisory lock).
 """
 
 from __future__ import annotations
@@ -17,23 +20,26 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from . import engines, kernel
+from . import checks, engines, jsonio, kernel
+from ._text import printable
 from .spec import SweepSpec
+from .store import MARKER as _MARKER
+from .store import StoreBusy, SweepError, SweepStore
 
 __all__ = [
     "VARIABLES",
     "SweepError",
+    "StoreBusy",
     "SweepStore",
+    "verify_store",
     "DEFAULT_CHUNK_POINTS",
     "DEFAULT_MAX_POINTS",
     "chunk_shape_for",
@@ -54,6 +60,8 @@ DEFAULT_CHUNK_POINTS = DEFAULT_MEMORY_BUDGET_MIB * 2**20 // BYTES_PER_POINT  # 1
 def chunk_points_for_budget(mib: float) -> int:
     """Grid points per chunk that fit a memory budget of ``mib`` MiB (at least 1)."""
     return max(1, int(mib * 2**20) // BYTES_PER_POINT)
+#: Most worker processes of the local Dask cluster.
+MAX_WORKERS = 1024
 #: Grids larger than this need an explicit ``yes=True`` (``--yes``).
 DEFAULT_MAX_POINTS = 250_000
 
@@ -92,14 +100,6 @@ DROOP_VARIABLES: dict[str, tuple[str, Any, str, str]] = {
 def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:
     """The result variables of a sweep (the droop layer's too when it is on)."""
     return {**VARIABLES, **DROOP_VARIABLES} if spec.droop else VARIABLES
-
-_ZARR = "results.zarr"
-_DONE_DIR = "chunks_done"
-
-
-class SweepError(ValueError):
-    """A sweep that cannot start: a store from another spec, a grid too large, ..."""
-
 
 def chunk_shape_for(shape: tuple[int, ...], chunk_points: int) -> tuple[int, ...]:
     """The largest C-contiguous block of at most ``chunk_points`` points (>= 1 point).
@@ -148,128 +148,6 @@ def _chunks(shape: tuple[int, ...], chunk: tuple[int, ...]) -> list[_Chunk]:
     return out
 
 
-def _versions() -> dict[str, str]:
-    import jax
-    import numpy
-    import xarray
-    import zarr
-
-    from . import __version__
-
-    v = {"hybrid_inverter": __version__, "jax": jax.__version__, "numpy": numpy.__version__,
-         "xarray": xarray.__version__, "zarr": zarr.__version__,
-         "python": sys.version.split()[0]}
-    try:
-        import numba
-
-        v["numba"] = numba.__version__
-    except ImportError:  # pragma: no cover
-        pass
-    return v
-
-
-class SweepStore:
-    """The on-disk result set of one sweep: ``DIR/results.zarr`` and ``DIR/chunks_done/``."""
-
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-        self.zarr_path = self.path / _ZARR
-
-    # -- creation and identity --------------------------------------------------------
-    def exists(self) -> bool:
-        return (self.zarr_path / "zarr.json").exists()
-
-    def spec_json(self) -> str | None:
-        import zarr
-
-        try:
-            group = zarr.open_group(str(self.zarr_path), mode="r")
-        except Exception:  # noqa: BLE001 - not a zarr group
-            return None
-        return group.attrs.get("spec")
-
-    def create(self, spec: SweepSpec, chunk: tuple[int, ...], engine: str,
-               spec_text: str = "") -> None:
-        import jax
-        import zarr
-
-        tmp = self.path.with_name(self.path.name + ".creating")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
-        group = zarr.open_group(str(tmp / _ZARR), mode="w", zarr_format=3)
-        from .params import PARAMETERS
-
-        dims = list(spec.axes)
-        for name, values in spec.axes.items():
-            info = PARAMETERS[name.split(".")[-1]]  # "events.I.R" describes R after event I
-            long_name = info.description + (
-                f" after event {name.split('.')[1]}" if name.startswith("events.") else "")
-            arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype="f8",
-                                     dimension_names=[name],
-                                     attributes={"units": info.unit, "long_name": long_name})
-            arr[:] = values
-        for name, (dtype, fill, units, desc) in variables_of(spec).items():
-            group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
-                               fill_value=fill, dimension_names=dims,
-                               attributes={"units": units, "long_name": desc})
-        group.update_attributes({
-            "spec": spec.canonical_json(),
-            "spec_toml": spec_text,
-            "spec_source": spec.source,
-            "versions": json.dumps(_versions()),
-            "engine": engine,
-            "device_count": jax.local_device_count(),
-            "devices": str(jax.devices()[0].platform),
-            "chunk_shape": json.dumps(list(chunk)),
-            "tracked_below": spec.tracked_below,
-            "fixed": json.dumps(spec.fixed),
-        })
-        (tmp / _DONE_DIR).mkdir()
-        if self.path.exists():
-            shutil.rmtree(self.path)
-        os.replace(tmp, self.path)
-
-    # -- progress markers ---------------------------------------------------------------
-    def done(self) -> set[int]:
-        d = self.path / _DONE_DIR
-        return {int(p.name) for p in d.iterdir() if p.name.isdigit()} if d.exists() else set()
-
-    def mark_done(self, index: int) -> None:
-        d = self.path / _DONE_DIR
-        tmp = d / f".{index}.tmp"
-        tmp.write_text("")
-        os.replace(tmp, d / str(index))
-
-    # -- data -----------------------------------------------------------------------------
-    def write(self, region: tuple[slice, ...], values: dict[str, np.ndarray]) -> None:
-        import zarr
-
-        group = zarr.open_group(str(self.zarr_path), mode="r+")
-        for name, v in values.items():
-            group[name][region] = v
-
-    def set_attrs(self, **attrs) -> None:
-        import zarr
-
-        zarr.open_group(str(self.zarr_path), mode="r+").update_attributes(attrs)
-
-    def open(self):
-        import xarray as xr
-
-        return xr.open_zarr(str(self.zarr_path), consolidated=False)
-
-    def load(self, names: list[str]):
-        """Some variables, read straight into memory with zarr (cheaper than ``open``)."""
-        import xarray as xr
-        import zarr
-
-        group = zarr.open_group(str(self.zarr_path), mode="r")
-        dims = [name for name, _ in json.loads(group.attrs["spec"])["axes"]]
-        coords = {d: group[d][:] for d in dims}
-        return xr.Dataset({n: (dims, group[n][...]) for n in names}, coords=coords)
-
-
 def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
                    block_steps: int, progress: Callable[[int], None] | None):
     n = flat.size
@@ -297,17 +175,16 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     with np.errstate(invalid="ignore"):
         out["tracked"] = ((out["status"] == kernel.STATUS_OK)
                           & (out["tracking_error"] < spec.tracked_below * V_m))
-    return out, int(np.sum(out["n_steps"]))
+    return out, sum(int(x) for x in out["n_steps"])  # exact, whatever the counts
 
 
 def _run_chunk(spec: SweepSpec, path: str, ch: _Chunk, pad_to: int, engine: str,
                block_steps: int) -> tuple[int, int]:
-    """Compute one chunk, write its region, then mark it done. Returns (points, steps)."""
+    """Compute one chunk, write its region, then record it. Returns (points, steps)."""
     store = SweepStore(path)
     values, steps = _chunk_metrics(spec, ch.flat, pad_to, engine, block_steps, None)
     shape = tuple(r.stop - r.start for r in ch.region)
-    store.write(ch.region, {k: v.reshape(shape) for k, v in values.items()})
-    store.mark_done(ch.index)
+    store.write_chunk(ch.index, ch.region, {k: v.reshape(shape) for k, v in values.items()})
     return ch.size, steps
 
 
@@ -406,44 +283,81 @@ def run_sweep(
     its own region of the store, on the cluster at ``scheduler`` (an address) or on a
     local cluster of ``workers`` processes.
 
+    Resuming verifies every chunk already recorded against its checksums; damaged or
+    missing chunks are computed again.  The store is locked for the whole run.
+
     Raises:
         SweepError: ``out`` holds another spec's results (without ``overwrite``), is not a
-            sweep store, or the grid exceeds ``max_points`` without ``yes``.
-        EngineError: an unknown or unavailable engine.
+            sweep store (never replaced, even with ``overwrite``), is in use by another
+            process (StoreBusy), or the grid exceeds ``max_points`` without ``yes``.
+        CostError: the run would take far longer than usual (see
+            :mod:`hybrid_inverter.checks`) without ``yes``.
+        ArgumentError: a bad argument; EngineError: an unknown or unavailable engine.
     """
+    chunk_points = checks.integer("chunk_points", chunk_points)
+    block_steps = checks.integer("block_steps", block_steps)
+    max_points = checks.integer("max_points", max_points)
+    workers = checks.integer("workers", workers, maximum=MAX_WORKERS)
+    checks.one_of("executor", executor, ("local", "dask"))
+    if stop_after_chunks is not None:
+        stop_after_chunks = checks.integer("stop_after_chunks", stop_after_chunks, minimum=0)
     used = engines.resolve(engine)
     if spec.n_points > max_points and not yes:
         raise SweepError(f"the grid has {spec.n_points:,} points, more than the limit of "
                          f"{max_points:,}: pass --yes to run it anyway")
+    checks.require_affordable(checks.Cost(spec.system_steps, n_systems=spec.n_points), yes)
     store = SweepStore(out)
-    if store.exists():
-        if store.spec_json() != spec.canonical_json() and not overwrite:
-            raise SweepError(f"{store.path} holds results of a different spec: use another "
-                             "--out, or --overwrite to replace them")
-        fresh = overwrite
-    elif store.path.exists() and (not store.path.is_dir() or any(store.path.iterdir())):
-        if not overwrite:
-            raise SweepError(f"{store.path} exists and is not a sweep store: choose another "
-                             "--out, or --overwrite to replace it")
-        fresh = True
-    else:
-        fresh = True
+    store.check_usable(replacing=overwrite)  # before the lock: a foreign folder gets no lock
+    with store.lock():
+        chunk = _open_for_writing(store, spec, chunk_points, used, spec_text, overwrite)
+        return _run_locked(store, spec, chunk, used, block_steps, progress,
+                           stop_after_chunks, executor, scheduler, workers)
+
+
+def _open_for_writing(store: SweepStore, spec: SweepSpec, chunk_points: int, engine: str,
+                      spec_text: str, overwrite: bool) -> tuple[int, ...]:
+    """Create, replace or reopen the store (the lock held); its chunk shape."""
+    kind = store.kind()
+    store.check_usable(replacing=overwrite)  # again, under the lock
+    fresh = kind in ("missing", "empty") or overwrite
+    if kind == "legacy" and not overwrite:
+        raise SweepError(f"{store.shown} was written by hybrid_inverter < 0.2 (no checksums "
+                         "to verify it by): --overwrite to compute it again")
+    if kind == "store" and not overwrite:
+        try:
+            group = store.group()
+        except SweepError:
+            if store.recorded():
+                raise
+            fresh = True  # killed while being created: nothing was computed, start again
+        else:
+            if group.attrs["spec"] != spec.canonical_json():
+                name = printable(json.loads(group.attrs["spec"]).get("name") or "unnamed", 60)
+                raise SweepError(f"{store.shown} holds results of a different spec ({name}): "
+                                 "use another --out, or --overwrite to replace them")
+            if group.attrs["engine"] != engine:
+                # engines agree within tolerances, not bit for bit: never mix them in a store
+                raise SweepError(f"{store.shown} was computed with engine "
+                                 f"{group.attrs['engine']!r}, not {engine!r}: resume with "
+                                 f"--engine {group.attrs['engine']}, or --overwrite to start "
+                                 "again")
     if fresh:
-        if store.path.exists() and not store.path.is_dir():
-            store.path.unlink()
-        store.create(spec, chunk_shape_for(spec.shape, chunk_points), used, spec_text)
+        if kind in ("store", "legacy"):
+            store.clear()
+        store.create(spec, chunk_shape_for(spec.shape, chunk_points), engine, spec_text)
+    return tuple(json.loads(store.group().attrs["chunk_shape"]))
 
-    import zarr
 
-    group = zarr.open_group(str(store.zarr_path), mode="r")
-    if group.attrs["engine"] != used:
-        # engines agree within tolerances, not bit for bit: never mix them in one store
-        raise SweepError(f"{store.path} was computed with engine {group.attrs['engine']!r}, "
-                         f"not {used!r}: resume with --engine {group.attrs['engine']}, or "
-                         "--overwrite to start again")
-    chunk = tuple(json.loads(group.attrs["chunk_shape"]))
+def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chunks, executor,
+                scheduler, workers) -> dict[str, Any]:
     chunks = _chunks(spec.shape, chunk)
-    done = store.done()
+    names = list(variables_of(spec))
+    check = store.verify(chunks, names)
+    store.drop_records(check.bad)
+    if check.bad:
+        print(f"sweep: {len(check.bad)} chunk(s) of {store.shown} failed verification and are "
+              "computed again", file=sys.stderr)
+    done = check.good
     todo = [ch for ch in chunks if ch.index not in done]
     pad_to = int(np.prod(chunk))
     done_points = sum(ch.size for ch in chunks if ch.index in done)
@@ -454,29 +368,63 @@ def run_sweep(
         if executor == "local":
             for ch in todo:
                 bar.chunk_done(*_run_chunk(spec, str(store.path), ch, pad_to, used, block_steps))
-        elif executor == "dask":
-            _run_dask(spec, store, todo, pad_to, used, block_steps, bar, scheduler, workers)
         else:
-            raise SweepError(f"executor {executor!r} is unknown: choose local or dask")
+            _run_dask(spec, store, todo, pad_to, used, block_steps, bar, scheduler, workers)
     finally:
         bar.close()
-    complete = len(store.done()) == len(chunks)
+    done = done | {ch.index for ch in todo}
+    complete = len(done) == len(chunks)
     summary: dict[str, Any] = {"complete": complete, "n_points": spec.n_points,
-                               "n_chunks": len(chunks), "engine": used}
+                               "n_chunks": len(chunks), "engine": used,
+                               "recomputed_chunks": sorted(check.bad),
+                               "coordinates_rewritten": check.coordinates_rewritten}
     if complete:
         ds = store.load(["predicted_stable", "tracked", "status", "predicted_margin",
                          "tracking_error"])
+        if np.any(np.asarray(ds["status"].values) < 0):  # the data, not the records
+            raise SweepError(f"{store.shown}: every chunk is recorded but some points are not "
+                             "computed: run 'hybrid-inverter sweep --verify' on it")
         summary.update(agreement(ds))
-        store.set_attrs(agreement=json.dumps(summary["agreement"]), complete=True)
+        store.set_attrs(agreement=jsonio.dumps(summary["agreement"]), complete=True)
     return summary
 
 
-def open_sweep(path: str | os.PathLike):
-    """The labelled N-D result set of a sweep store (``xarray.Dataset``)."""
+def verify_store(path: str | os.PathLike) -> dict[str, Any]:
+    """Check a store without changing its data: metadata, coordinates, every chunk.
+
+    Coordinates that differ from the spec are rewritten (they are the spec's values).
+    Returns a JSON-ready report; raises SweepError when the store cannot be read at all.
+    """
     store = SweepStore(path)
-    if not store.exists():
-        raise SweepError(f"{path} is not a sweep store (no {_ZARR} in it)")
-    return store.open()
+    kind = store.kind()
+    if kind == "legacy":
+        raise SweepError(f"{store.shown} was written by hybrid_inverter < 0.2 and has no "
+                         "checksums to verify: compute it again with --overwrite")
+    if kind != "store":
+        raise SweepError(f"{store.shown} is not a sweep store (no {printable(_MARKER)} in it)")
+    with store.lock():
+        spec = store.spec()
+        chunk = tuple(json.loads(store.group().attrs["chunk_shape"]))
+        chunks = _chunks(spec.shape, chunk)
+        check = store.verify(chunks, list(variables_of(spec)))
+    return {"store": str(path), "spec": spec.name or spec.source, "n_points": spec.n_points,
+            "n_chunks": len(chunks), "verified_chunks": len(check.good),
+            "damaged_chunks": {str(k): v for k, v in sorted(check.bad.items())},
+            "not_computed_chunks": len(chunks) - len(check.good) - len(check.bad),
+            "coordinates_rewritten": check.coordinates_rewritten,
+            "certificates": check.certificates,
+            "intact": not check.bad and check.certificates in (None, "ok")}
+
+
+def open_sweep(path: str | os.PathLike):
+    """The labelled N-D result set of a sweep store, read into memory (``xarray.Dataset``).
+
+    Raises SweepError when ``path`` is not a store or a chunk cannot be read.
+    """
+    store = SweepStore(path)
+    if store.kind() not in ("store", "legacy"):
+        raise SweepError(f"{store.shown} is not a sweep store (no {printable(_MARKER)} in it)")
+    return store.load_all()
 
 
 def _first_false(mask: np.ndarray, axis: int) -> np.ndarray:

@@ -99,7 +99,7 @@ def test_resume_after_a_partial_run_equals_an_uninterrupted_one(tmp_path):
     run_sweep(spec, full, chunk_points=3)
     part = tmp_path / "part"
     first = run_sweep(spec, part, chunk_points=3, stop_after_chunks=2)
-    assert not first["complete"] and len(SweepStore(part).done()) == 2
+    assert not first["complete"] and len(SweepStore(part).recorded()) == 2
     with pytest.raises(SweepError, match="computed with engine 'numba'"):
         run_sweep(spec, part, engine="xla")
     second = run_sweep(spec, part, chunk_points=3)
@@ -119,12 +119,12 @@ def test_a_sigkilled_sweep_resumes_to_the_same_store(tmp_path):
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        if len(SweepStore(killed).done()) >= 2:
+        if len(SweepStore(killed).recorded()) >= 2:
             break
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    n_done = len(SweepStore(killed).done())
+    n_done = len(SweepStore(killed).recorded())
     assert 2 <= n_done < 12, n_done  # killed mid-way
     resumed = subprocess.run(cmd + ["--out", str(killed)], env=env, capture_output=True,
                              text=True, timeout=600)

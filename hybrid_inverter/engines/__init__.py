@@ -21,14 +21,14 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from .. import _x64, kernel
+from .. import _x64, checks, kernel
 
 __all__ = ["ENGINES", "resolve", "integrate"]
 
 ENGINES = ("auto", "xla", "numba", "pallas")
 
 
-class EngineError(ValueError):
+class EngineError(checks.ArgumentError):
     """An unknown or unavailable engine (one-line message)."""
 
 
@@ -58,6 +58,10 @@ def integrate(c, s, *, engine: str = "auto", k_start: int = 0,
     ``DroopState`` of :mod:`hybrid_inverter.droop`).
     """
     name = resolve(engine)
+    block_steps = checks.integer("block_steps", block_steps)
+    k_start = checks.integer("k_start", k_start, minimum=0)
+    if k_stop is not None:
+        k_stop = checks.integer("k_stop", k_stop, minimum=k_start)
     _x64.require_float64(c.a11, s.v_C)
     from ..droop import DroopCoeffs, stepper_for
 
