@@ -918,6 +918,12 @@ def _print_summary(s: dict, fh) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
+    import logging
+
+    # zarr reads chunks in its own asyncio loop; when one read fails (a damaged chunk,
+    # reported in one line) its sibling reads are dropped at exit, and asyncio would log
+    # "Task was destroyed but it is pending!" for each of them
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     parser = _build_parser()
     try:
         args = parser.parse_args(argv)

@@ -54,8 +54,9 @@ FORMAT = "hybrid_inverter sweep store"
 FORMAT_VERSION = 2
 #: Entries of a store folder that the tool owns (besides the figures it recorded).
 _OWN = (MARKER, ZARR, RECORDS, LOCK, outputs.MANIFEST)
-#: A temporary file of :func:`hybrid_inverter.outputs.write_file` left by a killed process.
-_PARTIAL = re.compile(r"^\..+\.\d+\.partial(\.[A-Za-z0-9]+)?$")
+#: A temporary file of the tool's left by a killed process (outputs.write_file's, or one of
+#: the store's JSON files being replaced).
+_PARTIAL = re.compile(r"^\..+\.\d+\.(partial(\.[A-Za-z0-9]+)?|tmp)$")
 CERTIFICATES_RECORD = "certificates.json"
 
 
@@ -84,11 +85,6 @@ class Verification:
     bad: dict[int, str] = field(default_factory=dict)  # chunk -> why (recorded, not intact)
     coordinates_rewritten: list[str] = field(default_factory=list)
     certificates: str | None = None  # None: none stored; "ok"; or what is wrong
-
-    @property
-    def missing(self) -> int:
-        """Chunks with no valid record (not computed, or computed and found damaged)."""
-        return self.n_chunks - len(self.good)
 
 
 def _atomic_json(path: Path, data: Any) -> None:
@@ -158,6 +154,8 @@ class SweepStore:
         if kind == "not-folder":
             raise SweepError(f"{what} {self.shown}: exists and is not a folder: choose another "
                              f"{what}")
+        if kind == "missing":  # it will be created: try where (an OutputError otherwise)
+            outputs.check_folder(self.path, what)
         if kind == "foreign" or (replacing and kind in ("store", "legacy")):
             foreign = self.foreign_entries(limit=4)
             if foreign:

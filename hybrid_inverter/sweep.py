@@ -337,10 +337,10 @@ def _open_for_writing(store: SweepStore, spec: SweepSpec, chunk_points: int, eng
                                  "use another --out, or --overwrite to replace them")
             if group.attrs["engine"] != engine:
                 # engines agree within tolerances, not bit for bit: never mix them in a store
-                raise SweepError(f"{store.shown} was computed with engine "
-                                 f"{group.attrs['engine']!r}, not {engine!r}: resume with "
-                                 f"--engine {group.attrs['engine']}, or --overwrite to start "
-                                 "again")
+                stored = printable(group.attrs["engine"], 40)
+                raise SweepError(f"{store.shown} was computed with engine {stored!r}, not "
+                                 f"{engine!r}: resume with --engine {stored}, or --overwrite "
+                                 "to start again")
     if fresh:
         if kind in ("store", "legacy"):
             store.clear()

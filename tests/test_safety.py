@@ -126,13 +126,19 @@ def test_numba_cache_is_keyed_on_every_compiled_source():
 
 # -- 2. never delete or overwrite what the tool did not write ----------------------------------
 
-@pytest.mark.parametrize("flags", [[], ["--overwrite"]])
-def test_sweep_never_replaces_a_folder_that_is_not_a_store(tmp_path, flags):
+def users_folder_and_spec(tmp_path, name, text):
+    """A folder holding one file of the user's, and a spec file beside it."""
     folder = tmp_path / "mine"
     folder.mkdir()
-    (folder / "notes.txt").write_text("keep me")
+    (folder / name).write_text(text)
     spec = tmp_path / "s.toml"
     spec.write_text(SPEC_TOML)
+    return folder, spec
+
+
+@pytest.mark.parametrize("flags", [[], ["--overwrite"]])
+def test_sweep_never_replaces_a_folder_that_is_not_a_store(tmp_path, flags):
+    folder, spec = users_folder_and_spec(tmp_path, "notes.txt", "keep me")
     proc = run("sweep", str(spec), "--out", str(folder), *flags)
     one_line_error(proc, "is not a sweep store (notes.txt)")
     assert "--overwrite" not in proc.stderr  # the refusal does not invite deleting it
@@ -154,11 +160,7 @@ def test_overwrite_of_the_parent_folder_is_refused(tmp_path):
 
 
 def test_certify_spec_never_deletes(tmp_path):
-    folder = tmp_path / "mine"
-    folder.mkdir()
-    (folder / "data.csv").write_text("1,2")
-    spec = tmp_path / "s.toml"
-    spec.write_text(SPEC_TOML)
+    folder, spec = users_folder_and_spec(tmp_path, "data.csv", "1,2")
     one_line_error(run("certify", "--spec", str(spec), "--out", str(folder)),
                    "is not a sweep store (data.csv)")
     assert sorted(p.name for p in folder.iterdir()) == ["data.csv"]
@@ -474,6 +476,8 @@ def test_unwritable_output_locations_are_refused_before_the_run(tmp_path):
     one_line_error(run("simulate", "--out-dir", "/proc/hybrid_inverter_test"),
                    "--out-dir /proc/hybrid_inverter_test: cannot write in /proc")
     assert time.perf_counter() - t0 < 60
+    one_line_error(run("sweep", "quick", "--out", "/proc/hybrid_inverter_test/s"),
+                   "--out /proc/hybrid_inverter_test/s: cannot write in /proc")
     (tmp_path / "afile").write_text("x")
     one_line_error(run("simulate", "--out-dir", str(tmp_path / "afile")), "is not a folder")
     one_line_error(run("reproduce", "--out-dir", str(tmp_path / "afile")), "is not a folder")
