@@ -411,7 +411,8 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
     from .sweep import DEFAULT_CHUNK_POINTS, SweepError, SweepStore, chunk_shape_for
 
     store = SweepStore(out)
-    store.check_usable(replacing=False)  # never deletes: a store, an empty or new folder
+    # never deletes: a store, or an empty or new folder, and nothing else
+    store.check_usable_or_busy(replacing=False)
     with store.lock():
         kind = store.kind()
         if kind == "legacy":

@@ -98,7 +98,11 @@ def _read_manifest(folder: Path) -> dict[str, dict]:
     if not isinstance(data, dict) or data.get("format") != _TAG:
         return {}
     files = data.get("files")
-    return files if isinstance(files, dict) else {}
+    if not isinstance(files, dict):
+        return {}
+    # plain names of this folder only: a record can never point elsewhere
+    return {k: v for k, v in files.items() if isinstance(k, str) and k not in ("", ".", "..")
+            and "/" not in k and (os.altsep is None or os.altsep not in k) and os.sep not in k}
 
 
 def owned_files(folder: str | os.PathLike) -> dict[str, dict]:
@@ -140,7 +144,8 @@ def check_target(path: str | os.PathLike, what: str = "--out") -> Path:
 @contextlib.contextmanager
 def _locked_manifest(folder: Path) -> Iterator[dict[str, dict]]:
     """The manifest's records, locked; changes to the yielded dict are written back."""
-    fd = os.open(folder / MANIFEST, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = os.open(folder / MANIFEST, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0),
+                 0o644)
     try:
         try:
             import fcntl

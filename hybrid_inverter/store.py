@@ -8,7 +8,8 @@ A store is a folder ``DIR`` that holds
   ``store_id`` in its attributes, with the spec, the engine and the versions);
 * ``chunks_done/N.json``: the completion record of chunk N, written *after* its data: the
   SHA-256 of every variable's region of that chunk, as read back from disk;
-* ``.lock``: the advisory lock (``fcntl.flock``) of the one process writing the store;
+* ``.hybrid-inverter.lock``: the advisory lock (``fcntl.flock``) of the one process
+  writing the store;
 * ``.hybrid-inverter-outputs.json``: records of the figures ``plot`` wrote here
   (:mod:`hybrid_inverter.outputs`).
 
@@ -49,14 +50,16 @@ __all__ = ["SweepError", "StoreBusy", "SweepStore", "Verification", "MARKER", "d
 MARKER = "hybrid_inverter_store.json"
 ZARR = "results.zarr"
 RECORDS = "chunks_done"
-LOCK = ".lock"
+LOCK = ".hybrid-inverter.lock"
 FORMAT = "hybrid_inverter sweep store"
 FORMAT_VERSION = 2
 #: Entries of a store folder that the tool owns (besides the figures it recorded).
 _OWN = (MARKER, ZARR, RECORDS, LOCK, outputs.MANIFEST)
-#: A temporary file of the tool's left by a killed process (outputs.write_file's, or one of
-#: the store's JSON files being replaced).
-_PARTIAL = re.compile(r"^\..+\.\d+\.(partial(\.[A-Za-z0-9]+)?|tmp)$")
+#: A temporary file of the tool's left by a killed process: the identity being replaced, or
+#: :func:`hybrid_inverter.outputs.write_file`'s ``.STEM.PID.partialSUFFIX`` (then only for a
+#: file the manifest records, see :meth:`SweepStore._is_partial`).
+_MARKER_TMP = re.compile(r"^\." + re.escape(MARKER) + r"\.\d+\.tmp$")
+_PARTIAL = re.compile(r"^\.(?P<stem>.+)\.\d+\.partial(?P<suffix>\.[A-Za-z0-9]+)?$")
 CERTIFICATES_RECORD = "certificates.json"
 
 
@@ -115,8 +118,7 @@ class SweepStore:
             return "store"
         if self._legacy():
             return "legacy"
-        if all(p.name in (LOCK, outputs.MANIFEST) or _PARTIAL.match(p.name)
-               for p in self.path.iterdir()):
+        if all(p.name in (LOCK, outputs.MANIFEST) for p in self.path.iterdir()):
             return "empty"  # nothing in it but what a run that wrote nothing left behind
         return "foreign"
 
@@ -134,7 +136,7 @@ class SweepStore:
         owned = outputs.owned_files(self.path)
         out = []
         for p in sorted(self.path.iterdir()):
-            if p.name in _OWN or _PARTIAL.match(p.name):
+            if p.name in _OWN or self._is_partial(p.name, owned):
                 continue
             if p.name in owned and outputs.is_owned(p):
                 continue
@@ -142,6 +144,14 @@ class SweepStore:
             if limit is not None and len(out) >= limit:
                 break
         return out
+
+    @staticmethod
+    def _is_partial(name: str, owned) -> bool:
+        """A temporary file the tool left (killed mid-write), by the tool's own names."""
+        if _MARKER_TMP.match(name):
+            return True
+        m = _PARTIAL.match(name)
+        return bool(m) and f"{m['stem']}{m['suffix'] or ''}" in owned
 
     def exists(self) -> bool:
         """Whether the folder is a store (of this format)."""
@@ -158,6 +168,8 @@ class SweepStore:
             outputs.check_folder(self.path, what)
         if kind == "foreign" or (replacing and kind in ("store", "legacy")):
             foreign = self.foreign_entries(limit=4)
+            if kind == "foreign" and not foreign:  # only names a store has, but no store
+                foreign = sorted(p.name for p in self.path.iterdir())[:4]
             if foreign:
                 names = ", ".join(printable(n, 60) for n in foreign[:3]) + (
                     ", ..." if len(foreign) > 3 else "")
@@ -198,7 +210,8 @@ class SweepStore:
         import fcntl
 
         self.path.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0),
+                     0o644)
         try:
             try:
                 fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
@@ -216,13 +229,43 @@ class SweepStore:
         finally:
             os.close(fd)
 
+    def holder(self) -> str | None:
+        """Who holds the lock now (its pid line), or None; creates nothing."""
+        import fcntl
+
+        try:
+            fd = os.open(self.path / LOCK, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        except OSError:
+            return None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "unknown"
+            return None
+        finally:
+            os.close(fd)
+
+    def check_usable_or_busy(self, replacing: bool, what: str = "--out") -> None:
+        """:meth:`check_usable`, but a folder another process is changing right now (mid
+        creation or removal) is reported as busy (StoreBusy), not as something else."""
+        try:
+            self.check_usable(replacing, what)
+        except SweepError:
+            holder = self.holder() if self.path.is_dir() else None
+            if holder is not None:
+                raise StoreBusy(f"{self.shown} is in use by another hybrid-inverter process "
+                                f"({printable(holder, 120)}): wait for it to finish, or stop "
+                                "it, then run again") from None
+            raise
+
     # -- creation and removal (the caller holds the lock) -----------------------------------
     def clear(self) -> None:
         """Remove the store's own entries (never anything else: refused if there is)."""
         self.check_usable(replacing=True)
-        with contextlib.suppress(FileNotFoundError):
-            self.marker_path.unlink()  # first: a half-removed store is no longer a store
-        for name in (ZARR, RECORDS):
+        # the records first, the identity last: killed half-way, what is left is a store
+        # with no records, which is never trusted and is made again on the next run
+        for name in (RECORDS, ZARR):
             p = self.path / name
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p)
@@ -235,10 +278,12 @@ class SweepStore:
             if outputs.is_owned(p):
                 p.unlink()
                 removed.append(name)
-        outputs.forget(self.path, removed)
         for p in self.path.iterdir():
-            if _PARTIAL.match(p.name) and p.is_file():
+            if p.name != MARKER and self._is_partial(p.name, owned) and p.is_file():
                 p.unlink()
+        outputs.forget(self.path, removed)
+        with contextlib.suppress(FileNotFoundError):
+            self.marker_path.unlink()
 
     def create(self, spec, chunk: tuple[int, ...], engine: str, spec_text: str = "") -> None:
         """A new, empty store for ``spec`` (the marker first, then the zarr group)."""
@@ -269,6 +314,8 @@ class SweepStore:
             group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
                                fill_value=fill, dimension_names=dims,
                                attributes={"units": units, "long_name": desc})
+        self.records_path.mkdir(exist_ok=True)
+        # last: a group with these attributes is a store whose creation completed
         group.update_attributes({
             "store_id": store_id,
             "spec": spec.canonical_json(),
@@ -282,7 +329,6 @@ class SweepStore:
             "tracked_below": spec.tracked_below,
             "fixed": jsonio.dumps(spec.fixed),
         })
-        self.records_path.mkdir(exist_ok=True)
 
     # -- metadata -------------------------------------------------------------------------
     def group(self, mode: str = "r"):
@@ -299,7 +345,7 @@ class SweepStore:
         except Exception as exc:  # noqa: BLE001 - zarr raises many kinds on bad metadata
             raise SweepError(f"{printable(meta)}: corrupt metadata ({printable(exc, 80)}): "
                              "start again with --overwrite") from None
-        if "spec" not in attrs or "chunk_shape" not in attrs:
+        if any(key not in attrs for key in ("spec", "chunk_shape", "engine")):
             raise SweepError(f"{printable(meta)}: not a sweep's metadata (no spec): start "
                              "again with --overwrite")
         return group
@@ -342,9 +388,14 @@ class SweepStore:
     def write_chunk(self, index: int, region: tuple[slice, ...],
                     values: dict[str, np.ndarray]) -> None:
         """Write a chunk's values, read them back, then record their checksums."""
+        import zarr
+
         group = self.group("r+")
-        for name, v in values.items():
-            self.array(group, name)[region] = v
+        # every chunk is written, even one equal to the fill value (all NaN, say): its bytes
+        # then read back exactly as computed, and a missing chunk file is always damage
+        with zarr.config.set({"array.write_empty_chunks": True}):
+            for name, v in values.items():
+                self.array(group, name)[region] = v
         checksums = {}
         for name, v in values.items():
             back = np.asarray(self.array(group, name)[region])
@@ -353,6 +404,7 @@ class SweepStore:
                                  "written (a disk or file-system fault): not recorded")
             checksums[name] = digest(back)
         store_id = self.identity()["store_id"]
+        self.records_path.mkdir(exist_ok=True)  # a store whose records folder was removed
         _atomic_json(self.records_path / f"{index}.json", {
             "chunk": index, "store_id": store_id,
             "region": [[r.start, r.stop] for r in region], "checksums": checksums})

@@ -294,6 +294,9 @@ def run_sweep(
             :mod:`hybrid_inverter.checks`) without ``yes``.
         ArgumentError: a bad argument; EngineError: an unknown or unavailable engine.
     """
+    if not isinstance(spec, SweepSpec):
+        raise checks.ArgumentError(f"spec must be a SweepSpec (load_spec or parse_spec), not "
+                                   f"{type(spec).__name__}")
     chunk_points = checks.integer("chunk_points", chunk_points)
     block_steps = checks.integer("block_steps", block_steps)
     max_points = checks.integer("max_points", max_points)
@@ -307,7 +310,8 @@ def run_sweep(
                          f"{max_points:,}: pass --yes to run it anyway")
     checks.require_affordable(checks.Cost(spec.system_steps, n_systems=spec.n_points), yes)
     store = SweepStore(out)
-    store.check_usable(replacing=overwrite)  # before the lock: a foreign folder gets no lock
+    # checked before the lock is taken, so that a folder of the user's gets no lock file
+    store.check_usable_or_busy(replacing=overwrite)
     with store.lock():
         chunk = _open_for_writing(store, spec, chunk_points, used, spec_text, overwrite)
         return _run_locked(store, spec, chunk, used, block_steps, progress,
@@ -353,10 +357,7 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
     chunks = _chunks(spec.shape, chunk)
     names = list(variables_of(spec))
     check = store.verify(chunks, names)
-    store.drop_records(check.bad)
-    if check.bad:
-        print(f"sweep: {len(check.bad)} chunk(s) of {store.shown} failed verification and are "
-              "computed again", file=sys.stderr)
+    store.drop_records(check.bad)  # computed again below; the summary lists them
     done = check.good
     todo = [ch for ch in chunks if ch.index not in done]
     pad_to = int(np.prod(chunk))

@@ -146,6 +146,59 @@ def test_sweep_never_replaces_a_folder_that_is_not_a_store(tmp_path, flags):
     assert (folder / "notes.txt").read_text() == "keep me"
 
 
+def test_a_users_folder_with_store_like_names_is_not_a_store(tmp_path):
+    """results.zarr/ and chunks_done/ of the user's own, without the store's identity."""
+    folder = tmp_path / "mine"
+    (folder / "results.zarr").mkdir(parents=True)
+    (folder / "results.zarr" / "data").write_text("their zarr")
+    (folder / "chunks_done").mkdir()
+    with pytest.raises(SweepError, match=r"is not a sweep store \(chunks_done, results.zarr\)"):
+        run_sweep(tiny_spec(), folder, overwrite=True, progress=False)
+    assert (folder / "results.zarr" / "data").read_text() == "their zarr"
+
+
+def test_overwrite_never_removes_hidden_files_or_lock_files_of_the_user(tmp_path):
+    out = tmp_path / "s"
+    run_sweep(tiny_spec(), out, progress=False)
+    (out / ".draft.2.tmp").write_text("mine")  # looks like a temporary file, is not the tool's
+    with pytest.raises(SweepError, match=r"did not write \(.draft.2.tmp\)"):
+        run_sweep(tiny_spec(), out, overwrite=True, progress=False)
+    assert (out / ".draft.2.tmp").read_text() == "mine"
+    mine = tmp_path / "m"
+    mine.mkdir()
+    (mine / ".lock").write_text("my lock")  # a lock of the user's is not the store's
+    with pytest.raises(SweepError, match="is not a sweep store"):
+        run_sweep(tiny_spec(), mine, progress=False)
+    assert (mine / ".lock").read_text() == "my lock"
+
+
+def test_a_store_killed_while_being_cleared_or_without_records_recovers(tmp_path):
+    out = tmp_path / "s"
+    run_sweep(tiny_spec(), out, chunk_points=2, progress=False)
+    shutil.rmtree(out / "chunks_done")  # what clear() removes first
+    summary = run_sweep(tiny_spec(), out, chunk_points=2, progress=False)
+    assert summary["complete"] and verify_store(out)["intact"]
+    shutil.rmtree(out / "chunks_done")
+    shutil.rmtree(out / "results.zarr")  # and then: only the identity is left
+    assert run_sweep(tiny_spec(), out, chunk_points=2, progress=False)["complete"]
+    assert verify_store(out)["verified_chunks"] == 4
+
+
+def test_a_chunk_of_negative_nans_reads_back_as_written(tmp_path):
+    """All-NaN chunks equal zarr's fill value; they are still written, bit for bit."""
+    from hybrid_inverter.sweep import _chunks, variables_of
+
+    out = tmp_path / "s"
+    run_sweep(tiny_spec(), out, chunk_points=2, stop_after_chunks=0, progress=False)
+    store = SweepStore(out)
+    ch = _chunks(tiny_spec().shape, (1, 2))[0]
+    values = {name: np.full((1, 2), -np.nan) if dtype == "f8" else np.zeros((1, 2), dtype)
+              for name, (dtype, *_rest) in variables_of(tiny_spec()).items()}
+    with store.lock():
+        store.write_chunk(ch.index, ch.region, values)
+    assert verify_store(out)["verified_chunks"] == 1
+
+
 def test_overwrite_of_the_parent_folder_is_refused(tmp_path):
     work = tmp_path / "work"
     work.mkdir()
