@@ -153,10 +153,6 @@ class SweepStore:
         m = _PARTIAL.match(name)
         return bool(m) and f"{m['stem']}{m['suffix'] or ''}" in owned
 
-    def exists(self) -> bool:
-        """Whether the folder is a store (of this format)."""
-        return self.kind() == "store"
-
     def check_usable(self, replacing: bool = True, what: str = "--out") -> None:
         """Refuse (SweepError) a folder that is not missing, empty or a store; and, when
         ``replacing``, a store that holds anything the tool did not write."""
@@ -359,12 +355,6 @@ class SweepStore:
             why = "missing" if not meta.exists() else f"corrupt ({printable(exc, 80)})"
             raise SweepError(f"{printable(meta)}: {why}: the store cannot be repaired in "
                              "place; start again with --overwrite") from None
-
-    def spec_json(self) -> str | None:
-        try:
-            return self.group().attrs.get("spec")
-        except SweepError:
-            return None
 
     def spec(self):
         """The spec the store was made from (SweepSpec)."""
