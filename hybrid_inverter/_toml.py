@@ -19,7 +19,7 @@ from typing import Any
 from ._text import printable
 
 __all__ = ["MAX_BYTES", "shipped", "resolve", "read_toml", "load_toml", "require_table",
-           "reject_unknown"]
+           "reject_unknown", "number"]
 
 #: Largest spec or scenario file read (explicit axis lists of a million values fit).
 MAX_BYTES = 64 * 2**20
@@ -111,3 +111,15 @@ def reject_unknown(table: Mapping[str, Any], allowed, where: str,
     if unknown:
         raise error(f"{where}: unknown key(s) {', '.join(printable(k, 40) for k in unknown)}: "
                     f"allowed are {', '.join(allowed)}")
+
+
+def number(value: Any, where: str, error: type[Exception]) -> float:
+    """A TOML number (integer or float) as a float; a string, a boolean or an integer
+    beyond float64 is an error naming ``where``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise error(f"{where} = {printable(repr(value), 60)} must be a number")
+    try:
+        return float(value)
+    except OverflowError:  # TOML integers have no bound in Python's parser
+        raise error(f"{where} = {printable(repr(value), 60)} is too large for a "
+                    "float64") from None

@@ -35,7 +35,7 @@ import numpy as np
 
 from . import droop, engines, jsonio, kernel
 from ._text import printable
-from ._toml import load_toml, reject_unknown, require_table
+from ._toml import load_toml, number, reject_unknown, require_table
 from .checks import ArgumentError
 from .params import PARAMETERS, ParameterError, Params
 from .simulate import (
@@ -83,14 +83,6 @@ class Scenario:
         return Params.create(self.values)
 
 
-def _float(value, where: str) -> float:
-    try:
-        return float(value)
-    except OverflowError:  # a TOML integer beyond float64
-        raise ScenarioError(f"{where} = {printable(repr(value), 60)} is too large for a "
-                            "float64") from None
-
-
 def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None = None
            ) -> Event:
     where = f"events[{i}]"
@@ -106,7 +98,7 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
         raise ScenarioError(f"{where}: missing t (the event time in seconds)")
     t = raw["t"]
     if isinstance(t, (int, float)) and not isinstance(t, bool):
-        t = _float(t, f"{where}: t")
+        t = number(t, f"{where}: t", ScenarioError)
     if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
         raise ScenarioError(f"{where}: t = {printable(repr(t), 60)} must be a finite number of "
                             "seconds")
@@ -117,11 +109,7 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
     for name in raw:
         if name in ("t", "controller"):
             continue
-        value = raw[name]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{where}: {name} = {printable(repr(value), 60)} must be a "
-                                "number")
-        changes[name] = _float(value, f"{where}: {name}")
+        changes[name] = number(raw[name], f"{where}: {name}", ScenarioError)
     if "f" in changes and "omega" in changes:
         raise ScenarioError(f"{where}: give either omega or f, not both")
     if "f" in changes:
@@ -168,9 +156,7 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
         if name not in PARAMETERS:
             raise ScenarioError(f"[fixed]: unknown parameter {printable(repr(name), 60)}: known "
                                 f"parameters are {', '.join(PARAMETERS)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"[fixed]: {name} = {printable(repr(value), 60)} must be a "
-                                "number")
+        values[name] = number(value, f"[fixed]: {name}", ScenarioError)
     values.update(overrides or {})
     try:
         p = Params.create(values)
@@ -187,8 +173,7 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
             raise ScenarioError(f"events[{i}]: t = {events[i].t:g} s is not after "
                                 f"events[{i - 1}] (t = {events[i - 1].t:g} s): events must be "
                                 "in increasing time order, at least one sample apart")
-    scn = Scenario(values={k: _float(v, f"[fixed]: {k}") for k, v in values.items()},
-                   events=events,
+    scn = Scenario(values={k: float(v) for k, v in values.items()}, events=events,
                    name=meta.get("name", ""), source=source)
     _segments(scn)  # every segment's values together, validated now, not at run time
     return scn

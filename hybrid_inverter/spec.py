@@ -27,7 +27,7 @@ import numpy as np
 
 from . import jsonio
 from ._text import printable
-from ._toml import load_toml, reject_unknown, require_table
+from ._toml import load_toml, number, reject_unknown, require_table
 from .params import PARAMETERS, ParameterError, Params
 
 __all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
@@ -185,14 +185,7 @@ MAX_GRID_POINTS = 2**40
 
 
 def _number(value: Any, where: str) -> float:
-    """A TOML number (integer or float), never a string or a boolean."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SpecError(f"{where} = {printable(repr(value), 60)} must be a number")
-    try:
-        return float(value)
-    except OverflowError:  # a TOML integer beyond float64
-        raise SpecError(f"{where} = {printable(repr(value), 60)} is too large for a "
-                        "float64") from None
+    return number(value, where, SpecError)
 
 
 def _axis_values(name: str, raw: Any) -> np.ndarray:
