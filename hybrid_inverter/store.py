@@ -389,10 +389,10 @@ class SweepStore:
         checksums = {}
         for name, v in values.items():
             back = np.asarray(self.array(group, name)[region])
-            if back.shape != v.shape or digest(back) != digest(np.asarray(v, back.dtype)):
+            checksums[name] = digest(back)
+            if back.shape != v.shape or checksums[name] != digest(np.asarray(v, back.dtype)):
                 raise SweepError(f"{self.shown}: chunk {index} of {name} did not read back as "
                                  "written (a disk or file-system fault): not recorded")
-            checksums[name] = digest(back)
         store_id = self.identity()["store_id"]
         self.records_path.mkdir(exist_ok=True)  # a store whose records folder was removed
         _atomic_json(self.records_path / f"{index}.json", {
