@@ -1,7 +1,7 @@
 """What a user would otherwise write: the same sampled-data update, three hand-written ways.
 
-Each peer advances the same batch (coefficients from ``hybrid_inverter.kernel.make_coeffs``)
-with the same update and the same running metrics as ``hybrid_inverter.kernel.step`` (the
+Each peer advances the same batch (the rows of ``hybrid_inverter.program.build``, read by
+name) with the same update and the same running metrics as ``hybrid_inverter.step`` (the
 switching law with sign(0) = +1, the exact ZOH plant update, the oscillator rotation, the
 switch count, the peak current and the error over the tracking window), written from
 scratch here, so the benchmark compares the project's engines with code a user could write:
@@ -24,20 +24,26 @@ import numpy as np
 __all__ = ["PEERS", "coefficient_rows"]
 
 LANES = 32
-_C = ("a11", "a12", "a21", "a22", "b1", "b2", "cos_wdt", "sin_wdt", "g1", "g2", "h1", "h2")
+#: a11 a12 a21 a22 b1 b2 of the ZOH, the rotation, and the switching function's g1 g2 h1
+_K = ("Ad0_0", "Ad0_1", "Ad1_0", "Ad1_1", "Bd0", "Bd1")
+_X = ("cos", "sin")
+_G = ("g0", "g1", "h1")
 
 
-def coefficient_rows(c):
-    """(12, n) float64 coefficients, n_end and k_win as NumPy arrays."""
-    return (np.stack([np.asarray(getattr(c, f), np.float64) for f in _C]),
-            np.asarray(c.n_end, np.int64), np.asarray(c.k_win, np.int64))
+def coefficient_rows(prog):
+    """(12, n) float64 coefficients of a 2-state program, n_end and k_win as NumPy arrays."""
+    rows = ([prog.k(f) for f in _K] + [prog.x(f) for f in _X] + [prog.k(f) for f in _G]
+            + [prog.x("h2")])
+    return (np.stack([np.asarray(r, np.float64) for r in rows]),
+            np.asarray(prog.n_end, np.int64), np.asarray(prog.E[1], np.int64))
 
 
-def _initial(s):
-    return [np.array(getattr(s, f), np.float64) for f in ("v_C", "i_L", "z1", "z2")]
+def _initial(prog):
+    return [np.array(prog.x(f), np.float64) for f in ("x0", "x1", "z1", "z2")]
 
 
 def numpy_loop(c, s, n_steps):
+    """``c``, ``s``: the program (twice: the peers' old call shape)."""
     K, n_end, k_win = coefficient_rows(c)
     a11, a12, a21, a22, b1, b2, cw, sw, g1, g2, h1, h2 = K
     v, i, z1, z2 = _initial(s)

@@ -17,10 +17,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-import jax
 import numpy as np
 
-from hybrid_inverter import engines, kernel
+from hybrid_inverter import engines, program
 from hybrid_inverter.spec import parse_spec
 from hybrid_inverter.sweep import run_sweep
 
@@ -44,11 +43,7 @@ def main(argv=None) -> int:
                                           "num": args.points // side}}})
 
     def bare():
-        p = spec.params()
-        c = kernel.make_coeffs(p)
-        s = kernel.init_state(p, c)
-        out = engines.integrate(c, s, engine=args.engine)
-        jax.block_until_ready(kernel.finalize(c, out))
+        program.finish(engines.integrate(program.build(spec.params()), engine=args.engine))
 
     def swept():
         with tempfile.TemporaryDirectory() as tmp:

@@ -44,7 +44,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peers import PEERS  # noqa: E402
 
-from hybrid_inverter import Params, __version__, engines, kernel  # noqa: E402
+from hybrid_inverter import Params, __version__, engines, program  # noqa: E402
 
 #: Floating-point operations of one system-step of the update: the switching function
 #: (4 multiplies, 3 adds), the plant (4 multiplies, 4 adds), the oscillator (4 multiplies,
@@ -102,15 +102,13 @@ def _runner(name, c, s, n_steps, block_steps):
         return lambda: PEERS[name](c, s, n_steps)
 
     def run():
-        out = engines.integrate(c, s, engine=name, k_stop=n_steps, block_steps=block_steps)
-        jax.block_until_ready(out)
-        return out
+        return engines.integrate(c, engine=name, k_stop=n_steps,
+                                 block_steps=block_steps)
     return run
 
 
 def measure(name, kind, params, n_steps, repeats, block_steps):
-    c = kernel.make_coeffs(params)
-    s = kernel.init_state(params, c)
+    c = s = program.build(params)
     run = _runner(name, c, s, n_steps, block_steps)
     with PeakRSS() as mem:
         t0 = time.perf_counter()
@@ -121,7 +119,7 @@ def measure(name, kind, params, n_steps, repeats, block_steps):
             t0 = time.perf_counter()
             run()
             times.append(time.perf_counter() - t0)
-    n_sys = int(np.size(np.asarray(c.n_end)))
+    n_sys = c.n
     best = min(times)
     return {"name": name, "kind": kind, "n_systems": n_sys, "n_steps": n_steps,
             "ns_per_system_step": best / (n_sys * n_steps) * 1e9,
@@ -134,17 +132,15 @@ def measure(name, kind, params, n_steps, repeats, block_steps):
 def agreement(name, block_steps) -> dict:
     """The row's tracking error and switchings against the reference on a small batch."""
     p = workload(64, 5000)
-    c = kernel.make_coeffs(p)
-    s = kernel.init_state(p, c)
-    ref = kernel.finalize(c, kernel.integrate(c, s))
+    c = s = program.build(p)
+    ref = program.finish(engines.integrate(c, engine="xla"))
     if name in PEERS:
         err, nsw = PEERS[name](c, s, 5000)
     else:
-        m = kernel.finalize(c, engines.integrate(c, s, engine=name, block_steps=block_steps))
-        err, nsw = np.asarray(m.tracking_error), np.asarray(m.switchings)
-    rel = np.max(np.abs(err - np.asarray(ref.tracking_error))
-                 / np.abs(np.asarray(ref.tracking_error)))
-    dsw = int(np.max(np.abs(np.asarray(nsw) - np.asarray(ref.switchings))))
+        m = program.finish(engines.integrate(c, engine=name, block_steps=block_steps))
+        err, nsw = m["tracking_error"], m["switchings"]
+    rel = np.max(np.abs(err - ref["tracking_error"]) / np.abs(ref["tracking_error"]))
+    dsw = int(np.max(np.abs(np.asarray(nsw) - ref["switchings"])))
     return {"max_rel_tracking_error_diff": float(rel), "max_switchings_diff": dsw,
             "agrees": bool(rel <= 1e-6 and dsw <= 4)}
 
@@ -184,7 +180,7 @@ def main(argv=None) -> int:
     ap.add_argument("--numpy-steps", type=int, default=2_000)
     ap.add_argument("--scan-steps", type=int, default=50_000)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--block-steps", type=int, default=kernel.DEFAULT_BLOCK_STEPS)
+    ap.add_argument("--block-steps", type=int, default=engines.DEFAULT_BLOCK_STEPS)
     ap.add_argument("--quick", action="store_true", help="512 systems x 20,000 steps")
     ap.add_argument("--out", default="throughput.json", metavar="FILE")
     ap.add_argument("--check", action="store_true", help="fail on the ratios (CI)")

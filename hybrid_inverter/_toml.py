@@ -16,6 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ._text import printable
 
 __all__ = ["MAX_BYTES", "shipped", "resolve", "read_toml", "load_toml", "require_table",
@@ -123,3 +125,20 @@ def number(value: Any, where: str, error: type[Exception]) -> float:
     except OverflowError:  # TOML integers have no bound in Python's parser
         raise error(f"{where} = {printable(repr(value), 60)} is too large for a "
                     "float64") from None
+
+
+def parameter_value(name: str, value: Any, where: str, error: type[Exception]) -> float:
+    """A TOML value of parameter ``name``: a number, or a name where the parameter is a
+    choice (``load = "RL"``, kept as the name's index)."""
+    from .params import PARAMETERS, ParameterError, Params
+
+    info = PARAMETERS.get(name)
+    if info is not None and info.choices is not None:
+        if not isinstance(value, str):
+            raise error(f"{where} = {printable(repr(value), 60)} must be a name: "
+                        f"{info.range_text()}")
+        try:
+            return float(np.asarray(Params.create({name: value}).as_dict()[name]))
+        except ParameterError as exc:
+            raise error(f"{where}: {exc}") from None
+    return number(value, where, error)

@@ -13,6 +13,15 @@
   of the box (an over-approximation of the parameter set) imply them everywhere inside.
   :func:`largest_robust_range` bisects for the widest interval around a nominal R.
 
+Every certificate works for any load type of :mod:`hybrid_inverter.plant` (pass the one
+system's ``params``): P is then compared with the Lyapunov solution of the model's A
+(:mod:`hybrid_inverter.theory`), the fixed-controller range is found by bisection on the
+largest eigenvalue (the certified set of R is an interval, since A is affine in R or in
+1/R for every load type), and a common P is sought over an interval of R with the other
+values fixed (the two ends are the vertices).  The paper's circuit (the R load, r_L = 0)
+keeps its closed forms.  Where the model's A is not Hurwitz there is no P: the result says
+so (not certified), it never raises.
+
 Every result says whether it is certified; an infeasible or inaccurate solve is reported
 as not certified, never raised.  Solver: Clarabel (an interior-point conic solver installed
 with the package), SCS as a fallback.
@@ -73,6 +82,48 @@ def _P_closed(R, L, C, alpha):
     return np.asarray(model.P_closed_form(R, L, C, alpha))
 
 
+def _one(params) -> dict[str, float]:
+    """The values of a one-system Params record, by name."""
+    if int(np.prod(params.shape)) != 1:
+        raise ValueError("a certificate is for one system: give scalar parameters")
+    return {k: float(np.asarray(v).reshape(-1)[0]) for k, v in params.as_dict().items()}
+
+
+def paper_circuit(params) -> bool:
+    """The paper's circuit: the R load without r_L, in the plant and in the model."""
+    d = _one(params)
+    return d["load"] == 0 and d["r_L"] == 0 and d["r_L_hat"] == 0
+
+
+def plant_A(params, *, model: bool = False, R_hat: float | None = None):
+    """``R -> A(R)`` of the plant (or the controller's model) of one system, other values
+    fixed; with ``model`` the model's own R is ``R_hat`` (default the params')."""
+    from . import plant
+
+    d = _one(params)
+    load = plant.LOADS[int(d["load"])]
+    hat = "_hat" if model else ""
+    vals = {k: d[k + hat] if k + hat in d else d[k] for k in plant.VALUES}
+    if model and R_hat is not None:
+        vals["R"] = R_hat
+
+    def A_of(R):
+        return plant.circuit(load, {**vals, "R": float(R)})[0]
+
+    return A_of
+
+
+def model_P(params, R_hat: float | None = None) -> np.ndarray | None:
+    """P of the controller's model (A_hat^T P + P A_hat = -alpha I), None if not Hurwitz."""
+    from . import theory
+
+    d = _one(params)
+    A = plant_A(params, model=True, R_hat=R_hat)(d["R_hat"] if R_hat is None else R_hat)
+    if not theory.hurwitz(A):
+        return None
+    return theory.lyapunov(A, d["alpha"])
+
+
 @dataclass
 class CertificateResult:
     """One certificate of P for (R, L, C, alpha)."""
@@ -80,7 +131,7 @@ class CertificateResult:
     certified: bool
     status: str
     solver: str
-    P_closed_form: list
+    P_closed_form: list | None  # the reference P: closed form (R load) or Lyapunov solve
     P_certified: list | None
     relative_difference: float | None
     residual: float | None  # ||A^T P + P A + alpha I||_F / alpha for the solver's P
@@ -106,35 +157,65 @@ class LyapunovSDP:
         cp = _cvxpy()
         self.cp = cp
         self.solver = _check_solver(cp, solver)
-        self.A = cp.Parameter((2, 2), name="A")
-        self.alpha = cp.Parameter(nonneg=True, name="alpha")
-        self.eps = cp.Parameter(nonneg=True, name="eps")
-        self.P = cp.Variable((2, 2), symmetric=True, name="P")
-        lyap = self.A.T @ self.P + self.P @ self.A
-        self.problem = cp.Problem(cp.Minimize(cp.trace(self.P)),
-                                  [lyap == -self.alpha * np.eye(2),
-                                   self.P >> self.eps * np.eye(2)])
-        assert self.problem.is_dpp()
         self.eps_rel = eps_rel
+        self._problems: dict[int, tuple] = {}
+        # the paper's 2-state problem up front; ``problem`` is the one solved last
+        self.A, self.alpha, self.eps, self.P, self.problem = self._problem(2)
+
+    def _problem(self, n: int):
+        """The DPP problem for n states (built once per n)."""
+        if n not in self._problems:
+            cp = self.cp
+            A = cp.Parameter((n, n), name="A")
+            alpha = cp.Parameter(nonneg=True, name="alpha")
+            eps = cp.Parameter(nonneg=True, name="eps")
+            P = cp.Variable((n, n), symmetric=True, name="P")
+            problem = cp.Problem(cp.Minimize(cp.trace(P)),
+                                 [A.T @ P + P @ A == -alpha * np.eye(n), P >> eps * np.eye(n)])
+            assert problem.is_dpp()
+            self._problems[n] = (A, alpha, eps, P, problem)
+        return self._problems[n]
 
     def solve(self, R, L, C, alpha=1.0) -> CertificateResult:
         """Certify P for the plant matrix A(R, L, C) against the closed form."""
         params = {"R": float(R), "L": float(L), "C": float(C), "alpha": float(alpha)}
         return self.solve_matrix(_A(R, L, C), alpha, _P_closed(R, L, C, alpha), params)
 
+    def solve_params(self, params) -> CertificateResult:
+        """Certify P of the controller's model of one system (any load type)."""
+        d = _one(params)
+        if paper_circuit(params):
+            return self.solve(d["R_hat"], d["L_hat"], d["C_hat"], d["alpha"])
+        from .params import HAT_OF
+        from .plant import LOAD_NAMES
+
+        A = plant_A(params, model=True)(d["R_hat"])
+        shown = {"load": LOAD_NAMES[int(d["load"])], **{k: d[k] for k in (*HAT_OF, "alpha")}}
+        return self.solve_matrix(A, d["alpha"], model_P(params), shown)
+
     def solve_matrix(self, A, alpha=1.0, P0=None, params=None) -> CertificateResult:
-        """Certify a P > 0 with A^T P + P A = -alpha I for any 2x2 ``A`` (P0: a reference)."""
+        """Certify a P > 0 with A^T P + P A = -alpha I for any n x n ``A`` (P0: a reference).
+
+        Where A is not Hurwitz no such P exists: not certified (P0 None), never raised.
+        """
+        from . import theory
+
         cp = self.cp
         A = np.asarray(A, dtype=np.float64)
-        if P0 is None:
-            import scipy.linalg
-
-            P0 = scipy.linalg.solve_continuous_lyapunov(A.T, -alpha * np.eye(2))
+        n = A.shape[0]
         params = params or {"A": A.tolist(), "alpha": float(alpha)}
+        tol = {"residual_tol": RESIDUAL_TOL, "eps_rel": self.eps_rel}
+        if P0 is None:
+            if not theory.hurwitz(A):
+                return CertificateResult(False, "not_hurwitz", self.solver, None, None, None,
+                                         None, None, None, tol, params,
+                                         "A is not Hurwitz: no P > 0 solves A^T P + P A = "
+                                         "-alpha I")
+            P0 = theory.lyapunov(A, alpha)
+        self.A, self.alpha, self.eps, self.P, self.problem = self._problem(n)
         # scale: P entries are about alpha / ||A||, so ask P >= eps_rel * that
         scale = alpha / np.linalg.norm(A, 2)
         self.A.value, self.alpha.value, self.eps.value = A, float(alpha), self.eps_rel * scale
-        tol = {"residual_tol": RESIDUAL_TOL, "eps_rel": self.eps_rel}
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # reported through the status
@@ -149,7 +230,7 @@ class LyapunovSDP:
                                      None, None, tol, params, f"solver status {status}")
         P = 0.5 * (P + P.T)
         M = A.T @ P + P @ A
-        residual = float(np.linalg.norm(M + alpha * np.eye(2)) / alpha)
+        residual = float(np.linalg.norm(M + alpha * np.eye(n)) / alpha)
         eig_M = np.linalg.eigvalsh(M)
         eig_P = np.linalg.eigvalsh(P)
         rel = float(np.linalg.norm(P - P0) / np.linalg.norm(P0))
@@ -162,9 +243,14 @@ class LyapunovSDP:
                                  residual, eig_M.tolist(), eig_P.tolist(), tol, params, msg)
 
 
-def certify_P(R=50.0, L=450e-6, C=2.5e-3, alpha=1.0, *,
-              solver: str = DEFAULT_SOLVER) -> CertificateResult:
-    """Certify the closed-form P(R, L, C, alpha) with an SDP (see :class:`LyapunovSDP`)."""
+def certify_P(R=50.0, L=450e-6, C=2.5e-3, alpha=1.0, *, solver: str = DEFAULT_SOLVER,
+              params=None) -> CertificateResult:
+    """Certify the closed-form P(R, L, C, alpha) with an SDP (see :class:`LyapunovSDP`).
+
+    With ``params`` (one system, any load type): P of its controller's model instead.
+    """
+    if params is not None:
+        return LyapunovSDP(solver).solve_params(params)
     return LyapunovSDP(solver).solve(R, L, C, alpha)
 
 
@@ -186,14 +272,18 @@ class RangeResult:
         return d
 
 
-def lyapunov_max_eig(P, R, L, C) -> float:
-    """Largest eigenvalue of A(R)^T P + P A(R) (negative: P certifies A(R))."""
-    A = _A(R, L, C)
+def lyapunov_max_eig(P, R, L=None, C=None, *, A_of=None) -> float:
+    """Largest eigenvalue of A(R)^T P + P A(R) (negative: P certifies A(R)).
+
+    A(R) is the R load's (with L, C) or ``A_of(R)`` (any load type, :func:`plant_A`).
+    """
+    A = A_of(R) if A_of is not None else _A(R, L, C)
     return float(np.linalg.eigvalsh(A.T @ P + P @ A)[-1])
 
 
 def fixed_controller_range(R_hat=50.0, L=450e-6, C=2.5e-3, alpha=1.0, *,
-                           L_hat=None, C_hat=None, rel_check=1e-6) -> RangeResult:
+                           L_hat=None, C_hat=None, rel_check=1e-6,
+                           params=None) -> RangeResult:
     """Plant loads R for which P = P(R_hat, L_hat, C_hat) keeps A(R)^T P + P A(R) < 0.
 
     With L_hat = L and C_hat = C: A(R) = A(R_hat) + (g - g_hat) A1, g = 1/R,
@@ -201,7 +291,21 @@ def fixed_controller_range(R_hat=50.0, L=450e-6, C=2.5e-3, alpha=1.0, *,
     M1 = A1^T P + P A1; M1 has one negative and one positive eigenvalue, giving
     g in (g_hat + alpha / lambda_min, g_hat + alpha / lambda_max).  The ends are checked
     numerically: certified at (1 -/+ rel_check) inside, not certified outside.
+
+    With ``params`` (one system, any load type; R_hat from the argument): P of its model,
+    the plant's A(R) with its other values, and the range by bisection.
     """
+    if params is not None and not paper_circuit(params):
+        P = model_P(params, R_hat=R_hat)
+        if P is None:
+            return RangeResult(float(R_hat), math.nan, math.nan, False,
+                               {"method": "bisection", "message": "the model's A is not "
+                                "Hurwitz: there is no P"})
+        return _range_by_bisection(P, R_hat, None, None, 1.0 / R_hat, rel_check,
+                                   A_of=plant_A(params))
+    if params is not None:
+        d = _one(params)
+        L, C, alpha, L_hat, C_hat = d["L"], d["C"], d["alpha"], d["L_hat"], d["C_hat"]
     L_hat = L if L_hat is None else L_hat
     C_hat = C if C_hat is None else C_hat
     P = _P_closed(R_hat, L_hat, C_hat, alpha)
@@ -226,22 +330,23 @@ def fixed_controller_range(R_hat=50.0, L=450e-6, C=2.5e-3, alpha=1.0, *,
                                 "rel_check": rel_check})
 
 
-def _check_range(P, L, C, R_min, R_max, rel):
+def _check_range(P, L, C, R_min, R_max, rel, A_of=None):
+    def eig(R):
+        return lyapunov_max_eig(P, R, L, C, A_of=A_of)
+
     checks: dict[str, bool] = {}
     if R_min > 0:
-        checks["certified_just_above_R_min"] = lyapunov_max_eig(P, R_min * (1 + rel), L, C) < 0
-        checks["not_certified_just_below_R_min"] = (
-            lyapunov_max_eig(P, R_min * (1 - rel), L, C) >= 0)
+        checks["certified_just_above_R_min"] = eig(R_min * (1 + rel)) < 0
+        checks["not_certified_just_below_R_min"] = eig(R_min * (1 - rel)) >= 0
     if math.isfinite(R_max):
-        checks["certified_just_below_R_max"] = lyapunov_max_eig(P, R_max * (1 - rel), L, C) < 0
-        checks["not_certified_just_above_R_max"] = (
-            lyapunov_max_eig(P, R_max * (1 + rel), L, C) >= 0)
+        checks["certified_just_below_R_max"] = eig(R_max * (1 - rel)) < 0
+        checks["not_certified_just_above_R_max"] = eig(R_max * (1 + rel)) >= 0
     return {k: bool(v) for k, v in checks.items()}
 
 
-def _range_by_bisection(P, R_hat, L, C, g_hat, rel):
+def _range_by_bisection(P, R_hat, L, C, g_hat, rel, A_of=None):
     def ok(g):
-        return g > 0 and lyapunov_max_eig(P, 1.0 / g, L, C) < 0
+        return g > 0 and lyapunov_max_eig(P, 1.0 / g, L, C, A_of=A_of) < 0
 
     # The certified set of g is an interval (A^T P + P A is affine in g); find a point in it.
     g0 = g_hat if ok(g_hat) else next(
@@ -268,8 +373,9 @@ def _range_by_bisection(P, R_hat, L, C, g_hat, rel):
 
     g_hi, g_lo = edge(+1), edge(-1)
     R_min = 0.0 if g_hi is None else 1.0 / g_hi
-    R_max = math.inf if (g_lo is None or g_lo <= 0) else 1.0 / g_lo
-    checks = _check_range(P, L, C, R_min, R_max, rel)
+    # an edge that runs into g = 0 (the load open) means no upper bound on R
+    R_max = math.inf if (g_lo is None or g_lo <= 1e-9 * g0) else 1.0 / g_lo
+    checks = _check_range(P, L, C, R_min, R_max, rel, A_of=A_of)
     return RangeResult(float(R_hat), float(R_min), float(R_max), all(checks.values()),
                        {"method": "bisection on the largest eigenvalue", "checks": checks})
 
@@ -307,7 +413,8 @@ def _vertices(ranges: dict[str, tuple[float, float]]):
 
 def robust_common_P(R=(40.0, 60.0), L=(450e-6, 450e-6), C=(2.5e-3, 2.5e-3), *,
                     solver: str = DEFAULT_SOLVER, n_check: int = 200,
-                    min_decay_rate: float = 1e-3, seed: int = 0) -> RobustResult:
+                    min_decay_rate: float = 1e-3, seed: int = 0,
+                    params=None) -> RobustResult:
     """One P with A^T P + P A < 0 for every plant in the box R x L x C.
 
     Maximizes t subject to 1e-9 I <= P <= I and A_v^T P + P A_v <= -t I at every vertex
@@ -317,6 +424,9 @@ def robust_common_P(R=(40.0, 60.0), L=(450e-6, 450e-6), C=(2.5e-3, 2.5e-3), *,
     Certified when the solve is optimal, that rate is at least ``min_decay_rate`` (1/s),
     and the largest eigenvalue of A^T P + P A is negative at ``n_check`` random interior
     plants and every corner.
+
+    With ``params`` (one system of any load type) the box is an interval of R, the other
+    values the params' (A is affine in R or in 1/R, so its two ends are the vertices).
     """
     cp = _cvxpy()
     solver = _check_solver(cp, solver)
@@ -324,12 +434,21 @@ def robust_common_P(R=(40.0, 60.0), L=(450e-6, 450e-6), C=(2.5e-3, 2.5e-3), *,
     for name, (lo, hi) in ranges.items():
         if not (0 < lo <= hi < math.inf):
             raise ValueError(f"range {name} = {lo:g}:{hi:g} must satisfy 0 < low <= high")
-    verts = _vertices(ranges)
-    P = cp.Variable((2, 2), symmetric=True)
+    A_of = None
+    if params is not None and not paper_circuit(params):
+        if ranges["L"][0] != ranges["L"][1] or ranges["C"][0] != ranges["C"][1]:
+            raise ValueError("ranges of L and C are for the paper's circuit (load R, r_L = 0): "
+                             "give a range of R only")
+        A_of = plant_A(params)
+        verts = [A_of(ranges["R"][0]), A_of(ranges["R"][1])]
+    else:
+        verts = _vertices(ranges)
+    n = verts[0].shape[0]
+    P = cp.Variable((n, n), symmetric=True)
     t = cp.Variable()
     # P <= I normalizes the scale, so the maximal t is (close to) the certified decay rate
-    cons = [P >> 1e-9 * np.eye(2), P << np.eye(2)]
-    cons += [A.T @ P + P @ A << -t * np.eye(2) for A in verts]
+    cons = [P >> 1e-9 * np.eye(n), P << np.eye(n)]
+    cons += [A.T @ P + P @ A << -t * np.eye(n) for A in verts]
     prob = cp.Problem(cp.Maximize(t), cons)
     try:
         with warnings.catch_warnings():
@@ -346,7 +465,7 @@ def robust_common_P(R=(40.0, 60.0), L=(450e-6, 450e-6), C=(2.5e-3, 2.5e-3), *,
     pts = [(rng.uniform(*ranges["R"]), rng.uniform(*ranges["L"]), rng.uniform(*ranges["C"]))
            for _ in range(n_check)]
     pts += [(r, l_, c) for r in ranges["R"] for l_ in ranges["L"] for c in ranges["C"]]
-    worst = max(lyapunov_max_eig(Pv, r, l_, c) for r, l_, c in pts)
+    worst = max(lyapunov_max_eig(Pv, r, l_, c, A_of=A_of) for r, l_, c in pts)
     margin = float(t.value)
     eig_P = np.linalg.eigvalsh(Pv)
     rate = margin / eig_P[-1]
@@ -360,7 +479,7 @@ def robust_common_P(R=(40.0, 60.0), L=(450e-6, 450e-6), C=(2.5e-3, 2.5e-3), *,
 
 def largest_robust_range(R_nominal=50.0, L=450e-6, C=2.5e-3, *, rho_max=1e3,
                          iterations=30, solver: str = DEFAULT_SOLVER,
-                         min_decay_rate: float = 1.0) -> dict[str, Any]:
+                         min_decay_rate: float = 1.0, params=None) -> dict[str, Any]:
     """Widest [R_nominal / rho, R_nominal * rho] with a certified common P (bisection on rho).
 
     A common P exists for every bounded interval of R > 0, but its certified decay rate
@@ -370,8 +489,8 @@ def largest_robust_range(R_nominal=50.0, L=450e-6, C=2.5e-3, *, rho_max=1e3,
     """
     def ok(rho):
         return robust_common_P((R_nominal / rho, R_nominal * rho), (L, L), (C, C),
-                               solver=solver, n_check=50,
-                               min_decay_rate=min_decay_rate).certified
+                               solver=solver, n_check=50, min_decay_rate=min_decay_rate,
+                               params=params).certified
 
     base = {"R_nominal": R_nominal, "min_decay_rate": min_decay_rate, "rho_max": rho_max}
     if not ok(1.0 + 1e-9):
@@ -392,8 +511,9 @@ def largest_robust_range(R_nominal=50.0, L=450e-6, C=2.5e-3, *, rho_max=1e3,
 #: Variables added to a sweep store by :func:`certify_sweep`.
 CERTIFICATE_VARIABLES = {
     "certified_P": ("bool", "the SDP certifies P of the model: A^T P + P A = -alpha I"),
-    "certificate_relative_difference": ("f8", "||P_sdp - P_closed_form|| / ||P_closed_form||"),
-    "certified_plant": ("bool", "A(R, L, C)^T P_hat + P_hat A(R, L, C) < 0 for the plant"),
+    "certificate_relative_difference": ("f8", "||P_sdp - P_ref|| / ||P_ref|| (P_ref: the closed "
+                                        "form for the R load, else the Lyapunov solution)"),
+    "certified_plant": ("bool", "A^T P_hat + P_hat A < 0 for the plant's A (P_hat: the model's)"),
     "certified_stable": ("bool", "Theorem 1 holds by certificate: P and the plant certified, "
                                  "model = plant, predicted margin < 1"),
 }
@@ -402,8 +522,9 @@ CERTIFICATE_VARIABLES = {
 def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
     """Certify every grid point of ``spec`` and store the maps beside the simulation.
 
-    One SDP per distinct controller model (R_hat, L_hat, C_hat, alpha), re-solved through
-    the same DPP problem; the plant check A(R)^T P_hat + P_hat A(R) < 0 is an eigenvalue
+    One SDP per distinct controller model (load type, V_DC, the model's values R_hat ...
+    and alpha), re-solved through the same DPP problem per state count; the
+    plant check A(R)^T P_hat + P_hat A(R) < 0 is an eigenvalue
     test per point.  The store at ``out`` is created when missing (its simulation variables
     then stay "not computed" until ``sweep`` fills them).
     """
@@ -429,28 +550,47 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
 
 
 def _certify_into(store, spec, solver: str) -> dict[str, Any]:
-    from . import model
+    from . import plant, theory
+    from .params import HAT_OF, Params
 
+    model_names = (*HAT_OF, "alpha")
     p = spec.params().flat()
     ctl, pl = p.controller, p.plant
-    models = np.stack([ctl.R_hat, ctl.L_hat, ctl.C_hat, ctl.alpha], axis=1)
+    models = np.stack([pl.load, pl.V_DC] + [getattr(ctl, h) for h in model_names], axis=1)
     unique, inverse = np.unique(models, axis=0, return_inverse=True)
     sdp = LyapunovSDP(solver)
     cert_u = np.zeros(len(unique), bool)
     diff_u = np.full(len(unique), np.nan)
-    for j, (R_hat, L_hat, C_hat, alpha) in enumerate(unique):
-        r = sdp.solve(R_hat, L_hat, C_hat, alpha)
+    for j, row in enumerate(unique):
+        hats = dict(zip(model_names, row[2:], strict=True))
+        one = Params.create({"load": row[0], "V_DC": row[1], **hats,
+                             **{HAT_OF[h]: v for h, v in hats.items() if h != "alpha"}})
+        r = sdp.solve_params(one)
         cert_u[j] = r.certified
         diff_u[j] = np.nan if r.relative_difference is None else r.relative_difference
     inverse = inverse.reshape(-1)
     certified_P = cert_u[inverse]
-    P = np.asarray(model.P_closed_form(ctl.R_hat, ctl.L_hat, ctl.C_hat, ctl.alpha))
-    A = np.asarray(model.A_matrix(pl.R, pl.L, pl.C))
-    M = np.swapaxes(A, -1, -2) @ P + P @ A
-    plant_ok = np.linalg.eigvalsh(M)[:, -1] < 0
-    matched = (ctl.R_hat == pl.R) & (ctl.L_hat == pl.L) & (ctl.C_hat == pl.C)
-    margin = np.asarray(model.margin_of(p))
-    stable = certified_P & plant_ok & matched & (margin < 1.0)
+    plant_ok = np.zeros(inverse.shape, bool)
+    margin = np.full(inverse.shape, np.nan)
+    applies = np.zeros(inverse.shape, bool)
+    for load, idx in plant.groups(pl.load):
+        vals = {k: np.asarray(getattr(pl, k))[idx] for k in plant.VALUES}
+        hat = {k: np.asarray(getattr(ctl, k + "_hat"))[idx] if k + "_hat" in HAT_OF
+               else vals[k] for k in plant.VALUES}
+        A, B = plant.circuit(load, vals)
+        A_h, _ = plant.circuit(load, hat)
+        stable = theory.hurwitz(A_h)
+        P = theory.lyapunov(np.where(stable[:, None, None], A_h, -np.eye(load.n)),
+                            np.asarray(ctl.alpha)[idx])
+        M = np.swapaxes(A, -1, -2) @ P + P @ A
+        plant_ok[idx] = stable & (np.linalg.eigvalsh(M)[:, -1] < 0)
+        sol = theory.solve(A, B, np.asarray(p.reference.omega)[idx])
+        margin[idx] = sol.margin(np.asarray(p.reference.V_m)[idx])
+        applies[idx] = sol.status == 0
+    matched = np.ones(inverse.shape, bool)
+    for h in model_names[:-1]:
+        matched &= np.asarray(getattr(ctl, h)) == np.asarray(getattr(pl, HAT_OF[h]))
+    stable = certified_P & plant_ok & matched & applies & (np.nan_to_num(margin, nan=2.0) < 1.0)
     values = {"certified_P": certified_P, "certificate_relative_difference": diff_u[inverse],
               "certified_plant": plant_ok, "certified_stable": stable}
     group = store.group("r+")

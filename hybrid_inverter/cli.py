@@ -576,8 +576,7 @@ def _cmd_certify(args) -> int:
             print(jsonio.dumps(out, indent=2) if args.json else _format_map_summary(out))
             return 0
         result: dict = {}
-        main_cert = cert.certify_P(d["R_hat"], d["L_hat"], d["C_hat"], d["alpha"],
-                                   solver=args.solver)
+        main_cert = cert.certify_P(solver=args.solver, params=params)
         result.update(main_cert.to_dict())
         if robust:
             ranges = {"R": (d["R"], d["R"]), "L": (d["L"], d["L"]), "C": (d["C"], d["C"])}
@@ -585,14 +584,14 @@ def _cmd_certify(args) -> int:
                 ranges[name] = (lo, hi)
             result["robust"] = cert.robust_common_P(
                 ranges["R"], ranges["L"], ranges["C"], solver=args.solver,
-                min_decay_rate=args.min_decay_rate).to_dict()
+                min_decay_rate=args.min_decay_rate, params=params).to_dict()
         if args.largest_range:
             result["largest_robust_range"] = cert.largest_robust_range(
-                d["R"], d["L"], d["C"], solver=args.solver, min_decay_rate=args.min_decay_rate)
+                d["R"], d["L"], d["C"], solver=args.solver, min_decay_rate=args.min_decay_rate,
+                params=params)
         if fixed is not None:
             fd = {k: float(v) for k, v in fixed.as_dict().items()}
-            rng = cert.fixed_controller_range(fd["R_hat"], fd["L"], fd["C"], fd["alpha"],
-                                              L_hat=fd["L_hat"], C_hat=fd["C_hat"])
+            rng = cert.fixed_controller_range(fd["R_hat"], params=fixed)
             result["fixed_controller"] = rng.to_dict()
             if args.empirical is not None:
                 result["fixed_controller"]["empirical"] = _empirical_range(args.empirical,
@@ -644,11 +643,14 @@ def _empirical_range(path, rng) -> dict:
 def _format_certificate(r: dict) -> str:
     p = r["parameters"]
     def fmt(M):
-        return "[[{:.10g}, {:.10g}], [{:.10g}, {:.10g}]]".format(*(x for row in M for x in row))
+        return "[" + ", ".join("[" + ", ".join(f"{x:.10g}" for x in row) + "]" for row in M) + "]"
 
-    lines = [f"Lyapunov certificate for R = {p['R']:g}, L = {p['L']:g}, C = {p['C']:g}, "
-             f"alpha = {p['alpha']:g} (the controller's model)",
-             f"  P closed form   = {fmt(r['P_closed_form'])}"]
+    shown = ", ".join(f"{k} = {v}" if isinstance(v, str) else f"{k} = {v:g}"
+                      for k, v in p.items())
+    lines = [f"Lyapunov certificate for {shown} (the controller's model)"]
+    if r["P_closed_form"] is not None:
+        lines.append(("  P closed form   = " if "R" in p else "  P (Lyapunov)    = ")
+                     + fmt(r["P_closed_form"]))
     if r["P_certified"] is not None:
         lines += [f"  P from the SDP  = {fmt(r['P_certified'])}",
                   f"  relative difference ||P_sdp - P||/||P|| = {r['relative_difference']:.3e}",

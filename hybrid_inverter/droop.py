@@ -51,34 +51,29 @@ engine; with xla to a few ulps, where XLA fuses multiply-adds differently).
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 from functools import partial
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import kernel
-from .kernel import Coeffs, State, _pytree
 from .params import Params
+from .status import Status
 
 __all__ = [
     "DELTA_MAX",
-    "DroopCoeffs",
-    "DroopState",
-    "DroopStepper",
-    "stepper_for",
+    "K_ROWS",
+    "X_ROWS",
     "METRIC_NAMES",
     "SETTLED_RELATIVE",
-    "make_coeffs",
-    "init_state",
-    "step",
-    "reevaluate",
-    "finalize",
+    "k_values",
+    "x_values",
+    "make_control",
+    "make_accumulate",
+    "make_reevaluate",
+    "finish",
     "delta_rotation",
     "rotate_by",
     "rotation_at",
@@ -113,71 +108,17 @@ METRIC_NAMES = (
     "t_fault",
 )
 
-
-@_pytree
-@dataclass(frozen=True)
-class DroopCoeffs:
-    """The plain loop's constants plus the droop layer's (every field ``(n,)``)."""
-
-    base: Coeffs
-    cos0: Any  # rotation at omega* (the plain kernel's cos_wdt, sin_wdt)
-    sin0: Any
-    h2_0: Any  # the switching function's h2 at omega* (h2 is linear in omega)
-    omega_star: Any
-    V_star: Any
-    P_star: Any
-    Q_star: Any
-    k_p: Any
-    k_q: Any
-    inv_R: Any  # 1 / R: the load current i_o = v_C / R
-    cosM0: Any  # rotation by omega* M dt (the SOGI's, at the droop rate)
-    sinM0: Any
-    lM: Any  # SOGI observer gain k_sogi omega* M dt
-    a_lpf: Any  # low-pass step 1 - exp(-2 pi f_lpf M dt)
-    dt: Any
-    inv_M: Any  # 1 / M
-    M: Any  # int64: samples per droop update
-
-    # what the generic loops read
-    @property
-    def a11(self):
-        return self.base.a11
-
-    @property
-    def n_end(self):
-        return self.base.n_end
-
-    @property
-    def k_win(self):
-        return self.base.k_win
-
-
-@_pytree
-@dataclass(frozen=True)
-class DroopState:
-    """The plain loop's state plus the measurement and droop states (every field ``(n,)``)."""
-
-    base: State
-    cos_wdt: Any  # the oscillator's rotation at the current omega
-    sin_wdt: Any
-    h2: Any  # the switching function's h2 at the current omega
-    acc: Any  # sum of the v_C samples since the last droop update (the numba engine
-    # keeps counting after a system's own end, where nothing reads it: see numba_cpu)
-    xv1: Any  # SOGI of the averaged v_C: in-phase (v_alpha) ...
-    xv2: Any  # ... and the leading quadrature part (v_beta = -xv2)
-    P_f: Any  # filtered powers
-    Q_f: Any
-    omega: Any  # the droop's current omega and V_m
-    V_m: Any
-    n_stop: Any  # int64: the sample the system stopped at (droop out of range), else max
-    omega_min: Any  # over the droop updates in the tracking window
-    omega_max: Any
-    V_min: Any
-    V_max: Any
-
-    @property
-    def v_C(self):
-        return self.base.v_C
+#: The layer's coefficient rows (see :mod:`hybrid_inverter.step`): the rotation and h2 at
+#: omega*, the setpoints and gains, 1 / R (the load current i_o = v_C / R), the SOGI's
+#: rotation by omega* M dt and gain k_sogi omega* M dt, the low-pass step
+#: 1 - exp(-2 pi f_lpf M dt), dt, M (samples per update) and 1 / M.
+K_ROWS = ("cos0", "sin0", "h2_0", "omega_star", "V_star", "P_star", "Q_star", "k_p", "k_q",
+          "inv_R", "cosM0", "sinM0", "lM", "a_lpf", "dt", "M", "inv_M")
+#: The layer's state rows: the sum of v_C since the last update (the boxcar), the SOGI of
+#: the averaged v_C (in-phase xv1 = v_alpha and leading quadrature xv2 = -v_beta), the
+#: filtered powers, the current omega and V_m, and their extremes over the tracking window.
+X_ROWS = ("acc", "xv1", "xv2", "P_f", "Q_f", "omega", "V_m", "omega_min", "omega_max",
+          "V_min", "V_max")
 
 
 # -- the formulas, written once: plain arithmetic, for JAX arrays and the numba kernel ------
@@ -252,253 +193,169 @@ def rotation_at(omega, omega_star, cos0, sin0, h2_0, dt):
     return c, s, h2_0 * (omega / omega_star)
 
 
-# -- coefficients and initial state -------------------------------------------------------
+# -- the layer in the scalar row form of hybrid_inverter.step --------------------------------
 
-def _f64(x):
-    return jnp.asarray(np.asarray(x, dtype=np.float64))
+def make_accumulate(x: dict[str, int], ops):
+    """v_C at sample k joins the current droop period's sum (the boxcar)."""
+    ACC = x["acc"]
+    where = ops.where
+
+    def accumulate(X, j, act, v):
+        X[ACC, j] = where(act, X[ACC, j] + v, X[ACC, j])
+
+    return accumulate
 
 
-def make_coeffs(params: Params) -> DroopCoeffs:
-    """Loop constants of a droop run (``params.droop`` must be set), flattened to ``(n,)``."""
-    if params.droop is None:
-        raise ValueError("a droop run needs droop parameters (k_p, k_q, ...)")
-    base = kernel.make_coeffs(params)
-    p = params.flat()
+def _make_apply_law(k: dict[str, int], x: dict[str, int], ops, window: bool):
+    """Evaluate the law with filtered powers (P_f, Q_f) where ``go``; stop where out of range."""
+    where, absolute, not_ = ops.where, ops.abs, ops.not_
+    minimum, maximum = ops.minimum, ops.maximum
+    W, V_S, P_S, Q_S, KP, KQ = (k[n] for n in ("omega_star", "V_star", "P_star", "Q_star",
+                                               "k_p", "k_q"))
+    COS0, SIN0, H2_0, DT, M = (k[n] for n in ("cos0", "sin0", "h2_0", "dt", "M"))
+    Z1, Z2, COS, SIN, H2 = (x[n] for n in ("z1", "z2", "cos", "sin", "h2"))
+    PF, QF, OM, VM = (x[n] for n in ("P_f", "Q_f", "omega", "V_m"))
+    WMIN, WMAX, VMIN, VMAX = (x[n] for n in ("omega_min", "omega_max", "V_min", "V_max"))
+
+    def apply_law(K, X, E, j, kk, live, P_f, Q_f):
+        om, V = law(K[W, j], K[V_S, j], K[P_S, j], K[Q_S, j], K[KP, j], K[KQ, j], P_f, Q_f)
+        cw, sw, h2 = rotation_at(om, K[W, j], K[COS0, j], K[SIN0, j], K[H2_0, j], K[DT, j])
+        dM = (om - K[W, j]) * K[DT, j] * K[M, j]
+        ok = (V > 0.0) & (om > 0.0) & (absolute(dM) <= DELTA_MAX)
+        go = live & ok
+        stop = live & not_(ok)
+        E[0, j] = where(stop, kk, E[0, j])
+        E[2, j] = where(stop, kk, E[2, j])
+        ratio = where(go, V / X[VM, j], 1.0)
+        X[Z1, j] = X[Z1, j] * ratio
+        X[Z2, j] = X[Z2, j] * ratio
+        X[COS, j] = where(go, cw, X[COS, j])
+        X[SIN, j] = where(go, sw, X[SIN, j])
+        X[H2, j] = where(go, h2, X[H2, j])
+        X[PF, j] = where(go, P_f, X[PF, j])
+        X[QF, j] = where(go, Q_f, X[QF, j])
+        X[OM, j] = where(go, om, X[OM, j])
+        X[VM, j] = where(go, V, X[VM, j])
+        if window:
+            w = go & (kk >= E[1, j])
+            X[WMIN, j] = where(w, minimum(X[WMIN, j], om), X[WMIN, j])
+            X[WMAX, j] = where(w, maximum(X[WMAX, j], om), X[WMAX, j])
+            X[VMIN, j] = where(w, minimum(X[VMIN, j], V), X[VMIN, j])
+            X[VMAX, j] = where(w, maximum(X[VMAX, j], V), X[VMAX, j])
+
+    return apply_law
+
+
+def make_control(layout, ops, window: bool):
+    """The droop update of column j at sample kk = M, 2M, ... (the engine calls it there).
+
+    It feeds the mean of v_C over samples kk - M .. kk - 1 to the SOGI, divides the powers
+    by the boxcar's gain squared, filters them, evaluates the law and moves the reference,
+    all before the decision at kk.
+    """
+    k, x = layout.k, layout.x
+    where = ops.where
+    apply_law = ops.compile(_make_apply_law(k, x, ops, window))
+    W, DT, M, CM0, SM0, INVM, LM, INVR, A = (k[n] for n in (
+        "omega_star", "dt", "M", "cosM0", "sinM0", "inv_M", "lM", "inv_R", "a_lpf"))
+    OM, XV1, XV2, ACC, PF, QF = (x[n] for n in ("omega", "xv1", "xv2", "acc", "P_f", "Q_f"))
+
+    def control(K, X, E, j, kk):
+        live = (kk < E[0, j]) & (kk > 0)
+        w_old = X[OM, j]
+        d = (w_old - K[W, j]) * K[DT, j]  # the period's omega
+        cM, sM = rotate_by(K[CM0, j], K[SM0, j], d * K[M, j])
+        x1, x2 = observe(X[XV1, j], X[XV2, j], X[ACC, j] * K[INVM, j], K[LM, j], cM, sM)
+        G = boxcar_gain(w_old * K[DT, j], K[M, j])
+        g2 = 1.0 / (G * G)
+        P, Q = powers(x1, x2, x1 * K[INVR, j], x2 * K[INVR, j])
+        P_f = X[PF, j] + K[A, j] * (P * g2 - X[PF, j])
+        Q_f = X[QF, j] + K[A, j] * (Q * g2 - X[QF, j])
+        # the measurement moves on in every live system, the reference only where the
+        # law's output is in range; out of range: the system stops here
+        X[XV1, j] = where(live, x1, X[XV1, j])
+        X[XV2, j] = where(live, x2, X[XV2, j])
+        X[ACC, j] = where(live, 0.0, X[ACC, j])
+        apply_law(K, X, E, j, kk, live, P_f, Q_f)
+
+    return control
+
+
+def make_reevaluate(layout, ops):
+    """The law once more at an event, with the filtered powers (new setpoints act at once)."""
+    apply_law = _make_apply_law(layout.k, layout.x, ops, True)
+    PF, QF = layout.x["P_f"], layout.x["Q_f"]
+
+    def reevaluate(K, X, E, j, kk):
+        apply_law(K, X, E, j, kk, kk < E[0, j], X[PF, j], X[QF, j])
+
+    return reevaluate
+
+
+# -- coefficients, initial state and results ------------------------------------------------
+
+def k_values(p: Params, cos0, sin0, h2_0) -> dict[str, np.ndarray]:
+    """The layer's coefficient rows for flat parameters ``p`` (the R load)."""
     dr = p.droop
     f_s = np.asarray(p.run.f_s)
     dt = 1.0 / f_s
-    M = np.rint(f_s / np.asarray(dr.f_droop)).astype(np.int64)
+    M = np.rint(f_s / np.asarray(dr.f_droop))
     omega = np.asarray(p.reference.omega)
-    return DroopCoeffs(
-        base=base, cos0=base.cos_wdt, sin0=base.sin_wdt, h2_0=base.h2,
-        omega_star=_f64(omega), V_star=_f64(p.reference.V_m), P_star=_f64(dr.P_star),
-        Q_star=_f64(dr.Q_star), k_p=_f64(dr.k_p), k_q=_f64(dr.k_q),
-        inv_R=_f64(1.0 / np.asarray(p.plant.R)),
-        cosM0=_f64(np.cos(omega * M * dt)), sinM0=_f64(np.sin(omega * M * dt)),
-        lM=_f64(np.asarray(dr.k_sogi) * omega * M * dt),
-        a_lpf=_f64(-np.expm1(-2.0 * math.pi * np.asarray(dr.f_lpf) * M * dt)),
-        dt=_f64(dt), inv_M=_f64(1.0 / M), M=jnp.asarray(M),
-    )
+    return {
+        "cos0": cos0, "sin0": sin0, "h2_0": h2_0, "omega_star": omega,
+        "V_star": np.asarray(p.reference.V_m), "P_star": np.asarray(dr.P_star),
+        "Q_star": np.asarray(dr.Q_star), "k_p": np.asarray(dr.k_p),
+        "k_q": np.asarray(dr.k_q), "inv_R": 1.0 / np.asarray(p.plant.R),
+        "cosM0": np.cos(omega * M * dt), "sinM0": np.sin(omega * M * dt),
+        "lM": np.asarray(dr.k_sogi) * omega * M * dt,
+        "a_lpf": -np.expm1(-2.0 * math.pi * np.asarray(dr.f_lpf) * M * dt),
+        "dt": dt, "M": M, "inv_M": 1.0 / M,
+    }
 
 
-def init_state(params: Params, c: DroopCoeffs) -> DroopState:
-    """State at k = 0: the plant as given, the measurement settled on the reference.
+def x_values(K: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Initial rows: the measurement settled on the reference, the reference at the law's output.
 
     The SOGI starts on its fixed point for the reference (the phasor of V_m(0) sin(theta)
     times the boxcar's gain, lagging by its (M - 1) / 2 samples) and the filtered powers at
-    its powers, as if the inverter had been tracking the reference, so the
-    law's first output is V_m(0) = V_m* + k_q Q*, omega(0) = omega* + k_p (P* - V_m(0)^2 / R).
+    its powers, as if the inverter had been tracking the reference, so the law's first
+    output is V_m(0) = V_m* + k_q Q*, omega(0) = omega* + k_p (P* - V_m(0)^2 / R).  Also
+    sets ``z1``, ``z2``, ``cos``, ``sin``, ``h2`` (the caller's decision follows them).
     """
-    return _init_state(c, kernel.init_state(params, c.base))
+    zero = np.zeros_like(K["V_star"])
+    V0 = K["V_star"] + K["k_q"] * (K["Q_star"] - zero)
+    P0, Q0 = powers(zero, V0, zero * K["inv_R"], V0 * K["inv_R"])
+    omega0, _ = law(K["omega_star"], K["V_star"], K["P_star"], K["Q_star"], K["k_p"],
+                    K["k_q"], P0, Q0)
+    cos, sin, h2 = rotation_at(omega0, K["omega_star"], K["cos0"], K["sin0"], K["h2_0"],
+                               K["dt"])
+    G = boxcar_gain(omega0 * K["dt"], K["M"])
+    lag = 0.5 * (K["M"] - 1.0) * omega0 * K["dt"]  # the boxcar's mean lags by this phase
+    inf = np.full_like(zero, np.inf)
+    return {"z1": zero, "z2": V0, "cos": cos, "sin": sin, "h2": h2, "acc": zero,
+            "xv1": V0 * G * np.sin(lag), "xv2": V0 * G * np.cos(lag), "P_f": P0, "Q_f": Q0,
+            "omega": omega0, "V_m": V0, "omega_min": inf, "omega_max": -inf, "V_min": inf,
+            "V_max": -inf}
 
 
-@jax.jit
-def _init_state(c: DroopCoeffs, b: State) -> DroopState:
-    zero = jnp.zeros_like(b.v_C)
-    V0 = c.V_star + c.k_q * (c.Q_star - zero)
-    P0, Q0 = powers(zero, V0, zero * c.inv_R, V0 * c.inv_R)
-    omega0, _ = law(c.omega_star, c.V_star, c.P_star, c.Q_star, c.k_p, c.k_q, P0, Q0)
-    cos, sin, h2 = rotation_at(omega0, c.omega_star, c.cos0, c.sin0, c.h2_0, c.dt)
-    ok = _in_range(c, omega0, V0)
-    Mf = c.M.astype(jnp.float64)
-    G = boxcar_gain(omega0 * c.dt, Mf)
-    lag = 0.5 * (Mf - 1.0) * omega0 * c.dt  # the boxcar's mean lags the sample by this phase
-    b = dataclasses.replace(b, z1=zero, z2=V0)
-    b = dataclasses.replace(b, u_prev=kernel.decide(
-        dataclasses.replace(c.base, cos_wdt=cos, sin_wdt=sin, h2=h2), b.v_C, b.i_L, b.z1, b.z2))
-    big = jnp.full(b.v_C.shape, np.iinfo(np.int64).max, jnp.int64)
-    inf = jnp.full_like(zero, jnp.inf)
-    return DroopState(base=b, cos_wdt=cos, sin_wdt=sin, h2=h2, acc=zero,
-                      xv1=V0 * G * jnp.sin(lag), xv2=V0 * G * jnp.cos(lag), P_f=P0, Q_f=Q0,
-                      omega=omega0, V_m=V0,
-                      n_stop=jnp.where(ok, big, 0), omega_min=inf, omega_max=-inf,
-                      V_min=inf, V_max=-inf)
+def in_range(K: dict[str, np.ndarray], omega, V) -> np.ndarray:
+    """Whether the law's output is inside the droop's range."""
+    d = (omega - K["omega_star"]) * K["dt"] * K["M"]
+    return (V > 0.0) & (omega > 0.0) & (np.abs(d) <= DELTA_MAX)
 
 
-def _in_range(c, omega, V):
-    d = (omega - c.omega_star) * c.dt * c.M.astype(jnp.float64)
-    return (V > 0.0) & (omega > 0.0) & (jnp.abs(d) <= DELTA_MAX)
-
-
-# -- the step (reference engine) ----------------------------------------------------------
-
-def _apply_law(c: DroopCoeffs, s: DroopState, P_f, Q_f, k, mask, window: bool) -> DroopState:
-    """Where ``mask``: evaluate the law with (P_f, Q_f) and move the reference there."""
-    omega, V = law(c.omega_star, c.V_star, c.P_star, c.Q_star, c.k_p, c.k_q, P_f, Q_f)
-    cos, sin, h2 = rotation_at(omega, c.omega_star, c.cos0, c.sin0, c.h2_0, c.dt)
-    ok = _in_range(c, omega, V)
-    go = mask & ok
-    ratio = jnp.where(go, V / s.V_m, 1.0)
-    b = dataclasses.replace(s.base, z1=s.base.z1 * ratio, z2=s.base.z2 * ratio)
-    upd = {"P_f": P_f, "Q_f": Q_f, "omega": omega, "V_m": V, "cos_wdt": cos,
-           "sin_wdt": sin, "h2": h2}
-    new = {name: jnp.where(go, value, getattr(s, name)) for name, value in upd.items()}
-    if window:
-        w = go & (k >= c.base.k_win)
-        new.update(omega_min=jnp.where(w, jnp.minimum(s.omega_min, omega), s.omega_min),
-                   omega_max=jnp.where(w, jnp.maximum(s.omega_max, omega), s.omega_max),
-                   V_min=jnp.where(w, jnp.minimum(s.V_min, V), s.V_min),
-                   V_max=jnp.where(w, jnp.maximum(s.V_max, V), s.V_max))
-    return dataclasses.replace(s, base=b, n_stop=jnp.where(mask & ~ok, k, s.n_stop), **new)
-
-
-def _measure_update(c: DroopCoeffs, s: DroopState):
-    """The measurement at a droop update: boxcar mean -> SOGI -> powers -> low-pass."""
-    d = (s.omega - c.omega_star) * c.dt  # the period's omega
-    cM, sM = rotate_by(c.cosM0, c.sinM0, d * c.M.astype(jnp.float64))
-    x1, x2 = observe(s.xv1, s.xv2, s.acc * c.inv_M, c.lM, cM, sM)
-    G = boxcar_gain(s.omega * c.dt, c.M.astype(jnp.float64))
-    g2 = 1.0 / (G * G)
-    P, Q = powers(x1, x2, x1 * c.inv_R, x2 * c.inv_R)
-    P, Q = P * g2, Q * g2
-    return x1, x2, s.P_f + c.a_lpf * (P - s.P_f), s.Q_f + c.a_lpf * (Q - s.Q_f)
-
-
-def control(c: DroopCoeffs, s: DroopState, k, *, window: bool = True) -> DroopState:
-    """The droop update of one system at sample k, where k = M, 2M, ... (else a no-op).
-
-    It feeds the mean of v_C over samples k - M .. k - 1 to the SOGI, filters the powers,
-    evaluates the law and moves the reference, all before the decision at k.
-    """
-    live = k < jnp.minimum(c.base.n_end, s.n_stop)
-    upd = live & (k % c.M == 0) & (k > 0)
-    x1, x2, P_f, Q_f = _measure_update(c, s)
-    s = dataclasses.replace(s, xv1=jnp.where(upd, x1, s.xv1), xv2=jnp.where(upd, x2, s.xv2),
-                            acc=jnp.where(upd, 0.0, s.acc))
-    return _apply_law(c, s, P_f, Q_f, k, upd, window)
-
-
-def advance(c: DroopCoeffs, s: DroopState, k, *, window: bool = True):
-    """The rest of the sample: the plain step at the current rotation and h2, the boxcar."""
-    end = jnp.minimum(c.base.n_end, s.n_stop)
-    cb = dataclasses.replace(c.base, cos_wdt=s.cos_wdt, sin_wdt=s.sin_wdt, h2=s.h2, n_end=end)
-    nb, u = kernel.step(cb, s.base, k, window=window)
-    return dataclasses.replace(s, base=nb, acc=jnp.where(k < end, s.acc + s.base.v_C,
-                                                         s.acc)), u
-
-
-def step(c: DroopCoeffs, s: DroopState, k, *, window: bool = True):
-    """One sample of one system: :func:`control` (every M samples), then :func:`advance`.
-
-    The plain :func:`hybrid_inverter.kernel.step` runs with the current rotation and h2,
-    and v_C at k joins the next period's sum.
-    """
-    return advance(c, control(c, s, k, window=window), k, window=window)
-
-
-@jax.jit
-def _reevaluate(c: DroopCoeffs, s: DroopState, k):
-    live = k < jnp.minimum(c.base.n_end, s.n_stop)
-    return _apply_law(c, s, s.P_f, s.Q_f, k, live, window=True)
-
-
-def reevaluate(c: DroopCoeffs, s: DroopState, k: int) -> DroopState:
-    """Evaluate the law at sample ``k`` with the filtered powers (new setpoints act at once)."""
-    return _reevaluate(c, s, jnp.int64(k))
-
-
-class DroopStepper(kernel.PlainStepper):
-    """The droop layer for the generic blocked loops of :mod:`hybrid_inverter.kernel`."""
-
-    names = ("v_C", "i_L", "z1", "z2", "omega", "V_m", "P_f", "Q_f", "xv1", "xv2")
-
-    @staticmethod
-    def step(c, s, k, window):
-        return step(c, s, k, window=window)
-
-    #: the batch's droop period when every system has the same (see :func:`stepper_for`)
-    M: int | None = None
-
-    @staticmethod
-    def batched_step(c, s, k, window):
-        # the same as vmap(step): control is a no-op unless k is some system's update
-        # sample, so a batch-level cond skips it on the other M - 1 samples
-        s = lax.cond(jnp.any(k % c.M == 0), lambda st: _batched_control(c, st, k, window),
-                     lambda st: st, s)
-        return _batched_advance(c, s, k, window)
-
-    @classmethod
-    def run_steps(cls, c, s, k0, n, window):
-        if cls.M is None:  # systems with different periods: the update decided per sample
-            return super().run_steps(c, s, k0, n, window)
-        # one period M for all: the updates fall on the multiples of M, so the loop is
-        # (advance to the next multiple) then (update, advance M samples) per period, with
-        # no branch per sample; the same operations as vmap(step) in the same order
-        M = cls.M
-        k_end = k0 + n
-
-        def adv(k, st):
-            return _batched_advance(c, st, k, window)[0]
-
-        first = jnp.minimum((k0 + M - 1) // M * M, k_end)
-        s = lax.fori_loop(k0, first, adv, s)
-
-        def period(i, st):
-            m = first + i * M
-            st = _batched_control(c, st, m, window)
-            return lax.fori_loop(m, jnp.minimum(m + M, k_end), adv, st)
-
-        return lax.fori_loop(0, (k_end - first + M - 1) // M, period, s)
-
-    @staticmethod
-    def record(s):
-        b = s.base
-        return (b.v_C, b.i_L, b.z1, b.z2, s.omega, s.V_m, s.P_f, s.Q_f, s.xv1, s.xv2)
-
-    @staticmethod
-    def decide(c, s):
-        b = s.base
-        cb = dataclasses.replace(c.base, h2=s.h2)
-        return kernel.decide(cb, b.v_C, b.i_L, b.z1, b.z2)
-
-
-def _batched_control(c, s, k, window):
-    return jax.vmap(partial(control, window=window), in_axes=(0, 0, None))(c, s, k)
-
-
-def _batched_advance(c, s, k, window):
-    return jax.vmap(partial(advance, window=window), in_axes=(0, 0, None))(c, s, k)
-
-
-_STEPPERS: dict[int, type] = {}
-
-
-def stepper_for(c: DroopCoeffs) -> type:
-    """The stepper for a batch: one specialized to its period M when all systems share it."""
-    M = np.unique(np.asarray(c.M))
-    if M.size != 1:
-        return DroopStepper
-    m = int(M[0])
-    if m not in _STEPPERS:  # one class per M, so jit caches by it
-        _STEPPERS[m] = type(f"DroopStepperM{m}", (DroopStepper,), {"M": m})
-    return _STEPPERS[m]
-
-
-# -- results ---------------------------------------------------------------------------------
-
-@jax.jit
-def _finalize(c: DroopCoeffs, s: DroopState):
-    cb = dataclasses.replace(c.base, h2=s.h2)
-    m = kernel.finalize(cb, s.base)
-    fault = s.n_stop < c.base.n_end
-    # a plant that overflowed is non-finite, whatever the droop made of it
-    status = jnp.where(fault & (m.status == kernel.STATUS_OK), kernel.STATUS_DROOP,
-                       m.status).astype(jnp.int32)
-    m = dataclasses.replace(m, status=status)
-    some = s.omega_max >= s.omega_min
-    extra = {
-        "omega_final": s.omega, "V_m_final": s.V_m, "P_final": s.P_f, "Q_final": s.Q_f,
-        "omega_spread": jnp.where(some, s.omega_max - s.omega_min, jnp.nan),
-        "V_m_spread": jnp.where(some, s.V_max - s.V_min, jnp.nan),
-        "t_fault": jnp.where(fault, s.n_stop * c.dt, jnp.nan),
+def finish(X: dict[str, np.ndarray], n_stop, n_end, dt) -> dict[str, np.ndarray]:
+    """The droop's raw outputs from the final rows; ``fault`` marks systems it stopped."""
+    some = X["omega_max"] >= X["omega_min"]
+    fault = n_stop < n_end
+    return {
+        "omega_final": X["omega"], "V_m_final": X["V_m"], "P_final": X["P_f"],
+        "Q_final": X["Q_f"],
+        "omega_spread": np.where(some, X["omega_max"] - X["omega_min"], np.nan),
+        "V_m_spread": np.where(some, X["V_max"] - X["V_min"], np.nan),
+        "t_fault": np.where(fault, n_stop * dt, np.nan),
+        "fault": fault,
     }
-    return m, extra
-
-
-def finalize(c: DroopCoeffs, s: DroopState):
-    """Plain metrics (status 2 where the droop went out of range) and the droop's outputs."""
-    m, extra = _finalize(c, s)
-    return m, {k: np.asarray(v) for k, v in extra.items()}
 
 
 def operating_point(params: Params) -> dict[str, np.ndarray]:
@@ -534,7 +391,7 @@ def droop_metrics(extra: dict[str, np.ndarray], status, params: Params) -> dict[
     tol_w = SETTLED_RELATIVE * np.asarray(ref.omega)
     tol_v = SETTLED_RELATIVE * np.asarray(ref.V_m)
     with np.errstate(invalid="ignore"):
-        out["droop_settled"] = ((np.asarray(status).reshape(shape) == kernel.STATUS_OK)
+        out["droop_settled"] = ((np.asarray(status).reshape(shape) == Status.OK)
                                 & (out["omega_spread"] <= tol_w)
                                 & (out["V_m_spread"] <= tol_v))
     return out

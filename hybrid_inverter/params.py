@@ -22,6 +22,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from .plant import L_O_DEFAULT, LOAD_NAMES
+
 __all__ = [
     "ParameterError",
     "ParamInfo",
@@ -29,9 +31,13 @@ __all__ = [
     "Plant",
     "Reference",
     "ControllerModel",
+    "Law",
     "RunSettings",
     "Droop",
     "DROOP_PARAMETERS",
+    "HAT_OF",
+    "MODEL_NAME",
+    "PLANT_PARAMETERS",
     "Params",
     "parse_value",
 ]
@@ -78,13 +84,18 @@ class ParamInfo:
     description: str
     minimum: float | None  # None: any finite value
     strict: bool = True  # True: value > minimum, False: value >= minimum
+    integer: bool = False  # a whole number (a count of samples)
+    choices: tuple[str, ...] | None = None  # a name from this list (kept as its index)
 
     def range_text(self) -> str:
+        if self.choices is not None:
+            return f"one of {', '.join(self.choices)}"
         unit = f" {self.unit}" if self.unit else ""
+        kind = "a whole number" if self.integer else "a finite number"
         if self.minimum is None:
-            return "a finite number"
+            return kind
         op = ">" if self.strict else ">="
-        return f"a finite number {op} {self.minimum:g}{unit}"
+        return f"{kind} {op} {self.minimum:g}{unit}"
 
 
 _TWO_PI = 2.0 * math.pi
@@ -95,10 +106,16 @@ _SQRT2 = math.sqrt(2.0)
 PARAMETERS: dict[str, ParamInfo] = {
     p.name: p
     for p in [
+        ParamInfo("load", "plant", 0.0, "", "load type (hybrid_inverter.plant)", None,
+                  choices=LOAD_NAMES),
         ParamInfo("R", "plant", 50.0, "ohm", "load resistance", 0.0),
         ParamInfo("L", "plant", 450e-6, "H", "filter inductance", 0.0),
         ParamInfo("C", "plant", 2.5e-3, "F", "filter capacitance", 0.0),
         ParamInfo("V_DC", "plant", 1200.0, "V", "DC supply voltage", 0.0),
+        ParamInfo("L_o", "plant", L_O_DEFAULT, "H", "load inductance (RL: in series with R)",
+                  0.0),
+        ParamInfo("r_L", "plant", 0.0, "ohm", "resistance of the filter inductor", 0.0,
+                  strict=False),
         ParamInfo("V_m", "reference", 177.0, "V", "reference amplitude", 0.0, strict=False),
         ParamInfo("omega", "reference", _TWO_PI * 60.0, "rad/s", "reference angular frequency",
                   0.0),
@@ -106,11 +123,23 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("R_hat", "controller", None, "ohm", "controller's model of R", 0.0),
         ParamInfo("L_hat", "controller", None, "H", "controller's model of L", 0.0),
         ParamInfo("C_hat", "controller", None, "F", "controller's model of C", 0.0),
+        ParamInfo("L_o_hat", "controller", None, "H", "controller's model of L_o", 0.0),
+        ParamInfo("r_L_hat", "controller", None, "ohm", "controller's model of r_L", 0.0,
+                  strict=False),
         ParamInfo("alpha", "controller", 1.0, "", "Lyapunov weight (Q = -alpha I)", 0.0),
         ParamInfo("f_s", "run", 1e6, "Hz", "sampling and switching frequency", 0.0),
         ParamInfo("t_end", "run", 4.0, "s", "simulated horizon", 0.0),
         ParamInfo("v_C0", "run", 70.0, "V", "initial capacitor voltage", None),
         ParamInfo("i_L0", "run", 0.0, "A", "initial inductor current", None),
+        ParamInfo("i_o0", "run", 0.0, "A", "initial current of the load's inductor L_o "
+                  "(RL)", None),
+        # sampled law variants (hybrid_inverter.law), all off by default
+        ParamInfo("delay", "law", 0.0, "samples", "control delay: u acts on the measurement "
+                  "of this many samples ago", 0.0, strict=False, integer=True),
+        ParamInfo("dwell", "law", 1.0, "samples", "minimum dwell: samples between two "
+                  "switchings (1: off)", 1.0, strict=False, integer=True),
+        ParamInfo("hysteresis", "law", 0.0, "A", "hysteresis band of the switching function, "
+                  "as an inductor-current error (0: off)", 0.0, strict=False),
         # grid-forming droop on top of the switching law (any of these turns it on)
         ParamInfo("k_p", "droop", 0.0, "(rad/s)/W", "droop gain of omega on real power", 0.0,
                   strict=False),
@@ -131,7 +160,13 @@ PARAMETERS: dict[str, ParamInfo] = {
 #: The droop parameters; giving any of them runs the droop layer (see hybrid_inverter.droop).
 DROOP_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.record == "droop")
 
-_HAT_OF = {"R_hat": "R", "L_hat": "L", "C_hat": "C"}
+#: The controller's model of a plant value: model name -> plant name (R_hat -> R, ...).
+HAT_OF = {name: name[:-4] for name, p in PARAMETERS.items()
+          if p.record == "controller" and name.endswith("_hat")}
+#: The other way round: plant name -> the model's name.
+MODEL_NAME = {plant: hat for hat, plant in HAT_OF.items()}
+#: The plant's parameters (what an event may change; a change needs a controller mode).
+PLANT_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.record == "plant")
 
 
 def _as_float_array(name: str, value: Any) -> np.ndarray:
@@ -151,9 +186,30 @@ def _short(value: Any) -> str:
     return printable(repr(value), limit=80)
 
 
+def _choice(info: ParamInfo, value: Any) -> np.ndarray:
+    """A named choice (``load = "RL"``, or arrays of names) as the float index of the name."""
+    raw = np.asarray(value)
+    if raw.dtype.kind in "US":
+        names = list(info.choices)
+        flat = [str(x) for x in raw.reshape(-1)]
+        for x in flat:
+            if x not in names:
+                raise ParameterError(f"{info.name} = {_short(x)} is unknown: {info.description} "
+                                     f"must be {info.range_text()}")
+        return np.asarray([names.index(x) for x in flat], np.float64).reshape(raw.shape)
+    arr = _as_float_array(info.name, value)  # indices, as records store them
+    bad = ~np.isin(arr, np.arange(len(info.choices), dtype=np.float64))
+    if arr.size == 0 or np.any(bad):
+        raise ParameterError(f"{info.name} = {_short(value)} is unknown: {info.description} "
+                             f"must be {info.range_text()}")
+    return arr
+
+
 def _check(name: str, value: Any) -> np.ndarray:
     """Return ``value`` as a float64 array, or raise a one-line ParameterError."""
     info = PARAMETERS[name]
+    if info.choices is not None:
+        return _choice(info, value)
     if isinstance(value, (bool, np.bool_, str, bytes)):
         raise ParameterError(f"{name} = {value!r} is not a number: {info.description} must "
                              f"be {info.range_text()}")
@@ -164,6 +220,9 @@ def _check(name: str, value: Any) -> np.ndarray:
     if info.minimum is not None:
         with np.errstate(invalid="ignore"):
             bad |= (arr <= info.minimum) if info.strict else (arr < info.minimum)
+    if info.integer:
+        with np.errstate(invalid="ignore"):
+            bad |= (arr != np.round(arr)) | (arr > MAX_STEPS)
     if np.any(bad):
         idx = _first_bad(bad)
         shown = float(arr[idx] if idx else arr)
@@ -179,6 +238,8 @@ def parse_value(name: str, text: str) -> float:
     if name not in PARAMETERS:
         known = ", ".join(PARAMETERS)
         raise ParameterError(f"unknown parameter {name!r}: known parameters are {known}")
+    if PARAMETERS[name].choices is not None:
+        return float(_check(name, text))
     try:
         return float(text)
     except ValueError:
@@ -196,18 +257,28 @@ def _pytree(cls):
 @_pytree
 @dataclass(frozen=True)
 class Plant:
-    """The half-bridge inverter and its load: R (ohm), L (H), C (F), V_DC (V)."""
+    """The half-bridge inverter and its load (:mod:`hybrid_inverter.plant`).
 
+    ``load`` is the index of the load type in :data:`hybrid_inverter.plant.LOAD_NAMES`
+    (``"R"``, ``"RL"``); R (ohm), L (H), C (F), V_DC (V), the load's L_o (H) where its type
+    has it, and the filter inductor's resistance r_L (ohm).
+    """
+
+    load: Any
     R: Any
     L: Any
     C: Any
     V_DC: Any
+    L_o: Any
+    r_L: Any
 
     @classmethod
-    def create(cls, R=50.0, L=450e-6, C=2.5e-3, V_DC=1200.0) -> Plant:
-        """Validated plant (Table I defaults). Raises ParameterError."""
-        return cls(R=_check("R", R), L=_check("L", L), C=_check("C", C),
-                   V_DC=_check("V_DC", V_DC))
+    def create(cls, R=50.0, L=450e-6, C=2.5e-3, V_DC=1200.0, load="R", L_o=L_O_DEFAULT,
+               r_L=0.0) -> Plant:
+        """Validated plant (Table I defaults, the R load). Raises ParameterError."""
+        return cls(load=_check("load", load), R=_check("R", R), L=_check("L", L),
+                   C=_check("C", C), V_DC=_check("V_DC", V_DC), L_o=_check("L_o", L_o),
+                   r_L=_check("r_L", r_L))
 
 
 @_pytree
@@ -247,13 +318,37 @@ class ControllerModel:
     R_hat: Any
     L_hat: Any
     C_hat: Any
+    L_o_hat: Any
+    r_L_hat: Any
     alpha: Any
 
     @classmethod
-    def create(cls, R_hat, L_hat, C_hat, alpha=1.0) -> ControllerModel:
+    def create(cls, R_hat, L_hat, C_hat, L_o_hat=L_O_DEFAULT, r_L_hat=0.0,
+               alpha=1.0) -> ControllerModel:
         """Validated controller model. Raises ParameterError."""
         return cls(R_hat=_check("R_hat", R_hat), L_hat=_check("L_hat", L_hat),
-                   C_hat=_check("C_hat", C_hat), alpha=_check("alpha", alpha))
+                   C_hat=_check("C_hat", C_hat), L_o_hat=_check("L_o_hat", L_o_hat),
+                   r_L_hat=_check("r_L_hat", r_L_hat),
+                   alpha=_check("alpha", alpha))
+
+
+@_pytree
+@dataclass(frozen=True)
+class Law:
+    """Variants of the sampled switching law (:mod:`hybrid_inverter.law`), all off by default.
+
+    ``delay`` (samples, >= 0), ``dwell`` (samples, >= 1) and ``hysteresis`` (A, >= 0).
+    """
+
+    delay: Any
+    dwell: Any
+    hysteresis: Any
+
+    @classmethod
+    def create(cls, delay=0, dwell=1, hysteresis=0.0) -> Law:
+        """Validated law settings. Raises ParameterError."""
+        return cls(delay=_check("delay", delay), dwell=_check("dwell", dwell),
+                   hysteresis=_check("hysteresis", hysteresis))
 
 
 @_pytree
@@ -265,9 +360,10 @@ class RunSettings:
     t_end: Any
     v_C0: Any
     i_L0: Any
+    i_o0: Any
 
     @classmethod
-    def create(cls, f_s=1e6, t_end=4.0, v_C0=70.0, i_L0=0.0) -> RunSettings:
+    def create(cls, f_s=1e6, t_end=4.0, v_C0=70.0, i_L0=0.0, i_o0=0.0) -> RunSettings:
         """Validated run settings (Fig. 3 defaults). Raises ParameterError."""
         f_s, t_end = _check("f_s", f_s), _check("t_end", t_end)
         n = np.rint(np.asarray(t_end) * np.asarray(f_s))
@@ -282,7 +378,8 @@ class RunSettings:
                 raise ParameterError(msg, index=idx, shape=bad.shape,
                                      located=f"t_end = {te:g} s at f_s = {fs:g} Hz"
                                              f"{_located(idx)} {tail}")
-        return cls(f_s=f_s, t_end=t_end, v_C0=_check("v_C0", v_C0), i_L0=_check("i_L0", i_L0))
+        return cls(f_s=f_s, t_end=t_end, v_C0=_check("v_C0", v_C0), i_L0=_check("i_L0", i_L0),
+                   i_o0=_check("i_o0", i_o0))
 
     @property
     def n_steps(self) -> np.ndarray:
@@ -353,7 +450,7 @@ def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
         "reference phase per update at most)"))
 
 
-_RECORDS = ("plant", "reference", "controller", "run")
+_RECORDS = ("plant", "reference", "controller", "law", "run")
 
 
 def _check_batch(given: Mapping[str, Any]) -> None:
@@ -379,6 +476,7 @@ class Params:
     plant: Plant
     reference: Reference
     controller: ControllerModel
+    law: Law
     run: RunSettings
     droop: Droop | None = None  # None: the plain switching law, no droop layer
 
@@ -405,13 +503,15 @@ class Params:
         def pick(name):
             return given.get(name, PARAMETERS[name].default)
 
-        plant = Plant.create(R=pick("R"), L=pick("L"), C=pick("C"), V_DC=pick("V_DC"))
+        plant = Plant.create(**{n: pick(n) for n in PLANT_PARAMETERS})
         reference = Reference.create(V_m=pick("V_m"), omega=given.get("omega"),
                                      f=given.get("f"))
-        hats = {h: given.get(h, getattr(plant, p)) for h, p in _HAT_OF.items()}
+        hats = {h: given.get(h, getattr(plant, p)) for h, p in HAT_OF.items()}
         controller = ControllerModel.create(**hats, alpha=pick("alpha"))
+        law = Law.create(delay=pick("delay"), dwell=pick("dwell"),
+                         hysteresis=pick("hysteresis"))
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
-                                 i_L0=pick("i_L0"))
+                                 i_L0=pick("i_L0"), i_o0=pick("i_o0"))
         droop = None
         if any(name in given for name in DROOP_PARAMETERS):
             P_star = given.get("P_star")
@@ -424,7 +524,7 @@ class Params:
             _raise_at(V_m <= 0, lambda i: (
                 f"V_m = {float(V_m[i] if i else V_m):g} is out of range: with droop the "
                 "amplitude setpoint must be > 0 V"))
-        return cls(plant=plant, reference=reference, controller=controller, run=run,
+        return cls(plant=plant, reference=reference, controller=controller, law=law, run=run,
                    droop=droop)
 
     # -- views ---------------------------------------------------------------------------

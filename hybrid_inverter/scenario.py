@@ -30,31 +30,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
-from . import droop, engines, jsonio, kernel
+from . import engines, jsonio
 from ._text import printable
-from ._toml import load_toml, number, reject_unknown, require_table
+from ._toml import load_toml, number, parameter_value, reject_unknown, require_table
 from .checks import ArgumentError
-from .params import PARAMETERS, ParameterError, Params
-from .simulate import (
-    SimulationResult,
-    _trace_dataset,
-    check_run_arguments,
-    finish,
-    progress_bar,
-    setup,
-)
+from .params import MODEL_NAME, PARAMETERS, PLANT_PARAMETERS, ParameterError, Params
+from .simulate import SimulationResult, check_metrics, check_run_arguments, run_with_progress
 
 __all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenario",
            "run_scenario"]
 
-PLANT_FIELDS = ("R", "L", "C", "V_DC")
+PLANT_FIELDS = PLANT_PARAMETERS
 REFERENCE_FIELDS = ("V_m", "omega", "f")
 DROOP_FIELDS = ("P_star", "Q_star", "k_p", "k_q")  # setpoints and gains of the droop layer
 _EVENT_FIELDS = {"t", "controller", *PLANT_FIELDS, *REFERENCE_FIELDS, *DROOP_FIELDS}
-_HATS = {"R": "R_hat", "L": "L_hat", "C": "C_hat"}
+
 
 
 class ScenarioError(ValueError):
@@ -109,7 +101,7 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
     for name in raw:
         if name in ("t", "controller"):
             continue
-        changes[name] = number(raw[name], f"{where}: {name}", ScenarioError)
+        changes[name] = parameter_value(name, raw[name], f"{where}: {name}", ScenarioError)
     if "f" in changes and "omega" in changes:
         raise ScenarioError(f"{where}: give either omega or f, not both")
     if "f" in changes:
@@ -156,7 +148,7 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
         if name not in PARAMETERS:
             raise ScenarioError(f"[fixed]: unknown parameter {printable(repr(name), 60)}: known "
                                 f"parameters are {', '.join(PARAMETERS)}")
-        values[name] = number(value, f"[fixed]: {name}", ScenarioError)
+        values[name] = parameter_value(name, value, f"[fixed]: {name}", ScenarioError)
     values.update(overrides or {})
     try:
         p = Params.create(values)
@@ -200,7 +192,7 @@ def _segments(scn: Scenario):
         d = dict(d)
         d.update(ev.changes)
         if ev.controller == "updated":
-            for plant_name, hat in _HATS.items():
+            for plant_name, hat in MODEL_NAME.items():
                 d[hat] = d[plant_name]
         segs.append((int(round(ev.t * f_s)), d))
     out = [(0, scn.params())]
@@ -215,7 +207,7 @@ def _segments(scn: Scenario):
 
 
 def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = "auto",
-                 block_steps: int = kernel.DEFAULT_BLOCK_STEPS, progress=False
+                 block_steps: int = engines.DEFAULT_BLOCK_STEPS, progress=False, metrics=None
                  ) -> SimulationResult:
     """Simulate a scheduled run, segment by segment (metrics as :func:`simulate`).
 
@@ -228,57 +220,16 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
         raise ArgumentError(f"scn must be a Scenario (load_scenario or parse_scenario), not "
                             f"{type(scn).__name__}")
     save_every, block_steps = check_run_arguments(scn.params(), save_every, block_steps)
+    metrics = check_metrics(metrics)
     segs = _segments(scn)
     if len({p.droop is None for _, p in segs}) > 1:
         raise ScenarioError("droop fields in an event need the droop layer from the start: "
                             "give droop parameters in [fixed] (e.g. k_p, k_q)")
     shape = np.broadcast_shapes(*(p.shape for _, p in segs))
     segs = [(k, _broadcast_to(p, shape)) for k, p in segs]
-    last = segs[-1][1]
-    final_c = setup(last)[0]
-    is_droop = last.droop is not None
-    n = int(np.prod(shape, dtype=np.int64))
-    N = int(np.max(last.n_steps))
-    used = "xla" if save_every is not None else engines.resolve(engine)
-    _, s, stepper = setup(segs[0][1])
-    traces = []
-    with progress_bar(N, None if progress is None else bool(progress)) as advance:
-        for j, (k0, p) in enumerate(segs):
-            k1 = segs[j + 1][0] if j + 1 < len(segs) else N
-            c = setup(p)[0]
-            # every segment freezes at its own end and shares the run's tracking window
-            c = _segment_bounds(c, jnp.full(n, k1, dtype=jnp.int64), final_c.k_win)
-            if j > 0:
-                s = droop.reevaluate(c, s, k0) if is_droop else _rescale_reference(
-                    s, segs[:j + 1])
-            if save_every is None:
-                s = engines.integrate(c, s, engine=used, k_start=k0, k_stop=k1,
-                                      block_steps=block_steps, progress=advance)
-            else:
-                s, tr = kernel.integrate_trace(c, s, save_every=save_every, k_start=k0,
-                                               block_steps=block_steps, progress=advance,
-                                               include_final=(j + 1 == len(segs)),
-                                               stepper=stepper)
-                f = p.flat()
-                m = tr["k"].shape[0]
-                for name, value in (("omega", f.reference.omega), ("R_hat", f.controller.R_hat),
-                                    ("C_hat", f.controller.C_hat)):
-                    if name not in tr:  # the droop layer records its own omega
-                        tr[name] = np.broadcast_to(np.asarray(value)[None, :], (m, n))
-                traces.append(tr)
-    metrics = finish(final_c, s, last)
-    trace = None
-    if traces:
-        raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
-        trace = _trace_dataset(last, raw, pi_from_trace=True)
-        trace.attrs["events"] = jsonio.dumps([dataclasses.asdict(e) for e in scn.events])
-    return SimulationResult(params=last, metrics=metrics, trace=trace, engine=used)
-
-
-def _segment_bounds(c, n_end, k_win):
-    if isinstance(c, droop.DroopCoeffs):
-        return dataclasses.replace(c, base=_segment_bounds(c.base, n_end, k_win))
-    return dataclasses.replace(c, n_end=n_end, k_win=k_win)
+    events = jsonio.dumps([dataclasses.asdict(e) for e in scn.events])
+    return run_with_progress(segs, segs[-1][1], save_every=save_every, block_steps=block_steps,
+                             progress=progress, engine=engine, metrics=metrics, events=events)
 
 
 def _broadcast_to(p: Params, shape) -> Params:
@@ -286,25 +237,3 @@ def _broadcast_to(p: Params, shape) -> Params:
 
     return jax.tree_util.tree_map(
         lambda x: np.broadcast_to(np.asarray(x, dtype=np.float64), shape), p)
-
-
-def _rescale_reference(s: kernel.State, segs) -> kernel.State:
-    """Keep the oscillator's phase across a change of V_m (exactly, from its state)."""
-    (_, prev), (_, p) = segs[-2], segs[-1]
-    V_old = np.asarray(prev.flat().reference.V_m)
-    V_new = np.asarray(p.flat().reference.V_m)
-    if np.array_equal(V_old, V_new):
-        return s
-    z1, z2 = np.asarray(s.z1), np.asarray(s.z2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(V_old != 0, V_new / V_old, 0.0)
-    z1n, z2n = z1 * ratio, z2 * ratio
-    lost = V_old == 0
-    if np.any(lost):  # the previous amplitude was 0: rebuild the phase from the segments
-        phase = np.zeros_like(V_old)
-        for (ka, pa), (kb, _) in zip(segs[:-1], segs[1:], strict=True):
-            fa = pa.flat()
-            phase = phase + np.asarray(fa.reference.omega) * (kb - ka) / np.asarray(fa.run.f_s)
-        z1n = np.where(lost, V_new * np.sin(phase), z1n)
-        z2n = np.where(lost, V_new * np.cos(phase), z2n)
-    return dataclasses.replace(s, z1=jnp.asarray(z1n), z2=jnp.asarray(z2n))

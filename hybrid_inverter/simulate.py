@@ -11,25 +11,17 @@ from typing import Any
 
 import numpy as np
 
-from . import checks, droop, engines, kernel, model
+from . import checks, droop, engines
+from . import metrics as metrics_mod
+from . import plant as plant_mod
 from .checks import ArgumentError
 from .params import Params
+from .status import Status
 
 __all__ = ["SimulationResult", "simulate", "progress_enabled", "progress_bar", "METRIC_NAMES"]
 
-#: Per-system outputs of a run, in the order they are reported.
-METRIC_NAMES = (
-    "tracking_error",
-    "rms_error",
-    "switchings",
-    "switching_frequency",
-    "peak_i_L",
-    "v_C_final",
-    "i_L_final",
-    "status",
-    "predicted_margin",
-    "predicted_stable",
-)
+#: Per-system outputs of a run, in the order they are reported (the registry's).
+METRIC_NAMES = tuple(metrics_mod.REGISTRY)
 
 
 @dataclass(frozen=True)
@@ -56,9 +48,11 @@ class SimulationResult:
         out: dict[str, Any] = {}
         names = METRIC_NAMES + (droop.METRIC_NAMES if "omega_final" in self.metrics else ())
         for name in names:
+            if name not in self.metrics:
+                continue
             value = np.asarray(self.metrics[name])[index]
-            if name == "status":
-                out[name] = kernel.STATUS_NAMES[int(value)]
+            if name in ("status", "theory_status"):
+                out[name] = Status(int(value)).label
             elif value.dtype == bool:
                 out[name] = bool(value)
             elif np.issubdtype(value.dtype, np.integer):
@@ -68,7 +62,8 @@ class SimulationResult:
                 out[name] = v if np.isfinite(v) else None  # JSON has no NaN
         out["n_steps"] = int(np.asarray(self.params.n_steps)[index])
         for name, value in self.params.as_dict().items():
-            out[name] = float(np.asarray(value)[index])
+            value = float(np.asarray(value)[index])
+            out[name] = plant_mod.LOAD_NAMES[int(value)] if name == "load" else value
         return out
 
 
@@ -95,23 +90,27 @@ def simulate(
     params: Params | None = None,
     *,
     save_every: int | None = None,
-    block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
+    block_steps: int = engines.DEFAULT_BLOCK_STEPS,
     progress: bool | Callable[[int], None] | None = False,
     engine: str = "auto",
+    metrics=None,
 ) -> SimulationResult:
-    """Simulate one system, or every system of a batch, with the exact sampled-data kernel.
+    """Simulate one system, or every system of a batch, with the exact sampled-data step.
 
     Args:
         params: parameters (default: Table I, the Fig. 3 experiment); array leaves make a
             batch of shape ``S``.
         save_every: record every ``save_every``-th sample (and the last) into a trace;
             None records none.
-        block_steps: steps per compiled block; results do not depend on it.
+        block_steps: steps per block; results do not depend on it.
         progress: True for a progress bar, None for one only on a terminal, or a callback
             taking the number of steps done.
-        engine: ``auto``, ``xla`` or ``numba`` (see :mod:`hybrid_inverter.engines`) for
-            runs without a trace; a trace is always recorded by the reference engine,
-            ``xla``, which stores samples from inside its loop.
+        engine: ``auto``, ``xla``, ``numba`` or ``pallas`` (see
+            :mod:`hybrid_inverter.engines`) for runs without a trace; a trace is always
+            recorded by the reference engine, ``xla``, which stores samples from inside
+            its loop.
+        metrics: the loop metrics to compute (names of
+            :data:`hybrid_inverter.metrics.LOOP`; default all).
 
     Returns:
         A :class:`SimulationResult` with metrics of shape ``S``.
@@ -123,29 +122,52 @@ def simulate(
     if params is None:
         params = Params.create()
     save_every, block_steps = check_run_arguments(params, save_every, block_steps)
+    metrics = check_metrics(metrics)
     params = params.broadcast()
-    c, s, stepper = setup(params)
-    total = int(np.max(params.n_steps))
-    used = "xla" if save_every is not None else engines.resolve(engine)
+    return run_with_progress([(0, params)], params, save_every=save_every,
+                             block_steps=block_steps, progress=progress, engine=engine,
+                             metrics=metrics)
 
-    def run(advance):
-        if save_every is None:
-            return engines.integrate(c, s, engine=used, block_steps=block_steps,
-                                     progress=advance), None
-        return kernel.integrate_trace(c, s, save_every=save_every, block_steps=block_steps,
-                                      progress=advance, stepper=stepper)
+
+def run_with_progress(segments, params: Params, *, save_every, block_steps, progress, engine,
+                      metrics, events=None) -> SimulationResult:
+    """:func:`hybrid_inverter.run.run` with a progress bar, as a :class:`SimulationResult`."""
+    from .run import run
+
+    total = int(np.max(params.n_steps))
+
+    def go(advance):
+        return run(segments, engine=engine, block_steps=block_steps, save_every=save_every,
+                   progress=advance, metrics=metrics)
 
     if callable(progress):
-        final, raw = run(progress)
+        out = go(progress)
     else:
         with progress_bar(total, None if progress is None else bool(progress)) as advance:
-            final, raw = run(advance)
-
-    metrics = finish(c, final, params)
+            out = go(advance)
+    shape = params.shape
+    metrics_out = {k: np.asarray(v).reshape(shape) for k, v in out.metrics.items()}
     trace = None
-    if raw is not None:
-        trace = _trace_dataset(params, raw, pi_from_trace=params.droop is not None)
-    return SimulationResult(params=params, metrics=metrics, trace=trace, engine=used)
+    if out.trace is not None:
+        trace = _trace_dataset(params, out.trace, out.program.layout)
+        if events is not None:
+            trace.attrs["events"] = events
+    return SimulationResult(params=params, metrics=metrics_out, trace=trace, engine=out.engine)
+
+
+def check_metrics(metrics) -> tuple[str, ...] | None:
+    """The loop metrics asked for, checked against the registry (ArgumentError)."""
+    if metrics is None:
+        return None
+    if isinstance(metrics, str):
+        metrics = (metrics,)
+    out = []
+    for name in metrics:
+        if name not in metrics_mod.LOOP:
+            raise ArgumentError(f"metrics: {name!r} is not a loop metric: choose from "
+                                f"{', '.join(metrics_mod.LOOP)}")
+        out.append(name)
+    return tuple(n for n in metrics_mod.LOOP if n in out)
 
 
 def check_run_arguments(params, save_every, block_steps) -> tuple[int | None, int]:
@@ -163,68 +185,24 @@ def check_run_arguments(params, save_every, block_steps) -> tuple[int | None, in
     return save_every, min(checks.integer("block_steps", block_steps), longest)
 
 
-def setup(params: Params):
-    """Coefficients, initial state and stepper of a batch (plain, or with the droop layer)."""
-    if params.droop is None:
-        c = kernel.make_coeffs(params)
-        return c, kernel.init_state(params, c), kernel.PlainStepper
-    c = droop.make_coeffs(params)
-    return c, droop.init_state(params, c), droop.stepper_for(c)
-
-
-def finish(c, s, params: Params) -> dict[str, np.ndarray]:
-    """The reported metrics of a batch's final state (with the droop's, for a droop run)."""
-    if params.droop is None:
-        return _metrics(kernel.finalize(c, s), params)
-    m, extra = droop.finalize(c, s)
-    out = _metrics(m, params)
-    out.update(droop.droop_metrics(extra, out["status"], params))
-    # Theorem 1 at the droop's settled operating point (inf where there is none)
-    p = params.broadcast()
-    margin = np.asarray(model.predicted_margin(p.plant.R, p.plant.L, p.plant.C, p.plant.V_DC,
-                                               out["V_m_ss"], out["omega_ss"]))
-    margin = np.where(np.isfinite(margin), margin, np.inf)
-    out["predicted_margin"] = margin
-    out["predicted_stable"] = margin < 1.0
-    return out
-
-
-def _metrics(m: kernel.Metrics, params: Params) -> dict[str, np.ndarray]:
-    """The reported metrics (:data:`METRIC_NAMES`) of a finalized run, shaped like ``params``."""
-    shape = params.shape
-    out = {name: np.asarray(getattr(m, name)).reshape(shape)
-           for name in ("tracking_error", "rms_error", "switchings", "peak_i_L", "v_C_final",
-                        "i_L_final", "status")}
-    out["switching_frequency"] = out["switchings"] / np.asarray(params.run.t_end)
-    margin = np.asarray(model.margin_of(params)).reshape(shape)
-    out["predicted_margin"] = margin
-    out["predicted_stable"] = margin < 1.0
-    return out
-
-
-def _trace_dataset(params: Params, raw: dict[str, np.ndarray], pi_from_trace: bool = False):
+def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     """Build the labelled trace; i_L_ref is the controller's reference (Pi_hat z)_2.
 
-    With ``pi_from_trace`` the trace carries per-sample ``omega``, ``R_hat``, ``C_hat``
-    (a scheduled run, where they change at events); otherwise they are the parameters'.
+    ``raw`` holds per-sample rows (:func:`hybrid_inverter.engines.xla.record`) and the
+    model's i_L row of Pi per sample (``pi21``, ``pi22``: they change at events; under
+    droop the omega C term follows the droop's omega).
     """
     import xarray as xr
 
     p = params.flat()
     t = raw["k"][:, None] / p.run.f_s[None, :]  # (m, n): systems may have different f_s
+    raw = dict(raw, v_C=raw["x0"], i_L=raw["x1"])
     z1, z2 = raw["z1"], raw["z2"]
-    droop_run = "V_m" in raw  # the droop layer records its omega, V_m, powers, SOGI
+    droop_run = layout.droop  # the droop layer records its omega, V_m, powers, SOGI
+    pi22 = raw["pi22"]
     if droop_run:
-        m = raw["k"].shape[0]
-        raw = dict(raw)
-        for name in ("R_hat", "C_hat"):
-            raw.setdefault(name, np.broadcast_to(getattr(p.controller, name)[None, :],
-                                                 (m, p.controller.R_hat.size)))
-    if pi_from_trace:
-        omega, R_hat, C_hat = (raw[n] for n in ("omega", "R_hat", "C_hat"))  # (m, n)
-    else:
-        omega, R_hat, C_hat = p.reference.omega, p.controller.R_hat, p.controller.C_hat
-    i_ref = z1 / R_hat + omega * C_hat * z2
+        pi22 = pi22 * raw["omega"] / p.reference.omega[None, :]
+    i_ref = raw["pi21"] * z1 + pi22 * z2
     single = params.shape == ()
     dims = ("t",) if single else ("t", "system")
 
@@ -241,6 +219,12 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], pi_from_trace: bo
         "u": (dims, arr(raw["u"]).astype(np.int8),
               {"long_name": "switch input held from this sample (+1 / -1)"}),
     }
+    if layout.n > 2:  # the load's own state
+        loads = {plant_mod.LOADS[int(c)] for c in np.unique(p.plant.load)}
+        names = {ld.states[0] for ld in loads if ld.states}
+        name = names.pop() if len(names) == 1 else "x_load"
+        data[name] = (dims, arr(raw["x2"]), {"units": "A", "long_name": "current of the "
+                                              "load's inductor L_o (0 for the R load)"})
     if droop_run:
         M = np.rint(p.run.f_s / p.droop.f_droop)[None, :]
         G = droop.boxcar_gain(raw["omega"] / p.run.f_s[None, :], M)
@@ -264,7 +248,14 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], pi_from_trace: bo
         data["time"] = (dims, t, {"units": "s"})
     ds = xr.Dataset(data, coords=coords)
     for name, value in params.as_dict().items():
-        if single:
+        if name == "load":
+            codes = np.asarray(value).reshape(-1).astype(int)
+            value = np.asarray([plant_mod.LOAD_NAMES[c] for c in codes])
+            if single:
+                ds.attrs[name] = str(value[0])
+            else:
+                ds[name] = ("system", value)
+        elif single:
             ds.attrs[name] = float(value)
         else:
             ds[name] = ("system", np.asarray(value).reshape(-1))

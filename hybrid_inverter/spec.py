@@ -27,7 +27,7 @@ import numpy as np
 
 from . import jsonio
 from ._text import printable
-from ._toml import load_toml, number, reject_unknown, require_table
+from ._toml import load_toml, number, parameter_value, reject_unknown, require_table
 from .params import PARAMETERS, ParameterError, Params
 
 __all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
@@ -196,12 +196,13 @@ def _axis_values(name: str, raw: Any) -> np.ndarray:
         if len(raw) > MAX_AXIS_VALUES:
             raise SpecError(f"{where}: {len(raw):,} values, more than the limit of "
                             f"{MAX_AXIS_VALUES:,} per axis")
+        choice = name in PARAMETERS and PARAMETERS[name].choices is not None
         for i, x in enumerate(raw):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
+            if not choice and (isinstance(x, bool) or not isinstance(x, (int, float))):
                 raise SpecError(f"{where}[{i}] = {printable(repr(x), 60)} must be a number "
                                 "(every value of an axis is a number)")
-        return np.asarray([_number(x, f"{where}[{i}]") for i, x in enumerate(raw)],
-                          dtype=np.float64)
+        return np.asarray([parameter_value(name, x, f"{where}[{i}]", SpecError)
+                           for i, x in enumerate(raw)], dtype=np.float64)
     if not isinstance(raw, Mapping):
         raise SpecError(f"{where}: expected a list of values or "
                         f"{{ start = ..., stop = ..., num = ... }}, got {printable(repr(raw), 60)}")
@@ -279,7 +280,7 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
                             f"are {', '.join(PARAMETERS)}")
     fixed: dict[str, float] = {}
     for name, value in fixed_raw.items():
-        fixed[name] = _number(value, f"fixed.{name}")
+        fixed[name] = parameter_value(name, value, f"fixed.{name}", SpecError)
     for name, value in (overrides or {}).items():
         if name in axes_raw:
             raise SpecError(f"--set {name}: {name} is an axis of this sweep, not a fixed value")

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from . import kernel
+from . import program
 from .params import Params
 
 __all__ = ["SpiceError", "available", "netlist", "run_ngspice", "validate", "check_representable",
@@ -82,14 +82,20 @@ def netlist(params: Params, *, t_end: float, max_step: float | None = None,
     """
     if params.shape != () or params.droop is not None:
         raise ValueError("the ngspice netlist is for one system without droop")
+    p0 = params.flat()
+    law = p0.law
+    if (float(p0.plant.load[0]) != 0 or float(p0.plant.r_L[0]) != 0 or float(law.delay[0]) != 0
+            or float(law.dwell[0]) != 1 or float(law.hysteresis[0]) != 0):
+        raise ValueError("the ngspice netlist models the paper's circuit: load R, r_L = 0, "
+                         "the plain law")
     f_s = float(np.asarray(params.run.f_s))
     max_step = default_max_step(f_s) if max_step is None else float(max_step)
     check_representable(f_s, max_step)
     out_step = 1.0 / f_s if out_step is None else float(out_step)
     p = params.broadcast()
-    c = kernel.make_coeffs(p)
-    g1, g2, h1, h2 = (float(np.asarray(getattr(c, f)).reshape(-1)[0])
-                      for f in ("g1", "g2", "h1", "h2"))
+    prog = program.build(p)
+    g1, g2, h1 = (float(prog.k(f)[0]) for f in ("g0", "g1", "h1"))
+    h2 = float(prog.x("h2")[0])
     pl, ref, run = p.plant, p.reference, p.run
     V_m, omega, f_s = float(ref.V_m), float(ref.omega), float(run.f_s)
     dt = 1.0 / f_s

@@ -302,9 +302,11 @@ class SweepStore:
             info = PARAMETERS[name.split(".")[-1]]  # "events.I.R" describes R after event I
             long_name = info.description + (
                 f" after event {name.split('.')[1]}" if name.startswith("events.") else "")
+            attributes = {"units": info.unit, "long_name": long_name}
+            if info.choices is not None:  # the index of a name: say which is which
+                attributes["choices"] = list(info.choices)
             arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype="f8",
-                                     dimension_names=[name],
-                                     attributes={"units": info.unit, "long_name": long_name})
+                                     dimension_names=[name], attributes=attributes)
             arr[:] = values
         for name, (dtype, fill, units, desc) in variables_of(spec).items():
             group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,

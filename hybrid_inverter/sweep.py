@@ -28,9 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from . import checks, engines, jsonio, kernel
+from . import checks, engines, jsonio
+from . import metrics as metrics_mod
 from ._text import printable
 from .spec import SweepSpec
+from .status import Status
 from .store import MARKER as _MARKER
 from .store import StoreBusy, SweepError, SweepStore
 
@@ -65,18 +67,14 @@ MAX_WORKERS = 1024
 #: Grids larger than this need an explicit ``yes=True`` (``--yes``).
 DEFAULT_MAX_POINTS = 250_000
 
-#: Result variables: name -> (dtype, fill value, units, description).
+_FILL = {"f8": np.nan, "i8": -1, "i1": -1, "bool": False}
+#: Result variables: name -> (dtype, fill value, units, description): the metrics registry's
+#: (hybrid_inverter.metrics), and what a store adds.
 VARIABLES: dict[str, tuple[str, Any, str, str]] = {
-    "tracking_error": ("f8", np.nan, "V", "max |v_C - v_C_ref| over the last reference period"),
-    "rms_error": ("f8", np.nan, "V", "RMS of v_C - v_C_ref over the last reference period"),
-    "switchings": ("i8", -1, "1", "number of switchings of u over the run"),
-    "switching_frequency": ("f8", np.nan, "Hz", "mean switching frequency, switchings / t_end"),
-    "peak_i_L": ("f8", np.nan, "A", "max |i_L| over the run"),
-    "status": ("i1", -1, "1", "0 ok, 1 non-finite, 2 droop out of range (-1: not computed)"),
+    **{m.name: (m.dtype, _FILL[m.dtype], m.units, m.description
+                + (" (-1: not computed)" if m.dtype in ("i1", "i8") else ""))
+       for m in metrics_mod.REGISTRY.values() if m.name not in ("v_C_final", "i_L_final")},
     "n_steps": ("i8", -1, "1", "sampling periods simulated, round(t_end f_s)"),
-    "predicted_margin": ("f8", np.nan, "1", "Theorem 1's V_m ||Gamma||_2 (plant values; under "
-                         "droop at its closed-form operating point, inf if none)"),
-    "predicted_stable": ("bool", False, "1", "predicted margin < 1"),
     "tracked": ("bool", False, "1", "status ok and tracking error < tracked_below * V_m "
                 "(under droop: the droop's V_m at the end)"),
 }
@@ -152,28 +150,28 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
                    block_steps: int, progress: Callable[[int], None] | None):
     n = flat.size
     padded = np.concatenate([flat, np.full(pad_to - n, flat[-1])]) if pad_to > n else flat
+    progress = progress if progress is not None else False
     if spec.events:  # a scheduled run per point; the metrics refer to the final segment
         from .scenario import run_scenario
 
-        r = run_scenario(spec.scenario(padded), engine=engine, block_steps=block_steps)
-        p, metrics = r.params.flat(), r.metrics
+        r = run_scenario(spec.scenario(padded), engine=engine, block_steps=block_steps,
+                         progress=progress)
     else:
-        from .simulate import finish, setup
+        from .simulate import simulate
 
-        params = spec.params(padded).flat()
-        c, s, _ = setup(params)
-        final = engines.integrate(c, s, engine=engine, block_steps=block_steps,
-                                  progress=progress)
-        p, metrics = params, finish(c, final, params)
+        r = simulate(spec.params(padded), engine=engine, block_steps=block_steps,
+                     progress=progress)
+    p, metrics = r.params.flat(), r.metrics
     out = {name: np.asarray(metrics[name]).reshape(-1)[:n] for name in variables_of(spec)
            if name in metrics}
     out["status"] = out["status"].astype(np.int8)
+    out["theory_status"] = out["theory_status"].astype(np.int8)
     out["switchings"] = out["switchings"].astype(np.int64)
     out["n_steps"] = np.asarray(p.run.n_steps)[:n]
     # relative to the reference's amplitude at the end: under droop, the droop's V_m
     V_m = out["V_m_final"] if "V_m_final" in out else np.asarray(p.reference.V_m)[:n]
     with np.errstate(invalid="ignore"):
-        out["tracked"] = ((out["status"] == kernel.STATUS_OK)
+        out["tracked"] = ((out["status"] == Status.OK)
                           & (out["tracking_error"] < spec.tracked_below * V_m))
     return out, sum(int(x) for x in out["n_steps"])  # exact, whatever the counts
 
@@ -266,7 +264,7 @@ def run_sweep(
     overwrite: bool = False,
     engine: str = "auto",
     chunk_points: int = DEFAULT_CHUNK_POINTS,
-    block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
+    block_steps: int = engines.DEFAULT_BLOCK_STEPS,
     yes: bool = False,
     max_points: int = DEFAULT_MAX_POINTS,
     progress: bool | None = None,

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, kernel
+from hybrid_inverter import Params, engines, program
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,12 +28,11 @@ def test_peer_matches_the_reference(peer):
     p = Params.create(R=rng.uniform(10, 100, n), V_m=rng.uniform(50, 800, n),
                       t_end=rng.uniform(0.002, 0.004, n), v_C0=rng.uniform(-60, 60, n)
                       ).broadcast()
-    c = kernel.make_coeffs(p)
-    s = kernel.init_state(p, c)
-    ref = kernel.finalize(c, kernel.integrate(c, s))
-    err, nsw = peers.PEERS[peer](c, s, int(np.max(p.n_steps)))
-    np.testing.assert_allclose(err, np.asarray(ref.tracking_error), rtol=1e-6)
-    assert np.max(np.abs(nsw - np.asarray(ref.switchings))) <= 4
+    prog = program.build(p)
+    ref = program.finish(engines.integrate(prog, engine="xla"))
+    err, nsw = peers.PEERS[peer](prog, prog, int(np.max(p.n_steps)))
+    np.testing.assert_allclose(err, ref["tracking_error"], rtol=1e-6)
+    assert np.max(np.abs(nsw - ref["switchings"])) <= 4
 
 
 def test_throughput_gate_passes_on_ratios(tmp_path):

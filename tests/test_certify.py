@@ -114,6 +114,45 @@ def test_certificate_maps_join_the_sweep_store(tmp_path):
     assert np.isfinite(ds["tracking_error"].values).all()  # simulation results kept
 
 
+# -- any load type -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("load", ["RL"])
+def test_every_certificate_works_for_other_loads(load):
+    from hybrid_inverter import Params, theory
+
+    p = Params.create(load=load, r_L=0.1)
+    r = cert.certify_P(params=p)
+    assert r.certified and r.relative_difference < RTOL_SDP
+    assert np.asarray(r.P_certified).shape == (3, 3)
+    A = cert.plant_A(p)(50.0)
+    np.testing.assert_allclose(r.P_closed_form, theory.lyapunov(A, 1.0), rtol=1e-12)
+    # a controller built for R_hat = 50: the certified plant loads, checked on both sides
+    rng = cert.fixed_controller_range(50.0, params=p)
+    assert rng.checked and rng.R_min < 50.0 < rng.R_max
+    P = cert.model_P(p)
+    eps = 1e-3
+    for R in (rng.R_min * (1 + eps), min(rng.R_max * (1 - eps), 1e6)):
+        assert cert.lyapunov_max_eig(P, R, A_of=cert.plant_A(p)) < 0
+    # one P for an interval of R, verified inside
+    b = cert.robust_common_P((30.0, 80.0), params=p, min_decay_rate=1e-3)
+    assert b.certified and b.verified_points > 100
+    with pytest.raises(ValueError, match="range of R only"):
+        cert.robust_common_P((30.0, 80.0), (4e-4, 5e-4), params=p)
+
+
+def test_certificate_maps_over_load_types(tmp_path):
+    spec = parse_spec({"fixed": {"t_end": 0.005, "r_L": 0.1},
+                       "axes": {"load": ["R", "RL"], "R": [30.0, 50.0]}})
+    summary = cert.certify_sweep(spec, tmp_path / "s")
+    assert summary["n_unique"] == 4 and summary["n_P_certified"] == 4
+    run_sweep(spec, tmp_path / "s")
+    ds = open_sweep(tmp_path / "s").load()
+    assert ds["certified_stable"].values.all()
+    assert list(ds["load"].values) == [0.0, 1.0]
+    assert ds["load"].attrs["choices"] == ["R", "RL"]
+    assert (ds["status"].values == 0).all()
+
+
 def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "hybrid_inverter", "certify", *args],
                           capture_output=True, text=True, env=dict(os.environ, CI="1"),
@@ -132,6 +171,8 @@ def test_cli_certify_json_and_options():
     assert d["fixed_controller"]["plant_range_certified"] is True
     text = run_cli()
     assert text.returncode == 0 and "CERTIFIED" in text.stdout
+    rl = run_cli("--set", "load=RL", "--fixed-controller", "R_hat=50")
+    assert rl.returncode == 0 and "load = RL" in rl.stdout and "CERTIFIED" in rl.stdout
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -6,11 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, droop, engines, kernel, simulate
+from hybrid_inverter import Params, droop, simulate
 from hybrid_inverter.cli import main
 from hybrid_inverter.engines import numba_cpu
 from hybrid_inverter.params import ParameterError
 from hybrid_inverter.scenario import ScenarioError, parse_scenario, run_scenario
+from hybrid_inverter.status import Status
 
 #: The measurement of an exact sinusoid, after the SOGI and the low-pass have settled:
 #: exact up to rounding accumulated over the run.
@@ -155,9 +156,9 @@ def test_numba_droop_engine_matches_the_reference():
     a = simulate(p, engine="xla")
     b = simulate(p, engine="numba")
     np.testing.assert_array_equal(a.metrics["status"], b.metrics["status"])
-    assert np.any(a.metrics["status"] == kernel.STATUS_DROOP)  # k_p = 20 goes out of range
+    assert np.any(a.metrics["status"] == Status.DROOP)  # k_p = 20 goes out of range
     for gain, rtol in RTOL_ENGINE_BY_GAIN.items():
-        sel = (k_p == gain) & (a.metrics["status"] == kernel.STATUS_OK)
+        sel = (k_p == gain) & (a.metrics["status"] == Status.OK)
         assert sel.sum() >= 5
         for name in ("tracking_error", "rms_error", "omega_final", "V_m_final", "P_final"):
             np.testing.assert_allclose(b.metrics[name][sel], a.metrics[name][sel], rtol=rtol,
@@ -329,23 +330,17 @@ def test_settling_time():
     assert math.isinf(droop.settling_time(t, 1 + 0 * t, 0.0, band=0.5))
 
 
-def test_engines_integrate_accepts_droop_batches():
-    p = Params.create(t_end=0.01, k_p=0.01).broadcast()
-    c = droop.make_coeffs(p)
-    s = droop.init_state(p, c)
-    out = engines.integrate(c, s, engine="xla")
-    assert isinstance(out, droop.DroopState)
-
-
-def test_one_period_loop_equals_the_per_sample_update():
-    """xla: the loop specialized to one droop period M does what the per-sample one does."""
-    p = Params.create(t_end=0.0123, k_p=[0.01, 0.5], v_C0=[0.0, 40.0]).broadcast()
-    c = droop.make_coeffs(p)
-    s = droop.init_state(p, c)
-    assert droop.stepper_for(c).M == 100
-    a = kernel.integrate(c, s, block_steps=997, stepper=droop.DroopStepper)
-    b = kernel.integrate(c, s, block_steps=997, stepper=droop.stepper_for(c))
-    for name in ("v_C", "i_L", "z1"):
-        np.testing.assert_allclose(getattr(b.base, name), getattr(a.base, name), rtol=1e-12)
-    np.testing.assert_allclose(b.omega, a.omega, rtol=1e-14)
-    np.testing.assert_array_equal(b.base.n_switch, a.base.n_switch)
+@pytest.mark.parametrize("engine", ["xla", pytest.param("numba", marks=needs_numba)])
+def test_systems_with_different_droop_periods_run_as_they_would_alone(engine):
+    """The driver groups a batch by droop period M; each group is what it is alone."""
+    f_droop = np.array([1e4, 5e3, 1e4])
+    p = Params.create(t_end=0.0123, k_p=[0.01, 0.5, 0.2], v_C0=[0.0, 40.0, 10.0],
+                      f_droop=f_droop)
+    both = simulate(p, engine=engine, block_steps=997)
+    for j in range(3):
+        alone = simulate(p[j], engine=engine)
+        for name in ("v_C_final", "omega_final", "switchings"):
+            assert both.metrics[name][j] == alone.metrics[name], (j, name)
+        # XLA may fuse (and round) the window's error differently in a batch of another size
+        assert both.metrics["tracking_error"][j] == pytest.approx(
+            alone.metrics["tracking_error"], rel=1e-12)

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, engines, kernel, simulate
+from hybrid_inverter import Params, engines, simulate
 from hybrid_inverter.engines import EngineError, numba_cpu
+from hybrid_inverter.status import Status
 
 #: The switching law is discontinuous: engines that round differently (XLA may contract
 #: a multiply-add into an FMA, numba does not) can flip a decision where B^T P e is within
@@ -28,7 +29,7 @@ def varied_batch(n=45):
 
 def assert_metrics_agree(a, b):
     np.testing.assert_array_equal(a.metrics["status"], b.metrics["status"])
-    ok = a.metrics["status"] == kernel.STATUS_OK
+    ok = a.metrics["status"] == Status.OK
     for name in ("tracking_error", "rms_error", "peak_i_L"):
         np.testing.assert_allclose(b.metrics[name][ok], a.metrics[name][ok], rtol=RTOL_ENGINE,
                                    err_msg=name)

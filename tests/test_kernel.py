@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from hybrid_inverter import Params, kernel, simulate
+from hybrid_inverter import Params, engines, law, program, simulate
 from hybrid_inverter._x64 import require_float64
+from hybrid_inverter.engines import xla
+from hybrid_inverter.status import Status
+from hybrid_inverter.step import JAX_OPS, NUMPY_OPS, Rows
 
 #: Metrics of two float64 implementations of the same sampled system (same decisions).
 RTOL_METRIC = 1e-9
@@ -69,16 +72,20 @@ def test_kernel_matches_independent_numpy_loop(overrides):
         assert got[name] == pytest.approx(ref[name], rel=RTOL_METRIC, abs=1e-9), name
 
 
-def test_sign_of_zero_is_plus_one():
+@pytest.mark.parametrize("ops", [NUMPY_OPS, JAX_OPS], ids=["numpy", "jax"])
+def test_sign_of_zero_is_plus_one(ops):
     """u = -sign(B^T P e) with sign(0) = +1: a zero switching function gives u = -1."""
-    z = jnp.zeros(3)
-    c = kernel.Coeffs(a11=z, a12=z, a21=z, a22=z, b1=z, b2=z, cos_wdt=z, sin_wdt=z,
-                      g1=jnp.array([0.0, 1.0, 1.0]), g2=z, h1=z, h2=z, n_end=z, k_win=z)
-    # B^T P e = 0 exactly, as +0.0 and as -0.0
-    u = kernel.decide(c, jnp.array([0.0, 0.0, -0.0]), z, z, z)
-    np.testing.assert_array_equal(np.asarray(u), [-1.0, -1.0, -1.0])
-    u = kernel.decide(c, jnp.array([0.0, 1e-300, -1e-300]), z, z, z)
-    np.testing.assert_array_equal(np.asarray(u), [-1.0, -1.0, 1.0])
+    prog = program.build(Params.create(R=[40.0, 50.0, 60.0], t_end=1e-5))
+    lay = prog.layout
+    _, decide = law.make_decide(lay.k, lay.x, lay.n, lay.variants, ops)
+    K, X = np.zeros_like(prog.K), np.zeros_like(prog.X)
+    K[lay.k["g0"]] = [0.0, 1.0, 1.0]
+    act = np.zeros(3, bool)
+    for v, want in (([0.0, 0.0, -0.0], [-1.0, -1.0, -1.0]),  # B^T P e = +0.0 and -0.0
+                    ([0.0, 1e-300, -1e-300], [-1.0, -1.0, 1.0])):
+        X[lay.x["x0"]] = v
+        u = decide(Rows(K), Rows(X), None, 0, act)
+        np.testing.assert_array_equal(np.asarray(u), want)
 
 
 def test_vmap_batch_equals_loop_of_single_runs():
@@ -130,7 +137,7 @@ def test_fig3_converges_and_above_cutoff_does_not():
     V_m = np.array([177.0] * 5 + [800.0])
     r = simulate(Params.create(t_end=t_end, V_m=V_m))
     err = r.metrics["tracking_error"]
-    assert np.all(r.metrics["status"] == kernel.STATUS_OK)
+    assert np.all(r.metrics["status"] == Status.OK)
     assert np.all(np.diff(err[:5]) < 0), err
     assert err[0] > 10.0  # still far off at 0.5 s: the 70 V offset decays slowly
     assert err[4] < 0.01 * 177.0  # within 1 % of V_m at 4 s
@@ -153,17 +160,23 @@ def test_float32_inputs_are_refused():
 
 
 def test_block_plan_splits_evenly():
-    assert kernel.block_plan(100_000, 65_536) == (2, 50_000)
-    n_blocks, per = kernel.block_plan(4_000_000, 1 << 17)
+    assert engines.block_plan(100_000, 65_536) == (2, 50_000)
+    n_blocks, per = engines.block_plan(4_000_000, 1 << 17)
     assert n_blocks * per >= 4_000_000 and n_blocks * per - 4_000_000 < n_blocks
 
 
+def test_window_split():
+    assert engines.window_split(0, 10, 20) == [(0, 10, False)]
+    assert engines.window_split(0, 30, 20) == [(0, 20, False), (20, 30, True)]
+    assert engines.window_split(25, 30, 20) == [(25, 30, True)]
+
+
 def test_blocks_compile_once_and_do_not_retrace():
-    """The block program is compiled once per (batch size, block length, window) and
-    reused for every block of a long horizon and for new parameter values."""
+    """The span program is compiled once per (batch size, layout, window) and reused for
+    every block of a long horizon and for new parameter values."""
     p = Params.create(R=np.array([40.0, 60.0]), t_end=0.03)
     simulate(p, engine="xla", block_steps=10_000)  # 3 blocks: lean, lean, window
-    before = kernel._run_block._cache_size()
+    before = xla._span._cache_size()
     simulate(Params.create(R=np.array([45.0, 70.0]), t_end=0.03), engine="xla",
              block_steps=10_000)
-    assert kernel._run_block._cache_size() == before
+    assert xla._span._cache_size() == before

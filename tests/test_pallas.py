@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, engines, kernel, simulate
+from hybrid_inverter import Params, engines, program, simulate
 from hybrid_inverter.engines import pallas_gpu
 
 pytestmark = pytest.mark.skipif(not pallas_gpu.available(), reason="Pallas does not import")
@@ -19,8 +19,8 @@ def small_varied_batch(n=21):
 
 
 def test_pallas_kernel_runs_the_reference_step_exactly():
-    # the kernel applies kernel.step itself to blocks of systems: on the CPU (interpret
-    # mode) the arithmetic is XLA's, so the results are the reference's bit for bit
+    # the kernel runs the reference engine's loop of the one step on blocks of systems: on
+    # the CPU (interpret mode) the arithmetic is XLA's, so the results are bit for bit
     p = small_varied_batch()
     a = simulate(p, engine="xla")
     b = simulate(p, engine="pallas")
@@ -30,17 +30,27 @@ def test_pallas_kernel_runs_the_reference_step_exactly():
         np.testing.assert_array_equal(b.metrics[name], a.metrics[name], err_msg=name)
 
 
+def run_blocked(prog, block, block_steps):
+    r = pallas_gpu.prepare(prog.layout, 1, prog.K, prog.X, prog.E, block=block)
+    k, n = 0, int(prog.n_end.max())
+    while k < n:
+        b = min(n, k + block_steps)
+        for a, c, window in engines.window_split(k, b, int(prog.E[1].min())):
+            r.span(a, c, window)
+        k = b
+    X, E = r.result()
+    return program.finish(prog.replace(X=X, E=E))
+
+
 def test_pallas_blocking_and_padding_do_not_change_results():
-    p = small_varied_batch(13).broadcast()
-    c = kernel.make_coeffs(p)
-    s = kernel.init_state(p, c)
-    ref = kernel.finalize(c, pallas_gpu.integrate(c, s, block=8))
-    other = kernel.finalize(c, pallas_gpu.integrate(c, s, block=4, block_steps=777))
+    prog = program.build(small_varied_batch(13))
+    ref = run_blocked(prog, 8, 1 << 17)
+    other = run_blocked(prog, 4, 777)
     for name in ("tracking_error", "switchings", "v_C_final"):
-        np.testing.assert_array_equal(getattr(other, name), getattr(ref, name))
+        np.testing.assert_array_equal(other[name], ref[name])
 
 
-def test_auto_picks_pallas_on_a_gpu_and_droop_runs_on_the_reference(monkeypatch):
+def test_auto_picks_pallas_on_a_gpu_and_runs_droop_and_variants(monkeypatch):
     import jax
 
     monkeypatch.setattr(pallas_gpu, "_WORKS", {})
@@ -51,6 +61,10 @@ def test_auto_picks_pallas_on_a_gpu_and_droop_runs_on_the_reference(monkeypatch)
     monkeypatch.setattr(pallas_gpu, "_WORKS", {"gpu": False})
     assert engines.resolve("auto") == "xla"  # a GPU stack that cannot lower the kernel
     monkeypatch.undo()
-    p = Params.create(t_end=0.002, k_p=0.01)
+    p = Params.create(t_end=0.002, k_p=0.01)  # the droop layer runs in the kernel too
     np.testing.assert_array_equal(simulate(p, engine="pallas").metrics["omega_final"],
                                   simulate(p, engine="xla").metrics["omega_final"])
+    p = Params.create(t_end=0.002, load="RL", delay=[0, 2], dwell=3, hysteresis=0.3)
+    a, b = simulate(p, engine="pallas"), simulate(p, engine="xla")
+    for name in ("tracking_error", "switchings", "thd"):
+        np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)

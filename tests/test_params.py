@@ -86,7 +86,7 @@ def test_array_values_broadcast_into_a_batch_and_errors_say_where():
 def test_records_are_pytrees_that_pass_through_jit():
     plant = Plant.create(R=np.array([10.0, 20.0]))
     leaves = jax.tree_util.tree_leaves(plant)
-    assert len(leaves) == 4
+    assert len(leaves) == 7  # load, R, L, C, V_DC, L_o, r_L
     doubled = jax.jit(lambda p: jax.tree_util.tree_map(lambda x: 2 * x, p))(plant)
     assert isinstance(doubled, Plant)
     np.testing.assert_allclose(np.asarray(doubled.R), [20.0, 40.0])
@@ -94,6 +94,8 @@ def test_records_are_pytrees_that_pass_through_jit():
 
 def test_every_parameter_has_a_record_and_unit_text():
     for info in PARAMETERS.values():
-        assert info.record in {"plant", "reference", "controller", "run", "droop"}
-        assert info.range_text().startswith("a finite number")
+        assert info.record in {"plant", "reference", "controller", "law", "run", "droop"}
+        want = ("one of " if info.choices else "a whole number" if info.integer
+                else "a finite number")
+        assert info.range_text().startswith(want), info.name
     assert Reference.create(f=60.0).f == pytest.approx(60.0)

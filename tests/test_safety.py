@@ -113,15 +113,20 @@ def test_shipped_files_are_used_by_name_from_any_folder(tmp_path):
 def test_numba_cache_is_keyed_on_every_compiled_source():
     import hashlib
 
-    from hybrid_inverter import droop, kernel
+    from hybrid_inverter import droop, law, metrics, program, step
     from hybrid_inverter.engines import numba_cpu
 
+    # every module whose functions the kernel compiles is hashed into its name
+    assert {Path(p).name for p in numba_cpu.SOURCES} == {
+        Path(m.__file__).name for m in (numba_cpu, step, law, metrics, droop)}
     h = hashlib.sha256()
-    for path in (numba_cpu.__file__, droop.__file__, kernel.__file__):
+    for path in numba_cpu.SOURCES:
         h.update(Path(path).read_bytes())
     assert numba_cpu.SOURCE_KEY == h.hexdigest()[:16]
-    kernel_ = numba_cpu._kernel(True, False)
+    layout = program.build(Params.create(t_end=1e-5)).layout
+    kernel_ = numba_cpu.kernel(layout, True)
     assert numba_cpu.SOURCE_KEY in kernel_.py_func.__qualname__  # names its cache files
+    assert layout.key in kernel_.py_func.__qualname__  # and the layout it was built for
 
 
 # -- 2. never delete or overwrite what the tool did not write ----------------------------------

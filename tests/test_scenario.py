@@ -1,6 +1,5 @@
 """Scheduled runs: events at segment boundaries, updated and fixed controllers."""
 
-import dataclasses
 import os
 import subprocess
 import sys
@@ -9,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, kernel, simulate
+from hybrid_inverter import Params, simulate
 from hybrid_inverter.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
 
 METRICS = ("tracking_error", "rms_error", "switchings", "peak_i_L", "v_C_final", "i_L_final",
@@ -42,22 +41,20 @@ def test_updated_controller_equals_a_fresh_run_from_the_state_at_the_event(engin
                           "events": [{"t": t_e, "R": 80.0, "controller": "updated"}]})
     got = run_scenario(scn, engine=engine).summary()
     # the state at the event, from a plain run that stops there
-    head = Params.create(t_end=t_e)
-    from hybrid_inverter import engines
+    from hybrid_inverter import engines, program
 
-    c0 = kernel.make_coeffs(head)
-    s_e = engines.integrate(c0, kernel.init_state(head, c0), engine=engine)
+    head = program.build(Params.create(t_end=t_e))
+    at_event = engines.integrate(head, engine=engine)
     # a fresh run of the new system for the rest of the horizon, started from that state
-    tail = Params.create(R=80.0, t_end=t_end - t_e)
-    c1 = kernel.make_coeffs(tail)
-    s1 = dataclasses.replace(kernel.init_state(tail, c1), v_C=s_e.v_C, i_L=s_e.i_L,
-                             z1=s_e.z1, z2=s_e.z2, u_prev=s_e.u_prev,
-                             n_switch=s_e.n_switch, peak_i_L=s_e.peak_i_L)
-    m = kernel.finalize(c1, engines.integrate(c1, s1, engine=engine))
-    assert got["v_C_final"] == float(m.v_C_final[0])
-    assert got["i_L_final"] == float(m.i_L_final[0])
-    assert got["tracking_error"] == float(m.tracking_error[0])
-    assert got["switchings"] == int(m.switchings[0])
+    tail = program.build(Params.create(R=80.0, t_end=t_end - t_e))
+    X = np.array(tail.X)
+    for name in ("x0", "x1", "z1", "z2", "u_prev", "n_switch", "peak_i_L"):
+        X[tail.layout.x[name]] = at_event.x(name)
+    m = program.finish(engines.integrate(tail.replace(X=X), engine=engine))
+    assert got["v_C_final"] == float(m["v_C_final"][0])
+    assert got["i_L_final"] == float(m["i_L_final"][0])
+    assert got["tracking_error"] == float(m["tracking_error"][0])
+    assert got["switchings"] == int(m["switchings"][0])
     assert got["R_hat"] == 80.0
 
 

@@ -1,16 +1,21 @@
-"""Interchangeable back ends for the hot loop; every engine gives the reference's metrics.
+"""Interchangeable back ends that execute a :class:`~hybrid_inverter.program.Program`.
 
-* ``xla``: the reference, :func:`hybrid_inverter.kernel.integrate` (``vmap`` of the one
-  step definition, ``lax.fori_loop`` over time). Runs wherever JAX runs.
-* ``numba``: :mod:`hybrid_inverter.engines.numba_cpu`, the time loop inside a compiled
-  CPU kernel with blocks of systems in registers; several times faster on CPUs.
-* ``pallas``: :mod:`hybrid_inverter.engines.pallas_gpu`, the time loop inside a Pallas
-  kernel, one lane per system, for GPUs (where XLA pays microseconds per loop iteration
-  from the host).  Off GPU it runs in Pallas' interpret mode (slow: for tests).  Plain
-  batches only; droop batches run on ``xla``.
+Every engine runs the one step of :mod:`hybrid_inverter.step`; they differ in how they loop:
+
+* ``xla``: the reference, :mod:`hybrid_inverter.engines.xla` (the step traced by JAX over
+  rows of the whole batch, ``lax.fori_loop`` over time). Runs wherever JAX runs.
+* ``numba``: :mod:`hybrid_inverter.engines.numba_cpu`, the step compiled by numba, the time
+  loop inside the kernel with blocks of systems in registers; several times faster on CPUs.
+* ``pallas``: :mod:`hybrid_inverter.engines.pallas_gpu`, the JAX-traced step inside a
+  Pallas kernel with the time loop inside, one lane per system, for GPUs (where XLA pays
+  microseconds per loop iteration from the host).  Off GPU it runs in Pallas' interpret
+  mode (slow: for tests).
 * ``auto`` (default): ``numba`` when JAX's default backend is the CPU and numba imports,
   ``pallas`` on a GPU, otherwise ``xla``.
 
+The blocked driver is written once, here (:func:`integrate`): blocks of ``block_steps``
+samples (progress between blocks), each split where the tracking window starts (spans
+before every window skip its bookkeeping), systems grouped by their droop period M.
 Engines agree within the tolerances stated in ``tests/test_engines.py``.
 """
 
@@ -21,11 +26,15 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from .. import _x64, checks, kernel
+from .. import checks
 
-__all__ = ["ENGINES", "resolve", "integrate"]
+__all__ = ["ENGINES", "DEFAULT_BLOCK_STEPS", "resolve", "integrate", "block_plan",
+           "window_split"]
 
 ENGINES = ("auto", "xla", "numba", "pallas")
+
+#: Default number of steps per block (about 0.1 s of simulated time at 1 MHz).
+DEFAULT_BLOCK_STEPS = 1 << 17
 
 
 class EngineError(checks.ArgumentError):
@@ -49,54 +58,75 @@ def resolve(engine: str = "auto") -> str:
     return engine
 
 
-def integrate(c, s, *, engine: str = "auto", k_start: int = 0,
-              k_stop: int | None = None, block_steps: int = kernel.DEFAULT_BLOCK_STEPS,
-              progress: Callable[[int], None] | None = None):
-    """Advance a batch with the chosen engine (see :func:`hybrid_inverter.kernel.integrate`).
+def _module(name: str):
+    from . import numba_cpu, pallas_gpu, xla
 
-    ``c, s`` are a plain batch (``Coeffs``, ``State``) or a droop batch (``DroopCoeffs``,
-    ``DroopState`` of :mod:`hybrid_inverter.droop`).
+    return {"xla": xla, "numba": numba_cpu, "pallas": pallas_gpu}[name]
+
+
+def block_plan(n_total: int, block_steps: int) -> tuple[int, int]:
+    """Split ``n_total`` items into equal blocks of at most ``block_steps``.
+
+    Returns ``(n_blocks, per_block)``; the last block may be shorter.
+    """
+    n_blocks = max(1, -(-n_total // max(1, block_steps)))
+    return n_blocks, -(-n_total // n_blocks)
+
+
+def window_split(a: int, b: int, first_win: int) -> list[tuple[int, int, bool]]:
+    """Samples [a, b) as spans ``(start, stop, window)``: window bookkeeping only from
+    ``first_win`` (the earliest window of the batch) on."""
+    if b <= first_win:
+        return [(a, b, False)]
+    if a >= first_win:
+        return [(a, b, True)]
+    return [(a, first_win, False), (first_win, b, True)]
+
+
+def groups_of(prog) -> list[np.ndarray | None]:
+    """Systems by droop period M (None: all of them share one)."""
+    Ms = np.unique(prog.M)
+    if Ms.size == 1:
+        return [None]
+    return [np.nonzero(prog.M == m)[0] for m in Ms]
+
+
+def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | None = None,
+              block_steps: int = DEFAULT_BLOCK_STEPS,
+              progress: Callable[[int], None] | None = None):
+    """Advance a program from sample ``k_start`` to ``k_stop`` (default: the largest N).
+
+    Returns the program with its state rows ``X``, ``E`` at ``k_stop`` (systems with a
+    smaller N are frozen at their own N).  Results do not depend on ``block_steps``.
     """
     name = resolve(engine)
     block_steps = checks.integer("block_steps", block_steps)
     k_start = checks.integer("k_start", k_start, minimum=0)
-    if k_stop is not None:
-        k_stop = checks.integer("k_stop", k_stop, minimum=k_start)
-    _x64.require_float64(c.a11, s.v_C)
-    from ..droop import DroopCoeffs, stepper_for
-
-    stepper = stepper_for(c) if isinstance(c, DroopCoeffs) else kernel.PlainStepper
-    if name == "pallas" and stepper is kernel.PlainStepper:
-        from . import pallas_gpu
-
-        return pallas_gpu.integrate(c, s, k_start=k_start, k_stop=k_stop,
-                                    block_steps=block_steps, progress=progress)
-    if name == "numba":
-        from . import numba_cpu
-
-        return numba_cpu.integrate(c, s, k_start=k_start, k_stop=k_stop,
-                                   block_steps=block_steps, progress=progress)
-    n = int(np.shape(c.a11)[0]) if np.ndim(c.a11) else 1
-    devices = jax.local_devices()
-    if len(devices) == 1 or n < len(devices):
-        return kernel.integrate(c, s, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
-                                progress=progress, stepper=stepper)
-    # Shard the batch across every local device (each system is independent, so the
-    # partitioned program computes exactly what one device would).
     if k_stop is None:
-        k_stop = int(np.max(np.asarray(c.n_end)))
-    pad = -n % len(devices)
-    mesh = jax.sharding.Mesh(np.array(devices), ("systems",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("systems"))
-
-    def place(x):
-        x = np.asarray(x)
-        if pad:
-            x = np.concatenate([x, np.repeat(x[-1:], pad)])
-        return jax.device_put(x, sharding)
-
-    c2 = jax.tree_util.tree_map(place, c)
-    s2 = jax.tree_util.tree_map(place, s)
-    out = kernel.integrate(c2, s2, k_start=k_start, k_stop=k_stop, block_steps=block_steps,
-                           progress=progress, stepper=stepper)
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
+        k_stop = int(prog.n_end.max())
+    k_stop = checks.integer("k_stop", k_stop, minimum=k_start)
+    mod = _module(name)
+    parts = []
+    for idx in groups_of(prog):
+        sub = (prog.K, prog.X, prog.E) if idx is None else (prog.K[:, idx], prog.X[:, idx],
+                                                             prog.E[:, idx])
+        M = int(prog.M[0] if idx is None else prog.M[idx[0]])
+        parts.append((idx, mod.prepare(prog.layout, M, *sub)))
+    first_win = int(prog.E[1].min())
+    k = k_start
+    while k < k_stop:
+        k_next = min(k_stop, k + max(1, block_steps))
+        for a, b, window in window_split(k, k_next, first_win):
+            for _, runner in parts:
+                runner.span(a, b, window)
+        if progress is not None:
+            progress(k_next - k)
+        k = k_next
+    X, E = np.array(prog.X), np.array(prog.E)
+    for idx, runner in parts:
+        Xg, Eg = runner.result()
+        if idx is None:
+            X, E = Xg, Eg
+        else:
+            X[:, idx], E[:, idx] = Xg, Eg
+    return prog.replace(X=X, E=E)

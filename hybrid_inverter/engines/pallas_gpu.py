@@ -1,37 +1,29 @@
-"""GPU engine: a Pallas kernel with the whole time loop inside, one lane per system.
+"""GPU engine: a Pallas kernel with the whole time span inside, one lane per system.
 
 On GPUs, XLA drives ``while`` loops from the host at a few microseconds per iteration
-whatever the batch, so the reference engine (a ``fori_loop`` of vmapped steps) spends
-seconds per million steps before any arithmetic.  Here each program of the Pallas grid
-loads a block of ``BLOCK`` systems into registers, runs the time span with a
-``fori_loop`` compiled into the kernel, and writes the block back once.
+whatever the batch, so the reference engine spends seconds per million steps before any
+arithmetic.  Here each program of the Pallas grid loads a block of ``BLOCK`` systems'
+rows into registers, runs the span with the loop compiled into the kernel, and writes the
+rows back once.
 
-The step inside is :func:`hybrid_inverter.kernel.step` itself, applied to vectors of
-``BLOCK`` systems (it is elementwise), so the update is defined once.  Off GPU the same
-kernel runs in Pallas' interpret mode (slow; it is how the tests exercise this code on
-CPU).  Plain batches only: droop batches run on the reference engine.
+The loop inside is :func:`hybrid_inverter.engines.xla.run_rows`, the one step definition
+traced by JAX on vectors of ``BLOCK`` systems, so the update is defined once (droop
+included).  Off GPU the same kernel runs in Pallas' interpret mode (slow; it is how the
+tests exercise this code on CPU).
 """
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 
-from .. import kernel
-from ..kernel import Coeffs, State
-
-__all__ = ["available", "integrate", "BLOCK"]
+__all__ = ["available", "works", "prepare", "BLOCK"]
 
 #: Systems per program (a power of two, as Triton's blocks must be).
 BLOCK = 128
-
-_COEFF_FIELDS = kernel.COEFF_FIELDS
-_STATE_FIELDS = kernel.STATE_FIELDS
 
 
 def available() -> bool:
@@ -55,12 +47,13 @@ def works() -> bool:
     backend = jax.default_backend()
     if backend not in _WORKS:
         try:
+            from .. import program
             from ..params import Params
 
-            p = Params.create(t_end=4e-6).broadcast()
-            c = kernel.make_coeffs(p)
-            out = integrate(c, kernel.init_state(p, c), interpret=backend != "gpu")
-            _WORKS[backend] = bool(np.isfinite(np.asarray(out.v_C)).all())
+            prog = program.build(Params.create(t_end=4e-6))
+            r = prepare(prog.layout, 1, prog.K, prog.X, prog.E, interpret=backend != "gpu")
+            r.span(0, 4, True)
+            _WORKS[backend] = bool(np.isfinite(r.result()[0]).all())
         except Exception as exc:  # noqa: BLE001 - any lowering or runtime failure
             import warnings
 
@@ -70,81 +63,67 @@ def works() -> bool:
     return _WORKS[backend]
 
 
-def _kernel(window: bool, n_c: int, n_s: int):
+def _kernel(layout, M: int, window: bool, nk: int, nx: int):
+    from .xla import run_rows
+
     def run(kk_ref, *refs):
-        c_refs = refs[:n_c]
-        ne_ref, kw_ref = refs[n_c], refs[n_c + 1]
-        s_refs = refs[n_c + 2:n_c + 2 + n_s]
-        out_refs = refs[n_c + 2 + n_s:]
-        c = Coeffs(**{f: r[...] for f, r in zip(_COEFF_FIELDS, c_refs, strict=True)},
-                   n_end=ne_ref[...], k_win=kw_ref[...])
-        s = State(**{f: r[...] for f, r in zip(_STATE_FIELDS, s_refs, strict=True)})
-
-        def body(k, st):
-            return kernel.step(c, st, k, window=window)[0]
-
-        s = lax.fori_loop(kk_ref[0], kk_ref[1], body, s)
-        for f, r in zip(_STATE_FIELDS, out_refs, strict=True):
-            r[...] = getattr(s, f)
+        K = tuple(r[...] for r in refs[:nk])
+        X = tuple(r[...] for r in refs[nk:nk + nx])
+        E = tuple(r[...] for r in refs[nk + nx:nk + nx + 3])
+        out = refs[nk + nx + 3:]
+        X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1])
+        for r, value in zip(out, X + E, strict=True):
+            r[...] = value
 
     return run
 
 
-@partial(jax.jit, static_argnames=("window", "interpret", "block"))
-def _call(kk, C, n_end, k_win, S, *, window: bool, interpret: bool, block: int):
+@partial(jax.jit, static_argnames=("layout", "M", "window", "interpret", "block"))
+def _call(kk, K, X, E, *, layout, M, window: bool, interpret: bool, block: int):
     from jax.experimental import pallas as pl
 
-    n = n_end.shape[0]
+    n = K[0].shape[0]
     spec = pl.BlockSpec((block,), lambda i: (i,))
-    out_shape = [jax.ShapeDtypeStruct((n,), x.dtype) for x in S]
-    return pl.pallas_call(
-        _kernel(window, len(C), len(S)),
+    out_shape = [jax.ShapeDtypeStruct((n,), x.dtype) for x in X + E]
+    res = pl.pallas_call(
+        _kernel(layout, M, window, len(K), len(X)),
         out_shape=out_shape,
         grid=(n // block,),
-        in_specs=[pl.BlockSpec((2,), lambda i: (0,))] + [spec] * (len(C) + 2 + len(S)),
-        out_specs=[spec] * len(S),
+        in_specs=[pl.BlockSpec((2,), lambda i: (0,))] + [spec] * (len(K) + len(X) + len(E)),
+        out_specs=[spec] * (len(X) + len(E)),
         interpret=interpret,
-    )(kk, *C, n_end, k_win, *S)
+    )(kk, *K, *X, *E)
+    return tuple(res[:len(X)]), tuple(res[len(X):])
 
 
-def integrate(c: Coeffs, s: State, *, k_start: int = 0, k_stop: int | None = None,
-              block_steps: int = kernel.DEFAULT_BLOCK_STEPS, progress=None,
-              interpret: bool | None = None, block: int = BLOCK) -> State:
-    """Same contract as :func:`hybrid_inverter.kernel.integrate`, in a Pallas kernel.
+class _Runner:
+    def __init__(self, layout, M, K, X, E, interpret, block):
+        self.layout, self.M, self.block = layout, M, block
+        self.interpret = jax.default_backend() != "gpu" if interpret is None else interpret
+        self.n = K.shape[1]
+        pad = -self.n % block
+
+        def prep(rows):
+            rows = np.asarray(rows)
+            if pad:  # copies of the last system
+                rows = np.concatenate([rows, np.repeat(rows[:, -1:], pad, axis=1)], axis=1)
+            return tuple(jnp.asarray(r) for r in rows)
+
+        self.K, self.X, self.E = prep(K), prep(X), prep(E)
+
+    def span(self, a: int, b: int, window: bool) -> None:
+        kk = jnp.asarray([a, b], jnp.int64)
+        self.X, self.E = _call(kk, self.K, self.X, self.E, layout=self.layout, M=self.M,
+                               window=window, interpret=self.interpret, block=self.block)
+
+    def result(self):
+        return (np.stack([np.asarray(r)[:self.n] for r in self.X]),
+                np.stack([np.asarray(r)[:self.n] for r in self.E]))
+
+
+def prepare(layout, M, K, X, E, *, interpret: bool | None = None, block: int = BLOCK):
+    """A runner for one group (see :func:`hybrid_inverter.engines.integrate`).
 
     ``interpret`` defaults to True off GPU (Pallas' interpreter, for testing).
     """
-    if interpret is None:
-        interpret = jax.default_backend() != "gpu"
-    n = int(np.size(np.asarray(c.n_end)))
-    pad = -n % block
-
-    def prep(x, dtype):
-        x = np.asarray(x, dtype)
-        if pad:
-            x = np.concatenate([x, np.repeat(x[-1:], pad)])  # copies of the last system
-        return jnp.asarray(x)
-
-    C = [prep(getattr(c, f), np.float64) for f in _COEFF_FIELDS]
-    n_end = prep(c.n_end, np.int64)
-    k_win = prep(c.k_win, np.int64)
-    S = [prep(getattr(s, f), np.int64 if f == "n_switch" else np.float64)
-         for f in _STATE_FIELDS]
-    if k_stop is None:
-        k_stop = int(np.max(np.asarray(c.n_end)))
-    first_win = int(np.min(np.asarray(c.k_win)))
-    k = k_start
-    while k < k_stop:
-        k_next = min(k_stop, k + max(1, block_steps))
-        spans = ([(k, k_next, False)] if k_next <= first_win else
-                 [(k, k_next, True)] if k >= first_win else
-                 [(k, first_win, False), (first_win, k_next, True)])
-        for a, b, window in spans:
-            kk = jnp.asarray([a, b], jnp.int64)
-            S = list(_call(kk, C, n_end, k_win, S, window=window, interpret=interpret,
-                           block=block))
-        if progress is not None:
-            progress(k_next - k)
-        k = k_next
-    out = {f: np.asarray(x)[:n] for f, x in zip(_STATE_FIELDS, S, strict=True)}
-    return dataclasses.replace(s, **out)
+    return _Runner(layout, M, K, X, E, interpret, block)

@@ -1,0 +1,93 @@
+"""What a layer, a load type or a law variant costs per step against the plain R run.
+
+    python benchmarks/overhead.py [--systems 4096] [--steps 100000] [--engine auto]
+    python benchmarks/overhead.py --quick
+
+Every case integrates the same grid of R x omega (Table I otherwise) over the same steps
+with one thing changed: the droop layer (the boxcar sum of v_C every step and, every
+f_s / f_droop samples, the SOGI, the power filters, the law and the reference update), the
+RL load (a third state), or a law variant (delay, dwell, hysteresis).  Runs
+alternate after a warm-up (so all see the same machine load); the ratio of each case's
+median to the plain run's is its cost.  Targets: at most 1.30 for the droop layer and for
+each law variant (the issues' "at most 30 % per step"); the loads' ratios are reported.
+Prints JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from hybrid_inverter import Params, engines, program
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import alternating_times  # noqa: E402
+
+TARGET = 1.30
+#: case -> (what it changes, whether it has the target)
+CASES = {
+    "plain": ({}, False),
+    "droop": ({"k_p": 0.01, "k_q": 0.0025}, True),
+    "RL": ({"load": "RL"}, False),
+    "delay=1": ({"delay": 1}, True),
+    "dwell=5": ({"dwell": 5}, True),
+    "hysteresis=0.5A": ({"hysteresis": 0.5}, True),
+}
+
+
+def batch(n: int, steps: int, extra: dict, f_droop: float) -> Params:
+    side = int(np.ceil(np.sqrt(n)))
+    R, omega = np.meshgrid(np.linspace(20, 80, side), np.linspace(300, 450, side))
+    values = {"R": R.ravel()[:n], "omega": omega.ravel()[:n], "t_end": steps / 1e6, **extra}
+    if "k_p" in extra:
+        values["f_droop"] = f_droop
+    return Params.create(values).broadcast()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--systems", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--engine", default="auto")
+    ap.add_argument("--f-droop", type=float, default=1e4)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--quick", action="store_true", help="1024 systems x 20,000 steps, 5 repeats")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.systems, args.steps, args.repeats = 1024, 20_000, 5
+    engine = engines.resolve(args.engine)
+    runs = {}
+    for name, (extra, _) in CASES.items():
+        prog = program.build(batch(args.systems, args.steps, extra, args.f_droop))
+        runs[name] = prog
+        engines.integrate(prog, engine=engine, k_stop=200)  # compile and warm up
+
+    def run(name):
+        return lambda: jax.block_until_ready(  # xla runs asynchronously
+            engines.integrate(runs[name], engine=engine))
+
+    times = alternating_times({name: run(name) for name in runs}, args.repeats,
+                              warm_up=False)  # warmed up on 200 steps above
+    med = {k: statistics.median(v) for k, v in times.items()}
+    per = {k: v / (args.systems * args.steps) * 1e9 for k, v in med.items()}
+    cases = {}
+    for name, (_, targeted) in CASES.items():
+        ratio = med[name] / med["plain"]
+        cases[name] = {"ns_per_system_step": per[name], "ratio": ratio}
+        if targeted:
+            cases[name].update(target_ratio=TARGET, meets_target=ratio <= TARGET)
+    json.dump({"benchmark": "overhead", "engine": engine, "systems": args.systems,
+               "steps": args.steps, "f_droop": args.f_droop, "cases": cases}, sys.stdout,
+              indent=2)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,126 @@
+"""The sampled switching law and its variants (DESIGN.md 5.2), in the scalar row form.
+
+sigma_k = B^T P e_k = g x_k - h z_k with e_k = x_k - Pi z_k of the controller's model
+(g = B^T P, h = g Pi); sign(0) = +1.  Then, in this order:
+
+* ``delay`` d >= 0 samples: the law acts on sigma_{k-d} (on sigma_0 while k < d);
+* ``hysteresis`` h >= 0 (amperes): u_{k-1} is kept while |sigma| < h g_iL, i.e. while the
+  error, measured as the inductor current that would give the same sigma, is inside a band
+  of h amperes.  g_iL = (B^T P)_{i_L} = V_DC / (2 L) P_{i_L i_L} > 0 for every load type and
+  independent of alpha, so one h means the same band whatever the load;
+* ``dwell`` m >= 1 samples: a switching waits until m samples have passed since the last
+  (k_last, 0 at the start).
+
+u_{-1} is -sign(sigma_0) (so the first sample counts no switching).  Each variant is off at
+its default (0, 1, 0) and then costs nothing: a batch compiles only the variants some of
+its systems use (:class:`Variants`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Variants", "variants_of", "k_rows", "x_rows", "k_values", "x_values",
+           "make_decide"]
+
+
+@dataclass(frozen=True)
+class Variants:
+    """Which variants a batch's loop carries: the longest delay, and dwell/hysteresis on."""
+
+    delay: int = 0
+    dwell: bool = False
+    hysteresis: bool = False
+
+    def union(self, other: Variants) -> Variants:
+        return Variants(max(self.delay, other.delay), self.dwell or other.dwell,
+                        self.hysteresis or other.hysteresis)
+
+
+def variants_of(law) -> Variants:
+    """The variants a batch of law settings (:class:`~hybrid_inverter.params.Law`) needs."""
+    return Variants(delay=int(np.max(law.delay)), dwell=bool(np.any(np.asarray(law.dwell) > 1)),
+                    hysteresis=bool(np.any(np.asarray(law.hysteresis) > 0)))
+
+
+def k_rows(n: int, v: Variants) -> tuple[str, ...]:
+    """Coefficient rows: g (n), h1 and the variants' settings."""
+    return (tuple(f"g{r}" for r in range(n)) + ("h1",) + (("delay",) if v.delay else ())
+            + (("dwell",) if v.dwell else ()) + (("band",) if v.hysteresis else ()))
+
+
+def x_rows(v: Variants) -> tuple[str, ...]:
+    """State rows: h2 (moves with omega under droop), u_prev, sigma's history, k_last."""
+    return (("h2", "u_prev") + tuple(f"sigma{d}" for d in range(1, v.delay + 1))
+            + (("k_last",) if v.dwell else ()))
+
+
+def k_values(v: Variants, law, g: np.ndarray, h: np.ndarray) -> dict[str, np.ndarray]:
+    """The coefficient rows' values (flat law settings, g ``(n, m)``-padded, h ``(n, 2)``)."""
+    out = {f"g{r}": g[:, r] for r in range(g.shape[1])}
+    out["h1"] = h[:, 0]
+    if v.delay:
+        out["delay"] = np.asarray(law.delay, np.float64)
+    if v.dwell:
+        out["dwell"] = np.asarray(law.dwell, np.float64)
+    if v.hysteresis:
+        out["band"] = np.asarray(law.hysteresis, np.float64) * g[:, 1]
+    return out
+
+
+def x_values(v: Variants, h: np.ndarray, sigma0: np.ndarray) -> dict[str, np.ndarray]:
+    """Initial state rows: the history holds sigma_0, u_{-1} = -sign(sigma_0), k_last = 0."""
+    out = {"h2": h[:, 1], "u_prev": np.where(sigma0 >= 0.0, -1.0, 1.0)}
+    for d in range(1, v.delay + 1):
+        out[f"sigma{d}"] = sigma0
+    if v.dwell:
+        out["k_last"] = np.zeros_like(sigma0)
+    return out
+
+
+def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops):
+    """``decide(K, X, j, kk, act) -> u``: the law at sample kk, updating its own rows.
+
+    ``x`` holds the plant's rows ``x0 .. x{n-1}`` and the reference's ``z1``, ``z2``.
+    """
+    where, absolute = ops.where, ops.abs
+    G = tuple(k[f"g{r}"] for r in range(n))
+    XS = tuple(x[f"x{r}"] for r in range(n))
+    H1, H2, Z1, Z2, UP = k["h1"], x["h2"], x["z1"], x["z2"], x["u_prev"]
+    D = v.delay
+    HIST = tuple(x[f"sigma{d}"] for d in range(1, D + 1))
+    DELAY = k["delay"] if D else -1
+    DWELL, KLAST = (k["dwell"], x["k_last"]) if v.dwell else (-1, -1)
+    BAND = k["band"] if v.hysteresis else -1
+    HYST, DW = v.hysteresis, v.dwell
+
+    def _sigma(K, X, j):
+        s = K[G[0], j] * X[XS[0], j]
+        for r in range(1, n):
+            s = s + K[G[r], j] * X[XS[r], j]
+        return s - (K[H1, j] * X[Z1, j] + X[H2, j] * X[Z2, j])
+
+    sigma_of = ops.compile(_sigma)
+
+    def decide(K, X, j, kk, act):
+        sigma = sigma_of(K, X, j)
+        s = sigma
+        if D:
+            for d in range(1, D + 1):
+                s = where(K[DELAY, j] == d, X[HIST[d - 1], j], s)
+            for d in range(D - 1, 0, -1):
+                X[HIST[d], j] = where(act, X[HIST[d - 1], j], X[HIST[d], j])
+            X[HIST[0], j] = where(act, sigma, X[HIST[0], j])
+        u = where(s >= 0.0, -1.0, 1.0)  # sign(0) = +1
+        up = X[UP, j]
+        if HYST:
+            u = where(absolute(s) < K[BAND, j], up, u)
+        if DW:
+            go = (u != up) & (kk - X[KLAST, j] >= K[DWELL, j])
+            u = where(go, u, up)
+            X[KLAST, j] = where(act & go, kk + 0.0, X[KLAST, j])
+        return u
+
+    return sigma_of, decide

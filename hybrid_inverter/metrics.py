@@ -1,0 +1,163 @@
+"""Every per-system output of a run, defined once: name, units, description, and how it is made.
+
+A *loop* metric keeps rows of the loop state (:mod:`hybrid_inverter.step`): ``init`` values,
+an ``update`` run at every sample (or only in the tracking window) written in the scalar
+row form every engine executes, and a ``result`` from the rows after the last sample N.
+The last sample joins through the same ``update`` (with u = u_{N-1}, so it counts no
+switching), so nothing about a metric is written twice.  A *derived* metric has only a
+``result``, computed from the other results and the run's context (``ctx``).
+
+The tracking window is the last reference period: samples k in [N - n_T + 1, N] with
+n_T = round(2 pi f_s / omega).  Engines compute the loop metrics a run asks for
+(:data:`LOOP`, by default all); stores, ``--json`` and traces use these names.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .status import Status
+
+__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "metric"]
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One output. ``update(r, ops)`` returns ``f(X, j, act, v, i, z1, z2, u, up)``.
+
+    ``r`` maps the metric's rows to their index; ``act`` is whether the sample counts (the
+    system is live, and for a window metric the sample is in the window).
+    """
+
+    name: str
+    units: str
+    description: str
+    dtype: str = "f8"  # "f8", "i8", "i1" or "bool"
+    rows: tuple[str, ...] = ()
+    init: tuple[float, ...] = ()
+    window: bool = False  # update only at samples of the tracking window
+    update: Callable[[dict[str, int], Any], Callable] | None = None
+    result: Callable[[dict[str, np.ndarray], dict[str, Any]], np.ndarray] | None = None
+
+
+# -- the running updates, in the scalar row form (X[row, j]; see hybrid_inverter.step) ------
+# v, i: v_C and i_L at the sample; z1, z2: the reference; u: the decision, up: the previous.
+
+def _err_max(r, ops):
+    R = r["err_max"]
+    where, absolute = ops.where, ops.abs
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        ae = absolute(v - z1)
+        X[R, j] = where(act & (ae > X[R, j]), ae, X[R, j])
+
+    return update
+
+
+def _err_sq(r, ops):
+    R = r["err_sq"]
+    where = ops.where
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        e = v - z1
+        X[R, j] = where(act, X[R, j] + e * e, X[R, j])
+
+    return update
+
+
+def _n_switch(r, ops):
+    R = r["n_switch"]
+    where = ops.where
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        X[R, j] = X[R, j] + where(act & (u != up), 1.0, 0.0)
+
+    return update
+
+
+def _peak(r, ops):
+    R = r["peak_i_L"]
+    where, absolute = ops.where, ops.abs
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        ai = absolute(i)
+        X[R, j] = where(act & (ai > X[R, j]), ai, X[R, j])
+
+    return update
+
+
+def _thd_sums(r, ops):
+    V2, A, B = r["thd_v2"], r["thd_a"], r["thd_b"]
+    where, sqrt = ops.where, ops.sqrt
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        q = v / sqrt(z1 * z1 + z2 * z2)
+        X[V2, j] = where(act, X[V2, j] + v * v, X[V2, j])
+        X[A, j] = where(act, X[A, j] + q * z1, X[A, j])
+        X[B, j] = where(act, X[B, j] + q * z2, X[B, j])
+
+    return update
+
+
+def _thd(rows, ctx):
+    n = ctx["n_win"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = 2.0 * rows["thd_a"] / n
+        b = 2.0 * rows["thd_b"] / n
+        v1_sq = 0.5 * (a * a + b * b)
+        out = np.sqrt(np.maximum(rows["thd_v2"] / n - v1_sq, 0.0)) / np.sqrt(v1_sq)
+    return np.where(np.isfinite(out), out, np.nan)
+
+
+def _rms(rows, ctx):
+    return np.sqrt(rows["err_sq"] / ctx["n_win"])
+
+
+REGISTRY: dict[str, Metric] = {m.name: m for m in (
+    Metric("tracking_error", "V", "max |v_C - v_C_ref| over the last reference period",
+           rows=("err_max",), init=(0.0,), window=True, update=_err_max,
+           result=lambda rows, ctx: rows["err_max"]),
+    Metric("rms_error", "V", "RMS of v_C - v_C_ref over the last reference period",
+           rows=("err_sq",), init=(0.0,), window=True, update=_err_sq, result=_rms),
+    Metric("thd", "1", "THD_F of v_C over the last reference period: the RMS of everything "
+           "but the fundamental (DC, harmonics, switching ripple at the samples) over the "
+           "fundamental's RMS", rows=("thd_v2", "thd_a", "thd_b"), init=(0.0, 0.0, 0.0),
+           window=True, update=_thd_sums, result=_thd),
+    Metric("switchings", "1", "number of switchings of u over the run (k in [1, N))", "i8",
+           rows=("n_switch",), init=(0.0,), update=_n_switch,
+           result=lambda rows, ctx: rows["n_switch"].astype(np.int64)),
+    Metric("switching_frequency", "Hz", "mean switching frequency, switchings / t_end",
+           result=lambda rows, ctx: ctx["switchings"] / ctx["t_end"]),
+    Metric("peak_i_L", "A", "max |i_L| over the run", rows=("peak_i_L",), init=(0.0,),
+           update=_peak, result=lambda rows, ctx: rows["peak_i_L"]),
+    Metric("v_C_final", "V", "v_C at the end", result=lambda rows, ctx: ctx["v_C"]),
+    Metric("i_L_final", "A", "i_L at the end", result=lambda rows, ctx: ctx["i_L"]),
+    Metric("status", "1", f"run status: {Status.describe()}", "i1",
+           result=lambda rows, ctx: ctx["status"]),
+    Metric("predicted_margin", "1", "Theorem 1's V_m ||Gamma||_2 of the plant (under droop at "
+           "its closed-form operating point, inf if none; NaN where the theorem does not "
+           "apply: see theory_status)", result=lambda rows, ctx: ctx["margin"]),
+    Metric("predicted_stable", "1", "the plant is Hurwitz and the predicted margin < 1",
+           "bool", result=lambda rows, ctx: (ctx["theory_status"] == Status.OK) & (
+               np.nan_to_num(ctx["margin"], nan=np.inf) < 1.0)),
+    Metric("theory_status", "1", "whether Theorem 1 applies to the plant: 0 ok, 3 A not "
+           "Hurwitz, 4 regulator equations singular", "i1",
+           result=lambda rows, ctx: ctx["theory_status"]),
+)}
+
+#: The metrics with loop rows (what an engine can be asked to compute).
+LOOP = tuple(name for name, m in REGISTRY.items() if m.update is not None)
+#: What a run computes unless told otherwise.
+DEFAULT = LOOP
+
+
+def metric(name: str) -> Metric:
+    """The registry's entry (KeyError names the known metrics)."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"unknown metric {name!r}: known are {', '.join(REGISTRY)}") from None

@@ -1,0 +1,282 @@
+"""A program: plant + law + reference + metrics (+ the droop layer) as an engine executes it.
+
+:func:`build` turns validated parameters into the rows of :mod:`hybrid_inverter.step`
+(``K``, ``X``, ``E``), solving the theory for the controller's model on the way
+(:mod:`hybrid_inverter.theory`); :func:`finish` turns the rows after the last sample into
+the metrics of :mod:`hybrid_inverter.metrics`.  Engines (:mod:`hybrid_inverter.engines`)
+only advance the rows.
+
+Systems of a batch may have different load types: the program carries the largest n, and
+a smaller plant's extra states have zero rows and columns in A_d, B_d and g (they stay 0).
+A point whose controller cannot be built (its model is not Hurwitz, or its regulator
+equations are singular) never runs: its status says why and its metrics are NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any
+
+import numpy as np
+
+from . import droop as droop_mod
+from . import law as law_mod
+from . import metrics as metrics_mod
+from . import plant as plant_mod
+from . import theory
+from .params import MODEL_NAME, ParameterError, Params
+from .status import Status
+from .step import NUMPY_OPS, Layout, Rows
+
+__all__ = ["Program", "layout_of", "build", "window_start", "finish", "INT64_MAX"]
+
+INT64_MAX = np.iinfo(np.int64).max
+
+
+@dataclass(frozen=True)
+class Program:
+    """The rows of a flat batch of ``n`` systems, and what :func:`finish` needs.
+
+    Attributes:
+        layout: the rows' names (:class:`~hybrid_inverter.step.Layout`).
+        K, X, E: ``(len(layout.k_rows), n)``, ``(len(layout.x_rows), n)`` float64 and
+            ``(3, n)`` int64 (see :data:`hybrid_inverter.step.E_ROWS`).
+        n_end: each system's last sample N.
+        M: each system's droop period in samples (1 without droop).
+        info: per-system values for the results (theory, the i_L row of Pi, ...).
+    """
+
+    layout: Layout
+    K: np.ndarray
+    X: np.ndarray
+    E: np.ndarray
+    n_end: np.ndarray
+    M: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.n_end.shape[0])
+
+    def x(self, name: str) -> np.ndarray:
+        """The state row ``name``."""
+        return self.X[self.layout.x[name]]
+
+    def k(self, name: str) -> np.ndarray:
+        """The coefficient row ``name``."""
+        return self.K[self.layout.k[name]]
+
+    def replace(self, **changes) -> Program:
+        return dataclasses.replace(self, **changes)
+
+
+def layout_of(params: Params, metrics=None) -> Layout:
+    """The layout a batch needs (the largest plant, the variants in use, droop or not)."""
+    p = params.flat()
+    n = max(load.n for load, _ in plant_mod.groups(p.plant.load))
+    return Layout(n=n, variants=law_mod.variants_of(p.law),
+                  metrics=tuple(metrics) if metrics is not None else metrics_mod.DEFAULT,
+                  droop=p.droop is not None)
+
+
+@cache
+def _discretize():
+    import jax
+
+    from . import discretize
+
+    @jax.jit
+    def run(A, B, f_s, omega):
+        dt = 1.0 / f_s
+        return discretize.zoh(A, B, dt), discretize.rotation(omega, dt)
+
+    return run
+
+
+def _values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
+    pl, ctl = p.plant, p.controller
+    out = {}
+    for name in plant_mod.VALUES:
+        src = getattr(ctl, MODEL_NAME[name]) if hat and name in MODEL_NAME else getattr(pl, name)
+        out[name] = np.asarray(src)[idx]
+    return out
+
+
+def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Program:
+    """The program of a batch (flattened), ready for an engine.
+
+    Args:
+        params: validated parameters (any batch shape; flattened here).
+        layout: run with this layout (it must cover the batch's); default: the batch's own.
+        metrics: loop metrics to compute (names of :data:`hybrid_inverter.metrics.LOOP`).
+    """
+    if layout is not None and metrics is None:
+        metrics = layout.metrics
+    own = layout_of(params, metrics)
+    if layout is None:
+        layout = own
+    elif layout.union(own) != layout:
+        raise ValueError("the layout does not cover this batch")
+    p = params.flat()
+    n = int(np.size(p.run.f_s))
+    if layout.droop and np.any(np.asarray(p.plant.load) != 0):
+        raise ParameterError("load is out of range: the droop layer measures the power of the "
+                             "R load only (load = R)")
+    ns = layout.n
+    omega = np.asarray(p.reference.omega)
+    V_m = np.asarray(p.reference.V_m)
+    Ad = np.zeros((n, ns, ns))
+    Bd = np.zeros((n, ns))
+    g = np.zeros((n, ns))
+    h = np.zeros((n, 2))
+    pi_iL = np.zeros((n, 2))
+    margin = np.zeros(n)
+    theory_status = np.zeros(n, np.int8)
+    model_status = np.zeros(n, np.int8)
+    cos = np.zeros(n)
+    sin = np.zeros(n)
+    disc = _discretize()
+    for load, idx in plant_mod.groups(p.plant.load):
+        m = load.n
+        A, B = plant_mod.circuit(load, _values(p, idx, hat=False))
+        (ad, bd), (c, s) = disc(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
+        Ad[idx, :m, :m], Bd[idx, :m] = np.asarray(ad), np.asarray(bd)
+        cos[idx], sin[idx] = np.asarray(c), np.asarray(s)
+        A_h, B_h = plant_mod.circuit(load, _values(p, idx, hat=True))
+        model = theory.solve(A_h, B_h, omega[idx], np.asarray(p.controller.alpha)[idx])
+        gg, hh = model.gains(B_h)
+        g[idx, :m], h[idx] = gg, hh
+        pi_iL[idx] = model.Pi[:, 1, :]
+        model_status[idx] = model.status
+        same = np.array_equal(A, A_h) and np.array_equal(B, B_h)
+        truth = model if same else theory.solve(A, B, omega[idx])
+        margin[idx] = truth.margin(V_m[idx])
+        theory_status[idx] = truth.status
+    K: dict[str, np.ndarray] = {}
+    for r in range(ns):
+        K[f"Bd{r}"] = Bd[:, r]
+        for c in range(ns):
+            K[f"Ad{r}_{c}"] = Ad[:, r, c]
+    K.update(law_mod.k_values(layout.variants, p.law, g, h))
+    X: dict[str, np.ndarray] = {f"x{r}": np.zeros(n) for r in range(ns)}
+    X.update({f"y{r}": np.zeros(n) for r in range(ns)})
+    X["x0"] = np.array(p.run.v_C0, np.float64)
+    X["x1"] = np.array(p.run.i_L0, np.float64)
+    if ns > 2:  # the load's inductor current, where the load type has one
+        X["x2"] = np.where(np.asarray(p.plant.load) != 0, p.run.i_o0, 0.0)
+    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "h2": h[:, 1]})
+    for name in layout.metrics:
+        met = metrics_mod.REGISTRY[name]
+        X.update({r: np.full(n, v) for r, v in zip(met.rows, met.init, strict=True)})
+    n_end = np.asarray(p.run.n_steps, np.int64)
+    n_stop = np.full(n, INT64_MAX, np.int64)
+    M = np.ones(n, np.int64)
+    if layout.droop:
+        K.update(droop_mod.k_values(p, cos, sin, h[:, 1]))
+        X.update(droop_mod.x_values(K))
+        n_stop = np.where(droop_mod.in_range(K, X["omega"], X["V_m"]), n_stop, 0)
+        M = K["M"].astype(np.int64)
+    # the law's rows start from sigma_0 (with the droop's reference, where it is on)
+    X.update({"u_prev": np.zeros(n)})
+    X.update({f"sigma{d}": np.zeros(n) for d in range(1, layout.variants.delay + 1)})
+    if layout.variants.dwell:
+        X["k_last"] = np.zeros(n)
+    Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])
+    Xrows = np.stack([np.asarray(X[name], np.float64) for name in layout.x_rows])
+    sigma_of, _ = law_mod.make_decide(layout.k, layout.x, ns, layout.variants, NUMPY_OPS)
+    with np.errstate(invalid="ignore"):
+        sigma0 = sigma_of(Rows(Krows), Rows(Xrows), None)
+    for name, value in law_mod.x_values(layout.variants, h, sigma0).items():
+        Xrows[layout.x[name]] = value
+    ok = model_status == Status.OK
+    end = np.where(ok, np.minimum(n_end, n_stop), 0)
+    E = np.stack([end, window_start(p), n_stop]).astype(np.int64)
+    info = {"params": p, "theory_status": theory_status, "model_status": model_status,
+            "margin": margin, "pi_iL": pi_iL, "loads": np.asarray(p.plant.load)}
+    return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
+
+
+def window_start(p: Params) -> np.ndarray:
+    """The tracking window's first sample N - n_T + 1 (n_T = round(2 pi f_s / omega))."""
+    p = p.flat()
+    n_end = np.asarray(p.run.n_steps, np.int64)
+    n_period = np.maximum(1, np.rint(2.0 * math.pi * np.asarray(p.run.f_s)
+                                     / np.asarray(p.reference.omega)))
+    return np.maximum(0, n_end - n_period.astype(np.int64) + 1)
+
+
+def finish(prog: Program) -> dict[str, np.ndarray]:
+    """Every metric of the registry (and the droop's outputs) from the rows after sample N.
+
+    The last sample N joins the loop metrics through their own updates; a run that
+    overflowed has status non-finite, one the droop stopped status droop; a point without a
+    controller keeps its theory status, NaN metrics and switchings -1.
+    """
+    lay = prog.layout
+    X = Rows(np.array(prog.X))
+    x = lay.x
+    n = prog.n
+    up = X[x["u_prev"], None]
+    v, i, z1, z2 = (X[x[r], None] for r in ("x0", "x1", "z1", "z2"))
+    live = np.ones(n, bool)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for name in lay.metrics:
+            met = metrics_mod.REGISTRY[name]
+            met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(X, None, live, v, i, z1, z2,
+                                                                up, up)
+    rows = {name: X[x[name], None] for name in lay.x_rows}
+    p = prog.info["params"]
+    k_win = prog.E[1]
+    state = [rows[f"x{r}"] for r in range(lay.n)]
+    if "peak_i_L" in rows:
+        state.append(rows["peak_i_L"])
+    finite = np.all(np.isfinite(state), axis=0)
+    status = np.where(finite, Status.OK, Status.NONFINITE).astype(np.int8)
+    extra: dict[str, np.ndarray] = {}
+    margin = prog.info["margin"]
+    theory_status = prog.info["theory_status"]
+    if lay.droop:
+        raw = droop_mod.finish(rows, prog.E[2], prog.n_end, 1.0 / np.asarray(p.run.f_s))
+        status = np.where(raw.pop("fault") & (status == Status.OK), Status.DROOP, status)
+        extra.update(droop_mod.droop_metrics(raw, status, p))
+        margin, theory_status = _margin_at(p, extra["V_m_ss"], extra["omega_ss"])
+    model_status = prog.info["model_status"]
+    status = np.where(model_status != Status.OK, model_status, status).astype(np.int8)
+    ctx: dict[str, Any] = {"n_win": (prog.n_end - k_win + 1).astype(np.float64),
+                           "t_end": np.asarray(p.run.t_end), "v_C": rows["x0"],
+                           "i_L": rows["x1"], "status": status, "margin": margin,
+                           "theory_status": theory_status}
+    out: dict[str, np.ndarray] = {}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for name, met in metrics_mod.REGISTRY.items():
+            if met.update is not None and name not in lay.metrics:
+                continue
+            out[name] = ctx[name] = np.asarray(met.result(rows, ctx))
+    unrun = model_status != Status.OK
+    for name, value in out.items():
+        if name in ("status", "theory_status", "predicted_margin", "predicted_stable"):
+            continue
+        if value.dtype.kind == "f":
+            out[name] = np.where(unrun, np.nan, value)
+        elif value.dtype.kind == "i":
+            out[name] = np.where(unrun, -1, value)
+    out.update(extra)
+    return out
+
+
+def _margin_at(p: Params, V_m, omega) -> tuple[np.ndarray, np.ndarray]:
+    """Theorem 1 at the droop's settled operating point (inf where there is none)."""
+    margin = np.full(V_m.shape, np.inf)
+    status = np.zeros(V_m.shape, np.int8)
+    there = np.isfinite(V_m) & np.isfinite(omega)
+    for load, idx in plant_mod.groups(p.plant.load):
+        idx = idx[there[idx]]
+        if idx.size:
+            A, B = plant_mod.circuit(load, _values(p, idx, hat=False))
+            sol = theory.solve(A, B, omega[idx])
+            margin[idx] = sol.margin(V_m[idx])
+            status[idx] = sol.status
+    return margin, status

@@ -1,0 +1,224 @@
+"""The one definition of the sampled-data step, in scalar row form, for every engine.
+
+At each sample t_k = k dt the controller measures x_k and the reference z_k, decides u_k
+(:mod:`hybrid_inverter.law`), and holds it over [t_k, t_k + dt); the plant advances by the
+exact ZOH update x_{k+1} = A_d x_k + B_d u_k and the reference by the exact rotation
+z_{k+1} = [[c, s], [-s, c]] z_k.  The running metrics (:mod:`hybrid_inverter.metrics`) see
+every sample.  A system is frozen once k reaches its own last sample.
+
+A batch lives in three 2-D arrays, one column per system: ``K`` (coefficients), ``X`` (the
+float state) and ``E`` (int64: the system's end, the window's first sample, the droop's
+stop sample).  Rows are found by name through a :class:`Layout`, never by a literal
+index.  The step is written for one column ``j`` in scalar arithmetic through an ``Ops``
+namespace (select, abs, sqrt):
+
+* numba compiles it with scalar ops and calls it per lane (``X[r, j]`` is an element);
+* JAX traces it with ``jnp`` ops and :class:`Rows` views, whose ``X[r, j]`` is the whole row
+  (every lane at once), for the xla and Pallas engines.
+
+So there is one definition of the update; engines differ only in how they loop.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from . import law as law_mod
+from . import metrics as metrics_mod
+
+__all__ = ["Layout", "Ops", "Rows", "JAX_OPS", "NUMPY_OPS", "make_step", "E_ROWS"]
+
+#: The int64 rows of ``E``: the system's end (its last sample N, or where the droop
+#: stopped it), the tracking window's first sample, and the droop's stop sample (else max).
+E_ROWS = ("end", "k_win", "n_stop")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What a batch's loop carries: n plant states, law variants, metrics, the droop layer.
+
+    Static (hashable): one compiled program per layout.
+    """
+
+    n: int
+    variants: law_mod.Variants = law_mod.Variants()
+    metrics: tuple[str, ...] = metrics_mod.DEFAULT
+    droop: bool = False
+
+    def union(self, other: Layout) -> Layout:
+        """A layout that can run both (scheduled runs: every segment shares one)."""
+        if self.droop != other.droop or self.metrics != other.metrics:
+            raise ValueError("layouts differ in the droop layer or the metrics")
+        return Layout(max(self.n, other.n), self.variants.union(other.variants),
+                      self.metrics, self.droop)
+
+    @cached_property
+    def k_rows(self) -> tuple[str, ...]:
+        from . import droop
+
+        n = self.n
+        rows = (tuple(f"Ad{r}_{c}" for r in range(n) for c in range(n))
+                + tuple(f"Bd{r}" for r in range(n)) + law_mod.k_rows(n, self.variants))
+        return rows + (droop.K_ROWS if self.droop else ())
+
+    @cached_property
+    def x_rows(self) -> tuple[str, ...]:
+        from . import droop
+
+        n = self.n
+        rows = (tuple(f"x{r}" for r in range(n)) + tuple(f"y{r}" for r in range(n))
+                + ("z1", "z2", "cos", "sin") + law_mod.x_rows(self.variants))
+        for name in self.metrics:
+            rows += metrics_mod.REGISTRY[name].rows
+        return rows + (droop.X_ROWS if self.droop else ())
+
+    @cached_property
+    def k(self) -> dict[str, int]:
+        return {name: i for i, name in enumerate(self.k_rows)}
+
+    @cached_property
+    def x(self) -> dict[str, int]:
+        return {name: i for i, name in enumerate(self.x_rows)}
+
+    @cached_property
+    def key(self) -> str:
+        """A short stable name of the layout (part of compiled kernels' names)."""
+        text = repr((self.n, self.variants, self.metrics, self.droop))
+        return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+
+@dataclass(frozen=True)
+class Ops:
+    """The scalar operations the step uses, for one way of executing it."""
+
+    where: Any
+    abs: Any
+    sqrt: Any
+    minimum: Any
+    maximum: Any
+    not_: Any
+    compile: Any = staticmethod(lambda f: f)  # numba: njit each piece
+
+
+class Rows:
+    """A list of row arrays indexed like a 2-D array: ``rows[r, j]`` is row r (any j)."""
+
+    __slots__ = ("rows",)
+
+    def __init__(self, rows):
+        self.rows = list(rows)
+
+    def __getitem__(self, index):
+        return self.rows[index[0]]
+
+    def __setitem__(self, index, value):
+        self.rows[index[0]] = value
+
+
+def _jax_ops() -> Ops:
+    import jax.numpy as jnp
+
+    return Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
+               maximum=jnp.maximum, not_=jnp.logical_not)
+
+
+NUMPY_OPS = Ops(where=np.where, abs=np.abs, sqrt=np.sqrt, minimum=np.minimum,
+                maximum=np.maximum, not_=np.logical_not)
+
+
+class _LazyJaxOps:
+    def __getattr__(self, name):
+        global JAX_OPS
+        JAX_OPS = _jax_ops()
+        return getattr(JAX_OPS, name)
+
+
+JAX_OPS: Any = _LazyJaxOps()
+
+
+def _chain(fns, compile_):
+    """One function calling each of ``fns`` in turn (numba cannot loop over functions)."""
+    if not fns:
+        def nothing(X, j, act, v, i, z1, z2, u, up):
+            return None
+
+        return compile_(nothing)
+    first = fns[0]
+    if len(fns) == 1:
+        return first
+    rest = _chain(fns[1:], compile_)
+
+    def both(X, j, act, v, i, z1, z2, u, up):
+        first(X, j, act, v, i, z1, z2, u, up)
+        rest(X, j, act, v, i, z1, z2, u, up)
+
+    return compile_(both)
+
+
+def _no_layer(X, j, act, v):
+    return None
+
+
+def metric_updates(layout: Layout, ops: Ops, window: bool):
+    """The loop metrics' updates of ``layout`` as one function (window ones or the others)."""
+    fns = []
+    for name in layout.metrics:
+        m = metrics_mod.REGISTRY[name]
+        if m.update is not None and m.window == window:
+            fns.append(ops.compile(m.update({r: layout.x[r] for r in m.rows}, ops)))
+    return _chain(fns, ops.compile)
+
+
+def make_step(layout: Layout, ops: Ops, window: bool):
+    """``(advance, control)`` for ``layout``: the sample's step, and the droop's update.
+
+    ``advance(K, X, E, j, k)`` runs sample k of column j.  ``control`` (None without droop)
+    runs before it at the droop's update samples (k a positive multiple of M).  ``window``
+    False leaves out the tracking window's bookkeeping (for spans before any window).
+    """
+    from . import droop
+
+    n, x, k = layout.n, layout.x, layout.k
+    where = ops.where
+    XS = tuple(x[f"x{r}"] for r in range(n))
+    YS = tuple(x[f"y{r}"] for r in range(n))
+    AD = tuple(tuple(k[f"Ad{r}_{c}"] for c in range(n)) for r in range(n))
+    BD = tuple(k[f"Bd{r}"] for r in range(n))
+    Z1, Z2, COS, SIN, UP = x["z1"], x["z2"], x["cos"], x["sin"], x["u_prev"]
+    _, decide = law_mod.make_decide(k, x, n, layout.variants, ops)
+    decide = ops.compile(decide)
+    always = metric_updates(layout, ops, window=False)
+    in_window = metric_updates(layout, ops, window=True) if window else _chain([], ops.compile)
+    acc = ops.compile(droop.make_accumulate(x, ops) if layout.droop else _no_layer)
+
+    def advance(K, X, E, j, kk):
+        act = kk < E[0, j]
+        up = X[UP, j]
+        u = decide(K, X, j, kk, act)
+        v = X[XS[0], j]
+        i = X[XS[1], j]
+        z1 = X[Z1, j]
+        z2 = X[Z2, j]
+        always(X, j, act, v, i, z1, z2, u, up)
+        in_window(X, j, act & (kk >= E[1, j]), v, i, z1, z2, u, up)
+        for r in range(n):
+            a = K[AD[r][0], j] * X[XS[0], j]
+            for c in range(1, n):
+                a = a + K[AD[r][c], j] * X[XS[c], j]
+            X[YS[r], j] = a + K[BD[r], j] * u
+        for r in range(n):
+            X[XS[r], j] = where(act, X[YS[r], j], X[XS[r], j])
+        cw = X[COS, j]
+        sw = X[SIN, j]
+        X[Z1, j] = where(act, cw * z1 + sw * z2, z1)
+        X[Z2, j] = where(act, cw * z2 - sw * z1, z2)
+        X[UP, j] = where(act, u, up)
+        acc(X, j, act, v)
+
+    control = ops.compile(droop.make_control(layout, ops, window)) if layout.droop else None
+    return ops.compile(advance), control

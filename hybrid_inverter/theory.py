@@ -1,0 +1,137 @@
+"""Theorem 1 for any linear plant: regulator equations, Lyapunov P, margin, applicability.
+
+For x' = A x + B u (u in {-1, +1}), output v_C = x_1 and the reference z' = S z with
+S = [[0, omega], [-omega, 0]], z(0) = [0, V_m] (DESIGN.md 5.1):
+
+* the regulator (Francis) equations Pi S = A Pi + B Gamma with first row of Pi = [1, 0]
+  (2n + 2 linear equations; singular when the plant has a transmission zero at +/- j omega)
+  give the reference state x_ref = Pi z and the input it needs, Gamma z;
+* if A is Hurwitz, A^T P + P A = -alpha I has a solution P > 0, and with e = x - Pi z the law
+  u = -sign(B^T P e) tracks whenever V_m ||Gamma||_2 < 1, the predicted margin.
+
+Where A is not Hurwitz or the regulator equations are singular there is no controller: the
+point gets that :class:`~hybrid_inverter.status.Status` and NaN for every derived number,
+never an exception in a batch.  The paper's closed forms (:mod:`hybrid_inverter.model`) are
+the n = 2 case; tests check the two against each other.
+
+Everything is NumPy, batched over a leading shape ``S``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .status import Status
+
+__all__ = ["Solution", "solve", "regulator", "lyapunov", "hurwitz"]
+
+#: Condition number above which the regulator equations count as singular.
+COND_MAX = 1e12
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Theory of a batch of plants (leading shape ``S``); NaN where ``status`` is not OK."""
+
+    Pi: np.ndarray  # S + (n, 2)
+    Gamma: np.ndarray  # S + (2,)
+    P: np.ndarray  # S + (n, n)
+    status: np.ndarray  # S, int8 (Status)
+
+    def gains(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The switching function sigma = g x - h z: ``g = B^T P`` and ``h = g Pi``."""
+        g = np.einsum("...i,...ij->...j", B, self.P)
+        return g, np.einsum("...i,...ij->...j", g, self.Pi)
+
+    def margin(self, V_m) -> np.ndarray:
+        """V_m ||Gamma||_2 (NaN where the theory does not apply)."""
+        return np.asarray(V_m, np.float64) * np.linalg.norm(self.Gamma, axis=-1)
+
+
+def hurwitz(A: np.ndarray) -> np.ndarray:
+    """Whether every eigenvalue of A has a negative real part, shape ``S``."""
+    A = np.asarray(A, np.float64)
+    ok = np.all(np.isfinite(A), axis=(-2, -1))
+    eig = np.linalg.eigvals(np.where(ok[..., None, None], A, -np.eye(A.shape[-1])))
+    return ok & np.all(eig.real < 0.0, axis=-1)
+
+
+def regulator(A: np.ndarray, B: np.ndarray, omega) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve Pi S = A Pi + B Gamma, Pi[0] = [1, 0]: ``(Pi, Gamma, solvable)``.
+
+    Unknowns: the columns p1, p2 of Pi and Gamma = [g1, g2]; with S's entries the equations
+    are A p1 + omega p2 + B g1 = 0, A p2 - omega p1 + B g2 = 0, p1[0] = 1, p2[0] = 0.
+    """
+    A = np.asarray(A, np.float64)
+    n = A.shape[-1]
+    shape = np.broadcast_shapes(A.shape[:-2], np.shape(B)[:-1], np.shape(omega))
+    A = np.broadcast_to(A, shape + (n, n))
+    B = np.broadcast_to(np.asarray(B, np.float64), shape + (n,))
+    w = np.broadcast_to(np.asarray(omega, np.float64), shape)[..., None, None]
+    eye = np.eye(n)
+    m = 2 * n + 2
+    M = np.zeros(shape + (m, m))
+    M[..., :n, :n] = A
+    M[..., :n, n:2 * n] = w * eye
+    M[..., :n, 2 * n] = B
+    M[..., n:2 * n, :n] = -w * eye
+    M[..., n:2 * n, n:2 * n] = A
+    M[..., n:2 * n, 2 * n + 1] = B
+    M[..., 2 * n, 0] = 1.0
+    M[..., 2 * n + 1, n] = 1.0
+    rhs = np.zeros(shape + (m,))
+    rhs[..., 2 * n] = 1.0
+    # equilibrate rows, then columns (B carries V_DC / 2L, about 1e6, A about 1e3) before
+    # judging the condition: singular means singular, not badly scaled
+    finite = np.all(np.isfinite(M), axis=(-2, -1))
+    M = np.where(finite[..., None, None], M, np.eye(m))
+    rows = np.max(np.abs(M), axis=-1, keepdims=True)
+    rows = np.where(rows > 0, rows, 1.0)
+    M, rhs = M / rows, rhs / rows[..., 0]
+    cols = np.max(np.abs(M), axis=-2, keepdims=True)
+    cols = np.where(cols > 0, cols, 1.0)
+    Ms = M / cols
+    ok = finite & (np.linalg.cond(Ms) < COND_MAX)
+    Ms = np.where(ok[..., None, None], Ms, np.eye(m))
+    y = np.linalg.solve(Ms, rhs[..., None])[..., 0] / cols[..., 0, :]
+    y = np.where(ok[..., None], y, np.nan)
+    Pi = np.stack([y[..., :n], y[..., n:2 * n]], axis=-1)
+    Pi[..., 0, :] = np.where(ok[..., None], [1.0, 0.0], np.nan)  # v_C = z1, exactly
+    return Pi, y[..., 2 * n:], ok
+
+
+def lyapunov(A: np.ndarray, alpha) -> np.ndarray:
+    """P with A^T P + P A = -alpha I (from its Kronecker form), for Hurwitz A, ``S + (n, n)``."""
+    A = np.asarray(A, np.float64)
+    n = A.shape[-1]
+    eye = np.eye(n)
+    At = np.swapaxes(A, -1, -2)
+    # row-major vec: vec(A^T P) = (A^T kron I) vec P, vec(P A) = (I kron A^T) vec P
+    K = (np.einsum("...ij,kl->...ikjl", At, eye)
+         + np.einsum("ij,...kl->...ikjl", eye, At)).reshape(A.shape[:-2] + (n * n, n * n))
+    rhs = np.broadcast_to(-np.asarray(alpha, np.float64)[..., None] * eye.reshape(-1),
+                          A.shape[:-2] + (n * n,))
+    P = np.linalg.solve(K, rhs[..., None])[..., 0].reshape(A.shape)
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def solve(A: np.ndarray, B: np.ndarray, omega, alpha=1.0) -> Solution:
+    """Pi, Gamma, P and the status of a batch of plants (see the module's docstring)."""
+    A = np.asarray(A, np.float64)
+    n = A.shape[-1]
+    shape = np.broadcast_shapes(A.shape[:-2], np.shape(B)[:-1], np.shape(omega),
+                                np.shape(alpha))
+    A = np.broadcast_to(A, shape + (n, n))
+    Pi, Gamma, solvable = regulator(A, B, omega)
+    stable = hurwitz(A)
+    P = lyapunov(np.where(stable[..., None, None], A, -np.eye(n)),
+                 np.broadcast_to(np.asarray(alpha, np.float64), shape))
+    status = np.where(~stable, Status.NOT_HURWITZ,
+                      np.where(~solvable, Status.REGULATOR_SINGULAR, Status.OK)).astype(np.int8)
+    bad = status != Status.OK
+    P = np.where(bad[..., None, None], np.nan, P)
+    Pi = np.where(bad[..., None, None], np.nan, Pi)
+    Gamma = np.where(bad[..., None], np.nan, Gamma)
+    return Solution(Pi=Pi, Gamma=Gamma, P=P, status=status)
