@@ -6,7 +6,7 @@
 Every case integrates the same grid of R x omega (Table I otherwise) over the same steps
 with one thing changed: the droop layer (the boxcar sum of v_C every step and, every
 f_s / f_droop samples, the SOGI, the power filters, the law and the reference update), the
-RL load (a third state), or a law variant (delay, dwell, hysteresis).  Runs
+RL or RLC load (a third state), or a law variant (delay, dwell, hysteresis).  Runs
 alternate after a warm-up (so all see the same machine load); the ratio of each case's
 median to the plain run's is its cost.  Targets: at most 1.30 for the droop layer and for
 each law variant (the issues' "at most 30 % per step"); the loads' ratios are reported.
@@ -35,6 +35,7 @@ CASES = {
     "plain": ({}, False),
     "droop": ({"k_p": 0.01, "k_q": 0.0025}, True),
     "RL": ({"load": "RL"}, False),
+    "RLC": ({"load": "RLC", "r_L": 0.1}, False),
     "delay=1": ({"delay": 1}, True),
     "dwell=5": ({"dwell": 5}, True),
     "hysteresis=0.5A": ({"hysteresis": 0.5}, True),

@@ -22,7 +22,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from .plant import L_O_DEFAULT, LOAD_NAMES
+from .plant import C_O_DEFAULT, L_O_DEFAULT, LOAD_NAMES
 
 __all__ = [
     "ParameterError",
@@ -112,8 +112,10 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("L", "plant", 450e-6, "H", "filter inductance", 0.0),
         ParamInfo("C", "plant", 2.5e-3, "F", "filter capacitance", 0.0),
         ParamInfo("V_DC", "plant", 1200.0, "V", "DC supply voltage", 0.0),
-        ParamInfo("L_o", "plant", L_O_DEFAULT, "H", "load inductance (RL: in series with R)",
-                  0.0),
+        ParamInfo("L_o", "plant", L_O_DEFAULT, "H", "load inductance (RL: in series with R; "
+                  "RLC: in parallel)", 0.0),
+        ParamInfo("C_o", "plant", C_O_DEFAULT, "F", "load capacitance (RLC, in parallel; "
+                  "default tunes L_o C_o to 60 Hz)", 0.0),
         ParamInfo("r_L", "plant", 0.0, "ohm", "resistance of the filter inductor", 0.0,
                   strict=False),
         ParamInfo("V_m", "reference", 177.0, "V", "reference amplitude", 0.0, strict=False),
@@ -124,6 +126,7 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("L_hat", "controller", None, "H", "controller's model of L", 0.0),
         ParamInfo("C_hat", "controller", None, "F", "controller's model of C", 0.0),
         ParamInfo("L_o_hat", "controller", None, "H", "controller's model of L_o", 0.0),
+        ParamInfo("C_o_hat", "controller", None, "F", "controller's model of C_o", 0.0),
         ParamInfo("r_L_hat", "controller", None, "ohm", "controller's model of r_L", 0.0,
                   strict=False),
         ParamInfo("alpha", "controller", 1.0, "", "Lyapunov weight (Q = -alpha I)", 0.0),
@@ -132,7 +135,7 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("v_C0", "run", 70.0, "V", "initial capacitor voltage", None),
         ParamInfo("i_L0", "run", 0.0, "A", "initial inductor current", None),
         ParamInfo("i_o0", "run", 0.0, "A", "initial current of the load's inductor L_o "
-                  "(RL)", None),
+                  "(RL, RLC)", None),
         # sampled law variants (hybrid_inverter.law), all off by default
         ParamInfo("delay", "law", 0.0, "samples", "control delay: u acts on the measurement "
                   "of this many samples ago", 0.0, strict=False, integer=True),
@@ -260,8 +263,8 @@ class Plant:
     """The half-bridge inverter and its load (:mod:`hybrid_inverter.plant`).
 
     ``load`` is the index of the load type in :data:`hybrid_inverter.plant.LOAD_NAMES`
-    (``"R"``, ``"RL"``); R (ohm), L (H), C (F), V_DC (V), the load's L_o (H) where its type
-    has it, and the filter inductor's resistance r_L (ohm).
+    (``"R"``, ``"RL"``, ``"RLC"``); R (ohm), L (H), C (F), V_DC (V), the load's L_o (H) and
+    C_o (F) where its type has them, and the filter inductor's resistance r_L (ohm).
     """
 
     load: Any
@@ -270,15 +273,16 @@ class Plant:
     C: Any
     V_DC: Any
     L_o: Any
+    C_o: Any
     r_L: Any
 
     @classmethod
     def create(cls, R=50.0, L=450e-6, C=2.5e-3, V_DC=1200.0, load="R", L_o=L_O_DEFAULT,
-               r_L=0.0) -> Plant:
+               C_o=C_O_DEFAULT, r_L=0.0) -> Plant:
         """Validated plant (Table I defaults, the R load). Raises ParameterError."""
         return cls(load=_check("load", load), R=_check("R", R), L=_check("L", L),
                    C=_check("C", C), V_DC=_check("V_DC", V_DC), L_o=_check("L_o", L_o),
-                   r_L=_check("r_L", r_L))
+                   C_o=_check("C_o", C_o), r_L=_check("r_L", r_L))
 
 
 @_pytree
@@ -319,16 +323,17 @@ class ControllerModel:
     L_hat: Any
     C_hat: Any
     L_o_hat: Any
+    C_o_hat: Any
     r_L_hat: Any
     alpha: Any
 
     @classmethod
-    def create(cls, R_hat, L_hat, C_hat, L_o_hat=L_O_DEFAULT, r_L_hat=0.0,
-               alpha=1.0) -> ControllerModel:
+    def create(cls, R_hat, L_hat, C_hat, L_o_hat=L_O_DEFAULT, C_o_hat=C_O_DEFAULT,
+               r_L_hat=0.0, alpha=1.0) -> ControllerModel:
         """Validated controller model. Raises ParameterError."""
         return cls(R_hat=_check("R_hat", R_hat), L_hat=_check("L_hat", L_hat),
                    C_hat=_check("C_hat", C_hat), L_o_hat=_check("L_o_hat", L_o_hat),
-                   r_L_hat=_check("r_L_hat", r_L_hat),
+                   C_o_hat=_check("C_o_hat", C_o_hat), r_L_hat=_check("r_L_hat", r_L_hat),
                    alpha=_check("alpha", alpha))
 
 

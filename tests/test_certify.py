@@ -116,7 +116,7 @@ def test_certificate_maps_join_the_sweep_store(tmp_path):
 
 # -- any load type -----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("load", ["RL"])
+@pytest.mark.parametrize("load", ["RL", "RLC"])
 def test_every_certificate_works_for_other_loads(load):
     from hybrid_inverter import Params, theory
 
@@ -140,16 +140,25 @@ def test_every_certificate_works_for_other_loads(load):
         cert.robust_common_P((30.0, 80.0), (4e-4, 5e-4), params=p)
 
 
+def test_a_model_that_is_not_hurwitz_is_not_certified_and_does_not_raise():
+    from hybrid_inverter import Params
+
+    p = Params.create(load="RLC", r_L=0.0)
+    r = cert.certify_P(params=p)
+    assert not r.certified and r.status == "not_hurwitz" and r.P_closed_form is None
+    assert not cert.fixed_controller_range(50.0, params=p).checked
+
+
 def test_certificate_maps_over_load_types(tmp_path):
     spec = parse_spec({"fixed": {"t_end": 0.005, "r_L": 0.1},
-                       "axes": {"load": ["R", "RL"], "R": [30.0, 50.0]}})
+                       "axes": {"load": ["R", "RL", "RLC"], "R": [30.0, 50.0]}})
     summary = cert.certify_sweep(spec, tmp_path / "s")
-    assert summary["n_unique"] == 4 and summary["n_P_certified"] == 4
+    assert summary["n_unique"] == 6 and summary["n_P_certified"] == 6
     run_sweep(spec, tmp_path / "s")
     ds = open_sweep(tmp_path / "s").load()
     assert ds["certified_stable"].values.all()
-    assert list(ds["load"].values) == [0.0, 1.0]
-    assert ds["load"].attrs["choices"] == ["R", "RL"]
+    assert list(ds["load"].values) == [0.0, 1.0, 2.0]
+    assert ds["load"].attrs["choices"] == ["R", "RL", "RLC"]
     assert (ds["status"].values == 0).all()
 
 
@@ -173,6 +182,8 @@ def test_cli_certify_json_and_options():
     assert text.returncode == 0 and "CERTIFIED" in text.stdout
     rl = run_cli("--set", "load=RL", "--fixed-controller", "R_hat=50")
     assert rl.returncode == 0 and "load = RL" in rl.stdout and "CERTIFIED" in rl.stdout
+    bad = run_cli("--set", "load=RLC")  # r_L = 0: not Hurwitz, no P; said, not raised
+    assert bad.returncode == 1 and "not Hurwitz" in bad.stdout and not bad.stderr
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -22,12 +22,15 @@ OMEGA = 2 * math.pi * 60
 RTOL = 1e-9
 
 
-def circuit(load, R, L, C, V_DC, L_o, r_L):
+def circuit(load, R, L, C, V_DC, L_o, C_o, r_L):
     """The circuit equations of DESIGN.md 5.1, typed out again."""
     if load == "R":
         A = [[-1 / (R * C), 1 / C], [-1 / L, -r_L / L]]
-    else:
+    elif load == "RL":
         A = [[0, 1 / C, -1 / C], [-1 / L, -r_L / L, 0], [1 / L_o, 0, -R / L_o]]
+    else:
+        Ct = C + C_o
+        A = [[-1 / (R * Ct), 1 / Ct, -1 / Ct], [-1 / L, -r_L / L, 0], [1 / L_o, 0, 0]]
     A = np.array(A, float)
     B = np.zeros(len(A))
     B[1] = V_DC / (2 * L)
@@ -44,9 +47,9 @@ def regulator_by_transfer_function(A, B, omega):
 
 def reference_run(d, load, n_steps, delay=0, dwell=1, hysteresis=0.0):
     """One system, sample by sample (DESIGN.md 2, 5.2, 5.3)."""
-    vals = [d[k] for k in ("R", "L", "C", "V_DC", "L_o", "r_L")]
+    vals = [d[k] for k in ("R", "L", "C", "V_DC", "L_o", "C_o", "r_L")]
     hats = [d[k + "_hat"] if k + "_hat" in d else d[k] for k in
-            ("R", "L", "C", "V_DC", "L_o", "r_L")]
+            ("R", "L", "C", "V_DC", "L_o", "C_o", "r_L")]
     A, B = circuit(load, *vals)
     A_h, B_h = circuit(load, *hats)
     n = len(A)
@@ -118,6 +121,8 @@ CASES = [
     dict(load="RL", t_end=0.004),
     dict(load="RL", t_end=0.004, L_o=5e-3, R=20.0, r_L=0.2, v_C0=-30.0, i_o0=2.0,
          R_hat=30.0, L_o_hat=8e-3),
+    dict(load="RLC", t_end=0.004, r_L=0.1, i_L0=4.0, i_o0=-1.0),
+    dict(load="RLC", t_end=0.004, r_L=0.3, C_o=1e-4, C_o_hat=2e-4, f_s=2e5),
     dict(t_end=0.004, delay=1),
     dict(t_end=0.004, delay=3, R=20.0),
     dict(t_end=0.004, dwell=5),
@@ -128,7 +133,7 @@ CASES = [
 
 @pytest.mark.parametrize("engine", ENGINES)
 def test_every_engine_matches_the_numpy_reference(engine):
-    """RL loads, model mismatch, every law variant and their combination, in one
+    """RL and RLC loads, model mismatch, every law variant and their combination, in one
     batch (systems of different load types and variants share one program)."""
     cases = CASES if engine != "pallas" else CASES[::2]  # interpret mode is slow
     keys = sorted({k for c in cases for k in c})
@@ -173,7 +178,8 @@ def test_dwell_bounds_the_switching_frequency():
 # -- the theory ---------------------------------------------------------------------------
 
 def values(**kw):
-    v = dict(R=50.0, L=450e-6, C=2.5e-3, V_DC=1200.0, L_o=20e-3, r_L=0.0)
+    v = dict(R=50.0, L=450e-6, C=2.5e-3, V_DC=1200.0, L_o=20e-3, C_o=plant.C_O_DEFAULT,
+             r_L=0.0)
     v.update(kw)
     return v
 
@@ -184,7 +190,7 @@ def test_regulator_and_lyapunov_solve_their_equations(load):
     n = 200
     v = values(R=rng.uniform(5, 200, n), L=rng.uniform(1e-4, 5e-3, n),
                C=rng.uniform(1e-4, 5e-3, n), L_o=rng.uniform(1e-3, 0.2, n),
-               r_L=rng.uniform(0.01, 1.0, n))
+               C_o=rng.uniform(1e-5, 1e-3, n), r_L=rng.uniform(0.01, 1.0, n))
     omega = rng.uniform(50, 3000, n)
     alpha = rng.uniform(0.1, 10, n)
     A, B = plant.circuit(load, v)
@@ -218,6 +224,30 @@ def test_for_the_R_load_the_theory_equals_the_closed_forms():
                                model.predicted_margin(R, L, C, V_DC, 177.0, OMEGA), rtol=1e-12)
 
 
+def test_a_tuned_RLC_load_looks_like_R_at_the_reference():
+    """L_o C_o resonating at omega: the parallel L_o C_o is open there, so Pi's first two
+    rows and Gamma are those of the R load (with r_L > 0, A Hurwitz)."""
+    r = theory.solve(*plant.circuit(plant.LOADS[0], values(r_L=0.1)), OMEGA)
+    c = theory.solve(*plant.circuit(plant.LOADS[2], values(r_L=0.1)), OMEGA)
+    np.testing.assert_allclose(c.Gamma, r.Gamma, rtol=1e-9)
+    np.testing.assert_allclose(c.Pi[:2], r.Pi, rtol=1e-9, atol=1e-12)
+
+
+def test_RLC_without_r_L_is_a_status_per_point_not_an_exception():
+    p = Params.create(load=["RLC", "RLC", "RL"], r_L=[0.0, 0.1, 0.0], t_end=0.002)
+    r = simulate(p)
+    assert [r.summary(j)["status"] for j in range(3)] == ["model not Hurwitz", "ok", "ok"]
+    assert r.summary(0)["theory_status"] == "model not Hurwitz"
+    assert math.isnan(r.metrics["tracking_error"][0]) and r.metrics["switchings"][0] == -1
+    assert math.isnan(r.metrics["predicted_margin"][0])
+    assert not r.metrics["predicted_stable"][0]
+    assert Status.NOT_HURWITZ.message.startswith("the controller's model A is not Hurwitz")
+    # a plant without r_L under a model with r_L_hat > 0: the law exists, the theorem does not
+    q = simulate(Params.create(load="RLC", r_L=0.0, r_L_hat=0.1, t_end=0.002)).summary()
+    assert q["status"] == "ok" and q["theory_status"] == "model not Hurwitz"
+    assert q["predicted_margin"] is None and q["predicted_stable"] is False
+
+
 def test_singular_regulator_equations_are_a_status():
     A = np.array([[[-1.0, 0.0], [0.0, -2.0]]])  # the input never reaches v_C
     B = np.array([[0.0, 1.0]])
@@ -241,11 +271,11 @@ def test_new_parameters_are_checked():
                        ({"delay": 1.5}, "delay = 1.5 .*whole number"),
                        ({"delay": -1}, "delay"), ({"dwell": 0}, "dwell"),
                        ({"hysteresis": -0.1}, "hysteresis"), ({"r_L": -1.0}, "r_L"),
-                       ({"L_o": 0.0}, "L_o"), ({"L_o_hat": -1.0}, "L_o_hat")):
+                       ({"L_o": 0.0}, "L_o"), ({"C_o_hat": -1.0}, "C_o_hat")):
         with pytest.raises(ParameterError, match=match):
             Params.create(**bad)
-    p = Params.create(load=["R", "RL"])
-    assert list(p.plant.load) == [0.0, 1.0]
+    p = Params.create(load=["R", "RL", "RLC"])
+    assert list(p.plant.load) == [0.0, 1.0, 2.0]
     assert Params.create(r_L=0.3).controller.r_L_hat == 0.3  # the model follows the plant
 
 
