@@ -107,8 +107,14 @@ def _runner(name, c, s, n_steps, block_steps):
     return run
 
 
+#: What the peers compute: the engines are timed on the same metrics (``thd``, which adds a
+#: square root and a division per sample of the tracking window, is left out; the short
+#: workload's window is most of the run, a real run's is its last reference period).
+PEER_METRICS = ("tracking_error", "rms_error", "switchings", "peak_i_L")
+
+
 def measure(name, kind, params, n_steps, repeats, block_steps):
-    c = s = program.build(params)
+    c = s = program.build(params, metrics=PEER_METRICS)
     run = _runner(name, c, s, n_steps, block_steps)
     with PeakRSS() as mem:
         t0 = time.perf_counter()

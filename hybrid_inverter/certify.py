@@ -44,6 +44,8 @@ __all__ = [
     "fixed_controller_range",
     "robust_common_P",
     "largest_robust_range",
+    "report",
+    "empirical_range",
     "DEFAULT_SOLVER",
 ]
 
@@ -504,6 +506,79 @@ def largest_robust_range(R_nominal=50.0, L=450e-6, C=2.5e-3, *, rho_max=1e3,
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return {**base, "rho": lo, "R_min": R_nominal / lo, "R_max": R_nominal * lo,
             "certified": True, "bounded_by_search": False}
+
+
+# -- everything about one system, as the CLI reports it ---------------------------------------
+
+def report(params, *, solver: str = DEFAULT_SOLVER, robust=(), largest_range: bool = False,
+           min_decay_rate: float = 1.0, fixed_R_hat: float | None = None,
+           plant_range: tuple[float, float] | None = None, empirical=None) -> dict[str, Any]:
+    """The certificates of one system, combined (what ``hybrid-inverter certify`` prints).
+
+    Args:
+        params: one system (any load type): its controller's model is certified.
+        robust: ``(name, low, high)`` ranges (R, L, C) for one common P.
+        largest_range: also bisect for the widest [R / rho, R rho] with a common P.
+        fixed_R_hat: a controller built for this R_hat: the plant loads it is certified for;
+            with ``plant_range`` (low, high) whether that range is inside, with ``empirical``
+            (a 1-D sweep store over R) the tracked loads beside the certified ones.
+    """
+    d = _one(params)
+    result: dict[str, Any] = certify_P(solver=solver, params=params).to_dict()
+    if robust:
+        ranges = {"R": (d["R"], d["R"]), "L": (d["L"], d["L"]), "C": (d["C"], d["C"])}
+        for name, lo, hi in robust:
+            ranges[name] = (lo, hi)
+        result["robust"] = robust_common_P(ranges["R"], ranges["L"], ranges["C"], solver=solver,
+                                           min_decay_rate=min_decay_rate,
+                                           params=params).to_dict()
+    if largest_range:
+        result["largest_robust_range"] = largest_robust_range(
+            d["R"], d["L"], d["C"], solver=solver, min_decay_rate=min_decay_rate,
+            params=params)
+    if fixed_R_hat is not None:
+        from .params import Params
+
+        fixed = Params.create({**{k: v for k, v in d.items() if k != "f"},
+                               "R_hat": fixed_R_hat})
+        rng = fixed_controller_range(fixed_R_hat, params=fixed)
+        out = rng.to_dict()
+        if empirical is not None:
+            out["empirical"] = empirical_range(empirical, rng)
+        if plant_range is not None:
+            lo, hi = plant_range
+            out["plant_range"] = [lo, hi]
+            out["plant_range_certified"] = bool(rng.R_min < lo and hi < rng.R_max)
+        result["fixed_controller"] = out
+    return result
+
+
+def empirical_range(path, rng: RangeResult) -> dict[str, Any]:
+    """The tracked plant loads of a 1-D sweep store over R, beside the certified range.
+
+    Raises ValueError (one line) when the store is not a complete 1-D sweep over R.
+    """
+    from .sweep import open_sweep
+
+    ds = open_sweep(path).load()
+    if list(ds["tracked"].dims) != ["R"]:
+        raise ValueError(f"--empirical {path}: needs a 1-D sweep over R (it has axes "
+                         f"{', '.join(ds['tracked'].dims)})")
+    R = np.asarray(ds["R"].values)
+    tracked = np.asarray(ds["tracked"].values, bool)
+    if np.any(np.asarray(ds["status"].values) < 0):
+        raise ValueError(f"--empirical {path}: the sweep is not complete")
+    inside = (R > rng.R_min) & (R < rng.R_max)
+    return {
+        "store": str(path),
+        "tracked_R_min": float(R[tracked].min()) if tracked.any() else None,
+        "tracked_R_max": float(R[tracked].max()) if tracked.any() else None,
+        "n_points": int(R.size),
+        "certified_and_tracked": int(np.sum(inside & tracked)),
+        "certified_not_tracked": int(np.sum(inside & ~tracked)),
+        "tracked_not_certified": int(np.sum(~inside & tracked)),
+        "neither": int(np.sum(~inside & ~tracked)),
+    }
 
 
 # -- certificate maps over a sweep grid ---------------------------------------------------------

@@ -8,8 +8,8 @@ import numpy as np
 
 from .scenario import Event, Scenario, run_scenario
 
-__all__ = ["fig4_load_step", "fig4c_sweep", "fig6_droop", "fig6_scenario", "FIG4_LOADS",
-           "FIG4C_LOADS"]
+__all__ = ["fig4_load_step", "fig4c_sweep", "fig4_panel", "fig6_droop", "fig6_scenario",
+           "FIG4_LOADS", "FIG4C_LOADS"]
 
 #: Fig. 4 (a), (b): the load after the step at t = 1 s (from 50 ohm).
 FIG4_LOADS = (60.0, 80.0)
@@ -44,6 +44,32 @@ def fig4c_sweep(*, loads=FIG4C_LOADS, t_event: float = 1.0, t_end: float = 4.0,
     return {"R": np.asarray(loads, float), "tracking_error": r.metrics["tracking_error"],
             "status": r.metrics["status"], "certified_R_max": cert.R_max,
             "certified_R_min": cert.R_min, "V_m": float(p.reference.V_m[0])}
+
+
+def fig4_panel(panel: str) -> tuple[Any, dict[str, Any]]:
+    """One panel of Fig. 4: what to draw, and its numbers (JSON-ready, what ``fig4`` prints).
+
+    Panels a and b give the load-step run (a trace, rows per load after the step), panel c
+    the sweep of :func:`fig4c_sweep` with the tracked and the certified loads.
+    """
+    if panel in ("a", "b"):
+        mode = "updated" if panel == "a" else "fixed"
+        r = fig4_load_step(mode)
+        rows = [{"R_after": R, "controller": mode,
+                 "tracking_error_at_4s": float(r.metrics["tracking_error"][j]),
+                 "rms_error_at_4s": float(r.metrics["rms_error"][j]),
+                 "status": int(r.metrics["status"][j])}
+                for j, R in enumerate(FIG4_LOADS)]
+        return r, {"panel": panel, "controller": mode, "rows": rows}
+    if panel != "c":
+        raise ValueError(f"panel {panel!r} is unknown: choose a, b or c")
+    d = fig4c_sweep()
+    tracked = d["R"][d["tracking_error"] < 0.01 * d["V_m"]]
+    return d, {"panel": "c", "R": d["R"].tolist(),
+               "tracking_error_at_4s": d["tracking_error"].tolist(),
+               "certified_R_max": d["certified_R_max"],
+               "tracked_R": [float(tracked.min()), float(tracked.max())] if tracked.size
+               else None}
 
 
 def fig6_droop(scenario=None, *, save_every: int = 100) -> tuple[Any, dict[str, Any]]:

@@ -106,7 +106,7 @@ _SQRT2 = math.sqrt(2.0)
 PARAMETERS: dict[str, ParamInfo] = {
     p.name: p
     for p in [
-        ParamInfo("load", "plant", 0.0, "", "load type (hybrid_inverter.plant)", None,
+        ParamInfo("load", "plant", 0.0, "", "load type: R, RL (series) or RLC (parallel)", None,
                   choices=LOAD_NAMES),
         ParamInfo("R", "plant", 50.0, "ohm", "load resistance", 0.0),
         ParamInfo("L", "plant", 450e-6, "H", "filter inductance", 0.0),

@@ -172,8 +172,27 @@ def plot_sweep_1d(ds, *, ax=None, boundary=None):
     ax.set_xlabel(_label(ds, name))
     ax.set_ylabel("tracking error (V)")
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(frameon=False, fontsize="small")
+    handles, labels = ax.get_legend_handles_labels()
+    if _trades_switchings(name) and "switching_frequency" in ds:
+        # a law variant trades tracking for fewer switchings: show both
+        right = ax.twinx()
+        f_sw = np.asarray(ds["switching_frequency"].values, dtype=float) / 1e3
+        artists += right.plot(x, f_sw, color="C2", lw=1.2, marker=".", label="switching "
+                              "frequency")
+        right.set_ylabel("mean switching frequency (kHz)", color="C2")
+        right.set_ylim(0, None)
+        h2, l2 = right.get_legend_handles_labels()
+        handles, labels = handles + h2, labels + l2
+    ax.legend(handles, labels, frameon=False, fontsize="small")
     return ax.figure, ax, artists
+
+
+def _trades_switchings(name: str) -> bool:
+    """Whether an axis is a variant of the switching law (delay, dwell, hysteresis)."""
+    from .params import PARAMETERS
+
+    info = PARAMETERS.get(name)
+    return info is not None and info.record == "law"
 
 
 def plot_sweep_2d(ds, *, ax=None, title=None):

@@ -39,7 +39,7 @@ def test_throughput_gate_passes_on_ratios(tmp_path):
     tp = load("throughput")
     out = tmp_path / "b.json"
     rc = tp.main(["--systems", "64", "--steps", "2000", "--numpy-steps", "200",
-                  "--scan-steps", "500", "--repeats", "1", "--out", str(out),
+                  "--scan-steps", "500", "--repeats", "3", "--out", str(out),
                   "--min-vs-numpy", "1", "--max-vs-blocked", "10", "--check"])
     import json
 

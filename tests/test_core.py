@@ -311,3 +311,26 @@ def test_thd_of_a_tracked_sinusoid_is_small_and_of_a_distorted_one_is_not():
 def test_law_variants_of_a_batch():
     p = Params.create(delay=[0, 3], dwell=[1, 1], hysteresis=[0.0, 0.0])
     assert law.variants_of(p.law) == law.Variants(delay=3, dwell=False, hysteresis=False)
+
+
+def test_a_sweep_over_a_law_variant_plots_the_switching_frequency_too():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import xarray as xr
+
+    from hybrid_inverter.plot import plot_sweep
+
+    d = np.arange(4.0)
+    ds = xr.Dataset({"tracking_error": ("delay", [0.4, 0.6, 0.9, 1.4]),
+                     "tracked": ("delay", [True, True, True, False]),
+                     "status": ("delay", [0, 0, 0, 0]),
+                     "predicted_margin": ("delay", [0.25] * 4),
+                     "switching_frequency": ("delay", [8.4e5, 3.2e5, 1.9e5, 1.4e5])},
+                    coords={"delay": ("delay", d, {"units": "samples"})})
+    fig, axes = plot_sweep(ds)
+    assert len(fig.axes) == 2  # the error, and the switching frequency on a right axis
+    assert "switching frequency" in fig.axes[1].get_ylabel()
+    plain = ds.rename({"delay": "V_m"})
+    fig2, _ = plot_sweep(plain)
+    assert len(fig2.axes) == 1  # any other axis: the error alone

@@ -1,0 +1,77 @@
+"""Command line: ``hybrid-inverter`` (also ``python -m hybrid_inverter``).
+
+The CLI is thin: one module per command group parses its arguments, calls the library and
+prints (``simulate``; ``sweep`` and ``plot``; ``certify``; the paper's ``fig4``, ``fig6``,
+``reproduce`` and ``validate``).  It validates everything before any work starts, writes
+files atomically, and exits 0 on success, 2 on bad input, 1 on a failure found while
+running.  Errors are one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from .._text import printable
+from ..params import ParameterError
+from . import certify, paper, simulate, sweep
+from ._common import PROG, Parser, UsageError
+
+__all__ = ["main", "PROG", "UsageError"]
+
+#: The command groups, in the order ``--help`` lists them.
+GROUPS = (simulate, sweep, certify, paper)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of every command."""
+    from .. import __version__
+
+    parser = Parser(prog=PROG, description="Batch simulator for the hybrid control law of "
+                    "the half-bridge inverter (Colón-Reyes et al.).")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    for group in GROUPS:
+        group.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    import logging
+
+    # zarr reads chunks in its own asyncio loop; when one read fails (a damaged chunk,
+    # reported in one line) its sibling reads are dropped at exit, and asyncio would log
+    # "Task was destroyed but it is pending!" for each of them
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 2
+        return args.func(args)
+    except (UsageError, ParameterError, ValueError) as exc:  # incl. Spec/Scenario errors
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into head & co.
+        return 0
+    except OSError as exc:  # a full disk, a folder that vanished, a permission taken away
+        where = f" ({printable(exc.filename)})" if exc.filename else ""
+        why = printable(exc.strerror or exc, 160)
+        print(f"{PROG}: failed: {why}{where}; files already written are kept", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug or an environment problem: one line unless debugging
+        if os.environ.get("HYBRID_INVERTER_DEBUG"):
+            raise
+        print(f"{PROG}: failed: {type(exc).__name__}: {exc} "
+              "(set HYBRID_INVERTER_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

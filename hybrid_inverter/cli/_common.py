@@ -1,0 +1,75 @@
+"""What every command module shares: errors, the parser class, common arguments."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .. import outputs
+from ..params import PARAMETERS, parse_value
+
+__all__ = ["PROG", "UsageError", "Parser", "parse_sets", "param_table", "add_progress_flags",
+           "FIGURE_SUFFIXES", "check_out_dir", "parse_range"]
+
+PROG = "hybrid-inverter"
+
+
+class UsageError(Exception):
+    """Bad input from the command line (exit status 2)."""
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints usage first otherwise)
+        raise UsageError(f"{message} (see {self.prog} --help)")
+
+
+def parse_sets(items: list[str]) -> dict[str, float]:
+    values: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise UsageError(f"--set {item!r}: expected NAME=VALUE, e.g. --set R=60")
+        values[name] = parse_value(name, text.strip())
+    return values
+
+
+def param_table() -> str:
+    rows = []
+    for p in PARAMETERS.values():
+        if p.choices is not None:
+            default = p.choices[int(p.default)]
+        else:
+            default = "= plant value" if p.default is None else f"{p.default:g}"
+        unit = f" {p.unit}" if p.unit else ""
+        rows.append(f"  {p.name:<10} {p.description}{unit} (default {default})")
+    return "\n".join(rows)
+
+
+def add_progress_flags(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """--progress / --no-progress into ``args.progress`` (None: decide by the terminal)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--progress", dest="progress", action="store_true", default=None,
+                       help=help_text)
+    group.add_argument("--no-progress", dest="progress", action="store_false")
+
+
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def check_out_dir(path: Path) -> Path:
+    return outputs.check_folder(path, "--out-dir")
+
+
+def parse_range(text: str, what: str) -> tuple[str, float, float]:
+    name, sep, rng = text.partition("=")
+    lo_txt, sep2, hi_txt = rng.partition(":")
+    if not sep or not sep2:
+        raise UsageError(f"{what} {text!r}: expected NAME=LOW:HIGH, e.g. R=30:80")
+    name = name.strip()
+    if name not in ("R", "L", "C"):
+        raise UsageError(f"{what} {text!r}: ranges are for R, L or C")
+    lo, hi = parse_value(name, lo_txt), parse_value(name, hi_txt)
+    if not (0 < lo <= hi < float("inf")):
+        raise UsageError(f"{what} {text!r}: need 0 < LOW <= HIGH (finite)")
+    return name, lo, hi

@@ -1,0 +1,241 @@
+"""The paper's experiments: ``fig4``, ``fig6``, ``reproduce``, and ``validate`` (ngspice)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .. import jsonio, outputs
+from .._text import printable
+from ._common import PROG, UsageError, check_out_dir, parse_sets
+
+FIG4_HELP = f"""\
+The paper's Fig. 4, from the Fig. 3 state (70 V offset), 4 s at 1 MHz, load step at t = 1 s:
+  a  50 -> 60 and 50 -> 80 ohm, controller updated at the step (P, Pi, Gamma for the new R)
+  b  the same with the controller fixed (R_hat = 50 ohm)
+  c  tracking error at t = 4 s against the load after the step, 10 to 90 ohm, fixed
+Writes fig4a.png (or b, c) and the numbers as fig4a.json, and prints a table.
+
+examples:
+  {PROG} fig4 a
+  {PROG} fig4 c --out-dir runs/paper
+"""
+
+
+FIG6_HELP = f"""\
+The paper's Fig. 6: droop control sets the reference of the hybrid law,
+omega = omega* + k_p (P* - P), V_m = V_m* + k_q (Q* - Q), with k_p = 0.01 (rad/s)/W,
+k_q = 0.0025 V/VAR; at t = 0.2 s V_m* steps from 177 V to 185 V (P* = 177^2 / 50 W).
+Writes fig6.png (zoom, whole run, droop's amplitude and frequency), fig6.nc (the trace)
+and fig6.json: the settled values against the closed-form operating point, settling times.
+
+examples:
+  {PROG} fig6
+  {PROG} fig6 --scenario scenarios/fig6_droop_p_follows.toml --out-dir runs/p_follows
+  {PROG} fig6 --set k_p=0.1 --set f_lpf=5
+"""
+
+
+REPRODUCE_HELP = f"""\
+Run every experiment of the paper (Figs. 3, 4 a-c, 5 top and bottom, 6), the 2-D
+stability map and the certificate of P, and write the figures, report.md (each claim of
+the paper beside what was measured and its verdict, computed from the run) and
+report.json into DIR.  Exit status 0 when every claim holds, 1 otherwise.
+
+examples:
+  {PROG} reproduce
+  {PROG} reproduce --quick --out-dir runs/quick
+"""
+
+
+VALIDATE_HELP = f"""\
+Run the same circuit in ngspice (bridge as a +/- V_DC/2 source, L, C, R, the sign law
+sampled by an f_s clock through an XSPICE flip-flop) and compare v_C and the tracking
+error with this simulator.  Needs ngspice (apt-get install ngspice).
+
+examples:
+  {PROG} validate --spice
+  {PROG} validate --spice --t-end 0.005 --set R=60 --json
+"""
+
+
+def register(sub) -> None:
+    """Add the command's parser to ``sub``."""
+    f4 = sub.add_parser("fig4", help="the paper's Fig. 4: load steps, updated/fixed controller",
+                        description=FIG4_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    f4.add_argument("panel", choices=["a", "b", "c"], help="which panel")
+    f4.add_argument("--out-dir", default=".", metavar="DIR",
+                    help="where figN.png and figN.json go (created if missing)")
+    f4.set_defaults(func=_cmd_fig4)
+
+    f6 = sub.add_parser("fig6", help="the paper's Fig. 6: droop control on top of the hybrid law",
+                        description=FIG6_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    f6.add_argument("--scenario", default=None, metavar="FILE",
+                    help="a droop scenario (default: the shipped scenarios/fig6_droop.toml)")
+    f6.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a [fixed] value of the scenario (repeatable)")
+    f6.add_argument("--out-dir", default=".", metavar="DIR",
+                    help="where fig6.png, fig6.json and fig6.nc go (created if missing)")
+    f6.set_defaults(func=_cmd_fig6)
+
+    rp = sub.add_parser("reproduce", help="every experiment of the paper, with a report",
+                        description=REPRODUCE_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    rp.add_argument("--quick", action="store_true",
+                    help="coarser grids, the same horizons (about a minute)")
+    rp.add_argument("--out-dir", default="reproduce", metavar="DIR",
+                    help="where the figures, report.md and report.json go (default reproduce)")
+    rp.set_defaults(func=_cmd_reproduce)
+
+    va = sub.add_parser("validate", help="compare with an independent circuit simulator",
+                        description=VALIDATE_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    va.add_argument("--spice", action="store_true", required=True,
+                    help="run the same circuit in ngspice (batch mode) and compare")
+    va.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a parameter (repeatable; default the Fig. 3 start)")
+    va.add_argument("--t-end", type=float, default=0.02, metavar="S",
+                    help="horizon in seconds (default 0.02: ngspice takes about 10 s)")
+    va.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    va.set_defaults(func=_cmd_validate)
+
+
+def _cmd_fig4(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .. import paper
+    from ..plot import plot_fig4_load_step, plot_fig4c, save_figure
+
+    out_dir = check_out_dir(Path(args.out_dir))
+    name = f"fig4{args.panel}"
+    png, js = out_dir / f"{name}.png", out_dir / f"{name}.json"
+    for path in (png, js):
+        outputs.check_target(path, "--out-dir")
+    drawn, data = paper.fig4_panel(args.panel)
+    if args.panel in ("a", "b"):
+        mode = data["controller"]
+        fig, _, _ = plot_fig4_load_step(drawn.trace, paper.FIG4_LOADS,
+                                        title=f"Fig. 4 ({args.panel}): {mode} controller")
+        print(f"Fig. 4 ({args.panel}), load 50 ohm -> R at t = 1 s, {mode} controller:")
+        print("  R after (ohm)   tracking error at 4 s (V)   RMS (V)")
+        for row in data["rows"]:
+            print(f"  {row['R_after']:>13g}   {row['tracking_error_at_4s']:>25.4g}   "
+                  f"{row['rms_error_at_4s']:.4g}")
+    else:
+        fig, _, _ = plot_fig4c(drawn)
+        lo, hi = data["tracked_R"] or (float("nan"), float("nan"))
+        print("Fig. 4 (c), load 50 ohm -> R at t = 1 s, fixed controller, error at t = 4 s:")
+        for R, e in zip(drawn["R"][::5], drawn["tracking_error"][::5], strict=True):
+            print(f"  R = {R:5.1f} ohm: {e:10.4g} V")
+        print(f"  within 1 % of V_m for R in [{lo:g}, {hi:g}] ohm; "
+              f"certified (A(R)^T P + P A(R) < 0) for R < {data['certified_R_max']:.4g} ohm")
+    save_figure(fig, png, "--out-dir")
+    outputs.write_text(js, jsonio.dumps(data, indent=2) + "\n", "--out-dir")
+    print(f"wrote {printable(png)} and {printable(js)}")
+    return 0
+
+
+def _cmd_fig6(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .. import io, paper
+    from ..plot import plot_droop, save_figure
+    from ..scenario import load_scenario
+
+    values = parse_sets(args.set)
+    if args.scenario is not None:
+        scn = load_scenario(args.scenario, overrides=values)
+    else:
+        scn = paper.fig6_scenario(overrides=values)
+    if scn.params().droop is None:
+        raise UsageError("fig6 needs a droop scenario: give droop parameters (k_p, k_q, ...) "
+                         "in its [fixed] section")
+    out_dir = check_out_dir(Path(args.out_dir))
+    png, nc, js = out_dir / "fig6.png", out_dir / "fig6.nc", out_dir / "fig6.json"
+    for path in (png, nc, js):
+        outputs.check_target(path, "--out-dir")
+    t0 = time.perf_counter()
+    r, rep = paper.fig6_droop(scn)
+    rep["elapsed_s"] = time.perf_counter() - t0
+    t_event = rep["t_event"] if scn.events else None
+    fig, _ = plot_droop(r.trace, t_event=t_event, omega_ss=rep["closed_form"]["omega"],
+                        V_m_ss=rep["closed_form"]["V_m"],
+                        title="Fig. 6: droop control over the hybrid switching law")
+    save_figure(fig, png, "--out-dir")
+    io.write_trace(r.trace, nc, "--out-dir")
+    outputs.write_text(js, jsonio.dumps(rep, indent=2) + "\n", "--out-dir")
+    cf, st = rep["closed_form"], rep["settled"]
+
+    def g(d, name, fmt):
+        return "n/a" if d.get(name) is None else format(d[name], fmt)
+
+    par = rep["parameters"]
+    print(f"Fig. 6: droop k_p = {par['k_p']:g} (rad/s)/W, k_q = {par['k_q']:g} V/VAR, "
+          f"P* = {par['P_star']:g} W, f_lpf = {par['f_lpf']:g} Hz, status {rep['status']}")
+    print(f"  at t = {rep['t_end']:g} s: omega = {g(st, 'omega', '.6f')} rad/s (closed form "
+          f"{g(cf, 'omega', '.6f')}), V_m = {g(st, 'V_m', '.4f')} V (closed form "
+          f"{g(cf, 'V_m', '.4f')}), P = {g(st, 'P', '.3f')} W (closed form {g(cf, 'P', '.3f')})")
+    print(f"  amplitude of v_C {g(st, 'v_C_amplitude', '.4f')} V, tracking error "
+          f"{g(rep, 'tracking_error_at_end', '.4g')} V; settled after the step: omega (2 % band) "
+          f"in {g(rep, 'settling_time_omega', '.3f')} s, amplitude (1 % band) in "
+          f"{g(rep, 'settling_time_amplitude', '.3f')} s")
+    print(f"wrote {printable(png)}, {printable(nc)} and {printable(js)} "
+          f"({rep['elapsed_s']:.1f} s)")
+    return 0 if rep["status"] == "ok" else 1
+
+
+def _cmd_reproduce(args) -> int:
+    from ..reproduce import check_outputs, reproduce
+
+    out = check_out_dir(Path(args.out_dir))
+    check_outputs(out)  # every file and store it will write, before any work
+    rep = reproduce(out, quick=args.quick,
+                    log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    width = max(len(c["figure"]) for c in rep["claims"])
+    for c in rep["claims"]:
+        print(f"{c['figure']:<{width}}  {'holds' if c['holds'] else 'DOES NOT HOLD':<13}  "
+              f"{c['measured']}")
+    held = sum(c["holds"] for c in rep["claims"])
+    print(f"{held} of {len(rep['claims'])} claims hold; wrote {printable(out / 'report.md')}, "
+          f"{printable(out / 'report.json')} and the figures "
+          f"({rep['numbers']['elapsed_s']:.0f} s)")
+    return 0 if rep["all_hold"] else 1
+
+
+def _cmd_validate(args) -> int:
+    from .. import spice
+    from ..params import Params
+
+    values = parse_sets(args.set)
+    params = Params.create(values)
+    if params.droop is not None:
+        raise UsageError("validate --spice compares plain runs (no droop parameters)")
+    if not 0 < args.t_end <= 1.0:
+        raise UsageError(f"--t-end {args.t_end:g}: must be in (0, 1] s (ngspice needs about "
+                         "0.5 ms of wall time per simulated microsecond step)")
+    try:
+        r = spice.validate(params, t_end=args.t_end)
+    except spice.SpiceError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(jsonio.dumps(r, indent=2))
+        return 0
+    print(f"ngspice against hybrid_inverter, {r['n_steps']:,} samples ({r['t_end']:g} s):")
+    print(f"  v_C: max |difference| {r['max_abs_v_C_difference']:.4g} V, RMS "
+          f"{r['rms_v_C_difference']:.4g} V")
+    print(f"  tracking error over the last period: ours {r['tracking_error_ours']:.6g} V, "
+          f"ngspice {r['tracking_error_ngspice']:.6g} V (relative difference "
+          f"{r['tracking_error_relative_difference']:.2e})")
+    print(f"  i_L: max |difference| {r['max_abs_i_L_difference']:.3g} A (about one switching "
+          "ripple: the switch acts just after each sample in ngspice)")
+    print(f"  time: ngspice {r['ngspice_s']:.2f} s ({r['ngspice_ns_per_step'] / 1e3:.0f} us per "
+          f"sample); ours {r['ours_trace_s']:.3f} s with a trace of every sample, "
+          f"{r['ours_metrics_s']:.4f} s for the metrics alone")
+    return 0

@@ -1,0 +1,202 @@
+"""``simulate``: one system or a scheduled run, its trace, its figure and its metrics."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .. import checks, jsonio, outputs
+from .._text import printable
+from ._common import (
+    FIGURE_SUFFIXES,
+    PROG,
+    UsageError,
+    add_progress_flags,
+    check_out_dir,
+    param_table,
+    parse_sets,
+)
+
+SIMULATE_HELP = f"""\
+Simulate the half-bridge inverter under the hybrid switching law u = -sign(B^T P e),
+sampled and switched at f_s with the exact zero-order-hold update.
+
+With no options this is the paper's Fig. 3 experiment (Table I, v_C(0) = 70 V,
+i_L(0) = 0 A, 4 s at 1 MHz): it writes fig3.png and the trace fig3.nc into the
+current folder (or --out-dir) and prints the metrics.  With --set the default
+names are simulate.png and simulate.nc.
+
+parameters for --set NAME=VALUE:
+{param_table()}
+
+examples:
+  {PROG} simulate
+  {PROG} simulate --set R=60 --set t_end=1 --json
+  {PROG} simulate --set V_m=800 --out-dir runs/above_cutoff --out trace.csv
+  {PROG} simulate --scenario scenarios/fig4b_80.toml
+  {PROG} simulate --set load=RL --set L_o=0.02 --set delay=1 --json
+
+A scenario file holds [fixed] values and [[events]] (t, new plant values: load, R, L, C,
+V_DC, L_o, C_o, r_L; new V_m / omega / f; controller = "updated" or "fixed"); --set
+overrides its [fixed] values.
+"""
+
+
+def register(sub) -> None:
+    """Add the command's parser to ``sub``."""
+    sim = sub.add_parser("simulate", help="simulate one system (default: the paper's Fig. 3)",
+                         description=SIMULATE_HELP,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="override a parameter (repeatable)")
+    sim.add_argument("--scenario", default=None, metavar="FILE",
+                     help="a TOML schedule of load, reference and controller changes")
+    sim.add_argument("--save-every", type=int, default=None, metavar="N",
+                     help="keep every N-th sample in the trace (default: a 10 kHz trace, "
+                          "N = f_s / 10 kHz)")
+    sim.add_argument("--out", default=None, metavar="FILE",
+                     help="trace file, .nc (NetCDF) or .csv; relative to --out-dir")
+    sim.add_argument("--out-dir", default=".", metavar="DIR",
+                     help="folder for the figure and the trace (created if missing)")
+    sim.add_argument("--figure", default=None, metavar="FILE",
+                     help="figure file (.png, .svg or .pdf); relative to --out-dir")
+    sim.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+    sim.add_argument("--json", action="store_true",
+                     help="print the metrics and parameters as JSON on stdout (strict JSON: "
+                          "a non-finite number is null)")
+    sim.add_argument("--yes", action="store_true",
+                     help="run even when the run is estimated to take over an hour here, or "
+                          "its trace to need over 4 GiB")
+    add_progress_flags(sim, "show a progress bar (default: only on a terminal, not in CI)")
+    sim.set_defaults(func=_cmd_simulate)
+
+
+def _cmd_simulate(args) -> int:
+    from .. import io
+
+    values = parse_sets(args.set)
+    if args.save_every is not None and args.save_every < 1:
+        raise UsageError(f"--save-every {args.save_every}: must be an integer >= 1")
+    from ..params import Params
+
+    scenario = None
+    if args.scenario is not None:
+        from ..scenario import load_scenario
+
+        scenario = load_scenario(args.scenario, overrides=values)
+        params = scenario.params()
+    else:
+        params = Params.create(values)  # validates every value (ParameterError)
+    out_dir = check_out_dir(Path(args.out_dir))
+    stem = Path(args.scenario).stem if scenario else ("simulate" if values else "fig3")
+    trace_path = out_dir / (args.out or f"{stem}.nc")
+    figure_path = None if args.no_figure else out_dir / (args.figure or f"{stem}.png")
+    if figure_path is not None and figure_path.suffix.lower() not in FIGURE_SUFFIXES:
+        raise UsageError(f"--figure {printable(figure_path)}: must end in .png, .svg or .pdf")
+    io.check_trace_path(trace_path)
+    if figure_path is not None:
+        outputs.check_target(figure_path, "--figure")
+        if figure_path.absolute() == trace_path.absolute():
+            raise UsageError("--figure and --out name the same file")
+
+    f_s = float(params.run.f_s)
+    save_every = args.save_every or max(1, round(f_s / 1e4))
+    n_steps = int(params.n_steps)
+    samples = n_steps // save_every + 2
+    checks.require_affordable(checks.Cost(n_steps, trace_samples=samples), args.yes)
+    # a sample of the trace: t, k, v_C, i_L, v_C_ref, i_L_ref (8 bytes each) and u in
+    # NetCDF, six numbers of up to 17 digits in CSV
+    per_sample = 120 if trace_path.suffix.lower() == ".csv" else 49
+    outputs.check_space(trace_path.parent, samples * per_sample
+                        + (2**18 if figure_path else 0), "--out")
+
+    from ..simulate import simulate
+
+    t0 = time.perf_counter()
+    if scenario is not None:
+        from ..scenario import run_scenario
+
+        result = run_scenario(scenario, save_every=save_every, progress=args.progress)
+    else:
+        result = simulate(params, save_every=save_every, progress=args.progress)
+    elapsed = time.perf_counter() - t0
+    summary = result.summary()
+
+    result.trace.attrs["hybrid_inverter_elapsed_s"] = elapsed
+    io.write_trace(result.trace, trace_path)
+    if figure_path is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from ..plot import plot_convergence, save_figure
+
+        if result.params.droop is not None:
+            from ..plot import plot_droop
+
+            times = [e.t for e in scenario.events] if scenario is not None else []
+            fig, _ = plot_droop(result.trace, t_event=times[0] if times else None,
+                                omega_ss=summary["omega_ss"], V_m_ss=summary["V_m_ss"])
+        elif scenario is not None and scenario.events:
+            times = [e.t for e in scenario.events]
+            fig, _, _ = plot_convergence(result.trace, events=times,
+                                         t_zoom=(max(0.0, times[0] - 0.05), times[0] + 0.15))
+        else:
+            fig, _, _ = plot_convergence(result.trace)
+        save_figure(fig, figure_path, "--figure")
+
+    info = sys.stderr if args.json else sys.stdout
+    if args.json:
+        print(jsonio.dumps(summary, indent=2))
+    else:
+        _print_summary(summary, info)
+    print(f"wrote {printable(trace_path)}" + (f" and {printable(figure_path)}" if figure_path
+                                               else "")
+          + f" ({summary['n_steps']:,} steps in {elapsed:.1f} s)", file=info)
+    return 0 if summary["status"] == "ok" else 1
+
+
+def _print_summary(s: dict, fh) -> None:
+    def g(name, fmt):  # summary() gives None for NaN / inf (JSON has neither)
+        return "n/a" if s[name] is None else format(s[name], fmt)
+
+    verdict = "predicted stable" if s["predicted_stable"] else "NOT predicted stable"
+    lines = [
+        f"R = {s['R']:g} ohm, L = {s['L']:g} H, C = {s['C']:g} F, V_DC = {s['V_DC']:g} V, "
+        f"V_m = {s['V_m']:g} V, f = {s['f']:g} Hz, f_s = {s['f_s']:g} Hz, t_end = {s['t_end']:g} s",
+        f"predicted margin V_m ||Gamma|| = {g('predicted_margin', '.4f')} ({verdict})",
+        f"tracking error (max |v_C - v_C_ref|, last period) = {g('tracking_error', '.6g')} V",
+        f"RMS error (last period)                           = {g('rms_error', '.6g')} V",
+        f"switchings = {s['switchings']:,} (mean {g('switching_frequency', ',.0f')} Hz), "
+        f"peak |i_L| = {g('peak_i_L', '.4g')} A, THD of v_C = {g('thd', '.3%')}, "
+        f"status = {s['status']}",
+    ]
+    extra = []
+    if s["load"] != "R":
+        extra.append(f"load {s['load']}: L_o = {s['L_o']:g} H"
+                     + (f", C_o = {s['C_o']:g} F" if s["load"] == "RLC" else ""))
+    if s["r_L"]:
+        extra.append(f"r_L = {s['r_L']:g} ohm")
+    law = [f"{k} = {s[k]:g}" for k, off in (("delay", 0), ("dwell", 1), ("hysteresis", 0))
+           if s[k] != off]
+    if law:
+        extra.append("law: " + ", ".join(law))
+    if extra:
+        lines.insert(1, "; ".join(extra))
+    from ..status import Status
+
+    for status in Status:
+        if status.label == s["status"] and status != Status.OK:
+            lines.append(f"  {status.label}: {status.message}")
+    if "omega_final" in s:
+        lines[1] = (f"predicted margin at the droop's operating point = "
+                    f"{g('predicted_margin', '.4f')} ({verdict})")
+        lines.append(f"droop: k_p = {s['k_p']:g}, k_q = {s['k_q']:g}, P* = {s['P_star']:g} W, "
+                     f"Q* = {s['Q_star']:g} VAR; at the end omega = {g('omega_final', '.6f')} "
+                     f"rad/s, V_m = {g('V_m_final', '.4f')} V, P = {g('P_final', '.4f')} W "
+                     f"(closed form: {g('omega_ss', '.6f')} rad/s, {g('V_m_ss', '.4f')} V, "
+                     f"{g('P_ss', '.4f')} W); settled: {s['droop_settled']}"
+                     + ("" if s["t_fault"] is None else
+                        f"; out of range at t = {s['t_fault']:.6g} s"))
+    print("\n".join(lines), file=fh)

@@ -1,0 +1,245 @@
+"""``sweep`` and ``plot``: grids into resumable stores, and their stability maps."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .. import jsonio, outputs
+from .._text import printable
+from ._common import FIGURE_SUFFIXES, PROG, UsageError, add_progress_flags, parse_sets
+
+SWEEP_HELP = f"""\
+Simulate every point of a parameter grid and store the metrics beside Theorem 1's
+prediction in a chunked zarr store (DIR), written chunk by chunk.  Interrupted
+(Ctrl-C, a killed process), the same command resumes where it stopped.  At the end it
+prints how well the prediction V_m ||Gamma|| < 1 agrees with the simulation.
+
+examples:
+  {PROG} sweep sweeps/quick.toml --out runs/quick
+  {PROG} sweep sweeps/fig5_top.toml --out runs/fig5_top --set t_end=2
+  {PROG} sweep sweeps/map_vm_omega.toml --out runs/vm_omega --executor dask --workers 4
+  {PROG} sweep quick --out runs/quick          # a shipped spec by name, from any folder
+  {PROG} sweep --verify runs/quick
+  {PROG} sweep --resume runs/quick
+  {PROG} plot runs/quick
+
+Every chunk's completion record carries the checksums of what was written; resuming (and
+--verify) checks them, and a missing or damaged chunk is computed again.  One process
+writes a store at a time.  --overwrite replaces only a store (or an empty folder): a folder
+holding anything the tool did not write is refused, never deleted.
+"""
+
+
+PLOT_HELP = f"""\
+Draw a sweep: 1-D as tracking error against the axis with the predicted cutoff dotted
+(the paper's Fig. 5), 2-D as a heatmap of log10 tracking error with the predicted
+boundary over it, 3-D as small multiples of 2-D slices.
+
+example:
+  {PROG} plot runs/quick --out quick.svg
+"""
+
+
+def register(sub) -> None:
+    """Add the command's parser to ``sub``."""
+    sw = sub.add_parser("sweep", help="run (or resume) a parameter sweep from a TOML spec",
+                        description=SWEEP_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("spec", metavar="SPEC", nargs="?",
+                    help="TOML sweep spec: a path, or the name of a shipped one (quick, "
+                         "fig5_top, ...)")
+    sw.add_argument("--out", default=None, metavar="DIR", help="result store (a folder)")
+    sw.add_argument("--verify", default=None, metavar="STORE",
+                    help="check a store: metadata, coordinates and every chunk's checksums "
+                         "(exit 1 when something is damaged)")
+    sw.add_argument("--resume", default=None, metavar="STORE",
+                    help="resume a store with the spec it was made from (no SPEC needed)")
+    sw.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a fixed value of the spec (repeatable)")
+    sw.add_argument("--overwrite", action="store_true",
+                    help="replace an existing store (even one from another spec); only a "
+                         "store or an empty folder is ever replaced, nothing else")
+    sw.add_argument("--engine", default=None, choices=["auto", "xla", "numba", "pallas"],
+                    help="hot-loop engine (default: auto, numba on a CPU, pallas on a GPU)")
+    sw.add_argument("--memory-budget", type=float, default=None, metavar="MiB",
+                    help="memory for the chunk in flight (default 16 MiB = 16,384 points)")
+    sw.add_argument("--chunk-points", type=int, default=None, metavar="N",
+                    help="grid points per chunk (overrides --memory-budget)")
+    sw.add_argument("--executor", default="local", choices=["local", "dask"],
+                    help="run chunks here (local) or as Dask tasks (dask)")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="Dask scheduler address (default: a local cluster of --workers)")
+    sw.add_argument("--workers", type=int, default=2, metavar="N",
+                    help="worker processes of the local Dask cluster (default 2)")
+    sw.add_argument("--yes", action="store_true",
+                    help="run grids larger than the limit of 250,000 points, or estimated to "
+                         "take over an hour here")
+    sw.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_progress_flags(sw, "a progress bar (default: on a terminal; plain lines otherwise)")
+    sw.set_defaults(func=_cmd_sweep)
+
+    pl = sub.add_parser("plot", help="draw the stability map of a sweep store",
+                        description=PLOT_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pl.add_argument("store", metavar="DIR", help="a sweep store written by 'sweep'")
+    pl.add_argument("--out", default=None, metavar="FILE",
+                    help="figure file, .png, .svg or .pdf (default: DIR/map.png)")
+    pl.set_defaults(func=_cmd_plot)
+
+
+def _cmd_sweep(args) -> int:
+    from .. import _toml
+    from .. import spec as spec_mod
+    from .. import sweep as sweep_mod
+
+    modes = [m for m, v in (("SPEC --out DIR", args.spec), ("--verify", args.verify),
+                            ("--resume", args.resume)) if v is not None]
+    if args.spec is not None and args.out is None:
+        raise UsageError("SPEC needs --out DIR, the result store (see --help)")
+    if len(modes) != 1 or (args.out is not None and args.spec is None):
+        raise UsageError("give one of: SPEC --out DIR, --verify STORE, --resume STORE "
+                         "(see --help)")
+    if args.verify is not None:
+        return _verify(args.verify, args.json)
+    overrides = parse_sets(args.set)
+    if args.chunk_points is not None and args.chunk_points < 1:
+        raise UsageError(f"--chunk-points {args.chunk_points}: must be an integer >= 1")
+    if args.memory_budget is not None and not (0 < args.memory_budget < float("inf")):
+        raise UsageError(f"--memory-budget {args.memory_budget:g}: must be a number of MiB > 0")
+    if not 1 <= args.workers <= sweep_mod.MAX_WORKERS:
+        raise UsageError(f"--workers {args.workers}: must be an integer in "
+                         f"1..{sweep_mod.MAX_WORKERS}")
+    if args.resume is not None:
+        if overrides:
+            raise UsageError("--resume runs the store's own spec: --set is not allowed")
+        out = args.resume
+        store = sweep_mod.SweepStore(out)
+        if store.kind() != "store":
+            raise UsageError(f"--resume {store.shown}: not a sweep store")
+        spec = store.spec()
+        attrs = store.group().attrs
+        text, engine = attrs.get("spec_toml", ""), args.engine or attrs["engine"]
+    else:
+        out = args.out
+        spec = spec_mod.load_spec(args.spec, overrides=overrides)
+        text = _toml.resolve(args.spec, "spec").read_text(encoding="utf-8")
+        engine = args.engine or "auto"
+    t0 = time.perf_counter()
+    try:
+        summary = sweep_mod.run_sweep(
+            spec, out, overwrite=args.overwrite, engine=engine,
+            chunk_points=args.chunk_points or (
+                sweep_mod.chunk_points_for_budget(args.memory_budget)
+                if args.memory_budget else sweep_mod.DEFAULT_CHUNK_POINTS), yes=args.yes,
+            progress=args.progress, spec_text=text, executor=args.executor,
+            scheduler=args.scheduler, workers=args.workers)
+    except KeyboardInterrupt:
+        done = len(sweep_mod.SweepStore(out).recorded())
+        print(f"{PROG}: interrupted with {done} chunk(s) stored in {printable(out)}; run the "
+              "same command to resume", file=sys.stderr)
+        return 130
+    elapsed = time.perf_counter() - t0
+    if args.json:
+        print(jsonio.dumps(summary, indent=2))
+        return 0
+    _print_agreement(summary, spec, out, elapsed)
+    return 0
+
+
+def _verify(path, as_json: bool) -> int:
+    from .. import sweep as sweep_mod
+
+    r = sweep_mod.verify_store(path)
+    if as_json:
+        print(jsonio.dumps(r, indent=2))
+        return 0 if r["intact"] else 1
+    shown = printable(path)
+    print(f"{shown}: sweep store of {printable(r['spec'], 80)}, {r['n_points']:,} points in "
+          f"{r['n_chunks']} chunk(s)")
+    print(f"  {r['verified_chunks']} chunk(s) verified against their checksums, "
+          f"{r['not_computed_chunks']} not computed yet, {len(r['damaged_chunks'])} damaged")
+    for index, why in list(r["damaged_chunks"].items())[:10]:
+        print(f"  chunk {index}: {printable(why, 120)}")
+    if len(r["damaged_chunks"]) > 10:
+        print(f"  ... and {len(r['damaged_chunks']) - 10} more")
+    if r["coordinates_rewritten"]:
+        print(f"  coordinates rewritten from the spec: {', '.join(r['coordinates_rewritten'])}")
+    if r["certificates"] is not None:
+        print(f"  certificates: {printable(r['certificates'], 120)}"
+              + ("" if r["certificates"] == "ok" else " (run 'certify --spec' again)"))
+    if r["damaged_chunks"] or r["not_computed_chunks"]:
+        print(f"  to compute what is missing or damaged: {PROG} sweep --resume {shown}")
+    return 0 if r["intact"] else 1
+
+
+def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
+    conf = summary["agreement"]["confusion"]
+    print(f"sweep {printable(spec.name or spec.source, 80)}: {summary['n_points']:,} points "
+          f"({' x '.join(f'{n} {k}' for k, n in zip(spec.axes, spec.shape, strict=True))}) "
+          f"in {elapsed:.1f} s, engine {summary['engine']}, results in {printable(out)}")
+    if summary["recomputed_chunks"]:
+        print(f"  {len(summary['recomputed_chunks'])} chunk(s) failed verification and were "
+              "computed again")
+    print("Theorem 1 (V_m ||Gamma|| < 1) against the simulation "
+          f"(tracked: error < {spec.tracked_below:g} V_m):")
+    print("                      tracked   not tracked")
+    print(f"  predicted stable    {conf['predicted_stable_and_tracked']:>7}   "
+          f"{conf['predicted_stable_not_tracked']:>11}")
+    print(f"  predicted unstable  {conf['predicted_unstable_but_tracked']:>7}   "
+          f"{conf['predicted_unstable_not_tracked']:>11}")
+    print(f"  agreement {100 * conf['accuracy']:.1f} % of grid points")
+    for name, b in summary["agreement"]["boundaries"].items():
+        if b["n_with_both_boundaries"] == 0:
+            print(f"  along {name}: no line crosses both boundaries "
+                  f"({b['n_empirical_only']} lose tracking with no predicted cutoff, "
+                  f"{b['n_predicted_only']} keep tracking past the predicted cutoff)")
+            continue
+        line = (f"  along {name}: {b['n_with_both_boundaries']} of {b['n_lines']} line(s) cross "
+                f"both; empirical - predicted boundary: median "
+                f"{b['median_abs_difference_in_steps']:.2f}, max "
+                f"{b['max_abs_difference_in_steps']:.2f} grid steps "
+                f"({100 * b['fraction_within_one_step']:.0f} % within one step)")
+        if b["n_lines"] == 1:
+            line += (f"; empirical {b['empirical']:.4g}, predicted {b['predicted']:.4g} "
+                     f"(step {b['grid_step']:.4g})")
+        print(line)
+
+
+def _cmd_plot(args) -> int:
+    import numpy as np
+
+    from .. import sweep as sweep_mod
+
+    store = Path(args.store)
+    out = Path(args.out) if args.out else store / "map.png"
+    if out.suffix.lower() not in FIGURE_SUFFIXES:
+        raise UsageError(f"--out {printable(out)}: must end in .png, .svg or .pdf")
+    outputs.check_target(out, "--out")
+    ds = sweep_mod.open_sweep(store)
+    if len(ds["tracking_error"].dims) > 3:
+        raise UsageError(f"{printable(store)}: a {len(ds['tracking_error'].dims)}-D sweep cannot "
+                         "be drawn (3 dimensions at most)")
+    status = np.asarray(ds["status"].values)
+    computed = int(np.sum(status >= 0))
+    if computed == 0:
+        raise UsageError(f"{printable(store)}: no grid point is computed yet: run (or resume) "
+                         "the sweep first")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from ..plot import plot_sweep, save_figure
+
+    boundaries = None
+    if "agreement" in ds.attrs and computed == status.size:
+        boundaries = json.loads(ds.attrs["agreement"])["boundaries"]
+    fig, _ = plot_sweep(ds, boundaries=boundaries)
+    save_figure(fig, out)
+    if computed < status.size:
+        print(f"{PROG}: warning: {status.size - computed:,} of {status.size:,} points are not "
+              "computed yet (blank in the figure)", file=sys.stderr)
+    print(f"wrote {printable(out)}")
+    return 0
