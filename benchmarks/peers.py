@@ -21,6 +21,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from hybrid_inverter.step import K_WIN
+
 __all__ = ["PEERS", "coefficient_rows"]
 
 LANES = 32
@@ -35,7 +37,7 @@ def coefficient_rows(prog):
     rows = ([prog.k(f) for f in _K] + [prog.x(f) for f in _X] + [prog.k(f) for f in _G]
             + [prog.x("h2")])
     return (np.stack([np.asarray(r, np.float64) for r in rows]),
-            np.asarray(prog.n_end, np.int64), np.asarray(prog.E[1], np.int64))
+            np.asarray(prog.n_end, np.int64), np.asarray(prog.E[K_WIN], np.int64))
 
 
 def _initial(prog):

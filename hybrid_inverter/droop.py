@@ -61,6 +61,7 @@ from jax import lax
 
 from .params import Params
 from .status import Status
+from .step import END, K_WIN, N_STOP
 
 __all__ = [
     "DELTA_MAX",
@@ -224,8 +225,8 @@ def _make_apply_law(k: dict[str, int], x: dict[str, int], ops, window: bool):
         ok = (V > 0.0) & (om > 0.0) & (absolute(dM) <= DELTA_MAX)
         go = live & ok
         stop = live & not_(ok)
-        E[0, j] = where(stop, kk, E[0, j])
-        E[2, j] = where(stop, kk, E[2, j])
+        E[END, j] = where(stop, kk, E[END, j])
+        E[N_STOP, j] = where(stop, kk, E[N_STOP, j])
         ratio = where(go, V / X[VM, j], 1.0)
         X[Z1, j] = X[Z1, j] * ratio
         X[Z2, j] = X[Z2, j] * ratio
@@ -237,7 +238,7 @@ def _make_apply_law(k: dict[str, int], x: dict[str, int], ops, window: bool):
         X[OM, j] = where(go, om, X[OM, j])
         X[VM, j] = where(go, V, X[VM, j])
         if window:
-            w = go & (kk >= E[1, j])
+            w = go & (kk >= E[K_WIN, j])
             X[WMIN, j] = where(w, minimum(X[WMIN, j], om), X[WMIN, j])
             X[WMAX, j] = where(w, maximum(X[WMAX, j], om), X[WMAX, j])
             X[VMIN, j] = where(w, minimum(X[VMIN, j], V), X[VMIN, j])
@@ -261,7 +262,7 @@ def make_control(layout, ops, window: bool):
     OM, XV1, XV2, ACC, PF, QF = (x[n] for n in ("omega", "xv1", "xv2", "acc", "P_f", "Q_f"))
 
     def control(K, X, E, j, kk):
-        live = (kk < E[0, j]) & (kk > 0)
+        live = (kk < E[END, j]) & (kk > 0)
         w_old = X[OM, j]
         d = (w_old - K[W, j]) * K[DT, j]  # the period's omega
         cM, sM = rotate_by(K[CM0, j], K[SM0, j], d * K[M, j])
@@ -287,7 +288,7 @@ def make_reevaluate(layout, ops):
     PF, QF = layout.x["P_f"], layout.x["Q_f"]
 
     def reevaluate(K, X, E, j, kk):
-        apply_law(K, X, E, j, kk, kk < E[0, j], X[PF, j], X[QF, j])
+        apply_law(K, X, E, j, kk, kk < E[END, j], X[PF, j], X[QF, j])
 
     return reevaluate
 

@@ -114,8 +114,3 @@ def predicted_stable(R, L, C, V_DC, V_m, omega):
     """Theorem 1's sufficient condition (A is Hurwitz for R, L, C > 0): margin < 1."""
     return predicted_margin(R, L, C, V_DC, V_m, omega) < 1.0
 
-
-def margin_of(params):
-    """Predicted margin of a :class:`~hybrid_inverter.params.Params` record (plant values)."""
-    p, r = params.plant, params.reference
-    return predicted_margin(p.R, p.L, p.C, p.V_DC, r.V_m, r.omega)

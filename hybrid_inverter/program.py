@@ -29,7 +29,7 @@ from . import plant as plant_mod
 from . import theory
 from .params import MODEL_NAME, ParameterError, Params
 from .status import Status
-from .step import NUMPY_OPS, Layout, Rows
+from .step import E_ROWS, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
 __all__ = ["Program", "layout_of", "build", "window_start", "finish", "INT64_MAX"]
 
@@ -193,7 +193,8 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         Xrows[layout.x[name]] = value
     ok = model_status == Status.OK
     end = np.where(ok, np.minimum(n_end, n_stop), 0)
-    E = np.stack([end, window_start(p), n_stop]).astype(np.int64)
+    E = np.stack([{"end": end, "k_win": window_start(p), "n_stop": n_stop}[name]
+                  for name in E_ROWS]).astype(np.int64)
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
             "margin": margin, "pi_iL": pi_iL, "loads": np.asarray(p.plant.load)}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
@@ -229,7 +230,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
                                                                 up, up)
     rows = {name: X[x[name], None] for name in lay.x_rows}
     p = prog.info["params"]
-    k_win = prog.E[1]
+    k_win = prog.E[K_WIN]
     state = [rows[f"x{r}"] for r in range(lay.n)]
     if "peak_i_L" in rows:
         state.append(rows["peak_i_L"])
@@ -239,7 +240,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     margin = prog.info["margin"]
     theory_status = prog.info["theory_status"]
     if lay.droop:
-        raw = droop_mod.finish(rows, prog.E[2], prog.n_end, 1.0 / np.asarray(p.run.f_s))
+        raw = droop_mod.finish(rows, prog.E[N_STOP], prog.n_end, 1.0 / np.asarray(p.run.f_s))
         status = np.where(raw.pop("fault") & (status == Status.OK), Status.DROOP, status)
         extra.update(droop_mod.droop_metrics(raw, status, p))
         margin, theory_status = _margin_at(p, extra["V_m_ss"], extra["omega_ss"])

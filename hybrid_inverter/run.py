@@ -20,7 +20,7 @@ import numpy as np
 from . import engines, program
 from .params import Params
 from .status import Status
-from .step import NUMPY_OPS, Rows
+from .step import END, K_WIN, NUMPY_OPS, Rows
 
 __all__ = ["Outcome", "run"]
 
@@ -44,7 +44,7 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
         X[lay.x[name]] = new.x(name)
     E = np.array(old.E)
     stopped = new.info["model_status"] != Status.OK
-    E[0] = np.where(stopped, np.minimum(E[0], k0), E[0])
+    E[END] = np.where(stopped, np.minimum(E[END], k0), E[END])
     status = np.where(old.info["model_status"] != Status.OK, old.info["model_status"],
                       new.info["model_status"])
     info = dict(new.info, model_status=status)
@@ -93,8 +93,9 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
     for j, (k0, p) in enumerate(segments):
         k1 = segments[j + 1][0] if j + 1 < len(segments) else n_max
         seg = program.build(p, layout=layout)
-        seg.E[0] = np.minimum(seg.E[0], np.where(seg.info["model_status"] == Status.OK, N, 0))
-        seg.E[1] = program.window_start(final)
+        seg.E[END] = np.minimum(seg.E[END],
+                                np.where(seg.info["model_status"] == Status.OK, N, 0))
+        seg.E[K_WIN] = program.window_start(final)
         seg = seg.replace(n_end=N)
         if prog is not None:
             prev = segments[j - 1][1].flat()

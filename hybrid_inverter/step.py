@@ -26,16 +26,20 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 
+from . import _x64  # noqa: F401
 from . import law as law_mod
 from . import metrics as metrics_mod
 
-__all__ = ["Layout", "Ops", "Rows", "JAX_OPS", "NUMPY_OPS", "make_step", "E_ROWS"]
+__all__ = ["Layout", "Ops", "Rows", "JAX_OPS", "NUMPY_OPS", "make_step", "E_ROWS", "END",
+           "K_WIN", "N_STOP"]
 
 #: The int64 rows of ``E``: the system's end (its last sample N, or where the droop
 #: stopped it), the tracking window's first sample, and the droop's stop sample (else max).
 E_ROWS = ("end", "k_win", "n_stop")
+END, K_WIN, N_STOP = (E_ROWS.index(name) for name in ("end", "k_win", "n_stop"))
 
 
 @dataclass(frozen=True)
@@ -120,25 +124,11 @@ class Rows:
         self.rows[index[0]] = value
 
 
-def _jax_ops() -> Ops:
-    import jax.numpy as jnp
-
-    return Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
-               maximum=jnp.maximum, not_=jnp.logical_not)
-
-
+#: The step traced by JAX (xla and Pallas engines) and run on NumPy rows (setup, finish).
+JAX_OPS = Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
+              maximum=jnp.maximum, not_=jnp.logical_not)
 NUMPY_OPS = Ops(where=np.where, abs=np.abs, sqrt=np.sqrt, minimum=np.minimum,
                 maximum=np.maximum, not_=np.logical_not)
-
-
-class _LazyJaxOps:
-    def __getattr__(self, name):
-        global JAX_OPS
-        JAX_OPS = _jax_ops()
-        return getattr(JAX_OPS, name)
-
-
-JAX_OPS: Any = _LazyJaxOps()
 
 
 def _chain(fns, compile_):
@@ -197,7 +187,7 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     acc = ops.compile(droop.make_accumulate(x, ops) if layout.droop else _no_layer)
 
     def advance(K, X, E, j, kk):
-        act = kk < E[0, j]
+        act = kk < E[END, j]
         up = X[UP, j]
         u = decide(K, X, j, kk, act)
         v = X[XS[0], j]
@@ -205,7 +195,7 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         z1 = X[Z1, j]
         z2 = X[Z2, j]
         always(X, j, act, v, i, z1, z2, u, up)
-        in_window(X, j, act & (kk >= E[1, j]), v, i, z1, z2, u, up)
+        in_window(X, j, act & (kk >= E[K_WIN, j]), v, i, z1, z2, u, up)
         for r in range(n):
             a = K[AD[r][0], j] * X[XS[0], j]
             for c in range(1, n):

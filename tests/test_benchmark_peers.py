@@ -38,7 +38,9 @@ def test_peer_matches_the_reference(peer):
 def test_throughput_gate_passes_on_ratios(tmp_path):
     tp = load("throughput")
     out = tmp_path / "b.json"
-    rc = tp.main(["--systems", "64", "--steps", "2000", "--numpy-steps", "200",
+    # a few milliseconds per engine run: a thread descheduled for one time slice (a busy
+    # shared machine) does not decide the ratio, as it would on a 0.1 ms run
+    rc = tp.main(["--systems", "256", "--steps", "20000", "--numpy-steps", "200",
                   "--scan-steps", "500", "--repeats", "3", "--out", str(out),
                   "--min-vs-numpy", "1", "--max-vs-blocked", "10", "--check"])
     import json

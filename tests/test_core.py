@@ -334,3 +334,26 @@ def test_a_sweep_over_a_law_variant_plots_the_switching_frequency_too():
     plain = ds.rename({"delay": "V_m"})
     fig2, _ = plot_sweep(plain)
     assert len(fig2.axes) == 1  # any other axis: the error alone
+
+
+def test_the_load_type_can_change_at_an_event():
+    """R -> RL at 5 ms (updated controller): the run carries a third state from the start,
+    zero until the RL load is connected, and equals a fresh RL run from the event's state."""
+    from hybrid_inverter import engines, program
+    from hybrid_inverter.scenario import parse_scenario, run_scenario
+
+    scn = parse_scenario({"fixed": {"t_end": 0.01},
+                          "events": [{"t": 0.005, "load": "RL", "controller": "updated"}]})
+    got = run_scenario(scn, save_every=100)
+    assert got.summary()["status"] == "ok" and got.summary()["load"] == "RL"
+    i_o = got.trace["i_o"].values
+    t = got.trace["t"].values
+    assert np.all(i_o[t <= 0.005] == 0.0) and np.any(i_o[t > 0.0052] != 0.0)
+    head = engines.integrate(program.build(Params.create(t_end=0.005)), engine="xla")
+    tail = program.build(Params.create(load="RL", t_end=0.005))
+    X = np.array(tail.X)
+    for name in ("x0", "x1", "z1", "z2", "u_prev", "n_switch", "peak_i_L"):
+        X[tail.layout.x[name]] = head.x(name)
+    fresh = program.finish(engines.integrate(tail.replace(X=X), engine="xla"))
+    assert got.metrics["v_C_final"] == pytest.approx(fresh["v_C_final"][0], rel=1e-9)
+    assert got.metrics["switchings"] == fresh["switchings"][0]

@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from .. import checks
+from ..step import K_WIN
 
 __all__ = ["ENGINES", "DEFAULT_BLOCK_STEPS", "resolve", "integrate", "block_plan",
            "window_split"]
@@ -112,7 +113,7 @@ def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | Non
                                                              prog.E[:, idx])
         M = int(prog.M[0] if idx is None else prog.M[idx[0]])
         parts.append((idx, mod.prepare(prog.layout, M, *sub)))
-    first_win = int(prog.E[1].min())
+    first_win = int(prog.E[K_WIN].min())
     k = k_start
     while k < k_stop:
         k_next = min(k_stop, k + max(1, block_steps))
