@@ -3,7 +3,8 @@
 Workload: a batch of systems with distinct parameters (a grid of R x omega around Table I,
 so no coefficient is shared), advanced by the exact 1 MHz update with its running metrics.
 Rows: the project's engines (``numba``, the CPU default; ``xla``, the reference; ``pallas``
-where a GPU is present) and the peers of ``benchmarks/peers.py`` (a NumPy per-step loop,
+where a GPU is present), the default engine on the RL and RLC loads and with each law
+variant on (``numba:RL``, ...), and the peers of ``benchmarks/peers.py`` (a NumPy per-step loop,
 plain ``vmap`` + ``lax.scan``, a blocked numba kernel), and one short single run of the
 same circuit in ngspice where it is installed (``hybrid_inverter.spice``).
 
@@ -55,12 +56,18 @@ MIN_SPEEDUP_VS_NUMPY = 5.0
 MAX_SLOWDOWN_VS_BLOCKED = 1.5
 
 
-def workload(n_systems: int, n_steps: int) -> Params:
+#: The same workload with another load type or a law variant (rows "ENGINE:LABEL", timed in
+#: the same run; benchmarks/overhead.py gives their ratios from alternating runs).
+VARIANTS = {"RL": {"load": "RL"}, "RLC": {"load": "RLC", "r_L": 0.1}, "delay=1": {"delay": 1},
+            "dwell=5": {"dwell": 5}, "hysteresis=0.5A": {"hysteresis": 0.5}}
+
+
+def workload(n_systems: int, n_steps: int, **extra) -> Params:
     side = int(np.ceil(np.sqrt(n_systems)))
     R = np.linspace(20.0, 80.0, side)
     omega = np.linspace(300.0, 450.0, side)
     RR, WW = (x.reshape(-1)[:n_systems] for x in np.meshgrid(R, omega, indexing="ij"))
-    return Params.create(R=RR, omega=WW, t_end=n_steps / 1e6)
+    return Params.create(R=RR, omega=WW, t_end=n_steps / 1e6, **extra)
 
 
 def _rss_mib() -> float:
@@ -102,7 +109,7 @@ def _runner(name, c, s, n_steps, block_steps):
         return lambda: PEERS[name](c, s, n_steps)
 
     def run():
-        return engines.integrate(c, engine=name, k_stop=n_steps,
+        return engines.integrate(c, engine=name.split(":")[0], k_stop=n_steps,
                                  block_steps=block_steps)
     return run
 
@@ -210,6 +217,10 @@ def main(argv=None) -> int:
         rows.append({**measure(name, "engine" + (" (default)" if name == default else ""),
                                params, args.steps, args.repeats, args.block_steps),
                      **agreement(name, args.block_steps)})
+    for label, extra in VARIANTS.items():
+        rows.append(measure(f"{default}:{label}", "engine, variant",
+                            workload(args.systems, args.steps, **extra), args.steps,
+                            args.repeats, args.block_steps))
     peer_steps = {"numpy_loop": min(args.steps, args.numpy_steps),
                   "vmap_scan": min(args.steps, args.scan_steps), "blocked_numba": args.steps}
     for name in PEERS:

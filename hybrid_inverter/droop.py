@@ -59,6 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .metrics import Metric
 from .params import Params
 from .status import Status
 from .step import END, K_WIN, N_STOP
@@ -67,6 +68,7 @@ __all__ = [
     "DELTA_MAX",
     "K_ROWS",
     "X_ROWS",
+    "METRICS",
     "METRIC_NAMES",
     "SETTLED_RELATIVE",
     "k_values",
@@ -94,20 +96,23 @@ DELTA_MAX = 0.1
 #: omega ripples by k_p times that: a tolerance much tighter would call ripple unsettled.
 SETTLED_RELATIVE = 1e-3
 
-#: Per-system outputs a droop run adds to the plain metrics.
-METRIC_NAMES = (
-    "omega_final",
-    "V_m_final",
-    "P_final",
-    "Q_final",
-    "omega_spread",
-    "V_m_spread",
-    "omega_ss",
-    "V_m_ss",
-    "P_ss",
-    "droop_settled",
-    "t_fault",
-)
+#: Per-system outputs a droop run adds to the registry's (made by :func:`finish` and
+#: :func:`droop_metrics` from the layer's rows): name, units, description.
+METRICS: dict[str, Metric] = {m.name: m for m in (
+    Metric("omega_final", "rad/s", "droop's omega at the end"),
+    Metric("V_m_final", "V", "droop's V_m at the end"),
+    Metric("P_final", "W", "filtered real power at the end"),
+    Metric("Q_final", "VAR", "filtered reactive power at the end"),
+    Metric("omega_spread", "rad/s", "max - min of omega over the last reference period"),
+    Metric("V_m_spread", "V", "max - min of V_m over the last reference period"),
+    Metric("omega_ss", "rad/s", "closed-form settled omega (resistive load)"),
+    Metric("V_m_ss", "V", "closed-form settled V_m (resistive load)"),
+    Metric("P_ss", "W", "closed-form settled real power (resistive load)"),
+    Metric("droop_settled", "1", "status ok and omega, V_m spreads over the last period below "
+           "1e-3 of their setpoints", "bool"),
+    Metric("t_fault", "s", "when the droop went out of range (NaN: never)"),
+)}
+METRIC_NAMES = tuple(METRICS)
 
 #: The layer's coefficient rows (see :mod:`hybrid_inverter.step`): the rotation and h2 at
 #: omega*, the setpoints and gains, 1 / R (the load current i_o = v_C / R), the SOGI's

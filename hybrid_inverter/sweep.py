@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from . import checks, engines, jsonio
+from . import checks, droop, engines, jsonio
 from . import metrics as metrics_mod
 from ._text import printable
 from .spec import SweepSpec
@@ -68,31 +68,25 @@ MAX_WORKERS = 1024
 DEFAULT_MAX_POINTS = 250_000
 
 _FILL = {"f8": np.nan, "i8": -1, "i1": -1, "bool": False}
+
+
+def _variables(metrics) -> dict[str, tuple[str, Any, str, str]]:
+    return {m.name: (m.dtype, _FILL[m.dtype], m.units, m.description
+                     + (" (-1: not computed)" if m.dtype in ("i1", "i8") else ""))
+            for m in metrics}
+
+
 #: Result variables: name -> (dtype, fill value, units, description): the metrics registry's
 #: (hybrid_inverter.metrics), and what a store adds.
 VARIABLES: dict[str, tuple[str, Any, str, str]] = {
-    **{m.name: (m.dtype, _FILL[m.dtype], m.units, m.description
-                + (" (-1: not computed)" if m.dtype in ("i1", "i8") else ""))
-       for m in metrics_mod.REGISTRY.values() if m.name not in ("v_C_final", "i_L_final")},
+    **_variables(m for m in metrics_mod.REGISTRY.values()
+                 if m.name not in ("v_C_final", "i_L_final")),
     "n_steps": ("i8", -1, "1", "sampling periods simulated, round(t_end f_s)"),
     "tracked": ("bool", False, "1", "status ok and tracking error < tracked_below * V_m "
                 "(under droop: the droop's V_m at the end)"),
 }
 #: Added for sweeps with the droop layer (hybrid_inverter.droop).
-DROOP_VARIABLES: dict[str, tuple[str, Any, str, str]] = {
-    "omega_final": ("f8", np.nan, "rad/s", "droop's omega at the end"),
-    "V_m_final": ("f8", np.nan, "V", "droop's V_m at the end"),
-    "P_final": ("f8", np.nan, "W", "filtered real power at the end"),
-    "Q_final": ("f8", np.nan, "VAR", "filtered reactive power at the end"),
-    "omega_spread": ("f8", np.nan, "rad/s", "max - min of omega over the last reference period"),
-    "V_m_spread": ("f8", np.nan, "V", "max - min of V_m over the last reference period"),
-    "omega_ss": ("f8", np.nan, "rad/s", "closed-form settled omega (resistive load)"),
-    "V_m_ss": ("f8", np.nan, "V", "closed-form settled V_m (resistive load)"),
-    "P_ss": ("f8", np.nan, "W", "closed-form settled real power (resistive load)"),
-    "droop_settled": ("bool", False, "1", "status ok and omega, V_m spreads over the last "
-                      "period below 1e-3 of their setpoints"),
-    "t_fault": ("f8", np.nan, "s", "when the droop went out of range (NaN: never)"),
-}
+DROOP_VARIABLES: dict[str, tuple[str, Any, str, str]] = _variables(droop.METRICS.values())
 
 
 def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:

@@ -401,9 +401,26 @@ def test_corrupt_metadata_is_one_line_naming_the_file(tmp_path, reference_store,
 def test_a_store_killed_while_being_created_starts_again(tmp_path):
     out = tmp_path / "s"
     out.mkdir()
+    from hybrid_inverter.store import FORMAT_VERSION
+
     (out / MARKER).write_text(json.dumps({"format": "hybrid_inverter sweep store",
-                                          "format_version": 2, "store_id": "x"}))
+                                          "format_version": FORMAT_VERSION, "store_id": "x"}))
     assert run_sweep(tiny_spec(), out, progress=False)["complete"]
+    assert verify_store(out)["intact"]
+
+
+def test_a_store_of_the_previous_format_is_refused_with_what_to_do(tmp_path, reference_store):
+    """Format 2 (before the load types, thd and theory_status) cannot be resumed."""
+    out = tmp_path / "s"
+    shutil.copytree(reference_store, out)
+    marker = json.loads((out / MARKER).read_text())
+    (out / MARKER).write_text(json.dumps({**marker, "format_version": 2}))
+    spec = tmp_path / "s.toml"
+    spec.write_text(SPEC_TOML)
+    proc = run("sweep", str(spec), "--out", str(out))
+    one_line_error(proc, "store format 2, this version reads format 3")
+    assert "--overwrite" in proc.stderr
+    assert run("sweep", str(spec), "--out", str(out), "--overwrite").returncode == 0
     assert verify_store(out)["intact"]
 
 
