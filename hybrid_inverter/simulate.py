@@ -30,12 +30,13 @@ class SimulationResult:
 
     Attributes:
         params: the parameters, broadcast to the batch shape ``S``.
-        metrics: name -> array of shape ``S`` (see :data:`METRIC_NAMES`); ``status`` is
-            an int code (0 ok, 1 non-finite), ``switching_frequency`` is the mean
-            switching rate switchings / t_end (Hz).
+        metrics: name -> array of shape ``S``, the registry's
+            (:mod:`hybrid_inverter.metrics`; the droop's too under droop); ``status`` and
+            ``theory_status`` are :class:`~hybrid_inverter.status.Status` codes.
         trace: an ``xarray.Dataset`` with ``t``, ``v_C``, ``i_L``, ``v_C_ref``, ``i_L_ref``,
-            ``u`` when a trace was asked for, else None.
-        engine: the engine that ran the loop (``xla`` or ``numba``).
+            ``u`` (and the load's state, ``i_o`` or ``i_Lo``) when a trace was asked for,
+            else None.
+        engine: the engine that ran the loop (``xla``, ``numba`` or ``pallas``).
     """
 
     params: Params
