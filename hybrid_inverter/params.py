@@ -19,7 +19,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import jax
 import numpy as np
 
 from .plant import C_O_DEFAULT, L_O_DEFAULT, LOAD_NAMES
@@ -252,9 +251,45 @@ def parse_value(name: str, text: str) -> float:
         ) from None
 
 
+_RECORD_TYPES: list[type] = []
+
+
 def _pytree(cls):
-    fields = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+    """A record that JAX sees as a PyTree (registered once JAX is in use: importing JAX
+    costs a second, which ``--help`` or a rejected input should not pay)."""
+    _RECORD_TYPES.append(cls)
+    return cls
+
+
+def register_pytrees() -> None:
+    """Register every record with JAX (idempotent; runs when a record is created)."""
+    import jax
+
+    while _RECORD_TYPES:
+        cls = _RECORD_TYPES.pop()
+        fields = [f.name for f in dataclasses.fields(cls)]
+        jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+def _leaves(rec) -> list:
+    out = []
+    for f in dataclasses.fields(rec):
+        v = getattr(rec, f.name)
+        if dataclasses.is_dataclass(v):
+            out += _leaves(v)
+        elif v is not None:
+            out.append(v)
+    return out
+
+
+def map_leaves(fn, rec):
+    """``rec`` with ``fn`` applied to every leaf (a record's arrays; None stays None)."""
+    changes = {}
+    for f in dataclasses.fields(rec):
+        v = getattr(rec, f.name)
+        changes[f.name] = (map_leaves(fn, v) if dataclasses.is_dataclass(v)
+                           else None if v is None else fn(v))
+    return type(rec)(**changes)
 
 
 @_pytree
@@ -529,6 +564,7 @@ class Params:
             _raise_at(V_m <= 0, lambda i: (
                 f"V_m = {float(V_m[i] if i else V_m):g} is out of range: with droop the "
                 "amplitude setpoint must be > 0 V"))
+        register_pytrees()
         return cls(plant=plant, reference=reference, controller=controller, law=law, run=run,
                    droop=droop)
 
@@ -545,24 +581,24 @@ class Params:
     @property
     def shape(self) -> tuple[int, ...]:
         """Broadcast shape of the batch (``()`` for a single system)."""
-        leaves = jax.tree_util.tree_leaves(self)
+        leaves = _leaves(self)
         return np.broadcast_shapes(*(np.shape(x) for x in leaves))
 
     def broadcast(self) -> Params:
         """The same parameters with every leaf broadcast to :attr:`shape` (float64 numpy)."""
         shape = self.shape
-        return jax.tree_util.tree_map(
+        return map_leaves(
             lambda x: np.broadcast_to(np.asarray(x, dtype=np.float64), shape), self
         )
 
     def flat(self) -> Params:
         """Every leaf broadcast and flattened to shape ``(n_systems,)``."""
-        return jax.tree_util.tree_map(lambda x: np.ascontiguousarray(x).reshape(-1),
+        return map_leaves(lambda x: np.ascontiguousarray(x).reshape(-1),
                                       self.broadcast())
 
     def __getitem__(self, index) -> Params:
         """One system (or a sub-batch) of a broadcast batch."""
-        return jax.tree_util.tree_map(lambda x: np.asarray(x)[index], self.broadcast())
+        return map_leaves(lambda x: np.asarray(x)[index], self.broadcast())
 
     @property
     def n_steps(self) -> np.ndarray:

@@ -233,7 +233,7 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
 
 
 def _broadcast_to(p: Params, shape) -> Params:
-    import jax
+    from .params import map_leaves
 
-    return jax.tree_util.tree_map(
+    return map_leaves(
         lambda x: np.broadcast_to(np.asarray(x, dtype=np.float64), shape), p)

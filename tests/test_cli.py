@@ -92,3 +92,15 @@ def test_help_has_examples():
     assert "examples:" in proc.stdout and "--set NAME=VALUE" in proc.stdout
     top = run("--help", script=True)
     assert top.returncode == 0 and "simulate" in top.stdout
+
+
+@pytest.mark.parametrize("args", [["--help"], ["--version"], ["simulate", "--help"],
+                                  ["simulate", "--set", "R=-1"], ["simulate", "--set", "Rx=1"]])
+def test_help_version_and_a_rejected_input_answer_without_loading_jax(args):
+    """JAX costs about a second to import: none of these may wait for it."""
+    code = (f"import sys\nfrom hybrid_inverter.cli import main\ntry:\n    main({args!r})\n"
+            "except SystemExit:\n    pass\nprint('jax loaded' if 'jax' in sys.modules "
+            "else 'jax not loaded', file=sys.stderr)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.stderr.strip().endswith("jax not loaded"), proc.stderr
