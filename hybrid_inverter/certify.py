@@ -97,17 +97,16 @@ def paper_circuit(params) -> bool:
     return d["load"] == 0 and d["r_L"] == 0 and d["r_L_hat"] == 0
 
 
-def plant_A(params, *, model: bool = False, R_hat: float | None = None):
-    """``R -> A(R)`` of the plant (or the controller's model) of one system, other values
-    fixed; with ``model`` the model's own R is ``R_hat`` (default the params')."""
+def plant_A(params, *, model: bool = False):
+    """``R -> A(R)`` of the plant (or with ``model`` the controller's model) of one system,
+    its other values fixed."""
     from . import plant
+    from .program import circuit_values
 
     d = _one(params)
     load = plant.LOADS[int(d["load"])]
-    hat = "_hat" if model else ""
-    vals = {k: d[k + hat] if k + hat in d else d[k] for k in plant.VALUES}
-    if model and R_hat is not None:
-        vals["R"] = R_hat
+    vals = {k: float(v[0]) for k, v in
+            circuit_values(params.flat(), slice(None), hat=model).items()}
 
     def A_of(R):
         return plant.circuit(load, {**vals, "R": float(R)})[0]
@@ -120,7 +119,7 @@ def model_P(params, R_hat: float | None = None) -> np.ndarray | None:
     from . import theory
 
     d = _one(params)
-    A = plant_A(params, model=True, R_hat=R_hat)(d["R_hat"] if R_hat is None else R_hat)
+    A = plant_A(params, model=True)(d["R_hat"] if R_hat is None else R_hat)
     if not theory.hurwitz(A):
         return None
     return theory.lyapunov(A, d["alpha"])
@@ -627,6 +626,7 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
 def _certify_into(store, spec, solver: str) -> dict[str, Any]:
     from . import plant, theory
     from .params import HAT_OF, Params
+    from .program import circuit_values, plant_margin
 
     model_names = (*HAT_OF, "alpha")
     p = spec.params().flat()
@@ -646,22 +646,17 @@ def _certify_into(store, spec, solver: str) -> dict[str, Any]:
     inverse = inverse.reshape(-1)
     certified_P = cert_u[inverse]
     plant_ok = np.zeros(inverse.shape, bool)
-    margin = np.full(inverse.shape, np.nan)
-    applies = np.zeros(inverse.shape, bool)
     for load, idx in plant.groups(pl.load):
-        vals = {k: np.asarray(getattr(pl, k))[idx] for k in plant.VALUES}
-        hat = {k: np.asarray(getattr(ctl, k + "_hat"))[idx] if k + "_hat" in HAT_OF
-               else vals[k] for k in plant.VALUES}
-        A, B = plant.circuit(load, vals)
-        A_h, _ = plant.circuit(load, hat)
+        A, _ = plant.circuit(load, circuit_values(p, idx, hat=False))
+        A_h, _ = plant.circuit(load, circuit_values(p, idx, hat=True))
         stable = theory.hurwitz(A_h)
         P = theory.lyapunov(np.where(stable[:, None, None], A_h, -np.eye(load.n)),
                             np.asarray(ctl.alpha)[idx])
         M = np.swapaxes(A, -1, -2) @ P + P @ A
         plant_ok[idx] = stable & (np.linalg.eigvalsh(M)[:, -1] < 0)
-        sol = theory.solve(A, B, np.asarray(p.reference.omega)[idx])
-        margin[idx] = sol.margin(np.asarray(p.reference.V_m)[idx])
-        applies[idx] = sol.status == 0
+    margin, theory_status = plant_margin(p, np.asarray(p.reference.V_m),
+                                         np.asarray(p.reference.omega))
+    applies = theory_status == 0
     matched = np.ones(inverse.shape, bool)
     for h in model_names[:-1]:
         matched &= np.asarray(getattr(ctl, h)) == np.asarray(getattr(pl, HAT_OF[h]))

@@ -31,7 +31,8 @@ from .params import MODEL_NAME, ParameterError, Params
 from .status import Status
 from .step import E_ROWS, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
-__all__ = ["Program", "layout_of", "build", "window_start", "finish", "INT64_MAX"]
+__all__ = ["Program", "layout_of", "build", "window_start", "finish", "circuit_values",
+           "plant_margin", "INT64_MAX"]
 
 INT64_MAX = np.iinfo(np.int64).max
 
@@ -96,7 +97,9 @@ def _discretize():
     return run
 
 
-def _values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
+def circuit_values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
+    """The circuit values (:data:`hybrid_inverter.plant.VALUES`) of systems ``idx`` of flat
+    parameters: the plant's, or with ``hat`` the controller's model (R_hat for R, ...)."""
     pl, ctl = p.plant, p.controller
     out = {}
     for name in plant_mod.VALUES:
@@ -141,11 +144,11 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     disc = _discretize()
     for load, idx in plant_mod.groups(p.plant.load):
         m = load.n
-        A, B = plant_mod.circuit(load, _values(p, idx, hat=False))
+        A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
         (ad, bd), (c, s) = disc(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
         Ad[idx, :m, :m], Bd[idx, :m] = np.asarray(ad), np.asarray(bd)
         cos[idx], sin[idx] = np.asarray(c), np.asarray(s)
-        A_h, B_h = plant_mod.circuit(load, _values(p, idx, hat=True))
+        A_h, B_h = plant_mod.circuit(load, circuit_values(p, idx, hat=True))
         model = theory.solve(A_h, B_h, omega[idx], np.asarray(p.controller.alpha)[idx])
         gg, hh = model.gains(B_h)
         g[idx, :m], h[idx] = gg, hh
@@ -196,7 +199,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     E = np.stack([{"end": end, "k_win": window_start(p), "n_stop": n_stop}[name]
                   for name in E_ROWS]).astype(np.int64)
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
-            "margin": margin, "pi_iL": pi_iL, "loads": np.asarray(p.plant.load)}
+            "margin": margin, "pi_iL": pi_iL}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
 
 
@@ -243,7 +246,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
         raw = droop_mod.finish(rows, prog.E[N_STOP], prog.n_end, 1.0 / np.asarray(p.run.f_s))
         status = np.where(raw.pop("fault") & (status == Status.OK), Status.DROOP, status)
         extra.update(droop_mod.droop_metrics(raw, status, p))
-        margin, theory_status = _margin_at(p, extra["V_m_ss"], extra["omega_ss"])
+        margin, theory_status = plant_margin(p, extra["V_m_ss"], extra["omega_ss"])
     model_status = prog.info["model_status"]
     status = np.where(model_status != Status.OK, model_status, status).astype(np.int8)
     ctx: dict[str, Any] = {"n_win": (prog.n_end - k_win + 1).astype(np.float64),
@@ -268,15 +271,17 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     return out
 
 
-def _margin_at(p: Params, V_m, omega) -> tuple[np.ndarray, np.ndarray]:
-    """Theorem 1 at the droop's settled operating point (inf where there is none)."""
+def plant_margin(p: Params, V_m, omega) -> tuple[np.ndarray, np.ndarray]:
+    """Theorem 1 for the plants of flat ``p`` at amplitude ``V_m`` and frequency ``omega``:
+    the margin and the theory's status (margin inf where V_m or omega is not finite: the
+    droop's settled operating point where there is none)."""
     margin = np.full(V_m.shape, np.inf)
     status = np.zeros(V_m.shape, np.int8)
     there = np.isfinite(V_m) & np.isfinite(omega)
     for load, idx in plant_mod.groups(p.plant.load):
         idx = idx[there[idx]]
         if idx.size:
-            A, B = plant_mod.circuit(load, _values(p, idx, hat=False))
+            A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
             sol = theory.solve(A, B, omega[idx])
             margin[idx] = sol.margin(V_m[idx])
             status[idx] = sol.status

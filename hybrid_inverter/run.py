@@ -84,24 +84,24 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
     for _, p in segments:
         own = program.layout_of(p, metrics)
         layout = own if layout is None else layout.union(own)
-    final = segments[-1][1].flat()
+    flats = [p.flat() for _, p in segments]
+    final = flats[-1]
+    k_win = program.window_start(final)  # the run's tracking window, for every segment
     N = np.asarray(final.run.n_steps, np.int64)
     n_max = int(N.max())
     prog = None
     traces = []
     phase = np.zeros(N.shape)
-    for j, (k0, p) in enumerate(segments):
+    for j, ((k0, p), fp) in enumerate(zip(segments, flats, strict=True)):
         k1 = segments[j + 1][0] if j + 1 < len(segments) else n_max
         seg = program.build(p, layout=layout)
         seg.E[END] = np.minimum(seg.E[END],
                                 np.where(seg.info["model_status"] == Status.OK, N, 0))
-        seg.E[K_WIN] = program.window_start(final)
+        seg.E[K_WIN] = k_win
         seg = seg.replace(n_end=N)
         if prog is not None:
-            prev = segments[j - 1][1].flat()
-            seg = _carry(seg, prog, k0, np.asarray(prev.reference.V_m),
-                         np.asarray(p.flat().reference.V_m), phase)
-        fp = p.flat()
+            seg = _carry(seg, prog, k0, np.asarray(flats[j - 1].reference.V_m),
+                         np.asarray(fp.reference.V_m), phase)
         phase = phase + np.asarray(fp.reference.omega) * (k1 - k0) / np.asarray(fp.run.f_s)
         if save_every is None:
             prog = engines.integrate(seg, engine=used, k_start=k0, k_stop=k1,

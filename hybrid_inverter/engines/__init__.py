@@ -84,12 +84,12 @@ def window_split(a: int, b: int, first_win: int) -> list[tuple[int, int, bool]]:
     return [(a, first_win, False), (first_win, b, True)]
 
 
-def groups_of(prog) -> list[np.ndarray | None]:
-    """Systems by droop period M (None: all of them share one)."""
+def groups_of(prog) -> list[tuple[slice | np.ndarray, int]]:
+    """Systems by droop period M: ``(columns, M)`` per group (one group: every column)."""
     Ms = np.unique(prog.M)
     if Ms.size == 1:
-        return [None]
-    return [np.nonzero(prog.M == m)[0] for m in Ms]
+        return [(slice(None), int(Ms[0]))]
+    return [(np.nonzero(prog.M == m)[0], int(m)) for m in Ms]
 
 
 def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | None = None,
@@ -107,12 +107,8 @@ def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | Non
         k_stop = int(prog.n_end.max())
     k_stop = checks.integer("k_stop", k_stop, minimum=k_start)
     mod = _module(name)
-    parts = []
-    for idx in groups_of(prog):
-        sub = (prog.K, prog.X, prog.E) if idx is None else (prog.K[:, idx], prog.X[:, idx],
-                                                             prog.E[:, idx])
-        M = int(prog.M[0] if idx is None else prog.M[idx[0]])
-        parts.append((idx, mod.prepare(prog.layout, M, *sub)))
+    parts = [(cols, mod.prepare(prog.layout, M, prog.K[:, cols], prog.X[:, cols],
+                                prog.E[:, cols])) for cols, M in groups_of(prog)]
     first_win = int(prog.E[K_WIN].min())
     k = k_start
     while k < k_stop:
@@ -123,11 +119,10 @@ def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | Non
         if progress is not None:
             progress(k_next - k)
         k = k_next
-    X, E = np.array(prog.X), np.array(prog.E)
-    for idx, runner in parts:
-        Xg, Eg = runner.result()
-        if idx is None:
-            X, E = Xg, Eg
-        else:
-            X[:, idx], E[:, idx] = Xg, Eg
+    if len(parts) == 1:
+        X, E = parts[0][1].result()
+    else:
+        X, E = np.array(prog.X), np.array(prog.E)
+        for cols, runner in parts:
+            X[:, cols], E[:, cols] = runner.result()
     return prog.replace(X=X, E=E)

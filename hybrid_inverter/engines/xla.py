@@ -173,9 +173,8 @@ def record(prog, *, save_every: int, k_start: int, k_stop: int, block_steps: int
     n_blocks, per = block_plan(n_saves, max(1, block_steps // save_every))
     out = [np.zeros((n_saves, prog.n)) for _ in range(len(rows) + 1)]
     X, E = np.array(prog.X), np.array(prog.E)
-    for idx in groups_of(prog):
-        sel = slice(None) if idx is None else idx
-        M = int(prog.M[0] if idx is None else prog.M[idx[0]])
+    groups = groups_of(prog)
+    for sel, M in groups:
         K = tuple(jnp.asarray(r) for r in prog.K[:, sel])
         carry = (tuple(jnp.asarray(r) for r in X[:, sel]),
                  tuple(jnp.asarray(r) for r in E[:, sel]))
@@ -187,12 +186,12 @@ def record(prog, *, save_every: int, k_start: int, k_stop: int, block_steps: int
                                       M=M, n_saves=per, save_every=save_every, rows=rows)
             for j, r in enumerate(rec):
                 out[j][done:done + m, sel] = np.asarray(r)[:m]
-            if progress is not None and idx is None:
+            if progress is not None and len(groups) == 1:
                 progress(min(k_stop, k0 + m * save_every) - min(k_stop, k0))
             done += m
         X[:, sel] = np.stack([np.asarray(r) for r in carry[0]])
         E[:, sel] = np.stack([np.asarray(r) for r in carry[1]])
-    if n_saves and progress is not None and groups_of(prog)[0] is not None:
+    if n_saves and progress is not None and len(groups) > 1:
         progress(k_stop - first)
     prog = prog.replace(X=X, E=E)
     ks = [first + np.arange(n_saves, dtype=np.int64) * save_every]
