@@ -45,12 +45,11 @@ def one_of(name: str, value, allowed) -> str:
 
 
 #: Measured here (2 vCPU, AVX-512; benchmarks/throughput.py and single runs): one system
-#: without a trace advances about 1.6e7 steps/s on the numba engine, a batch up to about
-#: 64 times that (1e9 system-steps/s); a traced run (xla, samples stored from the loop)
-#: about 1.5e6 steps/s.
+#: advances about 1.6e7 steps/s on the numba engine (2e7 with a trace at every 100th
+#: sample: recorded inside the kernel, it costs next to nothing), a batch up to about 64
+#: times that (1e9 system-steps/s).  A trace's memory is limited separately.
 RATE_PER_SYSTEM = 1.6e7
 PARALLEL_LANES = 64
-RATE_TRACED = 1.5e6
 #: Runs estimated to take longer than this need confirming (one hour).
 MAX_SECONDS = 3600.0
 #: Traces larger than this need confirming (held in memory before they are written).
@@ -71,8 +70,6 @@ class Cost:
     @property
     def seconds(self) -> float:
         """Estimated run time here."""
-        if self.trace_samples:
-            return self.system_steps / RATE_TRACED
         lanes = min(max(1, self.n_systems), PARALLEL_LANES)
         return self.system_steps / (RATE_PER_SYSTEM * lanes)
 

@@ -52,12 +52,9 @@ engine; with xla to a few ulps, where XLA fuses multiply-adds differently).
 from __future__ import annotations
 
 import math
-from functools import partial
+from functools import cache
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-from jax import lax
 
 from .metrics import Metric
 from .params import Params
@@ -129,11 +126,23 @@ X_ROWS = ("acc", "xv1", "xv2", "P_f", "Q_f", "omega", "V_m", "omega_min", "omega
 
 # -- the formulas, written once: plain arithmetic, for JAX arrays and the numba kernel ------
 
-try:  # let the numba kernel call these helpers from compiled code (a no-op for Python)
-    from numba.extending import register_jitable as _jitable
-except ImportError:  # pragma: no cover - numba is optional for the reference engine
-    def _jitable(fn):
-        return fn
+#: The helpers the numba kernel calls from compiled code: registered with numba when the
+#: numba engine makes its operations (:func:`register_jitable`), so that importing this
+#: module does not import numba (a rejected input answers without it).
+JITABLE: list = []
+
+
+def _jitable(fn):
+    JITABLE.append(fn)
+    return fn
+
+
+def register_jitable() -> None:
+    """Make :data:`JITABLE` callable from numba-compiled code (idempotent)."""
+    from numba.extending import register_jitable as register
+
+    while JITABLE:
+        register(JITABLE.pop())
 
 
 # series coefficients as products (a multiply is cheaper than a divide, and at 0 still exact)
@@ -428,8 +437,17 @@ def settling_time(t, x, target, *, after: float = 0.0, band: float | None = None
 
 # -- the general two-channel measurement (what the kernels implement for i_o = v_C / R) ------
 
-@partial(jax.jit, static_argnames=("M",))
+@cache
+def _measure_jit():
+    import jax
+
+    return jax.jit(_measure, static_argnames=("M",))
+
+
 def _measure(v, i, omega, dt, lM, a, M, init):
+    import jax.numpy as jnp
+    from jax import lax
+
     cM, sM = jnp.cos(omega * M * dt), jnp.sin(omega * M * dt)
     G = boxcar_gain(omega * dt, float(M))
     n = v.shape[0] // M
@@ -468,13 +486,15 @@ def measure_power(v, i, *, omega: float, f_s: float = 1e6, k_sogi: float = math.
         ``t``: the droop updates (s, at k = M, 2M, ...), ``P``, ``Q``: the powers of the
         SOGI states there, ``P_f``, ``Q_f``: the low-passed powers.
     """
+    import jax.numpy as jnp
+
     v = jnp.asarray(np.asarray(v, np.float64))
     i = jnp.asarray(np.asarray(i, np.float64))
     dt = 1.0 / f_s
     M = int(round(f_s / f_droop))
     a = -math.expm1(-2.0 * math.pi * f_lpf * M * dt)
     init = tuple(jnp.float64(x) for x in (init if init is not None else (0.0,) * 6))
-    P, Q, P_f, Q_f = _measure(v, i, jnp.float64(omega), jnp.float64(dt),
+    P, Q, P_f, Q_f = _measure_jit()(v, i, jnp.float64(omega), jnp.float64(dt),
                               jnp.float64(k_sogi * omega * M * dt), jnp.float64(a), M, init)
     t = np.arange(1, np.shape(P)[0] + 1) * M * dt
     return {"t": t, "P": np.asarray(P), "Q": np.asarray(Q), "P_f": np.asarray(P_f),

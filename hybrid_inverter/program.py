@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from functools import cache
 from typing import Any
 
 import numpy as np
@@ -32,7 +31,7 @@ from .status import Status
 from .step import E_ROWS, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
 __all__ = ["Program", "layout_of", "build", "window_start", "finish", "circuit_values",
-           "plant_margin", "INT64_MAX"]
+           "plant_margin", "decide_at", "INT64_MAX"]
 
 INT64_MAX = np.iinfo(np.int64).max
 
@@ -83,18 +82,11 @@ def layout_of(params: Params, metrics=None) -> Layout:
                   droop=p.droop is not None)
 
 
-@cache
-def _discretize():
-    import jax
-
+def _discretize(A, B, f_s, omega):
     from . import discretize
 
-    @jax.jit
-    def run(A, B, f_s, omega):
-        dt = 1.0 / f_s
-        return discretize.zoh(A, B, dt), discretize.rotation(omega, dt)
-
-    return run
+    dt = 1.0 / f_s
+    return discretize.zoh(A, B, dt), discretize.rotation(omega, dt)
 
 
 def circuit_values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
@@ -141,7 +133,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     model_status = np.zeros(n, np.int8)
     cos = np.zeros(n)
     sin = np.zeros(n)
-    disc = _discretize()
+    disc = _discretize
     for load, idx in plant_mod.groups(p.plant.load):
         m = load.n
         A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
@@ -216,8 +208,9 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     """Every metric of the registry (and the droop's outputs) from the rows after sample N.
 
     The last sample N joins the loop metrics through their own updates; a run that
-    overflowed has status non-finite, one the droop stopped status droop; a point without a
-    controller keeps its theory status, NaN metrics and switchings -1.
+    overflowed has status non-finite (decided from the final state, which stays non-finite
+    once it is: never from a running max), one the droop stopped status droop; both a
+    non-finite run and a point without a controller have NaN metrics and switchings -1.
     """
     lay = prog.layout
     X = Rows(np.array(prog.X))
@@ -259,7 +252,9 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
             if met.update is not None and name not in lay.metrics:
                 continue
             out[name] = ctx[name] = np.asarray(met.result(rows, ctx))
-    unrun = model_status != Status.OK
+    # a point that never ran, or whose state overflowed (its running maxima may have
+    # skipped NaN: GPU max ignores it), has no metric values, only its status
+    unrun = (model_status != Status.OK) | (status == Status.NONFINITE)
     for name, value in out.items():
         if name in ("status", "theory_status", "predicted_margin", "predicted_stable"):
             continue
@@ -286,3 +281,12 @@ def plant_margin(p: Params, V_m, omega) -> tuple[np.ndarray, np.ndarray]:
             margin[idx] = sol.margin(V_m[idx])
             status[idx] = sol.status
     return margin, status
+
+
+def decide_at(prog: Program, k: int) -> np.ndarray:
+    """The decision the law would take at sample ``k`` from the rows (no state changes)."""
+    lay = prog.layout
+    _, decide = law_mod.make_decide(lay.k, lay.x, lay.n, lay.variants, NUMPY_OPS)
+    with np.errstate(invalid="ignore"):
+        return np.asarray(decide(Rows(prog.K), Rows([np.array(r) for r in prog.X]), None, k,
+                                 np.zeros(prog.n, bool)))

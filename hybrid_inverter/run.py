@@ -73,13 +73,14 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
 
     Args:
         save_every: record every ``save_every``-th sample of the run (and the last) into a
-            trace, on the reference engine ``xla``; None records none.
+            trace (inside the engine's loop, :func:`hybrid_inverter.engines.record`); None
+            records none.
         metrics: the loop metrics to compute (default: all of the registry's).
 
     Returns:
         An :class:`Outcome` with flat metrics (:func:`hybrid_inverter.program.finish`).
     """
-    used = "xla" if save_every is not None else engines.resolve(engine)
+    used = engines.resolve(engine)
     layout = None
     for _, p in segments:
         own = program.layout_of(p, metrics)
@@ -107,11 +108,9 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
             prog = engines.integrate(seg, engine=used, k_start=k0, k_stop=k1,
                                      block_steps=block_steps, progress=progress)
         else:
-            from .engines import xla
-
-            prog, tr = xla.record(seg, save_every=save_every, k_start=k0, k_stop=k1,
-                                    block_steps=block_steps, progress=progress,
-                                    include_final=j + 1 == len(segments))
+            prog, tr = engines.record(seg, save_every=save_every, engine=used, k_start=k0,
+                                      k_stop=k1, block_steps=block_steps, progress=progress,
+                                      include_final=j + 1 == len(segments))
             m = tr["k"].shape[0]
             for r, name in enumerate(("pi21", "pi22")):  # the model's i_L row of Pi
                 tr[name] = np.broadcast_to(seg.info["pi_iL"][:, r], (m, seg.n))

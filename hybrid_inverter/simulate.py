@@ -107,9 +107,8 @@ def simulate(
         progress: True for a progress bar, None for one only on a terminal, or a callback
             taking the number of steps done.
         engine: ``auto``, ``xla``, ``numba`` or ``pallas`` (see
-            :mod:`hybrid_inverter.engines`) for runs without a trace; a trace is always
-            recorded by the reference engine, ``xla``, which stores samples from inside
-            its loop.
+            :mod:`hybrid_inverter.engines`); every engine records a trace inside its own
+            loop (the same samples).
         metrics: the loop metrics to compute (names of
             :data:`hybrid_inverter.metrics.LOOP`; default all).
 
@@ -189,7 +188,7 @@ def check_run_arguments(params, save_every, block_steps) -> tuple[int | None, in
 def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     """Build the labelled trace; i_L_ref is the controller's reference (Pi_hat z)_2.
 
-    ``raw`` holds per-sample rows (:func:`hybrid_inverter.engines.xla.record`) and the
+    ``raw`` holds per-sample rows (:func:`hybrid_inverter.engines.record`) and the
     model's i_L row of Pi per sample (``pi21``, ``pi22``: they change at events; under
     droop the omega C term follows the droop's omega).
     """

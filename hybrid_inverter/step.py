@@ -26,15 +26,14 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from . import _x64  # noqa: F401
 from . import law as law_mod
 from . import metrics as metrics_mod
 
-__all__ = ["Layout", "Ops", "Rows", "JAX_OPS", "NUMPY_OPS", "make_step", "E_ROWS", "END",
-           "K_WIN", "N_STOP"]
+__all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END",
+           "K_WIN", "N_STOP", "trace_rows", "TRACE_AFTER"]
 
 #: The int64 rows of ``E``: the system's end (its last sample N, or where the droop
 #: stopped it), the tracking window's first sample, and the droop's stop sample (else max).
@@ -96,6 +95,19 @@ class Layout:
         return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
+def trace_rows(layout: Layout) -> tuple[str, ...]:
+    """The state rows a trace records at a sample, before its step: the plant, the reference,
+    the droop's.  Then :data:`TRACE_AFTER` after the step (the decision held from it)."""
+    rows = tuple(f"x{r}" for r in range(layout.n)) + ("z1", "z2")
+    if layout.droop:
+        rows += ("omega", "V_m", "P_f", "Q_f", "xv1", "xv2")
+    return rows
+
+
+#: The row a trace records after a sample's step: u_k, recorded as ``u``.
+TRACE_AFTER = "u_prev"
+
+
 @dataclass(frozen=True)
 class Ops:
     """The scalar operations the step uses, for one way of executing it."""
@@ -124,11 +136,21 @@ class Rows:
         self.rows[index[0]] = value
 
 
-#: The step traced by JAX (xla and Pallas engines) and run on NumPy rows (setup, finish).
-JAX_OPS = Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
-              maximum=jnp.maximum, not_=jnp.logical_not)
+#: The step run on NumPy rows (setup, finish); ``JAX_OPS``, the step traced by JAX (xla and
+#: Pallas engines), is made when first used (the numba engine never imports JAX).
 NUMPY_OPS = Ops(where=np.where, abs=np.abs, sqrt=np.sqrt, minimum=np.minimum,
                 maximum=np.maximum, not_=np.logical_not)
+
+
+def __getattr__(name: str):
+    if name == "JAX_OPS":
+        import jax.numpy as jnp
+
+        ops = Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
+                  maximum=jnp.maximum, not_=jnp.logical_not)
+        globals()["JAX_OPS"] = ops
+        return ops
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _chain(fns, compile_):

@@ -75,10 +75,49 @@ def test_engine_selection(monkeypatch):
     assert engines.resolve("xla") == "xla"
     assert engines.resolve("auto") == "numba"  # the CPU backend, numba installed
     assert simulate(Params.create(t_end=1e-3)).engine == "numba"
-    assert simulate(Params.create(t_end=1e-3), save_every=10).engine == "xla"
+    assert simulate(Params.create(t_end=1e-3), save_every=10).engine == "numba"  # traces too
     with pytest.raises(EngineError, match="unknown"):
         engines.resolve("pallas-cpu")
     monkeypatch.setattr(numba_cpu, "available", lambda: False)
     assert engines.resolve("auto") == "xla"
     with pytest.raises(EngineError, match="needs the numba package"):
         engines.resolve("numba")
+
+
+# -- traces are recorded inside every engine's loop ------------------------------------------
+
+def assert_traces_agree(a, b, exact=False):
+    assert a.trace.sizes == b.trace.sizes
+    for name, var in a.trace.data_vars.items():
+        if var.dtype.kind not in "fi":
+            continue
+        if exact or var.dtype.kind == "i":
+            np.testing.assert_array_equal(b.trace[name].values, var.values, err_msg=name)
+        else:
+            scale = np.max(np.abs(var.values)) + 1.0
+            np.testing.assert_allclose(b.trace[name].values, var.values, rtol=0,
+                                       atol=RTOL_ENGINE * scale, err_msg=name)
+
+
+@pytest.mark.parametrize("kw", [{}, {"load": "RL", "delay": [0, 2], "dwell": 3},
+                                {"k_p": 0.01, "t_end": 0.003}])
+def test_numba_records_the_reference_engines_trace(kw):
+    p = Params.create(**{"t_end": 0.004, **kw})
+    a = simulate(p, engine="xla", save_every=7)
+    b = simulate(p, engine="numba", save_every=7)
+    assert b.engine == "numba"
+    assert_traces_agree(a, b)
+    assert_metrics_agree(a, b)
+    # the trace does not change the run: the same metrics as without one
+    c = simulate(p, engine="numba")
+    for name in ("tracking_error", "switchings", "v_C_final"):
+        np.testing.assert_array_equal(c.metrics[name], b.metrics[name], err_msg=name)
+
+
+def test_traces_do_not_depend_on_blocks_or_the_grid_offset():
+    p = Params.create(t_end=0.003, V_m=[100.0, 177.0, 250.0], R=[30.0, 50.0, 90.0])
+    ref = simulate(p, engine="numba", save_every=10)
+    for kw in ({"block_steps": 777}, {"block_steps": 10}, {"block_steps": 1}):
+        assert_traces_agree(ref, simulate(p, engine="numba", save_every=10, **kw), exact=True)
+    t = ref.trace["k"].values
+    assert t[0] == 0 and np.all(np.diff(t[:-1]) == 10) and t[-1] == 3000

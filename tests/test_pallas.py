@@ -69,3 +69,61 @@ def test_auto_picks_pallas_on_a_gpu_and_runs_droop_and_variants(monkeypatch):
     a, b = simulate(p, engine="pallas"), simulate(p, engine="xla")
     for name in ("tracking_error", "switchings", "thd"):
         np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)
+
+
+def test_pallas_records_traces_in_its_kernel():
+    p = Params.create(t_end=0.002, load="RL", delay=1)
+    a, b = simulate(p, engine="xla", save_every=9), simulate(p, engine="pallas", save_every=9)
+    assert b.engine == "pallas"
+    np.testing.assert_array_equal(b.trace["u"].values, a.trace["u"].values)
+    for name in ("v_C", "i_L", "v_C_ref", "i_L_ref", "i_o"):  # the rotation's rounding
+        np.testing.assert_allclose(b.trace[name].values, a.trace[name].values, rtol=0,
+                                   atol=1e-9, err_msg=name)
+
+
+@pytest.mark.parametrize("kw", [{}, {"k_p": 0.01}, {"load": "RLC", "delay": 2, "dwell": 3}])
+@pytest.mark.parametrize("every", [0, 10])
+def test_pallas_kernel_lowers_to_triton_for_cuda_on_a_machine_without_a_gpu(kw, every):
+    # JAX sends a pallas_call without compiler parameters to Mosaic GPU, which cannot lower
+    # this kernel: the engine asks for Triton, and the export for CUDA (no GPU needed)
+    # holds the kernel as one Triton custom call
+    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, **kw), save_every=every)
+    assert pallas_gpu.TRITON_CALL in text and f'name = "{pallas_gpu.KERNEL_NAME}"' in text
+    assert text.count("stablehlo.custom_call") == 1
+
+
+def test_the_time_loop_is_inside_the_triton_kernel():
+    ir = pallas_gpu.lower_for_cuda(triton_ir=True)
+    assert "tt.func public @" + pallas_gpu.KERNEL_NAME in ir
+    assert ir.count("scf.for") == 1  # the span's samples, over one block of 128 systems
+    assert "tensor<128xf64>" in ir
+    assert pallas_gpu.lowering_report()["lowers"]
+
+
+def test_status_does_not_rest_on_nan_propagating_through_max(monkeypatch):
+    # Triton lowers max/min to maxnumf/minnumf, which drop NaN: with those semantics the
+    # overflowing system is still non-finite, and none of its metrics is a number
+    import jax
+    import jax.numpy as jnp
+
+    from hybrid_inverter import step
+    from hybrid_inverter.engines import xla
+
+    p = small_varied_batch()
+    ref = simulate(p, engine="xla")
+    ops = step.Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.fmin,
+                   maximum=jnp.fmax, not_=jnp.logical_not)
+    monkeypatch.setattr(step, "JAX_OPS", ops)
+    monkeypatch.setattr(xla, "JAX_OPS", ops)
+    xla._steps.cache_clear()
+    jax.clear_caches()
+    try:
+        got = simulate(p, engine="xla")
+    finally:
+        xla._steps.cache_clear()
+        jax.clear_caches()
+    np.testing.assert_array_equal(got.metrics["status"], ref.metrics["status"])
+    assert got.summary(3)["status"] == "non-finite"
+    for name in ("tracking_error", "rms_error", "peak_i_L", "thd"):
+        assert np.isnan(got.metrics[name][3]), name
+    assert got.metrics["switchings"][3] == -1

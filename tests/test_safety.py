@@ -129,6 +129,24 @@ def test_numba_cache_is_keyed_on_every_compiled_source():
     assert layout.key in kernel_.py_func.__qualname__  # and the layout it was built for
 
 
+def test_a_second_process_loads_the_numba_kernels_instead_of_compiling_them():
+    # numba keys a closure's cache entries on its pickle, which differs in every process:
+    # the kernels' own key replaces it, so a new process finds what an earlier one compiled
+    import subprocess
+    import sys
+
+    code = ("from hybrid_inverter import Params, simulate\n"
+            "from hybrid_inverter.engines import numba_cpu\n"
+            "simulate(Params.create(t_end=1e-4, V_m=123.0), save_every=10)\n"
+            "ks = numba_cpu._KERNELS.values()\n"
+            "print(sum(sum(k.stats.cache_hits.values()) for k in ks),"
+            " sum(sum(k.stats.cache_misses.values()) for k in ks))\n")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           check=True).stdout.split() for _ in range(2)]
+    hits, misses = (int(x) for x in runs[1])
+    assert hits >= 1 and misses == 0, runs
+
+
 # -- 2. never delete or overwrite what the tool did not write ----------------------------------
 
 def users_folder_and_spec(tmp_path, name, text):

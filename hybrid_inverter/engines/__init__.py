@@ -23,14 +23,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import jax
 import numpy as np
 
 from .. import checks
 from ..step import K_WIN
 
-__all__ = ["ENGINES", "DEFAULT_BLOCK_STEPS", "resolve", "integrate", "block_plan",
-           "window_split"]
+__all__ = ["ENGINES", "DEFAULT_BLOCK_STEPS", "resolve", "integrate", "record", "block_plan",
+           "window_split", "multiples"]
 
 ENGINES = ("auto", "xla", "numba", "pallas")
 
@@ -44,25 +43,78 @@ class EngineError(checks.ArgumentError):
 
 def resolve(engine: str = "auto") -> str:
     """The concrete engine ``engine`` stands for on this machine."""
-    from . import numba_cpu, pallas_gpu
-
     if engine not in ENGINES:
         raise EngineError(f"engine {engine!r} is unknown: choose one of {', '.join(ENGINES)}")
     if engine == "auto":
-        backend = jax.default_backend()
-        if backend == "cpu" and numba_cpu.available():
-            return "numba"
-        gpu_ok = backend == "gpu" and pallas_gpu.available() and pallas_gpu.works()
-        return "pallas" if gpu_ok else "xla"
+        return explain_auto()[0]
+    from . import numba_cpu
+
     if engine == "numba" and not numba_cpu.available():
         raise EngineError("engine 'numba' needs the numba package (pip install numba)")
     return engine
 
 
-def _module(name: str):
-    from . import numba_cpu, pallas_gpu, xla
+def explain_auto() -> tuple[str, str]:
+    """The engine ``auto`` picks here, and why (one sentence)."""
+    from . import numba_cpu
 
-    return {"xla": xla, "numba": numba_cpu, "pallas": pallas_gpu}[name]
+    backend = default_backend()
+    if backend == "cpu":
+        if numba_cpu.available():
+            return "numba", "JAX would run on the CPU and numba imports: the compiled step"
+        return "xla", "JAX runs on the CPU and numba is not installed"
+    if backend != "gpu":
+        return "xla", f"JAX's default backend is {backend!r} (not a GPU)"
+    from . import pallas_gpu
+
+    if pallas_gpu.available() and pallas_gpu.works():
+        return "pallas", "a GPU, and the Pallas kernel compiles and runs on it"
+    return "xla", "a GPU, but the Pallas kernel does not run on it (see the warning)"
+
+
+def gpu_plugins() -> list[str]:
+    """The JAX plugins installed here (found without importing JAX or them): the
+    ``jax_plugins`` namespace packages and the ``jax_plugins`` entry points, as JAX finds
+    them (the CUDA and ROCm wheels are such plugins)."""
+    import importlib.metadata
+    import importlib.util
+    import pkgutil
+
+    out = []
+    try:
+        spec = importlib.util.find_spec("jax_plugins")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is not None and spec.submodule_search_locations:
+        out += [m.name for m in pkgutil.iter_modules(spec.submodule_search_locations)]
+    out += [ep.name for ep in importlib.metadata.entry_points(group="jax_plugins")]
+    return sorted(set(out))
+
+
+def default_backend() -> str:
+    """JAX's default backend, without importing JAX where it can only be the CPU.
+
+    JAX is imported (a second) only if it already is, or a GPU plugin is installed, or
+    ``JAX_PLATFORMS`` names something other than the CPU: otherwise JAX would run on the
+    CPU, and ``auto`` picks numba without paying for JAX.
+    """
+    import os
+    import sys
+
+    platforms = os.environ.get("JAX_PLATFORMS", "").strip().lower()
+    if "jax" not in sys.modules and platforms in ("", "cpu") and (
+            platforms == "cpu" or not gpu_plugins()):
+        return "cpu"
+    import jax
+
+    return jax.default_backend()
+
+
+def _module(name: str):
+    import importlib
+
+    module = {"xla": "xla", "numba": "numba_cpu", "pallas": "pallas_gpu"}[name]
+    return importlib.import_module(f"{__name__}.{module}")
 
 
 def block_plan(n_total: int, block_steps: int) -> tuple[int, int]:
@@ -92,20 +144,9 @@ def groups_of(prog) -> list[tuple[slice | np.ndarray, int]]:
     return [(np.nonzero(prog.M == m)[0], int(m)) for m in Ms]
 
 
-def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | None = None,
-              block_steps: int = DEFAULT_BLOCK_STEPS,
-              progress: Callable[[int], None] | None = None):
-    """Advance a program from sample ``k_start`` to ``k_stop`` (default: the largest N).
-
-    Returns the program with its state rows ``X``, ``E`` at ``k_stop`` (systems with a
-    smaller N are frozen at their own N).  Results do not depend on ``block_steps``.
-    """
-    name = resolve(engine)
-    block_steps = checks.integer("block_steps", block_steps)
-    k_start = checks.integer("k_start", k_start, minimum=0)
-    if k_stop is None:
-        k_stop = int(prog.n_end.max())
-    k_stop = checks.integer("k_stop", k_stop, minimum=k_start)
+def _drive(prog, name: str, k_start: int, k_stop: int, block_steps: int, progress, span):
+    """The blocked loop every run goes through: ``span(runner, cols, a, b, window)`` for
+    each group, span of the window split and block; returns the runners' final rows."""
     mod = _module(name)
     parts = [(cols, mod.prepare(prog.layout, M, prog.K[:, cols], prog.X[:, cols],
                                 prog.E[:, cols])) for cols, M in groups_of(prog)]
@@ -114,8 +155,8 @@ def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | Non
     while k < k_stop:
         k_next = min(k_stop, k + max(1, block_steps))
         for a, b, window in window_split(k, k_next, first_win):
-            for _, runner in parts:
-                runner.span(a, b, window)
+            for cols, runner in parts:
+                span(runner, cols, a, b, window)
         if progress is not None:
             progress(k_next - k)
         k = k_next
@@ -126,3 +167,85 @@ def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | Non
         for cols, runner in parts:
             X[:, cols], E[:, cols] = runner.result()
     return prog.replace(X=X, E=E)
+
+
+def _bounds(prog, engine, k_start, k_stop, block_steps):
+    block_steps = checks.integer("block_steps", block_steps)
+    k_start = checks.integer("k_start", k_start, minimum=0)
+    if k_stop is None:
+        k_stop = int(prog.n_end.max())
+    return resolve(engine), k_start, checks.integer("k_stop", k_stop, minimum=k_start), \
+        block_steps
+
+
+def integrate(prog, *, engine: str = "auto", k_start: int = 0, k_stop: int | None = None,
+              block_steps: int = DEFAULT_BLOCK_STEPS,
+              progress: Callable[[int], None] | None = None):
+    """Advance a program from sample ``k_start`` to ``k_stop`` (default: the largest N).
+
+    Returns the program with its state rows ``X``, ``E`` at ``k_stop`` (systems with a
+    smaller N are frozen at their own N).  Results do not depend on ``block_steps``.
+    """
+    name, k_start, k_stop, block_steps = _bounds(prog, engine, k_start, k_stop, block_steps)
+    return _drive(prog, name, k_start, k_stop, block_steps, progress,
+                  lambda runner, cols, a, b, window: runner.span(a, b, window))
+
+
+def multiples(a: int, b: int, every: int) -> tuple[int, int]:
+    """The multiples of ``every`` in [a, b): ``(first, count)``."""
+    first = -(-a // every) * every
+    return first, max(0, -(-(b - first) // every))
+
+
+def record(prog, *, save_every: int, engine: str = "auto", k_start: int = 0,
+           k_stop: int | None = None, block_steps: int = DEFAULT_BLOCK_STEPS,
+           progress: Callable[[int], None] | None = None, include_final: bool = True):
+    """:func:`integrate`, recording a trace on the way (inside the engine's loop).
+
+    Samples are the k in [k_start, k_stop) that are multiples of ``save_every`` (the grid
+    of a whole run, so segments of a scheduled run line up): the rows of
+    :func:`hybrid_inverter.step.trace_rows` before the sample's step and ``u`` (the
+    decision held from it) after; then, with ``include_final``, the last sample N itself
+    (its rows, and the decision the law would take there).  Every engine records the
+    same samples; the trace does not depend on ``block_steps``.
+
+    Returns:
+        The program at ``k_stop`` and a trace: ``k`` (``(m,)``), each of the trace rows
+        and ``u`` (``(m, n)``).
+    """
+    from ..step import trace_rows
+
+    name, k_start, k_stop, block_steps = _bounds(prog, engine, k_start, k_stop, block_steps)
+    every = checks.integer("save_every", save_every)
+    first, n_saves = multiples(k_start, k_stop, every)
+    rows = trace_rows(prog.layout)
+    # slot, row, system (C order: a span's slots are one block the engine fills in place),
+    # with a slot for the last sample N
+    out = np.zeros((n_saves + bool(include_final), len(rows) + 1, prog.n))
+
+    def span(runner, cols, a, b, window):
+        f, count = multiples(a, b, every)
+        if not count:
+            runner.span(a, b, window)
+        elif isinstance(cols, slice):  # one group: the engine writes into the trace itself
+            s0 = (f - first) // every
+            runner.record(a, b, window, every, out[s0:s0 + count])
+        else:
+            s0 = (f - first) // every
+            part = np.empty((count, len(rows) + 1, len(cols)))
+            runner.record(a, b, window, every, part)
+            out[s0:s0 + count, :, cols] = part
+
+    prog = _drive(prog, name, k_start, k_stop, block_steps, progress, span)
+    ks = first + np.arange(n_saves, dtype=np.int64) * every
+    if include_final:
+        from ..program import decide_at
+
+        N = int(prog.n_end.max())
+        for q, r in enumerate(rows):
+            out[n_saves, q] = prog.x(r)
+        out[n_saves, len(rows)] = decide_at(prog, N)
+        ks = np.append(ks, np.int64(N))
+    trace = {name: out[:, q] for q, name in enumerate(rows + ("u",))}  # views, no copies
+    trace["k"] = ks
+    return prog, trace

@@ -6,11 +6,14 @@ systems into local arrays, runs the whole span over them (the inner loop over la
 the one step definition, compiled with scalar ops, and vectorizes), and writes them back
 once.  Blocks run in parallel (``prange``); each system's arithmetic is independent of its
 block mates, so results do not depend on the thread count, the batch or the block size.
+A trace is recorded inside the same loop (a compile-time variant of the kernel).
 
 The compiled kernels are cached on disk (``cache=True``).  numba checks only the stamp of
 the file that calls it, so the kernels' names carry a hash of every file whose code they
 compile (:data:`SOURCE_KEY`: this file and the step's modules) and of the layout: an edit
-of any of them compiles afresh instead of serving a stale kernel.
+of any of them compiles afresh instead of serving a stale kernel.  The cache entries are
+keyed on that name (not on numba's pickle of the closure, which differs in every process),
+so a second process loads the kernels instead of compiling them.
 """
 
 from __future__ import annotations
@@ -65,7 +68,10 @@ def ops():
     if _OPS is None:
         import numba as nb
 
+        from .. import droop
         from ..step import Ops
+
+        droop.register_jitable()  # the droop's helpers, called from the compiled step
 
         def inline(f):
             return nb.njit(inline="always", fastmath=False, error_model="numpy")(f)
@@ -80,20 +86,24 @@ def ops():
 _KERNELS: dict[tuple, object] = {}
 
 
-def _make_kernel(layout, window: bool):
+def _make_kernel(layout, window: bool, trace: bool):
     import numba as nb
 
-    from ..step import make_step
+    from ..step import TRACE_AFTER, make_step, trace_rows
 
     advance, control = make_step(layout, ops(), window)
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), 3
-    DROOP = layout.droop
+    DROOP, TRACE = layout.droop, trace
     if not DROOP:
         control = advance  # never called
+    ROWS = tuple(layout.x[r] for r in trace_rows(layout))
+    NR, UP = len(ROWS), layout.x[TRACE_AFTER]
 
     # All lane state lives in local 2-D arrays (K, X, E) so that the loop over lanes has
     # one base pointer per array: LLVM then proves the rows independent and vectorizes it.
-    def run(C, S, N, k0, k1, M):  # pragma: no cover - compiled
+    # With TRACE (a compile-time constant: the metrics-only kernel has no trace code) the
+    # multiples f, f + every, ... of the span are recorded into T[s, :, system].
+    def run(C, S, N, k0, k1, M, T, f, every):  # pragma: no cover - compiled
         n = C.shape[1]
         n_blocks = (n + LANES - 1) // LANES
         for blk in nb.prange(n_blocks):
@@ -111,12 +121,23 @@ def _make_kernel(layout, window: bool):
                     X[r, j] = S[r, q]
                 for r in range(ne):
                     E[r, j] = N[r, q]
+            nxt = f
+            s = 0
             for k in range(k0, k1):
+                if TRACE and k == nxt:
+                    for q in range(NR):
+                        for j in range(m):
+                            T[s, q, lo + j] = X[ROWS[q], j]
                 if DROOP and k % M == 0:
                     for j in range(LANES):
                         control(K, X, E, j, k)
                 for j in range(LANES):
                     advance(K, X, E, j, k)
+                if TRACE and k == nxt:
+                    for j in range(m):
+                        T[s, NR, lo + j] = X[UP, j]
+                    nxt += every
+                    s += 1
             for j in range(m):
                 for r in range(nx):
                     S[r, lo + j] = X[r, j]
@@ -125,17 +146,43 @@ def _make_kernel(layout, window: bool):
 
     # numba names its cache files after the function's qualified name: with the sources'
     # hash and the layout in it, a kernel compiled from other sources is never found
-    run.__qualname__ = f"run_{layout.key}_w{int(window)}_{SOURCE_KEY}"
-    return nb.njit(parallel=True, cache=True, fastmath=False, boundscheck=False,
+    run.__qualname__ = f"run_{layout.key}_w{int(window)}_t{int(trace)}_{SOURCE_KEY}"
+    disp = nb.njit(parallel=True, cache=True, fastmath=False, boundscheck=False,
                    error_model="numpy")(run)
+    disp._cache = _keyed_cache(run, run.__qualname__)
+    return disp
 
 
-def kernel(layout, window: bool):
-    """The compiled span kernel of ``layout`` (with or without the window's bookkeeping)."""
-    key = (layout, window)
+def _keyed_cache(py_func, key: str):
+    """numba's on-disk cache for ``py_func``, its entries keyed on ``key`` and the bytecode.
+
+    numba keys a closure's entries on the pickled closure, and the compiled step functions
+    in this one pickle with a fresh id in every process: the cache would never hit, and
+    every process would compile for seconds.  ``key`` (the sources' hash, the layout, the
+    variant) determines everything the closure holds, so it replaces the pickle.
+    """
+    import hashlib
+
+    from numba.core.caching import FunctionCache
+
+    class KeyedCache(FunctionCache):
+        def _index_key(self, sig, codegen):
+            code = hashlib.sha256(self._py_func.__code__.co_code).hexdigest()
+            return (sig, codegen.magic_tuple(), (code, key))
+
+    return KeyedCache(py_func)
+
+
+def kernel(layout, window: bool, trace: bool = False):
+    """The compiled span kernel of ``layout`` (with or without the window's bookkeeping,
+    with or without recording a trace)."""
+    key = (layout, window, trace)
     if key not in _KERNELS:
-        _KERNELS[key] = _make_kernel(layout, window)
+        _KERNELS[key] = _make_kernel(layout, window, trace)
     return _KERNELS[key]
+
+
+_NO_TRACE = np.zeros((1, 1, 1))
 
 
 class _Runner:
@@ -146,7 +193,13 @@ class _Runner:
         self.E = np.array(E, np.int64, order="C")
 
     def span(self, a: int, b: int, window: bool) -> None:
-        kernel(self.layout, window)(self.K, self.X, self.E, a, b, self.M)
+        kernel(self.layout, window)(self.K, self.X, self.E, a, b, self.M, _NO_TRACE, -1, 1)
+
+    def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
+        from . import multiples
+
+        f = multiples(a, b, every)[0]
+        kernel(self.layout, window, True)(self.K, self.X, self.E, a, b, self.M, out, f, every)
 
     def result(self):
         return self.X, self.E

@@ -20,7 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["available", "works", "prepare", "BLOCK"]
+from ..step import trace_rows
+
+__all__ = ["available", "works", "prepare", "compiler_params", "lower_for_cuda",
+           "lowering_report", "BLOCK", "TRITON_CALL", "KERNEL_NAME"]
 
 #: Systems per program (a power of two, as Triton's blocks must be).
 BLOCK = 128
@@ -63,37 +66,67 @@ def works() -> bool:
     return _WORKS[backend]
 
 
-def _kernel(layout, M: int, window: bool, nk: int, nx: int):
-    from .xla import run_rows
+def _kernel(layout, M: int, window: bool, nk: int, nx: int, n_s: int):
+    from .xla import record_rows, run_rows
 
     def run(kk_ref, *refs):
         K = tuple(r[...] for r in refs[:nk])
         X = tuple(r[...] for r in refs[nk:nk + nx])
         E = tuple(r[...] for r in refs[nk + nx:nk + nx + 3])
         out = refs[nk + nx + 3:]
-        X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1])
-        for r, value in zip(out, X + E, strict=True):
+        if n_s:  # a trace: slot s of every row into T_ref[s, q, :]
+            T_ref = out[-1]
+
+            def put(T, s, values):
+                for q, value in enumerate(values):
+                    T_ref[s, q, :] = value
+                return T
+
+            X, E, _ = record_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1],
+                                  kk_ref[2], n_s, put, jnp.int64(0))
+        else:
+            X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1])
+        for r, value in zip(out, X + E, strict=False):
             r[...] = value
 
     return run
 
 
-@partial(jax.jit, static_argnames=("layout", "M", "window", "interpret", "block"))
-def _call(kk, K, X, E, *, layout, M, window: bool, interpret: bool, block: int):
+def compiler_params():
+    """Triton's (not Mosaic GPU's, which JAX picks without them and which cannot lower this
+    kernel): one f64 lane per thread, 4 warps = one block of 128 systems."""
+    from jax.experimental.pallas import triton as pl_triton
+
+    return pl_triton.CompilerParams(num_warps=BLOCK // 32, num_stages=1)
+
+
+@partial(jax.jit, static_argnames=("layout", "M", "window", "interpret", "block", "n_s",
+                                   "debug"))
+def _call(kk, K, X, E, *, layout, M, window: bool, interpret: bool, block: int, n_s: int = 0,
+          debug: bool = False):
     from jax.experimental import pallas as pl
 
     n = K[0].shape[0]
     spec = pl.BlockSpec((block,), lambda i: (i,))
     out_shape = [jax.ShapeDtypeStruct((n,), x.dtype) for x in X + E]
+    out_specs = [spec] * (len(X) + len(E))
+    if n_s:
+        n_t = len(trace_rows(layout)) + 1
+        out_shape.append(jax.ShapeDtypeStruct((n_s, n_t, n), jnp.float64))
+        out_specs.append(pl.BlockSpec((n_s, n_t, block), lambda i: (0, 0, i)))
     res = pl.pallas_call(
-        _kernel(layout, M, window, len(K), len(X)),
+        _kernel(layout, M, window, len(K), len(X), n_s),
         out_shape=out_shape,
         grid=(n // block,),
-        in_specs=[pl.BlockSpec((2,), lambda i: (0,))] + [spec] * (len(K) + len(X) + len(E)),
-        out_specs=[spec] * (len(X) + len(E)),
+        in_specs=[pl.BlockSpec((4,), lambda i: (0,))] + [spec] * (len(K) + len(X) + len(E)),
+        out_specs=out_specs,
         interpret=interpret,
+        compiler_params=None if interpret else compiler_params(),
+        name=KERNEL_NAME,
+        debug=debug,
     )(kk, *K, *X, *E)
-    return tuple(res[:len(X)]), tuple(res[len(X):])
+    trace = res[-1] if n_s else None
+    return tuple(res[:len(X)]), tuple(res[len(X):len(X) + len(E)]), trace
 
 
 class _Runner:
@@ -111,14 +144,82 @@ class _Runner:
 
         self.K, self.X, self.E = prep(K), prep(X), prep(E)
 
+    def _run(self, a, b, window, every=1, n_s=0):
+        kk = jnp.asarray([a, b, every, 0], jnp.int64)
+        self.X, self.E, T = _call(kk, self.K, self.X, self.E, layout=self.layout, M=self.M,
+                                  window=window, interpret=self.interpret, block=self.block,
+                                  n_s=n_s)
+        return T
+
     def span(self, a: int, b: int, window: bool) -> None:
-        kk = jnp.asarray([a, b], jnp.int64)
-        self.X, self.E = _call(kk, self.K, self.X, self.E, layout=self.layout, M=self.M,
-                               window=window, interpret=self.interpret, block=self.block)
+        self._run(a, b, window)
+
+    def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
+        from . import DEFAULT_BLOCK_STEPS
+        from .xla import slots
+
+        n_s = slots(max(b - a, DEFAULT_BLOCK_STEPS), every)  # one compile for most spans
+        T = self._run(a, b, window, every, n_s)
+        out[...] = np.asarray(T)[:out.shape[0], :, :self.n]
 
     def result(self):
         return (np.stack([np.asarray(r)[:self.n] for r in self.X]),
                 np.stack([np.asarray(r)[:self.n] for r in self.E]))
+
+
+#: The custom call a Triton kernel lowers to (what XLA:GPU compiles and launches).
+TRITON_CALL = "__gpu$xla.gpu.triton"
+KERNEL_NAME = "hybrid_inverter_span"
+
+
+def lower_for_cuda(params=None, *, window: bool = True, save_every: int = 0,
+                   triton_ir: bool = False) -> str:
+    """The module this engine exports for CUDA: StableHLO with the span kernel as one
+    Triton custom call (or, with ``triton_ir``, the kernel's Triton IR: the time loop is
+    an ``scf.for`` over one block of systems).  Needs no GPU, only JAX: it is how the
+    tests and ``hybrid-inverter info`` check that the kernel lowers for a GPU.
+
+    Args:
+        params: the batch whose program to lower (default: the paper's system).
+        save_every: lower the variant that records a trace (every ``save_every`` samples).
+    """
+    import contextlib
+    import io
+
+    from .. import program
+    from ..params import Params
+    from . import DEFAULT_BLOCK_STEPS
+    from .xla import slots
+
+    prog = program.build(params if params is not None else Params.create(t_end=1e-5))
+    r = _Runner(prog.layout, int(prog.M.max()), prog.K, prog.X, prog.E, False, BLOCK)
+    n_s = slots(DEFAULT_BLOCK_STEPS, save_every) if save_every else 0
+    f = partial(_call, layout=prog.layout, M=r.M, window=window, interpret=False,
+                block=BLOCK, n_s=n_s, debug=triton_ir)
+    kk = jnp.asarray([0, 8, max(1, save_every), 0], jnp.int64)
+    checks = [jax.export.DisabledSafetyCheck.custom_call(TRITON_CALL)]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exp = jax.export.export(jax.jit(f), platforms=["cuda"], disabled_checks=checks)(
+            kk, r.K, r.X, r.E)
+    if triton_ir:
+        text = out.getvalue()
+        return text[text.index("The Triton module"):]
+    return exp.mlir_module()
+
+
+def lowering_report(params=None) -> dict:
+    """Whether the kernel (plain and with a trace) lowers to Triton for CUDA here."""
+    report: dict = {"target": TRITON_CALL, "kernel": KERNEL_NAME}
+    try:
+        for variant, every in (("span", 0), ("trace", 10)):
+            text = lower_for_cuda(params, save_every=every)
+            report[variant] = TRITON_CALL in text and KERNEL_NAME in text
+        report["lowers"] = report["span"] and report["trace"]
+        report["error"] = None
+    except Exception as exc:  # noqa: BLE001 - any lowering failure is the answer
+        report.update(lowers=False, error=f"{type(exc).__name__}: {exc}".splitlines()[0])
+    return report
 
 
 def prepare(layout, M, K, X, E, *, interpret: bool | None = None, block: int = BLOCK):

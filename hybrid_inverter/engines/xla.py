@@ -4,8 +4,9 @@ Every row of ``K``, ``X``, ``E`` is a vector over the batch, so the scalar step 
 :class:`~hybrid_inverter.step.Rows` advances every system at once (what ``vmap`` of the step
 would do); a ``lax.fori_loop`` runs the samples of a span.  With the droop layer, whose
 update falls on multiples of M, the loop is (advance to the next multiple) then (update,
-advance M samples) per period: no branch per sample.  :func:`run_rows` is also the body
-of the Pallas engine.  Traces (samples recorded from inside the loop) run here.
+advance M samples) per period: no branch per sample.  :func:`run_rows` and
+:func:`record_rows` (a trace recorded from inside the loop) are also the body of the Pallas
+engine.
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ import numpy as np
 from jax import lax
 
 from .. import _x64  # noqa: F401
-from ..step import JAX_OPS, Layout, Rows, make_step
+from ..step import JAX_OPS, TRACE_AFTER, Layout, Rows, make_step, trace_rows
+from . import DEFAULT_BLOCK_STEPS
 
-__all__ = ["run_rows", "prepare", "record", "trace_rows"]
+__all__ = ["run_rows", "record_rows", "prepare"]
 
 
 @cache
@@ -112,6 +114,14 @@ class _Runner:
         self.X, self.E = _span(self.K, self.X, self.E, jnp.int64(a), jnp.int64(b),
                                layout=self.layout, M=self.M, window=window)
 
+    def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
+        # spans up to the driver's default block share one compiled program
+        n_s = slots(max(b - a, DEFAULT_BLOCK_STEPS), every)
+        self.X, self.E, T = _record(self.K, self.X, self.E, jnp.int64(a), jnp.int64(b),
+                                    jnp.int64(every), layout=self.layout, M=self.M,
+                                    window=window, n_s=n_s)
+        out[...] = np.asarray(T)[:out.shape[0], :, :self.n]
+
     def result(self):
         return (np.stack([np.asarray(r)[:self.n] for r in self.X]),
                 np.stack([np.asarray(r)[:self.n] for r in self.E]))
@@ -124,93 +134,41 @@ def prepare(layout, M, K, X, E) -> _Runner:
 
 # -- traces -----------------------------------------------------------------------------------
 
-@partial(jax.jit, static_argnames=("layout", "M", "n_saves", "save_every", "rows"))
-def _trace_block(K, X, E, k0, k_stop, *, layout, M, n_saves, save_every, rows):
-    idx = tuple(layout.x[r] for r in rows)
-    UP = layout.x["u_prev"]
+def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s: int, put, T):
+    """:func:`run_rows` over samples a .. b - 1, recording at the multiples of ``every``.
 
-    def save_interval(carry, m):
-        k = k0 + m * save_every
-        sample = tuple(carry[0][r] for r in idx)
-        carry = run_rows(layout, M, True, K, carry[0], carry[1], k, k + 1)
-        u = carry[0][UP]  # the decision held from sample k
-        end = jnp.minimum(k + save_every, k_stop)
-        carry = run_rows(layout, M, True, K, carry[0], carry[1], k + 1, end)
-        return carry, sample + (u,)
-
-    return lax.scan(save_interval, (tuple(X), tuple(E)), jnp.arange(n_saves, dtype=jnp.int64))
-
-
-def trace_rows(layout: Layout) -> tuple[str, ...]:
-    """The state rows a trace records (then u): the plant, the reference, the droop's."""
-    rows = tuple(f"x{r}" for r in range(layout.n)) + ("z1", "z2")
-    if layout.droop:
-        rows += ("omega", "V_m", "P_f", "Q_f", "xv1", "xv2")
-    return rows
-
-
-def record(prog, *, save_every: int, k_start: int, k_stop: int, block_steps: int,
-           progress=None, include_final: bool = True):
-    """Advance ``prog`` from ``k_start`` to ``k_stop``, recording samples on the way.
-
-    Samples are the k in [k_start, k_stop) that are multiples of ``save_every`` (the grid
-    of a whole run, so segments of a scheduled run line up), then the last sample N
-    itself (its u is the decision the law would take there) if ``include_final``.
-
-    Returns:
-        The program at ``k_stop`` and a trace: ``k`` (``(m,)``), each of
-        :func:`trace_rows` and ``u`` (``(m, n)``).
+    The s-th multiple k in [a, b) gets ``T = put(T, s, values)``: the rows of
+    :func:`~hybrid_inverter.step.trace_rows` before the step at k, then u after it.  The
+    loop runs ``n_s`` (static) slots; slots past b run no samples (their values are
+    discarded by the caller).  Returns ``(X, E, T)``.
     """
-    from . import block_plan, groups_of, integrate
+    idx = tuple(layout.x[r] for r in trace_rows(layout))
+    UP = layout.x[TRACE_AFTER]
+    f = (a + every - 1) // every * every
+    X, E = run_rows(layout, M, window, K, X, E, a, jnp.minimum(f, b))
 
-    lay = prog.layout
-    first = -(-k_start // save_every) * save_every  # first recorded sample
-    if first > k_start:  # reach the grid untraced
-        prog = integrate(prog, engine="xla", k_start=k_start, k_stop=min(first, k_stop),
-                         block_steps=block_steps, progress=progress)
-    rows = trace_rows(lay)
-    n_saves = max(0, -(-(k_stop - first) // save_every))
-    n_blocks, per = block_plan(n_saves, max(1, block_steps // save_every))
-    out = [np.zeros((n_saves, prog.n)) for _ in range(len(rows) + 1)]
-    X, E = np.array(prog.X), np.array(prog.E)
-    groups = groups_of(prog)
-    for sel, M in groups:
-        K = tuple(jnp.asarray(r) for r in prog.K[:, sel])
-        carry = (tuple(jnp.asarray(r) for r in X[:, sel]),
-                 tuple(jnp.asarray(r) for r in E[:, sel]))
-        done = 0
-        for _ in range(n_blocks if n_saves else 0):
-            m = min(per, n_saves - done)
-            k0 = first + done * save_every
-            carry, rec = _trace_block(K, *carry, jnp.int64(k0), jnp.int64(k_stop), layout=lay,
-                                      M=M, n_saves=per, save_every=save_every, rows=rows)
-            for j, r in enumerate(rec):
-                out[j][done:done + m, sel] = np.asarray(r)[:m]
-            if progress is not None and len(groups) == 1:
-                progress(min(k_stop, k0 + m * save_every) - min(k_stop, k0))
-            done += m
-        X[:, sel] = np.stack([np.asarray(r) for r in carry[0]])
-        E[:, sel] = np.stack([np.asarray(r) for r in carry[1]])
-    if n_saves and progress is not None and len(groups) > 1:
-        progress(k_stop - first)
-    prog = prog.replace(X=X, E=E)
-    ks = [first + np.arange(n_saves, dtype=np.int64) * save_every]
-    if include_final:
-        final = [prog.x(r)[None] for r in rows] + [decide_at(lay, prog.K, prog.X, prog.E,
-                                                              int(prog.n_end.max()))[None]]
-        out = [np.concatenate([o, f]) for o, f in zip(out, final, strict=True)]
-        ks.append(np.array([int(prog.n_end.max())], np.int64))
-    trace = dict(zip(rows + ("u",), out, strict=True))
-    trace["k"] = np.concatenate(ks)
-    return prog, trace
+    def slot(s, carry):
+        X, E, T = carry
+        k = f + s * every
+        sample = tuple(X[r] for r in idx)
+        X, E = run_rows(layout, M, window, K, X, E, k, jnp.minimum(k + 1, b))
+        T = put(T, s, sample + (X[UP],))
+        X, E = run_rows(layout, M, window, K, X, E, k + 1, jnp.minimum(k + every, b))
+        return X, E, T
+
+    return lax.fori_loop(0, n_s, slot, (tuple(X), tuple(E), T))
 
 
-def decide_at(layout: Layout, K, X, E, k: int) -> np.ndarray:
-    """The decision the law would take at sample ``k`` (no state changes)."""
-    from ..law import make_decide
-    from ..step import NUMPY_OPS
+def slots(b_minus_a: int, every: int) -> int:
+    """A static number of trace slots that covers any span of this length (one compile)."""
+    return -(-b_minus_a // every) + 1
 
-    _, decide = make_decide(layout.k, layout.x, layout.n, layout.variants, NUMPY_OPS)
-    Xr = Rows([np.array(r) for r in X])
-    with np.errstate(invalid="ignore"):
-        return np.asarray(decide(Rows(K), Xr, None, k, np.zeros(K.shape[1], bool)))
+
+@partial(jax.jit, static_argnames=("layout", "M", "window", "n_s"))
+def _record(K, X, E, a, b, every, *, layout, M, window, n_s):
+    T = jnp.zeros((n_s, len(trace_rows(layout)) + 1, K[0].shape[0]))
+
+    def put(T, s, values):
+        return lax.dynamic_update_index_in_dim(T, jnp.stack(values), s, axis=0)
+
+    return record_rows(layout, M, window, K, X, E, a, b, every, n_s, put, T)
