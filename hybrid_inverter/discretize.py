@@ -5,15 +5,14 @@ Between samples the plant is LTI with u held, so over one period dt
     [[A_d, B_d], [0, 1]] = expm([[A, B], [0, 0]] dt)
 
 gives x_{k+1} = A_d x_k + B_d u_k with no integration error.  The oscillator advances by
-the exact rotation expm(Theta dt) = [[cos(omega dt), sin(omega dt)], [-sin, cos]].
+the exact rotation expm(Theta dt) = [[cos(omega dt), sin(omega dt)], [-sin, cos]].  This is
+set-up on the host (SciPy's batched Pade expm, no JAX: a run on the numba engine never
+imports JAX).
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-from jax.scipy.linalg import expm
-
-from . import _x64  # noqa: F401
+import numpy as np
 
 __all__ = ["zoh", "rotation"]
 
@@ -29,20 +28,20 @@ def zoh(A, B, dt):
     Returns:
         ``(A_d, B_d)`` with shapes ``S + (n, n)`` and ``S + (n,)``.
     """
-    A = jnp.asarray(A, jnp.float64)
-    B = jnp.asarray(B, jnp.float64)
+    from scipy.linalg import expm
+
+    A = np.asarray(A, np.float64)
+    B = np.asarray(B, np.float64)
     n = A.shape[-1]
-    batch = jnp.broadcast_shapes(A.shape[:-2], B.shape[:-1], jnp.shape(dt))
-    A = jnp.broadcast_to(A, batch + (n, n))
-    B = jnp.broadcast_to(B, batch + (n,))
-    dt = jnp.broadcast_to(jnp.asarray(dt, jnp.float64), batch)
-    M = jnp.zeros(batch + (n + 1, n + 1), jnp.float64)
-    M = M.at[..., :n, :n].set(A).at[..., :n, n].set(B)
-    E = expm(M * dt[..., None, None])
+    batch = np.broadcast_shapes(A.shape[:-2], B.shape[:-1], np.shape(dt))
+    M = np.zeros(batch + (n + 1, n + 1))
+    M[..., :n, :n] = A
+    M[..., :n, n] = B
+    E = expm(M * np.broadcast_to(np.asarray(dt, np.float64), batch)[..., None, None])
     return E[..., :n, :n], E[..., :n, n]
 
 
 def rotation(omega, dt):
     """Exact one-step oscillator rotation: ``(cos(omega dt), sin(omega dt))``, shape ``S``."""
-    wdt = jnp.asarray(omega, jnp.float64) * jnp.asarray(dt, jnp.float64)
-    return jnp.cos(wdt), jnp.sin(wdt)
+    wdt = np.asarray(omega, np.float64) * np.asarray(dt, np.float64)
+    return np.cos(wdt), np.sin(wdt)

@@ -13,8 +13,12 @@ Defaults are the paper's Table I and the Fig. 3 convergence experiment
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib.abc
+import importlib.util
 import math
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -262,13 +266,43 @@ def _pytree(cls):
 
 
 def register_pytrees() -> None:
-    """Register every record with JAX (idempotent; runs when a record is created)."""
+    """Register every record with JAX (idempotent).  Runs by itself when JAX is imported
+    (before or after this module), so a run that never uses JAX never imports it."""
     import jax
 
     while _RECORD_TYPES:
         cls = _RECORD_TYPES.pop()
         fields = [f.name for f in dataclasses.fields(cls)]
         jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+class _WhenJaxLoads(importlib.abc.MetaPathFinder):
+    """Registers the records right after ``import jax`` finishes, whoever imports it."""
+
+    def find_spec(self, name, path, target=None):
+        if name != "jax":
+            return None
+        with contextlib.suppress(ValueError):
+            sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        loader = getattr(spec, "loader", None)
+        if loader is None or not hasattr(loader, "exec_module"):
+            return spec
+        exec_module = loader.exec_module
+
+        def exec_then_register(module):
+            exec_module(module)
+            register_pytrees()
+
+        loader.exec_module = exec_then_register
+        return spec
+
+
+def _register_when_jax_loads() -> None:
+    if "jax" in sys.modules:
+        register_pytrees()
+    elif not any(isinstance(f, _WhenJaxLoads) for f in sys.meta_path):
+        sys.meta_path.insert(0, _WhenJaxLoads())
 
 
 def _leaves(rec) -> list:
@@ -564,7 +598,6 @@ class Params:
             _raise_at(V_m <= 0, lambda i: (
                 f"V_m = {float(V_m[i] if i else V_m):g} is out of range: with droop the "
                 "amplitude setpoint must be > 0 V"))
-        register_pytrees()
         return cls(plant=plant, reference=reference, controller=controller, law=law, run=run,
                    droop=droop)
 
@@ -604,3 +637,6 @@ class Params:
     def n_steps(self) -> np.ndarray:
         """Sampling periods per system, round(t_end * f_s)."""
         return self.run.n_steps
+
+
+_register_when_jax_loads()

@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 __all__ = ["plot_convergence", "plot_droop", "save_figure"]
+
+
+def _subplots(nrows=1, ncols=1, **kw):
+    """A new figure and its axes, made without pyplot (no GUI backend, a third of a second
+    less to start; Jupyter shows a returned figure all the same)."""
+    from matplotlib.figure import Figure
+
+    fig_kw = {k: kw.pop(k) for k in ("figsize", "layout") if k in kw}
+    fig = Figure(**fig_kw)
+    return fig, fig.subplots(nrows, ncols, **kw)
 
 
 def _period_envelope(t, err, period):
@@ -18,6 +30,23 @@ def _period_envelope(t, err, period):
     centers = (np.arange(n) + 1.0) * period
     keep = (centers <= t[-1] + 1e-12) & np.isfinite(env) & (env > 0)
     return centers[keep], env[keep]
+
+
+def _min_max(t, y, bins: int = 2000):
+    """At most ``2 bins`` points of ``(t, y)`` that draw the same line at screen resolution:
+    each bin's smallest and largest value, in time order (display only; every peak stays)."""
+    n = t.shape[0]
+    if n <= 2 * bins:
+        return t, y
+    edges = np.linspace(0, n, bins + 1).astype(np.int64)
+    spans = list(zip(edges[:-1], edges[1:], strict=True))
+    i_lo = np.array([a + np.argmin(y[a:b]) for a, b in spans])
+    i_hi = np.array([a + np.argmax(y[a:b]) for a, b in spans])
+    first = i_lo <= i_hi
+    idx = np.empty(2 * bins, np.int64)
+    idx[0::2] = np.where(first, i_lo, i_hi)
+    idx[1::2] = np.where(first, i_hi, i_lo)
+    return t[idx], y[idx]
 
 
 def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=()):
@@ -35,10 +64,8 @@ def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=()):
     Returns:
         ``(figure, axes, lines)``.
     """
-    import matplotlib.pyplot as plt
-
     if axes is None:
-        fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.5), layout="constrained")
+        fig, axes = _subplots(2, 1, figsize=(7.5, 5.5), layout="constrained")
     else:
         fig = axes[0].figure
     t = np.asarray(trace["t"].values)
@@ -59,8 +86,8 @@ def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=()):
     top.set_title(r"capacitor voltage and its reference")
     err = np.abs(v - v_ref)
     floor = np.finfo(float).tiny
-    lines += bottom.semilogy(t, np.maximum(err, floor), color="C3", lw=0.5, alpha=0.35,
-                             label="|error| (trace samples)")
+    lines += bottom.semilogy(*_min_max(t, np.maximum(err, floor)), color="C3", lw=0.5,
+                             alpha=0.35, label="|error| (trace samples)")
     t_env, e_env = _period_envelope(t, err, period)
     if t_env.size:
         lines += bottom.semilogy(t_env, e_env, color="C3", lw=1.6,
@@ -92,14 +119,14 @@ def save_figure(fig, path, what: str = "--out") -> None:
     run never leaves a half-written figure, and a file the tool did not write is never
     replaced (OutputError).
     """
-    import matplotlib.pyplot as plt
-
     from .outputs import write_file
 
     try:
         write_file(path, lambda tmp: fig.savefig(tmp, dpi=150), what)
     finally:
-        plt.close(fig)
+        pyplot = sys.modules.get("matplotlib.pyplot")
+        if pyplot is not None:  # a figure the caller made with pyplot
+            pyplot.close(fig)
 
 
 def _label(ds, name: str) -> str:
@@ -135,10 +162,8 @@ def plot_sweep_1d(ds, *, ax=None, boundary=None):
         ds: a 1-D sweep dataset (``tracking_error``, ``tracked``, ``predicted_margin``).
         boundary: the interpolated predicted cutoff (axis value), drawn when finite.
     """
-    import matplotlib.pyplot as plt
-
     if ax is None:
-        _, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+        _, ax = _subplots(figsize=(7, 3.8), layout="constrained")
     (name,) = ds["tracking_error"].dims
     x = np.asarray(ds[name].values)
     err = np.asarray(ds["tracking_error"].values, dtype=float)
@@ -197,10 +222,8 @@ def _trades_switchings(name: str) -> bool:
 
 def plot_sweep_2d(ds, *, ax=None, title=None):
     """Heatmap of log10 tracking error, the predicted boundary V_m||Gamma|| = 1 over it."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
-        _, ax = plt.subplots(figsize=(7, 5), layout="constrained")
+        _, ax = _subplots(figsize=(7, 5), layout="constrained")
     ydim, xdim = ds["tracking_error"].dims
     x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
     xlog, ylog = _is_log(x), _is_log(y)
@@ -273,8 +296,6 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
     Returns:
         ``(figure, axes)``.
     """
-    import matplotlib.pyplot as plt
-
     dims = list(ds["tracking_error"].dims)
     if len(dims) == 1:
         b = None
@@ -292,7 +313,7 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
                           .round().astype(int))
         ncols = min(3, picks.size)
         nrows = -(-picks.size // ncols)
-        fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows),
+        fig, axes = _subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows),
                                  layout="constrained", squeeze=False)
         units = ds[lead].attrs.get("units", "")
         for ax, j in zip(axes.flat, picks, strict=False):
@@ -306,10 +327,8 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
 
 def plot_fig4_load_step(trace, loads, *, t_event=1.0, title="", ax=None):
     """Fig. 4 (a)/(b): |v_C - v_C,ref| (max per reference period) for each load, log scale."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
-        _, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+        _, ax = _subplots(figsize=(7, 3.8), layout="constrained")
     t = np.asarray(trace["t"].values)
     err = np.abs(np.asarray(trace["v_C"].values) - np.asarray(trace["v_C_ref"].values))
     period = 2 * np.pi / float(np.asarray(trace["omega"].values).reshape(-1)[0])
@@ -330,10 +349,8 @@ def plot_fig4_load_step(trace, loads, *, t_event=1.0, title="", ax=None):
 
 def plot_fig4c(data, *, ax=None):
     """Fig. 4 (c): tracking error at the horizon against the load after the step."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
-        _, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+        _, ax = _subplots(figsize=(7, 3.8), layout="constrained")
     R, err = np.asarray(data["R"]), np.asarray(data["tracking_error"], float)
     artists = ax.semilogy(R, err, "o-", ms=3, lw=1.0, color="C0",
                           label="tracking error at t = 4 s (fixed controller, R_hat = 50)")
@@ -365,9 +382,7 @@ def plot_droop(trace, *, t_event=None, t_zoom=None, omega_ss=None, V_m_ss=None, 
     Returns:
         ``(figure, axes)``.
     """
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8.2), layout="constrained")
+    fig, axes = _subplots(3, 1, figsize=(7.5, 8.2), layout="constrained")
     t = np.asarray(trace["t"].values)
     v = np.asarray(trace["v_C"].values)
     v_ref = np.asarray(trace["v_C_ref"].values)

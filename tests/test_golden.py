@@ -1,5 +1,8 @@
 """Golden values of the "R" load on the numba engine, recorded from main before the core
 rewrite (issue 13): metrics must stay equal to a relative 1e-12, switch counts exactly.
+Re-recorded once since (issue 14), when the ZOH set-up moved from JAX's expm to SciPy's
+(the coefficients differ in the last bit: metrics moved by at most 9e-11 relative, every
+switch count and status stayed the same).
 
 Regenerate (only when a change of the numbers is intended, and say why in the commit):
     python tests/test_golden.py
