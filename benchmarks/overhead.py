@@ -6,10 +6,12 @@
 Every case integrates the same grid of R x omega (Table I otherwise) over the same steps
 with one thing changed: the droop layer (the boxcar sum of v_C every step and, every
 f_s / f_droop samples, the SOGI, the power filters, the law and the reference update), the
-RL or RLC load (a third state), or a law variant (delay, dwell, hysteresis).  Runs
-alternate after a warm-up (so all see the same machine load); the ratio of each case's
-median to the plain run's is its cost.  Targets: at most 1.30 for the droop layer and for
-each law variant (the issues' "at most 30 % per step"); the loads' ratios are reported.
+RL or RLC load (a third state), a law variant (delay, dwell, hysteresis), or a trace
+recorded at the default decimation (every 100th sample: ``hybrid-inverter simulate``'s
+10 kHz).  Runs alternate after a warm-up (so all see the same machine load); the ratio of
+each case's median to the plain run's is its cost.  Targets: at most 1.30 for the droop
+layer, each law variant and the trace (the issues' "at most 30 %"); the loads' ratios are
+reported.
 Prints JSON.
 """
 
@@ -30,6 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import alternating_times  # noqa: E402
 
 TARGET = 1.30
+#: The trace's default decimation at 1 MHz (``hybrid-inverter simulate``: 10 kHz).
+TRACE_EVERY = 100
 #: case -> (what it changes, whether it has the target)
 CASES = {
     "plain": ({}, False),
@@ -39,6 +43,7 @@ CASES = {
     "delay=1": ({"delay": 1}, True),
     "dwell=5": ({"dwell": 5}, True),
     "hysteresis=0.5A": ({"hysteresis": 0.5}, True),
+    f"trace every {TRACE_EVERY}": ({}, True),  # recorded inside the engine's loop
 }
 
 
@@ -68,8 +73,11 @@ def main(argv=None) -> int:
         prog = program.build(batch(args.systems, args.steps, extra, args.f_droop))
         runs[name] = prog
         engines.integrate(prog, engine=engine, k_stop=200)  # compile and warm up
+        engines.record(prog, save_every=TRACE_EVERY, engine=engine, k_stop=200)
 
     def run(name):
+        if name.startswith("trace"):
+            return lambda: engines.record(runs[name], save_every=TRACE_EVERY, engine=engine)
         return lambda: jax.block_until_ready(  # xla runs asynchronously
             engines.integrate(runs[name], engine=engine))
 

@@ -11,9 +11,12 @@ scratch here, so the benchmark compares the project's engines with code a user c
 * ``blocked_numba``: a numba kernel, ``prange`` over blocks of 32 systems, the time loop
   outside and the 32 lanes inside, each lane's state in local arrays (it also keeps the
   window's sum of squared errors, as the engines do for the RMS error).
+* ``lean_numba``: the same kernel keeping one running max of |e| over the window and
+  nothing else (no switch count, no peak, no RMS): the floor for a run that asks only for
+  the tracking error.
 
-Every peer returns the final tracking error and switch counts, which the benchmark checks
-against the reference engine.
+Every peer returns the final tracking error and switch counts (the lean kernel: None), which
+the benchmark checks against the reference engine.
 """
 
 from __future__ import annotations
@@ -113,6 +116,43 @@ def vmap_scan(c, s, n_steps):
     return np.asarray(err), np.asarray(nsw)
 
 
+@nb.njit(inline="always")
+def _load_lanes(K, n_end, k_win, X0, lo, m, k_, x, ne, kw):  # pragma: no cover
+    """A block's coefficients, v, i, z1, z2 and horizons into its local arrays."""
+    for j in range(LANES):
+        q = lo + min(j, m - 1)
+        for r in range(12):
+            k_[r, j] = K[r, q]
+        for r in range(4):
+            x[r, j] = X0[r, q]
+        ne[j] = n_end[q]
+        kw[j] = k_win[q]
+
+
+@nb.njit(inline="always")
+def _decide_lane(k_, x, j):  # pragma: no cover
+    """Lane j's v, i, z1, z2 and the law's decision u = -sign(sigma) (sign(0) = +1)."""
+    v = x[0, j]
+    i = x[1, j]
+    z1 = x[2, j]
+    z2 = x[3, j]
+    sig = k_[8, j] * v + k_[9, j] * i - (k_[10, j] * z1 + k_[11, j] * z2)
+    return v, i, z1, z2, -1.0 if sig >= 0 else 1.0
+
+
+@nb.njit(inline="always")
+def _advance_lane(k_, x, j, v, i, z1, z2, u, act):  # pragma: no cover
+    """The ZOH plant and the oscillator rotation of lane j (frozen where not act)."""
+    vn = k_[0, j] * v + k_[1, j] * i + k_[4, j] * u
+    i_n = k_[2, j] * v + k_[3, j] * i + k_[5, j] * u
+    z1n = k_[6, j] * z1 + k_[7, j] * z2
+    z2n = k_[6, j] * z2 - k_[7, j] * z1
+    x[0, j] = vn if act else v
+    x[1, j] = i_n if act else i
+    x[2, j] = z1n if act else z1
+    x[3, j] = z2n if act else z2
+
+
 @nb.njit(parallel=True, cache=True)
 def _blocked_kernel(K, n_end, k_win, X0, n_steps, err_out, nsw_out):  # pragma: no cover
     n = K.shape[1]
@@ -123,29 +163,16 @@ def _blocked_kernel(K, n_end, k_win, X0, n_steps, err_out, nsw_out):  # pragma: 
         x = np.empty((9, LANES))  # v, i, z1, z2, u_prev, n_switch, peak, err, err^2
         ne = np.empty(LANES, np.int64)
         kw = np.empty(LANES, np.int64)
+        _load_lanes(K, n_end, k_win, X0, lo, m, k_, x, ne, kw)
         for j in range(LANES):
-            q = lo + min(j, m - 1)
-            for r in range(12):
-                k_[r, j] = K[r, q]
-            for r in range(4):
-                x[r, j] = X0[r, q]
             sig = (k_[8, j] * x[0, j] + k_[9, j] * x[1, j]
                    - (k_[10, j] * x[2, j] + k_[11, j] * x[3, j]))
             x[4, j] = -1.0 if sig >= 0 else 1.0
-            x[5, j] = 0.0
-            x[6, j] = 0.0
-            x[7, j] = 0.0
-            x[8, j] = 0.0
-            ne[j] = n_end[q]
-            kw[j] = k_win[q]
+            for r in range(5, 9):
+                x[r, j] = 0.0
         for k in range(n_steps):
             for j in range(LANES):
-                v = x[0, j]
-                i = x[1, j]
-                z1 = x[2, j]
-                z2 = x[3, j]
-                sig = k_[8, j] * v + k_[9, j] * i - (k_[10, j] * z1 + k_[11, j] * z2)
-                u = -1.0 if sig >= 0 else 1.0
+                v, i, z1, z2, u = _decide_lane(k_, x, j)
                 act = k < ne[j]
                 x[5, j] += 1.0 if (act and u != x[4, j]) else 0.0
                 ai = abs(i)
@@ -155,14 +182,7 @@ def _blocked_kernel(K, n_end, k_win, X0, n_steps, err_out, nsw_out):  # pragma: 
                 inw = act and k >= kw[j]
                 x[7, j] = ae if (inw and ae > x[7, j]) else x[7, j]
                 x[8, j] = x[8, j] + e * e if inw else x[8, j]
-                vn = k_[0, j] * v + k_[1, j] * i + k_[4, j] * u
-                i_n = k_[2, j] * v + k_[3, j] * i + k_[5, j] * u
-                z1n = k_[6, j] * z1 + k_[7, j] * z2
-                z2n = k_[6, j] * z2 - k_[7, j] * z1
-                x[0, j] = vn if act else v
-                x[1, j] = i_n if act else i
-                x[2, j] = z1n if act else z1
-                x[3, j] = z2n if act else z2
+                _advance_lane(k_, x, j, v, i, z1, z2, u, act)
                 x[4, j] = u if act else x[4, j]
         for j in range(m):
             err_out[lo + j] = max(x[7, j], abs(x[0, j] - x[2, j]))
@@ -178,4 +198,38 @@ def blocked_numba(c, s, n_steps):
     return err, nsw.astype(np.int64)
 
 
-PEERS = {"numpy_loop": numpy_loop, "vmap_scan": vmap_scan, "blocked_numba": blocked_numba}
+@nb.njit(parallel=True, cache=True)
+def _lean_kernel(K, n_end, k_win, X0, n_steps, err_out):  # pragma: no cover
+    n = K.shape[1]
+    for blk in nb.prange((n + LANES - 1) // LANES):
+        lo = blk * LANES
+        m = min(LANES, n - lo)
+        k_ = np.empty((12, LANES))
+        x = np.empty((5, LANES))  # v, i, z1, z2, max |e|
+        ne = np.empty(LANES, np.int64)
+        kw = np.empty(LANES, np.int64)
+        _load_lanes(K, n_end, k_win, X0, lo, m, k_, x, ne, kw)
+        for j in range(LANES):
+            x[4, j] = 0.0
+        for k in range(n_steps):
+            for j in range(LANES):
+                v, i, z1, z2, u = _decide_lane(k_, x, j)
+                act = k < ne[j]
+                ae = abs(v - z1)
+                x[4, j] = ae if (act and k >= kw[j] and ae > x[4, j]) else x[4, j]
+                _advance_lane(k_, x, j, v, i, z1, z2, u, act)
+        for j in range(m):
+            err_out[lo + j] = max(x[4, j], abs(x[0, j] - x[2, j]))
+
+
+def lean_numba(c, s, n_steps):
+    """Returns the tracking error (and no switch counts: None)."""
+    K, n_end, k_win = coefficient_rows(c)
+    X0 = np.ascontiguousarray(np.stack(_initial(s)))
+    err = np.empty(K.shape[1])
+    _lean_kernel(np.ascontiguousarray(K), n_end, k_win, X0, n_steps, err)
+    return err, None
+
+
+PEERS = {"numpy_loop": numpy_loop, "vmap_scan": vmap_scan, "blocked_numba": blocked_numba,
+         "lean_numba": lean_numba}

@@ -4,9 +4,10 @@ Workload: a batch of systems with distinct parameters (a grid of R x omega aroun
 so no coefficient is shared), advanced by the exact 1 MHz update with its running metrics.
 Rows: the project's engines (``numba``, the CPU default; ``xla``, the reference; ``pallas``
 where a GPU is present), the default engine on the RL and RLC loads and with each law
-variant on (``numba:RL``, ...), and the peers of ``benchmarks/peers.py`` (a NumPy per-step loop,
-plain ``vmap`` + ``lax.scan``, a blocked numba kernel), and one short single run of the
-same circuit in ngspice where it is installed (``hybrid_inverter.spice``).
+variant on (``numba:RL``, ...), the default engine computing the tracking error only
+(``numba:tracking_error``), the peers of ``benchmarks/peers.py`` (a NumPy per-step loop,
+plain ``vmap`` + ``lax.scan``, a blocked numba kernel, a lean one keeping max |e| only), and
+one short single run of the same circuit in ngspice where it is installed.
 
     python benchmarks/throughput.py                  # 4096 systems x 400,000 steps
     python benchmarks/throughput.py --quick          # 512 x 20,000 (CI)
@@ -43,6 +44,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import alternating_times  # noqa: E402
 from peers import PEERS  # noqa: E402
 
 from hybrid_inverter import Params, __version__, engines, program  # noqa: E402
@@ -54,6 +56,10 @@ FLOPS_PER_SYSTEM_STEP = 21
 #: CI's gate (ratios in one run): default engine vs the NumPy loop, and vs the blocked kernel.
 MIN_SPEEDUP_VS_NUMPY = 5.0
 MAX_SLOWDOWN_VS_BLOCKED = 1.5
+#: Target (reported, not gated: two kernels this close swap places under machine noise):
+#: the default engine computing only the tracking error vs the lean kernel, from
+#: alternating runs (``ratios.tracking_error_only_vs_lean_time``).
+MAX_VS_LEAN = 1.2
 
 
 #: The same workload with another load type or a law variant (rows "ENGINE:LABEL", timed in
@@ -120,8 +126,8 @@ def _runner(name, c, s, n_steps, block_steps):
 PEER_METRICS = ("tracking_error", "rms_error", "switchings", "peak_i_L")
 
 
-def measure(name, kind, params, n_steps, repeats, block_steps):
-    c = s = program.build(params, metrics=PEER_METRICS)
+def measure(name, kind, params, n_steps, repeats, block_steps, metrics=PEER_METRICS):
+    c = s = program.build(params, metrics=metrics)
     run = _runner(name, c, s, n_steps, block_steps)
     with PeakRSS() as mem:
         t0 = time.perf_counter()
@@ -149,6 +155,8 @@ def agreement(name, block_steps) -> dict:
     ref = program.finish(engines.integrate(c, engine="xla"))
     if name in PEERS:
         err, nsw = PEERS[name](c, s, 5000)
+        if nsw is None:  # the lean kernel counts no switchings
+            nsw = ref["switchings"]
     else:
         m = program.finish(engines.integrate(c, engine=name, block_steps=block_steps))
         err, nsw = m["tracking_error"], m["switchings"]
@@ -156,6 +164,17 @@ def agreement(name, block_steps) -> dict:
     dsw = int(np.max(np.abs(np.asarray(nsw) - ref["switchings"])))
     return {"max_rel_tracking_error_diff": float(rel), "max_switchings_diff": dsw,
             "agrees": bool(rel <= 1e-6 and dsw <= 4)}
+
+
+def lean_ratio(default, params, n_steps, repeats, block_steps) -> float:
+    """The default engine computing the tracking error only over the lean kernel: the
+    median ratio of runs that alternate (each pair sees the same machine load)."""
+    prog = program.build(params, metrics=("tracking_error",))
+    runs = {"engine": _runner(default, prog, prog, n_steps, block_steps),
+            "lean": _runner("lean_numba", prog, prog, n_steps, block_steps)}
+    times = alternating_times(runs, repeats)
+    return statistics.median(a / b for a, b in zip(times["engine"], times["lean"],
+                                                    strict=True))
 
 
 def ngspice_row(n_steps: int = 2000) -> dict:
@@ -221,8 +240,13 @@ def main(argv=None) -> int:
         rows.append(measure(f"{default}:{label}", "engine, variant",
                             workload(args.systems, args.steps, **extra), args.steps,
                             args.repeats, args.block_steps))
+    # the default engine asked for the tracking error only, against the lean kernel
+    rows.append(measure(f"{default}:tracking_error", "engine, one metric", params,
+                        args.steps, args.repeats, args.block_steps,
+                        metrics=("tracking_error",)))
     peer_steps = {"numpy_loop": min(args.steps, args.numpy_steps),
-                  "vmap_scan": min(args.steps, args.scan_steps), "blocked_numba": args.steps}
+                  "vmap_scan": min(args.steps, args.scan_steps), "blocked_numba": args.steps,
+                  "lean_numba": args.steps}
     for name in PEERS:
         rows.append({**measure(name, "peer", params, peer_steps[name], args.repeats,
                                args.block_steps), **agreement(name, args.block_steps)})
@@ -236,14 +260,19 @@ def main(argv=None) -> int:
     d = by[default]["ns_per_system_step"]
     ratios = {"default_vs_numpy_loop_speedup": by["numpy_loop"]["ns_per_system_step"] / d,
               "default_vs_blocked_numba_time": d / by["blocked_numba"]["ns_per_system_step"],
-              "default_vs_vmap_scan_speedup": by["vmap_scan"]["ns_per_system_step"] / d}
+              "default_vs_vmap_scan_speedup": by["vmap_scan"]["ns_per_system_step"] / d,
+              "tracking_error_only_vs_lean_time": lean_ratio(
+                  default, params, args.steps, max(5, args.repeats), args.block_steps)}
     ok = (ratios["default_vs_numpy_loop_speedup"] >= args.min_vs_numpy
           and ratios["default_vs_blocked_numba_time"] <= args.max_vs_blocked
           and all(r.get("agrees", True) for r in rows))
+    lean_ok = ratios["tracking_error_only_vs_lean_time"] <= MAX_VS_LEAN
     result = {"benchmark": "throughput", "n_systems": args.systems, "n_steps": args.steps,
               "default_engine": default, "rows": rows, "ratios": ratios,
               "gate": {"min_speedup_vs_numpy_loop": args.min_vs_numpy,
                        "max_time_vs_blocked_numba": args.max_vs_blocked, "passed": ok},
+              "targets": {"max_tracking_error_only_vs_lean": MAX_VS_LEAN,
+                          "met": lean_ok},
               "device": jax.devices()[0].device_kind, "platform": jax.default_backend(),
               "cpu_count": os.cpu_count(), "jax": jax.__version__,
               "hybrid_inverter": __version__, "python": platform.python_version(),
@@ -255,7 +284,8 @@ def main(argv=None) -> int:
           f"{ratios['default_vs_numpy_loop_speedup']:.1f}x the "
           f"NumPy loop, {ratios['default_vs_vmap_scan_speedup']:.1f}x vmap + scan, "
           f"{ratios['default_vs_blocked_numba_time']:.2f}x the blocked kernel's time; "
-          f"JSON in {args.out}")
+          f"the tracking error alone {ratios['tracking_error_only_vs_lean_time']:.2f}x the "
+          f"lean kernel's time (target <= {MAX_VS_LEAN}); JSON in {args.out}")
     if args.check and not ok:
         print(f"benchmark gate failed: need >= {args.min_vs_numpy}x the NumPy loop, <= "
               f"{args.max_vs_blocked}x the blocked kernel's time, and every row agreeing "

@@ -20,7 +20,7 @@ def load(name):
     return importlib.import_module(name)
 
 
-@pytest.mark.parametrize("peer", ["numpy_loop", "vmap_scan", "blocked_numba"])
+@pytest.mark.parametrize("peer", ["numpy_loop", "vmap_scan", "blocked_numba", "lean_numba"])
 def test_peer_matches_the_reference(peer):
     peers = load("peers")
     rng = np.random.default_rng(11)
@@ -32,7 +32,8 @@ def test_peer_matches_the_reference(peer):
     ref = program.finish(engines.integrate(prog, engine="xla"))
     err, nsw = peers.PEERS[peer](prog, prog, int(np.max(p.n_steps)))
     np.testing.assert_allclose(err, ref["tracking_error"], rtol=1e-6)
-    assert np.max(np.abs(nsw - ref["switchings"])) <= 4
+    if nsw is not None:  # the lean kernel keeps the tracking error only
+        assert np.max(np.abs(nsw - ref["switchings"])) <= 4
 
 
 def test_throughput_gate_passes_on_ratios(tmp_path):

@@ -95,12 +95,13 @@ def test_help_has_examples():
 
 
 @pytest.mark.parametrize("args", [["--help"], ["--version"], ["simulate", "--help"],
-                                  ["simulate", "--set", "R=-1"], ["simulate", "--set", "Rx=1"]])
+                                  ["simulate", "--set", "R=-1"], ["simulate", "--set", "Rx=1"],
+                                  ["sweep", "no_such_spec.toml", "--out", "never"]])
 def test_help_version_and_a_rejected_input_answer_without_loading_jax(args):
-    """JAX costs about a second to import: none of these may wait for it."""
+    """JAX costs about a second to import, numba a third: none of these may wait for them."""
     code = (f"import sys\nfrom hybrid_inverter.cli import main\ntry:\n    main({args!r})\n"
-            "except SystemExit:\n    pass\nprint('jax loaded' if 'jax' in sys.modules "
-            "else 'jax not loaded', file=sys.stderr)\n")
+            "except SystemExit:\n    pass\nprint('heavy loaded' if {'jax', 'numba'} & "
+            "set(sys.modules) else 'heavy not loaded', file=sys.stderr)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
-    assert proc.stderr.strip().endswith("jax not loaded"), proc.stderr
+    assert proc.stderr.strip().endswith("heavy not loaded"), proc.stderr

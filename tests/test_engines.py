@@ -100,7 +100,8 @@ def assert_traces_agree(a, b, exact=False):
 
 
 @pytest.mark.parametrize("kw", [{}, {"load": "RL", "delay": [0, 2], "dwell": 3},
-                                {"k_p": 0.01, "t_end": 0.003}])
+                                {"k_p": 0.01, "t_end": 0.003},
+                                {"k_p": 0.01, "t_end": 0.003, "f_droop": [1e4, 5e3, 1e4]}])
 def test_numba_records_the_reference_engines_trace(kw):
     p = Params.create(**{"t_end": 0.004, **kw})
     a = simulate(p, engine="xla", save_every=7)

@@ -2,7 +2,7 @@
 
 The CLI is thin: one module per command group parses its arguments, calls the library and
 prints (``simulate``; ``sweep`` and ``plot``; ``certify``; the paper's ``fig4``, ``fig6``,
-``reproduce`` and ``validate``).  It validates everything before any work starts, writes
+``reproduce`` and ``validate``; ``info``).  It validates everything before any work starts, writes
 files atomically, and exits 0 on success, 2 on bad input, 1 on a failure found while
 running.  Errors are one line on stderr, never a traceback.
 """
@@ -15,13 +15,13 @@ import sys
 
 from .._text import printable
 from ..params import ParameterError
-from . import certify, paper, simulate, sweep
+from . import certify, info, paper, simulate, sweep
 from ._common import PROG, Parser, UsageError
 
 __all__ = ["main", "PROG", "UsageError"]
 
 #: The command groups, in the order ``--help`` lists them.
-GROUPS = (simulate, sweep, certify, paper)
+GROUPS = (simulate, sweep, certify, paper, info)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,107 @@
+"""What a user checks first on a new machine: versions, JAX's devices, the engine ``auto``
+picks and why, the numba cache, and whether the GPU kernel lowers for CUDA here.
+
+:func:`info` returns a JSON-ready dict (``hybrid-inverter info --json`` prints it; its keys
+are listed in the README).  Nothing here needs a GPU.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+from typing import Any
+
+__all__ = ["info", "PACKAGES", "format_info"]
+
+#: Distributions whose versions are reported (None where not installed).
+PACKAGES = ("jax", "jaxlib", "numpy", "scipy", "numba", "cvxpy", "matplotlib", "xarray",
+            "zarr", "h5netcdf", "dask", "jax-cuda12-plugin", "jax-cuda13-plugin")
+
+
+def _version(dist: str) -> str | None:
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def _numba_cache() -> dict[str, Any]:
+    from . import program
+    from .engines import numba_cpu
+    from .params import Params
+
+    out: dict[str, Any] = {"available": numba_cpu.available(),
+                           "source_key": numba_cpu.SOURCE_KEY}
+    if not out["available"]:
+        return out
+    layout = program.build(Params.create(t_end=1e-5)).layout
+    path = numba_cpu.kernel(layout, True)._cache._cache_path  # no compilation: a name
+    files = [f for f in os.listdir(path) if f.startswith("numba_cpu.run_")] \
+        if os.path.isdir(path) else []
+    current = {f.split(".py")[0] for f in files if numba_cpu.SOURCE_KEY in f}
+    stale = {f.split(".py")[0] for f in files if numba_cpu.SOURCE_KEY not in f}
+    out.update(dir=str(path), writable=os.access(path, os.W_OK) if os.path.isdir(path)
+               else os.access(os.path.dirname(path), os.W_OK),
+               kernels=len(current), stale_kernels=len(stale))
+    return out
+
+
+def info(*, lowering: bool = True) -> dict[str, Any]:
+    """The report (see the module's docstring); ``lowering`` False skips the CUDA check."""
+    import jax
+
+    from . import __version__, engines
+
+    engine, why = engines.explain_auto()
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        affinity = os.cpu_count()
+    out: dict[str, Any] = {
+        "hybrid_inverter": __version__,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "cpus": affinity,
+        "packages": {name: _version(name) for name in PACKAGES},
+        "jax": {"backend": jax.default_backend(),
+                "devices": [f"{d.platform}:{d.id} {d.device_kind}" for d in jax.devices()],
+                "float64": bool(jax.config.read("jax_enable_x64")),
+                "plugins": engines.gpu_plugins()},
+        "engine": {"auto": engine, "why": why},
+        "numba_cache": _numba_cache(),
+    }
+    if lowering:
+        from .engines import pallas_gpu
+
+        out["pallas_cuda"] = pallas_gpu.lowering_report()
+    return out
+
+
+def format_info(rep: dict[str, Any]) -> str:
+    """The report as lines of text."""
+    pk = ", ".join(f"{k} {v}" for k, v in rep["packages"].items() if v is not None)
+    missing = [k for k, v in rep["packages"].items() if v is None]
+    j, e, nc = rep["jax"], rep["engine"], rep["numba_cache"]
+    lines = [f"hybrid-inverter {rep['hybrid_inverter']} on Python {rep['python']}, "
+             f"{rep['platform']}, {rep['cpus']} CPUs",
+             f"packages: {pk}" + (f" (not installed: {', '.join(missing)})" if missing else ""),
+             f"JAX: backend {j['backend']}, devices {', '.join(j['devices'])}, float64 "
+             f"{'on' if j['float64'] else 'OFF'}"
+             + (f", plugins {', '.join(j['plugins'])}" if j["plugins"] else ""),
+             f"engine auto -> {e['auto']}: {e['why']}"]
+    if nc["available"]:
+        access = ("writable" if nc["writable"]
+                  else "NOT writable: kernels compile in every process")
+        lines.append(f"numba cache: {nc['dir']} ({access}; {nc['kernels']} kernels of these "
+                     f"sources, {nc['stale_kernels']} of older ones)")
+    else:
+        lines.append("numba: not installed (the CPU runs the xla engine)")
+    if "pallas_cuda" in rep:
+        pc = rep["pallas_cuda"]
+        lines.append("Pallas kernel for CUDA: " + (
+            f"lowers to one Triton kernel ({pc['kernel']}, with and without a trace)"
+            if pc["lowers"] else f"does NOT lower: {pc['error'] or 'no Triton kernel'}"))
+    return "\n".join(lines)
