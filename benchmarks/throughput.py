@@ -261,12 +261,14 @@ def main(argv=None) -> int:
     ratios = {"default_vs_numpy_loop_speedup": by["numpy_loop"]["ns_per_system_step"] / d,
               "default_vs_blocked_numba_time": d / by["blocked_numba"]["ns_per_system_step"],
               "default_vs_vmap_scan_speedup": by["vmap_scan"]["ns_per_system_step"] / d,
-              "tracking_error_only_vs_lean_time": lean_ratio(
-                  default, params, args.steps, max(5, args.repeats), args.block_steps)}
+              "tracking_error_only_vs_lean_time": lean_ratio(  # both numba kernels on a CPU
+                  default, params, args.steps, max(5, args.repeats), args.block_steps)
+              if default == "numba" else None}
     ok = (ratios["default_vs_numpy_loop_speedup"] >= args.min_vs_numpy
           and ratios["default_vs_blocked_numba_time"] <= args.max_vs_blocked
           and all(r.get("agrees", True) for r in rows))
-    lean_ok = ratios["tracking_error_only_vs_lean_time"] <= MAX_VS_LEAN
+    lean = ratios["tracking_error_only_vs_lean_time"]
+    lean_ok = None if lean is None else lean <= MAX_VS_LEAN
     result = {"benchmark": "throughput", "n_systems": args.systems, "n_steps": args.steps,
               "default_engine": default, "rows": rows, "ratios": ratios,
               "gate": {"min_speedup_vs_numpy_loop": args.min_vs_numpy,
@@ -284,8 +286,8 @@ def main(argv=None) -> int:
           f"{ratios['default_vs_numpy_loop_speedup']:.1f}x the "
           f"NumPy loop, {ratios['default_vs_vmap_scan_speedup']:.1f}x vmap + scan, "
           f"{ratios['default_vs_blocked_numba_time']:.2f}x the blocked kernel's time; "
-          f"the tracking error alone {ratios['tracking_error_only_vs_lean_time']:.2f}x the "
-          f"lean kernel's time (target <= {MAX_VS_LEAN}); JSON in {args.out}")
+          + ("" if lean is None else f"the tracking error alone {lean:.2f}x the lean "
+             f"kernel's time (target <= {MAX_VS_LEAN}); ") + f"JSON in {args.out}")
     if args.check and not ok:
         print(f"benchmark gate failed: need >= {args.min_vs_numpy}x the NumPy loop, <= "
               f"{args.max_vs_blocked}x the blocked kernel's time, and every row agreeing "

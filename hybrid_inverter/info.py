@@ -29,23 +29,21 @@ def _version(dist: str) -> str | None:
 
 
 def _numba_cache() -> dict[str, Any]:
-    from . import program
     from .engines import numba_cpu
-    from .params import Params
 
     out: dict[str, Any] = {"available": numba_cpu.available(),
-                           "source_key": numba_cpu.SOURCE_KEY}
+                           "source_key": numba_cpu.SOURCE_KEY, "dir": None,
+                           "writable": False, "kernels": 0, "stale_kernels": 0}
     if not out["available"]:
         return out
-    layout = program.build(Params.create(t_end=1e-5)).layout
-    path = numba_cpu.kernel(layout, True)._cache._cache_path  # no compilation: a name
+    path = numba_cpu.cache_dir()
+    if path is None:  # numba found no writable place: kernels compile in every process
+        return out
     files = [f for f in os.listdir(path) if f.startswith("numba_cpu.run_")] \
         if os.path.isdir(path) else []
     current = {f.split(".py")[0] for f in files if numba_cpu.SOURCE_KEY in f}
     stale = {f.split(".py")[0] for f in files if numba_cpu.SOURCE_KEY not in f}
-    out.update(dir=str(path), writable=os.access(path, os.W_OK) if os.path.isdir(path)
-               else os.access(os.path.dirname(path), os.W_OK),
-               kernels=len(current), stale_kernels=len(stale))
+    out.update(dir=str(path), writable=True, kernels=len(current), stale_kernels=len(stale))
     return out
 
 
@@ -93,10 +91,12 @@ def format_info(rep: dict[str, Any]) -> str:
              + (f", plugins {', '.join(j['plugins'])}" if j["plugins"] else ""),
              f"engine auto -> {e['auto']}: {e['why']}"]
     if nc["available"]:
-        access = ("writable" if nc["writable"]
-                  else "NOT writable: kernels compile in every process")
-        lines.append(f"numba cache: {nc['dir']} ({access}; {nc['kernels']} kernels of these "
-                     f"sources, {nc['stale_kernels']} of older ones)")
+        if nc["writable"]:
+            lines.append(f"numba cache: {nc['dir']} ({nc['kernels']} kernels of these "
+                         f"sources, {nc['stale_kernels']} of older ones)")
+        else:
+            lines.append("numba cache: none (no writable place; set NUMBA_CACHE_DIR): the "
+                         "kernels compile in every process")
     else:
         lines.append("numba: not installed (the CPU runs the xla engine)")
     if "pallas_cuda" in rep:

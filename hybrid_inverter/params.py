@@ -277,21 +277,32 @@ def register_pytrees() -> None:
 
 
 class _WhenJaxLoads(importlib.abc.MetaPathFinder):
-    """Registers the records right after ``import jax`` finishes, whoever imports it."""
+    """Registers the records right after ``import jax`` finishes, whoever imports it.
+
+    It stays in ``sys.meta_path`` until JAX has been executed (a mere ``find_spec("jax")``
+    probe does not use it up) and then removes itself.
+    """
+
+    _busy = False
 
     def find_spec(self, name, path, target=None):
-        if name != "jax":
+        if name != "jax" or self._busy:
             return None
-        with contextlib.suppress(ValueError):
-            sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(name)
+        self._busy = True  # the search below goes through sys.meta_path again
+        try:
+            spec = importlib.util.find_spec(name)
+        finally:
+            self._busy = False
         loader = getattr(spec, "loader", None)
         if loader is None or not hasattr(loader, "exec_module"):
             return spec
         exec_module = loader.exec_module
+        finder = self
 
         def exec_then_register(module):
             exec_module(module)
+            with contextlib.suppress(ValueError):
+                sys.meta_path.remove(finder)
             register_pytrees()
 
         loader.exec_module = exec_then_register
@@ -301,7 +312,7 @@ class _WhenJaxLoads(importlib.abc.MetaPathFinder):
 def _register_when_jax_loads() -> None:
     if "jax" in sys.modules:
         register_pytrees()
-    elif not any(isinstance(f, _WhenJaxLoads) for f in sys.meta_path):
+    elif not any(type(f).__name__ == "_WhenJaxLoads" for f in sys.meta_path):
         sys.meta_path.insert(0, _WhenJaxLoads())
 
 

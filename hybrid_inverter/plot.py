@@ -10,8 +10,12 @@ __all__ = ["plot_convergence", "plot_droop", "save_figure"]
 
 
 def _subplots(nrows=1, ncols=1, **kw):
-    """A new figure and its axes, made without pyplot (no GUI backend, a third of a second
-    less to start; Jupyter shows a returned figure all the same)."""
+    """A new figure and its axes: pyplot's where pyplot is in use (a script's
+    ``plt.show()``, Jupyter), else a bare Figure (no GUI backend: the command line saves
+    files and starts a third of a second sooner)."""
+    pyplot = sys.modules.get("matplotlib.pyplot")
+    if pyplot is not None:
+        return pyplot.subplots(nrows, ncols, **kw)
     from matplotlib.figure import Figure
 
     fig_kw = {k: kw.pop(k) for k in ("figsize", "layout") if k in kw}

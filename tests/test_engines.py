@@ -115,10 +115,13 @@ def test_numba_records_the_reference_engines_trace(kw):
         np.testing.assert_array_equal(c.metrics[name], b.metrics[name], err_msg=name)
 
 
-def test_traces_do_not_depend_on_blocks_or_the_grid_offset():
+@pytest.mark.parametrize("engine", ["numba", "xla"])
+def test_traces_do_not_depend_on_blocks_or_the_grid_offset(engine):
     p = Params.create(t_end=0.003, V_m=[100.0, 177.0, 250.0], R=[30.0, 50.0, 90.0])
-    ref = simulate(p, engine="numba", save_every=10)
+    ref = simulate(p, engine=engine, save_every=10)
     for kw in ({"block_steps": 777}, {"block_steps": 10}, {"block_steps": 1}):
-        assert_traces_agree(ref, simulate(p, engine="numba", save_every=10, **kw), exact=True)
+        if engine == "xla" and kw["block_steps"] < 100:
+            continue  # one dispatch per block: thousands of them
+        assert_traces_agree(ref, simulate(p, engine=engine, save_every=10, **kw), exact=True)
     t = ref.trace["k"].values
     assert t[0] == 0 and np.all(np.diff(t[:-1]) == 10) and t[-1] == 3000

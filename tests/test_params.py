@@ -99,3 +99,18 @@ def test_every_parameter_has_a_record_and_unit_text():
                 else "a finite number")
         assert info.range_text().startswith(want), info.name
     assert Reference.create(f=60.0).f == pytest.approx(60.0)
+
+
+def test_records_become_pytrees_whenever_jax_is_imported():
+    # JAX is imported only where it is used: an import hook registers the records then,
+    # also after a mere find_spec("jax") probe
+    import subprocess
+    import sys
+
+    code = ("import importlib.util, sys\nfrom hybrid_inverter import Params\n"
+            "p = Params.create(R=[1.0, 2.0])\nassert 'jax' not in sys.modules\n"
+            "importlib.util.find_spec('jax')\nimport jax\n"
+            "print(len(jax.tree_util.tree_leaves(p)))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert int(out) > 10

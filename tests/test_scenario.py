@@ -28,7 +28,7 @@ def test_an_event_that_changes_nothing_equals_a_plain_run():
     a, b = run_scenario(scn).summary(), simulate(Params.create(t_end=0.05)).summary()
     for name in METRICS:
         assert a[name] == b[name], name
-    traced = run_scenario(scn, save_every=50).summary()  # the traced path (xla) too
+    traced = run_scenario(scn, save_every=50).summary()  # the traced kernel too
     plain = simulate(Params.create(t_end=0.05), save_every=50).summary()
     for name in METRICS:
         assert traced[name] == plain[name], name

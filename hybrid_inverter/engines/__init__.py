@@ -94,16 +94,17 @@ def gpu_plugins() -> list[str]:
 def default_backend() -> str:
     """JAX's default backend, without importing JAX where it can only be the CPU.
 
-    JAX is imported (a second) only if it already is, or a GPU plugin is installed, or
-    ``JAX_PLATFORMS`` names something other than the CPU: otherwise JAX would run on the
-    CPU, and ``auto`` picks numba without paying for JAX.
+    JAX is imported (a second) only if it already is, or a JAX plugin (CUDA, ROCm) or
+    libtpu is installed, or ``JAX_PLATFORMS`` names something other than the CPU: otherwise
+    JAX would run on the CPU, and ``auto`` picks numba without paying for JAX.
     """
+    import importlib.util
     import os
     import sys
 
     platforms = os.environ.get("JAX_PLATFORMS", "").strip().lower()
     if "jax" not in sys.modules and platforms in ("", "cpu") and (
-            platforms == "cpu" or not gpu_plugins()):
+            platforms == "cpu" or not (gpu_plugins() or importlib.util.find_spec("libtpu"))):
         return "cpu"
     import jax
 
@@ -205,9 +206,9 @@ def record(prog, *, save_every: int, engine: str = "auto", k_start: int = 0,
     Samples are the k in [k_start, k_stop) that are multiples of ``save_every`` (the grid
     of a whole run, so segments of a scheduled run line up): the rows of
     :func:`hybrid_inverter.step.trace_rows` before the sample's step and ``u`` (the
-    decision held from it) after; then, with ``include_final``, the last sample N itself
-    (its rows, and the decision the law would take there).  Every engine records the
-    same samples; the trace does not depend on ``block_steps``.
+    decision held from it) after; then, with ``include_final``, the sample ``k_stop``
+    itself (a run's last sample N: its rows, and the decision the law would take there).
+    Every engine records the same samples; the trace does not depend on ``block_steps``.
 
     Returns:
         The program at ``k_stop`` and a trace: ``k`` (``(m,)``), each of the trace rows
@@ -241,11 +242,10 @@ def record(prog, *, save_every: int, engine: str = "auto", k_start: int = 0,
     if include_final:
         from ..program import decide_at
 
-        N = int(prog.n_end.max())
-        for q, r in enumerate(rows):
+        for q, r in enumerate(rows):  # the rows at k_stop (a run's last sample N)
             out[n_saves, q] = prog.x(r)
-        out[n_saves, len(rows)] = decide_at(prog, N)
-        ks = np.append(ks, np.int64(N))
+        out[n_saves, len(rows)] = decide_at(prog, k_stop)
+        ks = np.append(ks, np.int64(k_stop))
     trace = {name: out[:, q] for q, name in enumerate(rows + ("u",))}  # views, no copies
     trace["k"] = ks
     return prog, trace

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["available", "prepare", "LANES", "SOURCE_KEY", "SOURCES"]
+__all__ = ["available", "prepare", "cache_dir", "LANES", "SOURCE_KEY", "SOURCES"]
 
 #: Systems per register block (four AVX-512 vectors of float64 per state field).
 LANES = 32
@@ -147,10 +147,23 @@ def _make_kernel(layout, window: bool, trace: bool):
     # numba names its cache files after the function's qualified name: with the sources'
     # hash and the layout in it, a kernel compiled from other sources is never found
     run.__qualname__ = f"run_{layout.key}_w{int(window)}_t{int(trace)}_{SOURCE_KEY}"
-    disp = nb.njit(parallel=True, cache=True, fastmath=False, boundscheck=False,
-                   error_model="numpy")(run)
+    options = dict(parallel=True, fastmath=False, boundscheck=False, error_model="numpy")
+    try:
+        disp = nb.njit(cache=True, **options)(run)
+    except RuntimeError:  # no writable cache location anywhere: compile in this process
+        return nb.njit(**options)(run)
     disp._cache = _keyed_cache(run, run.__qualname__)
     return disp
+
+
+def cache_dir() -> str | None:
+    """Where the kernels are cached (None: nowhere writable, they compile per process)."""
+    from ..params import Params
+    from ..program import build
+
+    disp = kernel(build(Params.create(t_end=1e-5)).layout, True)  # a name, no compilation
+    cache = getattr(disp, "_cache", None)
+    return getattr(cache, "_cache_path", None)
 
 
 def _keyed_cache(py_func, key: str):

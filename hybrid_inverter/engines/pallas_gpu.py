@@ -20,7 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..params import register_pytrees
 from ..step import trace_rows
+
+register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
 __all__ = ["available", "works", "prepare", "compiler_params", "lower_for_cuda",
            "lowering_report", "BLOCK", "TRITON_CALL", "KERNEL_NAME"]
@@ -55,8 +58,10 @@ def works() -> bool:
 
             prog = program.build(Params.create(t_end=4e-6))
             r = prepare(prog.layout, 1, prog.K, prog.X, prog.E, interpret=backend != "gpu")
-            r.span(0, 4, True)
-            _WORKS[backend] = bool(np.isfinite(r.result()[0]).all())
+            r.span(0, 2, True)
+            out = np.full((1, len(trace_rows(prog.layout)) + 1, 1), np.nan)
+            r.record(2, 4, True, 2, out)  # the traced kernel too
+            _WORKS[backend] = bool(np.isfinite(r.result()[0]).all() and np.isfinite(out).all())
         except Exception as exc:  # noqa: BLE001 - any lowering or runtime failure
             import warnings
 
@@ -155,12 +160,10 @@ class _Runner:
         self._run(a, b, window)
 
     def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
-        from . import DEFAULT_BLOCK_STEPS
         from .xla import slots
 
-        n_s = slots(max(b - a, DEFAULT_BLOCK_STEPS), every)  # one compile for most spans
-        T = self._run(a, b, window, every, n_s)
-        out[...] = np.asarray(T)[:out.shape[0], :, :self.n]
+        T = self._run(a, b, window, every, slots(b - a, every))
+        out[...] = np.asarray(T[:out.shape[0], :, :self.n])  # only the slots used leave
 
     def result(self):
         return (np.stack([np.asarray(r)[:self.n] for r in self.X]),
@@ -193,7 +196,7 @@ def lower_for_cuda(params=None, *, window: bool = True, save_every: int = 0,
 
     prog = program.build(params if params is not None else Params.create(t_end=1e-5))
     r = _Runner(prog.layout, int(prog.M.max()), prog.K, prog.X, prog.E, False, BLOCK)
-    n_s = slots(DEFAULT_BLOCK_STEPS, save_every) if save_every else 0
+    n_s = slots(DEFAULT_BLOCK_STEPS, save_every) if save_every else 0  # a full block's
     f = partial(_call, layout=prog.layout, M=r.M, window=window, interpret=False,
                 block=BLOCK, n_s=n_s, debug=triton_ir)
     kk = jnp.asarray([0, 8, max(1, save_every), 0], jnp.int64)

@@ -19,10 +19,12 @@ import numpy as np
 from jax import lax
 
 from .. import _x64  # noqa: F401
+from ..params import register_pytrees
 from ..step import JAX_OPS, TRACE_AFTER, Layout, Rows, make_step, trace_rows
-from . import DEFAULT_BLOCK_STEPS
 
 __all__ = ["run_rows", "record_rows", "prepare"]
+
+register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
 
 @cache
@@ -115,12 +117,10 @@ class _Runner:
                                layout=self.layout, M=self.M, window=window)
 
     def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
-        # spans up to the driver's default block share one compiled program
-        n_s = slots(max(b - a, DEFAULT_BLOCK_STEPS), every)
         self.X, self.E, T = _record(self.K, self.X, self.E, jnp.int64(a), jnp.int64(b),
                                     jnp.int64(every), layout=self.layout, M=self.M,
-                                    window=window, n_s=n_s)
-        out[...] = np.asarray(T)[:out.shape[0], :, :self.n]
+                                    window=window, n_s=slots(b - a, every))
+        out[...] = np.asarray(T[:out.shape[0], :, :self.n])  # only the slots used leave
 
     def result(self):
         return (np.stack([np.asarray(r)[:self.n] for r in self.X]),
@@ -160,8 +160,10 @@ def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s:
 
 
 def slots(b_minus_a: int, every: int) -> int:
-    """A static number of trace slots that covers any span of this length (one compile)."""
-    return -(-b_minus_a // every) + 1
+    """A static number of trace slots that covers any span of this length: a power of two
+    (spans of similar length share one compiled program; at most twice the slots used)."""
+    need = -(-b_minus_a // every) + 1
+    return 1 << (need - 1).bit_length()
 
 
 @partial(jax.jit, static_argnames=("layout", "M", "window", "n_s"))
