@@ -39,23 +39,30 @@ class Metric:
     dtype: str = "f8"  # "f8", "i8", "i1" or "bool"
     rows: tuple[str, ...] = ()
     init: tuple[float, ...] = ()
-    window: bool = False  # update only at samples of the tracking window
+    #: where ``update`` runs: False every sample, True the tracking window (the last
+    #: reference period), "previous" the reference period before it
+    window: bool | str = False
     update: Callable[[dict[str, int], Any], Callable] | None = None
     result: Callable[[dict[str, np.ndarray], dict[str, Any]], np.ndarray] | None = None
+    #: loop metrics whose rows a derived metric's result reads (skipped without them)
+    needs: tuple[str, ...] = ()
 
 
 # -- the running updates, in the scalar row form (X[row, j]; see hybrid_inverter.step) ------
 # v, i: v_C and i_L at the sample; z1, z2: the reference; u: the decision, up: the previous.
 
-def _err_max(r, ops):
-    R = r["err_max"]
-    where, absolute = ops.where, ops.abs
+def _max_abs_error(row):
+    def make(r, ops):
+        R = r[row]
+        where, absolute = ops.where, ops.abs
 
-    def update(X, j, act, v, i, z1, z2, u, up):
-        ae = absolute(v - z1)
-        X[R, j] = where(act & (ae > X[R, j]), ae, X[R, j])
+        def update(X, j, act, v, i, z1, z2, u, up):
+            ae = absolute(v - z1)
+            X[R, j] = where(act & (ae > X[R, j]), ae, X[R, j])
 
-    return update
+        return update
+
+    return make
 
 
 def _err_sq(r, ops):
@@ -113,20 +120,45 @@ def _thd(rows, ctx):
     return np.where(np.isfinite(out), out, np.nan)
 
 
+def _previous(rows, ctx):
+    # NaN where the run is shorter than two reference periods (no whole period before)
+    return np.where(ctx["n_prev"] >= ctx["n_win"], rows["err_prev"], np.nan)
+
+
+def _fundamental(rows, ctx):
+    a = 2.0 * rows["thd_a"] / ctx["n_win"]  # v_C's fundamental in phase with the reference
+    b = 2.0 * rows["thd_b"] / ctx["n_win"]  # and in quadrature
+    return np.hypot(a - ctx["V_m"], b)
+
+
+def _verdict(rows, ctx):
+    from .verdict import classify
+
+    return classify(ctx["status"], ctx["tracking_error"], ctx["previous_error"],
+                    ctx["fundamental_error"], ctx["V_m"])
+
+
 def _rms(rows, ctx):
     return np.sqrt(rows["err_sq"] / ctx["n_win"])
 
 
 REGISTRY: dict[str, Metric] = {m.name: m for m in (
     Metric("tracking_error", "V", "max |v_C - v_C_ref| over the last reference period",
-           rows=("err_max",), init=(0.0,), window=True, update=_err_max,
+           rows=("err_max",), init=(0.0,), window=True, update=_max_abs_error("err_max"),
            result=lambda rows, ctx: rows["err_max"]),
+    Metric("previous_error", "V", "max |v_C - v_C_ref| over the reference period before the "
+           "last (NaN if the run is shorter than two periods): with tracking_error, whether "
+           "the error still grows", rows=("err_prev",), init=(0.0,), window="previous",
+           update=_max_abs_error("err_prev"), result=_previous),
     Metric("rms_error", "V", "RMS of v_C - v_C_ref over the last reference period",
            rows=("err_sq",), init=(0.0,), window=True, update=_err_sq, result=_rms),
     Metric("thd", "1", "THD_F of v_C over the last reference period: the RMS of everything "
            "but the fundamental (DC, harmonics, switching ripple at the samples) over the "
            "fundamental's RMS", rows=("thd_v2", "thd_a", "thd_b"), init=(0.0, 0.0, 0.0),
            window=True, update=_thd_sums, result=_thd),
+    Metric("fundamental_error", "V", "|V_1 - V_m|: the distance of v_C's fundamental over "
+           "the last reference period (amplitude and phase, as a phasor) from the "
+           "reference's", needs=("thd",), result=_fundamental),
     Metric("switchings", "1", "number of switchings of u over the run (k in [1, N))", "i8",
            rows=("n_switch",), init=(0.0,), update=_n_switch,
            result=lambda rows, ctx: rows["n_switch"].astype(np.int64)),
@@ -144,9 +176,17 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
     Metric("predicted_stable", "1", "the plant is Hurwitz and the predicted margin < 1",
            "bool", result=lambda rows, ctx: (ctx["theory_status"] == Status.OK) & (
                np.nan_to_num(ctx["margin"], nan=np.inf) < 1.0)),
+    Metric("predicted_margin_sampled", "1", "V_m ||Gamma_d||_2 of the sampled-data regulator "
+           "equations with the exact ZOH map (hybrid_inverter.theory.regulator_sampled): the "
+           "input the sampled law must average stays in [-1, 1] only if it is < 1 (NaN "
+           "where Theorem 1 does not apply; under droop at the nominal setpoints)",
+           result=lambda rows, ctx: ctx["margin_sampled"]),
     Metric("theory_status", "1", "whether Theorem 1 applies to the plant: 0 ok, 3 A not "
            "Hurwitz, 4 regulator equations singular", "i1",
            result=lambda rows, ctx: ctx["theory_status"]),
+    Metric("verdict", "1", "sampled-data verdict (hybrid_inverter.verdict, default "
+           "thresholds): 0 converged, 1 bounded, 2 lost, -1 not computed", "i1",
+           needs=("tracking_error", "previous_error", "thd"), result=_verdict),
 )}
 
 #: The metrics with loop rows (what an engine can be asked to compute).

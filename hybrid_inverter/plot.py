@@ -273,6 +273,16 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
             artists.append(ax.contour(x, y, cert, levels=[0.5], colors=color,
                                       linestyles="--", linewidths=1.4))
             ax.plot([], [], color=color, ls="--", lw=1.4, label=label)
+    if "verdict" in ds and x.size * y.size <= 4096:  # the sampled-data verdict, per point
+        verdict = np.asarray(ds["verdict"].values)
+        for code, marker, label in ((1, "o", "bounded (a band that does not grow)"),
+                                    (2, "x", "lost (locked off, or growing)")):
+            yy, xx = np.nonzero(verdict == code)
+            if yy.size:
+                style = ({"facecolors": "none", "edgecolors": "w"} if marker == "o"
+                         else {"color": "w"})
+                artists.append(ax.scatter(x[xx], y[yy], marker=marker, s=14, label=label,
+                                          linewidths=0.9, **style))
     tracked = np.asarray(ds["tracked"].values, dtype=float)
     if x.size > 1 and y.size > 1 and 0 < tracked.mean() < 1:
         cs2 = ax.contour(x, y, tracked, levels=[0.5], colors="C1", linewidths=1.2)

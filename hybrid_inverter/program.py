@@ -28,7 +28,7 @@ from . import plant as plant_mod
 from . import theory
 from .params import MODEL_NAME, ParameterError, Params
 from .status import Status
-from .step import E_ROWS, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
+from .step import E_ROWS, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
 __all__ = ["Program", "layout_of", "build", "window_start", "finish", "circuit_values",
            "plant_margin", "decide_at", "INT64_MAX"]
@@ -129,6 +129,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     h = np.zeros((n, 2))
     pi_iL = np.zeros((n, 2))
     margin = np.zeros(n)
+    margin_sampled = np.zeros(n)
     theory_status = np.zeros(n, np.int8)
     model_status = np.zeros(n, np.int8)
     cos = np.zeros(n)
@@ -149,6 +150,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         same = np.array_equal(A, A_h) and np.array_equal(B, B_h)
         truth = model if same else theory.solve(A, B, omega[idx])
         margin[idx] = truth.margin(V_m[idx])
+        _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
+        margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
+                                       V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
         theory_status[idx] = truth.status
     K: dict[str, np.ndarray] = {}
     for r in range(ns):
@@ -188,20 +192,25 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         Xrows[layout.x[name]] = value
     ok = model_status == Status.OK
     end = np.where(ok, np.minimum(n_end, n_stop), 0)
-    E = np.stack([{"end": end, "k_win": window_start(p), "n_stop": n_stop}[name]
+    k_win, k_prev = window_start(p, previous=True)
+    E = np.stack([{"end": end, "k_win": k_win, "n_stop": n_stop, "k_prev": k_prev}[name]
                   for name in E_ROWS]).astype(np.int64)
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
-            "margin": margin, "pi_iL": pi_iL}
+            "margin": margin, "margin_sampled": margin_sampled, "pi_iL": pi_iL}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
 
 
-def window_start(p: Params) -> np.ndarray:
-    """The tracking window's first sample N - n_T + 1 (n_T = round(2 pi f_s / omega))."""
+def window_start(p: Params, previous: bool = False):
+    """The tracking window's first sample N - n_T + 1 (n_T = round(2 pi f_s / omega)); with
+    ``previous`` also the first sample of the period before it, N - 2 n_T + 1 (both >= 0)."""
     p = p.flat()
     n_end = np.asarray(p.run.n_steps, np.int64)
     n_period = np.maximum(1, np.rint(2.0 * math.pi * np.asarray(p.run.f_s)
-                                     / np.asarray(p.reference.omega)))
-    return np.maximum(0, n_end - n_period.astype(np.int64) + 1)
+                                     / np.asarray(p.reference.omega))).astype(np.int64)
+    k_win = np.maximum(0, n_end - n_period + 1)
+    if previous:
+        return k_win, np.maximum(0, n_end - 2 * n_period + 1)
+    return k_win
 
 
 def finish(prog: Program) -> dict[str, np.ndarray]:
@@ -222,6 +231,8 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for name in lay.metrics:
             met = metrics_mod.REGISTRY[name]
+            if met.window == "previous":  # sample N is in the tracking window only
+                continue
             met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(X, None, live, v, i, z1, z2,
                                                                 up, up)
     rows = {name: X[x[name], None] for name in lay.x_rows}
@@ -242,21 +253,27 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
         margin, theory_status = plant_margin(p, extra["V_m_ss"], extra["omega_ss"])
     model_status = prog.info["model_status"]
     status = np.where(model_status != Status.OK, model_status, status).astype(np.int8)
+    V_m = extra["V_m_final"] if "V_m_final" in extra else np.asarray(p.reference.V_m)
     ctx: dict[str, Any] = {"n_win": (prog.n_end - k_win + 1).astype(np.float64),
+                           "n_prev": (k_win - prog.E[K_PREV]).astype(np.float64), "V_m": V_m,
                            "t_end": np.asarray(p.run.t_end), "v_C": rows["x0"],
                            "i_L": rows["x1"], "status": status, "margin": margin,
+                           "margin_sampled": prog.info["margin_sampled"],
                            "theory_status": theory_status}
     out: dict[str, np.ndarray] = {}
     with np.errstate(invalid="ignore", divide="ignore"):
         for name, met in metrics_mod.REGISTRY.items():
             if met.update is not None and name not in lay.metrics:
                 continue
+            if any(need not in lay.metrics for need in met.needs):
+                continue
             out[name] = ctx[name] = np.asarray(met.result(rows, ctx))
     # a point that never ran, or whose state overflowed (its running maxima may have
     # skipped NaN: GPU max ignores it), has no metric values, only its status
     unrun = (model_status != Status.OK) | (status == Status.NONFINITE)
     for name, value in out.items():
-        if name in ("status", "theory_status", "predicted_margin", "predicted_stable"):
+        if name in ("status", "theory_status", "predicted_margin", "predicted_stable",
+                    "predicted_margin_sampled", "verdict"):  # they say what did not run
             continue
         if value.dtype.kind == "f":
             out[name] = np.where(unrun, np.nan, value)

@@ -20,7 +20,7 @@ import numpy as np
 from . import engines, program
 from .params import Params
 from .status import Status
-from .step import END, K_WIN, NUMPY_OPS, Rows
+from .step import END, K_PREV, K_WIN, NUMPY_OPS, Rows
 
 __all__ = ["Outcome", "run"]
 
@@ -87,7 +87,8 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         layout = own if layout is None else layout.union(own)
     flats = [p.flat() for _, p in segments]
     final = flats[-1]
-    k_win = program.window_start(final)  # the run's tracking window, for every segment
+    k_win, k_prev = program.window_start(final, previous=True)  # the run's windows, for
+    # every segment
     N = np.asarray(final.run.n_steps, np.int64)
     n_max = int(N.max())
     prog = None
@@ -99,6 +100,7 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         seg.E[END] = np.minimum(seg.E[END],
                                 np.where(seg.info["model_status"] == Status.OK, N, 0))
         seg.E[K_WIN] = k_win
+        seg.E[K_PREV] = k_prev
         seg = seg.replace(n_end=N)
         if prog is not None:
             seg = _carry(seg, prog, k0, np.asarray(flats[j - 1].reference.V_m),

@@ -9,6 +9,8 @@
     omega = [377.0, 754.0]                            # or an explicit list
     [metrics]
     tracked_below = 0.01         # tracked: tracking error below this fraction of V_m
+    lost_above = 0.5             # verdict lost: v_C's fundamental off by this fraction
+    growth = 1.5                 # verdict lost: the per-period error grows by this factor
 
 Any parameter of :data:`hybrid_inverter.params.PARAMETERS` may be fixed or an axis.
 Every value is validated when the spec is loaded (:class:`SpecError`, one line).
@@ -47,6 +49,9 @@ class SweepSpec:
     fixed: dict[str, float]
     axes: dict[str, np.ndarray]  # name -> 1-D float64 values, in dimension order
     tracked_below: float = DEFAULT_TRACKED_BELOW
+    #: the verdict's thresholds (hybrid_inverter.verdict); converged is ``tracked_below``
+    lost_above: float = 0.5
+    growth: float = 1.5
     name: str = ""
     description: str = ""
     source: str = field(default="", compare=False)  # where it was read from
@@ -129,7 +134,9 @@ class SweepSpec:
         d = json.loads(text)
         return cls(fixed={k: float(v) for k, v in d["fixed"].items()},
                    axes={k: np.asarray(v, dtype=np.float64) for k, v in d["axes"]},
-                   tracked_below=float(d["metrics"]["tracked_below"]), name=d["name"],
+                   tracked_below=float(d["metrics"]["tracked_below"]),
+                   lost_above=float(d["metrics"]["lost_above"]),
+                   growth=float(d["metrics"]["growth"]), name=d["name"],
                    description=d["description"], source=source,
                    events=tuple(Event(t=float(e["t"]), changes=dict(e["changes"]),
                                       controller=e["controller"]) for e in d["events"]))
@@ -142,7 +149,8 @@ class SweepSpec:
             "fixed": {k: float(v) for k, v in self.fixed.items()},
             # a list, not a table: the order of the axes is the order of the dimensions
             "axes": [[k, [float(x) for x in v]] for k, v in self.axes.items()],
-            "metrics": {"tracked_below": float(self.tracked_below)},
+            "metrics": {"tracked_below": float(self.tracked_below),
+                        "lost_above": float(self.lost_above), "growth": float(self.growth)},
             "events": [{"t": e.t, "controller": e.controller,
                         "changes": {k: float(v) for k, v in e.changes.items()}}
                        for e in self.events],
@@ -258,7 +266,7 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
     axes_raw = require_table(data.get("axes", {}), "[axes]", SpecError)
     metrics = require_table(data.get("metrics", {}), "[metrics]", SpecError)
     reject_unknown(meta, ("name", "description"), "[sweep]", SpecError)
-    reject_unknown(metrics, ("tracked_below",), "[metrics]", SpecError)
+    reject_unknown(metrics, ("tracked_below", "lost_above", "growth"), "[metrics]", SpecError)
     if not axes_raw:
         raise SpecError("[axes] is empty: a sweep needs at least one axis")
     raw_events = data.get("events", [])
@@ -314,12 +322,20 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
             Params.create({**fixed, name: values})
         except ParameterError as exc:
             raise SpecError(f"axes.{name}: {exc}") from None
-    tracked_below = metrics.get("tracked_below", DEFAULT_TRACKED_BELOW)
-    if (isinstance(tracked_below, bool) or not isinstance(tracked_below, (int, float))
-            or not (0 < float(tracked_below) < math.inf)):
-        raise SpecError(f"metrics.tracked_below = {printable(repr(tracked_below), 60)} must "
-                        "be a number > 0 (a fraction of V_m)")
-    spec = SweepSpec(fixed=fixed, axes=axes, tracked_below=float(tracked_below),
+    from .verdict import GROWTH, LOST_ABOVE
+
+    thresholds = {}
+    for key, default, low, what in (("tracked_below", DEFAULT_TRACKED_BELOW, 0.0,
+                                     "a number > 0 (a fraction of V_m)"),
+                                    ("lost_above", LOST_ABOVE, 0.0,
+                                     "a number > 0 (a fraction of V_m)"),
+                                    ("growth", GROWTH, 1.0, "a number > 1 (a ratio)")):
+        value = metrics.get(key, default)
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not (low < float(value) < math.inf)):
+            raise SpecError(f"metrics.{key} = {printable(repr(value), 60)} must be {what}")
+        thresholds[key] = float(value)
+    spec = SweepSpec(fixed=fixed, axes=axes, **thresholds,
                      name=_text_field(meta, "name", "sweep"),
                      description=_text_field(meta, "description", "sweep"),
                      source=source, events=events)

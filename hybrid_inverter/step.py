@@ -33,12 +33,14 @@ from . import law as law_mod
 from . import metrics as metrics_mod
 
 __all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END",
-           "K_WIN", "N_STOP", "trace_rows", "TRACE_AFTER"]
+           "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER"]
 
 #: The int64 rows of ``E``: the system's end (its last sample N, or where the droop
-#: stopped it), the tracking window's first sample, and the droop's stop sample (else max).
-E_ROWS = ("end", "k_win", "n_stop")
-END, K_WIN, N_STOP = (E_ROWS.index(name) for name in ("end", "k_win", "n_stop"))
+#: stopped it), the tracking window's first sample, the droop's stop sample (else max), and
+#: the first sample of the reference period before the window (the "previous" window).
+E_ROWS = ("end", "k_win", "n_stop", "k_prev")
+END, K_WIN, N_STOP, K_PREV = (E_ROWS.index(name)
+                              for name in ("end", "k_win", "n_stop", "k_prev"))
 
 
 @dataclass(frozen=True)
@@ -176,8 +178,9 @@ def _no_layer(X, j, act, v):
     return None
 
 
-def metric_updates(layout: Layout, ops: Ops, window: bool):
-    """The loop metrics' updates of ``layout`` as one function (window ones or the others)."""
+def metric_updates(layout: Layout, ops: Ops, window):
+    """The loop metrics' updates of ``layout`` whose ``window`` is this one (False: every
+    sample, True: the tracking window, "previous": the period before it), as one function."""
     fns = []
     for name in layout.metrics:
         m = metrics_mod.REGISTRY[name]
@@ -191,7 +194,8 @@ def make_step(layout: Layout, ops: Ops, window: bool):
 
     ``advance(K, X, E, j, k)`` runs sample k of column j.  ``control`` (None without droop)
     runs before it at the droop's update samples (k a positive multiple of M).  ``window``
-    False leaves out the tracking window's bookkeeping (for spans before any window).
+    False leaves out the windows' bookkeeping (for spans before the earliest window, the
+    previous period's).
     """
     from . import droop
 
@@ -205,7 +209,9 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     _, decide = law_mod.make_decide(k, x, n, layout.variants, ops)
     decide = ops.compile(decide)
     always = metric_updates(layout, ops, window=False)
-    in_window = metric_updates(layout, ops, window=True) if window else _chain([], ops.compile)
+    nothing = _chain([], ops.compile)
+    in_window = metric_updates(layout, ops, window=True) if window else nothing
+    in_prev = metric_updates(layout, ops, window="previous") if window else nothing
     acc = ops.compile(droop.make_accumulate(x, ops) if layout.droop else _no_layer)
 
     def advance(K, X, E, j, kk):
@@ -218,6 +224,7 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         z2 = X[Z2, j]
         always(X, j, act, v, i, z1, z2, u, up)
         in_window(X, j, act & (kk >= E[K_WIN, j]), v, i, z1, z2, u, up)
+        in_prev(X, j, act & (kk >= E[K_PREV, j]) & (kk < E[K_WIN, j]), v, i, z1, z2, u, up)
         for r in range(n):
             a = K[AD[r][0], j] * X[XS[0], j]
             for c in range(1, n):

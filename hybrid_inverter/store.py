@@ -52,7 +52,8 @@ ZARR = "results.zarr"
 RECORDS = "chunks_done"
 LOCK = ".hybrid-inverter.lock"
 FORMAT = "hybrid_inverter sweep store"
-FORMAT_VERSION = 3  # 3: thd, theory_status, the load types and law variants
+FORMAT_VERSION = 4  # 3: thd, theory_status, the load types and law variants; 4: verdict,
+#   previous_error, fundamental_error and the verdict's thresholds
 #: Entries of a store folder that the tool owns (besides the figures it recorded).
 _OWN = (MARKER, ZARR, RECORDS, LOCK, outputs.MANIFEST)
 #: A temporary file of the tool's left by a killed process: the identity being replaced, or

@@ -167,6 +167,12 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     with np.errstate(invalid="ignore"):
         out["tracked"] = ((out["status"] == Status.OK)
                           & (out["tracking_error"] < spec.tracked_below * V_m))
+    from .verdict import classify
+
+    out["verdict"] = classify(out["status"], out["tracking_error"], out["previous_error"],
+                              out["fundamental_error"], V_m,
+                              converged_below=spec.tracked_below,
+                              lost_above=spec.lost_above, growth=spec.growth)
     return out, sum(int(x) for x in out["n_steps"])  # exact, whatever the counts
 
 
@@ -373,11 +379,12 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
                                "coordinates_rewritten": check.coordinates_rewritten}
     if complete:
         ds = store.load(["predicted_stable", "tracked", "status", "predicted_margin",
-                         "tracking_error"])
+                         "tracking_error", "verdict", "predicted_margin_sampled"])
         if np.any(np.asarray(ds["status"].values) < 0):  # the data, not the records
             raise SweepError(f"{store.shown}: every chunk is recorded but some points are not "
                              "computed: run 'hybrid-inverter sweep --verify' on it")
         summary.update(agreement(ds))
+        summary["verdicts"] = verdicts(ds)
         store.set_attrs(agreement=jsonio.dumps(summary["agreement"]), complete=True)
     return summary
 
@@ -495,3 +502,32 @@ def agreement(ds) -> dict[str, Any]:
             "predicted": predicted.tolist() if predicted.ndim else float(predicted),
         }
     return {"agreement": {"confusion": conf, "boundaries": lines}}
+
+
+def verdicts(ds) -> dict[str, Any]:
+    """The sampled-data verdicts (hybrid_inverter.verdict): counts, the sampled-data
+    prediction V_m ||Gamma_d|| < 1 against "not lost", and both per f_s where f_s is an axis."""
+    from .verdict import NOT_COMPUTED, Verdict
+
+    v = np.asarray(ds["verdict"].values)
+    pred = np.asarray(ds["predicted_margin_sampled"].values, np.float64) < 1.0
+
+    def counts(sel) -> dict[str, Any]:  # sel: flat indices of the grid
+        vv, pp = v.reshape(-1)[sel], pred.reshape(-1)[sel]
+        out: dict[str, Any] = {c.label: int(np.sum(vv == c)) for c in Verdict}
+        out["not_computed"] = int(np.sum(vv == NOT_COMPUTED))
+        known = vv != NOT_COMPUTED
+        agree = (pp == (vv != Verdict.LOST)) & known
+        out["prediction_agrees"] = (float(np.sum(agree) / np.sum(known)) if np.any(known)
+                                    else None)
+        return out
+
+    result: dict[str, Any] = {"all": counts(np.arange(v.size))}
+    dims = list(ds["verdict"].dims)
+    if "f_s" in dims:
+        axis = dims.index("f_s")
+        result["per_f_s"] = [
+            {"f_s": float(f), **counts(np.take(np.arange(v.size).reshape(v.shape), j,
+                                                axis=axis).reshape(-1))}
+            for j, f in enumerate(np.asarray(ds["f_s"].values))]
+    return result

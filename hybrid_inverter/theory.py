@@ -25,7 +25,7 @@ import numpy as np
 
 from .status import Status
 
-__all__ = ["Solution", "solve", "regulator", "lyapunov", "hurwitz"]
+__all__ = ["Solution", "solve", "regulator", "regulator_sampled", "lyapunov", "hurwitz"]
 
 #: Condition number above which the regulator equations count as singular.
 COND_MAX = 1e12
@@ -64,20 +64,43 @@ def regulator(A: np.ndarray, B: np.ndarray, omega) -> tuple[np.ndarray, np.ndarr
     Unknowns: the columns p1, p2 of Pi and Gamma = [g1, g2]; with S's entries the equations
     are A p1 + omega p2 + B g1 = 0, A p2 - omega p1 + B g2 = 0, p1[0] = 1, p2[0] = 0.
     """
+    w = np.asarray(omega, np.float64)
+    zero = np.zeros_like(w)
+    return _regulator(A, B, zero, w, -w, zero)
+
+
+def regulator_sampled(A_d, B_d, c, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sampled-data regulator equations Pi_d S_d = A_d Pi_d + B_d Gamma_d, Pi_d[0] =
+    [1, 0], with the exact ZOH map (A_d, B_d) and the reference's one-step rotation
+    S_d = [[c, s], [-s, c]] (DESIGN.md 5.4): ``(Pi_d, Gamma_d, solvable)``.
+
+    Then e_k = x_k - Pi_d z_k obeys e_{k+1} = A_d e_k + B_d (u_k - Gamma_d z_k) exactly, so
+    the sampled law can follow the reference only if the input it needs, Gamma_d z_k, stays
+    inside [-1, 1]: V_m ||Gamma_d|| < 1.  Gamma_d -> Gamma as the sampling period -> 0.
+    """
+    c = np.asarray(c, np.float64)
+    s = np.asarray(s, np.float64)
+    return _regulator(A_d, B_d, c, s, -s, c)
+
+
+def _regulator(A, B, s00, s01, s10, s11):
+    """Pi S = A Pi + B Gamma with S = [[s00, s01], [s10, s11]], Pi[0] = [1, 0]."""
     A = np.asarray(A, np.float64)
     n = A.shape[-1]
-    shape = np.broadcast_shapes(A.shape[:-2], np.shape(B)[:-1], np.shape(omega))
+    shape = np.broadcast_shapes(A.shape[:-2], np.shape(B)[:-1], np.shape(s00))
     A = np.broadcast_to(A, shape + (n, n))
     B = np.broadcast_to(np.asarray(B, np.float64), shape + (n,))
-    w = np.broadcast_to(np.asarray(omega, np.float64), shape)[..., None, None]
+    S = [np.broadcast_to(np.asarray(x, np.float64), shape)[..., None, None]
+         for x in (s00, s01, s10, s11)]
     eye = np.eye(n)
     m = 2 * n + 2
     M = np.zeros(shape + (m, m))
-    M[..., :n, :n] = A
-    M[..., :n, n:2 * n] = w * eye
+    # column 1 of Pi S - A Pi - B Gamma: p1 s00 + p2 s10 - A p1 - B g1 = 0, column 2 alike
+    M[..., :n, :n] = A - S[0] * eye
+    M[..., :n, n:2 * n] = -S[2] * eye
     M[..., :n, 2 * n] = B
-    M[..., n:2 * n, :n] = -w * eye
-    M[..., n:2 * n, n:2 * n] = A
+    M[..., n:2 * n, :n] = -S[1] * eye
+    M[..., n:2 * n, n:2 * n] = A - S[3] * eye
     M[..., n:2 * n, 2 * n + 1] = B
     M[..., 2 * n, 0] = 1.0
     M[..., 2 * n + 1, n] = 1.0

@@ -5,7 +5,7 @@ import pytest
 
 from hybrid_inverter import Params, engines, program, simulate
 from hybrid_inverter.engines import pallas_gpu
-from hybrid_inverter.step import K_WIN
+from hybrid_inverter.step import K_PREV
 
 pytestmark = pytest.mark.skipif(not pallas_gpu.available(), reason="Pallas does not import")
 
@@ -36,7 +36,7 @@ def run_blocked(prog, block, block_steps):
     k, n = 0, int(prog.n_end.max())
     while k < n:
         b = min(n, k + block_steps)
-        for a, c, window in engines.window_split(k, b, int(prog.E[K_WIN].min())):
+        for a, c, window in engines.window_split(k, b, int(prog.E[K_PREV].min())):
             r.span(a, c, window)
         k = b
     X, E = r.result()

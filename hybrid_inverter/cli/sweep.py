@@ -176,6 +176,25 @@ def _verify(path, as_json: bool) -> int:
     return 0 if r["intact"] else 1
 
 
+def _print_verdicts(v: dict | None, spec) -> None:
+    if not v:
+        return
+    a = v["all"]
+    agrees = ("n/a" if a["prediction_agrees"] is None
+              else f"{100 * a['prediction_agrees']:.1f} %")
+    print(f"Sampled-data verdicts (converged: error < {spec.tracked_below:g} V_m; lost: "
+          f"fundamental off by > {spec.lost_above:g} V_m or error growing x"
+          f"{spec.growth:g}): {a['converged']} converged, {a['bounded']} bounded, "
+          f"{a['lost']} lost" + (f", {a['not_computed']} not computed"
+                                 if a["not_computed"] else "")
+          + f"; V_m ||Gamma_d|| < 1 predicts 'not lost' for {agrees}")
+    for row in v.get("per_f_s", []):
+        agrees = ("n/a" if row["prediction_agrees"] is None
+                  else f"{100 * row['prediction_agrees']:.0f} %")
+        print(f"  f_s = {row['f_s']:<10.4g} {row['converged']:>4} converged "
+              f"{row['bounded']:>4} bounded {row['lost']:>4} lost   prediction {agrees}")
+
+
 def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
     conf = summary["agreement"]["confusion"]
     print(f"sweep {printable(spec.name or spec.source, 80)}: {summary['n_points']:,} points "
@@ -207,6 +226,7 @@ def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
             line += (f"; empirical {b['empirical']:.4g}, predicted {b['predicted']:.4g} "
                      f"(step {b['grid_step']:.4g})")
         print(line)
+    _print_verdicts(summary.get("verdicts"), spec)
 
 
 def _cmd_plot(args) -> int:

@@ -14,8 +14,9 @@ Every engine runs the one step of :mod:`hybrid_inverter.step`; they differ in ho
   ``pallas`` on a GPU, otherwise ``xla``.
 
 The blocked driver is written once, here (:func:`integrate`): blocks of ``block_steps``
-samples (progress between blocks), each split where the tracking window starts (spans
-before every window skip its bookkeeping), systems grouped by their droop period M.
+samples (progress between blocks), each split where the earliest window starts (the
+reference period before the tracking window; spans before it skip the windows'
+bookkeeping), systems grouped by their droop period M.
 Engines agree within the tolerances stated in ``tests/test_engines.py``.
 """
 
@@ -26,7 +27,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import checks
-from ..step import K_WIN
+from ..step import K_PREV
 
 __all__ = ["ENGINES", "DEFAULT_BLOCK_STEPS", "resolve", "integrate", "record", "block_plan",
            "window_split", "multiples"]
@@ -151,7 +152,7 @@ def _drive(prog, name: str, k_start: int, k_stop: int, block_steps: int, progres
     mod = _module(name)
     parts = [(cols, mod.prepare(prog.layout, M, prog.K[:, cols], prog.X[:, cols],
                                 prog.E[:, cols])) for cols, M in groups_of(prog)]
-    first_win = int(prog.E[K_WIN].min())
+    first_win = int(prog.E[K_PREV].min())  # the earliest window (the previous period's)
     k = k_start
     while k < k_stop:
         k_next = min(k_stop, k + max(1, block_steps))

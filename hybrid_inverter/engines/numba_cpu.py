@@ -89,10 +89,10 @@ _KERNELS: dict[tuple, object] = {}
 def _make_kernel(layout, window: bool, trace: bool):
     import numba as nb
 
-    from ..step import TRACE_AFTER, make_step, trace_rows
+    from ..step import E_ROWS, TRACE_AFTER, make_step, trace_rows
 
     advance, control = make_step(layout, ops(), window)
-    nk, nx, ne = len(layout.k_rows), len(layout.x_rows), 3
+    nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
     DROOP, TRACE = layout.droop, trace
     if not DROOP:
         control = advance  # never called

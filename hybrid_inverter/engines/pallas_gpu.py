@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..params import register_pytrees
-from ..step import trace_rows
+from ..step import E_ROWS, trace_rows
 
 register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
@@ -74,11 +74,13 @@ def works() -> bool:
 def _kernel(layout, M: int, window: bool, nk: int, nx: int, n_s: int):
     from .xla import record_rows, run_rows
 
+    ne = len(E_ROWS)
+
     def run(kk_ref, *refs):
         K = tuple(r[...] for r in refs[:nk])
         X = tuple(r[...] for r in refs[nk:nk + nx])
-        E = tuple(r[...] for r in refs[nk + nx:nk + nx + 3])
-        out = refs[nk + nx + 3:]
+        E = tuple(r[...] for r in refs[nk + nx:nk + nx + ne])
+        out = refs[nk + nx + ne:]
         if n_s:  # a trace: slot s of every row into T_ref[s, q, :]
             T_ref = out[-1]
 
