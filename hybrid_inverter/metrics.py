@@ -138,6 +138,12 @@ def _verdict(rows, ctx):
                     ctx["fundamental_error"], ctx["V_m"])
 
 
+def _predicted_verdict(rows, ctx):
+    from .verdict import predict
+
+    return predict(ctx["margin_sampled"], ctx["error_sampled"], ctx["V_m"])
+
+
 def _rms(rows, ctx):
     return np.sqrt(rows["err_sq"] / ctx["n_win"])
 
@@ -181,6 +187,13 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "input the sampled law must average stays in [-1, 1] only if it is < 1 (NaN "
            "where Theorem 1 does not apply; under droop at the nominal setpoints)",
            result=lambda rows, ctx: ctx["margin_sampled"]),
+    Metric("predicted_error_sampled", "V", "the fundamental error the sampled law is predicted "
+           "to leave (hybrid_inverter.theory.sampling_error, tau = (delay + 1) / f_s; NaN "
+           "with dwell, hysteresis or droop, which it does not cover)",
+           result=lambda rows, ctx: ctx["error_sampled"]),
+    Metric("predicted_verdict", "1", "the verdict the sampled-data theory predicts "
+           "(hybrid_inverter.verdict.predict, default thresholds): 0 converged, 1 bounded, "
+           "2 lost, -1 no prediction", "i1", result=_predicted_verdict),
     Metric("theory_status", "1", "whether Theorem 1 applies to the plant: 0 ok, 3 A not "
            "Hurwitz, 4 regulator equations singular", "i1",
            result=lambda rows, ctx: ctx["theory_status"]),

@@ -130,6 +130,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     pi_iL = np.zeros((n, 2))
     margin = np.zeros(n)
     margin_sampled = np.zeros(n)
+    error_sampled = np.zeros(n)
     theory_status = np.zeros(n, np.int8)
     model_status = np.zeros(n, np.int8)
     cos = np.zeros(n)
@@ -153,6 +154,12 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
         margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
                                        V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
+        law = p.law
+        tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
+        plain = (np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
+        error_sampled[idx] = np.where(  # the prediction covers the delay, not dwell or h
+            plain & (model.status == Status.OK) & (not layout.droop),
+            theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau), np.nan)
         theory_status[idx] = truth.status
     K: dict[str, np.ndarray] = {}
     for r in range(ns):
@@ -196,7 +203,8 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     E = np.stack([{"end": end, "k_win": k_win, "n_stop": n_stop, "k_prev": k_prev}[name]
                   for name in E_ROWS]).astype(np.int64)
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
-            "margin": margin, "margin_sampled": margin_sampled, "pi_iL": pi_iL}
+            "margin": margin, "margin_sampled": margin_sampled,
+            "error_sampled": error_sampled, "pi_iL": pi_iL}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
 
 
@@ -259,6 +267,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
                            "t_end": np.asarray(p.run.t_end), "v_C": rows["x0"],
                            "i_L": rows["x1"], "status": status, "margin": margin,
                            "margin_sampled": prog.info["margin_sampled"],
+                           "error_sampled": prog.info["error_sampled"],
                            "theory_status": theory_status}
     out: dict[str, np.ndarray] = {}
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -273,7 +282,8 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     unrun = (model_status != Status.OK) | (status == Status.NONFINITE)
     for name, value in out.items():
         if name in ("status", "theory_status", "predicted_margin", "predicted_stable",
-                    "predicted_margin_sampled", "verdict"):  # they say what did not run
+                    "predicted_margin_sampled", "predicted_error_sampled",
+                    "predicted_verdict", "verdict"):  # they say what did not run
             continue
         if value.dtype.kind == "f":
             out[name] = np.where(unrun, np.nan, value)

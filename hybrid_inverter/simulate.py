@@ -54,10 +54,10 @@ class SimulationResult:
             value = np.asarray(self.metrics[name])[index]
             if name in ("status", "theory_status"):
                 out[name] = Status(int(value)).label
-            elif name == "verdict":
+            elif name in ("verdict", "predicted_verdict"):
                 from .verdict import Verdict
 
-                out[name] = Verdict(int(value)).label if int(value) >= 0 else "not computed"
+                out[name] = Verdict(int(value)).label if int(value) >= 0 else None
             elif value.dtype == bool:
                 out[name] = bool(value)
             elif np.issubdtype(value.dtype, np.integer):

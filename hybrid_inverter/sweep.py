@@ -167,12 +167,16 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     with np.errstate(invalid="ignore"):
         out["tracked"] = ((out["status"] == Status.OK)
                           & (out["tracking_error"] < spec.tracked_below * V_m))
-    from .verdict import classify
+    from .verdict import classify, predict
 
     out["verdict"] = classify(out["status"], out["tracking_error"], out["previous_error"],
                               out["fundamental_error"], V_m,
                               converged_below=spec.tracked_below,
                               lost_above=spec.lost_above, growth=spec.growth)
+    out["predicted_verdict"] = predict(out["predicted_margin_sampled"],
+                                       out["predicted_error_sampled"], V_m,
+                                       converged_below=spec.tracked_below,
+                                       lost_above=spec.lost_above)
     return out, sum(int(x) for x in out["n_steps"])  # exact, whatever the counts
 
 
@@ -379,7 +383,7 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
                                "coordinates_rewritten": check.coordinates_rewritten}
     if complete:
         ds = store.load(["predicted_stable", "tracked", "status", "predicted_margin",
-                         "tracking_error", "verdict", "predicted_margin_sampled"])
+                         "tracking_error", "verdict", "predicted_verdict"])
         if np.any(np.asarray(ds["status"].values) < 0):  # the data, not the records
             raise SweepError(f"{store.shown}: every chunk is recorded but some points are not "
                              "computed: run 'hybrid-inverter sweep --verify' on it")
@@ -505,20 +509,21 @@ def agreement(ds) -> dict[str, Any]:
 
 
 def verdicts(ds) -> dict[str, Any]:
-    """The sampled-data verdicts (hybrid_inverter.verdict): counts, the sampled-data
-    prediction V_m ||Gamma_d|| < 1 against "not lost", and both per f_s where f_s is an axis."""
+    """The sampled-data verdicts (hybrid_inverter.verdict): counts, the predicted verdicts'
+    agreement with them (the three classes), and both per f_s where f_s is an axis."""
     from .verdict import NOT_COMPUTED, Verdict
 
     v = np.asarray(ds["verdict"].values)
-    pred = np.asarray(ds["predicted_margin_sampled"].values, np.float64) < 1.0
+    pred = np.asarray(ds["predicted_verdict"].values)
 
     def counts(sel) -> dict[str, Any]:  # sel: flat indices of the grid
         vv, pp = v.reshape(-1)[sel], pred.reshape(-1)[sel]
         out: dict[str, Any] = {c.label: int(np.sum(vv == c)) for c in Verdict}
         out["not_computed"] = int(np.sum(vv == NOT_COMPUTED))
-        known = vv != NOT_COMPUTED
-        agree = (pp == (vv != Verdict.LOST)) & known
-        out["prediction_agrees"] = (float(np.sum(agree) / np.sum(known)) if np.any(known)
+        out["predicted"] = {c.label: int(np.sum(pp == c)) for c in Verdict}
+        known = (vv != NOT_COMPUTED) & (pp != NOT_COMPUTED)
+        out["n_predicted"] = int(np.sum(known))
+        out["prediction_agrees"] = (float(np.mean(vv[known] == pp[known])) if np.any(known)
                                     else None)
         return out
 

@@ -25,7 +25,8 @@ import numpy as np
 
 from .status import Status
 
-__all__ = ["Solution", "solve", "regulator", "regulator_sampled", "lyapunov", "hurwitz"]
+__all__ = ["Solution", "solve", "regulator", "regulator_sampled", "sampling_error",
+           "lyapunov", "hurwitz"]
 
 #: Condition number above which the regulator equations count as singular.
 COND_MAX = 1e12
@@ -158,3 +159,36 @@ def solve(A: np.ndarray, B: np.ndarray, omega, alpha=1.0) -> Solution:
     Pi = np.where(bad[..., None, None], np.nan, Pi)
     Gamma = np.where(bad[..., None], np.nan, Gamma)
     return Solution(Pi=Pi, Gamma=Gamma, P=P, status=status)
+
+
+def sampling_error(A, B, g, Gamma, omega, V_m, tau) -> np.ndarray:
+    """The fundamental error a sampled (and delayed) law leaves, predicted (amplitude, V).
+
+    A relay that reacts ``tau`` late chatters around its switching surface sigma = g e
+    (g = B^T P, the controller's gains) asymmetrically: it overshoots by tau b (1 - u_eq)
+    above the surface and by tau b (1 + u_eq) below it (b = g B, u_eq = Gamma z the input
+    that holds the plant on its reference),
+    so the surface it slides on on average is sigma = -tau b Gamma z, a sinusoid.  The error
+    that slides on it solves, as phasors at omega, (j omega I - A) E = B U with
+    g E = -tau b V_m (Gamma_1 + j Gamma_2): ``|E_1|`` is the predicted amplitude of the
+    fundamental of v_C - v_C_ref.  For the sampled law tau = (delay + 1) / f_s (checked
+    against the simulation in tests/test_verdict.py and the README).  NaN where any input is.
+    """
+    A = np.asarray(A, np.float64)
+    n = A.shape[-1]
+    B = np.asarray(B, np.float64)
+    g = np.asarray(g, np.float64)
+    b = np.einsum("...i,...i->...", g, B)
+    Gamma = np.asarray(Gamma, np.float64)
+    sigma = -np.asarray(tau) * b * np.asarray(V_m) * (Gamma[..., 0] + 1j * Gamma[..., 1])
+    shape = np.broadcast_shapes(A.shape[:-2], np.shape(sigma))
+    M = np.zeros(shape + (n + 1, n + 1), complex)
+    M[..., :n, :n] = 1j * np.asarray(omega)[..., None, None] * np.eye(n) - A
+    M[..., :n, n] = -B
+    M[..., n, :n] = g
+    rhs = np.zeros(shape + (n + 1,), complex)
+    rhs[..., n] = sigma
+    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.isfinite(rhs[..., n])
+    M = np.where(finite[..., None, None], M, np.eye(n + 1))
+    E = np.linalg.solve(M, np.where(finite[..., None], rhs, 0)[..., None])[..., 0]
+    return np.where(finite, np.abs(E[..., 0]), np.nan)

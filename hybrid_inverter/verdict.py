@@ -25,7 +25,8 @@ import numpy as np
 
 from .status import Status
 
-__all__ = ["Verdict", "classify", "CONVERGED_BELOW", "LOST_ABOVE", "GROWTH", "NOT_COMPUTED"]
+__all__ = ["Verdict", "classify", "predict", "CONVERGED_BELOW", "LOST_ABOVE", "GROWTH",
+           "NOT_COMPUTED"]
 
 #: Defaults: converged below 1 % of V_m (a sweep's ``tracked_below``), lost when the
 #: fundamental is off by half of V_m or the per-period error grows by half.
@@ -65,3 +66,19 @@ def classify(status, tracking_error, previous_error, fundamental_error, V_m, *,
     out = np.where(converged, Verdict.CONVERGED, np.where(lost, Verdict.LOST, Verdict.BOUNDED))
     unrun = np.isin(status, (Status.NOT_HURWITZ, Status.REGULATOR_SINGULAR))
     return np.where(unrun, NOT_COMPUTED, out).astype(np.int8)
+
+
+def predict(margin_sampled, error_sampled, V_m, *, converged_below: float = CONVERGED_BELOW,
+            lost_above: float = LOST_ABOVE) -> np.ndarray:
+    """The verdict the theory predicts (int8): lost where V_m ||Gamma_d|| >= 1 or the
+    predicted fundamental error (:func:`hybrid_inverter.theory.sampling_error`) exceeds
+    ``lost_above`` x V_m, converged where it is below ``converged_below`` x V_m, else
+    bounded; -1 where there is no prediction (no controller, droop, dwell or hysteresis)."""
+    margin = np.asarray(margin_sampled, np.float64)
+    err = np.asarray(error_sampled, np.float64)
+    V_m = np.abs(np.asarray(V_m, np.float64))
+    with np.errstate(invalid="ignore"):
+        lost = (margin >= 1.0) | (err > lost_above * V_m)
+        converged = err < converged_below * V_m
+    out = np.where(lost, Verdict.LOST, np.where(converged, Verdict.CONVERGED, Verdict.BOUNDED))
+    return np.where(np.isfinite(err) & np.isfinite(margin), out, NOT_COMPUTED).astype(np.int8)

@@ -115,7 +115,8 @@ def test_a_sampling_rate_sweep_reports_verdicts_per_f_s(tmp_path):
     assert v[0, 1] == Verdict.LOST  # 10 kHz with a 3-sample delay: locked far off
     per = summary["verdicts"]["per_f_s"]
     assert [row["f_s"] for row in per] == [1e4, 2e4, 2e6]
-    assert per[0]["lost"] == 1 and per[0]["prediction_agrees"] == 0.5
+    assert per[0]["lost"] == 1 and per[2]["prediction_agrees"] == 1.0
+    assert np.asarray(ds["predicted_verdict"].values)[2, 0] == Verdict.CONVERGED
     assert summary["verdicts"]["all"]["converged"] + summary["verdicts"]["all"]["bounded"] \
         + summary["verdicts"]["all"]["lost"] == 6
 
@@ -130,3 +131,18 @@ def test_bad_verdict_thresholds_are_one_line_errors(metrics, fragment):
 
     with pytest.raises(SpecError, match=fragment):
         parse_spec({"axes": {"f_s": [1e5, 1e6]}, "metrics": metrics})
+
+
+def test_predicted_sampling_error_matches_the_simulated_fundamental_without_delay():
+    # tau = 1 / f_s: the prediction is within 10 % of the simulated fundamental error from
+    # 10 kHz to 1 MHz (2 s from rest, Table I); with a delay it overestimates, at most 2x
+    p = Params.create(t_end=2.0, v_C0=0.0, f_s=[1e4, 1e5, 1e6, 1e5], delay=[0, 0, 0, 2])
+    m = simulate(p).metrics
+    ratio = m["predicted_error_sampled"] / m["fundamental_error"]
+    assert np.all(np.abs(ratio[:3] - 1) < 0.1), ratio
+    assert 1.0 < ratio[3] < 2.0, ratio
+    assert list(m["predicted_verdict"]) == list(m["verdict"]) == [
+        Verdict.BOUNDED, Verdict.BOUNDED, Verdict.CONVERGED, Verdict.BOUNDED]
+    # no prediction where it does not apply
+    q = simulate(Params.create(t_end=0.01, dwell=3)).metrics
+    assert np.isnan(q["predicted_error_sampled"]) and q["predicted_verdict"] == NOT_COMPUTED

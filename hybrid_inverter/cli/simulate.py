@@ -168,8 +168,10 @@ def _print_summary(s: dict, fh) -> None:
         f"predicted margin V_m ||Gamma|| = {g('predicted_margin', '.4f')} ({verdict})",
         f"tracking error (max |v_C - v_C_ref|, last period) = {g('tracking_error', '.6g')} V",
         f"RMS error (last period)                           = {g('rms_error', '.6g')} V",
-        f"sampled-data verdict: {s['verdict']} (period before the last: max error "
-        f"{g('previous_error', '.4g')} V; fundamental off by {g('fundamental_error', '.4g')} V)",
+        f"sampled-data verdict: {s['verdict'] or 'not computed'} (period before the last: max "
+        f"error {g('previous_error', '.4g')} V; fundamental off by "
+        f"{g('fundamental_error', '.4g')} V, predicted {g('predicted_error_sampled', '.4g')} V: "
+        f"{s['predicted_verdict'] or 'no prediction'})",
         f"switchings = {s['switchings']:,} (mean {g('switching_frequency', ',.0f')} Hz), "
         f"peak |i_L| = {g('peak_i_L', '.4g')} A, THD of v_C = {g('thd', '.3%')}, "
         f"status = {s['status']}",

@@ -187,12 +187,15 @@ def _print_verdicts(v: dict | None, spec) -> None:
           f"{spec.growth:g}): {a['converged']} converged, {a['bounded']} bounded, "
           f"{a['lost']} lost" + (f", {a['not_computed']} not computed"
                                  if a["not_computed"] else "")
-          + f"; V_m ||Gamma_d|| < 1 predicts 'not lost' for {agrees}")
+          + f"; the sampled-data prediction agrees at {agrees} of "
+          f"{a['n_predicted']} predicted points")
     for row in v.get("per_f_s", []):
         agrees = ("n/a" if row["prediction_agrees"] is None
                   else f"{100 * row['prediction_agrees']:.0f} %")
-        print(f"  f_s = {row['f_s']:<10.4g} {row['converged']:>4} converged "
-              f"{row['bounded']:>4} bounded {row['lost']:>4} lost   prediction {agrees}")
+        pr = row["predicted"]
+        print(f"  f_s = {row['f_s']:<10.4g} simulated {row['converged']:>3} converged "
+              f"{row['bounded']:>3} bounded {row['lost']:>3} lost; predicted "
+              f"{pr['converged']:>3} / {pr['bounded']:>3} / {pr['lost']:>3}; agree {agrees}")
 
 
 def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
