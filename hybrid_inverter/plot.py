@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["plot_convergence", "plot_droop", "save_figure"]
+__all__ = ["plot_convergence", "plot_droop", "plot_pareto", "save_figure"]
 
 
 def _subplots(nrows=1, ncols=1, **kw):
@@ -457,3 +457,42 @@ def plot_droop(trace, *, t_event=None, t_zoom=None, omega_ss=None, V_m_ss=None, 
     if title:
         fig.suptitle(title)
     return fig, list(axes) + [right]
+
+
+#: Short names on the Pareto front's labels (m: the dwell, as in the README).
+_SHORT = {"hysteresis": "h", "dwell": "m", "delay": "d"}
+
+
+def plot_pareto(ds, *, error: str = "tracking_error", by: str = "f_s", ax=None):
+    """Pareto fronts of a sweep (:func:`hybrid_inverter.pareto.fronts`): every usable point
+    (status ok, not lost) as a dot, each group's front as a line with its points labelled by
+    their parameters.  Returns ``(figure, axes, fronts)``."""
+    from .pareto import fronts as fronts_of
+
+    if ax is None:
+        _, ax = _subplots(figsize=(8, 5.5), layout="constrained")
+    fr = fronts_of(ds, error=error, by=by)
+    dims = [d for d in ds[error].dims if d != by]
+    for k, f in enumerate(fr):
+        color = f"C{k % 10}"
+        label = ", ".join(f"{n} = {v:.4g}" for n, v in f["group"].items()) or "all points"
+        ax.scatter(f["points"]["rate"] / 1e3, f["points"]["error"], s=8, color=color,
+                   alpha=0.3, linewidths=0)
+        rate = np.array([p["rate"] for p in f["front"]]) / 1e3
+        err = np.array([p["error"] for p in f["front"]])
+        ax.plot(rate, err, "o-", color=color, ms=4, lw=1.4, label=f"front, {label}")
+        for p, x_, y_ in zip(f["front"], rate, err, strict=True):
+            ax.annotate(", ".join(f"{_SHORT.get(d, d)}={p[d]:g}" for d in dims), (x_, y_),
+                        textcoords="offset points",
+                        xytext=(3, 3), fontsize=6, color=color)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("mean switching frequency (kHz)")
+    units = ds[error].attrs.get("units", "")
+    ax.set_ylabel(f"{error} ({units})" if units and units != "1" else error)
+    ax.set_title("Pareto fronts: switchings against error (usable points: not lost; "
+                 "h: hysteresis in A, m: dwell in samples)", fontsize="medium")
+    ax.grid(True, which="major", alpha=0.3)
+    if fr:
+        ax.legend(loc="upper right", fontsize="small")
+    return ax.figure, ax, fr

@@ -87,7 +87,14 @@ def register(sub) -> None:
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     pl.add_argument("store", metavar="DIR", help="a sweep store written by 'sweep'")
     pl.add_argument("--out", default=None, metavar="FILE",
-                    help="figure file, .png, .svg or .pdf (default: DIR/map.png)")
+                    help="figure file, .png, .svg or .pdf (default: DIR/map.png, with "
+                    "--pareto DIR/pareto.png)")
+    pl.add_argument("--pareto", action="store_true",
+                    help="the Pareto fronts of switching frequency against the error, per "
+                    "f_s where f_s is an axis, instead of the map")
+    pl.add_argument("--error", default="tracking_error",
+                    choices=["tracking_error", "rms_error", "thd", "fundamental_error"],
+                    help="the error of the Pareto front (default tracking_error)")
     pl.set_defaults(func=_cmd_plot)
 
 
@@ -238,11 +245,13 @@ def _cmd_plot(args) -> int:
     from .. import sweep as sweep_mod
 
     store = Path(args.store)
-    out = Path(args.out) if args.out else store / "map.png"
+    out = Path(args.out) if args.out else store / ("pareto.png" if args.pareto else "map.png")
     if out.suffix.lower() not in FIGURE_SUFFIXES:
         raise UsageError(f"--out {printable(out)}: must end in .png, .svg or .pdf")
     outputs.check_target(out, "--out")
     ds = sweep_mod.open_sweep(store)
+    if args.pareto:
+        return _plot_pareto(ds, store, out, args.error)
     if len(ds["tracking_error"].dims) > 3:
         raise UsageError(f"{printable(store)}: a {len(ds['tracking_error'].dims)}-D sweep cannot "
                          "be drawn (3 dimensions at most)")
@@ -264,5 +273,36 @@ def _cmd_plot(args) -> int:
     if computed < status.size:
         print(f"{PROG}: warning: {status.size - computed:,} of {status.size:,} points are not "
               "computed yet (blank in the figure)", file=sys.stderr)
+    print(f"wrote {printable(out)}")
+    return 0
+
+
+def _plot_pareto(ds, store: Path, out: Path, error: str) -> int:
+    import numpy as np
+
+    if "switching_frequency" not in ds or error not in ds:
+        raise UsageError(f"{printable(store)}: no {error} and switching_frequency to draw")
+    if not np.any(np.asarray(ds["status"].values) >= 0):
+        raise UsageError(f"{printable(store)}: no grid point is computed yet: run (or resume) "
+                         "the sweep first")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from ..plot import plot_pareto, save_figure
+
+    fig, _, fronts = plot_pareto(ds, error=error)
+    save_figure(fig, out)
+    for f in fronts:
+        group = ", ".join(f"{k} = {v:g}" for k, v in f["group"].items()) or "all points"
+        corners = f["front"]
+        if not corners:
+            print(f"{group}: no usable point")
+            continue
+        ends = [corners[0], corners[-1]]
+        print(f"{group}: {len(corners)} points on the front, from "
+              + " to ".join(f"{c['rate'] / 1e3:,.1f} kHz at {c['error']:.4g}"
+                            + " (" + ", ".join(f"{k} {v:g}" for k, v in c.items()
+                                               if k not in ("rate", "error")) + ")"
+                            for c in ends))
     print(f"wrote {printable(out)}")
     return 0
