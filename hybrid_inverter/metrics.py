@@ -188,8 +188,9 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "where Theorem 1 does not apply; under droop at the nominal setpoints)",
            result=lambda rows, ctx: ctx["margin_sampled"]),
     Metric("predicted_error_sampled", "V", "the fundamental error the sampled law is predicted "
-           "to leave (hybrid_inverter.theory.sampling_error, tau = (delay + 1) / f_s; NaN "
-           "with dwell, hysteresis or droop, which it does not cover)",
+           "to leave (hybrid_inverter.theory.sampling_error, tau = (delay + 1) / f_s, plus "
+           "the fundamental a clipped input loses where V_m ||Gamma_d|| > 1; NaN with "
+           "dwell, hysteresis, droop or a controller model that is not the plant)",
            result=lambda rows, ctx: ctx["error_sampled"]),
     Metric("predicted_verdict", "1", "the verdict the sampled-data theory predicts "
            "(hybrid_inverter.verdict.predict, default thresholds): 0 converged, 1 bounded, "

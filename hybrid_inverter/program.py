@@ -156,10 +156,16 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
                                        V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
         law = p.law
         tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
-        plain = (np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
-        error_sampled[idx] = np.where(  # the prediction covers the delay, not dwell or h
-            plain & (model.status == Status.OK) & (not layout.droop),
-            theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau), np.nan)
+        covered = ((np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
+                   & np.all(np.isclose(A_h, A, rtol=1e-12, atol=0), axis=(-2, -1))
+                   & np.all(np.isclose(B_h, B, rtol=1e-12, atol=0), axis=-1)
+                   & (model.status == Status.OK) & (not layout.droop))
+        # the prediction covers the delay, not dwell, hysteresis, droop or a model that is
+        # not the plant; where the needed input exceeds the bridge's (V_m ||Gamma_d|| > 1)
+        # it is clipped near its peaks, and the fundamental it loses adds
+        error_sampled[idx] = np.where(
+            covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
+            + V_m[idx] * theory.clipping_loss(margin_sampled[idx]), np.nan)
         theory_status[idx] = truth.status
     K: dict[str, np.ndarray] = {}
     for r in range(ns):

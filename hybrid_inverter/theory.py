@@ -26,7 +26,7 @@ import numpy as np
 from .status import Status
 
 __all__ = ["Solution", "solve", "regulator", "regulator_sampled", "sampling_error",
-           "lyapunov", "hurwitz"]
+           "clipping_loss", "lyapunov", "hurwitz"]
 
 #: Condition number above which the regulator equations count as singular.
 COND_MAX = 1e12
@@ -192,3 +192,15 @@ def sampling_error(A, B, g, Gamma, omega, V_m, tau) -> np.ndarray:
     M = np.where(finite[..., None, None], M, np.eye(n + 1))
     E = np.linalg.solve(M, np.where(finite[..., None], rhs, 0)[..., None])[..., 0]
     return np.where(finite, np.abs(E[..., 0]), np.nan)
+
+
+def clipping_loss(margin) -> np.ndarray:
+    """The fraction of the fundamental lost when the input the reference needs, M sin
+    (M = V_m ||Gamma||), is clipped to [-1, 1]: 1 - F_1(M) / M with the clipped sine's
+    fundamental F_1(M) = (2 M / pi) (asin(1/M) + sqrt(1 - 1/M^2) / M) for M > 1; 0 for
+    M <= 1 (NaN stays NaN).  A lower bound of the output's loss: the loop may lose more."""
+    M = np.asarray(margin, np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.clip(1.0 / M, 0.0, 1.0)
+        f1 = (2.0 / np.pi) * (np.arcsin(r) + r * np.sqrt(1.0 - r * r))  # F_1(M) / M
+    return np.where(M > 1.0, 1.0 - f1, np.where(np.isnan(M), np.nan, 0.0))

@@ -70,15 +70,19 @@ def classify(status, tracking_error, previous_error, fundamental_error, V_m, *,
 
 def predict(margin_sampled, error_sampled, V_m, *, converged_below: float = CONVERGED_BELOW,
             lost_above: float = LOST_ABOVE) -> np.ndarray:
-    """The verdict the theory predicts (int8): lost where V_m ||Gamma_d|| >= 1 or the
-    predicted fundamental error (:func:`hybrid_inverter.theory.sampling_error`) exceeds
-    ``lost_above`` x V_m, converged where it is below ``converged_below`` x V_m, else
-    bounded; -1 where there is no prediction (no controller, droop, dwell or hysteresis)."""
+    """The verdict the theory predicts (int8) from the predicted fundamental error
+    (``predicted_error_sampled``: the sampling error of
+    :func:`hybrid_inverter.theory.sampling_error`, plus the fundamental lost where
+    V_m ||Gamma_d|| > 1 clips the input, :func:`hybrid_inverter.theory.clipping_loss`):
+    lost above ``lost_above`` x V_m, converged below ``converged_below`` x V_m, else
+    bounded, as :func:`classify` judges the simulated
+    fundamental; -1 where there is no prediction (no controller, droop, dwell, hysteresis,
+    or a controller model that is not the plant)."""
     margin = np.asarray(margin_sampled, np.float64)
     err = np.asarray(error_sampled, np.float64)
     V_m = np.abs(np.asarray(V_m, np.float64))
     with np.errstate(invalid="ignore"):
-        lost = (margin >= 1.0) | (err > lost_above * V_m)
+        lost = err > lost_above * V_m
         converged = err < converged_below * V_m
     out = np.where(lost, Verdict.LOST, np.where(converged, Verdict.CONVERGED, Verdict.BOUNDED))
     return np.where(np.isfinite(err) & np.isfinite(margin), out, NOT_COMPUTED).astype(np.int8)

@@ -146,3 +146,21 @@ def test_predicted_sampling_error_matches_the_simulated_fundamental_without_dela
     # no prediction where it does not apply
     q = simulate(Params.create(t_end=0.01, dwell=3)).metrics
     assert np.isnan(q["predicted_error_sampled"]) and q["predicted_verdict"] == NOT_COMPUTED
+
+
+def test_clipping_loss_and_the_prediction_past_the_bridge_limit():
+    from hybrid_inverter.theory import clipping_loss
+    from hybrid_inverter.verdict import predict
+
+    loss = clipping_loss(np.array([0.5, 1.0, 2.0, np.nan]))
+    assert loss[0] == loss[1] == 0.0 and np.isnan(loss[3])
+    # the fundamental of clip(2 sin) from its Fourier integral
+    t = np.linspace(0.0, 2 * np.pi, 200001)[:-1]
+    f1 = 2 * np.mean(np.clip(2 * np.sin(t), -1, 1) * np.sin(t))
+    assert loss[2] == pytest.approx(1 - f1 / 2, rel=1e-6)
+    # slightly past the limit the loss is small: still converged when predicted so
+    assert predict(1.003, 0.5 + 177.0 * clipping_loss(1.003), 177.0) == Verdict.CONVERGED
+    assert predict(3.0, 177.0 * clipping_loss(3.0), 177.0) == Verdict.LOST
+    # a controller model that is not the plant: no prediction
+    m = simulate(Params.create(t_end=0.01, R=60.0, R_hat=50.0)).metrics
+    assert m["predicted_verdict"] == NOT_COMPUTED
