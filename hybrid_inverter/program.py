@@ -135,11 +135,10 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     model_status = np.zeros(n, np.int8)
     cos = np.zeros(n)
     sin = np.zeros(n)
-    disc = _discretize
     for load, idx in plant_mod.groups(p.plant.load):
         m = load.n
         A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
-        (ad, bd), (c, s) = disc(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
+        (ad, bd), (c, s) = _discretize(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
         Ad[idx, :m, :m], Bd[idx, :m] = np.asarray(ad), np.asarray(bd)
         cos[idx], sin[idx] = np.asarray(c), np.asarray(s)
         A_h, B_h = plant_mod.circuit(load, circuit_values(p, idx, hat=True))
@@ -148,8 +147,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         g[idx, :m], h[idx] = gg, hh
         pi_iL[idx] = model.Pi[:, 1, :]
         model_status[idx] = model.status
-        same = np.array_equal(A, A_h) and np.array_equal(B, B_h)
-        truth = model if same else theory.solve(A, B, omega[idx])
+        # per system: is the controller's model the plant?
+        same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
+        truth = model if same.all() else theory.solve(A, B, omega[idx])
         margin[idx] = truth.margin(V_m[idx])
         _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
         margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
@@ -157,9 +157,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         law = p.law
         tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
         covered = ((np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
-                   & np.all(np.isclose(A_h, A, rtol=1e-12, atol=0), axis=(-2, -1))
-                   & np.all(np.isclose(B_h, B, rtol=1e-12, atol=0), axis=-1)
-                   & (model.status == Status.OK) & (not layout.droop))
+                   & same & (model.status == Status.OK) & (not layout.droop))
         # the prediction covers the delay, not dwell, hysteresis, droop or a model that is
         # not the plant; where the needed input exceeds the bridge's (V_m ||Gamma_d|| > 1)
         # it is clipped near its peaks, and the fundamental it loses adds

@@ -250,16 +250,16 @@ def _cmd_plot(args) -> int:
         raise UsageError(f"--out {printable(out)}: must end in .png, .svg or .pdf")
     outputs.check_target(out, "--out")
     ds = sweep_mod.open_sweep(store)
-    if args.pareto:
-        return _plot_pareto(ds, store, out, args.error)
-    if len(ds["tracking_error"].dims) > 3:
-        raise UsageError(f"{printable(store)}: a {len(ds['tracking_error'].dims)}-D sweep cannot "
-                         "be drawn (3 dimensions at most)")
     status = np.asarray(ds["status"].values)
     computed = int(np.sum(status >= 0))
     if computed == 0:
         raise UsageError(f"{printable(store)}: no grid point is computed yet: run (or resume) "
                          "the sweep first")
+    if args.pareto:
+        return _plot_pareto(ds, store, out, args.error)
+    if len(ds["tracking_error"].dims) > 3:
+        raise UsageError(f"{printable(store)}: a {len(ds['tracking_error'].dims)}-D sweep cannot "
+                         "be drawn (3 dimensions at most)")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -278,13 +278,8 @@ def _cmd_plot(args) -> int:
 
 
 def _plot_pareto(ds, store: Path, out: Path, error: str) -> int:
-    import numpy as np
-
     if "switching_frequency" not in ds or error not in ds:
         raise UsageError(f"{printable(store)}: no {error} and switching_frequency to draw")
-    if not np.any(np.asarray(ds["status"].values) >= 0):
-        raise UsageError(f"{printable(store)}: no grid point is computed yet: run (or resume) "
-                         "the sweep first")
     import matplotlib
 
     matplotlib.use("Agg")

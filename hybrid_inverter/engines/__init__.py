@@ -227,13 +227,12 @@ def record(prog, *, save_every: int, engine: str = "auto", k_start: int = 0,
 
     def span(runner, cols, a, b, window):
         f, count = multiples(a, b, every)
+        s0 = (f - first) // every
         if not count:
             runner.span(a, b, window)
         elif isinstance(cols, slice):  # one group: the engine writes into the trace itself
-            s0 = (f - first) // every
             runner.record(a, b, window, every, out[s0:s0 + count])
         else:
-            s0 = (f - first) // every
             part = np.empty((count, len(rows) + 1, len(cols)))
             runner.record(a, b, window, every, part)
             out[s0:s0 + count, :, cols] = part
