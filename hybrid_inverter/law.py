@@ -9,7 +9,9 @@ sigma_k = B^T P e_k = g x_k - h z_k with e_k = x_k - Pi z_k of the controller's 
   of h amperes.  g_iL = (B^T P)_{i_L} = V_DC / (2 L) P_{i_L i_L} > 0 for every load type and
   independent of alpha, so one h means the same band whatever the load;
 * ``dwell`` m >= 1 samples: a switching waits until m samples have passed since the last
-  (k_last, 0 at the start).
+  (k_last, 0 at the start);
+* ``noise_v``, ``noise_i``: the law measures v_C and i_L with additive Gaussian noise
+  (:mod:`hybrid_inverter.noise`): sigma_k gains g_v n_v,k + g_i n_i,k.
 
 u_{-1} is -sign(sigma_0) (so the first sample counts no switching).  Each variant is off at
 its default (0, 1, 0) and then costs nothing: a batch compiles only the variants some of
@@ -28,33 +30,42 @@ __all__ = ["Variants", "variants_of", "k_rows", "x_rows", "k_values", "x_values"
 
 @dataclass(frozen=True)
 class Variants:
-    """Which variants a batch's loop carries: the longest delay, and dwell/hysteresis on."""
+    """Which variants a batch's loop carries: the longest delay, dwell/hysteresis/noise on."""
 
     delay: int = 0
     dwell: bool = False
     hysteresis: bool = False
+    noise: bool = False
 
     def union(self, other: Variants) -> Variants:
         return Variants(max(self.delay, other.delay), self.dwell or other.dwell,
-                        self.hysteresis or other.hysteresis)
+                        self.hysteresis or other.hysteresis, self.noise or other.noise)
 
 
 def variants_of(law) -> Variants:
     """The variants a batch of law settings (:class:`~hybrid_inverter.params.Law`) needs."""
     return Variants(delay=int(np.max(law.delay)), dwell=bool(np.any(np.asarray(law.dwell) > 1)),
-                    hysteresis=bool(np.any(np.asarray(law.hysteresis) > 0)))
+                    hysteresis=bool(np.any(np.asarray(law.hysteresis) > 0)),
+                    noise=bool(np.any(np.asarray(law.noise_v) > 0)
+                               or np.any(np.asarray(law.noise_i) > 0)))
 
 
 def k_rows(n: int, v: Variants) -> tuple[str, ...]:
     """Coefficient rows: g (n), h1 and the variants' settings."""
+    from . import noise
+
     return (tuple(f"g{r}" for r in range(n)) + ("h1",) + (("delay",) if v.delay else ())
-            + (("dwell",) if v.dwell else ()) + (("band",) if v.hysteresis else ()))
+            + (("dwell",) if v.dwell else ()) + (("band",) if v.hysteresis else ())
+            + (noise.K_ROWS if v.noise else ()))
 
 
 def x_rows(v: Variants) -> tuple[str, ...]:
-    """State rows: h2 (moves with omega under droop), u_prev, sigma's history, k_last."""
+    """State rows: h2 (moves with omega under droop), u_prev, sigma's history, k_last, the
+    sample's noise."""
+    from . import noise
+
     return (("h2", "u_prev") + tuple(f"sigma{d}" for d in range(1, v.delay + 1))
-            + (("k_last",) if v.dwell else ()))
+            + (("k_last",) if v.dwell else ()) + (noise.X_ROWS if v.noise else ()))
 
 
 def k_values(v: Variants, law, g: np.ndarray, h: np.ndarray) -> dict[str, np.ndarray]:
@@ -67,6 +78,9 @@ def k_values(v: Variants, law, g: np.ndarray, h: np.ndarray) -> dict[str, np.nda
         out["dwell"] = np.asarray(law.dwell, np.float64)
     if v.hysteresis:
         out["band"] = np.asarray(law.hysteresis, np.float64) * g[:, 1]
+    if v.noise:
+        for name in ("noise_v", "noise_i", "seed"):
+            out[name] = np.asarray(getattr(law, name), np.float64)
     return out
 
 
@@ -77,6 +91,10 @@ def x_values(v: Variants, h: np.ndarray, sigma0: np.ndarray) -> dict[str, np.nda
         out[f"sigma{d}"] = sigma0
     if v.dwell:
         out["k_last"] = np.zeros_like(sigma0)
+    if v.noise:  # drawn at each sample before the law decides
+        from . import noise
+
+        out.update({r: np.zeros_like(sigma0) for r in noise.X_ROWS})
     return out
 
 
@@ -94,12 +112,15 @@ def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops):
     DELAY = k["delay"] if D else -1
     DWELL, KLAST = (k["dwell"], x["k_last"]) if v.dwell else (-1, -1)
     BAND = k["band"] if v.hysteresis else -1
-    HYST, DW = v.hysteresis, v.dwell
+    HYST, DW, NOISE = v.hysteresis, v.dwell, v.noise
+    NV, NI = (x["noise_v_k"], x["noise_i_k"]) if NOISE else (-1, -1)
 
     def _sigma(K, X, j):
         s = K[G[0], j] * X[XS[0], j]
         for r in range(1, n):
             s = s + K[G[r], j] * X[XS[r], j]
+        if NOISE:  # the measured v_C and i_L
+            s = s + (K[G[0], j] * X[NV, j] + K[G[1], j] * X[NI, j])
         return s - (K[H1, j] * X[Z1, j] + X[H2, j] * X[Z2, j])
 
     sigma_of = ops.compile(_sigma)

@@ -8,13 +8,15 @@ import numpy as np
 
 from .scenario import Event, Scenario, run_scenario
 
-__all__ = ["fig4_load_step", "fig4c_sweep", "fig4_panel", "fig6_droop", "fig6_scenario",
-           "FIG4_LOADS", "FIG4C_LOADS"]
+__all__ = ["fig4_load_step", "fig4c_sweep", "fig4c_controllers", "fig4_panel", "fig6_droop",
+           "fig6_scenario", "FIG4_LOADS", "FIG4C_LOADS", "CONTROLLERS"]
 
 #: Fig. 4 (a), (b): the load after the step at t = 1 s (from 50 ohm).
 FIG4_LOADS = (60.0, 80.0)
 #: Fig. 4 (c): the loads after the step, 10 to 90 ohm.
 FIG4C_LOADS = np.linspace(10.0, 90.0, 81)
+#: The controllers of Fig. 4 (c) side by side: the paper's two and the estimated one.
+CONTROLLERS = ("fixed", "updated", "estimated")
 
 
 def fig4_load_step(controller: str, *, loads=FIG4_LOADS, t_event: float = 1.0,
@@ -32,25 +34,51 @@ def fig4_load_step(controller: str, *, loads=FIG4_LOADS, t_event: float = 1.0,
 
 def fig4c_sweep(*, loads=FIG4C_LOADS, t_event: float = 1.0, t_end: float = 4.0,
                 controller: str = "fixed", values=None) -> dict[str, Any]:
-    """Fig. 4 (c): tracking error at t_end against the load after the step (fixed P)."""
+    """Fig. 4 (c): tracking error at t_end against the load after the step.
+
+    ``controller`` is the event's mode: ``"fixed"`` (the paper's: R_hat stays 50 ohm),
+    ``"updated"`` (told the new load) or ``"estimated"`` (the online estimator from t = 0,
+    never told: :mod:`hybrid_inverter.estimator`).
+    """
     from .certify import fixed_controller_range
 
-    scn = Scenario(values={"t_end": t_end, **(values or {})},
+    values = dict(values or {})
+    if controller == "estimated":
+        values.setdefault("estimator", 1.0)  # "on": estimating from t = 0
+    scn = Scenario(values={"t_end": t_end, **values},
                    events=(Event(t_event, {"R": np.asarray(loads, float)}, controller),))
     r = run_scenario(scn)
     p = r.params.flat()
-    cert = fixed_controller_range(50.0 if "R" not in (values or {}) else values["R"],
+    cert = fixed_controller_range(50.0 if "R" not in values else values["R"],
                                   float(p.plant.L[0]), float(p.plant.C[0]))
-    return {"R": np.asarray(loads, float), "tracking_error": r.metrics["tracking_error"],
-            "status": r.metrics["status"], "certified_R_max": cert.R_max,
-            "certified_R_min": cert.R_min, "V_m": float(p.reference.V_m[0])}
+    out = {"R": np.asarray(loads, float), "tracking_error": r.metrics["tracking_error"],
+           "status": r.metrics["status"], "certified_R_max": cert.R_max,
+           "certified_R_min": cert.R_min, "V_m": float(p.reference.V_m[0]),
+           "controller": controller}
+    if "R_estimated" in r.metrics:
+        out["R_estimated"] = r.metrics["R_estimated"]
+    return out
+
+
+def fig4c_controllers(*, loads=FIG4C_LOADS, t_event: float = 1.0, t_end: float = 4.0,
+                      values=None) -> dict[str, Any]:
+    """Fig. 4 (c) with the three controllers side by side: ``errors`` per controller
+    (fixed, updated, estimated), the estimated R, the certified range of the fixed one."""
+    runs = {mode: fig4c_sweep(loads=loads, t_event=t_event, t_end=t_end, controller=mode,
+                              values=values) for mode in CONTROLLERS}
+    out = dict(runs["fixed"])
+    out["errors"] = {mode: d["tracking_error"] for mode, d in runs.items()}
+    out["status_by_controller"] = {mode: d["status"] for mode, d in runs.items()}
+    out["R_estimated"] = runs["estimated"]["R_estimated"]
+    return out
 
 
 def fig4_panel(panel: str) -> tuple[Any, dict[str, Any]]:
     """One panel of Fig. 4: what to draw, and its numbers (JSON-ready, what ``fig4`` prints).
 
     Panels a and b give the load-step run (a trace, rows per load after the step), panel c
-    the sweep of :func:`fig4c_sweep` with the tracked and the certified loads.
+    the sweep of :func:`fig4c_controllers` (the fixed controller's numbers first, as the
+    paper's, then each controller's) with the tracked and the certified loads.
     """
     if panel in ("a", "b"):
         mode = "updated" if panel == "a" else "fixed"
@@ -63,13 +91,20 @@ def fig4_panel(panel: str) -> tuple[Any, dict[str, Any]]:
         return r, {"panel": panel, "controller": mode, "rows": rows}
     if panel != "c":
         raise ValueError(f"panel {panel!r} is unknown: choose a, b or c")
-    d = fig4c_sweep()
-    tracked = d["R"][d["tracking_error"] < 0.01 * d["V_m"]]
+    d = fig4c_controllers()
+
+    def tracked_range(err):
+        tracked = d["R"][np.asarray(err) < 0.01 * d["V_m"]]
+        return [float(tracked.min()), float(tracked.max())] if tracked.size else None
+
     return d, {"panel": "c", "R": d["R"].tolist(),
                "tracking_error_at_4s": d["tracking_error"].tolist(),
                "certified_R_max": d["certified_R_max"],
-               "tracked_R": [float(tracked.min()), float(tracked.max())] if tracked.size
-               else None}
+               "tracked_R": tracked_range(d["tracking_error"]),
+               "by_controller": {m: {"tracking_error_at_4s": np.asarray(e).tolist(),
+                                     "tracked_R": tracked_range(e)}
+                                 for m, e in d["errors"].items()},
+               "R_estimated": d["R_estimated"].tolist()}
 
 
 def fig6_droop(scenario=None, *, save_every: int = 100) -> tuple[Any, dict[str, Any]]:

@@ -133,6 +133,12 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("r_L_hat", "controller", None, "ohm", "controller's model of r_L", 0.0,
                   strict=False),
         ParamInfo("alpha", "controller", 1.0, "", "Lyapunov weight (Q = -alpha I)", 0.0),
+        # the online load estimator (hybrid_inverter.estimator)
+        ParamInfo("estimator", "controller", 0.0, "", "the online load estimator (on: the "
+                  "controller's model follows the load it estimates from v_C and i_L)", None,
+                  choices=("off", "on")),
+        ParamInfo("est_periods", "controller", 1.0, "periods", "the estimator's window and "
+                  "update interval, in reference periods", 1.0, strict=False, integer=True),
         ParamInfo("f_s", "run", 1e6, "Hz", "sampling and switching frequency", 0.0),
         ParamInfo("t_end", "run", 4.0, "s", "simulated horizon", 0.0),
         ParamInfo("v_C0", "run", 70.0, "V", "initial capacitor voltage", None),
@@ -146,6 +152,13 @@ PARAMETERS: dict[str, ParamInfo] = {
                   "switchings (1: off)", 1.0, strict=False, integer=True),
         ParamInfo("hysteresis", "law", 0.0, "A", "hysteresis band of the switching function, "
                   "as an inductor-current error (0: off)", 0.0, strict=False),
+        # measurement noise on the sampled v_C and i_L (hybrid_inverter.noise), off by default
+        ParamInfo("noise_v", "law", 0.0, "V", "standard deviation of the Gaussian noise on "
+                  "each sample of v_C (0: off)", 0.0, strict=False),
+        ParamInfo("noise_i", "law", 0.0, "A", "standard deviation of the Gaussian noise on "
+                  "each sample of i_L (0: off)", 0.0, strict=False),
+        ParamInfo("seed", "law", 0.0, "", "seed of the measurement noise (the same seed, the "
+                  "same noise)", 0.0, strict=False, integer=True),
         # grid-forming droop on top of the switching law (any of these turns it on)
         ParamInfo("k_p", "droop", 0.0, "(rad/s)/W", "droop gain of omega on real power", 0.0,
                   strict=False),
@@ -406,15 +419,18 @@ class ControllerModel:
     C_o_hat: Any
     r_L_hat: Any
     alpha: Any
+    estimator: Any
+    est_periods: Any
 
     @classmethod
     def create(cls, R_hat, L_hat, C_hat, L_o_hat=L_O_DEFAULT, C_o_hat=C_O_DEFAULT,
-               r_L_hat=0.0, alpha=1.0) -> ControllerModel:
+               r_L_hat=0.0, alpha=1.0, estimator="off", est_periods=1) -> ControllerModel:
         """Validated controller model. Raises ParameterError."""
         return cls(R_hat=_check("R_hat", R_hat), L_hat=_check("L_hat", L_hat),
                    C_hat=_check("C_hat", C_hat), L_o_hat=_check("L_o_hat", L_o_hat),
                    C_o_hat=_check("C_o_hat", C_o_hat), r_L_hat=_check("r_L_hat", r_L_hat),
-                   alpha=_check("alpha", alpha))
+                   alpha=_check("alpha", alpha), estimator=_check("estimator", estimator),
+                   est_periods=_check("est_periods", est_periods))
 
 
 @_pytree
@@ -422,18 +438,26 @@ class ControllerModel:
 class Law:
     """Variants of the sampled switching law (:mod:`hybrid_inverter.law`), all off by default.
 
-    ``delay`` (samples, >= 0), ``dwell`` (samples, >= 1) and ``hysteresis`` (A, >= 0).
+    ``delay`` (samples, >= 0), ``dwell`` (samples, >= 1) and ``hysteresis`` (A, >= 0); the
+    noise on the law's measurements of v_C and i_L: ``noise_v`` (V), ``noise_i`` (A) and its
+    ``seed`` (:mod:`hybrid_inverter.noise`).
     """
 
     delay: Any
     dwell: Any
     hysteresis: Any
+    noise_v: Any
+    noise_i: Any
+    seed: Any
 
     @classmethod
-    def create(cls, delay=0, dwell=1, hysteresis=0.0) -> Law:
+    def create(cls, delay=0, dwell=1, hysteresis=0.0, noise_v=0.0, noise_i=0.0, seed=0
+               ) -> Law:
         """Validated law settings. Raises ParameterError."""
         return cls(delay=_check("delay", delay), dwell=_check("dwell", dwell),
-                   hysteresis=_check("hysteresis", hysteresis))
+                   hysteresis=_check("hysteresis", hysteresis),
+                   noise_v=_check("noise_v", noise_v), noise_i=_check("noise_i", noise_i),
+                   seed=_check("seed", seed))
 
 
 @_pytree
@@ -592,9 +616,10 @@ class Params:
         reference = Reference.create(V_m=pick("V_m"), omega=given.get("omega"),
                                      f=given.get("f"))
         hats = {h: given.get(h, getattr(plant, p)) for h, p in HAT_OF.items()}
-        controller = ControllerModel.create(**hats, alpha=pick("alpha"))
-        law = Law.create(delay=pick("delay"), dwell=pick("dwell"),
-                         hysteresis=pick("hysteresis"))
+        controller = ControllerModel.create(**hats, alpha=pick("alpha"),
+                                            estimator=pick("estimator"),
+                                            est_periods=pick("est_periods"))
+        law = Law.create(**{n: pick(n) for n, p in PARAMETERS.items() if p.record == "law"})
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
                                  i_L0=pick("i_L0"), i_o0=pick("i_o0"))
         droop = None

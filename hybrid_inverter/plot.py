@@ -369,19 +369,30 @@ def plot_fig4_load_step(trace, loads, *, t_event=1.0, title="", ax=None):
 
 
 def plot_fig4c(data, *, ax=None):
-    """Fig. 4 (c): tracking error at the horizon against the load after the step."""
+    """Fig. 4 (c): tracking error at the horizon against the load after the step; with
+    ``data["errors"]`` (:func:`hybrid_inverter.paper.fig4c_controllers`) one line per
+    controller (fixed, updated, estimated)."""
     if ax is None:
         _, ax = _subplots(figsize=(7, 3.8), layout="constrained")
-    R, err = np.asarray(data["R"]), np.asarray(data["tracking_error"], float)
-    artists = ax.semilogy(R, err, "o-", ms=3, lw=1.0, color="C0",
-                          label="tracking error at t = 4 s (fixed controller, R_hat = 50)")
+    R = np.asarray(data["R"])
+    errors = data.get("errors") or {"fixed": data["tracking_error"]}
+    labels = {"fixed": "fixed controller (R_hat = 50 ohm)",
+              "updated": "updated controller (told the new R)",
+              "estimated": "estimated controller (online estimate of R)"}
+    styles = {"fixed": ("o-", "C0"), "updated": ("s-", "C2"), "estimated": ("^-", "C3")}
+    artists = []
+    for mode, err in errors.items():
+        marker, color = styles.get(mode, ("o-", None))
+        artists += ax.semilogy(R, np.asarray(err, float), marker, ms=3, lw=1.0, color=color,
+                               label=labels.get(mode, mode))
     if np.isfinite(data.get("certified_R_max", np.nan)):
         artists.append(ax.axvline(data["certified_R_max"], color="c", ls="--", lw=1.4,
-                                  label=f"certified up to R = {data['certified_R_max']:.3g} ohm"))
+                                  label=f"fixed controller certified up to R = "
+                                        f"{data['certified_R_max']:.3g} ohm"))
     artists.append(ax.axhline(0.01 * data["V_m"], color="0.5", ls=":", lw=1.0,
                               label="1 % of V_m"))
     ax.set_xlabel("load after the step R (ohm)")
-    ax.set_ylabel("tracking error (V)")
+    ax.set_ylabel("tracking error at t = 4 s (V)")
     ax.grid(True, which="major", alpha=0.3)
     ax.legend(frameon=False, fontsize="small")
     return ax.figure, ax, artists

@@ -22,15 +22,17 @@ from typing import Any
 import numpy as np
 
 from . import droop as droop_mod
+from . import estimator as estimator_mod
 from . import law as law_mod
 from . import metrics as metrics_mod
+from . import noise as noise_mod
 from . import plant as plant_mod
 from . import theory
-from .params import MODEL_NAME, ParameterError, Params
+from .params import MODEL_NAME, ParameterError, Params, map_leaves
 from .status import Status
-from .step import E_ROWS, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
+from .step import E_ROWS, END, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
-__all__ = ["Program", "layout_of", "build", "window_start", "finish", "circuit_values",
+__all__ = ["Program", "layout_of", "build", "redesign", "window_start", "finish", "circuit_values",
            "plant_margin", "decide_at", "INT64_MAX"]
 
 INT64_MAX = np.iinfo(np.int64).max
@@ -79,7 +81,8 @@ def layout_of(params: Params, metrics=None) -> Layout:
     n = max(load.n for load, _ in plant_mod.groups(p.plant.load))
     return Layout(n=n, variants=law_mod.variants_of(p.law),
                   metrics=tuple(metrics) if metrics is not None else metrics_mod.DEFAULT,
-                  droop=p.droop is not None)
+                  droop=p.droop is not None,
+                  estimator=bool(np.any(np.asarray(p.controller.estimator) == 1)))
 
 
 def _discretize(A, B, f_s, omega):
@@ -120,6 +123,10 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     if layout.droop and np.any(np.asarray(p.plant.load) != 0):
         raise ParameterError("load is out of range: the droop layer measures the power of the "
                              "R load only (load = R)")
+    if layout.droop and layout.estimator:
+        raise ParameterError("estimator = on is out of range with the droop layer: the "
+                             "estimator fits the load at a fixed reference frequency "
+                             "(estimator = off)")
     ns = layout.n
     omega = np.asarray(p.reference.omega)
     V_m = np.asarray(p.reference.V_m)
@@ -141,9 +148,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         (ad, bd), (c, s) = _discretize(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
         Ad[idx, :m, :m], Bd[idx, :m] = np.asarray(ad), np.asarray(bd)
         cos[idx], sin[idx] = np.asarray(c), np.asarray(s)
-        A_h, B_h = plant_mod.circuit(load, circuit_values(p, idx, hat=True))
-        model = theory.solve(A_h, B_h, omega[idx], np.asarray(p.controller.alpha)[idx])
-        gg, hh = model.gains(B_h)
+        model, A_h, B_h, gg, hh = _design(p, load, idx)
         g[idx, :m], h[idx] = gg, hh
         pi_iL[idx] = model.Pi[:, 1, :]
         model_status[idx] = model.status
@@ -157,10 +162,13 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         law = p.law
         tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
         covered = ((np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
+                   & (np.asarray(law.noise_v)[idx] == 0) & (np.asarray(law.noise_i)[idx] == 0)
+                   & (np.asarray(p.controller.estimator)[idx] == 0)
                    & same & (model.status == Status.OK) & (not layout.droop))
-        # the prediction covers the delay, not dwell, hysteresis, droop or a model that is
-        # not the plant; where the needed input exceeds the bridge's (V_m ||Gamma_d|| > 1)
-        # it is clipped near its peaks, and the fundamental it loses adds
+        # the prediction covers the delay, not dwell, hysteresis, noise, droop, an estimated
+        # model or a model that is not the plant; where the needed input exceeds the
+        # bridge's (V_m ||Gamma_d|| > 1) it is clipped near its peaks, and the fundamental
+        # it loses adds
         error_sampled[idx] = np.where(
             covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
             + V_m[idx] * theory.clipping_loss(margin_sampled[idx]), np.nan)
@@ -194,6 +202,10 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     X.update({f"sigma{d}": np.zeros(n) for d in range(1, layout.variants.delay + 1)})
     if layout.variants.dwell:
         X["k_last"] = np.zeros(n)
+    if layout.variants.noise:
+        X.update({r: np.zeros(n) for r in noise_mod.X_ROWS})
+    if layout.estimator:
+        X.update({r: np.zeros(n) for r in estimator_mod.X_ROWS})
     Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])
     Xrows = np.stack([np.asarray(X[name], np.float64) for name in layout.x_rows])
     sigma_of, _ = law_mod.make_decide(layout.k, layout.x, ns, layout.variants, NUMPY_OPS)
@@ -210,6 +222,46 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             "margin": margin, "margin_sampled": margin_sampled,
             "error_sampled": error_sampled, "pi_iL": pi_iL}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
+
+
+def _design(p: Params, load, idx):
+    """The controller of systems ``idx`` (of one load type) from its model's values: the
+    theory's solution, the model's A and B, and the law's g and h."""
+    A_h, B_h = plant_mod.circuit(load, circuit_values(p, idx, hat=True))
+    model = theory.solve(A_h, B_h, np.asarray(p.reference.omega)[idx],
+                         np.asarray(p.controller.alpha)[idx])
+    gg, hh = model.gains(B_h)
+    return model, A_h, B_h, gg, hh
+
+
+def redesign(prog: Program, params: Params, cols, k: int) -> Program:
+    """``prog`` with the controller of columns ``cols`` designed anew for the model of flat
+    ``params`` (the plant, the reference and the state unchanged): the law's rows (g, h1,
+    the hysteresis band, h2), the model's i_L row of Pi and its status.  What the online
+    estimator does at an update at sample ``k``, without rebuilding the plant's rows (a
+    system whose new model has no controller stops at ``k``, its status says why)."""
+    lay = prog.layout
+    cols = np.asarray(cols)
+    K, X = np.array(prog.K), np.array(prog.X)
+    pi_iL = np.array(prog.info["pi_iL"])
+    status = np.array(prog.info["model_status"])
+    p = params.flat()
+    sub = map_leaves(lambda v: np.asarray(v)[cols], p)
+    for load, idx in plant_mod.groups(sub.plant.load):
+        model, _, _, gg, hh = _design(sub, load, idx)
+        at = cols[idx]
+        g = np.zeros((idx.size, lay.n))
+        g[:, :load.n] = gg
+        law = map_leaves(lambda v, idx=idx: np.asarray(v)[idx], sub.law)
+        for name, value in law_mod.k_values(lay.variants, law, g, hh).items():
+            K[lay.k[name], at] = value
+        X[lay.x["h2"], at] = hh[:, 1]
+        pi_iL[at] = model.Pi[:, 1, :]
+        status[at] = np.where(status[at] != Status.OK, status[at], model.status)
+    info = dict(prog.info, params=p, pi_iL=pi_iL, model_status=status)
+    E = np.array(prog.E)
+    E[END] = np.where(status != Status.OK, np.minimum(E[END], k), E[END])
+    return prog.replace(K=K, X=X, E=E, info=info)
 
 
 def window_start(p: Params, previous: bool = False):
@@ -318,6 +370,8 @@ def decide_at(prog: Program, k: int) -> np.ndarray:
     """The decision the law would take at sample ``k`` from the rows (no state changes)."""
     lay = prog.layout
     _, decide = law_mod.make_decide(lay.k, lay.x, lay.n, lay.variants, NUMPY_OPS)
-    with np.errstate(invalid="ignore"):
-        return np.asarray(decide(Rows(prog.K), Rows([np.array(r) for r in prog.X]), None, k,
-                                 np.zeros(prog.n, bool)))
+    K, X = Rows(prog.K), Rows([np.array(r) for r in prog.X])
+    with np.errstate(invalid="ignore", over="ignore"):
+        if lay.variants.noise:  # the measurement the law would take there
+            noise_mod.make_draw(lay.k, lay.x, NUMPY_OPS)(K, X, None, np.full(prog.n, k))
+        return np.asarray(decide(K, X, None, k, np.zeros(prog.n, bool)))

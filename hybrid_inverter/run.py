@@ -11,6 +11,7 @@ ends at its own N; the tracking window is the last segment's.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from . import engines, program
-from .params import Params
+from .params import ParameterError, Params
 from .status import Status
 from .step import END, K_PREV, K_WIN, NUMPY_OPS, Rows
 
@@ -68,7 +69,8 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
 
 def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         block_steps: int = engines.DEFAULT_BLOCK_STEPS, save_every: int | None = None,
-        progress: Callable[[int], None] | None = None, metrics=None) -> Outcome:
+        progress: Callable[[int], None] | None = None, metrics=None,
+        modes=None) -> Outcome:
     """Run ``segments`` (flat, equally long batches; the first starts at 0).
 
     Args:
@@ -76,48 +78,174 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
             trace (inside the engine's loop, :func:`hybrid_inverter.engines.record`); None
             records none.
         metrics: the loop metrics to compute (default: all of the registry's).
+        modes: the controller mode from each segment on (``"fixed"``, ``"updated"`` or
+            ``"estimated"``; the first segment's is ignored: there each system's
+            ``estimator`` parameter decides).  ``"estimated"``: the model follows the load
+            estimator (:mod:`hybrid_inverter.estimator`) from the segment's start (a system
+            already estimating carries on, its windows unchanged); ``"fixed"`` stops it and
+            keeps the model it has, ``"updated"`` stops it at the segment's own model.
 
     Returns:
         An :class:`Outcome` with flat metrics (:func:`hybrid_inverter.program.finish`).
     """
     used = engines.resolve(engine)
+    modes = list(modes) if modes is not None else ["fixed"] * len(segments)
     layout = None
     for _, p in segments:
         own = program.layout_of(p, metrics)
         layout = own if layout is None else layout.union(own)
+    if "estimated" in modes[1:] and not layout.estimator:
+        if layout.droop:
+            raise ParameterError("controller = \"estimated\" is out of range with the droop "
+                                 "layer: the estimator fits the load at a fixed reference "
+                                 "frequency")
+        layout = dataclasses.replace(layout, estimator=True)
     flats = [p.flat() for _, p in segments]
     final = flats[-1]
     k_win, k_prev = program.window_start(final, previous=True)  # the run's windows, for
     # every segment
     N = np.asarray(final.run.n_steps, np.int64)
     n_max = int(N.max())
-    prog = None
-    traces = []
-    phase = np.zeros(N.shape)
-    for j, ((k0, p), fp) in enumerate(zip(segments, flats, strict=True)):
-        k1 = segments[j + 1][0] if j + 1 < len(segments) else n_max
-        seg = program.build(p, layout=layout)
+    est = _Estimation(flats[0], layout) if layout.estimator else None
+
+    def build(fp):
+        seg = program.build(fp, layout=layout)
         seg.E[END] = np.minimum(seg.E[END],
                                 np.where(seg.info["model_status"] == Status.OK, N, 0))
         seg.E[K_WIN] = k_win
         seg.E[K_PREV] = k_prev
-        seg = seg.replace(n_end=N)
+        return seg.replace(n_end=N)
+
+    prog = None
+    traces = []
+    phase = np.zeros(N.shape)
+
+    def advance(prog, k_a, k_b, last):
+        if save_every is None:
+            return engines.integrate(prog, engine=used, k_start=k_a, k_stop=k_b,
+                                     block_steps=block_steps, progress=progress)
+        out, tr = engines.record(prog, save_every=save_every, engine=used, k_start=k_a,
+                                 k_stop=k_b, block_steps=block_steps, progress=progress,
+                                 include_final=last)
+        m = tr["k"].shape[0]
+        for r, name in enumerate(("pi21", "pi22")):  # the model's i_L row of Pi
+            tr[name] = np.broadcast_to(prog.info["pi_iL"][:, r], (m, prog.n))
+        traces.append(tr)
+        return out
+
+    for j, ((k0, _), fp) in enumerate(zip(segments, flats, strict=True)):
+        k1 = segments[j + 1][0] if j + 1 < len(segments) else n_max
+        if est is not None:
+            fp, prog = est.enter(fp, modes[j] if j else None, k0, prog)
+        seg = build(fp)
         if prog is not None:
             seg = _carry(seg, prog, k0, np.asarray(flats[j - 1].reference.V_m),
                          np.asarray(fp.reference.V_m), phase)
         phase = phase + np.asarray(fp.reference.omega) * (k1 - k0) / np.asarray(fp.run.f_s)
-        if save_every is None:
-            prog = engines.integrate(seg, engine=used, k_start=k0, k_stop=k1,
-                                     block_steps=block_steps, progress=progress)
-        else:
-            prog, tr = engines.record(seg, save_every=save_every, engine=used, k_start=k0,
-                                      k_stop=k1, block_steps=block_steps, progress=progress,
-                                      include_final=j + 1 == len(segments))
-            m = tr["k"].shape[0]
-            for r, name in enumerate(("pi21", "pi22")):  # the model's i_L row of Pi
-                tr[name] = np.broadcast_to(seg.info["pi_iL"][:, r], (m, seg.n))
-            traces.append(tr)
+        prog, k = seg, k0
+        while True:  # pieces between the estimator's updates (one piece without it)
+            k_next = k1 if est is None else est.next_update(k, k1)
+            prog = advance(prog, k, k_next, j + 1 == len(segments) and k_next == k1)
+            k = k_next
+            if k >= k1:
+                break
+            fp, prog = est.update(fp, prog, k)
     raw: dict[str, Any] | None = None
     if traces:
         raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
-    return Outcome(program=prog, metrics=program.finish(prog), trace=raw, engine=used)
+    out = program.finish(prog)
+    if est is not None:
+        out.update(est.metrics())
+    return Outcome(program=prog, metrics=out, trace=raw, engine=used)
+
+
+class _Estimation:
+    """The estimator's bookkeeping across a run: who estimates since when, the model it
+    gives (the overrides of the controller's values), the updates made."""
+
+    def __init__(self, p0: Params, layout):
+        from .estimator import window_samples
+
+        self.layout = layout
+        n = int(np.size(p0.run.f_s))
+        self.on = np.asarray(p0.controller.estimator) == 1
+        self.anchor = np.zeros(n, np.int64)
+        self.window = window_samples(p0.run.f_s, p0.reference.omega,
+                                     p0.controller.est_periods)
+        self.model: dict[str, np.ndarray] = {}  # hat name -> values (NaN: none estimated)
+        self.updates = np.where(self.on, 0, -1).astype(np.int64)
+
+    def enter(self, fp: Params, mode, k0: int, prog):
+        """The parameters of a segment starting at ``k0`` in ``mode`` (None: the first), and
+        the program before it with the sums of the systems that start estimating cleared."""
+        from .estimator import reset, window_samples
+
+        if mode == "estimated":
+            start = ~self.on
+            self.anchor = np.where(start, k0, self.anchor)
+            self.on = np.ones_like(self.on)
+            self.updates = np.where(self.updates < 0, 0, self.updates)
+            if prog is not None:
+                prog = reset(prog, np.nonzero(start)[0])
+        elif mode is not None:
+            self.on = np.zeros_like(self.on)
+            if mode == "updated":
+                self.model = {}
+        self.window = window_samples(fp.run.f_s, fp.reference.omega,
+                                     fp.controller.est_periods)
+        return self._apply(fp), prog
+
+    def _apply(self, fp: Params) -> Params:
+        if not self.model:
+            return fp
+        ctl = fp.controller
+        changes = {name: np.where(np.isnan(v), getattr(ctl, name), v)
+                   for name, v in self.model.items()}
+        return dataclasses.replace(fp, controller=dataclasses.replace(ctl, **changes))
+
+    def _due(self, k: int) -> np.ndarray:
+        return self.on & (k > self.anchor) & ((k - self.anchor) % self.window == 0)
+
+    def next_update(self, k: int, k1: int) -> int:
+        """The next update sample after ``k`` (``k1`` if none comes before it)."""
+        if not self.on.any():
+            return k1
+        a, w = self.anchor[self.on], self.window[self.on]
+        nxt = a + ((k - a) // w + 1) * w
+        return int(min(k1, nxt.min()))
+
+    def update(self, fp: Params, prog, k: int):
+        """At sample ``k``: fit the due systems' loads; the parameters with the model they
+        give, and the program with their controllers designed for it and their sums
+        restarted."""
+        from .estimator import X_ROWS, admittance, fit, reset
+        from .params import MODEL_NAME
+        from .plant import groups
+
+        due = self._due(k)
+        lay = self.layout
+        sums = {r: prog.X[lay.x[r]] for r in X_ROWS}
+        Y = admittance(sums, fp.reference.omega, fp.controller.C_hat)
+        n = due.size
+        for load, idx in groups(fp.plant.load):
+            idx = idx[due[idx]]
+            if not idx.size:
+                continue
+            values = fit(load.name, Y[idx], np.asarray(fp.reference.omega)[idx],
+                         np.asarray(fp.controller.L_o_hat)[idx])
+            good = np.all([np.isfinite(v) for v in values.values()], axis=0)
+            for name, v in values.items():
+                hat = MODEL_NAME[name]
+                cur = self.model.setdefault(hat, np.full(n, np.nan))
+                cur[idx[good]] = v[good]
+            self.updates[idx[good]] += 1
+        fp = self._apply(fp)
+        cols = np.nonzero(due)[0]
+        return fp, program.redesign(reset(prog, cols), fp, cols, k)
+
+    def metrics(self) -> dict[str, np.ndarray]:
+        n = self.updates.size
+        out = {f"{name}_estimated": self.model.get(f"{name}_hat", np.full(n, np.nan))
+               for name in ("R", "L_o", "C_o")}
+        out["estimator_updates"] = self.updates.copy()
+        return out

@@ -5,7 +5,8 @@
     [[events]]
     t = 1.0                  # seconds, 0 < t < t_end, increasing
     R = 80.0                 # new plant value(s): R, L, C, V_DC
-    controller = "fixed"     # or "updated": P, Pi, Gamma recomputed for the new plant
+    controller = "fixed"     # or "updated": P, Pi, Gamma recomputed for the new plant,
+                             # or "estimated": the model follows the online estimate
     [[events]]
     t = 2.0
     V_m = 200.0              # new reference setpoints: V_m, omega (or f)
@@ -15,7 +16,11 @@ uses the new controller, and the plant advances with its new values from there. 
 V_m rescales the oscillator state and a change of omega only changes its speed, so the
 reference stays continuous in phase.  The reference part of the controller (Pi's omega C
 term) always follows the current omega; "fixed" keeps the model's R_hat, L_hat, C_hat,
-"updated" sets them to the plant's new values.
+"updated" sets them to the plant's new values, "estimated" hands the model to the online load
+estimator (:mod:`hybrid_inverter.estimator`) from the event on: it is not told the new
+values, and a system already estimating (``estimator = "on"`` in [fixed]) carries on
+without noticing the event.  "fixed" and "updated" stop the estimator ("fixed" keeps the
+model it had reached).
 
 The run is a sequence of segments with constant coefficients: no branch in the step, so
 events cost nothing per step (the kernel only swaps coefficients at segment boundaries).
@@ -45,6 +50,8 @@ __all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenari
 PLANT_FIELDS = PLANT_PARAMETERS
 REFERENCE_FIELDS = ("V_m", "omega", "f")
 DROOP_FIELDS = ("P_star", "Q_star", "k_p", "k_q")  # setpoints and gains of the droop layer
+#: What an event may do to the controller's model (see the module's docstring).
+CONTROLLER_MODES = ("fixed", "updated", "estimated")
 _EVENT_FIELDS = {"t", "controller", *PLANT_FIELDS, *REFERENCE_FIELDS, *DROOP_FIELDS}
 
 
@@ -59,7 +66,7 @@ class Event:
 
     t: float
     changes: dict[str, float]
-    controller: str = "fixed"  # "fixed" or "updated"
+    controller: str = "fixed"  # "fixed", "updated" or "estimated"
 
 
 @dataclass(frozen=True)
@@ -119,11 +126,15 @@ def _event(i: int, raw: Mapping[str, Any], t_end: float, droop_on: bool | None =
     if controller is None:
         if any(n in changes for n in PLANT_FIELDS):
             raise ScenarioError(f"{where}: a change of the plant needs controller = "
-                                "\"updated\" or \"fixed\"")
+                                "\"updated\", \"fixed\" or \"estimated\"")
         controller = "fixed"
-    if controller not in ("updated", "fixed"):
+    if controller not in CONTROLLER_MODES:
         raise ScenarioError(f"{where}: controller = {printable(repr(controller), 60)} must be "
-                            "\"updated\" or \"fixed\"")
+                            "\"updated\", \"fixed\" or \"estimated\"")
+    if controller == "estimated" and droop_on:
+        raise ScenarioError(f"{where}: controller = \"estimated\" is out of range with the "
+                            "droop layer: the estimator fits the load at a fixed reference "
+                            "frequency")
     if not changes and controller == "fixed":
         raise ScenarioError(f"{where}: the event changes nothing")
     return Event(t=float(t), changes=changes, controller=controller)
@@ -228,8 +239,10 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
     shape = np.broadcast_shapes(*(p.shape for _, p in segs))
     segs = [(k, _broadcast_to(p, shape)) for k, p in segs]
     events = jsonio.dumps([dataclasses.asdict(e) for e in scn.events])
+    modes = [None] + [e.controller for e in scn.events]
     return run_with_progress(segs, segs[-1][1], save_every=save_every, block_steps=block_steps,
-                             progress=progress, engine=engine, metrics=metrics, events=events)
+                             progress=progress, engine=engine, metrics=metrics, events=events,
+                             modes=modes)
 
 
 def _broadcast_to(p: Params, shape) -> Params:

@@ -47,7 +47,10 @@ class SimulationResult:
     def summary(self, index=()) -> dict[str, Any]:
         """Metrics and parameters of one system as plain Python values (JSON-ready)."""
         out: dict[str, Any] = {}
-        names = METRIC_NAMES + (droop.METRIC_NAMES if "omega_final" in self.metrics else ())
+        from .estimator import METRIC_NAMES as ESTIMATOR_NAMES
+
+        names = (METRIC_NAMES + (droop.METRIC_NAMES if "omega_final" in self.metrics else ())
+                 + (ESTIMATOR_NAMES if "estimator_updates" in self.metrics else ()))
         for name in names:
             if name not in self.metrics:
                 continue
@@ -134,7 +137,7 @@ def simulate(
 
 
 def run_with_progress(segments, params: Params, *, save_every, block_steps, progress, engine,
-                      metrics, events=None) -> SimulationResult:
+                      metrics, events=None, modes=None) -> SimulationResult:
     """:func:`hybrid_inverter.run.run` with a progress bar, as a :class:`SimulationResult`."""
     from .run import run
 
@@ -142,7 +145,7 @@ def run_with_progress(segments, params: Params, *, save_every, block_steps, prog
 
     def go(advance):
         return run(segments, engine=engine, block_steps=block_steps, save_every=save_every,
-                   progress=advance, metrics=metrics)
+                   progress=advance, metrics=metrics, modes=modes)
 
     if callable(progress):
         out = go(progress)

@@ -167,6 +167,13 @@ class SweepSpec:
         names = list(self.fixed) + [n.split(".")[-1] for n in self.axes]
         return any(n in DROOP_PARAMETERS for n in names)
 
+    @property
+    def estimator(self) -> bool:
+        """Whether the sweep may run the online load estimator (``estimator`` fixed on or
+        swept, or an event with controller = "estimated")."""
+        on = "estimator" in self.axes or float(self.fixed.get("estimator", 0.0)) == 1.0
+        return on or any(e.controller == "estimated" for e in self.events)
+
     def _axis_values_at(self, flat_index) -> dict[str, np.ndarray]:
         idx = np.unravel_index(np.asarray(flat_index, dtype=np.int64), self.shape)
         return {name: self.axes[name][i] for name, i in zip(self.axes, idx, strict=True)}

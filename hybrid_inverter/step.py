@@ -45,7 +45,8 @@ END, K_WIN, N_STOP, K_PREV = (E_ROWS.index(name)
 
 @dataclass(frozen=True)
 class Layout:
-    """What a batch's loop carries: n plant states, law variants, metrics, the droop layer.
+    """What a batch's loop carries: n plant states, law variants, metrics, the droop layer,
+    the load estimator's sums (:mod:`hybrid_inverter.estimator`).
 
     Static (hashable): one compiled program per layout.
     """
@@ -54,13 +55,14 @@ class Layout:
     variants: law_mod.Variants = law_mod.Variants()
     metrics: tuple[str, ...] = metrics_mod.DEFAULT
     droop: bool = False
+    estimator: bool = False
 
     def union(self, other: Layout) -> Layout:
         """A layout that can run both (scheduled runs: every segment shares one)."""
         if self.droop != other.droop or self.metrics != other.metrics:
             raise ValueError("layouts differ in the droop layer or the metrics")
         return Layout(max(self.n, other.n), self.variants.union(other.variants),
-                      self.metrics, self.droop)
+                      self.metrics, self.droop, self.estimator or other.estimator)
 
     @cached_property
     def k_rows(self) -> tuple[str, ...]:
@@ -78,9 +80,12 @@ class Layout:
         n = self.n
         rows = (tuple(f"x{r}" for r in range(n)) + tuple(f"y{r}" for r in range(n))
                 + ("z1", "z2", "cos", "sin") + law_mod.x_rows(self.variants))
+        from . import estimator
+
         for name in self.metrics:
             rows += metrics_mod.REGISTRY[name].rows
-        return rows + (droop.X_ROWS if self.droop else ())
+        return (rows + (droop.X_ROWS if self.droop else ())
+                + (estimator.X_ROWS if self.estimator else ()))
 
     @cached_property
     def k(self) -> dict[str, int]:
@@ -93,7 +98,7 @@ class Layout:
     @cached_property
     def key(self) -> str:
         """A short stable name of the layout (part of compiled kernels' names)."""
-        text = repr((self.n, self.variants, self.metrics, self.droop))
+        text = repr((self.n, self.variants, self.metrics, self.droop, self.estimator))
         return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
@@ -120,6 +125,11 @@ class Ops:
     minimum: Any
     maximum: Any
     not_: Any
+    log: Any
+    cos: Any
+    sin: Any
+    u64: Any  # to uint64 (the noise's counter-based hash: wrapping integer arithmetic)
+    f64: Any  # to float64
     compile: Any = staticmethod(lambda f: f)  # numba: njit each piece
 
 
@@ -141,7 +151,9 @@ class Rows:
 #: The step run on NumPy rows (setup, finish); ``JAX_OPS``, the step traced by JAX (xla and
 #: Pallas engines), is made when first used (the numba engine never imports JAX).
 NUMPY_OPS = Ops(where=np.where, abs=np.abs, sqrt=np.sqrt, minimum=np.minimum,
-                maximum=np.maximum, not_=np.logical_not)
+                maximum=np.maximum, not_=np.logical_not, log=np.log, cos=np.cos, sin=np.sin,
+                u64=lambda a: np.asarray(a).astype(np.uint64),
+                f64=lambda a: np.asarray(a).astype(np.float64))
 
 
 def __getattr__(name: str):
@@ -149,7 +161,9 @@ def __getattr__(name: str):
         import jax.numpy as jnp
 
         ops = Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
-                  maximum=jnp.maximum, not_=jnp.logical_not)
+                  maximum=jnp.maximum, not_=jnp.logical_not, log=jnp.log, cos=jnp.cos,
+                  sin=jnp.sin, u64=lambda a: jnp.asarray(a).astype(jnp.uint64),
+                  f64=lambda a: jnp.asarray(a).astype(jnp.float64))
         globals()["JAX_OPS"] = ops
         return ops
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
@@ -178,6 +192,14 @@ def _no_layer(X, j, act, v):
     return None
 
 
+def _no_draw(K, X, j, kk):
+    return None
+
+
+def _no_sums(X, j, act, v, i, z1, z2):
+    return None
+
+
 def metric_updates(layout: Layout, ops: Ops, window):
     """The loop metrics' updates of ``layout`` whose ``window`` is this one (False: every
     sample, True: the tracking window, "previous": the period before it), as one function."""
@@ -197,7 +219,7 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     False leaves out the windows' bookkeeping (for spans before the earliest window, the
     previous period's).
     """
-    from . import droop
+    from . import droop, estimator, noise
 
     n, x, k = layout.n, layout.x, layout.k
     where = ops.where
@@ -213,15 +235,22 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     in_window = metric_updates(layout, ops, window=True) if window else nothing
     in_prev = metric_updates(layout, ops, window="previous") if window else nothing
     acc = ops.compile(droop.make_accumulate(x, ops) if layout.droop else _no_layer)
+    NOISE, EST = layout.variants.noise, layout.estimator
+    draw = ops.compile(noise.make_draw(k, x, ops) if NOISE else _no_draw)
+    est = ops.compile(estimator.make_accumulate(x, ops, NOISE) if EST else _no_sums)
 
     def advance(K, X, E, j, kk):
         act = kk < E[END, j]
         up = X[UP, j]
+        if NOISE:  # this sample's measurement noise, before the law measures
+            draw(K, X, j, kk)
         u = decide(K, X, j, kk, act)
         v = X[XS[0], j]
         i = X[XS[1], j]
         z1 = X[Z1, j]
         z2 = X[Z2, j]
+        if EST:
+            est(X, j, act, v, i, z1, z2)
         always(X, j, act, v, i, z1, z2, u, up)
         in_window(X, j, act & (kk >= E[K_WIN, j]), v, i, z1, z2, u, up)
         in_prev(X, j, act & (kk >= E[K_PREV, j]) & (kk < E[K_WIN, j]), v, i, z1, z2, u, up)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from . import checks, droop, engines, jsonio
+from . import checks, droop, engines, estimator, jsonio
 from . import metrics as metrics_mod
 from ._text import printable
 from .spec import SweepSpec
@@ -89,9 +89,16 @@ VARIABLES: dict[str, tuple[str, Any, str, str]] = {
 DROOP_VARIABLES: dict[str, tuple[str, Any, str, str]] = _variables(droop.METRICS.values())
 
 
+#: Added for sweeps with the online load estimator (hybrid_inverter.estimator).
+ESTIMATOR_VARIABLES: dict[str, tuple[str, Any, str, str]] = _variables(
+    estimator.METRICS.values())
+
+
 def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:
-    """The result variables of a sweep (the droop layer's too when it is on)."""
-    return {**VARIABLES, **DROOP_VARIABLES} if spec.droop else VARIABLES
+    """The result variables of a sweep (the droop layer's and the estimator's too when they
+    are on)."""
+    return {**VARIABLES, **(DROOP_VARIABLES if spec.droop else {}),
+            **(ESTIMATOR_VARIABLES if spec.estimator else {})}
 
 def chunk_shape_for(shape: tuple[int, ...], chunk_points: int) -> tuple[int, ...]:
     """The largest C-contiguous block of at most ``chunk_points`` points (>= 1 point).

@@ -2,7 +2,9 @@
 rewrite (issue 13): metrics must stay equal to a relative 1e-12, switch counts exactly.
 Re-recorded once since (issue 14), when the ZOH set-up moved from JAX's expm to SciPy's
 (the coefficients differ in the last bit: metrics moved by at most 9e-11 relative, every
-switch count and status stayed the same).
+switch count and status stayed the same).  A value near 0 (a state at a zero crossing) is
+compared to 1e-12 of its batch's largest value instead: builds of NumPy/SciPy differ in the
+last bit of expm (numpy 2.4.6, scipy 1.17.1: 7.5e-13 V on -0.522 V, 1.4e-12 relative).
 
 Regenerate (only when a change of the numbers is intended, and say why in the commit):
     python tests/test_golden.py
@@ -55,9 +57,11 @@ def test_r_load_metrics_equal_the_recorded_main():
             got = np.asarray(now[run][name])
             if name in ("switchings", "status"):
                 np.testing.assert_array_equal(got, want, err_msg=f"{run}: {name}")
-            else:
-                np.testing.assert_allclose(got, want, rtol=RTOL_GOLDEN, atol=0,
-                                           err_msg=f"{run}: {name}")
+            else:  # relative to the value, or to the batch's scale for a value near 0 (a
+                # state at a zero crossing: numpy/SciPy builds differ in the last bit of expm)
+                scale = float(np.nanmax(np.abs(np.asarray(want, float)), initial=0.0))
+                np.testing.assert_allclose(got, want, rtol=RTOL_GOLDEN,
+                                           atol=RTOL_GOLDEN * scale, err_msg=f"{run}: {name}")
 
 
 if __name__ == "__main__":

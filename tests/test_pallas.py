@@ -81,7 +81,8 @@ def test_pallas_records_traces_in_its_kernel():
                                    atol=1e-9, err_msg=name)
 
 
-@pytest.mark.parametrize("kw", [{}, {"k_p": 0.01}, {"load": "RLC", "delay": 2, "dwell": 3}])
+@pytest.mark.parametrize("kw", [{}, {"k_p": 0.01}, {"load": "RLC", "delay": 2, "dwell": 3},
+                                {"noise_v": 1.0, "noise_i": 0.1, "estimator": "on"}])
 @pytest.mark.parametrize("every", [0, 10])
 def test_pallas_kernel_lowers_to_triton_for_cuda_on_a_machine_without_a_gpu(kw, every):
     # JAX sends a pallas_call without compiler parameters to Mosaic GPU, which cannot lower
@@ -111,8 +112,9 @@ def test_status_does_not_rest_on_nan_propagating_through_max(monkeypatch):
 
     p = small_varied_batch()
     ref = simulate(p, engine="xla")
-    ops = step.Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.fmin,
-                   maximum=jnp.fmax, not_=jnp.logical_not)
+    import dataclasses
+
+    ops = dataclasses.replace(step.JAX_OPS, minimum=jnp.fmin, maximum=jnp.fmax)
     monkeypatch.setattr(step, "JAX_OPS", ops)
     monkeypatch.setattr(xla, "JAX_OPS", ops)
     xla._steps.cache_clear()

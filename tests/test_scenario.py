@@ -89,7 +89,8 @@ def test_reference_steps_keep_the_phase_continuous():
     ([{"t": 5.0, "R": 60.0, "controller": "fixed"}], "events must lie in 0 < t < t_end"),
     ([{"t": 0.5, "Rload": 60.0}], "unknown field(s) Rload"),
     ([{"t": 0.5, "R": 60.0}], "needs controller"),
-    ([{"t": 0.5, "R": 60.0, "controller": "maybe"}], "must be \"updated\" or \"fixed\""),
+    ([{"t": 0.5, "R": 60.0, "controller": "maybe"}],
+     "must be \"updated\", \"fixed\" or \"estimated\""),
     ([{"t": 0.5, "R": -60.0, "controller": "fixed"}], "R = -60 is out of range"),
     ([{"R": 60.0, "controller": "fixed"}], "missing t"),
     ([{"t": 0.5, "controller": "fixed"}], "changes nothing"),
@@ -122,7 +123,8 @@ def test_shipped_scenarios_load():
 
     root = Path(__file__).resolve().parent.parent / "scenarios"
     names = {p.stem: load_scenario(p) for p in root.glob("*.toml")}
-    assert {"fig4a_80", "fig4b_80", "reference_steps"} <= set(names)
+    assert {"fig4a_80", "fig4b_80", "reference_steps", "estimated_80"} <= set(names)
+    assert names["estimated_80"].events[0].controller == "estimated"
     assert names["fig4b_80"].events[0].controller == "fixed"
     assert jnp.isclose(names["reference_steps"].events[1].changes["omega"], 100 * np.pi)
 

@@ -53,7 +53,8 @@ def test_shipped_specs_load_and_have_the_promised_grids():
                       "sampling_delay": (13, 4), "sampling_dwell": (13, 8),
                       "pareto_law": (3, 7, 6), "map_rlc": (30, 30),
                       "fixed_controller_rl": (81,), "fixed_controller_rlc": (81,),
-                      "map_rlc_co": (30, 30)}
+                      "map_rlc_co": (30, 30), "fig4c_estimated": (81,),
+                      "estimator_noise": (7, 6)}
     r = load_spec(SWEEPS / "map_r_omega.toml").axes["R"]
     np.testing.assert_allclose(r[1] / r[0], r[-1] / r[-2])  # log scale
 

@@ -15,7 +15,8 @@ FIG4_HELP = f"""\
 The paper's Fig. 4, from the Fig. 3 state (70 V offset), 4 s at 1 MHz, load step at t = 1 s:
   a  50 -> 60 and 50 -> 80 ohm, controller updated at the step (P, Pi, Gamma for the new R)
   b  the same with the controller fixed (R_hat = 50 ohm)
-  c  tracking error at t = 4 s against the load after the step, 10 to 90 ohm, fixed
+  c  tracking error at t = 4 s against the load after the step, 10 to 90 ohm: the fixed,
+     the updated and the estimated controller (online load estimator from t = 0)
 Writes fig4a.png (or b, c) and the numbers as fig4a.json, and prints a table.
 
 examples:
@@ -63,7 +64,8 @@ examples:
 
 def register(sub) -> None:
     """Add the command's parser to ``sub``."""
-    f4 = sub.add_parser("fig4", help="the paper's Fig. 4: load steps, updated/fixed controller",
+    f4 = sub.add_parser("fig4", help="the paper's Fig. 4: load steps, updated/fixed (and "
+                        "estimated) controller",
                         description=FIG4_HELP,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     f4.add_argument("panel", choices=["a", "b", "c"], help="which panel")
@@ -128,12 +130,18 @@ def _cmd_fig4(args) -> int:
                   f"{row['rms_error_at_4s']:.4g}")
     else:
         fig, _, _ = plot_fig4c(drawn)
-        lo, hi = data["tracked_R"] or (float("nan"), float("nan"))
-        print("Fig. 4 (c), load 50 ohm -> R at t = 1 s, fixed controller, error at t = 4 s:")
-        for R, e in zip(drawn["R"][::5], drawn["tracking_error"][::5], strict=True):
-            print(f"  R = {R:5.1f} ohm: {e:10.4g} V")
-        print(f"  within 1 % of V_m for R in [{lo:g}, {hi:g}] ohm; "
-              f"certified (A(R)^T P + P A(R) < 0) for R < {data['certified_R_max']:.4g} ohm")
+        modes = list(drawn["errors"])
+        print("Fig. 4 (c), load 50 ohm -> R at t = 1 s, tracking error at t = 4 s (V):")
+        print("  R (ohm)" + "".join(f"{m:>12}" for m in modes) + "   R estimated (ohm)")
+        for q in range(0, len(drawn["R"]), 5):
+            print(f"  {drawn['R'][q]:7.1f}" + "".join(f"{drawn['errors'][m][q]:12.4g}"
+                                                     for m in modes)
+                  + f"   {drawn['R_estimated'][q]:.5g}")
+        for m in modes:
+            lo, hi = data["by_controller"][m]["tracked_R"] or (float("nan"), float("nan"))
+            print(f"  {m}: within 1 % of V_m for R in [{lo:g}, {hi:g}] ohm")
+        print(f"  fixed: certified (A(R)^T P + P A(R) < 0) for R < "
+              f"{data['certified_R_max']:.4g} ohm")
     save_figure(fig, png, "--out-dir")
     outputs.write_text(js, jsonio.dumps(data, indent=2) + "\n", "--out-dir")
     print(f"wrote {printable(png)} and {printable(js)}")

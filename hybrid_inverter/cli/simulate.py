@@ -39,7 +39,7 @@ examples:
   {PROG} simulate --set load=RL --set L_o=0.02 --set delay=1 --json
 
 A scenario file holds [fixed] values and [[events]] (t, new plant values: load, R, L, C,
-V_DC, L_o, C_o, r_L; new V_m / omega / f; controller = "updated" or "fixed"); --set
+V_DC, L_o, C_o, r_L; new V_m / omega / f; controller = "updated", "fixed" or "estimated"); --set
 overrides its [fixed] values.
 """
 
@@ -182,8 +182,10 @@ def _print_summary(s: dict, fh) -> None:
                      + (f", C_o = {s['C_o']:g} F" if s["load"] == "RLC" else ""))
     if s["r_L"]:
         extra.append(f"r_L = {s['r_L']:g} ohm")
-    law = [f"{k} = {s[k]:g}" for k, off in (("delay", 0), ("dwell", 1), ("hysteresis", 0))
-           if s[k] != off]
+    law = [f"{k} = {s[k]:g}" for k, off in (("delay", 0), ("dwell", 1), ("hysteresis", 0),
+                                             ("noise_v", 0), ("noise_i", 0)) if s[k] != off]
+    if s["noise_v"] or s["noise_i"]:
+        law.append(f"seed = {s['seed']:g}")
     if law:
         extra.append("law: " + ", ".join(law))
     if extra:
@@ -193,6 +195,12 @@ def _print_summary(s: dict, fh) -> None:
     for status in Status:
         if status.label == s["status"] and status != Status.OK:
             lines.append(f"  {status.label}: {status.message}")
+    if "estimator_updates" in s and s["estimator_updates"] >= 0:
+        est = [f"{name} = {s[name + '_estimated']:.6g}" for name in ("R", "L_o", "C_o")
+               if s[name + "_estimated"] is not None]
+        lines.append(f"estimator: {s['estimator_updates']} model updates (every "
+                     f"{s['est_periods']:g} period(s)); at the end "
+                     + (", ".join(est) if est else "no estimate yet"))
     if "omega_final" in s:
         lines[1] = (f"predicted margin at the droop's operating point = "
                     f"{g('predicted_margin', '.4f')} ({verdict})")

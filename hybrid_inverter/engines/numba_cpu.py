@@ -27,9 +27,10 @@ LANES = 32
 
 
 def _sources() -> tuple[str, ...]:
-    from .. import droop, law, metrics, step
+    from .. import droop, estimator, law, metrics, noise, step
 
-    return (__file__, step.__file__, law.__file__, metrics.__file__, droop.__file__)
+    return (__file__, step.__file__, law.__file__, metrics.__file__, droop.__file__,
+            noise.__file__, estimator.__file__)
 
 
 #: Every file whose code the kernels compile.
@@ -79,7 +80,9 @@ def ops():
         _OPS = Ops(where=inline(lambda c, a, b: a if c else b), abs=inline(lambda a: abs(a)),
                    sqrt=inline(lambda a: np.sqrt(a)), minimum=inline(lambda a, b: min(a, b)),
                    maximum=inline(lambda a, b: max(a, b)), not_=inline(lambda a: not a),
-                   compile=inline)
+                   log=inline(lambda a: np.log(a)), cos=inline(lambda a: np.cos(a)),
+                   sin=inline(lambda a: np.sin(a)), u64=inline(lambda a: np.uint64(a)),
+                   f64=inline(lambda a: np.float64(a)), compile=inline)
     return _OPS
 
 
