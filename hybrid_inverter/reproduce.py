@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Claim", "reproduce", "check_outputs", "OUTPUT_FILES", "STORES", "ERRATA",
-           "CONVENTIONS"]
+__all__ = ["Claim", "reproduce", "check_outputs", "sweep_into", "write_report",
+           "render_markdown", "OUTPUT_FILES", "STORES", "REPORT", "ERRATA", "CONVENTIONS"]
 
 #: What a run writes into its folder: these files, and the sweep stores under stores/.
 OUTPUT_FILES = ("fig3.png", "fig4a.png", "fig4b.png", "fig4c.png", "fig5_top.png",
@@ -29,17 +29,40 @@ OUTPUT_FILES = ("fig3.png", "fig4a.png", "fig4b.png", "fig4c.png", "fig5_top.png
 STORES = ("fig5_top", "fig5_bottom", "map_vm_omega")
 
 
-def check_outputs(out_dir: str | os.PathLike) -> None:
-    """Refuse, before any work, a folder where a run would replace what it did not write."""
+#: The report's files are REPORT.md and REPORT.json.
+REPORT = "report"
+
+
+def check_outputs(out_dir: str | os.PathLike, files=OUTPUT_FILES, stores=STORES) -> None:
+    """Refuse, before any work, a folder where a run would replace what it did not write
+    (``files`` in it, sweep ``stores`` under its stores/; the paper's by default)."""
     from .outputs import check_folder, check_target
     from .store import SweepStore
 
     out = check_folder(Path(out_dir), "--out-dir")
-    for name in OUTPUT_FILES:
+    for name in files:
         check_target(out / name, "--out-dir")
     check_folder(out / "stores", "--out-dir")
-    for name in STORES:
+    for name in stores:
         SweepStore(out / "stores" / name).check_usable(replacing=True, what="--out-dir")
+
+
+def sweep_into(out: Path, spec):
+    """Run ``spec`` into the store ``out/stores/<spec.name>`` (replacing what the tool wrote
+    there); its summary (:func:`hybrid_inverter.sweep.run_sweep`) and its data set."""
+    from .sweep import open_sweep, run_sweep
+
+    summary = run_sweep(spec, out / "stores" / spec.name, overwrite=True, progress=False)
+    return summary, open_sweep(out / "stores" / spec.name).load()
+
+
+def write_report(out: Path, report: dict[str, Any], markdown: str, stem: str = REPORT) -> None:
+    """``stem``.json (the report, strict JSON) and ``stem``.md into ``out``."""
+    from .jsonio import dumps
+    from .outputs import write_text
+
+    write_text(out / f"{stem}.json", dumps(report, indent=2) + "\n", "--out-dir")
+    write_text(out / f"{stem}.md", markdown, "--out-dir")
 
 ERRATA = [
     "Gamma: the identity Pi Theta = A Pi + B Gamma fixes Gamma = (2/V_DC) [1 - omega^2 L C, "
@@ -63,7 +86,11 @@ CONVENTIONS = [
 
 @dataclass
 class Claim:
-    figure: str
+    """One row of a report: a statement, what was measured, the criterion and whether the
+    measurement meets it (computed from the run), and the figure's file (or "")."""
+
+    figure: str  # the figure or map it is about
+    paper: str  # the statement checked (the paper's; in the beyond report, this tool's)
     paper: str
     measured: str
     criterion: str
@@ -86,11 +113,8 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     matplotlib.use("Agg")
     from . import paper, plot
     from .certify import certify_P
-    from .jsonio import dumps
-    from .outputs import write_text
     from .params import Params
     from .simulate import simulate
-    from .sweep import open_sweep, run_sweep
 
     out = Path(out_dir)
     check_outputs(out)
@@ -173,10 +197,9 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     for name, (axis, fixed, grid) in grids.items():
         step(name.replace("_", " "))
         spec = _spec(name, {**fixed, "t_end": t_end}, {axis: grid})
-        s = run_sweep(spec, out / "stores" / name, overwrite=True, progress=False)
+        s, ds = sweep_into(out, spec)
         b = s["agreement"]["boundaries"][axis]
-        fig, _ = plot.plot_sweep(open_sweep(out / "stores" / name).load(),
-                            boundaries=s["agreement"]["boundaries"])
+        fig, _ = plot.plot_sweep(ds, boundaries=s["agreement"]["boundaries"])
         plot.save_figure(fig, out / f"{name}.png")
         numbers[name] = {"empirical": b["empirical"], "predicted": b["predicted"],
                          "grid_step": b["grid_step"],
@@ -219,8 +242,8 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     spec = _spec("map_vm_omega", {"t_end": t_end},
                  {"V_m": {"start": 100, "stop": 1000, "num": 19 if quick else 91},
                   "omega": {"start": 100, "stop": 3000, "num": 15 if quick else 60}})
-    s = run_sweep(spec, out / "stores" / "map_vm_omega", overwrite=True, progress=False)
-    fig, _ = plot.plot_sweep(open_sweep(out / "stores" / "map_vm_omega").load())
+    s, ds = sweep_into(out, spec)
+    fig, _ = plot.plot_sweep(ds)
     plot.save_figure(fig, out / "map_vm_omega.png")
     acc = s["agreement"]["confusion"]["accuracy"]
     numbers["map_vm_omega"] = s["agreement"]["confusion"]
@@ -246,29 +269,43 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     report = {"claims": [c.__dict__ for c in claims], "numbers": numbers, "errata": ERRATA,
               "conventions": CONVENTIONS,
               "all_hold": all(c.holds for c in claims)}
-    write_text(out / "report.json", dumps(report, indent=2) + "\n", "--out-dir")
-    write_text(out / "report.md", _markdown(claims, numbers, quick), "--out-dir")
+    write_report(out, report, _markdown(claims, numbers, quick))
     return report
 
 
 def _markdown(claims, numbers, quick) -> str:
-    lines = ["# The paper, reproduced", "",
-             f"{'Quick run (coarser grids)' if quick else 'Full run'}: "
-             f"{numbers['elapsed_s']:.0f} s; horizon {numbers['t_end']:g} s at f_s = 1 MHz. "
-             "Each verdict is computed from this run.", "",
-             "| figure | the paper says | measured | criterion | verdict |",
-             "|---|---|---|---|---|"]
+    return render_markdown(
+        "The paper, reproduced",
+        [f"{'Quick run (coarser grids)' if quick else 'Full run'}: "
+         f"{numbers['elapsed_s']:.0f} s; horizon {numbers['t_end']:g} s at f_s = 1 MHz. "
+         "Each verdict is computed from this run."],
+        claims,
+        [("Errata in the paper that the tool corrects",
+          [f"{i}. {e}" for i, e in enumerate(ERRATA, 1)]),
+         ("Conventions the paper leaves open, as fixed here", [f"- {c}" for c in CONVENTIONS])])
+
+
+def render_markdown(title: str, intro: list[str], claims: list[Claim],
+                    sections: list[tuple[str, list[str]]] = (), *,
+                    columns: tuple[str, str] = ("figure", "the paper says")) -> str:
+    """A report: the title, ``intro`` lines, the table of claims (``columns`` name its first
+    two), the figures, then each (heading, lines) of ``sections``."""
     def cell(text):
         return text.replace("|", "\\|")  # a table cell: ||Gamma|| must not split it
 
+    lines = [f"# {title}", "", *intro, "",
+             f"| {columns[0]} | {columns[1]} | measured | criterion | verdict |",
+             "|---|---|---|---|---|"]
     for c in claims:
         fig = f"[{c.figure}]({c.image})" if c.image else c.figure
         lines.append(f"| {fig} | {cell(c.paper)} | {cell(c.measured)} | {cell(c.criterion)} | "
                      f"{'holds' if c.holds else 'DOES NOT HOLD'} |")
     lines += ["", "## Figures", ""]
-    lines += [f"![{c.figure}]({c.image})" for c in claims if c.image]
-    lines += ["", "## Errata in the paper that the tool corrects", ""]
-    lines += [f"{i}. {e}" for i, e in enumerate(ERRATA, 1)]
-    lines += ["", "## Conventions the paper leaves open, as fixed here", ""]
-    lines += [f"- {c}" for c in CONVENTIONS]
+    shown: set[str] = set()
+    for c in claims:  # each figure once, under the first claim about it
+        if c.image and c.image not in shown:
+            shown.add(c.image)
+            lines.append(f"![{c.figure}]({c.image})")
+    for heading, body in sections:
+        lines += ["", f"## {heading}", "", *body]
     return "\n".join(lines) + "\n"
