@@ -346,6 +346,22 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
     raise ValueError(f"cannot plot a {len(dims)}-D sweep: slice it to 3 dimensions or fewer")
 
 
+def plot_sweeps_1d(panels, *, ncols: int = 3):
+    """Side by side, one 1-D sweep per panel (:func:`plot_sweep_1d`: error against the axis,
+    tracked or not, the edges of a ``certified_plant`` range), titled by the keys of
+    ``panels`` (title -> data set).  Returns ``(figure, axes)``."""
+    ncols = max(1, min(ncols, len(panels)))
+    nrows = -(-len(panels) // ncols)
+    fig, axes = _subplots(nrows, ncols, figsize=(4.8 * ncols, 3.8 * nrows),
+                          layout="constrained", squeeze=False)
+    for ax, (title, ds) in zip(axes.flat, panels.items(), strict=False):
+        plot_sweep_1d(ds, ax=ax)
+        ax.set_title(title, fontsize="medium")
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    return fig, list(axes.flat)
+
+
 def plot_fig4_load_step(trace, loads, *, t_event=1.0, title="", ax=None):
     """Fig. 4 (a)/(b): |v_C - v_C,ref| (max per reference period) for each load, log scale."""
     if ax is None:
