@@ -53,6 +53,25 @@ def test_shipped_droop_maps():
         assert np.any(ds["status"].values == 2)
 
 
+def test_reproduce_beyond_quick_every_claim_holds(tmp_path):
+    """`hybrid-inverter reproduce --beyond --quick`: every map's figure, the beyond report,
+    every claim holding; the paper's report is not written."""
+    import json
+
+    from hybrid_inverter import beyond
+    from hybrid_inverter.cli import main
+
+    assert main(["reproduce", "--beyond", "--quick", "--out-dir", str(tmp_path)]) == 0
+    rep = json.loads((tmp_path / "report_beyond.json").read_text())
+    assert rep["all_hold"] and rep["size"] == "quick" and len(rep["claims"]) == 17
+    for name in beyond.output_files():
+        if name.endswith(".png"):
+            assert (tmp_path / name).stat().st_size > 10_000, name
+    assert not (tmp_path / "report.md").exists()
+    text = (tmp_path / "report_beyond.md").read_text()
+    assert "DOES NOT HOLD" not in text and "What this run changes" in text
+
+
 def test_reproduce_quick_every_claim_holds(tmp_path):
     """`hybrid-inverter reproduce --quick`: figures, report.md and report.json, all claims."""
     import json

@@ -44,9 +44,15 @@ stability map and the certificate of P, and write the figures, report.md (each c
 the paper beside what was measured and its verdict, computed from the run) and
 report.json into DIR.  Exit status 0 when every claim holds, 1 otherwise.
 
+With --beyond, only the maps beyond the paper instead (sampling rate x delay, dwell,
+Pareto fronts of switchings against error, RL and RLC loads, fixed controllers per load
+type): their figures, report_beyond.md and report_beyond.json into DIR (the paper's
+report there is left alone); the exit status says whether every claim of that report holds.
+
 examples:
   {PROG} reproduce
   {PROG} reproduce --quick --out-dir runs/quick
+  {PROG} reproduce --beyond --quick
 """
 
 
@@ -87,6 +93,8 @@ def register(sub) -> None:
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     rp.add_argument("--quick", action="store_true",
                     help="coarser grids, the same horizons (about a minute)")
+    rp.add_argument("--beyond", action="store_true",
+                    help="the maps beyond the paper instead, into report_beyond.md/.json")
     rp.add_argument("--out-dir", default="reproduce", metavar="DIR",
                     help="where the figures, report.md and report.json go (default reproduce)")
     rp.set_defaults(func=_cmd_reproduce)
@@ -191,7 +199,11 @@ def _cmd_fig6(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from ..reproduce import check_outputs, reproduce
+    if args.beyond:
+        from ..beyond import REPORT, check_outputs
+        from ..beyond import reproduce_beyond as reproduce
+    else:
+        from ..reproduce import REPORT, check_outputs, reproduce
 
     out = check_out_dir(Path(args.out_dir))
     check_outputs(out)  # every file and store it will write, before any work
@@ -202,8 +214,8 @@ def _cmd_reproduce(args) -> int:
         print(f"{c['figure']:<{width}}  {'holds' if c['holds'] else 'DOES NOT HOLD':<13}  "
               f"{c['measured']}")
     held = sum(c["holds"] for c in rep["claims"])
-    print(f"{held} of {len(rep['claims'])} claims hold; wrote {printable(out / 'report.md')}, "
-          f"{printable(out / 'report.json')} and the figures "
+    print(f"{held} of {len(rep['claims'])} claims hold; wrote "
+          f"{printable(out / f'{REPORT}.md')}, {printable(out / f'{REPORT}.json')} and the figures "
           f"({rep['numbers']['elapsed_s']:.0f} s)")
     return 0 if rep["all_hold"] else 1
 

@@ -1,0 +1,560 @@
+"""Beyond the paper in one run: the maps the paper does not draw, with a verdict per claim.
+
+    hybrid-inverter reproduce --beyond            # the shipped specs' grids
+    hybrid-inverter reproduce --beyond --quick    # coarser grids, the same horizons (CI)
+
+Writes into ``--out-dir`` (default ``reproduce/``, beside the paper's report, whose files it
+leaves alone) one PNG per map, ``report_beyond.md`` and ``report_beyond.json``, and the
+sweeps' stores under ``stores/`` (one per shipped spec, named after it).  Each claim is a
+finding of the README's sections beyond the paper (sampling rate and delay, dwell, Pareto
+fronts, loads beyond R, fixed controllers), stated with the quantity measured, a criterion
+and a verdict computed from this run; nothing is written by hand.  The rows, the markdown,
+the checks of the folder and the stores are :mod:`hybrid_inverter.reproduce`'s.
+
+``--quick`` runs each shipped spec on a coarser grid (the section names the axes; the
+report lists every change, computed from the two specs).  The horizons stay the specs'
+own: the physics is slow (A's eigenvalues -4 +/- 943j 1/s), 2 s from rest and 4 s from the
+Fig. 3 start are what the error needs to settle into its band.
+
+Adding a section
+----------------
+One function and one entry of :data:`SECTIONS`::
+
+    def _my_section(ctx: Context) -> list[Claim]:
+        run = ctx.sweep("my_spec", quick={"R": 9})       # a shipped spec; quick: 9 values
+        ctx.figure(plot.plot_sweep(run.ds)[0], "my_spec.png")
+        ctx.numbers["my_spec"] = {...}                    # into report_beyond.json
+        ctx.note("a line under the section's heading in report_beyond.md")
+        return [Claim("my map", "what is claimed", "what was measured", "the criterion",
+                      holds, "my_spec.png")]
+
+    SECTIONS = [..., Section("My section", _my_section, figures=("my_spec.png",),
+                             stores=("my_spec",))]
+
+The entry names every file and store the section writes, so that the whole folder is
+checked before any work (a name not declared there is refused at run time).  Sections next
+in line: "An unknown load: an estimated controller" (Fig. 4 (c) with three controllers, a
+noise map).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .reproduce import Claim, render_markdown, sweep_into, write_report
+from .reproduce import check_outputs as _check_outputs
+
+__all__ = ["Section", "Context", "SweepRun", "SECTIONS", "SIZES", "REPORT", "output_files",
+           "stores", "check_outputs", "reproduce_beyond"]
+
+#: The report's files are REPORT.md and REPORT.json.
+REPORT = "report_beyond"
+#: Grid sizes: the shipped specs' (``full``), ``quick`` (each section's coarser grids),
+#: ``tiny`` (the quick grids cut to each axis's two ends and 20 ms: for tests, where the
+#: claims are computed but need not hold).
+SIZES = ("full", "quick", "tiny")
+#: The horizon of a tiny run (s).
+TINY_T_END = 0.02
+#: Fraction of V_m under which the tracking error counts as tracked (the specs' criterion).
+TRACKED = 0.01
+
+
+@dataclass(frozen=True)
+class Section:
+    """A part of the report: ``run(ctx)`` returns its claims; ``figures`` and ``stores``
+    name everything it writes (checked before any section runs)."""
+
+    title: str
+    run: Callable[[Context], list[Claim]]
+    figures: tuple[str, ...] = ()
+    stores: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """A sweep of a section: the spec that ran, run_sweep's summary, the data set."""
+
+    spec: Any
+    summary: dict[str, Any]
+    ds: Any
+
+
+@dataclass
+class Context:
+    """What a section runs through: sweeps and figures into the folder, numbers, notes."""
+
+    out: Path
+    size: str = "full"
+    numbers: dict[str, Any] = field(default_factory=dict)
+    notes: dict[str, list[str]] = field(default_factory=dict)
+    changes: list[str] = field(default_factory=list)  # what quick / tiny changed
+    log: Callable[[str], None] = print
+    section: Section | None = None
+
+    def sweep(self, name: str, quick: dict[str, Any] | None = None) -> SweepRun:
+        """Run the shipped spec ``name`` into ``stores/<its name>``; with ``quick`` sizes,
+        its axes or fixed values replaced by ``quick``'s (an integer for a range axis keeps
+        the range with that many values)."""
+        from ._toml import read_toml, resolve
+        from .spec import SpecError, parse_spec
+
+        path = resolve(name, "spec")
+        data = read_toml(path, SpecError, "spec")
+        full = parse_spec(data, source=str(path))
+        spec = full
+        if self.size != "full" and quick:
+            axes, fixed = dict(data["axes"]), dict(data.get("fixed", {}))
+            for key, value in quick.items():
+                if key not in axes:
+                    fixed[key] = value
+                elif isinstance(value, int) and isinstance(axes[key], dict):
+                    axes[key] = {**axes[key], "num": value}
+                else:
+                    axes[key] = value
+            spec = parse_spec({**data, "axes": axes, "fixed": fixed}, source=str(path))
+        if self.size == "tiny":
+            import dataclasses
+
+            spec = dataclasses.replace(
+                spec, axes={k: np.unique(v[[0, -1]]) for k, v in spec.axes.items()},
+                fixed={**spec.fixed, "t_end": TINY_T_END})
+            spec.validate_points()
+        if self.section is None or spec.name not in self.section.stores:
+            raise RuntimeError(f"store {spec.name!r} is not declared by its section")
+        self.changes += _changes(full, spec)
+        summary, ds = sweep_into(self.out, spec)
+        return SweepRun(spec, summary, ds)
+
+    def figure(self, fig, name: str) -> None:
+        """Save ``fig`` as ``name`` in the folder (a file the section declares)."""
+        from .plot import save_figure
+
+        if self.section is None or name not in self.section.figures:
+            raise RuntimeError(f"figure {name!r} is not declared by its section")
+        save_figure(fig, self.out / name, "--out-dir")
+
+    def note(self, line: str) -> None:
+        """A line under the running section's heading in the markdown report."""
+        self.notes.setdefault(self.section.title if self.section else "", []).append(line)
+
+
+def _changes(full, spec) -> list[str]:
+    """What a coarser spec changes against the shipped one, one line per value."""
+    out = []
+    for name, values in full.axes.items():
+        used = spec.axes[name]
+        if values.shape != used.shape or not np.array_equal(values, used):
+            out.append(f"{spec.name}: {name} {_span(values)} -> {_span(used)}")
+    for name in sorted(set(full.fixed) | set(spec.fixed)):
+        if full.fixed.get(name) != spec.fixed.get(name):
+            out.append(f"{spec.name}: {name} = {full.fixed.get(name, 'default')} -> "
+                       f"{spec.fixed.get(name, 'default')}")
+    return out
+
+
+def _span(values) -> str:
+    v = np.asarray(values)
+    return f"{v.size} value{'s' if v.size != 1 else ''} ({v.min():.4g} to {v.max():.4g})"
+
+
+def _V_m(spec) -> float:
+    from .params import PARAMETERS
+
+    return float(spec.fixed.get("V_m", PARAMETERS["V_m"].default))
+
+
+def _along(ds, name: str, dims: tuple[str, ...]) -> np.ndarray:
+    """A variable as an array with its dimensions in the order ``dims``."""
+    return np.asarray(ds[name].transpose(*dims).values, dtype=np.float64)
+
+
+def _monotone(a: np.ndarray, axis: int, increasing: bool) -> bool:
+    """Whether every line of ``a`` along ``axis`` is strictly monotone over its finite
+    values (NaN: left out); False when no line has two finite values."""
+    m = np.moveaxis(np.asarray(a, np.float64), axis, -1).reshape(-1, a.shape[axis])
+    compared = False
+    for line in m:
+        v = line[np.isfinite(line)]
+        if v.size < 2:
+            continue
+        compared = True
+        d = np.diff(v)
+        if not (np.all(d > 0) if increasing else np.all(d < 0)):
+            return False
+    return compared
+
+
+def _nearest(values, target: float) -> int:
+    v = np.asarray(values, np.float64)
+    return int(np.argmin(np.abs(np.log(v / target)))) if np.all(v > 0) else 0
+
+
+def _hz(f: float) -> str:
+    return f"{f / 1e6:g} MHz" if f >= 1e6 else f"{f / 1e3:.4g} kHz"
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.1f} %"
+
+
+# -- sampling rate and delay ----------------------------------------------------------------
+
+def _sampling_delay(ctx: Context) -> list[Claim]:
+    from . import plot
+
+    run = ctx.sweep("sampling_delay",
+                    quick={"f_s": {"start": 1e4, "stop": 1e6, "num": 5, "scale": "log"}})
+    ds, v = run.ds, run.summary["verdicts"]
+    ctx.figure(plot.plot_sweep(ds)[0], "sampling_delay.png")
+    dims = ("f_s", "delay")
+    f_s, delay = np.asarray(ds["f_s"].values), np.asarray(ds["delay"].values)
+    fe, fsw = _along(ds, "fundamental_error", dims), _along(ds, "switching_frequency", dims)
+    per = [(r["f_s"], r["prediction_agrees"]) for r in v["per_f_s"]]
+    agree, n = v["all"]["prediction_agrees"], v["all"]["n_predicted"]
+    falls, grows = _monotone(fe, 0, False), _monotone(fe, 1, True)
+    d0 = int(np.argmin(delay))
+    ok = np.isfinite(fe[:, d0]) & (fe[:, d0] > 0)
+    slope = (float(np.polyfit(np.log(f_s[ok]), np.log(fe[ok, d0]), 1)[0])
+             if ok.sum() >= 2 else math.nan)
+    j = _nearest(f_s, 1e6)
+    ctx.numbers["sampling_delay"] = {
+        "verdicts": v, "fundamental_error_falls_with_f_s": falls,
+        "fundamental_error_grows_with_delay": grows, "slope_against_f_s": slope,
+        "fundamental_error": fe.tolist(), "switching_frequency": fsw.tolist(),
+        "f_s": f_s.tolist(), "delay": delay.tolist()}
+    below = [f"{_hz(f)} ({_pct(a)})" for f, a in per if a is not None and a < 1]
+    ctx.note("Predicted verdict against the simulated one, per f_s: "
+             + ", ".join(f"{_hz(f)} {_pct(a)}" for f, a in per) + ".")
+    counts = ", ".join(f"{v['all'][k]} {k}" for k in ("converged", "bounded", "lost"))
+    return [
+        Claim("sampling_delay", "the sampled-data prediction (predicted_verdict) gives the "
+              "simulated three-class verdict (converged / bounded / lost) over f_s x delay",
+              f"agrees at {_pct(agree)} of {n} points (simulated: {counts}); below 100 % at "
+              + (", ".join(below) if below else "no f_s"),
+              "at least 90 % of the points agree",
+              agree is not None and agree >= 0.90, "sampling_delay.png"),
+        Claim("sampling_delay", "what sampling costs, the fundamental error, scales as 1/f_s: "
+              "it falls as f_s rises (at every delay) and grows with the delay (at every f_s)",
+              f"log-log slope against f_s without delay {slope:.3f}; falls with f_s at every "
+              f"delay: {'yes' if falls else 'no'}; grows with the delay at every f_s: "
+              f"{'yes' if grows else 'no'}",
+              "both strictly monotone over the whole grid, slope within 0.1 of -1",
+              bool(falls and grows and abs(slope + 1) <= 0.1), "sampling_delay.png"),
+        Claim("sampling_delay", "a delay also cuts the switching rate",
+              f"at {_hz(f_s[j])}: " + ", ".join(f"{fsw[j, k] / 1e3:.4g} kHz (d = {d:g})"
+                                               for k, d in enumerate(delay)),
+              "the switching frequency falls strictly with the delay at every f_s",
+              _monotone(fsw, 1, False), "sampling_delay.png"),
+    ]
+
+
+def _sampling_dwell(ctx: Context) -> list[Claim]:
+    from . import plot
+    from .verdict import Verdict
+
+    run = ctx.sweep("sampling_dwell",
+                    quick={"f_s": {"start": 1e4, "stop": 1e6, "num": 5, "scale": "log"},
+                           "dwell": [1, 2, 4, 8]})
+    ds = run.ds
+    ctx.figure(plot.plot_sweep(ds)[0], "sampling_dwell.png")
+    dims = ("f_s", "dwell")
+    f_s, m = np.asarray(ds["f_s"].values), np.asarray(ds["dwell"].values)
+    fsw, err = _along(ds, "switching_frequency", dims), _along(ds, "tracking_error", dims)
+    fe, verdict = _along(ds, "fundamental_error", dims), _along(ds, "verdict", dims)
+    lost = verdict == Verdict.LOST
+    capped = bool(np.all(fsw <= f_s[:, None] / m[None, :] * (1 + 1e-12)))
+    rate_falls = _monotone(fsw, 1, False)
+    err_grows = _monotone(np.where(lost, np.nan, err), 1, True)
+    j, i = _nearest(f_s, 1e6), _nearest(f_s, 1e5)
+    k1 = int(np.argmin(m))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = fe[i] / fe[i, k1]
+    lead = 3 * m - 2
+    keep = ~lost[i] & np.isfinite(ratio)
+    off = np.abs(ratio / lead - 1)
+    lead_holds = bool(keep.sum() >= 2 and np.all(off[keep] <= 0.10))
+    ctx.numbers["sampling_dwell"] = {
+        "verdicts": run.summary["verdicts"], "switching_frequency": fsw.tolist(),
+        "tracking_error": err.tolist(), "fundamental_error": fe.tolist(),
+        "f_s": f_s.tolist(), "dwell": m.tolist(), "capped_at_f_s_over_m": capped,
+        "switching_falls_with_dwell": rate_falls, "error_grows_with_dwell": err_grows,
+        "lead_f_s": float(f_s[i]), "lead_ratio": ratio.tolist()}
+    n_lost = int(lost.sum())
+    lost_at = f" (at f_s up to {_hz(f_s[np.any(lost, 1)].max())})" if n_lost else ""
+    return [
+        Claim("sampling_dwell", "a minimum dwell of m samples divides the switching rate: "
+              "it falls with m at every f_s and never exceeds f_s / m",
+              f"at {_hz(f_s[j])}: " + ", ".join(f"{fsw[j, k] / 1e3:.4g} kHz (m = {x:g})"
+                                               for k, x in enumerate(m)),
+              "strictly falling in m at every f_s, every point at most f_s / m",
+              bool(rate_falls and capped), "sampling_dwell.png"),
+        Claim("sampling_dwell", "at the price of a larger error: the tracking error grows "
+              "with m at every f_s (where the loop is not lost)",
+              f"at {_hz(f_s[j])}: " + ", ".join(f"{err[j, k]:.3g} V (m = {x:g})"
+                                               for k, x in enumerate(m))
+              + f"; lost at {n_lost} of {lost.size} points{lost_at}",
+              "strictly growing in m at every f_s, lost points left out",
+              err_grows, "sampling_dwell.png"),
+        Claim("sampling_dwell", "a lead for the theory (measured, not derived): the "
+              "fundamental error with a dwell of m is (3m - 2) times the dwell-1 one",
+              f"at {_hz(f_s[i])}: " + ", ".join(f"{ratio[k]:.3g} vs {lead[k]:g} (m = {x:g})"
+                                               for k, x in enumerate(m) if keep[k]),
+              "within 10 % at f_s = 100 kHz, at every dwell not lost",
+              lead_holds and math.isclose(f_s[i], 1e5, rel_tol=1e-9), "sampling_dwell.png"),
+    ]
+
+
+# -- Pareto fronts ----------------------------------------------------------------------------
+
+def _pareto(ctx: Context) -> list[Claim]:
+    from . import plot
+
+    run = ctx.sweep("pareto_law", quick={"f_s": [1e5, 1e6], "hysteresis": [0.0, 1.0, 4.0, 8.0],
+                                         "dwell": [1, 2, 4, 8]})
+    ds = run.ds
+    fig, _, fr = plot.plot_pareto(ds)
+    ctx.figure(fig, "pareto_law.png")
+    f_s = np.asarray(ds["f_s"].values)
+    target = float(f_s[_nearest(f_s, 1e6)])
+    limit = TRACKED * _V_m(run.spec)
+    front = next((f["front"] for f in fr if f["group"].get("f_s") == target), [])
+    plain = {"rate": math.nan, "error": math.nan}
+    if 0.0 in ds["hysteresis"].values and 1.0 in ds["dwell"].values:
+        p = ds.sel(f_s=target, hysteresis=0.0, dwell=1.0)
+        plain = {"rate": float(p["switching_frequency"]), "error": float(p["tracking_error"])}
+    good = [p for p in front if p["error"] < limit]
+    best = min(good, key=lambda p: p["rate"]) if good else None
+    factor = plain["rate"] / best["rate"] if best else math.nan
+    better = [p for p in front if p["rate"] < plain["rate"] and p["error"] < plain["error"]]
+    ctx.numbers["pareto_law"] = {"fronts": [{"group": f["group"], "front": f["front"]}
+                                            for f in fr],
+                                 "plain_law": plain, "f_s": target, "best_below_1pct": best,
+                                 "fewer_switchings_factor": factor}
+
+    def point(p):
+        return (f"{p['rate'] / 1e3:.4g} kHz at {p['error']:.3g} V (h = {p['hysteresis']:g} A, "
+                f"m = {p['dwell']:g})")
+
+    for f in fr:
+        ctx.note(f"Front at f_s = {_hz(f['group']['f_s'])}: "
+                 + "; ".join(point(p) for p in f["front"]) + ".")
+    shown = f"plain law {plain['rate'] / 1e3:.4g} kHz at {plain['error']:.3g} V"
+    return [
+        Claim("pareto_law", f"at Table I's f_s ({_hz(target)}) hysteresis or a dwell "
+              "switches at least 4 times less than the plain law for a tracking error still "
+              "below 1 % of V_m",
+              f"{shown}; least switching below {limit:.3g} V: "
+              + (f"{point(best)}, {factor:.3g} times fewer" if best else "none"),
+              "a usable point (not lost) with error < 1 % of V_m at 1/4 of the plain law's "
+              "switching frequency or less",
+              bool(best and factor >= 4 and math.isclose(target, 1e6)), "pareto_law.png"),
+        Claim("pareto_law", f"the plain law is not on the front at {_hz(target)}: a setting "
+              "switches less and errs less",
+              f"{shown}; " + (f"{point(better[-1])}" if better else "no point beats it"),
+              "a usable point with both a lower switching frequency and a lower error",
+              bool(better), "pareto_law.png"),
+    ]
+
+
+# -- loads beyond R --------------------------------------------------------------------------------
+
+#: The load maps: spec, what it is, the axes coarsened by quick, the agreement required of
+#: the sampled-data prediction (lower where the clipping estimate is cruder, README).
+LOAD_MAPS = (("map_rl", "RL load, R x L_o", ("R", "L_o"), 0.95),
+             ("map_rlc", "RLC load, R x L_o (C_o resonant at 60 Hz)", ("R", "L_o"), 0.90),
+             ("map_rlc_co", "RLC load detuned, R x C_o", ("R", "C_o"), 0.85))
+
+
+def _loads(ctx: Context) -> list[Claim]:
+    from . import plot
+
+    claims = []
+    for name, what, axes, required in LOAD_MAPS:
+        run = ctx.sweep(name, quick=dict.fromkeys(axes, 12))
+        ctx.figure(plot.plot_sweep(run.ds)[0], f"{name}.png")
+        conf = run.summary["agreement"]["confusion"]
+        v = run.summary["verdicts"]["all"]
+        stable = conf["predicted_stable_and_tracked"] + conf["predicted_stable_not_tracked"]
+        ctx.numbers[name] = {"confusion": conf, "verdicts": v}
+        image = f"{name}.png"
+        claims += [
+            Claim(name, f"Theorem 1, generalised to the {what.split(',')[0]}, is sufficient: "
+                  "every point with V_m ||Gamma|| < 1 tracks",
+                  f"{stable} of {run.spec.n_points} points predicted stable, "
+                  f"{conf['predicted_stable_not_tracked']} of them not tracked; "
+                  f"{conf['predicted_unstable_but_tracked']} tracked past the predicted edge "
+                  f"(agreement {_pct(conf['accuracy'])})",
+                  "no point predicted stable fails to track (and some are predicted stable)",
+                  stable > 0 and conf["predicted_stable_not_tracked"] == 0, image),
+            Claim(name, f"{what}: the sampled-data prediction gives the simulated verdict",
+                  f"agrees at {_pct(v['prediction_agrees'])} of {v['n_predicted']} points "
+                  f"(simulated: {v['converged']} converged, {v['bounded']} bounded, "
+                  f"{v['lost']} lost)",
+                  f"at least {100 * required:g} % of the points agree",
+                  v["prediction_agrees"] is not None and v["prediction_agrees"] >= required,
+                  image),
+        ]
+    return claims
+
+
+# -- a fixed controller on other loads ----------------------------------------------------------
+
+#: The fixed-controller sweeps (R_hat = 50 ohm against plant R), per load type.
+FIXED_CONTROLLER = (("R", "fixed_controller_R"), ("RL", "fixed_controller_rl"),
+                    ("RLC", "fixed_controller_rlc"))
+
+
+def _fixed_controller(ctx: Context) -> list[Claim]:
+    from . import plot
+    from .certify import empirical_range, fixed_controller_range
+    from .params import Params
+    from .status import Status
+    from .verdict import Verdict
+
+    claims, panels = [], {}
+    for load, name in FIXED_CONTROLLER:
+        run = ctx.sweep(name, quick={"R": 17})
+        R_hat = float(run.spec.fixed["R_hat"])
+        rng = fixed_controller_range(R_hat, params=Params.create(run.spec.fixed))
+        emp = empirical_range(ctx.out / "stores" / run.spec.name, rng)
+        ds = run.ds
+        R = np.asarray(ds["R"].values)
+        inside = (R > rng.R_min) & (R < rng.R_max)  # NaN ends (no P): nothing certified
+        verdict, status = np.asarray(ds["verdict"].values), np.asarray(ds["status"].values)
+        err = np.asarray(ds["tracking_error"].values, np.float64)
+        tracked = np.asarray(ds["tracked"].values, bool)
+        lost = inside & ((verdict == Verdict.LOST) | (status != Status.OK))
+        at_hat = np.isclose(R, R_hat)
+        hat_ok = bool(at_hat.any() and tracked[at_hat].all() and inside[at_hat].all())
+        worst = float(np.max(err[inside])) if inside.any() else math.nan
+        panels[f"{load} load, controller fixed at R_hat = {R_hat:g} ohm"] = ds.assign(
+            certified_plant=(("R",), inside))
+        cert = (f"({rng.R_min:.4g}, {rng.R_max:.4g})" if np.isfinite(rng.R_min) else "none")
+        span = (f"[{emp['tracked_R_min']:g}, {emp['tracked_R_max']:g}]"
+                if emp["tracked_R_min"] is not None else "none")
+        ctx.numbers[name] = {"certified": rng.to_dict(), "empirical": emp,
+                             "certified_lost": int(lost.sum()),
+                             "max_error_certified": worst,
+                             "tracked_inside_certified": emp["tracked_not_certified"] == 0,
+                             "certified_inside_tracked": emp["certified_not_tracked"] == 0}
+        ctx.note(f"{load}: certified {cert} ohm, tracked {span} ohm on the grid; the tracked "
+                 f"loads lie inside the certified range: "
+                 f"{'yes' if emp['tracked_not_certified'] == 0 else 'no'} "
+                 f"({emp['tracked_not_certified']} tracked outside it); the certified grid "
+                 f"loads all track: {'yes' if emp['certified_not_tracked'] == 0 else 'no'} "
+                 f"({emp['certified_not_tracked']} certified, not tracked).")
+        claims.append(Claim(
+            f"fixed controller, {load}", f"a controller fixed at R_hat = {R_hat:g} ohm on "
+            f"the {load} load tracks at its model and keeps a bounded error (not lost) "
+            "wherever its P is certified for the plant (A(R)^T P_hat + P_hat A(R) < 0)",
+            f"certified {cert} ohm, tracked {span} ohm; of {int(inside.sum())} certified "
+            f"grid loads {emp['certified_and_tracked']} tracked, "
+            f"{emp['certified_not_tracked']} not (error up to {worst:.3g} V), "
+            f"{int(lost.sum())} lost; {emp['tracked_not_certified']} tracked outside",
+            "R_hat certified and tracked; no certified grid load lost (the certificate "
+            "bounds a mismatched controller's error, it does not promise 1 % of V_m)",
+            hat_ok and not lost.any(), "fixed_controller.png"))
+    ctx.figure(plot.plot_sweeps_1d(panels)[0], "fixed_controller.png")
+    ctx.note("Why the claims do not ask for one range inside the other: for a controller "
+             "whose model is not the plant, A(R)^T P_hat + P_hat A(R) < 0 makes the error "
+             "ultimately bounded (the model's mismatch drives it like a disturbance), not "
+             "smaller than 1 % of V_m; and the certificate is only sufficient, so loads "
+             "outside it may track. The lines above say which way each load type falls.")
+    return claims
+
+
+#: The report's sections, in order: one function and one entry each (see the module's
+#: docstring).
+SECTIONS: list[Section] = [
+    Section("Sampling rate and delay", _sampling_delay, ("sampling_delay.png",),
+            ("sampling_delay",)),
+    Section("A minimum dwell", _sampling_dwell, ("sampling_dwell.png",), ("sampling_dwell",)),
+    Section("Fewer switchings for a little error: Pareto fronts", _pareto, ("pareto_law.png",),
+            ("pareto_law",)),
+    Section("Loads beyond R: the generalised predictions", _loads,
+            tuple(f"{m[0]}.png" for m in LOAD_MAPS), tuple(m[0] for m in LOAD_MAPS)),
+    Section("A fixed controller on other loads: certified and tracked", _fixed_controller,
+            ("fixed_controller.png",), tuple(s for _, s in FIXED_CONTROLLER)),
+]
+
+
+def output_files(sections=None) -> tuple[str, ...]:
+    """Every file a run writes into its folder (the sections' figures, the report)."""
+    sections = SECTIONS if sections is None else sections
+    return tuple(f for s in sections for f in s.figures) + (f"{REPORT}.json", f"{REPORT}.md")
+
+
+def stores(sections=None) -> tuple[str, ...]:
+    """Every sweep store a run writes under stores/."""
+    sections = SECTIONS if sections is None else sections
+    return tuple(name for s in sections for name in s.stores)
+
+
+def check_outputs(out_dir: str | os.PathLike, sections=None) -> None:
+    """Refuse, before any work, a folder where a run would replace what it did not write."""
+    _check_outputs(out_dir, output_files(sections), stores(sections))
+
+
+def reproduce_beyond(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
+                     size: str | None = None, sections=None, log=print) -> dict[str, Any]:
+    """Run every section, write the figures and the report; return the report as a dict.
+
+    Args:
+        quick: the coarser grids (``size="quick"``); ``size`` overrides it (:data:`SIZES`).
+        sections: the sections to run (default :data:`SECTIONS`).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .checks import one_of
+
+    size = size if size is not None else ("quick" if quick else "full")
+    one_of("size", size, SIZES)
+    sections = SECTIONS if sections is None else list(sections)
+    out = Path(out_dir)
+    check_outputs(out, sections)
+    ctx = Context(out=out, size=size, log=log)
+    claims: list[Claim] = []
+    elapsed: dict[str, float] = {}
+    t_start = time.perf_counter()
+    for sec in sections:
+        log(f"reproduce --beyond: {sec.title} ({time.perf_counter() - t_start:.0f} s)")
+        ctx.section = sec
+        t0 = time.perf_counter()
+        claims += sec.run(ctx)
+        elapsed[sec.title] = time.perf_counter() - t0
+    ctx.section = None
+    ctx.numbers["elapsed_s"] = time.perf_counter() - t_start
+    ctx.numbers["section_elapsed_s"] = elapsed
+    report = {"claims": [c.__dict__ for c in claims], "numbers": ctx.numbers, "size": size,
+              "quick": size != "full", "changes": ctx.changes, "notes": ctx.notes,
+              "all_hold": all(c.holds for c in claims)}
+    write_report(out, report, _markdown(claims, ctx, sections, size), REPORT)
+    return report
+
+
+def _markdown(claims, ctx: Context, sections, size: str) -> str:
+    mode = {"full": "Full run (the shipped specs' grids)",
+            "quick": "Quick run (coarser grids, the same horizons)",
+            "tiny": "Tiny run (two values per axis, 20 ms: a test, not a result)"}[size]
+    timing = ", ".join(f"{s.title} {ctx.numbers['section_elapsed_s'][s.title]:.0f} s"
+                       for s in sections)
+    body = [(s.title, [f"- {line}" for line in ctx.notes.get(s.title, [])])
+            for s in sections if ctx.notes.get(s.title)]
+    body.append(("What this run changes against the shipped specs",
+                 [f"- {c}" for c in ctx.changes] or ["- nothing: the shipped specs as they are"]))
+    return render_markdown(
+        "Beyond the paper",
+        [f"{mode}: {ctx.numbers['elapsed_s']:.0f} s ({timing}). Every claim is a finding of "
+         "the README's sections beyond the paper, checked again by this run: each verdict "
+         "is computed from it. Horizons: the specs' own (2 s from rest for the sampled-law "
+         "maps, 4 s from the Fig. 3 start for the load maps and fixed controllers)."],
+        claims, body, columns=("map", "claim"))
