@@ -551,10 +551,12 @@ def _markdown(claims, ctx: Context, sections, size: str) -> str:
             for s in sections if ctx.notes.get(s.title)]
     body.append(("What this run changes against the shipped specs",
                  [f"- {c}" for c in ctx.changes] or ["- nothing: the shipped specs as they are"]))
+    horizons = (f"{TINY_T_END:g} s everywhere" if size == "tiny" else "the specs' own (2 s "
+                "from rest for the sampled-law maps, 4 s from the Fig. 3 start for the load "
+                "maps and fixed controllers)")
     return render_markdown(
         "Beyond the paper",
         [f"{mode}: {ctx.numbers['elapsed_s']:.0f} s ({timing}). Every claim is a finding of "
          "the README's sections beyond the paper, checked again by this run: each verdict "
-         "is computed from it. Horizons: the specs' own (2 s from rest for the sampled-law "
-         "maps, 4 s from the Fig. 3 start for the load maps and fixed controllers)."],
+         f"is computed from it. Horizons: {horizons}."],
         claims, body, columns=("map", "claim"))
