@@ -280,14 +280,17 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
     if not isinstance(raw_events, list):
         raise SpecError("events must be an array of tables ([[events]])")
     event_axes = [n for n in axes_raw if n.startswith("events.")]
+    from .scenario import DROOP_FIELDS, PLANT_FIELDS, REFERENCE_FIELDS
+
+    fields = tuple(f for f in PLANT_FIELDS if f != "load") + REFERENCE_FIELDS + DROOP_FIELDS
     for name in event_axes:
         parts = name.split(".")
         if (len(parts) != 3 or not parts[1].isdigit() or int(parts[1]) >= len(raw_events)
-                or parts[2] not in ("R", "L", "C", "V_DC", "V_m", "omega", "f")):
+                or parts[2] not in fields):
             raise SpecError(f"axes.{printable(name, 60)}: an event axis is named "
                             "events.I.FIELD with I the index of an [[events]] entry "
-                            f"(0..{len(raw_events) - 1}) and FIELD one of R, L, C, V_DC, V_m, "
-                            "omega, f")
+                            f"(0..{len(raw_events) - 1}) and FIELD one of "
+                            f"{', '.join(fields)}")
     for name in list(fixed_raw) + [n for n in axes_raw if n not in event_axes] + list(
             overrides or {}):
         if name not in PARAMETERS:

@@ -230,11 +230,11 @@ def test_a_tiny_run_writes_every_file_and_computes_every_verdict(tmp_path):
         assert (tmp_path / "stores" / name).is_dir()
     on_disk = json.loads((tmp_path / "report_beyond.json").read_text())
     assert on_disk["size"] == "tiny" and on_disk["all_hold"] == rep["all_hold"]
-    assert len(on_disk["claims"]) == 17
+    assert len(on_disk["claims"]) == 21
     text = (tmp_path / "report_beyond.md").read_text()
     for c in on_disk["claims"]:
         assert isinstance(c["holds"], bool) and c["measured"] and c["criterion"]
-        assert c["image"] in beyond.output_files()
+        assert c["image"] == "" or c["image"] in beyond.output_files()
         assert f"| {'holds' if c['holds'] else 'DOES NOT HOLD'} |" in text
     assert "t_end = 4.0 -> 0.02" in text  # what the run changed, stated
     assert on_disk["all_hold"] is False  # 20 ms is too short to track: the report says so
