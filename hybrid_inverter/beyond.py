@@ -197,6 +197,12 @@ def _nearest(values, target: float) -> int:
     return int(np.argmin(np.abs(np.log(v / target)))) if np.all(v > 0) else 0
 
 
+def _max(a) -> float:
+    """The largest finite value (NaN where there is none: no estimate, nothing run)."""
+    a = np.asarray(a, np.float64)
+    return float(a[np.isfinite(a)].max()) if np.isfinite(a).any() else math.nan
+
+
 def _hz(f: float) -> str:
     return f"{f / 1e6:g} MHz" if f >= 1e6 else f"{f / 1e3:.4g} kHz"
 
@@ -532,7 +538,7 @@ def _estimated(ctx: Context) -> list[Claim]:
     first_lost = [float(ni[k]) for k in range(ni.size) if not n_tracked[:, k].all()]
     ctx.numbers["estimated"] = {
         "R": R.tolist(), "tracking_error": {m: e.tolist() for m, e in err.items()},
-        "R_estimated": R_est.tolist(), "R_relative_error_max": float(np.nanmax(rel)),
+        "R_estimated": R_est.tolist(), "R_relative_error_max": _max(rel),
         "rl": {"L_o": L_after.tolist(), "tracking_error": rl_err.tolist(),
                "L_o_estimated": L_est.tolist(), "impedance_relative_error": Z_rel.tolist()},
         "noise": {"noise_v": nv.tolist(), "noise_i": ni.tolist(),
@@ -547,8 +553,8 @@ def _estimated(ctx: Context) -> list[Claim]:
         Claim("Fig. 4 (c), estimated", "a controller never told of the load step, estimating "
               "the load from v_C and i_L once per period, tracks every load after it, as the "
               "updated controller does (where the fixed one loses some)",
-              f"estimated: max error {np.nanmax(err['estimated']):.3g} V, tracked "
-              f"{tracked_span('estimated')}; updated: max {np.nanmax(err['updated']):.3g} V, "
+              f"estimated: max error {_max(err['estimated']):.3g} V, tracked "
+              f"{tracked_span('estimated')}; updated: max {_max(err['updated']):.3g} V, "
               f"tracked {tracked_span('updated')}; fixed: tracked {tracked_span('fixed')}, "
               f"{fixed_lost} of {R.size} loads not tracked",
               "estimated and updated below 1 % of V_m at every load; the fixed controller "
@@ -557,7 +563,7 @@ def _estimated(ctx: Context) -> list[Claim]:
                    and np.all(ok["updated"] & (err["updated"] < limit)) and fixed_lost > 0),
               "fig4c_controllers.png"),
         Claim("Fig. 4 (c), estimated", "the estimate converges to the load it was not told",
-              f"R estimated at 4 s within {100 * np.nanmax(rel):.3g} % of the true R at "
+              f"R estimated at 4 s within {100 * _max(rel):.3g} % of the true R at "
               f"every load ({R.size} loads)",
               "within 1 % at every load", bool(np.all(rel < 0.01)), "fig4c_controllers.png"),
         Claim("estimator, RL load", "an RL load stepping its inductance: the estimator "
@@ -571,7 +577,7 @@ def _estimated(ctx: Context) -> list[Claim]:
         Claim("estimator, noise", "with Gaussian noise on the measured v_C and i_L the "
               "estimate stays close and tracking holds up to 1 A of noise on i_L, whatever "
               f"the noise on v_C (up to {nv.max():g} V)",
-              f"R estimated within {100 * np.nanmax(n_rel):.3g} % over the map; tracked "
+              f"R estimated within {100 * _max(n_rel):.3g} % over the map; tracked "
               f"at every noise_v for noise_i <= 1 A: "
               f"{'yes' if n_tracked[:, low].all() else 'no'}; first noise_i not tracked "
               f"everywhere: {f'{min(first_lost):g} A' if first_lost else 'none'}",

@@ -7,7 +7,8 @@ periods it fits, by least squares, a sinusoid at the reference frequency to each
     v_C,k ~ a_v z1_k + b_v z2_k,    i_L,k ~ a_i z1_k + b_i z2_k
 
 on the basis of its own reference oscillator (z1 = V_m sin(omega t), z2 = V_m cos(omega t));
-the sums this needs (sum v z1, v z2, i z1, i z2, z1^2, z1 z2, z2^2) are state rows updated
+the sums this needs (sum v z1, v z2, i z1, i z2, z1^2, z1 z2, z2^2, and v^2 for the fit's
+residual) are state rows updated
 at every sample inside the engines' loop (:func:`make_accumulate`, part of the one step).
 In phasors (x(t) = Re(X e^{j omega t})) V = b_v - j a_v, I_L = b_i - j a_i (the common
 scale V_m cancels below), and the load draws what the filter capacitor does not:
@@ -25,8 +26,14 @@ type (:func:`fit`):
 At the end of each window (every ``est_periods`` round(f_s / f) samples from the start of
 the estimation) the model's values are replaced by the fit, the controller (P, Pi, Gamma
 and the law's g, h) is designed anew for it (:func:`hybrid_inverter.theory.solve`, the
-same design as at the start), and the sums restart.  A fit that is not physical (a
-non-positive or non-finite value, or no voltage to divide by) leaves the model as it was.
+same design as at the start), and the sums restart.  A window that is not a steady
+sinusoid (more than :data:`RESIDUAL_MAX` of v_C's energy off the fit: a transient) leaves
+the model as it was, and so does a value that is not physical (non-positive, non-finite).
+
+RL loads need an accurate C_hat: at Table I the filter's omega C is about 0.94 S against the
+load's 0.02 S, so the load's susceptance is a small difference of large terms (C_hat off
+by 0.1 % moves the fitted L_o of a 50 ohm + 20 mH load to 26 mH; R is unaffected).  For RLC,
+C_o absorbs an error in C_hat (the plant depends on C + C_o only).
 The update runs between spans of the engine's loop (:mod:`hybrid_inverter.run`), once per
 window: the step itself only accumulates.
 
@@ -41,11 +48,18 @@ import numpy as np
 
 from .metrics import Metric
 
-__all__ = ["X_ROWS", "METRICS", "METRIC_NAMES", "make_accumulate", "fit", "window_samples",
-           "reset"]
+__all__ = ["X_ROWS", "RESIDUAL_MAX", "METRICS", "METRIC_NAMES", "make_accumulate", "fit",
+           "admittance", "residual", "window_samples", "reset"]
 
 #: The accumulated sums of the current window.
-X_ROWS = ("est_vz1", "est_vz2", "est_iz1", "est_iz2", "est_z11", "est_z12", "est_z22")
+X_ROWS = ("est_vz1", "est_vz2", "est_iz1", "est_iz2", "est_z11", "est_z12", "est_z22",
+          "est_vv")
+#: Largest share of v_C's energy in a window that the fitted sinusoid may leave unexplained:
+#: above it the window is a transient (or drowned in noise) and the model is not updated.
+#: 5 %: the 70 V start offset of Fig. 3 (a 150 Hz oscillation) is rejected until it has
+#: decayed to about 40 V; Gaussian noise of noise_v adds noise_v^2 / (V_m^2 / 2) (2.6 % at
+#: 20 V).
+RESIDUAL_MAX = 0.05
 
 #: Per-system outputs of a run with the estimator (NaN where a system never estimated).
 METRICS: dict[str, Metric] = {m.name: m for m in (
@@ -62,7 +76,7 @@ def make_accumulate(x: dict[str, int], ops, noise: bool):
     (v, i the true state; the noise rows of :mod:`hybrid_inverter.noise` added if on)."""
     from . import noise as noise_mod
 
-    VZ1, VZ2, IZ1, IZ2, Z11, Z12, Z22 = (x[r] for r in X_ROWS)
+    VZ1, VZ2, IZ1, IZ2, Z11, Z12, Z22, VV = (x[r] for r in X_ROWS)
     NV, NI = (x[r] for r in noise_mod.X_ROWS) if noise else (-1, -1)
     where = ops.where
 
@@ -80,6 +94,7 @@ def make_accumulate(x: dict[str, int], ops, noise: bool):
         X[Z11, j] = X[Z11, j] + w * z1 * z1
         X[Z12, j] = X[Z12, j] + w * z1 * z2
         X[Z22, j] = X[Z22, j] + w * z2 * z2
+        X[VV, j] = X[VV, j] + vw * v
 
     return accumulate
 
@@ -117,16 +132,29 @@ def admittance(sums: dict[str, np.ndarray], omega, C_hat) -> np.ndarray:
     return np.where(ok & (np.abs(V) > 0) & np.isfinite(Y), Y, np.nan + 0j)
 
 
+def residual(sums: dict[str, np.ndarray]) -> np.ndarray:
+    """The share of v_C's energy in the window that the least-squares sinusoid leaves
+    unexplained (1 where there is nothing to fit)."""
+    z11, z12, z22 = sums["est_z11"], sums["est_z12"], sums["est_z22"]
+    s1, s2, vv = sums["est_vz1"], sums["est_vz2"], sums["est_vv"]
+    det = z11 * z22 - z12 * z12
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a, b = (z22 * s1 - z12 * s2) / det, (z11 * s2 - z12 * s1) / det
+        r = 1.0 - (a * s1 + b * s2) / vv  # the fit's energy is [a b] . [s1 s2]
+    return np.where(np.isfinite(r) & (vv > 0), np.clip(r, 0.0, 1.0), 1.0)
+
+
 def fit(load: str, Y: np.ndarray, omega, L_o_hat) -> dict[str, np.ndarray]:
-    """The load's values from its admittance ``Y`` (NaN where the fit is not physical):
-    ``R`` for every type, ``L_o`` for RL, ``C_o`` for RLC (with the model's ``L_o_hat``)."""
+    """The load's values from its admittance ``Y`` (each NaN where it is not physical, the
+    others kept): ``R`` for every type, ``L_o`` for RL, ``C_o`` for RLC (with the model's
+    ``L_o_hat``)."""
     omega = np.asarray(omega, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         if load == "RL":
             Z = 1.0 / Y
             R, L_o = Z.real, Z.imag / omega
-            good = (R > 0) & (L_o > 0) & np.isfinite(R) & np.isfinite(L_o)
-            return {"R": np.where(good, R, np.nan), "L_o": np.where(good, L_o, np.nan)}
+            return {"R": np.where((R > 0) & np.isfinite(R), R, np.nan),
+                    "L_o": np.where((L_o > 0) & np.isfinite(L_o), L_o, np.nan)}
         G = Y.real
         R = np.where((G > 0) & np.isfinite(G), 1.0 / G, np.nan)
         if load == "RLC":

@@ -2,10 +2,10 @@
 
 At sample k the controller measures v_C,k + noise_v n1 and i_L,k + noise_i n2, where
 (n1, n2) are two independent standard normals drawn by the Box-Muller transform from two
-uniforms; the uniforms are the top 53 bits of the splitmix64 sequence seeded with
-``seed``, elements 2k and 2k + 1 (a counter-based generator: the draw at sample k
-depends only on seed and k, not on the batch, the chunking, the block size or the
-engine's loop).  The noise enters the switching law (both measurements) and the online
+uniforms in (0, 1]; the uniforms are the top 53 bits of elements 2k + 1 and 2k + 2 of the
+splitmix64 sequence whose state starts at splitmix64(seed) (a counter-based generator:
+the draw at sample k depends only on seed and k, not on the batch, the chunking, the block
+size or the engine's loop).  The noise enters the switching law (both measurements) and the online
 load estimator (:mod:`hybrid_inverter.estimator`); the plant and the metrics see the
 true state.  Points of a sweep that share a seed share the noise sequence (common random
 numbers: a map over noise levels scales the same draws); make ``seed`` an axis for
@@ -37,7 +37,7 @@ _M2 = np.uint64(0x94D049BB133111EB - 2**63)
 _S30, _S27, _S31, _S11, _S63 = (np.uint64(s) for s in (30, 27, 31, 11, 63))
 _ONE, _TWO = np.uint64(1), np.uint64(2)
 _UNIT = 2.0 ** -53  # 53 bits -> [0, 1)
-_HALF_UNIT = 2.0 ** -54  # centre of a bin: the uniform lies in (0, 1), never 0
+_HALF_UNIT = 2.0 ** -54  # centre of a bin: the uniform lies in (0, 1], never 0
 _TWO_PI = 2.0 * math.pi
 
 

@@ -82,8 +82,9 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
             ``"estimated"``; the first segment's is ignored: there each system's
             ``estimator`` parameter decides).  ``"estimated"``: the model follows the load
             estimator (:mod:`hybrid_inverter.estimator`) from the segment's start (a system
-            already estimating carries on, its windows unchanged); ``"fixed"`` stops it and
-            keeps the model it has, ``"updated"`` stops it at the segment's own model.
+            already estimating carries on, its windows unchanged unless the reference or
+            the window changes); ``"fixed"`` stops it and keeps the model it has,
+            ``"updated"`` stops it at the segment's own model; None leaves it as it is.
 
     Returns:
         An :class:`Outcome` with flat metrics (:func:`hybrid_inverter.program.finish`).
@@ -144,18 +145,23 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         phase = phase + np.asarray(fp.reference.omega) * (k1 - k0) / np.asarray(fp.run.f_s)
         prog, k = seg, k0
         while True:  # pieces between the estimator's updates (one piece without it)
-            k_next = k1 if est is None else est.next_update(k, k1)
+            k_next = k1 if est is None else est.next_update(k, k1, prog)
             prog = advance(prog, k, k_next, j + 1 == len(segments) and k_next == k1)
             k = k_next
+            if est is not None and est.due(k, prog).any():  # also a window ending at an
+                fp, prog = est.update(fp, prog, k)          # event or at the end
             if k >= k1:
                 break
-            fp, prog = est.update(fp, prog, k)
     raw: dict[str, Any] | None = None
     if traces:
         raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
     out = program.finish(prog)
     if est is not None:
         out.update(est.metrics())
+        ran = out["estimator_updates"] >= 0  # a model that moved: no sampled prediction
+        out["predicted_error_sampled"] = np.where(ran, np.nan, out["predicted_error_sampled"])
+        out["predicted_verdict"] = np.where(ran, -1, out["predicted_verdict"]).astype(
+            out["predicted_verdict"].dtype)
     return Outcome(program=prog, metrics=out, trace=raw, engine=used)
 
 
@@ -172,27 +178,38 @@ class _Estimation:
         self.anchor = np.zeros(n, np.int64)
         self.window = window_samples(p0.run.f_s, p0.reference.omega,
                                      p0.controller.est_periods)
+        self.reference = (np.asarray(p0.reference.omega), np.asarray(p0.reference.V_m))
         self.model: dict[str, np.ndarray] = {}  # hat name -> values (NaN: none estimated)
+        self.estimates: dict[str, np.ndarray] = {}  # the last fits (outlive "updated")
         self.updates = np.where(self.on, 0, -1).astype(np.int64)
 
     def enter(self, fp: Params, mode, k0: int, prog):
-        """The parameters of a segment starting at ``k0`` in ``mode`` (None: the first), and
-        the program before it with the sums of the systems that start estimating cleared."""
+        """The parameters of a segment starting at ``k0`` in ``mode`` (None: the first
+        segment, or an event that leaves the estimator as it is), and the program before it
+        with the sums of the systems that start a window afresh cleared: those that start
+        estimating, and those whose reference (omega, V_m) or window changes here (a window
+        across such a change would fit two different sinusoids)."""
         from .estimator import reset, window_samples
 
+        window = window_samples(fp.run.f_s, fp.reference.omega, fp.controller.est_periods)
+        omega, V_m = np.asarray(fp.reference.omega), np.asarray(fp.reference.V_m)
+        changed = ((window != self.window) | (omega != self.reference[0])
+                   | (V_m != self.reference[1]))
+        self.window, self.reference = window, (omega, V_m)
         if mode == "estimated":
-            start = ~self.on
-            self.anchor = np.where(start, k0, self.anchor)
+            start = ~self.on | changed
             self.on = np.ones_like(self.on)
             self.updates = np.where(self.updates < 0, 0, self.updates)
-            if prog is not None:
-                prog = reset(prog, np.nonzero(start)[0])
-        elif mode is not None:
+        elif mode in ("fixed", "updated"):
+            start = np.zeros_like(self.on)
             self.on = np.zeros_like(self.on)
             if mode == "updated":
                 self.model = {}
-        self.window = window_samples(fp.run.f_s, fp.reference.omega,
-                                     fp.controller.est_periods)
+        else:
+            start = self.on & changed
+        self.anchor = np.where(start, k0, self.anchor)
+        if prog is not None and start.any():
+            prog = reset(prog, np.nonzero(start)[0])
         return self._apply(fp), prog
 
     def _apply(self, fp: Params) -> Params:
@@ -203,49 +220,56 @@ class _Estimation:
                    for name, v in self.model.items()}
         return dataclasses.replace(fp, controller=dataclasses.replace(ctl, **changes))
 
-    def _due(self, k: int) -> np.ndarray:
-        return self.on & (k > self.anchor) & ((k - self.anchor) % self.window == 0)
+    def due(self, k: int, prog) -> np.ndarray:
+        """The systems whose window ends at sample ``k`` (within their own run)."""
+        return (self.on & (k > self.anchor) & ((k - self.anchor) % self.window == 0)
+                & (k <= prog.E[END]))
 
-    def next_update(self, k: int, k1: int) -> int:
+    def next_update(self, k: int, k1: int, prog) -> int:
         """The next update sample after ``k`` (``k1`` if none comes before it)."""
-        if not self.on.any():
-            return k1
-        a, w = self.anchor[self.on], self.window[self.on]
+        a, w = self.anchor, self.window
         nxt = a + ((k - a) // w + 1) * w
-        return int(min(k1, nxt.min()))
+        live = self.on & (nxt <= prog.E[END])
+        return int(min(k1, nxt[live].min())) if live.any() else k1
 
     def update(self, fp: Params, prog, k: int):
         """At sample ``k``: fit the due systems' loads; the parameters with the model they
         give, and the program with their controllers designed for it and their sums
-        restarted."""
-        from .estimator import X_ROWS, admittance, fit, reset
+        restarted.  A window that is not a steady sinusoid (a transient: more than
+        :data:`~hybrid_inverter.estimator.RESIDUAL_MAX` of v_C's energy off the fit) or a
+        value that is not physical leaves that value of the model as it was."""
+        from .estimator import RESIDUAL_MAX, X_ROWS, admittance, fit, reset, residual
         from .params import MODEL_NAME
         from .plant import groups
 
-        due = self._due(k)
+        due = self.due(k, prog)
         lay = self.layout
         sums = {r: prog.X[lay.x[r]] for r in X_ROWS}
         Y = admittance(sums, fp.reference.omega, fp.controller.C_hat)
+        steady = residual(sums) <= RESIDUAL_MAX
         n = due.size
         for load, idx in groups(fp.plant.load):
-            idx = idx[due[idx]]
+            idx = idx[due[idx] & steady[idx]]
             if not idx.size:
                 continue
             values = fit(load.name, Y[idx], np.asarray(fp.reference.omega)[idx],
                          np.asarray(fp.controller.L_o_hat)[idx])
-            good = np.all([np.isfinite(v) for v in values.values()], axis=0)
+            any_good = np.zeros(idx.size, bool)
             for name, v in values.items():
+                good = np.isfinite(v)
+                any_good |= good
                 hat = MODEL_NAME[name]
-                cur = self.model.setdefault(hat, np.full(n, np.nan))
-                cur[idx[good]] = v[good]
-            self.updates[idx[good]] += 1
+                for table in (self.model, self.estimates):
+                    cur = table.setdefault(hat, np.full(n, np.nan))
+                    cur[idx[good]] = v[good]
+            self.updates[idx[any_good]] += 1
         fp = self._apply(fp)
         cols = np.nonzero(due)[0]
         return fp, program.redesign(reset(prog, cols), fp, cols, k)
 
     def metrics(self) -> dict[str, np.ndarray]:
         n = self.updates.size
-        out = {f"{name}_estimated": self.model.get(f"{name}_hat", np.full(n, np.nan))
+        out = {f"{name}_estimated": self.estimates.get(f"{name}_hat", np.full(n, np.nan))
                for name in ("R", "L_o", "C_o")}
         out["estimator_updates"] = self.updates.copy()
         return out

@@ -239,7 +239,11 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
     shape = np.broadcast_shapes(*(p.shape for _, p in segs))
     segs = [(k, _broadcast_to(p, shape)) for k, p in segs]
     events = jsonio.dumps([dataclasses.asdict(e) for e in scn.events])
-    modes = [None] + [e.controller for e in scn.events]
+    # an event that changes no plant value leaves the estimator as it is (its controller
+    # field then defaults to "fixed", which would stop it)
+    modes = [None] + [e.controller if (e.controller != "fixed"
+                                       or any(n in e.changes for n in PLANT_FIELDS)) else None
+                      for e in scn.events]
     return run_with_progress(segs, segs[-1][1], save_every=save_every, block_steps=block_steps,
                              progress=progress, engine=engine, metrics=metrics, events=events,
                              modes=modes)

@@ -141,7 +141,9 @@ def test_the_estimated_controller_tracks_after_unannounced_load_steps():
     m = r.metrics
     assert np.all(m["tracking_error"] < 0.01 * V_M), m["tracking_error"]
     np.testing.assert_allclose(m["R_estimated"], loads, rtol=2e-3)
-    assert np.all(m["estimator_updates"] == 239)  # every period but the last, partial one
+    # every period from the first steady window (the 70 V start is a transient until about
+    # 0.39 s) to the last, which ends at 4.00002 s: after the run
+    assert np.all(m["estimator_updates"] == 216)
     fixed = _step({}, {"R": loads}, "fixed").metrics["tracking_error"]
     assert np.all(fixed[1:] > 0.2 * V_M)
 
@@ -150,8 +152,12 @@ def test_the_estimated_controller_follows_an_rl_load_stepping_its_inductance():
     L_after = np.array([5e-3, 60e-3])
     m = _step({"estimator": 1.0, "load": 1.0}, {"L_o": L_after}).metrics
     assert np.all(m["tracking_error"] < 0.01 * V_M), m["tracking_error"]
-    np.testing.assert_allclose(m["L_o_estimated"], L_after, rtol=0.05)
-    np.testing.assert_allclose(m["R_estimated"], 50.0, rtol=5e-3)
+    # the impedance R + j omega L_o to 1 % (L_o alone is ill-conditioned where omega L_o
+    # is small beside R: 1.9 ohm at 5 mH)
+    Z = 50.0 + 1j * OMEGA * L_after
+    Z_est = m["R_estimated"] + 1j * OMEGA * m["L_o_estimated"]
+    assert np.all(np.abs(Z_est - Z) / np.abs(Z) < 0.01), Z_est
+    np.testing.assert_allclose(m["L_o_estimated"], L_after, rtol=0.1)
 
 
 def test_the_estimated_controller_tracks_with_measurement_noise():
@@ -162,19 +168,36 @@ def test_the_estimated_controller_tracks_with_measurement_noise():
 
 
 def test_an_estimated_event_starts_the_estimator_and_a_fixed_one_stops_it():
-    # from the event at t = 0.1 s only: 5 whole periods to 0.2 s; a fixed event at 0.15 s
-    # stops it after 3 (its model stays the estimate)
-    r = run_scenario(Scenario(values={"t_end": 0.2}, events=(
-        Event(0.1, {"R": 30.0}, "estimated"),)), engine="numba")
-    assert int(r.metrics["estimator_updates"]) == 5
-    assert abs(float(r.metrics["R_estimated"]) - 30.0) < 0.5
-    r = run_scenario(Scenario(values={"t_end": 0.2}, events=(
-        Event(0.1, {"R": 30.0}, "estimated"), Event(0.15, {"R": 60.0}, "fixed"))),
-        engine="numba")
-    assert int(r.metrics["estimator_updates"]) == 2
-    off = run_scenario(Scenario(values={"t_end": 0.2}, events=(
-        Event(0.1, {"R": 30.0}, "fixed"),)), engine="numba").metrics
-    assert "estimator_updates" not in off
+    # estimating from the event at t = 0.5 s only: at most the 30 windows after it (those
+    # still in the start's transient are skipped); a fixed event at 0.75 s stops it at 15
+    # windows after the first; the model stays the estimate
+    def run(*events):
+        return run_scenario(Scenario(values={"t_end": 1.0}, events=events),
+                            engine="numba").metrics
+
+    on = run(Event(0.5, {"R": 30.0}, "estimated"))
+    assert 10 <= int(on["estimator_updates"]) <= 30
+    assert abs(float(on["R_estimated"]) - 30.0) < 0.1
+    stopped = run(Event(0.5, {"R": 30.0}, "estimated"), Event(0.75, {"R": 60.0}, "fixed"))
+    assert 0 < int(stopped["estimator_updates"]) <= 15
+    assert int(stopped["estimator_updates"]) < int(on["estimator_updates"])
+    assert abs(float(stopped["R_estimated"]) - 30.0) < 0.5  # not told of the 60 ohm
+    assert "estimator_updates" not in run(Event(0.5, {"R": 30.0}, "fixed"))
+
+
+def test_the_estimator_skips_transients_and_keeps_its_windows_through_reference_events():
+    # the 70 V start is a transient (a 150 Hz oscillation beside the 60 Hz fit): no update
+    # until the fit explains 95 % of v_C's energy; a reference-only event (no controller
+    # field) leaves the estimator on, and restarts its window at the new reference
+    m = run_scenario(parse_scenario({"fixed": {"t_end": 2.0, "estimator": "on",
+                                               "R_hat": 70.0},
+                                     "events": [{"t": 1.0, "V_m": 150.0}]}),
+                     engine="numba").metrics
+    # 59 windows before the event, 59 after it (the one across it is dropped), minus the
+    # transient start
+    assert 60 <= int(m["estimator_updates"]) < 118
+    assert abs(float(m["R_estimated"]) - 50.0) < 0.1
+    assert m["tracking_error"] < 0.01 * 150.0
 
 
 def test_estimator_inputs_are_checked():
@@ -193,3 +216,22 @@ def test_estimator_inputs_are_checked():
         Params.create(noise_v=-1.0)
     with pytest.raises(ParameterError, match="droop"):
         simulate(Params.create(estimator="on", k_p=0.01, t_end=1e-3))
+
+
+def test_a_window_ending_at_an_event_or_at_the_end_is_fitted_and_batch_mates_do_not_matter():
+    # at 50 Hz a window is 20,000 samples: the event at 0.5 s ends one exactly; it is
+    # fitted on the old load (not merged with the next window across the step)
+    def run(t_event, t_end=0.7, **values):
+        return run_scenario(Scenario(values={"t_end": t_end, "f": 50.0, "estimator": 1.0,
+                                             **values},
+                                     events=(Event(t_event, {"R": 20.0}, "estimated"),)),
+                            engine="numba").metrics
+
+    on, off = run(0.5), run(0.5005)
+    assert int(on["estimator_updates"]) == int(off["estimator_updates"])
+    assert abs(float(on["R_estimated"]) - 20.0) < 0.02
+    # a system's estimate does not depend on a longer batch mate
+    alone = run(0.5, t_end=0.9)
+    both = run(0.5, t_end=np.array([0.9, 1.3]))
+    assert int(both["estimator_updates"][0]) == int(alone["estimator_updates"])
+    assert float(both["R_estimated"][0]) == float(alone["R_estimated"])
