@@ -26,7 +26,7 @@ import numpy as np
 from .status import Status
 
 __all__ = ["Solution", "solve", "regulator", "regulator_sampled", "sampling_error",
-           "clipping_loss", "lyapunov", "hurwitz"]
+           "clipping_loss", "lyapunov", "hurwitz", "solve_linear"]
 
 #: Condition number above which the regulator equations count as singular.
 COND_MAX = 1e12
@@ -107,8 +107,21 @@ def _regulator(A, B, s00, s01, s10, s11):
     M[..., 2 * n + 1, n] = 1.0
     rhs = np.zeros(shape + (m,))
     rhs[..., 2 * n] = 1.0
-    # equilibrate rows, then columns (B carries V_DC / 2L, about 1e6, A about 1e3) before
-    # judging the condition: singular means singular, not badly scaled
+    y, ok = solve_linear(M, rhs)
+    Pi = np.stack([y[..., :n], y[..., n:2 * n]], axis=-1)
+    Pi[..., 0, :] = np.where(ok[..., None], [1.0, 0.0], np.nan)  # v_C = z1, exactly
+    return Pi, y[..., 2 * n:], ok
+
+
+def solve_linear(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve the batched square systems M y = rhs: ``(y, solvable)``, NaN where singular.
+
+    Rows, then columns are equilibrated (B carries V_DC / 2L, about 1e6, A about 1e3)
+    before the condition is judged against :data:`COND_MAX`: singular means singular, not
+    badly scaled.
+    """
+    M = np.asarray(M, np.float64)
+    m = M.shape[-1]
     finite = np.all(np.isfinite(M), axis=(-2, -1))
     M = np.where(finite[..., None, None], M, np.eye(m))
     rows = np.max(np.abs(M), axis=-1, keepdims=True)
@@ -120,10 +133,7 @@ def _regulator(A, B, s00, s01, s10, s11):
     ok = finite & (np.linalg.cond(Ms) < COND_MAX)
     Ms = np.where(ok[..., None, None], Ms, np.eye(m))
     y = np.linalg.solve(Ms, rhs[..., None])[..., 0] / cols[..., 0, :]
-    y = np.where(ok[..., None], y, np.nan)
-    Pi = np.stack([y[..., :n], y[..., n:2 * n]], axis=-1)
-    Pi[..., 0, :] = np.where(ok[..., None], [1.0, 0.0], np.nan)  # v_C = z1, exactly
-    return Pi, y[..., 2 * n:], ok
+    return np.where(ok[..., None], y, np.nan), ok
 
 
 def lyapunov(A: np.ndarray, alpha) -> np.ndarray:
