@@ -218,6 +218,8 @@ def test_beyond_refuses_a_stores_folder_it_did_not_write(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stores"]
 
 
+@pytest.mark.slow  # compiles every section's kernels (minutes on a cold numba cache); CI
+# runs the real thing from the installed wheel: reproduce --beyond --quick
 def test_a_tiny_run_writes_every_file_and_computes_every_verdict(tmp_path):
     """Every section on two values per axis and 20 ms: the claims need not hold, but each
     gets a verdict computed from the run, and the files are all written (twice: the tool

@@ -45,7 +45,7 @@ def test_the_law_decides_on_the_noisy_measurement():
     # u_k = -sign(g (x_k + n_k) - h z_k) with n_k the seeded draws, from a trace of every
     # sample: the engine's decisions are the ones computed here from the trace
     p = Params.create(t_end=2e-3, noise_v=3.0, noise_i=0.4, seed=7)
-    r = simulate(p, save_every=1, engine="numba")
+    r = simulate(p, save_every=1, engine="xla")  # (numba = xla: the engines test below)
     prog = program.build(p)
     g0, g1, h1 = (float(prog.k(n)[0]) for n in ("g0", "g1", "h1"))
     h2 = float(prog.x("h2")[0])
@@ -67,7 +67,7 @@ def _z2(tr):
 def test_noise_changes_the_run_and_the_same_seed_gives_the_same_run_in_any_batch():
     base = Params.create(t_end=0.05)
     noisy = dict(t_end=0.05, noise_v=2.0, noise_i=0.2, seed=3)
-    one = simulate(Params.create(noisy), engine="numba").metrics
+    one = simulate(Params.create(noisy), engine="numba").metrics  # bit for bit in a batch
     batch = simulate(Params.create({**noisy, "R": np.array([30.0, 50.0, 70.0])}),
                      engine="numba").metrics
     for name in ("tracking_error", "switchings", "rms_error"):
@@ -148,6 +148,7 @@ def test_the_estimated_controller_tracks_after_unannounced_load_steps():
     assert np.all(fixed[1:] > 0.2 * V_M)
 
 
+@pytest.mark.slow  # its own kernels (RL + estimator); reproduce --beyond checks it too
 def test_the_estimated_controller_follows_an_rl_load_stepping_its_inductance():
     L_after = np.array([5e-3, 60e-3])
     m = _step({"estimator": 1.0, "load": 1.0}, {"L_o": L_after}).metrics

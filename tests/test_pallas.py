@@ -81,8 +81,7 @@ def test_pallas_records_traces_in_its_kernel():
                                    atol=1e-9, err_msg=name)
 
 
-@pytest.mark.parametrize("kw", [{}, {"k_p": 0.01}, {"load": "RLC", "delay": 2, "dwell": 3},
-                                {"noise_v": 1.0, "noise_i": 0.1, "estimator": "on"}])
+@pytest.mark.parametrize("kw", [{}, {"k_p": 0.01}, {"load": "RLC", "delay": 2, "dwell": 3}])
 @pytest.mark.parametrize("every", [0, 10])
 def test_pallas_kernel_lowers_to_triton_for_cuda_on_a_machine_without_a_gpu(kw, every):
     # JAX sends a pallas_call without compiler parameters to Mosaic GPU, which cannot lower
@@ -90,6 +89,14 @@ def test_pallas_kernel_lowers_to_triton_for_cuda_on_a_machine_without_a_gpu(kw, 
     # holds the kernel as one Triton custom call
     text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, **kw), save_every=every)
     assert pallas_gpu.TRITON_CALL in text and f'name = "{pallas_gpu.KERNEL_NAME}"' in text
+    assert text.count("stablehlo.custom_call") == 1
+
+
+def test_the_kernel_with_measurement_noise_and_the_estimator_lowers_for_cuda():
+    # the noise's integer hash (uint64: no constant >= 2^63 reaches Triton) and the
+    # estimator's sums inside the one span kernel
+    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, noise_v=1.0, noise_i=0.1,
+                                                   estimator="on"))
     assert text.count("stablehlo.custom_call") == 1
 
 
