@@ -109,8 +109,9 @@ def reset(prog, cols):
 
 def window_samples(f_s, omega, est_periods) -> np.ndarray:
     """Samples per window: est_periods round(2 pi f_s / omega) (nested for any est_periods)."""
-    n_T = np.maximum(1, np.rint(2.0 * np.pi * np.asarray(f_s) / np.asarray(omega)))
-    return (np.asarray(est_periods) * n_T).astype(np.int64)
+    from .program import period_samples
+
+    return (np.asarray(est_periods) * period_samples(f_s, omega)).astype(np.int64)
 
 
 def admittance(sums: dict[str, np.ndarray], omega, C_hat) -> np.ndarray:

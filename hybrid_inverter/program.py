@@ -32,8 +32,8 @@ from .params import MODEL_NAME, ParameterError, Params, map_leaves
 from .status import Status
 from .step import E_ROWS, END, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
-__all__ = ["Program", "layout_of", "build", "redesign", "window_start", "finish", "circuit_values",
-           "plant_margin", "decide_at", "INT64_MAX"]
+__all__ = ["Program", "layout_of", "build", "redesign", "period_samples", "window_start",
+           "finish", "circuit_values", "plant_margin", "decide_at", "INT64_MAX"]
 
 INT64_MAX = np.iinfo(np.int64).max
 
@@ -264,13 +264,18 @@ def redesign(prog: Program, params: Params, cols, k: int) -> Program:
     return prog.replace(K=K, X=X, E=E, info=info)
 
 
+def period_samples(f_s, omega) -> np.ndarray:
+    """Samples per reference period, round(2 pi f_s / omega) (at least 1), int64."""
+    return np.maximum(1, np.rint(2.0 * math.pi * np.asarray(f_s) / np.asarray(omega))
+                      ).astype(np.int64)
+
+
 def window_start(p: Params, previous: bool = False):
     """The tracking window's first sample N - n_T + 1 (n_T = round(2 pi f_s / omega)); with
     ``previous`` also the first sample of the period before it, N - 2 n_T + 1 (both >= 0)."""
     p = p.flat()
     n_end = np.asarray(p.run.n_steps, np.int64)
-    n_period = np.maximum(1, np.rint(2.0 * math.pi * np.asarray(p.run.f_s)
-                                     / np.asarray(p.reference.omega))).astype(np.int64)
+    n_period = period_samples(p.run.f_s, p.reference.omega)
     k_win = np.maximum(0, n_end - n_period + 1)
     if previous:
         return k_win, np.maximum(0, n_end - 2 * n_period + 1)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from . import engines, program
-from .params import ParameterError, Params
+from .params import Params
 from .status import Status
 from .step import END, K_PREV, K_WIN, NUMPY_OPS, Rows
 
@@ -95,11 +95,7 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
     for _, p in segments:
         own = program.layout_of(p, metrics)
         layout = own if layout is None else layout.union(own)
-    if "estimated" in modes[1:] and not layout.estimator:
-        if layout.droop:
-            raise ParameterError("controller = \"estimated\" is out of range with the droop "
-                                 "layer: the estimator fits the load at a fixed reference "
-                                 "frequency")
+    if "estimated" in modes[1:] and not layout.estimator:  # (build refuses it with droop)
         layout = dataclasses.replace(layout, estimator=True)
     flats = [p.flat() for _, p in segments]
     final = flats[-1]
