@@ -12,6 +12,7 @@ one short single run of the same circuit in ngspice where it is installed.
     python benchmarks/throughput.py                  # 4096 systems x 400,000 steps
     python benchmarks/throughput.py --quick          # 512 x 20,000 (CI)
     python benchmarks/throughput.py --quick --check  # and fail on a ratio (CI's gate)
+    python benchmarks/throughput.py --inverters 2,4,8  # with N parallel inverters (default)
 
 Prints a Markdown table and writes the JSON (``--out``, default ``throughput.json``).
 Per row: ns per system-step (best of the repeats), system-steps per second, compile time
@@ -214,6 +215,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--block-steps", type=int, default=engines.DEFAULT_BLOCK_STEPS)
     ap.add_argument("--quick", action="store_true", help="512 systems x 20,000 steps")
+    ap.add_argument("--inverters", default=None, metavar="N,N,...",
+                    help="parallel inverter counts to time besides one (default 2,4,8; "
+                         "none with --quick: their first compilation takes minutes)")
     ap.add_argument("--out", default="throughput.json", metavar="FILE")
     ap.add_argument("--check", action="store_true", help="fail on the ratios (CI)")
     ap.add_argument("--min-vs-numpy", type=float, default=MIN_SPEEDUP_VS_NUMPY)
@@ -222,6 +226,8 @@ def main(argv=None) -> int:
     if args.quick:
         args.systems, args.steps, args.repeats = 512, 20_000, 3
         args.numpy_steps, args.scan_steps = 500, 5_000
+    inverters = ([int(x) for x in args.inverters.split(",") if x.strip()]
+                 if args.inverters is not None else [] if args.quick else [2, 4, 8])
     params = workload(args.systems, args.steps)
     default = engines.resolve("auto")
     names = [default] + [e for e in ("xla", "numba", "pallas") if e != default]
@@ -240,6 +246,11 @@ def main(argv=None) -> int:
         rows.append(measure(f"{default}:{label}", "engine, variant",
                             workload(args.systems, args.steps, **extra), args.steps,
                             args.repeats, args.block_steps))
+    for N in inverters:  # N bridges in parallel on the same loads (r_L > 0: centralised
+        # needs it; the decentralised law runs here)
+        rows.append(measure(f"{default}:N={N}", "engine, parallel inverters",
+                            workload(args.systems, args.steps, n_inverters=N, r_L=0.01),
+                            args.steps, args.repeats, args.block_steps))
     # the default engine asked for the tracking error only, against the lean kernel
     rows.append(measure(f"{default}:tracking_error", "engine, one metric", params,
                         args.steps, args.repeats, args.block_steps,
@@ -263,7 +274,10 @@ def main(argv=None) -> int:
               "default_vs_vmap_scan_speedup": by["vmap_scan"]["ns_per_system_step"] / d,
               "tracking_error_only_vs_lean_time": lean_ratio(  # both numba kernels on a CPU
                   default, params, args.steps, max(5, args.repeats), args.block_steps)
-              if default == "numba" else None}
+              if default == "numba" else None,
+              # cost per system-step of N parallel inverters over one inverter's
+              "inverters_time_vs_one": {str(N): by[f"{default}:N={N}"]["ns_per_system_step"] / d
+                                        for N in inverters}}
     ok = (ratios["default_vs_numpy_loop_speedup"] >= args.min_vs_numpy
           and ratios["default_vs_blocked_numba_time"] <= args.max_vs_blocked
           and all(r.get("agrees", True) for r in rows))
@@ -288,6 +302,10 @@ def main(argv=None) -> int:
           f"{ratios['default_vs_blocked_numba_time']:.2f}x the blocked kernel's time; "
           + ("" if lean is None else f"the tracking error alone {lean:.2f}x the lean "
              f"kernel's time (target <= {MAX_VS_LEAN}); ") + f"JSON in {args.out}")
+    if inverters:
+        print("parallel inverters, time per system-step over one inverter's: "
+              + ", ".join(f"N = {N}: {v:.2f}x ({v / float(N):.2f}x per inverter)"
+                          for N, v in ratios["inverters_time_vs_one"].items()))
     if args.check and not ok:
         print(f"benchmark gate failed: need >= {args.min_vs_numpy}x the NumPy loop, <= "
               f"{args.max_vs_blocked}x the blocked kernel's time, and every row agreeing "

@@ -50,69 +50,84 @@ def variants_of(law) -> Variants:
                                or np.any(np.asarray(law.noise_i) > 0)))
 
 
-def k_rows(n: int, v: Variants) -> tuple[str, ...]:
-    """Coefficient rows: g (n), h1 and the variants' settings."""
+def k_rows(n: int, v: Variants, suffix: str = "") -> tuple[str, ...]:
+    """Coefficient rows: g (n), h1 and the variants' settings.  ``suffix`` names another
+    parallel inverter's law (``".1"``: the second's): its own g, h1 and band; the settings
+    (delay, dwell, noise) are the first's rows, shared."""
     from . import noise
 
-    return (tuple(f"g{r}" for r in range(n)) + ("h1",) + (("delay",) if v.delay else ())
+    own = tuple(f"g{r}{suffix}" for r in range(n)) + (f"h1{suffix}",)
+    if suffix:
+        return own + ((f"band{suffix}",) if v.hysteresis else ())
+    return (own + (("delay",) if v.delay else ())
             + (("dwell",) if v.dwell else ()) + (("band",) if v.hysteresis else ())
             + (noise.K_ROWS if v.noise else ()))
 
 
-def x_rows(v: Variants) -> tuple[str, ...]:
+def x_rows(v: Variants, suffix: str = "") -> tuple[str, ...]:
     """State rows: h2 (moves with omega under droop), u_prev, sigma's history, k_last, the
-    sample's noise."""
+    sample's noise (the first inverter's only)."""
     from . import noise
 
-    return (("h2", "u_prev") + tuple(f"sigma{d}" for d in range(1, v.delay + 1))
-            + (("k_last",) if v.dwell else ()) + (noise.X_ROWS if v.noise else ()))
+    return ((f"h2{suffix}", f"u_prev{suffix}")
+            + tuple(f"sigma{d}{suffix}" for d in range(1, v.delay + 1))
+            + ((f"k_last{suffix}",) if v.dwell else ())
+            + (noise.X_ROWS if v.noise and not suffix else ()))
 
 
-def k_values(v: Variants, law, g: np.ndarray, h: np.ndarray) -> dict[str, np.ndarray]:
-    """The coefficient rows' values (flat law settings, g ``(n, m)``-padded, h ``(n, 2)``)."""
-    out = {f"g{r}": g[:, r] for r in range(g.shape[1])}
-    out["h1"] = h[:, 0]
+def k_values(v: Variants, law, g: np.ndarray, h: np.ndarray, suffix: str = "",
+             i_col: int = 1) -> dict[str, np.ndarray]:
+    """The coefficient rows' values (flat law settings, g ``(n, m)``-padded, h ``(n, 2)``;
+    ``i_col``: the column of g on this inverter's i_L)."""
+    out = {f"g{r}{suffix}": g[:, r] for r in range(g.shape[1])}
+    out[f"h1{suffix}"] = h[:, 0]
+    if v.hysteresis:
+        out[f"band{suffix}"] = np.asarray(law.hysteresis, np.float64) * g[:, i_col]
+    if suffix:
+        return out
     if v.delay:
         out["delay"] = np.asarray(law.delay, np.float64)
     if v.dwell:
         out["dwell"] = np.asarray(law.dwell, np.float64)
-    if v.hysteresis:
-        out["band"] = np.asarray(law.hysteresis, np.float64) * g[:, 1]
     if v.noise:
         for name in ("noise_v", "noise_i", "seed"):
             out[name] = np.asarray(getattr(law, name), np.float64)
     return out
 
 
-def x_values(v: Variants, h: np.ndarray, sigma0: np.ndarray) -> dict[str, np.ndarray]:
+def x_values(v: Variants, h: np.ndarray, sigma0: np.ndarray, suffix: str = ""
+             ) -> dict[str, np.ndarray]:
     """Initial state rows: the history holds sigma_0, u_{-1} = -sign(sigma_0), k_last = 0."""
-    out = {"h2": h[:, 1], "u_prev": np.where(sigma0 >= 0.0, -1.0, 1.0)}
+    out = {f"h2{suffix}": h[:, 1], f"u_prev{suffix}": np.where(sigma0 >= 0.0, -1.0, 1.0)}
     for d in range(1, v.delay + 1):
-        out[f"sigma{d}"] = sigma0
+        out[f"sigma{d}{suffix}"] = sigma0
     if v.dwell:
-        out["k_last"] = np.zeros_like(sigma0)
-    if v.noise:  # drawn at each sample before the law decides
+        out[f"k_last{suffix}"] = np.zeros_like(sigma0)
+    if v.noise and not suffix:  # drawn at each sample before the law decides
         from . import noise
 
         out.update({r: np.zeros_like(sigma0) for r in noise.X_ROWS})
     return out
 
 
-def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops):
+def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops,
+                suffix: str = ""):
     """``decide(K, X, j, kk, act) -> u``: the law at sample kk, updating its own rows.
 
-    ``x`` holds the plant's rows ``x0 .. x{n-1}`` and the reference's ``z1``, ``z2``.
+    ``x`` holds the plant's rows ``x0 .. x{n-1}`` and the reference's ``z1``, ``z2``;
+    ``suffix`` picks another parallel inverter's law (:func:`k_rows`).
     """
     where, absolute = ops.where, ops.abs
-    G = tuple(k[f"g{r}"] for r in range(n))
+    sfx = suffix
+    G = tuple(k[f"g{r}{sfx}"] for r in range(n))
     XS = tuple(x[f"x{r}"] for r in range(n))
-    H1, H2, Z1, Z2, UP = k["h1"], x["h2"], x["z1"], x["z2"], x["u_prev"]
+    H1, H2, Z1, Z2, UP = k[f"h1{sfx}"], x[f"h2{sfx}"], x["z1"], x["z2"], x[f"u_prev{sfx}"]
     D = v.delay
-    HIST = tuple(x[f"sigma{d}"] for d in range(1, D + 1))
+    HIST = tuple(x[f"sigma{d}{sfx}"] for d in range(1, D + 1))
     DELAY = k["delay"] if D else -1
-    DWELL, KLAST = (k["dwell"], x["k_last"]) if v.dwell else (-1, -1)
-    BAND = k["band"] if v.hysteresis else -1
-    HYST, DW, NOISE = v.hysteresis, v.dwell, v.noise
+    DWELL, KLAST = (k["dwell"], x[f"k_last{sfx}"]) if v.dwell else (-1, -1)
+    BAND = k[f"band{sfx}"] if v.hysteresis else -1
+    HYST, DW, NOISE = v.hysteresis, v.dwell, v.noise and not sfx
     NV, NI = (x["noise_v_k"], x["noise_i_k"]) if NOISE else (-1, -1)
 
     def _sigma(K, X, j):

@@ -97,6 +97,16 @@ def _peak(r, ops):
     return update
 
 
+def _power(r, ops):
+    R = r["p_sum"]
+    where = ops.where
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        X[R, j] = where(act, X[R, j] + v * i, X[R, j])
+
+    return update
+
+
 def _thd_sums(r, ops):
     V2, A, B = r["thd_v2"], r["thd_a"], r["thd_b"]
     where, sqrt = ops.where, ops.sqrt
@@ -172,6 +182,10 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            result=lambda rows, ctx: ctx["switchings"] / ctx["t_end"]),
     Metric("peak_i_L", "A", "max |i_L| over the run", rows=("peak_i_L",), init=(0.0,),
            update=_peak, result=lambda rows, ctx: rows["peak_i_L"]),
+    Metric("power", "W", "mean of v_C i_L over the last reference period: the real power the "
+           "bridge delivers through its filter inductor (of parallel inverters: the first's)",
+           rows=("p_sum",), init=(0.0,), window=True, update=_power,
+           result=lambda rows, ctx: rows["p_sum"] / ctx["n_win"]),
     Metric("v_C_final", "V", "v_C at the end", result=lambda rows, ctx: ctx["v_C"]),
     Metric("i_L_final", "A", "i_L at the end", result=lambda rows, ctx: ctx["i_L"]),
     Metric("status", "1", f"run status: {Status.describe()}", "i1",
@@ -196,7 +210,8 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "(hybrid_inverter.verdict.predict, default thresholds): 0 converged, 1 bounded, "
            "2 lost, -1 no prediction", "i1", result=_predicted_verdict),
     Metric("theory_status", "1", "whether Theorem 1 applies to the plant: 0 ok, 3 A not "
-           "Hurwitz, 4 regulator equations singular", "i1",
+           "Hurwitz, 4 regulator equations singular, 5 no theorem covers the law (parallel "
+           "inverters, decentralised)", "i1",
            result=lambda rows, ctx: ctx["theory_status"]),
     Metric("verdict", "1", "sampled-data verdict (hybrid_inverter.verdict, default "
            "thresholds): 0 converged, 1 bounded, 2 lost, -1 not computed", "i1",

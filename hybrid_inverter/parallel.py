@@ -6,14 +6,16 @@ the load of any load type (:mod:`hybrid_inverter.plant`) sits across the node:
 
     (sum_j C_j) v' = sum_j i_Lj - i_load          L_j i_Lj' = (V_DC,j / 2) u_j - v - r_L,j i_Lj
 
-State order: v_C, i_L1 .. i_LN, then the load's own state (RL: i_o; RLC: i_Lo, with C_o
-joining the node's capacitance).  B is n x N (column j drives inverter j's inductor).
+State order: v_C, i_L1, the load's own state (RL: i_o; RLC: i_Lo, with C_o joining the
+node's capacitance), then i_L2 .. i_LN (:func:`current_row`): one inverter's state is the
+single half-bridge's.  B is n x N (column j drives inverter j's inductor).
 
 The regulator equations (DESIGN.md 5.5) Pi S = A Pi + B Gamma, with Gamma N x 2, need N - 1
-conditions besides v_C = z1: the intended sharing.  Inverter j carries the share s_j of the
-inductor currents' sum (default equal shares, 1 / N each):
+conditions besides v_C = z1: the intended sharing.  Inverter j feeds its own capacitor and
+the share s_j of the rest (default equal shares, 1 / N each): its output current
+i_oj = i_Lj - C_j v_C' is s_j of the sum,
 
-    Pi[i_Lj] = s_j sum_k Pi[i_Lk]      (j = 1 .. N - 1; the shares sum to 1)
+    Pi[i_oj] = s_j sum_k Pi[i_ok]      (j = 1 .. N - 1; the shares sum to 1)
 
 With P from A^T P + P A = -alpha I and e = x - Pi z, the centralised law u_j = -sign((B^T P
 e)_j) gives V' <= -alpha |e|^2 - 2 sum_j |(B^T P e)_j| (1 - V_m ||Gamma_j||): it tracks when
@@ -31,13 +33,13 @@ the N-bridge step on it).  Everything is NumPy, for one system at a time.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import plant as plant_mod
 from . import theory
+from .params import MAX_INVERTERS, map_leaves
 from .status import Status
 
 __all__ = ["circuit", "regulator", "Centralised", "solve", "certify"]
@@ -55,6 +57,40 @@ def _per_inverter(name: str, value, n: int) -> np.ndarray:
     return v
 
 
+def current_row(n_load: int, q: int) -> int:
+    """The state index of inverter q's inductor current when the load's own circuit has
+    ``n_load`` states (v_C, i_L1, the load's): 1 for the first, after the load's states for
+    the others (so one inverter's state is the single half-bridge's)."""
+    return 1 if q == 0 else n_load + q - 1
+
+
+def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarray]
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of a batch: ``per`` maps L, C, V_DC, r_L to arrays ``S + (N,)`` (inverter
+    j's value in column j), ``load_values`` R, L_o, C_o to arrays ``S``; A is ``S + (n, n)``
+    and B ``S + (n, N)`` in the state order of :func:`current_row`."""
+    L, C, V_DC, r_L = (np.asarray(per[k], np.float64) for k in ("L", "C", "V_DC", "r_L"))
+    N = L.shape[-1]
+    S = L.shape[:-1]
+    # the load's equations with one lumped inverter give the node's and the load's rows
+    one = {"R": load_values["R"], "L": np.ones(S), "C": C.sum(axis=-1), "V_DC": np.full(S, 2.0),
+           "L_o": load_values["L_o"], "C_o": load_values["C_o"], "r_L": np.zeros(S)}
+    A1, _ = plant_mod.circuit(kind, one)
+    m = kind.n
+    n = m + N - 1
+    A = np.zeros(S + (n, n))
+    B = np.zeros(S + (n, N))
+    A[..., :m, :m] = A1
+    C_node = 1.0 / A1[..., 0, 1]  # the node's capacitance (with C_o for RLC)
+    for j in range(N):
+        r = current_row(m, j)
+        A[..., 0, r] = 1.0 / C_node
+        A[..., r, 0] = -1.0 / L[..., j]
+        A[..., r, r] = -r_L[..., j] / L[..., j]
+        B[..., r, j] = V_DC[..., j] / (2.0 * L[..., j])
+    return A, B
+
+
 def circuit(n_inverters: int, *, L=450e-6, C=2.5e-3, V_DC=1200.0, r_L=0.0, load: str = "R",
             R=50.0, L_o=plant_mod.L_O_DEFAULT, C_o=plant_mod.C_O_DEFAULT
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -63,70 +99,68 @@ def circuit(n_inverters: int, *, L=450e-6, C=2.5e-3, V_DC=1200.0, r_L=0.0, load:
     ``L``, ``C``, ``V_DC``, ``r_L`` are one value for all or one per inverter.
     """
     N = int(n_inverters)
-    if not 1 <= N <= 8:
-        raise ValueError(f"n_inverters = {n_inverters} is out of range: 1 to 8")
-    L, C, V_DC, r_L = (_per_inverter(k, v, N) for k, v in
-                       (("L", L), ("C", C), ("V_DC", V_DC), ("r_L", r_L)))
+    if not 1 <= N <= MAX_INVERTERS:
+        raise ValueError(f"n_inverters = {n_inverters} is out of range: 1 to {MAX_INVERTERS}")
+    per = {k: _per_inverter(k, v, N) for k, v in
+           (("L", L), ("C", C), ("V_DC", V_DC), ("r_L", r_L))}
     kind = plant_mod.LOADS[plant_mod.LOAD_NAMES.index(load)]
-    # the load's equations with one lumped inverter give the node's and the load's rows
-    one = {"R": R, "L": 1.0, "C": float(C.sum()), "V_DC": 2.0, "L_o": L_o, "C_o": C_o,
-           "r_L": 0.0}
-    A1, _ = plant_mod.circuit(kind, {k: np.asarray(v, np.float64) for k, v in one.items()})
-    extra = kind.n - 2  # the load's own states
-    n = 1 + N + extra
-    A = np.zeros((n, n))
-    B = np.zeros((n, N))
-    C_node = 1.0 / A1[0, 1]  # the node's capacitance (with C_o for RLC)
-    A[0, 0] = A1[0, 0]
-    A[0, 1:1 + N] = 1.0 / C_node
-    for j in range(N):
-        A[1 + j, 0] = -1.0 / L[j]
-        A[1 + j, 1 + j] = -r_L[j] / L[j]
-        B[1 + j, j] = V_DC[j] / (2.0 * L[j])
-    if extra:
-        A[0, 1 + N:] = A1[0, 2:]
-        A[1 + N:, 0] = A1[2:, 0]
-        A[1 + N:, 1 + N:] = A1[2:, 2:]
-    return A, B
+    return equations(kind, per, {"R": np.asarray(R, np.float64),
+                                 "L_o": np.asarray(L_o, np.float64),
+                                 "C_o": np.asarray(C_o, np.float64)})
 
 
-def regulator(A: np.ndarray, B: np.ndarray, omega: float, shares: Sequence[float] | None = None
-              ) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Solve Pi S = A Pi + B Gamma with Pi[0] = [1, 0] and the sharing conditions:
-    ``(Pi (n x 2), Gamma (N x 2), solvable)``."""
+def regulator(A: np.ndarray, B: np.ndarray, omega, shares=None, C=None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve Pi S = A Pi + B Gamma with Pi[0] = [1, 0] and the sharing conditions, for a
+    batch (A ``S + (n, n)``, B ``S + (n, N)``, omega ``S``, shares ``S + (N,)`` or None:
+    equal; ``C`` the inverters' capacitances ``S + (N,)``, None: equal):
+    ``(Pi S + (n, 2), Gamma S + (N, 2), solvable S)``.
+
+    Inverter j is to feed its own capacitor and the share s_j of the rest: its output
+    current i_Lj - C_j v_C' (v_C' = A[0] x: B has no v_C row) is s_j of the inverters' sum.
+    """
     A = np.asarray(A, np.float64)
     B = np.asarray(B, np.float64)
-    n, N = B.shape
-    s = np.full(N, 1.0 / N) if shares is None else np.asarray(shares, np.float64)
-    if s.shape != (N,) or not np.all(s > 0) or abs(s.sum() - 1.0) > 1e-12:
+    n, N = B.shape[-2:]
+    S = np.broadcast_shapes(A.shape[:-2], B.shape[:-2], np.shape(omega))
+    s = np.full(S + (N,), 1.0 / N) if shares is None else np.broadcast_to(
+        np.asarray(shares, np.float64), S + (N,))
+    if not np.all(s > 0) or np.any(np.abs(s.sum(axis=-1) - 1.0) > 1e-12):
         raise ValueError(f"shares: {N} positive values summing to 1")
-    w = float(omega)
+    w = np.broadcast_to(np.asarray(omega, np.float64), S)[..., None, None]
     m = 2 * n + 2 * N  # unknowns: Pi's columns p1, p2, then Gamma's columns g1, g2
-    M = np.zeros((m, m))
-    rhs = np.zeros(m)
+    M = np.zeros(S + (m, m))
+    rhs = np.zeros(S + (m,))
     eye = np.eye(n)
     # Pi S = A Pi + B Gamma with S = [[0, w], [-w, 0]]: column 1  -w p2 = A p1 + B g1,
     # column 2  w p1 = A p2 + B g2
-    M[:n, :n] = A
-    M[:n, n:2 * n] = w * eye
-    M[:n, 2 * n:2 * n + N] = B
-    M[n:2 * n, :n] = -w * eye
-    M[n:2 * n, n:2 * n] = A
-    M[n:2 * n, 2 * n + N:] = B
+    M[..., :n, :n] = A
+    M[..., :n, n:2 * n] = w * eye
+    M[..., :n, 2 * n:2 * n + N] = B
+    M[..., n:2 * n, :n] = -w * eye
+    M[..., n:2 * n, n:2 * n] = A
+    M[..., n:2 * n, 2 * n + N:] = B
     r = 2 * n
-    M[r, 0], rhs[r] = 1.0, 1.0  # v_C = z1
-    M[r + 1, n] = 1.0
+    M[..., r, 0] = 1.0  # v_C = z1
+    rhs[..., r] = 1.0
+    M[..., r + 1, n] = 1.0
     r += 2
-    for j in range(N - 1):  # i_Lj = s_j sum_k i_Lk, both columns
+    rows = [current_row(n - N + 1, j) for j in range(N)]
+    Cj = np.ones(S + (N,)) if C is None else np.broadcast_to(np.asarray(C, np.float64),
+                                                             S + (N,))
+    a0 = np.broadcast_to(A[..., 0, :], S + (n,))
+    for j in range(N - 1):  # i_Lj - C_j v' = s_j sum_k (i_Lk - C_k v'), both columns
+        cap = -(Cj[..., j] - s[..., j] * Cj.sum(axis=-1))
         for c in range(2):
-            row = M[r]
-            row[c * n + 1:c * n + 1 + N] -= s[j]
-            row[c * n + 1 + j] += 1.0
+            for k in range(N):
+                M[..., r, c * n + rows[k]] -= s[..., j]
+            M[..., r, c * n + rows[j]] += 1.0
+            M[..., r, c * n:c * n + n] += cap[..., None] * a0
             r += 1
     y, ok = theory.solve_linear(M, rhs)
-    Pi = np.stack([y[:n], y[n:2 * n]], axis=-1)
-    Gamma = np.stack([y[2 * n:2 * n + N], y[2 * n + N:]], axis=-1)
-    return Pi, Gamma, bool(ok)
+    Pi = np.stack([y[..., :n], y[..., n:2 * n]], axis=-1)
+    Gamma = np.stack([y[..., 2 * n:2 * n + N], y[..., 2 * n + N:]], axis=-1)
+    return Pi, Gamma, np.asarray(ok)
 
 
 @dataclass(frozen=True)
@@ -156,7 +190,9 @@ def solve(n_inverters: int, *, V_m=177.0, omega=2 * np.pi * 60.0, alpha=1.0, sha
         nan = np.full((N,), np.nan)
         return Centralised(A, B, np.full((n, 2), np.nan), np.full((N, 2), np.nan),
                            np.full((n, n), np.nan), nan, int(Status.NOT_HURWITZ))
-    Pi, Gamma, ok = regulator(A, B, omega, shares)
+    C = _per_inverter("C", circuit_values.get("C", 2.5e-3), N)
+    Pi, Gamma, ok = regulator(A, B, omega, shares, C)
+    ok = bool(ok)
     P = theory.lyapunov(A, alpha)
     status = Status.OK if ok else Status.REGULATOR_SINGULAR
     return Centralised(A, B, Pi, Gamma, P, float(V_m) * np.linalg.norm(Gamma, axis=-1),
@@ -171,3 +207,352 @@ def certify(sol: Centralised, alpha=1.0, **kw):
     P0 = sol.P if sol.status == Status.OK else None
     return LyapunovSDP(**kw).solve_matrix(sol.A, alpha, P0,
                                           {"n_inverters": int(sol.B.shape[1])})
+
+
+# -- the N-bridge simulation: per-inverter values, controllers, loop rows, results ---------
+
+#: The loop metrics each inverter after the first has its own of (rows and results with
+#: the suffix ``.q``: ``switchings.1`` is the second inverter's); the first's keep their names.
+PER_INVERTER_METRICS = ("switchings", "peak_i_L", "power")
+#: Per-inverter results of those (``switching_frequency`` derives from ``switchings``).
+_PER_INVERTER_RESULTS = ("switchings", "switching_frequency", "peak_i_L", "power")
+
+
+def values(p, name: str, N: int) -> np.ndarray:
+    """Inverter values of flat parameters ``p``: ``name`` (L, C, V_DC, r_L, share) of the
+    first ``N`` inverters, shape ``(n_systems, N)``."""
+    first = p.parallel if name == "share" else p.plant
+    cols = [np.asarray(getattr(first, name), np.float64)]
+    cols += [np.asarray(getattr(p.parallel, f"{name}_{q}"), np.float64) for q in range(1, N)]
+    return np.stack(cols, axis=-1)
+
+
+def shares(p, N: int) -> np.ndarray:
+    """The intended shares of the first ``N`` inverters: their weights over the sum."""
+    w = values(p, "share", N)
+    return w / w.sum(axis=-1, keepdims=True)
+
+
+def counts(p) -> np.ndarray:
+    """Inverters per system of flat parameters ``p`` (1 without the parallel record)."""
+    n = int(np.size(p.run.f_s))
+    if p.parallel is None:
+        return np.ones(n, np.int64)
+    return np.broadcast_to(np.asarray(p.parallel.n_inverters), (n,)).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Design:
+    """The plant and the controllers of a group of systems with the same load type and N
+    (arrays over the group's systems ``S``, in the state order of :func:`current_row`)."""
+
+    A: np.ndarray  # S + (n, n): the plant
+    B: np.ndarray  # S + (n, N)
+    g: np.ndarray  # S + (N, n): inverter q's sigma_q = g_q x - h_q z
+    h: np.ndarray  # S + (N, 2)
+    pi_iL: np.ndarray  # S + (2,): the first inverter's i_L row of its model's Pi
+    model_status: np.ndarray  # S: whether every controller exists
+    margin: np.ndarray  # S: max_q V_m ||Gamma_q|| of the plant (centralised), else NaN
+    theory_status: np.ndarray  # S
+
+
+def design(p, kind, N: int) -> Design:
+    """The plant and the inverters' laws of flat parameters ``p`` (every system of type
+    ``kind`` with ``N`` >= 2 inverters).
+
+    Centralised: one P for the controller's model of the whole circuit (its load from
+    R_hat, L_o_hat, C_o_hat), g_q = (B^T P)_q and h_q = g_q Pi with the intended shares;
+    the margin is Theorem 1's for the plant (:func:`solve`).  Decentralised: inverter q's
+    model is one half-bridge with its own filter and the load scaled to its share s_q (an
+    impedance Z / s_q: R / s_q, L_o / s_q, C_o s_q), its law that model's B^T P e on its own
+    v_C and i_L and on its share s_q of the load's own state (RL: i_o, RLC: i_Lo; as one
+    half-bridge's law measures it), so N equal inverters on Z / N are each one inverter on
+    Z; no theorem covers it (theory status "not covered").
+    """
+    per = {k: values(p, k, N) for k in ("L", "C", "V_DC", "r_L")}
+    s = shares(p, N)
+    omega = np.asarray(p.reference.omega, np.float64)
+    alpha = np.asarray(p.controller.alpha, np.float64)
+    V_m = np.asarray(p.reference.V_m, np.float64)
+    plant_load = {k: np.asarray(getattr(p.plant, k), np.float64) for k in ("R", "L_o", "C_o")}
+    hat_load = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)
+                for k in ("R", "L_o", "C_o")}
+    A, B = equations(kind, per, plant_load)
+    S = A.shape[:-2]
+    n = A.shape[-1]
+    m = kind.n
+    central = np.asarray(p.parallel.coordination) == 1
+    g = np.zeros(S + (N, n))
+    h = np.zeros(S + (N, 2))
+    pi_iL = np.zeros(S + (2,))
+    model_status = np.zeros(S, np.int8)
+    # the centralised law: the theorem for the whole circuit
+    A_h, B_h = equations(kind, per, hat_load)
+    sol_h = _centralised(A_h, B_h, omega, alpha, s, per["C"])
+    same = np.all(A_h == A, axis=(-2, -1))
+    sol = sol_h if same.all() else _centralised(A, B, omega, alpha, s, per["C"])
+    gc = np.einsum("...nq,...nm->...qm", B_h, sol_h.P)
+    g[central] = gc[central]
+    h[central] = np.einsum("...qn,...nc->...qc", gc, sol_h.Pi)[central]
+    pi_iL[central] = sol_h.Pi[central, 1, :]
+    model_status[central] = sol_h.status[central]
+    margin = np.where(central & (sol.status == Status.OK),
+                      V_m * np.max(np.linalg.norm(sol.Gamma, axis=-1), axis=-1), np.nan)
+    theory_status = np.where(central, sol.status, Status.NOT_COVERED).astype(np.int8)
+    # the decentralised law: each inverter a half-bridge carrying its share
+    dec = ~central
+    if np.any(dec):
+        for q in range(N):
+            sq = s[..., q]
+            model_values = {"R": hat_load["R"] / sq, "L": per["L"][..., q],
+                            "C": per["C"][..., q], "V_DC": per["V_DC"][..., q],
+                            "L_o": hat_load["L_o"] / sq, "C_o": hat_load["C_o"] * sq,
+                            "r_L": per["r_L"][..., q]}
+            Aq, Bq = plant_mod.circuit(kind, model_values)
+            model = theory.solve(Aq, Bq, omega, alpha)
+            gg, hh = model.gains(Bq)
+            g[dec, q, 0] = gg[dec, 0]
+            g[dec, q, current_row(m, q)] = gg[dec, 1]
+            # its share of the load's own state (the single half-bridge's law measures it)
+            g[dec, q, 2:m] = gg[dec, 2:] * sq[dec, None]
+            h[dec, q] = hh[dec]
+            if q == 0:
+                pi_iL[dec] = model.Pi[dec, 1, :]
+            model_status[dec] = np.where(model_status[dec] != Status.OK, model_status[dec],
+                                         model.status[dec])
+    return Design(A, B, g, h, pi_iL, model_status, margin, theory_status)
+
+
+def _centralised(A, B, omega, alpha, s, C) -> theory.Solution:
+    """Theorem 1 for the whole circuit, batched: Pi, Gamma (S + (N, 2)), P, status."""
+    n = A.shape[-1]
+    stable = theory.hurwitz(A)
+    A_ok = np.where(stable[..., None, None], A, -np.eye(n))
+    Pi, Gamma, solvable = regulator(A_ok, B, omega, s, C)
+    P = theory.lyapunov(A_ok, alpha)
+    status = np.where(~stable, Status.NOT_HURWITZ,
+                      np.where(~solvable, Status.REGULATOR_SINGULAR, Status.OK)).astype(np.int8)
+    bad = status != Status.OK
+    return theory.Solution(Pi=np.where(bad[..., None, None], np.nan, Pi),
+                           Gamma=np.where(bad[..., None, None], np.nan, Gamma),
+                           P=np.where(bad[..., None, None], np.nan, P), status=status)
+
+
+def k_rows(layout) -> tuple[str, ...]:
+    """The loop's coefficient rows for parallel inverters: each one's intended share and
+    capacitance, and v_C' as a row of the state (``dv{r}``: the continuous A's first row),
+    for the output currents i_oq = i_Lq - C_q v_C'."""
+    N = layout.inverters
+    return (tuple(f"s{q}" for q in range(N)) + tuple(f"C{q}" for q in range(N))
+            + tuple(f"dv{r}" for r in range(layout.n)))
+
+
+def k_values(p, counts: np.ndarray, layout, A0: np.ndarray) -> dict[str, np.ndarray]:
+    """The values of :func:`k_rows` for flat parameters ``p`` (``counts`` inverters per
+    system; ``A0`` the continuous A's first row per system, in the layout's order)."""
+    n, N_max = counts.shape[0], layout.inverters
+    s = np.zeros((n, N_max))
+    C = np.zeros((n, N_max))
+    for N in np.unique(counts):
+        at = counts == N
+        sub = map_leaves(lambda v, at=at: np.asarray(v)[at], p)
+        s[at, :N] = shares(sub, int(N)) if N > 1 else 1.0
+        C[at, :N] = values(sub, "C", int(N)) if N > 1 else np.asarray(sub.plant.C)[:, None]
+    out = {f"s{q}": s[:, q] for q in range(N_max)}
+    out.update({f"C{q}": C[:, q] for q in range(N_max)})
+    out.update({f"dv{r}": A0[:, r] for r in range(layout.n)})
+    return out
+
+
+def _metric_rows(layout, q: int) -> tuple[str, ...]:
+    from . import metrics as metrics_mod
+
+    return tuple(f"{r}.{q}" for name in PER_INVERTER_METRICS if name in layout.metrics
+                 for r in metrics_mod.REGISTRY[name].rows)
+
+
+def x_rows(layout) -> tuple[str, ...]:
+    """The loop's state rows for parallel inverters: the decisions u.q of the inverters
+    after the first, their metrics' rows, and the circulating currents' sums."""
+    rows = tuple(f"u.{q}" for q in range(1, layout.inverters))
+    for q in range(1, layout.inverters):
+        rows += _metric_rows(layout, q)
+    return rows + tuple(f"circ{q}" for q in range(layout.inverters))
+
+
+def x_values(layout, n: int) -> dict[str, np.ndarray]:
+    """Initial values of :func:`x_rows` for ``n`` systems (the metrics' own initial values)."""
+    from . import metrics as metrics_mod
+
+    out = {f"u.{q}": np.zeros(n) for q in range(1, layout.inverters)}
+    for q in range(1, layout.inverters):
+        for name in PER_INVERTER_METRICS:
+            if name in layout.metrics:
+                met = metrics_mod.REGISTRY[name]
+                out.update({f"{r}.{q}": np.full(n, v)
+                            for r, v in zip(met.rows, met.init, strict=True)})
+    out.update({f"circ{q}": np.zeros(n) for q in range(layout.inverters)})
+    return out
+
+
+def _chain(fns, compile_):
+    """One function ``(K, X, E, j, kk)`` calling each of ``fns`` in turn."""
+    first = fns[0]
+    if len(fns) == 1:
+        return first
+    rest = _chain(fns[1:], compile_)
+
+    def both(K, X, E, j, kk):
+        first(K, X, E, j, kk)
+        rest(K, X, E, j, kk)
+
+    return compile_(both)
+
+
+def make_others(layout, ops, window: bool):
+    """``others(K, X, E, j, kk)``: at sample kk, before the plant's update, the decisions of
+    the inverters after the first (into rows ``u.q``), their metrics' updates and the
+    circulating currents' sums (in the tracking window, with ``window``)."""
+    from . import law as law_mod
+    from . import metrics as metrics_mod
+    from .step import END, K_WIN
+
+    x, k = layout.x, layout.k
+    where = ops.where
+    V, Z1, Z2 = x["x0"], x["z1"], x["z2"]
+    fns = []
+    for q in range(1, layout.inverters):
+        sfx = f".{q}"
+        _, dec = law_mod.make_decide(k, x, layout.n, layout.variants, ops, sfx)
+        fns.append(ops.compile(_decision(ops.compile(dec), x[f"u{sfx}"])))
+        IQ, UQ, UPQ = x[f"x{layout.current_row(q)}"], x[f"u{sfx}"], x[f"u_prev{sfx}"]
+        for name in PER_INVERTER_METRICS:
+            met = metrics_mod.REGISTRY[name]
+            if name not in layout.metrics or (met.window and not window):
+                continue
+            upd = ops.compile(met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops))
+            fns.append(ops.compile(_metric(upd, bool(met.window), V, IQ, Z1, Z2, UQ, UPQ)))
+    if window:
+        NQ, n = layout.inverters, layout.n
+        IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
+        SH = tuple(k[f"s{q}"] for q in range(NQ))
+        CQ = tuple(k[f"C{q}"] for q in range(NQ))
+        DV = tuple(k[f"dv{r}"] for r in range(n))
+        XS = tuple(x[f"x{r}"] for r in range(n))
+        CIRC = tuple(x[f"circ{q}"] for q in range(NQ))
+
+        def circulating(K, X, E, j, kk):
+            act = (kk < E[END, j]) & (kk >= E[K_WIN, j])
+            dv = K[DV[0], j] * X[XS[0], j]
+            for r in range(1, n):
+                dv = dv + K[DV[r], j] * X[XS[r], j]
+            total = X[IL[0], j] - K[CQ[0], j] * dv
+            for q in range(1, NQ):
+                total = total + (X[IL[q], j] - K[CQ[q], j] * dv)
+            for q in range(NQ):
+                d = (X[IL[q], j] - K[CQ[q], j] * dv) - K[SH[q], j] * total
+                X[CIRC[q], j] = where(act, X[CIRC[q], j] + d * d, X[CIRC[q], j])
+
+        fns.append(ops.compile(circulating))
+    return _chain(fns, ops.compile)
+
+
+def _decision(dec, U):
+    from .step import END
+
+    def decide(K, X, E, j, kk):
+        X[U, j] = dec(K, X, j, kk, kk < E[END, j])
+
+    return decide
+
+
+def _metric(upd, in_window, V, IQ, Z1, Z2, UQ, UPQ):
+    from .step import END, K_WIN
+
+    def update(K, X, E, j, kk):
+        act = kk < E[END, j]
+        if in_window:
+            act = act & (kk >= E[K_WIN, j])
+        upd(X, j, act, X[V, j], X[IQ, j], X[Z1, j], X[Z2, j], X[UQ, j], X[UPQ, j])
+
+    return update
+
+
+def join_last(K, X, layout, live) -> None:
+    """The last sample N joins the per-inverter metrics and the circulating currents' sums
+    (as the first inverter's metrics: u = u_{N-1}, so it counts no switching; NumPy rows)."""
+    from . import metrics as metrics_mod
+    from .step import NUMPY_OPS
+
+    x = layout.x
+    v, z1, z2 = (X[x[r], None] for r in ("x0", "z1", "z2"))
+    for q in range(1, layout.inverters):
+        sfx = f".{q}"
+        i, up = X[x[f"x{layout.current_row(q)}"], None], X[x[f"u_prev{sfx}"], None]
+        for name in PER_INVERTER_METRICS:
+            if name in layout.metrics:
+                met = metrics_mod.REGISTRY[name]
+                met.update({r: x[f"{r}{sfx}"] for r in met.rows}, NUMPY_OPS)(
+                    X, None, live, v, i, z1, z2, up, up)
+    kk = layout.k
+    dv = sum(K[kk[f"dv{r}"], None] * X[x[f"x{r}"], None] for r in range(layout.n))
+    out = [X[x[f"x{layout.current_row(q)}"], None] - K[kk[f"C{q}"], None] * dv
+           for q in range(layout.inverters)]
+    total = sum(out[1:], out[0])
+    for q in range(layout.inverters):  # sample N is in the tracking window
+        d = out[q] - K[kk[f"s{q}"], None] * total
+        X[x[f"circ{q}"], None] = X[x[f"circ{q}"], None] + np.where(live, d * d, 0.0)
+
+
+def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.ndarray
+            ) -> dict[str, np.ndarray]:
+    """The parallel inverters' results from the rows after sample N: per inverter q >= 1
+    ``switchings.q``, ``switching_frequency.q``, ``peak_i_L.q``, ``power.q`` (NaN, -1 where
+    a system has fewer inverters), and ``circulating_current`` (the largest RMS over the
+    tracking window of i_oq - s_q sum_k i_ok, the output currents i_oq = i_Lq - C_q v_C')
+    and ``sharing_error`` (the largest |P_q / (s_q sum_k P_k) - 1|)."""
+    out: dict[str, np.ndarray] = {}
+    n_win = ctx["n_win"]
+    NQ = layout.inverters
+    power = [ctx["power"]] if "power" in ctx else []
+    for q in range(1, NQ):
+        there = counts > q
+        if "switchings" in layout.metrics:
+            sw = rows[f"n_switch.{q}"].astype(np.int64)
+            out[f"switchings.{q}"] = np.where(there, sw, -1)
+            out[f"switching_frequency.{q}"] = np.where(there, sw / ctx["t_end"], np.nan)
+        if "peak_i_L" in layout.metrics:
+            out[f"peak_i_L.{q}"] = np.where(there, rows[f"peak_i_L.{q}"], np.nan)
+        if "power" in layout.metrics:
+            out[f"power.{q}"] = np.where(there, rows[f"p_sum.{q}"] / n_win, np.nan)
+            power.append(np.where(there, out[f"power.{q}"], 0.0))
+    circ = np.stack([np.sqrt(rows[f"circ{q}"] / n_win) for q in range(NQ)])
+    out["circulating_current"] = np.max(circ, axis=0)
+    if power:
+        P = np.stack(power)
+        s = np.stack([K[layout.k[f"s{q}"]] for q in range(NQ)])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            err = np.abs(P / (s * P.sum(axis=0)) - 1.0)
+        out["sharing_error"] = np.max(np.where(s > 0, err, 0.0), axis=0)
+    return out
+
+
+def result_metrics(n_inverters: int):
+    """The :class:`~hybrid_inverter.metrics.Metric` entries of :func:`results` for up to
+    ``n_inverters`` inverters (a store's variables)."""
+    from . import metrics as metrics_mod
+    from .metrics import Metric
+
+    out = []
+    for q in range(1, n_inverters):
+        for name in _PER_INVERTER_RESULTS:
+            m = metrics_mod.REGISTRY[name]
+            out.append(Metric(f"{name}.{q}", m.units, f"{m.description.split(' (of ')[0]}, "
+                              f"of inverter {q + 1}", m.dtype))
+    out.append(Metric("circulating_current", "A", "the largest RMS, over the last reference "
+                      "period, of an inverter's output current minus its share of the "
+                      "inverters' total (i_oq - s_q sum_k i_ok, i_oq = i_Lq - C_q v_C': what "
+                      "it feeds past its own capacitor)"))
+    out.append(Metric("sharing_error", "1", "the largest |P_q / (s_q sum_k P_k) - 1| of the "
+                      "inverters' powers P_q against their intended shares s_q"))
+    return out

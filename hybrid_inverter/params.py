@@ -38,6 +38,10 @@ __all__ = [
     "RunSettings",
     "Droop",
     "DROOP_PARAMETERS",
+    "PARALLEL_PARAMETERS",
+    "PER_INVERTER",
+    "MAX_INVERTERS",
+    "Parallel",
     "HAT_OF",
     "MODEL_NAME",
     "PLANT_PARAMETERS",
@@ -89,6 +93,7 @@ class ParamInfo:
     strict: bool = True  # True: value > minimum, False: value >= minimum
     integer: bool = False  # a whole number (a count of samples)
     choices: tuple[str, ...] | None = None  # a name from this list (kept as its index)
+    maximum: float | None = None  # None: no upper bound; else value <= maximum
 
     def range_text(self) -> str:
         if self.choices is not None:
@@ -97,6 +102,8 @@ class ParamInfo:
         kind = "a whole number" if self.integer else "a finite number"
         if self.minimum is None:
             return kind
+        if self.maximum is not None:
+            return f"{kind} from {self.minimum:g} to {self.maximum:g}{unit}"
         op = ">" if self.strict else ">="
         return f"{kind} {op} {self.minimum:g}{unit}"
 
@@ -173,8 +180,34 @@ PARAMETERS: dict[str, ParamInfo] = {
                   "gain of the SOGI quadrature filters (damping k_sogi / 2)", 0.0),
         ParamInfo("f_droop", "droop", 1e4, "Hz",
                   "rate of the droop law and the power filters (f_s / f_droop an integer)", 0.0),
+        # parallel half-bridges on one load (hybrid_inverter.parallel)
+        ParamInfo("n_inverters", "parallel", 1.0, "", "number of half-bridges in parallel on "
+                  "the load", 1.0, strict=False, integer=True, maximum=8.0),
+        ParamInfo("coordination", "parallel", 0.0, "", "the parallel inverters' law: "
+                  "decentralised (each on its own v_C and i_L, its model designed for its "
+                  "share) or centralised (one P, u_j = -sign((B^T P e)_j))", None,
+                  choices=("decentralised", "centralised")),
+        ParamInfo("share", "parallel", 1.0, "", "the first inverter's intended share of the "
+                  "load, as a weight (shares are the weights over their sum: equal by "
+                  "default)", 0.0),
     ]
 }
+
+#: Most half-bridges in parallel.
+MAX_INVERTERS = 8
+#: The plant values each parallel inverter has its own of: ``L`` is the first inverter's
+#: (and, not given otherwise, every inverter's), ``L.1`` the second's, up to ``L.7``.
+PER_INVERTER = ("L", "C", "V_DC", "r_L", "share")
+for _base in PER_INVERTER:
+    _info = PARAMETERS[_base]
+    for _q in range(1, MAX_INVERTERS):
+        # a filter value follows the first inverter's; a share weight is 1 (equal shares)
+        _own = _base == "share"
+        PARAMETERS[f"{_base}.{_q}"] = dataclasses.replace(
+            _info, name=f"{_base}.{_q}", record="parallel", default=1.0 if _own else None,
+            description=(f"inverter {_q + 1}'s intended share of the load, as a weight" if _own
+                         else f"{_info.description} of inverter {_q + 1} (default: {_base})"))
+del _base, _info, _q, _own
 
 #: The droop parameters; giving any of them runs the droop layer (see hybrid_inverter.droop).
 DROOP_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.record == "droop")
@@ -186,6 +219,43 @@ HAT_OF = {name: name[:-4] for name, p in PARAMETERS.items()
 MODEL_NAME = {plant: hat for hat, plant in HAT_OF.items()}
 #: The plant's parameters (what an event may change; a change needs a controller mode).
 PLANT_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.record == "plant")
+
+
+def axis_parameter(name: str) -> str:
+    """The parameter an axis sets: ``events.I.FIELD`` sets FIELD after event I, any other
+    axis the parameter of its name (``L.1`` included)."""
+    return name.split(".", 2)[2] if name.startswith("events.") else name
+
+
+def known_text() -> str:
+    """The known parameters, for an error message (the per-inverter ones as a pattern)."""
+    plain = [n for n in PARAMETERS if "." not in n]
+    return (", ".join(plain) + "; per parallel inverter q = 1.." + str(MAX_INVERTERS - 1)
+            + ": " + ", ".join(f"{b}.q" for b in PER_INVERTER))
+
+
+def expand_per_inverter(values: Mapping[str, Any], where: str = "", lists: bool = True
+                        ) -> dict[str, Any]:
+    """Per-inverter values written as a list (``L = [450e-6, 540e-6]``: the first inverter's,
+    then the second's, ...) or as TOML's dotted keys (``L.1 = 540e-6`` reads as
+    ``{"L": {"1": 540e-6}}``) as the parameters ``L``, ``L.1``, ...; other values as given.
+    ``lists`` False: lists are values as given (an axis's values), only dotted keys expand.
+    Raises ParameterError for a list of more than 8 values."""
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        if (name in PER_INVERTER and isinstance(value, Mapping) and value
+                and all(str(k).isdigit() for k in value)):
+            for k, v in value.items():
+                out[f"{name}.{int(k)}"] = v
+        elif lists and isinstance(value, list | tuple) and name in PER_INVERTER:
+            if not 1 <= len(value) <= MAX_INVERTERS:
+                raise ParameterError(f"{where}{name}: {len(value)} values, one per inverter "
+                                     f"is 1 to {MAX_INVERTERS}")
+            for q, v in enumerate(value):
+                out[name if q == 0 else f"{name}.{q}"] = v
+        else:
+            out[name] = value
+    return out
 
 
 def _as_float_array(name: str, value: Any) -> np.ndarray:
@@ -239,6 +309,9 @@ def _check(name: str, value: Any) -> np.ndarray:
     if info.minimum is not None:
         with np.errstate(invalid="ignore"):
             bad |= (arr <= info.minimum) if info.strict else (arr < info.minimum)
+    if info.maximum is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= arr > info.maximum
     if info.integer:
         with np.errstate(invalid="ignore"):
             bad |= (arr != np.round(arr)) | (arr > MAX_STEPS)
@@ -255,8 +328,8 @@ def _check(name: str, value: Any) -> np.ndarray:
 def parse_value(name: str, text: str) -> float:
     """Parse the text of ``NAME=VALUE`` (``--set``) for a known parameter."""
     if name not in PARAMETERS:
-        known = ", ".join(PARAMETERS)
-        raise ParameterError(f"unknown parameter {name!r}: known parameters are {known}")
+        raise ParameterError(f"unknown parameter {name!r}: known parameters are "
+                             f"{known_text()}")
     if PARAMETERS[name].choices is not None:
         return float(_check(name, text))
     try:
@@ -524,6 +597,31 @@ class Droop:
                    f_droop=_check("f_droop", f_droop))
 
 
+def field_name(name: str) -> str:
+    """A parameter's field in its record (``L.1`` -> ``L_1``)."""
+    return name.replace(".", "_")
+
+
+#: The parallel inverters' parameters (record "parallel"), by name.
+PARALLEL_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.record == "parallel")
+
+
+def _parallel_create(cls, **values) -> Any:
+    """Validated settings of parallel inverters (by parameter name). Raises ParameterError."""
+    return cls(**{field_name(n): _check(n, v) for n, v in values.items()})
+
+
+#: N half-bridges in parallel (see :mod:`hybrid_inverter.parallel`): ``n_inverters``, the
+#: ``coordination`` of their laws, the first inverter's ``share`` weight, and inverter q's own
+#: filter, supply and share (``L_1`` is parameter ``L.1``, ...).  The first inverter's
+#: values are the plant's (``L``, ``C``, ``V_DC``, ``r_L``).
+Parallel = dataclass(frozen=True)(type("Parallel", (), {
+    "__annotations__": {field_name(n): Any for n in PARALLEL_PARAMETERS},
+    "__module__": __name__,
+    "__doc__": "N half-bridges in parallel on one load (hybrid_inverter.parallel).",
+    "create": classmethod(_parallel_create)}))
+_pytree(Parallel)
+
 #: Largest reference phase omega / f_droop per droop update (the SOGI runs at that rate).
 PHASE_PER_UPDATE_MAX = 0.5
 
@@ -560,6 +658,7 @@ def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
 
 
 _RECORDS = ("plant", "reference", "controller", "law", "run")
+_PARALLEL_NAME = {field_name(n): n for n in PARALLEL_PARAMETERS}
 
 
 def _check_batch(given: Mapping[str, Any]) -> None:
@@ -588,6 +687,7 @@ class Params:
     law: Law
     run: RunSettings
     droop: Droop | None = None  # None: the plain switching law, no droop layer
+    parallel: Any = None  # Parallel, or None: one half-bridge
 
     @classmethod
     def create(cls, values: Mapping[str, Any] | None = None, /, **kwargs: Any) -> Params:
@@ -605,8 +705,8 @@ class Params:
         given.update(kwargs)
         for name in given:
             if name not in PARAMETERS:
-                known = ", ".join(PARAMETERS)
-                raise ParameterError(f"unknown parameter {name!r}: known parameters are {known}")
+                raise ParameterError(f"unknown parameter {name!r}: known parameters are "
+                                     f"{known_text()}")
         _check_batch(given)
 
         def pick(name):
@@ -634,16 +734,26 @@ class Params:
             _raise_at(V_m <= 0, lambda i: (
                 f"V_m = {float(V_m[i] if i else V_m):g} is out of range: with droop the "
                 "amplitude setpoint must be > 0 V"))
+        parallel = None
+        if any(name in given for name in PARALLEL_PARAMETERS):
+            def pick_parallel(name):  # inverter q's filter follows the first inverter's
+                if name in given or PARAMETERS[name].default is not None:
+                    return pick(name)
+                return getattr(plant, name.partition(".")[0])
+
+            parallel = Parallel.create(**{n: pick_parallel(n) for n in PARALLEL_PARAMETERS})
         return cls(plant=plant, reference=reference, controller=controller, law=law, run=run,
-                   droop=droop)
+                   droop=droop, parallel=parallel)
 
     # -- views ---------------------------------------------------------------------------
     def as_dict(self) -> dict[str, Any]:
         """Flat mapping from the paper's names to values (``f`` derived from ``omega``)."""
         out: dict[str, Any] = {}
-        for rec in _RECORDS + (("droop",) if self.droop is not None else ()):
+        for rec in _RECORDS + tuple(r for r in ("droop", "parallel")
+                                    if getattr(self, r) is not None):
             for field in dataclasses.fields(getattr(self, rec)):
-                out[field.name] = getattr(getattr(self, rec), field.name)
+                name = field.name if rec != "parallel" else _PARALLEL_NAME[field.name]
+                out[name] = getattr(getattr(self, rec), field.name)
         out["f"] = self.reference.omega / _TWO_PI
         return out
 

@@ -26,6 +26,7 @@ from . import estimator as estimator_mod
 from . import law as law_mod
 from . import metrics as metrics_mod
 from . import noise as noise_mod
+from . import parallel as parallel_mod
 from . import plant as plant_mod
 from . import theory
 from .params import MODEL_NAME, ParameterError, Params, map_leaves
@@ -79,10 +80,12 @@ def layout_of(params: Params, metrics=None) -> Layout:
     """The layout a batch needs (the largest plant, the variants in use, droop or not)."""
     p = params.flat()
     n = max(load.n for load, _ in plant_mod.groups(p.plant.load))
-    return Layout(n=n, variants=law_mod.variants_of(p.law),
+    inverters = int(parallel_mod.counts(p).max())
+    return Layout(n=n + inverters - 1, variants=law_mod.variants_of(p.law),
                   metrics=tuple(metrics) if metrics is not None else metrics_mod.DEFAULT,
                   droop=p.droop is not None,
-                  estimator=bool(np.any(np.asarray(p.controller.estimator) == 1)))
+                  estimator=bool(np.any(np.asarray(p.controller.estimator) == 1)),
+                  inverters=inverters)
 
 
 def _discretize(A, B, f_s, omega):
@@ -128,12 +131,15 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
                              "estimator fits the load at a fixed reference frequency "
                              "(estimator = off)")
     ns = layout.n
-    omega = np.asarray(p.reference.omega)
+    NQ = layout.inverters
+    counts = parallel_mod.counts(p)
+    if NQ > 1:
+        _refuse_with_parallel(p, counts > 1, layout)
     V_m = np.asarray(p.reference.V_m)
     Ad = np.zeros((n, ns, ns))
-    Bd = np.zeros((n, ns))
-    g = np.zeros((n, ns))
-    h = np.zeros((n, 2))
+    Bd = np.zeros((n, ns, NQ))
+    g = np.zeros((n, NQ, ns))
+    h = np.zeros((n, NQ, 2))
     pi_iL = np.zeros((n, 2))
     margin = np.zeros(n)
     margin_sampled = np.zeros(n)
@@ -142,50 +148,38 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     model_status = np.zeros(n, np.int8)
     cos = np.zeros(n)
     sin = np.zeros(n)
+    A0 = np.zeros((n, ns))  # the continuous A's first row (v_C'), in the layout's order
     for load, idx in plant_mod.groups(p.plant.load):
-        m = load.n
-        A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
-        (ad, bd), (c, s) = _discretize(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
-        Ad[idx, :m, :m], Bd[idx, :m] = np.asarray(ad), np.asarray(bd)
-        cos[idx], sin[idx] = np.asarray(c), np.asarray(s)
-        model, A_h, B_h, gg, hh = _design(p, load, idx)
-        g[idx, :m], h[idx] = gg, hh
-        pi_iL[idx] = model.Pi[:, 1, :]
-        model_status[idx] = model.status
-        # per system: is the controller's model the plant?
-        same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
-        truth = model if same.all() else theory.solve(A, B, omega[idx])
-        margin[idx] = truth.margin(V_m[idx])
-        _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
-        margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
-                                       V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
-        law = p.law
-        tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
-        covered = ((np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
-                   & (np.asarray(law.noise_v)[idx] == 0) & (np.asarray(law.noise_i)[idx] == 0)
-                   & (np.asarray(p.controller.estimator)[idx] == 0)
-                   & same & (model.status == Status.OK) & (not layout.droop))
-        # the prediction covers the delay, not dwell, hysteresis, noise, droop, an estimated
-        # model or a model that is not the plant; where the needed input exceeds the
-        # bridge's (V_m ||Gamma_d|| > 1) it is clipped near its peaks, and the fundamental
-        # it loses adds
-        error_sampled[idx] = np.where(
-            covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
-            + V_m[idx] * theory.clipping_loss(margin_sampled[idx]), np.nan)
-        theory_status[idx] = truth.status
+        for N in np.unique(counts[idx]):
+            at = idx[counts[idx] == N]
+            if N > 1:
+                _build_parallel(p, load, int(N), at, layout, Ad, Bd, g, h, pi_iL, margin,
+                                theory_status, model_status, cos, sin, A0)
+                margin_sampled[at] = error_sampled[at] = np.nan
+                continue
+            _build_one(p, load, at, layout, Ad, Bd, g, h, pi_iL, margin, margin_sampled,
+                       error_sampled, theory_status, model_status, cos, sin)
     K: dict[str, np.ndarray] = {}
     for r in range(ns):
-        K[f"Bd{r}"] = Bd[:, r]
+        K[f"Bd{r}"] = Bd[:, r, 0]
         for c in range(ns):
             K[f"Ad{r}_{c}"] = Ad[:, r, c]
-    K.update(law_mod.k_values(layout.variants, p.law, g, h))
+    K.update(law_mod.k_values(layout.variants, p.law, g[:, 0], h[:, 0]))
+    for q, sfx in enumerate(layout.suffixes, start=1):
+        K.update({f"Bd{r}{sfx}": Bd[:, r, q] for r in range(ns)})
+        K.update(law_mod.k_values(layout.variants, p.law, g[:, q], h[:, q], sfx,
+                                  layout.current_row(q)))
+    if NQ > 1:
+        K.update(parallel_mod.k_values(p, counts, layout, A0))
     X: dict[str, np.ndarray] = {f"x{r}": np.zeros(n) for r in range(ns)}
     X.update({f"y{r}": np.zeros(n) for r in range(ns)})
     X["x0"] = np.array(p.run.v_C0, np.float64)
     X["x1"] = np.array(p.run.i_L0, np.float64)
-    if ns > 2:  # the load's inductor current, where the load type has one
+    if ns - NQ + 1 > 2:  # the load's inductor current, where the load type has one
         X["x2"] = np.where(np.asarray(p.plant.load) != 0, p.run.i_o0, 0.0)
-    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "h2": h[:, 1]})
+    for q in range(1, NQ):  # every parallel inverter starts at i_L0
+        X[f"x{layout.current_row(q)}"] = np.where(counts > q, p.run.i_L0, 0.0)
+    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "h2": h[:, 0, 1]})
     for name in layout.metrics:
         met = metrics_mod.REGISTRY[name]
         X.update({r: np.full(n, v) for r, v in zip(met.rows, met.init, strict=True)})
@@ -193,7 +187,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     n_stop = np.full(n, INT64_MAX, np.int64)
     M = np.ones(n, np.int64)
     if layout.droop:
-        K.update(droop_mod.k_values(p, cos, sin, h[:, 1]))
+        K.update(droop_mod.k_values(p, cos, sin, h[:, 0, 1]))
         X.update(droop_mod.x_values(K))
         n_stop = np.where(droop_mod.in_range(K, X["omega"], X["V_m"]), n_stop, 0)
         M = K["M"].astype(np.int64)
@@ -206,13 +200,20 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         X.update({r: np.zeros(n) for r in noise_mod.X_ROWS})
     if layout.estimator:
         X.update({r: np.zeros(n) for r in estimator_mod.X_ROWS})
+    for q, sfx in enumerate(layout.suffixes, start=1):  # the rest set from sigma_0 below
+        X.update({r: np.zeros(n) for r in law_mod.x_rows(layout.variants, sfx)})
+        X[f"h2{sfx}"] = h[:, q, 1]
+    if NQ > 1:
+        X.update(parallel_mod.x_values(layout, n))
     Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])
     Xrows = np.stack([np.asarray(X[name], np.float64) for name in layout.x_rows])
-    sigma_of, _ = law_mod.make_decide(layout.k, layout.x, ns, layout.variants, NUMPY_OPS)
-    with np.errstate(invalid="ignore"):
-        sigma0 = sigma_of(Rows(Krows), Rows(Xrows), None)
-    for name, value in law_mod.x_values(layout.variants, h, sigma0).items():
-        Xrows[layout.x[name]] = value
+    for q, sfx in enumerate(("",) + layout.suffixes):
+        sigma_of, _ = law_mod.make_decide(layout.k, layout.x, ns, layout.variants, NUMPY_OPS,
+                                          sfx)
+        with np.errstate(invalid="ignore"):
+            sigma0 = sigma_of(Rows(Krows), Rows(Xrows), None)
+        for name, value in law_mod.x_values(layout.variants, h[:, q], sigma0, sfx).items():
+            Xrows[layout.x[name]] = value
     ok = model_status == Status.OK
     end = np.where(ok, np.minimum(n_end, n_stop), 0)
     k_win, k_prev = window_start(p, previous=True)
@@ -220,8 +221,92 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
                   for name in E_ROWS]).astype(np.int64)
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
             "margin": margin, "margin_sampled": margin_sampled,
-            "error_sampled": error_sampled, "pi_iL": pi_iL}
+            "error_sampled": error_sampled, "pi_iL": pi_iL, "n_inverters": counts}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
+
+
+def _build_one(p, load, idx, layout, Ad, Bd, g, h, pi_iL, margin, margin_sampled,
+               error_sampled, theory_status, model_status, cos, sin) -> None:
+    """Fill the rows of systems ``idx`` (one half-bridge, load type ``load``)."""
+    m = load.n
+    omega = np.asarray(p.reference.omega)
+    V_m = np.asarray(p.reference.V_m)
+    A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
+    (ad, bd), (c, s) = _discretize(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
+    Ad[idx, :m, :m], Bd[idx, :m, 0] = np.asarray(ad), np.asarray(bd)
+    cos[idx], sin[idx] = np.asarray(c), np.asarray(s)
+    model, A_h, B_h, gg, hh = _design(p, load, idx)
+    g[idx, 0, :m], h[idx, 0] = gg, hh
+    pi_iL[idx] = model.Pi[:, 1, :]
+    model_status[idx] = model.status
+    # per system: is the controller's model the plant?
+    same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
+    truth = model if same.all() else theory.solve(A, B, omega[idx])
+    margin[idx] = truth.margin(V_m[idx])
+    _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
+    margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
+                                   V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
+    law = p.law
+    tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
+    covered = ((np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
+               & (np.asarray(law.noise_v)[idx] == 0) & (np.asarray(law.noise_i)[idx] == 0)
+               & (np.asarray(p.controller.estimator)[idx] == 0)
+               & same & (model.status == Status.OK) & (not layout.droop))
+    # the prediction covers the delay, not dwell, hysteresis, noise, droop, an estimated
+    # model or a model that is not the plant; where the needed input exceeds the
+    # bridge's (V_m ||Gamma_d|| > 1) it is clipped near its peaks, and the fundamental
+    # it loses adds
+    error_sampled[idx] = np.where(
+        covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
+        + V_m[idx] * theory.clipping_loss(margin_sampled[idx]), np.nan)
+    theory_status[idx] = truth.status
+
+
+def _build_parallel(p, load, N, idx, layout, Ad, Bd, g, h, pi_iL, margin, theory_status,
+                    model_status, cos, sin, A0) -> None:
+    """Fill the rows of systems ``idx`` (``N`` >= 2 half-bridges, load type ``load``): the
+    circuit's states go to the layout's rows (:meth:`Layout.current_row`)."""
+    from . import discretize
+
+    sub = map_leaves(lambda v: np.asarray(v)[idx], p)
+    d = parallel_mod.design(sub, load, N)
+    dt = 1.0 / np.asarray(sub.run.f_s)
+    pos = np.r_[np.arange(load.n), [layout.current_row(q) for q in range(1, N)]].astype(int)
+    ii = idx[:, None, None]
+    for q in range(N):
+        ad, bd = discretize.zoh(d.A, d.B[..., q], dt)
+        Bd[idx[:, None], pos[None, :], q] = bd
+    Ad[ii, pos[None, :, None], pos[None, None, :]] = ad
+    A0[idx[:, None], pos[None, :]] = d.A[:, 0, :]
+    g[ii, np.arange(N)[None, :, None], pos[None, None, :]] = d.g
+    h[idx, :N] = d.h
+    c, s = discretize.rotation(np.asarray(sub.reference.omega), dt)
+    cos[idx], sin[idx] = c, s
+    pi_iL[idx] = d.pi_iL
+    model_status[idx] = d.model_status
+    margin[idx] = d.margin
+    theory_status[idx] = d.theory_status
+
+
+def _refuse_with_parallel(p: Params, several: np.ndarray, layout: Layout) -> None:
+    """One-line errors for what parallel inverters do not run with (yet)."""
+    if layout.droop:
+        raise ParameterError("n_inverters >= 2 is out of range with the droop layer: "
+                             "n_inverters must be 1")
+    if np.any(several & (np.asarray(p.controller.estimator) == 1)):
+        raise ParameterError("estimator = on is out of range with n_inverters >= 2: "
+                             "estimator must be off")
+    law = p.law
+    if np.any(several & ((np.asarray(law.noise_v) > 0) | (np.asarray(law.noise_i) > 0))):
+        raise ParameterError("noise_v, noise_i are out of range with n_inverters >= 2: "
+                             "they must be 0")
+    for hat in ("L_hat", "C_hat", "r_L_hat"):
+        plant = hat[:-4]
+        if np.any(several & (np.asarray(getattr(p.controller, hat))
+                             != np.asarray(getattr(p.plant, plant)))):
+            raise ParameterError(f"{hat} is out of range with n_inverters >= 2: each "
+                                 f"inverter's model of its own filter is its {plant} "
+                                 f"({hat} must equal {plant})")
 
 
 def _design(p: Params, load, idx):
@@ -304,6 +389,8 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
                 continue
             met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(X, None, live, v, i, z1, z2,
                                                                 up, up)
+        if lay.inverters > 1:
+            parallel_mod.join_last(Rows(prog.K), X, lay, live)
     rows = {name: X[x[name], None] for name in lay.x_rows}
     p = prog.info["params"]
     k_win = prog.E[K_WIN]
@@ -338,6 +425,8 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
             if any(need not in lay.metrics for need in met.needs):
                 continue
             out[name] = ctx[name] = np.asarray(met.result(rows, ctx))
+        if lay.inverters > 1:
+            out.update(parallel_mod.results(rows, prog.K, lay, ctx, prog.info["n_inverters"]))
     # a point that never ran, or whose state overflowed (its running maxima may have
     # skipped NaN: GPU max ignores it), has no metric values, only its status
     unrun = (model_status != Status.OK) | (status == Status.NONFINITE)

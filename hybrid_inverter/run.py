@@ -41,7 +41,8 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
     """``new`` with the state of ``old`` at sample ``k0`` (see the module's docstring)."""
     lay = new.layout
     X = np.array(old.X)
-    for name in ("cos", "sin", "h2"):  # the new segment's reference and model
+    # the new segment's reference and model (every parallel inverter's)
+    for name in ("cos", "sin", "h2") + tuple(f"h2{sfx}" for sfx in lay.suffixes):
         X[lay.x[name]] = new.x(name)
     E = np.array(old.E)
     stopped = new.info["model_status"] != Status.OK

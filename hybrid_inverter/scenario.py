@@ -41,7 +41,15 @@ from . import engines, jsonio
 from ._text import printable
 from ._toml import load_toml, number, parameter_value, reject_unknown, require_table
 from .checks import ArgumentError
-from .params import MODEL_NAME, PARAMETERS, PLANT_PARAMETERS, ParameterError, Params
+from .params import (
+    MODEL_NAME,
+    PARAMETERS,
+    PLANT_PARAMETERS,
+    ParameterError,
+    Params,
+    expand_per_inverter,
+    known_text,
+)
 from .simulate import SimulationResult, check_metrics, check_run_arguments, run_with_progress
 
 __all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenario",
@@ -149,6 +157,10 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
         raise ScenarioError(f"unknown section(s) {', '.join(printable(k, 40) for k in unknown)}: "
                             "allowed are [scenario], [fixed], [[events]]")
     values = dict(require_table(data.get("fixed", {}), "[fixed]", ScenarioError))
+    try:  # per-inverter values: L = [..] and TOML's dotted L.1 = ...
+        values = expand_per_inverter(values, "[fixed]: ")
+    except ParameterError as exc:
+        raise ScenarioError(str(exc)) from None
     meta = require_table(data.get("scenario", {}), "[scenario]", ScenarioError)
     reject_unknown(meta, ("description", "name"), "[scenario]", ScenarioError)
     for key in ("name", "description"):
@@ -158,7 +170,7 @@ def parse_scenario(data: Mapping[str, Any], *, overrides: Mapping[str, float] | 
     for name, value in values.items():
         if name not in PARAMETERS:
             raise ScenarioError(f"[fixed]: unknown parameter {printable(repr(name), 60)}: known "
-                                f"parameters are {', '.join(PARAMETERS)}")
+                                f"parameters are {known_text()}")
         values[name] = parameter_value(name, value, f"[fixed]: {name}", ScenarioError)
     values.update(overrides or {})
     try:

@@ -226,7 +226,10 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
         "u": (dims, arr(raw["u"]).astype(np.int8),
               {"long_name": "switch input held from this sample (+1 / -1)"}),
     }
-    if layout.n > 2:  # the load's own state
+    for q in range(1, layout.inverters):  # the other parallel inverters' currents
+        data[f"i_L.{q}"] = (dims, arr(raw[f"x{layout.current_row(q)}"]),
+                            {"units": "A", "long_name": f"inductor current of inverter {q + 1}"})
+    if layout.n - layout.inverters + 1 > 2:  # the load's own state
         loads = {plant_mod.LOADS[int(c)] for c in np.unique(p.plant.load)}
         names = {ld.states[0] for ld in loads if ld.states}
         name = names.pop() if len(names) == 1 else "x_load"

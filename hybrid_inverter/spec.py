@@ -30,7 +30,14 @@ import numpy as np
 from . import jsonio
 from ._text import printable
 from ._toml import load_toml, number, parameter_value, reject_unknown, require_table
-from .params import PARAMETERS, ParameterError, Params
+from .params import (
+    PARAMETERS,
+    ParameterError,
+    Params,
+    axis_parameter,
+    expand_per_inverter,
+    known_text,
+)
 
 __all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "DEFAULT_TRACKED_BELOW"]
 
@@ -164,8 +171,14 @@ class SweepSpec:
         """Whether the sweep runs the droop layer (any droop parameter fixed or swept)."""
         from .params import DROOP_PARAMETERS
 
-        names = list(self.fixed) + [n.split(".")[-1] for n in self.axes]
+        names = list(self.fixed) + [axis_parameter(n) for n in self.axes]
         return any(n in DROOP_PARAMETERS for n in names)
+
+    @property
+    def inverters(self) -> int:
+        """The most parallel inverters of any point (``n_inverters`` fixed or swept)."""
+        values = self.axes.get("n_inverters", [self.fixed.get("n_inverters", 1.0)])
+        return int(np.max(values))
 
     @property
     def estimator(self) -> bool:
@@ -271,6 +284,11 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
     meta = require_table(data.get("sweep", {}), "[sweep]", SpecError)
     fixed_raw = require_table(data.get("fixed", {}), "[fixed]", SpecError)
     axes_raw = require_table(data.get("axes", {}), "[axes]", SpecError)
+    try:  # per-inverter values: L = [..] (fixed) and TOML's dotted L.1 = ...
+        fixed_raw = expand_per_inverter(fixed_raw, "fixed.")
+        axes_raw = expand_per_inverter(axes_raw, lists=False)
+    except ParameterError as exc:
+        raise SpecError(str(exc)) from None
     metrics = require_table(data.get("metrics", {}), "[metrics]", SpecError)
     reject_unknown(meta, ("name", "description"), "[sweep]", SpecError)
     reject_unknown(metrics, ("tracked_below", "lost_above", "growth"), "[metrics]", SpecError)
@@ -295,7 +313,7 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
             overrides or {}):
         if name not in PARAMETERS:
             raise SpecError(f"unknown parameter {printable(repr(name), 60)}: known parameters "
-                            f"are {', '.join(PARAMETERS)}")
+                            f"are {known_text()}")
     fixed: dict[str, float] = {}
     for name, value in fixed_raw.items():
         fixed[name] = parameter_value(name, value, f"fixed.{name}", SpecError)

@@ -20,6 +20,7 @@ class Status(IntEnum):
     DROOP = 2
     NOT_HURWITZ = 3
     REGULATOR_SINGULAR = 4
+    NOT_COVERED = 5
 
     @property
     def label(self) -> str:
@@ -43,6 +44,7 @@ _LABELS = {
     Status.DROOP: "droop out of range",
     Status.NOT_HURWITZ: "model not Hurwitz",
     Status.REGULATOR_SINGULAR: "regulator singular",
+    Status.NOT_COVERED: "not covered",
 }
 _MESSAGES = {
     Status.OK: "the run finished with finite values",
@@ -54,4 +56,6 @@ _MESSAGES = {
     Status.REGULATOR_SINGULAR: "the regulator equations Pi S = A Pi + B Gamma are singular (a "
                                "transmission zero at the reference frequency): no reference "
                                "state exists",
+    Status.NOT_COVERED: "no theorem covers this law (parallel inverters each on its own "
+                        "measurements, the decentralised law): no prediction",
 }

@@ -56,36 +56,57 @@ class Layout:
     metrics: tuple[str, ...] = metrics_mod.DEFAULT
     droop: bool = False
     estimator: bool = False
+    #: half-bridges in parallel (:mod:`hybrid_inverter.parallel`): inverter q >= 1 has its
+    #: own input column ``Bd{r}.{q}``, law rows (suffix ``.{q}``) and metric rows
+    inverters: int = 1
 
     def union(self, other: Layout) -> Layout:
         """A layout that can run both (scheduled runs: every segment shares one)."""
-        if self.droop != other.droop or self.metrics != other.metrics:
-            raise ValueError("layouts differ in the droop layer or the metrics")
+        if (self.droop != other.droop or self.metrics != other.metrics
+                or self.inverters != other.inverters):
+            raise ValueError("layouts differ in the droop layer, the metrics or the number "
+                             "of inverters")
         return Layout(max(self.n, other.n), self.variants.union(other.variants),
-                      self.metrics, self.droop, self.estimator or other.estimator)
+                      self.metrics, self.droop, self.estimator or other.estimator,
+                      self.inverters)
+
+    def current_row(self, q: int) -> int:
+        """The plant state of inverter q's inductor current (x1 for the first; the others
+        after the largest load's states, :func:`hybrid_inverter.parallel.current_row`)."""
+        return 1 if q == 0 else self.n - self.inverters + q
+
+    @property
+    def suffixes(self) -> tuple[str, ...]:
+        """The row suffixes of the parallel inverters after the first (``.1``, ...)."""
+        return tuple(f".{q}" for q in range(1, self.inverters))
 
     @cached_property
     def k_rows(self) -> tuple[str, ...]:
-        from . import droop
+        from . import droop, parallel
 
         n = self.n
         rows = (tuple(f"Ad{r}_{c}" for r in range(n) for c in range(n))
                 + tuple(f"Bd{r}" for r in range(n)) + law_mod.k_rows(n, self.variants))
-        return rows + (droop.K_ROWS if self.droop else ())
+        for sfx in self.suffixes:
+            rows += tuple(f"Bd{r}{sfx}" for r in range(n)) + law_mod.k_rows(
+                n, self.variants, sfx)
+        return (rows + (droop.K_ROWS if self.droop else ())
+                + (parallel.k_rows(self) if self.inverters > 1 else ()))
 
     @cached_property
     def x_rows(self) -> tuple[str, ...]:
-        from . import droop
+        from . import droop, estimator, parallel
 
         n = self.n
         rows = (tuple(f"x{r}" for r in range(n)) + tuple(f"y{r}" for r in range(n))
                 + ("z1", "z2", "cos", "sin") + law_mod.x_rows(self.variants))
-        from . import estimator
-
+        for sfx in self.suffixes:
+            rows += law_mod.x_rows(self.variants, sfx)
         for name in self.metrics:
             rows += metrics_mod.REGISTRY[name].rows
         return (rows + (droop.X_ROWS if self.droop else ())
-                + (estimator.X_ROWS if self.estimator else ()))
+                + (estimator.X_ROWS if self.estimator else ())
+                + (parallel.x_rows(self) if self.inverters > 1 else ()))
 
     @cached_property
     def k(self) -> dict[str, int]:
@@ -98,7 +119,8 @@ class Layout:
     @cached_property
     def key(self) -> str:
         """A short stable name of the layout (part of compiled kernels' names)."""
-        text = repr((self.n, self.variants, self.metrics, self.droop, self.estimator))
+        text = repr((self.n, self.variants, self.metrics, self.droop, self.estimator,
+                     self.inverters))
         return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
@@ -200,6 +222,10 @@ def _no_sums(X, j, act, v, i, z1, z2):
     return None
 
 
+def _no_others(K, X, E, j, kk):
+    return None
+
+
 def metric_updates(layout: Layout, ops: Ops, window):
     """The loop metrics' updates of ``layout`` whose ``window`` is this one (False: every
     sample, True: the tracking window, "previous": the period before it), as one function."""
@@ -238,6 +264,19 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     NOISE, EST = layout.variants.noise, layout.estimator
     draw = ops.compile(noise.make_draw(k, x, ops) if NOISE else _no_draw)
     est = ops.compile(estimator.make_accumulate(x, ops, NOISE) if EST else _no_sums)
+    NQ = layout.inverters
+    if NQ > 1:  # the other inverters' laws and metrics (hybrid_inverter.parallel)
+        from . import parallel
+
+        others = parallel.make_others(layout, ops, window)
+        BDQ = tuple(tuple(k[f"Bd{r}.{q}"] for q in range(1, NQ)) for r in range(n))
+        UQ = tuple(x[f"u.{q}"] for q in range(1, NQ))
+        UPQ = tuple(x[f"u_prev.{q}"] for q in range(1, NQ))
+    else:
+        others = ops.compile(_no_others)
+        # never read (no loop trips); index tuples numba can type
+        BDQ = tuple((0,) for _ in range(n))
+        UQ = UPQ = (0,)
 
     def advance(K, X, E, j, kk):
         act = kk < E[END, j]
@@ -245,6 +284,8 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         if NOISE:  # this sample's measurement noise, before the law measures
             draw(K, X, j, kk)
         u = decide(K, X, j, kk, act)
+        if NQ > 1:  # their decisions (rows u.q) and metrics, from the state before the step
+            others(K, X, E, j, kk)
         v = X[XS[0], j]
         i = X[XS[1], j]
         z1 = X[Z1, j]
@@ -258,9 +299,14 @@ def make_step(layout: Layout, ops: Ops, window: bool):
             a = K[AD[r][0], j] * X[XS[0], j]
             for c in range(1, n):
                 a = a + K[AD[r][c], j] * X[XS[c], j]
-            X[YS[r], j] = a + K[BD[r], j] * u
+            a = a + K[BD[r], j] * u
+            for q in range(NQ - 1):
+                a = a + K[BDQ[r][q], j] * X[UQ[q], j]
+            X[YS[r], j] = a
         for r in range(n):
             X[XS[r], j] = where(act, X[YS[r], j], X[XS[r], j])
+        for q in range(NQ - 1):
+            X[UPQ[q], j] = where(act, X[UQ[q], j], X[UPQ[q], j])
         cw = X[COS, j]
         sw = X[SIN, j]
         X[Z1, j] = where(act, cw * z1 + sw * z2, z1)

@@ -288,7 +288,7 @@ class SweepStore:
         import zarr
 
         from . import __version__
-        from .params import PARAMETERS
+        from .params import PARAMETERS, axis_parameter
         from .sweep import variables_of
 
         store_id = uuid.uuid4().hex
@@ -300,7 +300,7 @@ class SweepStore:
         group = zarr.open_group(str(self.zarr_path), mode="w", zarr_format=3)
         dims = list(spec.axes)
         for name, values in spec.axes.items():
-            info = PARAMETERS[name.split(".")[-1]]  # "events.I.R" describes R after event I
+            info = PARAMETERS[axis_parameter(name)]  # "events.I.R" describes R after event I
             long_name = info.description + (
                 f" after event {name.split('.')[1]}" if name.startswith("events.") else "")
             attributes = {"units": info.unit, "long_name": long_name}

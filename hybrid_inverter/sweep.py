@@ -95,10 +95,14 @@ ESTIMATOR_VARIABLES: dict[str, tuple[str, Any, str, str]] = _variables(
 
 
 def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:
-    """The result variables of a sweep (the droop layer's and the estimator's too when they
-    are on)."""
+    """The result variables of a sweep (the droop layer's, the estimator's and the parallel
+    inverters' too when they are on)."""
+    from . import parallel
+
     return {**VARIABLES, **(DROOP_VARIABLES if spec.droop else {}),
-            **(ESTIMATOR_VARIABLES if spec.estimator else {})}
+            **(ESTIMATOR_VARIABLES if spec.estimator else {}),
+            **(_variables(parallel.result_metrics(spec.inverters)) if spec.inverters > 1
+               else {})}
 
 def chunk_shape_for(shape: tuple[int, ...], chunk_points: int) -> tuple[int, ...]:
     """The largest C-contiguous block of at most ``chunk_points`` points (>= 1 point).

@@ -1,9 +1,10 @@
-"""Parallel inverters on one node: the circuit and the centralised law's theory."""
+"""Parallel inverters on one node: the circuit, the theory, the N-bridge simulation."""
 
 import numpy as np
 import pytest
 
-from hybrid_inverter import parallel, plant, theory
+from hybrid_inverter import ParameterError, Params, parallel, plant, simulate, theory
+from hybrid_inverter.spec import parse_spec
 from hybrid_inverter.status import Status
 
 W = 2 * np.pi * 60
@@ -49,23 +50,26 @@ def test_the_regulator_equations_hold_with_unequal_filters_and_shares():
     resid = sol.Pi @ S - sol.A @ sol.Pi - sol.B @ sol.Gamma
     assert np.max(np.abs(resid)) < 1e-9 * np.max(np.abs(sol.A @ sol.Pi))
     np.testing.assert_allclose(sol.Pi[0], [1.0, 0.0])
-    currents = sol.Pi[1:4]
-    np.testing.assert_allclose(currents / currents.sum(axis=0), np.array(shares)[:, None] *
+    # each inverter feeds its own capacitor and its share of the rest: the output currents
+    # i_Lj - C_j v' (v' = A[0] x) split as the shares
+    currents = sol.Pi[[parallel.current_row(3, j) for j in range(3)]]  # RL: i_o is row 2
+    dv = sol.A[0] @ sol.Pi
+    out = currents - np.array([2.5e-3, 2e-3, 3e-3])[:, None] * dv[None, :]
+    np.testing.assert_allclose(out / out.sum(axis=0), np.array(shares)[:, None] *
                                np.ones((1, 2)), rtol=1e-9)
 
 
 def test_each_margin_is_the_amplitude_of_the_input_its_share_needs():
-    # phasors: V = -j V_m (v = V_m sin), the node draws I = V (1/R + j omega sum C), inverter
-    # j carries s_j I and needs u_j = (2 / V_DC) (V + (r_L + j omega L_j) s_j I): its
-    # amplitude is V_m ||Gamma_j|| (a larger share needs more capacitive current, which
-    # lowers |u_j| at Table I: 1 - omega^2 L C)
+    # phasors: V = -j V_m (v = V_m sin), inverter j feeds its capacitor and s_j of the load,
+    # I_j = V (j omega C_j + s_j / R), and needs u_j = (2 / V_DC) (V + (r_L + j omega L_j)
+    # I_j): its amplitude is V_m ||Gamma_j||
     L, C, r_L, R, V_m = [450e-6, 600e-6], [2.5e-3, 2.0e-3], [0.1, 0.2], 25.0, 177.0
     for shares in ([0.5, 0.5], [0.8, 0.2]):
         sol = parallel.solve(2, R=R, L=L, C=C, r_L=r_L, V_m=V_m, shares=shares)
         V = -1j * V_m
-        current = V * (1 / R + 1j * W * sum(C))
         for j in range(2):
-            u = (2 / 1200.0) * (V + (r_L[j] + 1j * W * L[j]) * shares[j] * current)
+            current = V * (1j * W * C[j] + shares[j] / R)
+            u = (2 / 1200.0) * (V + (r_L[j] + 1j * W * L[j]) * current)
             np.testing.assert_allclose(sol.margins[j], abs(u), rtol=1e-9)
     assert not parallel.solve(2, R=R, r_L=0.1, V_m=2000.0).predicted_stable
 
@@ -90,3 +94,146 @@ def test_bad_circuits_are_errors_or_statuses():
     assert sol.status == Status.NOT_HURWITZ and not sol.predicted_stable
     assert np.all(np.isnan(sol.margins))
     assert parallel.solve(2, r_L=[0.0, 0.1]).status == Status.OK
+
+
+# -- the N-bridge simulation -----------------------------------------------------------------
+
+SAME = ("tracking_error", "previous_error", "rms_error", "thd", "switchings", "peak_i_L",
+        "power", "v_C_final", "i_L_final")
+
+
+@pytest.mark.parametrize("load,N", [("R", 2), ("RL", 3), ("RLC", 2)])
+def test_n_identical_inverters_on_the_load_over_n_are_one_inverter_to_rounding(load, N):
+    # N equal bridges from equal states (each i_L0, the load's i_o N times one's) on Z / N:
+    # each carries what one carries on Z, so every inverter's trajectory is the single
+    # inverter's (decentralised: each one's model is one half-bridge on its share, Z, and
+    # it measures its share of i_o: the law is the same)
+    base = {"load": load, "t_end": 0.02, "r_L": 0.05, "i_L0": 3.0}
+    one = simulate(Params.create(R=40.0, L_o=0.02, C_o=plant.C_O_DEFAULT, i_o0=1.0, **base),
+                   engine="xla").metrics
+    many = simulate(Params.create(R=40.0 / N, L_o=0.02 / N, C_o=plant.C_O_DEFAULT * N,
+                                  i_o0=1.0 * N, n_inverters=N, **base), engine="xla").metrics
+    for name in SAME:
+        np.testing.assert_allclose(many[name], one[name], rtol=1e-9, atol=1e-9, err_msg=name)
+    for q in range(1, N):
+        assert int(many[f"switchings.{q}"]) == int(one["switchings"])
+        np.testing.assert_allclose(many[f"power.{q}"], one["power"], rtol=1e-9)
+        np.testing.assert_allclose(many[f"peak_i_L.{q}"], one["peak_i_L"], rtol=1e-9)
+    assert float(many["circulating_current"]) < 1e-9
+    assert float(many["sharing_error"]) < 1e-9
+    # no theorem covers the decentralised law: a status, not a margin
+    assert int(many["theory_status"]) == Status.NOT_COVERED
+    assert np.isnan(many["predicted_margin"]) and not bool(many["predicted_stable"])
+
+
+def test_the_centralised_law_tracks_where_the_theorem_says_and_is_lost_past_it():
+    # mismatched filters (L differing by 20 %), r_L > 0 (else A is not Hurwitz): margins
+    # 0.25, 0.85, 1.27 at V_m = 177, 600, 900 V (the largest of the two inverters')
+    V_m = np.array([177.0, 600.0, 900.0])
+    p = Params.create(n_inverters=2, R=25.0, r_L=0.1, coordination="centralised", V_m=V_m,
+                      t_end=0.3, **{"L.1": 540e-6})
+    m = simulate(p, engine="xla").metrics
+    margins = [parallel.solve(2, R=25.0, r_L=0.1, L=[450e-6, 540e-6], V_m=v).margins.max()
+               for v in V_m]
+    np.testing.assert_allclose(m["predicted_margin"], margins, rtol=1e-12)
+    np.testing.assert_array_equal(m["predicted_stable"], [True, True, False])
+    np.testing.assert_array_equal(m["verdict"], [0, 0, 2])  # converged, converged, lost
+    assert np.all(m["tracking_error"][:2] < 0.01 * V_m[:2])
+    assert m["tracking_error"][2] > 0.3 * V_m[2]
+    # the mismatch shows in the sharing: the larger inductor carries less, within 1 %
+    assert np.all((m["sharing_error"][:2] > 1e-3) & (m["sharing_error"][:2] < 0.01))
+    assert np.all(m["power"][:2] < m["power.1"][:2])
+
+
+def test_without_resistance_the_centralised_law_has_no_controller_and_no_numbers():
+    m = simulate(Params.create(n_inverters=2, R=25.0, coordination="centralised",
+                               t_end=1e-3), engine="xla").metrics
+    assert int(m["status"]) == Status.NOT_HURWITZ == int(m["theory_status"])
+    for name in ("tracking_error", "power", "power.1", "circulating_current"):
+        assert np.isnan(m[name]), name
+    assert int(m["switchings.1"]) == -1
+
+
+def test_a_batch_may_mix_inverter_counts_and_absent_inverters_have_no_results():
+    N = np.array([1, 2, 3])
+    m = simulate(Params.create(n_inverters=N, R=30.0 / N, t_end=0.005), engine="xla").metrics
+    one = simulate(Params.create(R=30.0, t_end=0.005), engine="xla").metrics
+    for name in SAME:  # every system is the single inverter on 30 ohm
+        np.testing.assert_allclose(m[name], np.full(3, one[name]), rtol=1e-9, atol=1e-9,
+                                   err_msg=name)
+    np.testing.assert_array_equal(m["switchings.1"], [-1, one["switchings"], one["switchings"]])
+    np.testing.assert_array_equal(m["switchings.2"][:2], [-1, -1])
+    assert np.isnan(m["power.2"][0]) and np.isnan(m["power.2"][1])
+    assert np.all(m["sharing_error"] < 1e-9)
+    # the single inverter keeps the theorem's margin
+    assert m["theory_status"][0] == Status.OK and np.isfinite(m["predicted_margin"][0])
+
+
+def test_unequal_shares_are_the_decentralised_models_loads():
+    # weights 2 : 1 - inverter 1 is designed for 3/2 of R's conductance share, inverter 2
+    # for 1/3: the first carries more
+    m = simulate(Params.create(n_inverters=2, R=25.0, share=2.0, t_end=0.05),
+                 engine="xla").metrics
+    assert float(m["power"]) > 1.5 * float(m["power.1"])
+
+
+def test_what_parallel_inverters_do_not_run_with_is_a_one_line_error():
+    for kw, match in (({"k_p": 0.01}, "droop layer"), ({"estimator": "on"}, "estimator"),
+                      ({"noise_v": 1.0}, "noise_v"), ({"L_hat": 5e-4}, "L_hat")):
+        with pytest.raises(ParameterError, match=match):
+            simulate(Params.create(n_inverters=2, t_end=1e-4, **kw), engine="xla")
+    with pytest.raises(ParameterError, match="n_inverters = 9 is out of range: .* from 1 to 8"):
+        Params.create(n_inverters=9)
+    with pytest.raises(ParameterError, match="unknown parameter 'L.8'.*L.q"):
+        Params.create(**{"L.8": 1e-3})
+    with pytest.raises(ParameterError, match=r"L\.1 = -1 is out of range"):
+        Params.create(n_inverters=2, **{"L.1": -1.0})
+
+
+def test_per_inverter_values_in_a_spec_are_lists_or_dotted_keys():
+    import tomllib
+
+    spec = parse_spec(tomllib.loads(
+        '[fixed]\nn_inverters = 3\nL = [450e-6, 540e-6, 500e-6]\nC.2 = 2e-3\nt_end = 0.01\n'
+        '[axes]\nR = [10.0, 20.0]\n"r_L.1" = [0.0, 0.1]\n'))
+    p = spec.params().flat()
+    assert float(p.plant.L[0]) == 450e-6 and float(p.parallel.L_1[0]) == 540e-6
+    assert float(p.parallel.L_2[0]) == 500e-6 and float(p.parallel.C_2[0]) == 2e-3
+    assert float(p.parallel.C_1[0]) == 2.5e-3  # follows C
+    np.testing.assert_array_equal(np.unique(p.parallel.r_L_1), [0.0, 0.1])
+    from hybrid_inverter.sweep import variables_of
+
+    names = variables_of(spec)
+    assert {"power.1", "power.2", "switchings.2", "sharing_error",
+            "circulating_current"} <= set(names)
+    with pytest.raises(Exception, match="fixed.L: 9 values"):
+        parse_spec(tomllib.loads("[fixed]\nL = [" + ", ".join(["1e-3"] * 9) + "]\n"
+                                 "[axes]\nR = [1.0]\n"))
+
+
+MISMATCHED = {"n_inverters": 2, "R": 25.0, "r_L": 0.1, "L.1": 540e-6, "C.1": 2e-3,
+              "hysteresis": 0.5, "delay": 1}
+
+
+@pytest.mark.slow
+def test_numba_and_xla_agree_on_parallel_inverters():
+    p = Params.create(coordination=["decentralised", "centralised"], t_end=0.01, **MISMATCHED)
+    a = simulate(p, engine="xla").metrics
+    b = simulate(p, engine="numba").metrics
+    for name in SAME + ("switchings.1", "power.1", "circulating_current", "sharing_error"):
+        np.testing.assert_allclose(b[name], a[name], rtol=1e-9, atol=1e-9, err_msg=name)
+
+
+def test_pallas_runs_parallel_inverters_as_xla_and_lowers_them_for_cuda():
+    from hybrid_inverter.engines import pallas_gpu
+
+    if not pallas_gpu.available():
+        pytest.skip("Pallas does not import")
+    p = Params.create(coordination=["decentralised", "centralised"], t_end=2e-4,
+                      **MISMATCHED)
+    a = simulate(p, engine="xla").metrics
+    b = simulate(p, engine="pallas").metrics  # interpret mode on the CPU: XLA's arithmetic
+    for name in SAME + ("switchings.1", "power.1", "circulating_current"):
+        np.testing.assert_array_equal(b[name], a[name], err_msg=name)
+    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, n_inverters=3, r_L=0.1))
+    assert text.count("stablehlo.custom_call") == 1

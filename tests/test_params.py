@@ -94,7 +94,8 @@ def test_records_are_pytrees_that_pass_through_jit():
 
 def test_every_parameter_has_a_record_and_unit_text():
     for info in PARAMETERS.values():
-        assert info.record in {"plant", "reference", "controller", "law", "run", "droop"}
+        assert info.record in {"plant", "reference", "controller", "law", "run", "droop",
+                               "parallel"}
         want = ("one of " if info.choices else "a whole number" if info.integer
                 else "a finite number")
         assert info.range_text().startswith(want), info.name

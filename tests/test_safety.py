@@ -113,12 +113,19 @@ def test_shipped_files_are_used_by_name_from_any_folder(tmp_path):
 def test_numba_cache_is_keyed_on_every_compiled_source():
     import hashlib
 
-    from hybrid_inverter import droop, estimator, law, metrics, noise, program, step
+    from hybrid_inverter import droop, estimator, law, metrics, noise, parallel, program, step
     from hybrid_inverter.engines import numba_cpu
 
     # every module whose functions the kernel compiles is hashed into its name
     assert {Path(p).name for p in numba_cpu.SOURCES} == {
-        Path(m.__file__).name for m in (numba_cpu, step, law, metrics, droop, noise, estimator)}
+        Path(m.__file__).name for m in (numba_cpu, step, law, metrics, droop, noise, estimator,
+                                        parallel)}
+    # and a module written in the step's scalar row form (ops.where, ops.compile) that is
+    # not among them would be served stale from the cache: none is left out
+    package = Path(step.__file__).parent
+    row_form = {p.name for p in package.rglob("*.py")
+                if "ops.where" in p.read_text() or "ops.compile" in p.read_text()}
+    assert row_form <= {Path(p).name for p in numba_cpu.SOURCES}
     h = hashlib.sha256()
     for path in numba_cpu.SOURCES:
         h.update(Path(path).read_bytes())

@@ -27,10 +27,10 @@ LANES = 32
 
 
 def _sources() -> tuple[str, ...]:
-    from .. import droop, estimator, law, metrics, noise, step
+    from .. import droop, estimator, law, metrics, noise, parallel, step
 
     return (__file__, step.__file__, law.__file__, metrics.__file__, droop.__file__,
-            noise.__file__, estimator.__file__)
+            noise.__file__, estimator.__file__, parallel.__file__)
 
 
 #: Every file whose code the kernels compile.
