@@ -51,7 +51,7 @@ class Metric:
 # -- the running updates, in the scalar row form (X[row, j]; see hybrid_inverter.step) ------
 # v, i: v_C and i_L at the sample; z1, z2: the reference; u: the decision, up: the previous.
 
-def _max_abs_error(row):
+def max_abs_error(row):
     def make(r, ops):
         R = r[row]
         where, absolute = ops.where, ops.abs
@@ -160,12 +160,12 @@ def _rms(rows, ctx):
 
 REGISTRY: dict[str, Metric] = {m.name: m for m in (
     Metric("tracking_error", "V", "max |v_C - v_C_ref| over the last reference period",
-           rows=("err_max",), init=(0.0,), window=True, update=_max_abs_error("err_max"),
+           rows=("err_max",), init=(0.0,), window=True, update=max_abs_error("err_max"),
            result=lambda rows, ctx: rows["err_max"]),
     Metric("previous_error", "V", "max |v_C - v_C_ref| over the reference period before the "
            "last (NaN if the run is shorter than two periods): with tracking_error, whether "
            "the error still grows", rows=("err_prev",), init=(0.0,), window="previous",
-           update=_max_abs_error("err_prev"), result=_previous),
+           update=max_abs_error("err_prev"), result=_previous),
     Metric("rms_error", "V", "RMS of v_C - v_C_ref over the last reference period",
            rows=("err_sq",), init=(0.0,), window=True, update=_err_sq, result=_rms),
     Metric("thd", "1", "THD_F of v_C over the last reference period: the RMS of everything "

@@ -33,7 +33,9 @@ the N-bridge step on it).  Everything is NumPy, for one system at a time.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -64,63 +66,174 @@ def current_row(n_load: int, q: int) -> int:
     return 1 if q == 0 else n_load + q - 1
 
 
-def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarray]
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, B)`` of a batch: ``per`` maps L, C, V_DC, r_L to arrays ``S + (N,)`` (inverter
-    j's value in column j), ``load_values`` R, L_o, C_o to arrays ``S``; A is ``S + (n, n)``
-    and B ``S + (n, N)`` in the state order of :func:`current_row`."""
+@dataclass(frozen=True)
+class Circuit:
+    """N half-bridges and their load, batched over ``S``, in the native state order of
+    :func:`native_rows`: the dynamics and the linear outputs the laws and metrics read."""
+
+    A: np.ndarray  # S + (n, n)
+    B: np.ndarray  # S + (n, N)
+    v_load: np.ndarray  # S + (n,): the load's voltage, as a row of the state
+    i_out: np.ndarray  # S + (N, n): each inverter's output current (past its capacitor)
+    load_state: np.ndarray | None  # S + (n,): the load's own state (RL i_o, RLC i_Lo)
+    rows: dict[str, list[int]]  # native_rows
+
+    def __iter__(self):  # A, B = circuit(...)
+        return iter((self.A, self.B))
+
+
+def native_rows(load: str, N: int, lines: bool) -> dict[str, list[int]]:
+    """Where a circuit's states are (``load`` R, RL or RLC).  No line: v_C (the node), i_L1,
+    the load's state (RL i_o, RLC i_Lo), i_L2 .. i_LN.  With lines: v_C1, i_L1, (RLC) i_Lo,
+    i_L2 .. i_LN, v_C2 .. v_CN, i_line1 .. i_lineN, (RLC) the load's voltage v_o (the RL
+    load's current is the lines' sum, no state of its own).  Keys: v (each inverter's
+    capacitor voltage), iL, load, line, vo."""
+    own = [2] if load == "RLC" or (load == "RL" and not lines) else []
+    base = 2 + len(own)
+    iL = [1] + [base + q - 1 for q in range(1, N)]
+    if not lines:
+        return {"v": [0] * N, "iL": iL, "load": own, "line": [], "vo": [0]}
+    off = base + N - 1
+    return {"v": [0] + [off + q - 1 for q in range(1, N)], "iL": iL, "load": own,
+            "line": [off + N - 1 + q for q in range(N)],
+            "vo": [off + 2 * N - 1] if load == "RLC" else []}
+
+
+def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarray],
+              line: dict[str, np.ndarray] | None = None) -> Circuit:
+    """The circuit of a batch: ``per`` maps L, C, V_DC, r_L to arrays ``S + (N,)`` (inverter
+    j's value in column j), ``load_values`` R, L_o, C_o to arrays ``S``; ``line`` R_line,
+    L_line (``S + (N,)``, L_line > 0) gives each inverter its own capacitor node and line
+    to the load, None puts every capacitor on the load's node."""
     L, C, V_DC, r_L = (np.asarray(per[k], np.float64) for k in ("L", "C", "V_DC", "r_L"))
     N = L.shape[-1]
     S = L.shape[:-1]
-    # the load's equations with one lumped inverter give the node's and the load's rows
-    one = {"R": load_values["R"], "L": np.ones(S), "C": C.sum(axis=-1), "V_DC": np.full(S, 2.0),
-           "L_o": load_values["L_o"], "C_o": load_values["C_o"], "r_L": np.zeros(S)}
-    A1, _ = plant_mod.circuit(kind, one)
     m = kind.n
-    n = m + N - 1
+    if line is None:
+        # the load's equations with one lumped inverter give the node's and the load's rows
+        one = {"R": load_values["R"], "L": np.ones(S), "C": C.sum(axis=-1),
+               "V_DC": np.full(S, 2.0), "L_o": load_values["L_o"], "C_o": load_values["C_o"],
+               "r_L": np.zeros(S)}
+        A1, _ = plant_mod.circuit(kind, one)
+        rows = native_rows(kind.name, N, False)
+        n = m + N - 1
+        A = np.zeros(S + (n, n))
+        B = np.zeros(S + (n, N))
+        A[..., :m, :m] = A1
+        C_node = 1.0 / A1[..., 0, 1]  # the node's capacitance (with C_o for RLC)
+        for j in range(N):
+            r = rows["iL"][j]
+            A[..., 0, r] = 1.0 / C_node
+            A[..., r, 0] = -1.0 / L[..., j]
+            A[..., r, r] = -r_L[..., j] / L[..., j]
+            B[..., r, j] = V_DC[..., j] / (2.0 * L[..., j])
+        v_load = np.zeros(S + (n,))
+        v_load[..., 0] = 1.0
+        i_out = np.zeros(S + (N, n))
+        for j in range(N):  # i_Lj - C_j v_C'
+            i_out[..., j, :] = -C[..., j, None] * A[..., 0, :]
+            i_out[..., j, rows["iL"][j]] += 1.0
+        state = None
+        if rows["load"]:
+            state = np.zeros(S + (n,))
+            state[..., rows["load"][0]] = 1.0
+        return Circuit(A, B, v_load, i_out, state, rows)
+    return _with_lines(kind, L, C, V_DC, r_L, load_values, line)
+
+
+def _with_lines(kind, L, C, V_DC, r_L, load_values, line) -> Circuit:
+    N = L.shape[-1]
+    S = L.shape[:-1]
+    rlc = kind.name == "RLC"
+    rows = native_rows(kind.name, N, True)
+    n = 1 + max(max(v) for v in rows.values() if v)
+    Rl = np.asarray(line["R_line"], np.float64)
+    Ll = np.asarray(line["L_line"], np.float64)
+    R = np.asarray(load_values["R"], np.float64)
     A = np.zeros(S + (n, n))
     B = np.zeros(S + (n, N))
-    A[..., :m, :m] = A1
-    C_node = 1.0 / A1[..., 0, 1]  # the node's capacitance (with C_o for RLC)
+    vC, iL, il = rows["v"], rows["iL"], rows["line"]
     for j in range(N):
-        r = current_row(m, j)
-        A[..., 0, r] = 1.0 / C_node
-        A[..., r, 0] = -1.0 / L[..., j]
-        A[..., r, r] = -r_L[..., j] / L[..., j]
-        B[..., r, j] = V_DC[..., j] / (2.0 * L[..., j])
-    return A, B
+        A[..., vC[j], iL[j]] = 1.0 / C[..., j]
+        A[..., vC[j], il[j]] = -1.0 / C[..., j]
+        A[..., iL[j], vC[j]] = -1.0 / L[..., j]
+        A[..., iL[j], iL[j]] = -r_L[..., j] / L[..., j]
+        B[..., iL[j], j] = V_DC[..., j] / (2.0 * L[..., j])
+    # the lines: L_line,j i_j' = v_Cj - R_line,j i_j - v_o, with v_o the load's voltage
+    F = np.zeros(S + (N, n))  # v_Cj - R_line,j i_j as rows of the state
+    for j in range(N):
+        F[..., j, vC[j]] = 1.0
+        F[..., j, il[j]] = -Rl[..., j]
+    v_load = np.zeros(S + (n,))
+    state = None
+    if rlc:  # the load's node: C_o v_o' = sum i - v_o / R - i_Lo, L_o i_Lo' = v_o
+        vo, iLo = rows["vo"][0], rows["load"][0]
+        C_o = np.asarray(load_values["C_o"], np.float64)
+        for j in range(N):
+            A[..., il[j], :] = F[..., j, :] / Ll[..., j, None]
+            A[..., il[j], vo] -= 1.0 / Ll[..., j]
+            A[..., vo, il[j]] = 1.0 / C_o
+        A[..., vo, vo] = -1.0 / (R * C_o)
+        A[..., vo, iLo] = -1.0 / C_o
+        A[..., iLo, vo] = 1.0 / np.asarray(load_values["L_o"], np.float64)
+        v_load[..., vo] = 1.0
+        state = np.zeros(S + (n,))
+        state[..., iLo] = 1.0
+    else:  # v_o = R sum i (+ L_o sum i' for RL): (D + L_o 1 1^T) i' = F x - R 1 sum i
+        Rsum = np.zeros(S + (n,))
+        Rsum[..., il] = R[..., None]
+        G = F - Rsum[..., None, :]
+        M = np.zeros(S + (N, N))
+        M[..., np.arange(N), np.arange(N)] = Ll
+        L_o = (np.asarray(load_values["L_o"], np.float64) if kind.name == "RL"
+               else np.zeros(S))
+        M = M + L_o[..., None, None]
+        di = np.linalg.solve(M, G)  # i' as rows of the state
+        A[..., il, :] = di
+        v_load = Rsum + L_o[..., None] * di.sum(axis=-2)
+        if kind.name == "RL":
+            state = np.zeros(S + (n,))
+            state[..., il] = 1.0
+    i_out = np.zeros(S + (N, n))
+    for j in range(N):
+        i_out[..., j, il[j]] = 1.0
+    return Circuit(A, B, v_load, i_out, state, rows)
 
 
 def circuit(n_inverters: int, *, L=450e-6, C=2.5e-3, V_DC=1200.0, r_L=0.0, load: str = "R",
-            R=50.0, L_o=plant_mod.L_O_DEFAULT, C_o=plant_mod.C_O_DEFAULT
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, B)`` of ``n_inverters`` half-bridges on one node (see the module's docstring).
-
-    ``L``, ``C``, ``V_DC``, ``r_L`` are one value for all or one per inverter.
-    """
+            R=50.0, L_o=plant_mod.L_O_DEFAULT, C_o=plant_mod.C_O_DEFAULT, R_line=0.0,
+            L_line=0.0) -> Circuit:
+    """The :class:`Circuit` of ``n_inverters`` half-bridges (``A, B = circuit(...)`` works):
+    ``L``, ``C``, ``V_DC``, ``r_L``, ``R_line``, ``L_line`` are one value for all or one per
+    inverter; any line (R_line or L_line > 0) gives each inverter its own node and line,
+    with L_line > 0 for every one."""
     N = int(n_inverters)
     if not 1 <= N <= MAX_INVERTERS:
         raise ValueError(f"n_inverters = {n_inverters} is out of range: 1 to {MAX_INVERTERS}")
     per = {k: _per_inverter(k, v, N) for k, v in
            (("L", L), ("C", C), ("V_DC", V_DC), ("r_L", r_L))}
+    line = {k: _per_inverter(k, v, N) for k, v in (("R_line", R_line), ("L_line", L_line))}
+    lines = bool(np.any(line["R_line"] > 0) or np.any(line["L_line"] > 0))
+    if lines and not np.all(line["L_line"] > 0):
+        raise ValueError("L_line: every inverter's line needs L_line > 0 when any has a line")
     kind = plant_mod.LOADS[plant_mod.LOAD_NAMES.index(load)]
     return equations(kind, per, {"R": np.asarray(R, np.float64),
                                  "L_o": np.asarray(L_o, np.float64),
-                                 "C_o": np.asarray(C_o, np.float64)})
+                                 "C_o": np.asarray(C_o, np.float64)},
+                     line if lines else None)
 
 
-def regulator(A: np.ndarray, B: np.ndarray, omega, shares=None, C=None
+def regulator(circ: Circuit, omega, shares=None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Solve Pi S = A Pi + B Gamma with Pi[0] = [1, 0] and the sharing conditions, for a
-    batch (A ``S + (n, n)``, B ``S + (n, N)``, omega ``S``, shares ``S + (N,)`` or None:
-    equal; ``C`` the inverters' capacitances ``S + (N,)``, None: equal):
-    ``(Pi S + (n, 2), Gamma S + (N, 2), solvable S)``.
+    """Solve Pi S = A Pi + B Gamma with the load's voltage on the reference (v_load Pi =
+    [1, 0]) and the sharing conditions, for a batch (``circ`` over ``S``, omega ``S``,
+    shares ``S + (N,)`` or None: equal): ``(Pi S + (n, 2), Gamma S + (N, 2), solvable S)``.
 
     Inverter j is to feed its own capacitor and the share s_j of the rest: its output
-    current i_Lj - C_j v_C' (v_C' = A[0] x: B has no v_C row) is s_j of the inverters' sum.
+    current (``circ.i_out[j]``: i_Lj - C_j v_C' on one node, its line's current with lines)
+    is s_j of the inverters' sum.
     """
-    A = np.asarray(A, np.float64)
-    B = np.asarray(B, np.float64)
+    A, B = circ.A, circ.B
     n, N = B.shape[-2:]
     S = np.broadcast_shapes(A.shape[:-2], B.shape[:-2], np.shape(omega))
     s = np.full(S + (N,), 1.0 / N) if shares is None else np.broadcast_to(
@@ -141,21 +254,17 @@ def regulator(A: np.ndarray, B: np.ndarray, omega, shares=None, C=None
     M[..., n:2 * n, n:2 * n] = A
     M[..., n:2 * n, 2 * n + N:] = B
     r = 2 * n
-    M[..., r, 0] = 1.0  # v_C = z1
+    v_load = np.broadcast_to(circ.v_load, S + (n,))
+    M[..., r, :n] = v_load  # the load's voltage = z1
     rhs[..., r] = 1.0
-    M[..., r + 1, n] = 1.0
+    M[..., r + 1, n:2 * n] = v_load
     r += 2
-    rows = [current_row(n - N + 1, j) for j in range(N)]
-    Cj = np.ones(S + (N,)) if C is None else np.broadcast_to(np.asarray(C, np.float64),
-                                                             S + (N,))
-    a0 = np.broadcast_to(A[..., 0, :], S + (n,))
-    for j in range(N - 1):  # i_Lj - C_j v' = s_j sum_k (i_Lk - C_k v'), both columns
-        cap = -(Cj[..., j] - s[..., j] * Cj.sum(axis=-1))
+    i_out = np.broadcast_to(circ.i_out, S + (N, n))
+    total = i_out.sum(axis=-2)
+    for j in range(N - 1):  # i_oj = s_j sum_k i_ok, both columns
+        row = i_out[..., j, :] - s[..., j, None] * total
         for c in range(2):
-            for k in range(N):
-                M[..., r, c * n + rows[k]] -= s[..., j]
-            M[..., r, c * n + rows[j]] += 1.0
-            M[..., r, c * n:c * n + n] += cap[..., None] * a0
+            M[..., r, c * n:c * n + n] = row
             r += 1
     y, ok = theory.solve_linear(M, rhs)
     Pi = np.stack([y[..., :n], y[..., n:2 * n]], axis=-1)
@@ -184,14 +293,14 @@ class Centralised:
 def solve(n_inverters: int, *, V_m=177.0, omega=2 * np.pi * 60.0, alpha=1.0, shares=None,
           **circuit_values) -> Centralised:
     """The centralised law's regulator, P and margins (``circuit_values``: :func:`circuit`)."""
-    A, B = circuit(n_inverters, **circuit_values)
+    circ = circuit(n_inverters, **circuit_values)
+    A, B = circ.A, circ.B
     n, N = B.shape
     if not theory.hurwitz(A):
         nan = np.full((N,), np.nan)
         return Centralised(A, B, np.full((n, 2), np.nan), np.full((N, 2), np.nan),
                            np.full((n, n), np.nan), nan, int(Status.NOT_HURWITZ))
-    C = _per_inverter("C", circuit_values.get("C", 2.5e-3), N)
-    Pi, Gamma, ok = regulator(A, B, omega, shares, C)
+    Pi, Gamma, ok = regulator(circ, omega, shares)
     ok = bool(ok)
     P = theory.lyapunov(A, alpha)
     status = Status.OK if ok else Status.REGULATOR_SINGULAR
@@ -219,9 +328,9 @@ _PER_INVERTER_RESULTS = ("switchings", "switching_frequency", "peak_i_L", "power
 
 
 def values(p, name: str, N: int) -> np.ndarray:
-    """Inverter values of flat parameters ``p``: ``name`` (L, C, V_DC, r_L, share) of the
-    first ``N`` inverters, shape ``(n_systems, N)``."""
-    first = p.parallel if name == "share" else p.plant
+    """Inverter values of flat parameters ``p``: ``name`` (L, C, V_DC, r_L, share, R_line,
+    L_line) of the first ``N`` inverters, shape ``(n_systems, N)``."""
+    first = p.parallel if name in ("share", "R_line", "L_line") else p.plant
     cols = [np.asarray(getattr(first, name), np.float64)]
     cols += [np.asarray(getattr(p.parallel, f"{name}_{q}"), np.float64) for q in range(1, N)]
     return np.stack(cols, axis=-1)
@@ -231,6 +340,44 @@ def shares(p, N: int) -> np.ndarray:
     """The intended shares of the first ``N`` inverters: their weights over the sum."""
     w = values(p, "share", N)
     return w / w.sum(axis=-1, keepdims=True)
+
+
+def has_lines(p) -> np.ndarray:
+    """Per system of flat parameters ``p``: whether any of its inverters has a line
+    impedance (R_line or L_line > 0)."""
+    n = int(np.size(p.run.f_s))
+    if p.parallel is None:
+        return np.zeros(n, bool)
+    N = counts(p)
+    out = np.zeros(n, bool)
+    for q in range(int(N.max())):
+        sfx = "" if q == 0 else f"_{q}"
+        line = ((np.asarray(getattr(p.parallel, f"R_line{sfx}")) > 0)
+                | (np.asarray(getattr(p.parallel, f"L_line{sfx}")) > 0))
+        out |= np.broadcast_to(line, (n,)) & (N > q)
+    return out
+
+
+def check_lines(p) -> None:
+    """A line needs inductance: where any inverter of a system has a line, every one of its
+    inverters needs L_line > 0 (ParameterError, one line, otherwise)."""
+    from .params import ParameterError
+
+    lines = has_lines(p)
+    N = counts(p)
+    for q in range(int(N.max())):
+        name = "L_line" if q == 0 else f"L_line.{q}"
+        value = np.broadcast_to(np.asarray(getattr(p.parallel, name.replace(".", "_"))),
+                                lines.shape)
+        bad = lines & (N > q) & (value <= 0)
+        if np.any(bad):
+            raise ParameterError(f"{name} = 0 is out of range where a line impedance is given: "
+                                 f"every inverter's line needs {name} > 0 H (a line without "
+                                 "inductance is not modelled)")
+    rl0 = lines & (np.asarray(p.plant.load) == 1) & (np.asarray(p.run.i_o0) != 0)
+    if np.any(rl0):
+        raise ParameterError("i_o0 is out of range with lines and the RL load: the load's "
+                             "current is the lines', which start at 0 A (i_o0 must be 0)")
 
 
 def counts(p) -> np.ndarray:
@@ -246,8 +393,7 @@ class Design:
     """The plant and the controllers of a group of systems with the same load type and N
     (arrays over the group's systems ``S``, in the state order of :func:`current_row`)."""
 
-    A: np.ndarray  # S + (n, n): the plant
-    B: np.ndarray  # S + (n, N)
+    circuit: Circuit  # the plant
     g: np.ndarray  # S + (N, n): inverter q's sigma_q = g_q x - h_q z
     h: np.ndarray  # S + (N, 2)
     pi_iL: np.ndarray  # S + (2,): the first inverter's i_L row of its model's Pi
@@ -256,20 +402,22 @@ class Design:
     theory_status: np.ndarray  # S
 
 
-def design(p, kind, N: int) -> Design:
+def design(p, kind, N: int, lines: bool = False) -> Design:
     """The plant and the inverters' laws of flat parameters ``p`` (every system of type
-    ``kind`` with ``N`` >= 2 inverters).
+    ``kind`` with ``N`` inverters, all with lines or all without).
 
     Centralised: one P for the controller's model of the whole circuit (its load from
-    R_hat, L_o_hat, C_o_hat), g_q = (B^T P)_q and h_q = g_q Pi with the intended shares;
-    the margin is Theorem 1's for the plant (:func:`solve`).  Decentralised: inverter q's
+    R_hat, L_o_hat, C_o_hat; the lines as they are), g_q = (B^T P)_q and h_q = g_q Pi with
+    the load's voltage on the reference and the intended shares (:func:`regulator`); the
+    margin is Theorem 1's for the plant (:func:`solve`).  Decentralised: inverter q's
     model is one half-bridge with its own filter and the load scaled to its share s_q (an
-    impedance Z / s_q: R / s_q, L_o / s_q, C_o s_q), its law that model's B^T P e on its own
-    v_C and i_L and on its share s_q of the load's own state (RL: i_o, RLC: i_Lo; as one
-    half-bridge's law measures it), so N equal inverters on Z / N are each one inverter on
-    Z; no theorem covers it (theory status "not covered").
+    impedance Z / s_q: R / s_q, L_o / s_q, C_o s_q; it does not know its line), its law
+    that model's B^T P e on its own v_C and i_L and on its share s_q of the load's own state
+    (RL: i_o, RLC: i_Lo; as one half-bridge's law measures it), so N equal inverters on
+    Z / N are each one inverter on Z; no theorem covers it (theory status "not covered").
     """
     per = {k: values(p, k, N) for k in ("L", "C", "V_DC", "r_L")}
+    line = {k: values(p, k, N) for k in ("R_line", "L_line")} if lines else None
     s = shares(p, N)
     omega = np.asarray(p.reference.omega, np.float64)
     alpha = np.asarray(p.controller.alpha, np.float64)
@@ -277,21 +425,22 @@ def design(p, kind, N: int) -> Design:
     plant_load = {k: np.asarray(getattr(p.plant, k), np.float64) for k in ("R", "L_o", "C_o")}
     hat_load = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)
                 for k in ("R", "L_o", "C_o")}
-    A, B = equations(kind, per, plant_load)
+    circ = equations(kind, per, plant_load, line)
+    A = circ.A
     S = A.shape[:-2]
     n = A.shape[-1]
-    m = kind.n
+    rows = circ.rows
     central = np.asarray(p.parallel.coordination) == 1
     g = np.zeros(S + (N, n))
     h = np.zeros(S + (N, 2))
     pi_iL = np.zeros(S + (2,))
     model_status = np.zeros(S, np.int8)
     # the centralised law: the theorem for the whole circuit
-    A_h, B_h = equations(kind, per, hat_load)
-    sol_h = _centralised(A_h, B_h, omega, alpha, s, per["C"])
-    same = np.all(A_h == A, axis=(-2, -1))
-    sol = sol_h if same.all() else _centralised(A, B, omega, alpha, s, per["C"])
-    gc = np.einsum("...nq,...nm->...qm", B_h, sol_h.P)
+    model = equations(kind, per, hat_load, line)
+    sol_h = _centralised(model, omega, alpha, s)
+    same = np.all(model.A == A, axis=(-2, -1))
+    sol = sol_h if same.all() else _centralised(circ, omega, alpha, s)
+    gc = np.einsum("...nq,...nm->...qm", model.B, sol_h.P)
     g[central] = gc[central]
     h[central] = np.einsum("...qn,...nc->...qc", gc, sol_h.Pi)[central]
     pi_iL[central] = sol_h.Pi[central, 1, :]
@@ -309,26 +458,27 @@ def design(p, kind, N: int) -> Design:
                             "L_o": hat_load["L_o"] / sq, "C_o": hat_load["C_o"] * sq,
                             "r_L": per["r_L"][..., q]}
             Aq, Bq = plant_mod.circuit(kind, model_values)
-            model = theory.solve(Aq, Bq, omega, alpha)
-            gg, hh = model.gains(Bq)
-            g[dec, q, 0] = gg[dec, 0]
-            g[dec, q, current_row(m, q)] = gg[dec, 1]
-            # its share of the load's own state (the single half-bridge's law measures it)
-            g[dec, q, 2:m] = gg[dec, 2:] * sq[dec, None]
+            one = theory.solve(Aq, Bq, omega, alpha)
+            gg, hh = one.gains(Bq)
+            g[dec, q, rows["v"][q]] = gg[dec, 0]
+            g[dec, q, rows["iL"][q]] = gg[dec, 1]
+            if circ.load_state is not None:  # its share of the load's own state
+                g[dec, q] += (gg[dec, 2] * sq[dec])[:, None] * circ.load_state[dec]
             h[dec, q] = hh[dec]
             if q == 0:
-                pi_iL[dec] = model.Pi[dec, 1, :]
+                pi_iL[dec] = one.Pi[dec, 1, :]
             model_status[dec] = np.where(model_status[dec] != Status.OK, model_status[dec],
-                                         model.status[dec])
-    return Design(A, B, g, h, pi_iL, model_status, margin, theory_status)
+                                         one.status[dec])
+    return Design(circ, g, h, pi_iL, model_status, margin, theory_status)
 
 
-def _centralised(A, B, omega, alpha, s, C) -> theory.Solution:
+def _centralised(circ: Circuit, omega, alpha, s) -> theory.Solution:
     """Theorem 1 for the whole circuit, batched: Pi, Gamma (S + (N, 2)), P, status."""
+    A = circ.A
     n = A.shape[-1]
     stable = theory.hurwitz(A)
     A_ok = np.where(stable[..., None, None], A, -np.eye(n))
-    Pi, Gamma, solvable = regulator(A_ok, B, omega, s, C)
+    Pi, Gamma, solvable = regulator(dataclasses.replace(circ, A=A_ok), omega, s)
     P = theory.lyapunov(A_ok, alpha)
     status = np.where(~stable, Status.NOT_HURWITZ,
                       np.where(~solvable, Status.REGULATOR_SINGULAR, Status.OK)).astype(np.int8)
@@ -339,10 +489,13 @@ def _centralised(A, B, omega, alpha, s, C) -> theory.Solution:
 
 
 def k_rows(layout) -> tuple[str, ...]:
-    """The loop's coefficient rows for parallel inverters: each one's intended share and
-    capacitance, and v_C' as a row of the state (``dv{r}``: the continuous A's first row),
-    for the output currents i_oq = i_Lq - C_q v_C'."""
+    """The loop's coefficient rows for parallel inverters: each one's intended share; on
+    one node also each one's capacitance and v_C' as a row of the state (``dv{r}``: the
+    continuous A's first row), for the output currents i_oq = i_Lq - C_q v_C' (with lines
+    they are the line currents, states)."""
     N = layout.inverters
+    if layout.lines:
+        return tuple(f"s{q}" for q in range(N))
     return (tuple(f"s{q}" for q in range(N)) + tuple(f"C{q}" for q in range(N))
             + tuple(f"dv{r}" for r in range(layout.n)))
 
@@ -359,38 +512,62 @@ def k_values(p, counts: np.ndarray, layout, A0: np.ndarray) -> dict[str, np.ndar
         s[at, :N] = shares(sub, int(N)) if N > 1 else 1.0
         C[at, :N] = values(sub, "C", int(N)) if N > 1 else np.asarray(sub.plant.C)[:, None]
     out = {f"s{q}": s[:, q] for q in range(N_max)}
-    out.update({f"C{q}": C[:, q] for q in range(N_max)})
-    out.update({f"dv{r}": A0[:, r] for r in range(layout.n)})
+    if not layout.lines:
+        out.update({f"C{q}": C[:, q] for q in range(N_max)})
+        out.update({f"dv{r}": A0[:, r] for r in range(layout.n)})
     return out
 
 
-def _metric_rows(layout, q: int) -> tuple[str, ...]:
+def _capacitor_error():
     from . import metrics as metrics_mod
 
-    return tuple(f"{r}.{q}" for name in PER_INVERTER_METRICS if name in layout.metrics
-                 for r in metrics_mod.REGISTRY[name].rows)
+    return metrics_mod.Metric(
+        "capacitor_error", "V", "max |v_C - v_C_ref| of an inverter's own capacitor over the "
+        "last reference period (with lines; the first inverter's)", rows=("cerr",),
+        init=(0.0,), window=True, update=metrics_mod.max_abs_error("cerr"),
+        result=lambda rows, ctx: rows["cerr"])
+
+
+def instances(layout) -> list[tuple[int, str, Any]]:
+    """The per-inverter metrics a layout runs here, as ``(q, suffix, Metric)``: the
+    inverters' after the first (:data:`PER_INVERTER_METRICS`, rows with the suffix
+    ``.q``); with lines also the first's power (its own capacitor's voltage, not the
+    load's) and every inverter's capacitor error."""
+    from . import metrics as metrics_mod
+
+    out = []
+    for q in range(layout.inverters):
+        sfx = "" if q == 0 else f".{q}"
+        names = PER_INVERTER_METRICS if q else (("power",) if layout.lines else ())
+        out += [(q, sfx, metrics_mod.REGISTRY[name]) for name in names
+                if name in layout.metrics]
+        if layout.lines:
+            out.append((q, sfx, _capacitor_error()))
+    return out
+
+
+def _own_rows(layout) -> list[tuple[str, float]]:
+    """The rows of :func:`instances` that the registry's metrics do not already have, with
+    their initial values."""
+    from . import metrics as metrics_mod
+
+    have = {r for name in layout.metrics for r in metrics_mod.REGISTRY[name].rows}
+    return [(f"{r}{sfx}", v) for _, sfx, met in instances(layout)
+            for r, v in zip(met.rows, met.init, strict=True) if f"{r}{sfx}" not in have]
 
 
 def x_rows(layout) -> tuple[str, ...]:
     """The loop's state rows for parallel inverters: the decisions u.q of the inverters
     after the first, their metrics' rows, and the circulating currents' sums."""
-    rows = tuple(f"u.{q}" for q in range(1, layout.inverters))
-    for q in range(1, layout.inverters):
-        rows += _metric_rows(layout, q)
-    return rows + tuple(f"circ{q}" for q in range(layout.inverters))
+    return (tuple(f"u.{q}" for q in range(1, layout.inverters))
+            + tuple(r for r, _ in _own_rows(layout))
+            + tuple(f"circ{q}" for q in range(layout.inverters)))
 
 
 def x_values(layout, n: int) -> dict[str, np.ndarray]:
     """Initial values of :func:`x_rows` for ``n`` systems (the metrics' own initial values)."""
-    from . import metrics as metrics_mod
-
     out = {f"u.{q}": np.zeros(n) for q in range(1, layout.inverters)}
-    for q in range(1, layout.inverters):
-        for name in PER_INVERTER_METRICS:
-            if name in layout.metrics:
-                met = metrics_mod.REGISTRY[name]
-                out.update({f"{r}.{q}": np.full(n, v)
-                            for r, v in zip(met.rows, met.init, strict=True)})
+    out.update({r: np.full(n, v) for r, v in _own_rows(layout)})
     out.update({f"circ{q}": np.zeros(n) for q in range(layout.inverters)})
     return out
 
@@ -409,49 +586,71 @@ def _chain(fns, compile_):
     return compile_(both)
 
 
+def _rows_of(layout, q: int, sfx: str):
+    """Row indices of inverter q: its capacitor voltage, current, decision, previous one."""
+    x = layout.x
+    U = x["u_prev"] if q == 0 else x[f"u{sfx}"]  # the first's u is the step's own
+    return (x[f"x{layout.voltage_row(q)}"], x[f"x{layout.current_row(q)}"], U,
+            x[f"u_prev{sfx}"])
+
+
 def make_others(layout, ops, window: bool):
     """``others(K, X, E, j, kk)``: at sample kk, before the plant's update, the decisions of
-    the inverters after the first (into rows ``u.q``), their metrics' updates and the
-    circulating currents' sums (in the tracking window, with ``window``)."""
+    the inverters after the first (into rows ``u.q``), the per-inverter metrics'
+    updates (:func:`instances`) and the circulating currents' sums (in the tracking
+    window, with ``window``)."""
     from . import law as law_mod
-    from . import metrics as metrics_mod
     from .step import END, K_WIN
 
     x, k = layout.x, layout.k
     where = ops.where
-    V, Z1, Z2 = x["x0"], x["z1"], x["z2"]
+    Z1, Z2 = x["z1"], x["z2"]
     fns = []
     for q in range(1, layout.inverters):
         sfx = f".{q}"
         _, dec = law_mod.make_decide(k, x, layout.n, layout.variants, ops, sfx)
         fns.append(ops.compile(_decision(ops.compile(dec), x[f"u{sfx}"])))
-        IQ, UQ, UPQ = x[f"x{layout.current_row(q)}"], x[f"u{sfx}"], x[f"u_prev{sfx}"]
-        for name in PER_INVERTER_METRICS:
-            met = metrics_mod.REGISTRY[name]
-            if name not in layout.metrics or (met.window and not window):
-                continue
-            upd = ops.compile(met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops))
-            fns.append(ops.compile(_metric(upd, bool(met.window), V, IQ, Z1, Z2, UQ, UPQ)))
+    for q, sfx, met in instances(layout):
+        if met.window and not window:
+            continue
+        if q == 0 and met.update is not None and not met.window:
+            raise AssertionError("the first inverter's every-sample metrics are the step's")
+        upd = ops.compile(met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops))
+        fns.append(ops.compile(_metric(upd, bool(met.window), *_rows_of(layout, q, sfx),
+                                       Z1, Z2)))
     if window:
         NQ, n = layout.inverters, layout.n
-        IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
         SH = tuple(k[f"s{q}"] for q in range(NQ))
-        CQ = tuple(k[f"C{q}"] for q in range(NQ))
-        DV = tuple(k[f"dv{r}"] for r in range(n))
-        XS = tuple(x[f"x{r}"] for r in range(n))
         CIRC = tuple(x[f"circ{q}"] for q in range(NQ))
+        XS = tuple(x[f"x{r}"] for r in range(n))
+        if layout.lines:  # the output currents are the lines'
+            IO = tuple(x[f"x{layout.line_row(q)}"] for q in range(NQ))
+            IL = CQ = DV = IO
+        else:
+            IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
+            CQ = tuple(k[f"C{q}"] for q in range(NQ))
+            DV = tuple(k[f"dv{r}"] for r in range(n))
+        LINES = layout.lines
 
         def circulating(K, X, E, j, kk):
             act = (kk < E[END, j]) & (kk >= E[K_WIN, j])
-            dv = K[DV[0], j] * X[XS[0], j]
-            for r in range(1, n):
-                dv = dv + K[DV[r], j] * X[XS[r], j]
-            total = X[IL[0], j] - K[CQ[0], j] * dv
-            for q in range(1, NQ):
-                total = total + (X[IL[q], j] - K[CQ[q], j] * dv)
-            for q in range(NQ):
-                d = (X[IL[q], j] - K[CQ[q], j] * dv) - K[SH[q], j] * total
-                X[CIRC[q], j] = where(act, X[CIRC[q], j] + d * d, X[CIRC[q], j])
+            if LINES:
+                total = X[IL[0], j]
+                for q in range(1, NQ):
+                    total = total + X[IL[q], j]
+                for q in range(NQ):
+                    d = X[IL[q], j] - K[SH[q], j] * total
+                    X[CIRC[q], j] = where(act, X[CIRC[q], j] + d * d, X[CIRC[q], j])
+            else:
+                dv = K[DV[0], j] * X[XS[0], j]
+                for r in range(1, n):
+                    dv = dv + K[DV[r], j] * X[XS[r], j]
+                total = X[IL[0], j] - K[CQ[0], j] * dv
+                for q in range(1, NQ):
+                    total = total + (X[IL[q], j] - K[CQ[q], j] * dv)
+                for q in range(NQ):
+                    d = (X[IL[q], j] - K[CQ[q], j] * dv) - K[SH[q], j] * total
+                    X[CIRC[q], j] = where(act, X[CIRC[q], j] + d * d, X[CIRC[q], j])
 
         fns.append(ops.compile(circulating))
     return _chain(fns, ops.compile)
@@ -466,7 +665,7 @@ def _decision(dec, U):
     return decide
 
 
-def _metric(upd, in_window, V, IQ, Z1, Z2, UQ, UPQ):
+def _metric(upd, in_window, V, IQ, UQ, UPQ, Z1, Z2):
     from .step import END, K_WIN
 
     def update(K, X, E, j, kk):
@@ -481,23 +680,22 @@ def _metric(upd, in_window, V, IQ, Z1, Z2, UQ, UPQ):
 def join_last(K, X, layout, live) -> None:
     """The last sample N joins the per-inverter metrics and the circulating currents' sums
     (as the first inverter's metrics: u = u_{N-1}, so it counts no switching; NumPy rows)."""
-    from . import metrics as metrics_mod
     from .step import NUMPY_OPS
 
     x = layout.x
-    v, z1, z2 = (X[x[r], None] for r in ("x0", "z1", "z2"))
-    for q in range(1, layout.inverters):
-        sfx = f".{q}"
-        i, up = X[x[f"x{layout.current_row(q)}"], None], X[x[f"u_prev{sfx}"], None]
-        for name in PER_INVERTER_METRICS:
-            if name in layout.metrics:
-                met = metrics_mod.REGISTRY[name]
-                met.update({r: x[f"{r}{sfx}"] for r in met.rows}, NUMPY_OPS)(
-                    X, None, live, v, i, z1, z2, up, up)
+    z1, z2 = X[x["z1"], None], X[x["z2"], None]
+    for q, sfx, met in instances(layout):
+        V, IQ, _, UPQ = _rows_of(layout, q, sfx)
+        up = X[UPQ, None]
+        met.update({r: x[f"{r}{sfx}"] for r in met.rows}, NUMPY_OPS)(
+            X, None, live, X[V, None], X[IQ, None], z1, z2, up, up)
     kk = layout.k
-    dv = sum(K[kk[f"dv{r}"], None] * X[x[f"x{r}"], None] for r in range(layout.n))
-    out = [X[x[f"x{layout.current_row(q)}"], None] - K[kk[f"C{q}"], None] * dv
-           for q in range(layout.inverters)]
+    if layout.lines:
+        out = [X[x[f"x{layout.line_row(q)}"], None] for q in range(layout.inverters)]
+    else:
+        dv = sum(K[kk[f"dv{r}"], None] * X[x[f"x{r}"], None] for r in range(layout.n))
+        out = [X[x[f"x{layout.current_row(q)}"], None] - K[kk[f"C{q}"], None] * dv
+               for q in range(layout.inverters)]
     total = sum(out[1:], out[0])
     for q in range(layout.inverters):  # sample N is in the tracking window
         d = out[q] - K[kk[f"s{q}"], None] * total
@@ -508,24 +706,31 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
             ) -> dict[str, np.ndarray]:
     """The parallel inverters' results from the rows after sample N: per inverter q >= 1
     ``switchings.q``, ``switching_frequency.q``, ``peak_i_L.q``, ``power.q`` (NaN, -1 where
-    a system has fewer inverters), and ``circulating_current`` (the largest RMS over the
-    tracking window of i_oq - s_q sum_k i_ok, the output currents i_oq = i_Lq - C_q v_C')
-    and ``sharing_error`` (the largest |P_q / (s_q sum_k P_k) - 1|)."""
+    a system has fewer inverters); with lines ``capacitor_error`` (the first's) and
+    ``capacitor_error.q``; ``circulating_current`` (the largest RMS over the tracking
+    window of i_oq - s_q sum_k i_ok, the output currents: i_Lq - C_q v_C' on one node, the
+    line currents with lines) and ``sharing_error`` (the largest |P_q / (s_q sum_k P_k) -
+    1|)."""
     out: dict[str, np.ndarray] = {}
     n_win = ctx["n_win"]
     NQ = layout.inverters
     power = [ctx["power"]] if "power" in ctx else []
-    for q in range(1, NQ):
+    for q in range(NQ):
         there = counts > q
+        sfx = "" if q == 0 else f".{q}"
+        if layout.lines:
+            out[f"capacitor_error{sfx}"] = np.where(there, rows[f"cerr{sfx}"], np.nan)
+        if q == 0:
+            continue
         if "switchings" in layout.metrics:
-            sw = rows[f"n_switch.{q}"].astype(np.int64)
-            out[f"switchings.{q}"] = np.where(there, sw, -1)
-            out[f"switching_frequency.{q}"] = np.where(there, sw / ctx["t_end"], np.nan)
+            sw = rows[f"n_switch{sfx}"].astype(np.int64)
+            out[f"switchings{sfx}"] = np.where(there, sw, -1)
+            out[f"switching_frequency{sfx}"] = np.where(there, sw / ctx["t_end"], np.nan)
         if "peak_i_L" in layout.metrics:
-            out[f"peak_i_L.{q}"] = np.where(there, rows[f"peak_i_L.{q}"], np.nan)
+            out[f"peak_i_L{sfx}"] = np.where(there, rows[f"peak_i_L{sfx}"], np.nan)
         if "power" in layout.metrics:
-            out[f"power.{q}"] = np.where(there, rows[f"p_sum.{q}"] / n_win, np.nan)
-            power.append(np.where(there, out[f"power.{q}"], 0.0))
+            out[f"power{sfx}"] = np.where(there, rows[f"p_sum{sfx}"] / n_win, np.nan)
+            power.append(np.where(there, out[f"power{sfx}"], 0.0))
     circ = np.stack([np.sqrt(rows[f"circ{q}"] / n_win) for q in range(NQ)])
     out["circulating_current"] = np.max(circ, axis=0)
     if power:
@@ -537,17 +742,21 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
     return out
 
 
-def result_metrics(n_inverters: int):
+def result_metrics(n_inverters: int, lines: bool = False):
     """The :class:`~hybrid_inverter.metrics.Metric` entries of :func:`results` for up to
-    ``n_inverters`` inverters (a store's variables)."""
+    ``n_inverters`` inverters (with ``lines``: their capacitor errors; a store's
+    variables)."""
     from . import metrics as metrics_mod
     from .metrics import Metric
 
     out = []
+    cap = _capacitor_error()
+    if lines:
+        out.append(cap)
     for q in range(1, n_inverters):
-        for name in _PER_INVERTER_RESULTS:
-            m = metrics_mod.REGISTRY[name]
-            out.append(Metric(f"{name}.{q}", m.units, f"{m.description.split(' (of ')[0]}, "
+        for m in [metrics_mod.REGISTRY[name] for name in _PER_INVERTER_RESULTS] + (
+                [cap] if lines else []):
+            out.append(Metric(f"{m.name}.{q}", m.units, f"{m.description.split(' (')[0]}, "
                               f"of inverter {q + 1}", m.dtype))
     out.append(Metric("circulating_current", "A", "the largest RMS, over the last reference "
                       "period, of an inverter's output current minus its share of the "

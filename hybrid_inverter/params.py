@@ -190,6 +190,11 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("share", "parallel", 1.0, "", "the first inverter's intended share of the "
                   "load, as a weight (shares are the weights over their sum: equal by "
                   "default)", 0.0),
+        ParamInfo("R_line", "parallel", 0.0, "ohm", "resistance of the first inverter's line "
+                  "to the load (0 with L_line = 0: no line, every capacitor on the load)", 0.0,
+                  strict=False),
+        ParamInfo("L_line", "parallel", 0.0, "H", "inductance of the first inverter's line "
+                  "to the load (a line needs L_line > 0)", 0.0, strict=False),
     ]
 }
 
@@ -197,9 +202,10 @@ PARAMETERS: dict[str, ParamInfo] = {
 MAX_INVERTERS = 8
 #: The plant values each parallel inverter has its own of: ``L`` is the first inverter's
 #: (and, not given otherwise, every inverter's), ``L.1`` the second's, up to ``L.7``.
-PER_INVERTER = ("L", "C", "V_DC", "r_L", "share")
+PER_INVERTER = ("L", "C", "V_DC", "r_L", "share", "R_line", "L_line")
 for _base in PER_INVERTER:
-    _info = PARAMETERS[_base]
+    _info = dataclasses.replace(PARAMETERS[_base], description=PARAMETERS[_base].description
+                                .replace("the first inverter's ", "the "))
     for _q in range(1, MAX_INVERTERS):
         # a filter value follows the first inverter's; a share weight is 1 (equal shares)
         _own = _base == "share"
@@ -739,7 +745,8 @@ class Params:
             def pick_parallel(name):  # inverter q's filter follows the first inverter's
                 if name in given or PARAMETERS[name].default is not None:
                     return pick(name)
-                return getattr(plant, name.partition(".")[0])
+                base = name.partition(".")[0]
+                return getattr(plant, base) if base in PLANT_PARAMETERS else pick(base)
 
             parallel = Parallel.create(**{n: pick_parallel(n) for n in PARALLEL_PARAMETERS})
         return cls(plant=plant, reference=reference, controller=controller, law=law, run=run,

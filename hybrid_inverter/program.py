@@ -81,11 +81,13 @@ def layout_of(params: Params, metrics=None) -> Layout:
     p = params.flat()
     n = max(load.n for load, _ in plant_mod.groups(p.plant.load))
     inverters = int(parallel_mod.counts(p).max())
-    return Layout(n=n + inverters - 1, variants=law_mod.variants_of(p.law),
+    lines = bool(np.any(parallel_mod.has_lines(p)))
+    return Layout(n=n + inverters - 1 + (2 * inverters if lines else 0),
+                  variants=law_mod.variants_of(p.law),
                   metrics=tuple(metrics) if metrics is not None else metrics_mod.DEFAULT,
                   droop=p.droop is not None,
                   estimator=bool(np.any(np.asarray(p.controller.estimator) == 1)),
-                  inverters=inverters)
+                  inverters=inverters, lines=lines)
 
 
 def _discretize(A, B, f_s, omega):
@@ -135,30 +137,22 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     counts = parallel_mod.counts(p)
     if NQ > 1:
         _refuse_with_parallel(p, counts > 1, layout)
+    if layout.lines:
+        parallel_mod.check_lines(p)
     V_m = np.asarray(p.reference.V_m)
-    Ad = np.zeros((n, ns, ns))
-    Bd = np.zeros((n, ns, NQ))
-    g = np.zeros((n, NQ, ns))
-    h = np.zeros((n, NQ, 2))
-    pi_iL = np.zeros((n, 2))
-    margin = np.zeros(n)
-    margin_sampled = np.zeros(n)
-    error_sampled = np.zeros(n)
-    theory_status = np.zeros(n, np.int8)
-    model_status = np.zeros(n, np.int8)
-    cos = np.zeros(n)
-    sin = np.zeros(n)
-    A0 = np.zeros((n, ns))  # the continuous A's first row (v_C'), in the layout's order
+    f = _Fill.empty(n, layout)
+    lines = parallel_mod.has_lines(p)
     for load, idx in plant_mod.groups(p.plant.load):
         for N in np.unique(counts[idx]):
-            at = idx[counts[idx] == N]
-            if N > 1:
-                _build_parallel(p, load, int(N), at, layout, Ad, Bd, g, h, pi_iL, margin,
-                                theory_status, model_status, cos, sin, A0)
-                margin_sampled[at] = error_sampled[at] = np.nan
-                continue
-            _build_one(p, load, at, layout, Ad, Bd, g, h, pi_iL, margin, margin_sampled,
-                       error_sampled, theory_status, model_status, cos, sin)
+            for line in (False, True):
+                at = idx[(counts[idx] == N) & (lines[idx] == line)]
+                if at.size and (N > 1 or line):
+                    _build_parallel(p, load, int(N), line, at, layout, f)
+                elif at.size:
+                    _build_one(p, load, at, layout, f)
+    f.apply_mirrors()
+    Ad, Bd, g, h, cos, sin = f.Ad, f.Bd, f.g, f.h, f.cos, f.sin
+    theory_status, model_status = f.theory_status, f.model_status
     K: dict[str, np.ndarray] = {}
     for r in range(ns):
         K[f"Bd{r}"] = Bd[:, r, 0]
@@ -169,16 +163,21 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         K.update({f"Bd{r}{sfx}": Bd[:, r, q] for r in range(ns)})
         K.update(law_mod.k_values(layout.variants, p.law, g[:, q], h[:, q], sfx,
                                   layout.current_row(q)))
-    if NQ > 1:
-        K.update(parallel_mod.k_values(p, counts, layout, A0))
+    if layout.parallel:
+        K.update(parallel_mod.k_values(p, counts, layout, f.A0))
     X: dict[str, np.ndarray] = {f"x{r}": np.zeros(n) for r in range(ns)}
     X.update({f"y{r}": np.zeros(n) for r in range(ns)})
     X["x0"] = np.array(p.run.v_C0, np.float64)
     X["x1"] = np.array(p.run.i_L0, np.float64)
-    if ns - NQ + 1 > 2:  # the load's inductor current, where the load type has one
+    if layout.n_load > 2:  # the load's inductor current, where the load type has one
         X["x2"] = np.where(np.asarray(p.plant.load) != 0, p.run.i_o0, 0.0)
-    for q in range(1, NQ):  # every parallel inverter starts at i_L0
+    for q in range(1, NQ):  # every parallel inverter starts at v_C0, i_L0
         X[f"x{layout.current_row(q)}"] = np.where(counts > q, p.run.i_L0, 0.0)
+        if layout.lines:
+            X[f"x{layout.voltage_row(q)}"] = np.where(counts > q, p.run.v_C0, 0.0)
+    if layout.lines:  # the RLC load's own node starts at v_C0 (lines start at 0 A)
+        X[f"x{layout.load_voltage_row}"] = np.array(p.run.v_C0, np.float64)
+        f.mirror_initial(X)
     X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "h2": h[:, 0, 1]})
     for name in layout.metrics:
         met = metrics_mod.REGISTRY[name]
@@ -203,7 +202,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     for q, sfx in enumerate(layout.suffixes, start=1):  # the rest set from sigma_0 below
         X.update({r: np.zeros(n) for r in law_mod.x_rows(layout.variants, sfx)})
         X[f"h2{sfx}"] = h[:, q, 1]
-    if NQ > 1:
+    if layout.parallel:
         X.update(parallel_mod.x_values(layout, n))
     Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])
     Xrows = np.stack([np.asarray(X[name], np.float64) for name in layout.x_rows])
@@ -220,32 +219,94 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     E = np.stack([{"end": end, "k_win": k_win, "n_stop": n_stop, "k_prev": k_prev}[name]
                   for name in E_ROWS]).astype(np.int64)
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
-            "margin": margin, "margin_sampled": margin_sampled,
-            "error_sampled": error_sampled, "pi_iL": pi_iL, "n_inverters": counts}
+            "margin": f.margin, "margin_sampled": f.margin_sampled,
+            "error_sampled": f.error_sampled, "pi_iL": f.pi_iL, "n_inverters": counts}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
 
 
-def _build_one(p, load, idx, layout, Ad, Bd, g, h, pi_iL, margin, margin_sampled,
-               error_sampled, theory_status, model_status, cos, sin) -> None:
+@dataclass
+class _Fill:
+    """What :func:`build` fills per group of systems: the plant's and the laws' rows in the
+    layout's order, the theory's numbers, and the mirrors (an output of the state kept as
+    a row of its own, ``y = c x``: its A_d row is c A_d, its B_d row c B_d, so it holds c x
+    at every sample; a layout with lines keeps each inverter's capacitor voltage, output
+    current and the load's voltage in rows of their own, and a system whose circuit has
+    no such state mirrors them)."""
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    g: np.ndarray
+    h: np.ndarray
+    pi_iL: np.ndarray
+    margin: np.ndarray
+    margin_sampled: np.ndarray
+    error_sampled: np.ndarray
+    theory_status: np.ndarray
+    model_status: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+    A0: np.ndarray  # the continuous A's first row (v_C'), in the layout's order
+    mirrors: list = field(default_factory=list)  # (systems, row, c (systems, n))
+
+    @classmethod
+    def empty(cls, n: int, layout: Layout) -> _Fill:
+        ns, NQ = layout.n, layout.inverters
+        z = np.zeros
+        return cls(z((n, ns, ns)), z((n, ns, NQ)), z((n, NQ, ns)), z((n, NQ, 2)), z((n, 2)),
+                   z(n), z(n), z(n), z(n, np.int8), z(n, np.int8), z(n), z(n), z((n, ns)))
+
+    def mirror(self, idx, row: int, c: np.ndarray) -> None:
+        self.mirrors.append((idx, row, c))
+
+    def apply_mirrors(self) -> None:
+        """Set the mirrors' A_d and B_d rows (each c only reads states of the circuit)."""
+        for idx, row, c in self.mirrors:
+            self.Ad[idx, row, :] = np.einsum("sn,snm->sm", c, self.Ad[idx])
+            self.Bd[idx, row, :] = np.einsum("sn,snq->sq", c, self.Bd[idx])
+
+    def mirror_initial(self, X: dict[str, np.ndarray]) -> None:
+        """The mirrors' initial values c x(0) (``X``: the state rows by name)."""
+        ns = self.Ad.shape[-1]
+        x0 = np.stack([np.asarray(X[f"x{r}"], np.float64) for r in range(ns)], axis=-1)
+        for idx, row, c in self.mirrors:
+            X[f"x{row}"] = np.array(X[f"x{row}"], np.float64)
+            X[f"x{row}"][idx] = np.einsum("sn,sn->s", c, x0[idx])
+
+    def mirror_node(self, layout: Layout, idx, N: int, i_out: np.ndarray) -> None:
+        """Systems ``idx`` on one node (``N`` inverters, their output currents ``i_out``
+        ``(S, N, ns)`` in the layout's order) in a layout with lines: every capacitor
+        voltage and the load's voltage is the node's, x0; the line rows hold the output
+        currents."""
+        e0 = np.zeros((idx.size, layout.n))
+        e0[:, 0] = 1.0
+        for q in range(1, layout.inverters):
+            self.mirror(idx, layout.voltage_row(q), e0)
+        self.mirror(idx, layout.load_voltage_row, e0)
+        for q in range(N):
+            self.mirror(idx, layout.line_row(q), i_out[:, q])
+
+
+def _build_one(p, load, idx, layout, f: _Fill) -> None:
     """Fill the rows of systems ``idx`` (one half-bridge, load type ``load``)."""
     m = load.n
     omega = np.asarray(p.reference.omega)
     V_m = np.asarray(p.reference.V_m)
     A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
     (ad, bd), (c, s) = _discretize(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
-    Ad[idx, :m, :m], Bd[idx, :m, 0] = np.asarray(ad), np.asarray(bd)
-    cos[idx], sin[idx] = np.asarray(c), np.asarray(s)
+    f.Ad[idx, :m, :m], f.Bd[idx, :m, 0] = np.asarray(ad), np.asarray(bd)
+    f.A0[idx, :m] = A[:, 0, :]
+    f.cos[idx], f.sin[idx] = np.asarray(c), np.asarray(s)
     model, A_h, B_h, gg, hh = _design(p, load, idx)
-    g[idx, 0, :m], h[idx, 0] = gg, hh
-    pi_iL[idx] = model.Pi[:, 1, :]
-    model_status[idx] = model.status
+    f.g[idx, 0, :m], f.h[idx, 0] = gg, hh
+    f.pi_iL[idx] = model.Pi[:, 1, :]
+    f.model_status[idx] = model.status
     # per system: is the controller's model the plant?
     same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
     truth = model if same.all() else theory.solve(A, B, omega[idx])
-    margin[idx] = truth.margin(V_m[idx])
+    f.margin[idx] = truth.margin(V_m[idx])
     _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
-    margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
-                                   V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
+    f.margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
+                                     V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
     law = p.law
     tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
     covered = ((np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
@@ -256,36 +317,71 @@ def _build_one(p, load, idx, layout, Ad, Bd, g, h, pi_iL, margin, margin_sampled
     # model or a model that is not the plant; where the needed input exceeds the
     # bridge's (V_m ||Gamma_d|| > 1) it is clipped near its peaks, and the fundamental
     # it loses adds
-    error_sampled[idx] = np.where(
+    f.error_sampled[idx] = np.where(
         covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
-        + V_m[idx] * theory.clipping_loss(margin_sampled[idx]), np.nan)
-    theory_status[idx] = truth.status
+        + V_m[idx] * theory.clipping_loss(f.margin_sampled[idx]), np.nan)
+    f.theory_status[idx] = truth.status
+    if layout.lines:  # its output current i_L - C v_C'
+        i_out = -np.asarray(p.plant.C)[idx, None, None] * f.A0[idx][:, None, :]
+        i_out[:, 0, 1] += 1.0
+        f.mirror_node(layout, idx, 1, i_out)
 
 
-def _build_parallel(p, load, N, idx, layout, Ad, Bd, g, h, pi_iL, margin, theory_status,
-                    model_status, cos, sin, A0) -> None:
-    """Fill the rows of systems ``idx`` (``N`` >= 2 half-bridges, load type ``load``): the
-    circuit's states go to the layout's rows (:meth:`Layout.current_row`)."""
+def _native_positions(layout: Layout, rows: dict[str, list[int]], N: int, lines: bool,
+                      n: int) -> np.ndarray:
+    """The layout's row of each state of a parallel circuit (native order, ``n`` states)."""
+    pos = np.full(n, -1)
+    pos[0] = 0
+    for q in range(N):
+        pos[rows["iL"][q]] = layout.current_row(q)
+    for r in rows["load"]:
+        pos[r] = 2
+    if lines:
+        for q in range(1, N):
+            pos[rows["v"][q]] = layout.voltage_row(q)
+        for q in range(N):
+            pos[rows["line"][q]] = layout.line_row(q)
+        for r in rows["vo"]:
+            pos[r] = layout.load_voltage_row
+    assert np.all(pos >= 0)
+    return pos
+
+
+def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill) -> None:
+    """Fill the rows of systems ``idx`` (``N`` half-bridges, load type ``load``, with lines
+    or on one node): the circuit's states go to the layout's rows."""
     from . import discretize
 
     sub = map_leaves(lambda v: np.asarray(v)[idx], p)
-    d = parallel_mod.design(sub, load, N)
+    d = parallel_mod.design(sub, load, N, lines)
+    circ = d.circuit
     dt = 1.0 / np.asarray(sub.run.f_s)
-    pos = np.r_[np.arange(load.n), [layout.current_row(q) for q in range(1, N)]].astype(int)
+    pos = _native_positions(layout, circ.rows, N, lines, circ.A.shape[-1])
     ii = idx[:, None, None]
     for q in range(N):
-        ad, bd = discretize.zoh(d.A, d.B[..., q], dt)
-        Bd[idx[:, None], pos[None, :], q] = bd
-    Ad[ii, pos[None, :, None], pos[None, None, :]] = ad
-    A0[idx[:, None], pos[None, :]] = d.A[:, 0, :]
-    g[ii, np.arange(N)[None, :, None], pos[None, None, :]] = d.g
-    h[idx, :N] = d.h
+        ad, bd = discretize.zoh(circ.A, circ.B[..., q], dt)
+        f.Bd[idx[:, None], pos[None, :], q] = bd
+    f.Ad[ii, pos[None, :, None], pos[None, None, :]] = ad
+    f.A0[idx[:, None], pos[None, :]] = circ.A[:, 0, :]
+    f.g[ii, np.arange(N)[None, :, None], pos[None, None, :]] = d.g
+    f.h[idx, :N] = d.h
     c, s = discretize.rotation(np.asarray(sub.reference.omega), dt)
-    cos[idx], sin[idx] = c, s
-    pi_iL[idx] = d.pi_iL
-    model_status[idx] = d.model_status
-    margin[idx] = d.margin
-    theory_status[idx] = d.theory_status
+    f.cos[idx], f.sin[idx] = c, s
+    f.pi_iL[idx] = d.pi_iL
+    f.model_status[idx] = d.model_status
+    f.margin[idx] = d.margin
+    f.theory_status[idx] = d.theory_status
+    f.margin_sampled[idx] = f.error_sampled[idx] = np.nan
+    if layout.lines:
+        def in_layout(c):  # a row of the native state, in the layout's order
+            out = np.zeros(c.shape[:-1] + (layout.n,))
+            out[..., pos] = c
+            return out
+
+        if not lines:
+            f.mirror_node(layout, idx, N, in_layout(circ.i_out))
+        elif not circ.rows["vo"]:  # the R and RL loads' voltage is an output, not a state
+            f.mirror(idx, layout.load_voltage_row, in_layout(circ.v_load))
 
 
 def _refuse_with_parallel(p: Params, several: np.ndarray, layout: Layout) -> None:
@@ -380,16 +476,18 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     x = lay.x
     n = prog.n
     up = X[x["u_prev"], None]
-    v, i, z1, z2 = (X[x[r], None] for r in ("x0", "x1", "z1", "z2"))
+    v, i, z1, z2 = (X[x[r], None] for r in (f"x{lay.load_voltage_row}", "x1", "z1", "z2"))
     live = np.ones(n, bool)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for name in lay.metrics:
             met = metrics_mod.REGISTRY[name]
             if met.window == "previous":  # sample N is in the tracking window only
                 continue
+            if lay.lines and name == "power":  # each inverter's, parallel's
+                continue
             met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(X, None, live, v, i, z1, z2,
                                                                 up, up)
-        if lay.inverters > 1:
+        if lay.parallel:
             parallel_mod.join_last(Rows(prog.K), X, lay, live)
     rows = {name: X[x[name], None] for name in lay.x_rows}
     p = prog.info["params"]
@@ -425,7 +523,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
             if any(need not in lay.metrics for need in met.needs):
                 continue
             out[name] = ctx[name] = np.asarray(met.result(rows, ctx))
-        if lay.inverters > 1:
+        if lay.parallel:
             out.update(parallel_mod.results(rows, prog.K, lay, ctx, prog.info["n_inverters"]))
     # a point that never ran, or whose state overflowed (its running maxima may have
     # skipped NaN: GPU max ignores it), has no metric values, only its status

@@ -229,7 +229,18 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     for q in range(1, layout.inverters):  # the other parallel inverters' currents
         data[f"i_L.{q}"] = (dims, arr(raw[f"x{layout.current_row(q)}"]),
                             {"units": "A", "long_name": f"inductor current of inverter {q + 1}"})
-    if layout.n - layout.inverters + 1 > 2:  # the load's own state
+    if layout.lines:  # each inverter's own node and line, and the load's voltage
+        for q in range(1, layout.inverters):
+            data[f"v_C.{q}"] = (dims, arr(raw[f"x{layout.voltage_row(q)}"]),
+                                {"units": "V", "long_name": f"capacitor voltage of inverter "
+                                                           f"{q + 1}"})
+        for q in range(layout.inverters):
+            data["i_line" + (f".{q}" if q else "")] = (
+                dims, arr(raw[f"x{layout.line_row(q)}"]),
+                {"units": "A", "long_name": f"line current of inverter {q + 1}"})
+        data["v_load"] = (dims, arr(raw[f"x{layout.load_voltage_row}"]),
+                          {"units": "V", "long_name": "the load's voltage"})
+    if layout.n_load > 2:  # the load's own state
         loads = {plant_mod.LOADS[int(c)] for c in np.unique(p.plant.load)}
         names = {ld.states[0] for ld in loads if ld.states}
         name = names.pop() if len(names) == 1 else "x_load"

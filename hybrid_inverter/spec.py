@@ -181,6 +181,15 @@ class SweepSpec:
         return int(np.max(values))
 
     @property
+    def lines(self) -> bool:
+        """Whether any point may have a line impedance (R_line, L_line fixed or swept > 0)."""
+        from .params import PARALLEL_PARAMETERS
+
+        names = [n for n in PARALLEL_PARAMETERS if n.startswith(("R_line", "L_line"))]
+        return any(np.any(np.asarray(self.axes.get(n, self.fixed.get(n, 0.0))) > 0)
+                   for n in names)
+
+    @property
     def estimator(self) -> bool:
         """Whether the sweep may run the online load estimator (``estimator`` fixed on or
         swept, or an event with controller = "estimated")."""

@@ -59,21 +59,51 @@ class Layout:
     #: half-bridges in parallel (:mod:`hybrid_inverter.parallel`): inverter q >= 1 has its
     #: own input column ``Bd{r}.{q}``, law rows (suffix ``.{q}``) and metric rows
     inverters: int = 1
+    #: the parallel inverters have lines to the load: each its own capacitor node and
+    #: line current, and the load's voltage a row of its own
+    lines: bool = False
 
     def union(self, other: Layout) -> Layout:
         """A layout that can run both (scheduled runs: every segment shares one)."""
         if (self.droop != other.droop or self.metrics != other.metrics
-                or self.inverters != other.inverters):
-            raise ValueError("layouts differ in the droop layer, the metrics or the number "
-                             "of inverters")
-        return Layout(max(self.n, other.n), self.variants.union(other.variants),
+                or self.inverters != other.inverters or self.lines != other.lines):
+            raise ValueError("layouts differ in the droop layer, the metrics, the number "
+                             "of inverters or their lines")
+        n_load = max(self.n_load, other.n_load)
+        return Layout(self.n - self.n_load + n_load, self.variants.union(other.variants),
                       self.metrics, self.droop, self.estimator or other.estimator,
-                      self.inverters)
+                      self.inverters, self.lines)
+
+    @property
+    def parallel(self) -> bool:
+        """Whether the loop carries :mod:`hybrid_inverter.parallel`'s rows (several
+        inverters, or lines)."""
+        return self.inverters > 1 or self.lines
+
+    @property
+    def n_load(self) -> int:
+        """The states of the largest load's one-inverter circuit (2 for R, 3 for RL, RLC)."""
+        N = self.inverters
+        return self.n - (N - 1) - (2 * N if self.lines else 0)
 
     def current_row(self, q: int) -> int:
         """The plant state of inverter q's inductor current (x1 for the first; the others
-        after the largest load's states, :func:`hybrid_inverter.parallel.current_row`)."""
-        return 1 if q == 0 else self.n - self.inverters + q
+        after the largest load's states)."""
+        return 1 if q == 0 else self.n_load + q - 1
+
+    def voltage_row(self, q: int) -> int:
+        """The state of inverter q's capacitor voltage (x0 for the first; with lines the
+        others after the currents, without them every inverter's is the node's, x0)."""
+        return 0 if q == 0 or not self.lines else self.n_load + self.inverters + q - 2
+
+    def line_row(self, q: int) -> int:
+        """With lines: the state of inverter q's line current (its output current)."""
+        return self.n_load + 2 * self.inverters - 2 + q
+
+    @property
+    def load_voltage_row(self) -> int:
+        """The load's voltage: x0 (the node) without lines, its own row with them."""
+        return self.n - 1 if self.lines else 0
 
     @property
     def suffixes(self) -> tuple[str, ...]:
@@ -91,7 +121,7 @@ class Layout:
             rows += tuple(f"Bd{r}{sfx}" for r in range(n)) + law_mod.k_rows(
                 n, self.variants, sfx)
         return (rows + (droop.K_ROWS if self.droop else ())
-                + (parallel.k_rows(self) if self.inverters > 1 else ()))
+                + (parallel.k_rows(self) if self.parallel else ()))
 
     @cached_property
     def x_rows(self) -> tuple[str, ...]:
@@ -106,7 +136,7 @@ class Layout:
             rows += metrics_mod.REGISTRY[name].rows
         return (rows + (droop.X_ROWS if self.droop else ())
                 + (estimator.X_ROWS if self.estimator else ())
-                + (parallel.x_rows(self) if self.inverters > 1 else ()))
+                + (parallel.x_rows(self) if self.parallel else ()))
 
     @cached_property
     def k(self) -> dict[str, int]:
@@ -120,7 +150,7 @@ class Layout:
     def key(self) -> str:
         """A short stable name of the layout (part of compiled kernels' names)."""
         text = repr((self.n, self.variants, self.metrics, self.droop, self.estimator,
-                     self.inverters))
+                     self.inverters, self.lines))
         return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
@@ -228,9 +258,12 @@ def _no_others(K, X, E, j, kk):
 
 def metric_updates(layout: Layout, ops: Ops, window):
     """The loop metrics' updates of ``layout`` whose ``window`` is this one (False: every
-    sample, True: the tracking window, "previous": the period before it), as one function."""
+    sample, True: the tracking window, "previous": the period before it), as one function
+    (with lines, the first inverter's power is :mod:`hybrid_inverter.parallel`'s)."""
     fns = []
     for name in layout.metrics:
+        if layout.lines and name == "power":
+            continue
         m = metrics_mod.REGISTRY[name]
         if m.update is not None and m.window == window:
             fns.append(ops.compile(m.update({r: layout.x[r] for r in m.rows}, ops)))
@@ -265,15 +298,19 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     draw = ops.compile(noise.make_draw(k, x, ops) if NOISE else _no_draw)
     est = ops.compile(estimator.make_accumulate(x, ops, NOISE) if EST else _no_sums)
     NQ = layout.inverters
-    if NQ > 1:  # the other inverters' laws and metrics (hybrid_inverter.parallel)
+    VLOAD = XS[layout.load_voltage_row]
+    OTHERS = layout.parallel
+    if OTHERS:  # the other inverters' laws, the per-inverter metrics (hybrid_inverter.parallel)
         from . import parallel
 
         others = parallel.make_others(layout, ops, window)
+    else:
+        others = ops.compile(_no_others)
+    if NQ > 1:
         BDQ = tuple(tuple(k[f"Bd{r}.{q}"] for q in range(1, NQ)) for r in range(n))
         UQ = tuple(x[f"u.{q}"] for q in range(1, NQ))
         UPQ = tuple(x[f"u_prev.{q}"] for q in range(1, NQ))
     else:
-        others = ops.compile(_no_others)
         # never read (no loop trips); index tuples numba can type
         BDQ = tuple((0,) for _ in range(n))
         UQ = UPQ = (0,)
@@ -284,9 +321,9 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         if NOISE:  # this sample's measurement noise, before the law measures
             draw(K, X, j, kk)
         u = decide(K, X, j, kk, act)
-        if NQ > 1:  # their decisions (rows u.q) and metrics, from the state before the step
+        if OTHERS:  # their decisions (rows u.q) and metrics, from the state before the step
             others(K, X, E, j, kk)
-        v = X[XS[0], j]
+        v = X[VLOAD, j]  # the load's voltage (v_C without lines)
         i = X[XS[1], j]
         z1 = X[Z1, j]
         z2 = X[Z2, j]

@@ -101,8 +101,8 @@ def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:
 
     return {**VARIABLES, **(DROOP_VARIABLES if spec.droop else {}),
             **(ESTIMATOR_VARIABLES if spec.estimator else {}),
-            **(_variables(parallel.result_metrics(spec.inverters)) if spec.inverters > 1
-               else {})}
+            **(_variables(parallel.result_metrics(spec.inverters, spec.lines))
+               if spec.inverters > 1 or spec.lines else {})}
 
 def chunk_shape_for(shape: tuple[int, ...], chunk_points: int) -> tuple[int, ...]:
     """The largest C-contiguous block of at most ``chunk_points`` points (>= 1 point).

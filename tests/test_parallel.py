@@ -215,25 +215,104 @@ MISMATCHED = {"n_inverters": 2, "R": 25.0, "r_L": 0.1, "L.1": 540e-6, "C.1": 2e-
               "hysteresis": 0.5, "delay": 1}
 
 
+LINES = {"L_line": 1e-4, "R_line": 0.05, "L_line.1": 3e-4}
+
+
 @pytest.mark.slow
-def test_numba_and_xla_agree_on_parallel_inverters():
-    p = Params.create(coordination=["decentralised", "centralised"], t_end=0.01, **MISMATCHED)
+@pytest.mark.parametrize("lines", [{}, LINES])
+def test_numba_and_xla_agree_on_parallel_inverters(lines):
+    p = Params.create(coordination=["decentralised", "centralised"], t_end=0.01, **MISMATCHED,
+                      **lines)
     a = simulate(p, engine="xla").metrics
     b = simulate(p, engine="numba").metrics
     for name in SAME + ("switchings.1", "power.1", "circulating_current", "sharing_error"):
         np.testing.assert_allclose(b[name], a[name], rtol=1e-9, atol=1e-9, err_msg=name)
 
 
-def test_pallas_runs_parallel_inverters_as_xla_and_lowers_them_for_cuda():
+@pytest.mark.parametrize("lines", [{}, LINES])
+def test_pallas_runs_parallel_inverters_as_xla_and_lowers_them_for_cuda(lines):
     from hybrid_inverter.engines import pallas_gpu
 
     if not pallas_gpu.available():
         pytest.skip("Pallas does not import")
     p = Params.create(coordination=["decentralised", "centralised"], t_end=2e-4,
-                      **MISMATCHED)
+                      **MISMATCHED, **lines)
     a = simulate(p, engine="xla").metrics
     b = simulate(p, engine="pallas").metrics  # interpret mode on the CPU: XLA's arithmetic
     for name in SAME + ("switchings.1", "power.1", "circulating_current"):
         np.testing.assert_array_equal(b[name], a[name], err_msg=name)
-    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, n_inverters=3, r_L=0.1))
+    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, n_inverters=3, r_L=0.1,
+                                                   **lines))
     assert text.count("stablehlo.custom_call") == 1
+
+
+# -- line impedance: each inverter its own node and line to the load -----------------------
+
+def test_with_lines_the_centralised_margin_is_the_input_its_share_needs_through_its_line():
+    # phasors, R load: V_o = -j V_m on the load, line j carries s_j V_o / R, its capacitor
+    # sits at V_Cj = V_o + Z_line,j I_j, its inductor carries I_j + j omega C_j V_Cj, and the
+    # bridge needs u_j = (2 / V_DC) (V_Cj + (r_L + j omega L_j) I_Lj)
+    L, C, r_L, Rl, Ll = [450e-6, 600e-6], [2.5e-3, 2e-3], [0.1, 0.2], [0.05, 0.1], [1e-4, 3e-4]
+    R, V_m = 25.0, 177.0
+    sol = parallel.solve(2, R=R, L=L, C=C, r_L=r_L, R_line=Rl, L_line=Ll, V_m=V_m)
+    assert sol.status == Status.OK
+    V = -1j * V_m
+    for j in range(2):
+        current = 0.5 * V / R
+        Vc = V + (Rl[j] + 1j * W * Ll[j]) * current
+        iL = current + 1j * W * C[j] * Vc
+        u = (2 / 1200.0) * (Vc + (r_L[j] + 1j * W * L[j]) * iL)
+        np.testing.assert_allclose(sol.margins[j], abs(u), rtol=1e-9)
+    S = np.array([[0.0, W], [-W, 0.0]])
+    resid = sol.Pi @ S - sol.A @ sol.Pi - sol.B @ sol.Gamma
+    assert np.max(np.abs(resid)) < 1e-9 * np.max(np.abs(sol.A @ sol.Pi))
+    circ = parallel.circuit(2, R=R, L=L, C=C, r_L=r_L, R_line=Rl, L_line=Ll)
+    np.testing.assert_allclose(circ.v_load @ sol.Pi, [1.0, 0.0], atol=1e-12)
+    assert parallel.certify(sol).certified
+    for load in ("RL", "RLC"):  # every load type with lines: Hurwitz, solvable, certified
+        s = parallel.solve(3, load=load, R=20.0, r_L=0.1, L_line=2e-4, R_line=0.02)
+        assert s.status == Status.OK and s.predicted_stable, load
+
+
+def test_a_system_without_lines_in_a_batch_with_lines_runs_as_alone():
+    # the layout keeps each inverter's capacitor voltage, line current and the load's voltage
+    # in rows of their own; a system on one node mirrors them (its own states untouched)
+    kw = dict(R=25.0, n_inverters=2, r_L=0.1, t_end=0.01, **{"L.1": 540e-6})
+    for co in ("decentralised", "centralised"):
+        alone = simulate(Params.create(coordination=co, **kw), engine="xla").metrics
+        mixed = simulate(Params.create(coordination=co, L_line=[0.0, 1e-4],
+                                       R_line=[0.0, 0.05], **kw), engine="xla").metrics
+        for name in SAME + ("switchings.1", "power.1", "circulating_current",
+                            "sharing_error"):
+            np.testing.assert_allclose(mixed[name][0], alone[name], rtol=1e-12, atol=1e-12,
+                                       err_msg=f"{co} {name}")
+        assert np.isnan(alone.get("capacitor_error", np.nan))  # no lines: no such output
+        np.testing.assert_allclose(mixed["capacitor_error"][0], alone["tracking_error"],
+                                   rtol=1e-12)
+
+
+def test_the_decentralised_load_voltage_drops_by_the_line_the_centralised_holds_it():
+    # each decentralised law holds its own capacitor on the reference; the load sees that
+    # minus the line's drop, V_m |Z_line / (R / s + Z_line)| (give or take the sampled
+    # law's own fundamental error, 0.35 V here); the centralised law regulates the load's
+    # voltage itself
+    W_ = 2 * np.pi * 60
+    L_line = np.array([1e-3, 3e-3])
+    base = dict(n_inverters=2, R=25.0, r_L=0.1, L_line=L_line, R_line=0.05, t_end=0.3)
+    dec = simulate(Params.create(**base), engine="xla").metrics
+    cen = simulate(Params.create(coordination="centralised", **base), engine="xla").metrics
+    Z = 0.05 + 1j * W_ * L_line
+    drop = 177.0 * np.abs(Z / (50.0 + Z))
+    assert np.all(np.abs(dec["fundamental_error"] - drop) < 0.5)
+    assert np.all(dec["capacitor_error"] < 0.01 * 177.0)
+    assert np.all(cen["fundamental_error"] < 0.5)
+    assert np.all(cen["capacitor_error"] > dec["capacitor_error"])  # it pushes its nodes
+    assert np.all(cen["predicted_stable"])
+
+
+def test_a_line_needs_inductance():
+    with pytest.raises(ParameterError, match="L_line.1 = 0 is out of range"):
+        simulate(Params.create(n_inverters=2, R_line=0.1, L_line=1e-4, t_end=1e-4,
+                               **{"L_line.1": 0.0}), engine="xla")
+    with pytest.raises(ValueError, match="L_line"):
+        parallel.circuit(2, R_line=0.1)
