@@ -7,8 +7,9 @@ Writes into ``--out-dir`` (default ``reproduce/``, beside the paper's report, wh
 leaves alone) one PNG per map, ``report_beyond.md`` and ``report_beyond.json``, and the
 sweeps' stores under ``stores/`` (one per shipped spec, named after it).  Each claim is a
 finding of the README's sections beyond the paper (sampling rate and delay, dwell, Pareto
-fronts, loads beyond R, fixed controllers, an unknown load), stated with the quantity
-measured, a criterion and a verdict computed from this run; nothing is written by hand.
+fronts, loads beyond R, fixed controllers, an unknown load, parallel inverters), stated
+with the quantity measured, a criterion and a verdict computed from this run; nothing is
+written by hand.
 The rows, the markdown, the checks of the folder and the stores are
 :mod:`hybrid_inverter.reproduce`'s.
 
@@ -587,6 +588,157 @@ def _estimated(ctx: Context) -> list[Claim]:
     ]
 
 
+# -- parallel inverters --------------------------------------------------------------------
+
+#: Mismatch within which the inverters are to share real power to 1 %.
+MATCHED_WITHIN = 0.2
+
+
+def _parallel(ctx: Context) -> list[Claim]:
+    import dataclasses
+
+    from . import plot
+    from ._toml import resolve
+    from .scenario import load_scenario, run_scenario
+
+    mm = ctx.sweep("parallel_mismatch", quick={"L.1": [300e-6, 400e-6, 450e-6, 500e-6,
+                                                       600e-6, 900e-6]})
+    ln = ctx.sweep("parallel_lines", quick={"L_line": [0.0, 1e-4, 1e-3, 1e-2]})
+    V_m = _V_m(mm.spec)
+    coord = mm.ds["coordination"]
+    law = [coord.attrs["choices"][int(v)] for v in coord.values]
+    L0 = float(mm.spec.fixed.get("L", 450e-6))
+    L1 = np.asarray(mm.ds["L.1"].values)
+    share = np.asarray(mm.ds["sharing_error"].values, np.float64)  # (L.1, law)
+    circ = np.asarray(mm.ds["circulating_current"].values, np.float64)
+    tracked = np.asarray(mm.ds["tracked"].values, bool)
+    near = np.abs(L1 / L0 - 1) <= MATCHED_WITHIN + 1e-12
+    worst = float(np.nanmax(share[near])) if near.any() else float("nan")
+    below, above = L1 <= L0, L1 >= L0
+    grows = all(_monotone(circ[below, c], 0, increasing=False)
+                and _monotone(circ[above, c], 0, increasing=True) for c in range(len(law)))
+    # the lines: the decentralised load voltage drops by the line, the centralised holds it
+    Ll = np.asarray(ln.ds["L_line"].values)
+    omega = 2 * math.pi * 60.0
+    Z = float(ln.spec.fixed.get("R_line", 0.0)) + 1j * omega * Ll
+    R_share = float(ln.spec.fixed["R"]) * 2  # equal shares of two inverters
+    drop = V_m * np.abs(Z / (R_share + Z))
+    fund = np.asarray(ln.ds["fundamental_error"].values, np.float64)
+    dec, cen = law.index("decentralised"), law.index("centralised")
+    off = np.abs(fund[:, dec] - drop)
+    ln_tracked = np.asarray(ln.ds["tracked"].values, bool)
+    ln_circ = np.asarray(ln.ds["circulating_current"].values, np.float64)
+    # Theorem 1 for the centralised law: on one node (the mismatch map), and with lines
+    stable = np.asarray(mm.ds["predicted_stable"].values, bool)[:, cen]
+    tracks = tracked[:, cen]
+    ln_stable = np.asarray(ln.ds["predicted_stable"].values, bool)[:, cen]
+    ln_err = np.asarray(ln.ds["tracking_error"].values, np.float64)[:, cen]
+    ln_verdict = np.asarray(ln.ds["verdict"].values)[:, cen]
+    LONG = 3e-4  # from this line inductance on, the sampled centralised law tracks
+    ctx.figure(plot.plot_parallel(mm.ds, ln.ds, drop=drop)[0], "parallel_maps.png")
+    # the load step
+    scn = load_scenario(resolve("parallel_step", "scenario"))
+    t_event = scn.events[0].t
+    if ctx.size == "tiny":
+        t_event = TINY_T_END / 2
+        scn = dataclasses.replace(scn, values={**scn.values, "t_end": TINY_T_END},
+                                  events=(dataclasses.replace(scn.events[0], t=t_event),))
+    # one system's trace: the reference engine compiles in seconds, numba's trace kernel for
+    # two inverters in tens of seconds (nothing else here runs a trace)
+    res = run_scenario(scn, save_every=20, engine="xla")
+    period = 2 * math.pi / omega
+    tr = res.trace
+    t = np.asarray(tr["t"].values)
+    v = np.asarray(tr["v_C"].values)
+    C = [float(scn.params().plant.C), float(scn.params().parallel.C_1)]
+    dv = np.gradient(v, t)
+    currents = {f"inverter {q + 1}": np.asarray(tr[n].values)
+                for q, n in enumerate(("i_L", "i_L.1"))}
+    outputs = {name: i - C[q] * dv for q, (name, i) in enumerate(currents.items())}
+    L = [float(scn.params().plant.L), float(scn.params().parallel.L_1)]
+    fig, _ = plot.plot_parallel_step(
+        t, v, outputs, currents, t_event=t_event, period=period,
+        title=f"Two inverters (L = {L[0] * 1e6:.0f} and {L[1] * 1e6:.0f} uH, decentralised "
+              "laws) take up a load step together")
+    ctx.figure(fig, "parallel_step.png")
+
+    def power(name, t0):  # mean of v_C i_L over the last whole period before t0
+        w = (t > t0 - period) & (t <= t0)
+        return float(np.mean(v[w] * np.asarray(tr[name].values)[w]))
+
+    before = [power(n, t_event) for n in ("i_L", "i_L.1")]
+    after = [power(n, float(t[-1])) for n in ("i_L", "i_L.1")]
+    ratio = [a / b for a, b in zip(after, before, strict=True)]
+    m = res.metrics
+    step_err = float(m["tracking_error"])
+    step_share = float(m["sharing_error"])
+    ctx.numbers["parallel"] = {
+        "mismatch": {"L.1": L1.tolist(), "laws": law, "sharing_error": share.tolist(),
+                     "circulating_current": circ.tolist(), "tracked": tracked.tolist()},
+        "lines": {"L_line": Ll.tolist(), "fundamental_error": fund.tolist(),
+                  "line_drop": drop.tolist(), "circulating_current": ln_circ.tolist(),
+                  "tracked": ln_tracked.tolist()},
+        "step": {"power_before": before, "power_after": after, "tracking_error": step_err,
+                 "sharing_error": step_share}}
+    ctx.note(f"mismatch map: L.1 {_span(L1 * 1e6)} uH against L = {L0 * 1e6:g} uH, "
+             f"{', '.join(law)}; lines map: L_line {_span(Ll)} H with L.1 = 540 uH")
+    ctx.note("fundamental circulating current with lines (A), decentralised: "
+             + ", ".join(f"{c:.3g}" for c in ln_circ[:, dec]) + "; centralised: "
+             + ", ".join(f"{c:.3g}" for c in ln_circ[:, cen]) + " (L_line = "
+             + ", ".join(f"{x:g}" for x in Ll) + " H)")
+    return [
+        Claim("parallel_mismatch", f"with the second inverter's L within "
+              f"{100 * MATCHED_WITHIN:g} % of the first's, both laws share the real power "
+              "as intended within 1 % and track",
+              f"largest sharing error {_pct(worst)} over {int(near.sum())} mismatches x "
+              f"{len(law)} laws; tracked: {int(tracked[near].sum())} of "
+              f"{int(tracked[near].size)}",
+              "sharing error < 1 % and every such point tracked",
+              bool(worst < 0.01 and tracked[near].all()), "parallel_maps.png"),
+        Claim("parallel_mismatch", "the current circulating between the bridges grows with "
+              "the mismatch, from nothing at matched filters",
+              f"circulating current {_max(circ[np.argmin(np.abs(L1 - L0))]):.3g} A at "
+              f"L.1 = L, {_max(circ[0]):.3g} A at {L1[0] * 1e6:.0f} uH, "
+              f"{_max(circ[-1]):.3g} A at {L1[-1] * 1e6:.0f} uH",
+              "monotone in |L.1 - L| on both sides, for both laws", bool(grows),
+              "parallel_maps.png"),
+        Claim("parallel_mismatch", "on one node, Theorem 1 carries over to the centralised "
+              "law of two inverters (V_m ||Gamma_j|| < 1 for each j): every point predicted "
+              "stable tracks", f"{int(stable.sum())} of {stable.size} centralised points "
+              f"predicted stable, {int((stable & ~tracks).sum())} of them not tracked",
+              "no point predicted stable fails to track (and some are predicted stable)",
+              bool(stable.any() and not np.any(stable & ~tracks)), "parallel_maps.png"),
+        Claim("parallel_lines", "each decentralised law holds its own capacitor: the load's "
+              "voltage is off by the line's drop V_m |Z_line / (R / s + Z_line)|",
+              f"fundamental error minus the drop: at most {float(np.max(off)):.3g} V "
+              f"(drop {_span(drop)} V over L_line {_span(Ll)} H)",
+              "within 0.5 V at every line (the sampled law's own error is 0.35 V)",
+              bool(np.all(off < 0.5)), "parallel_maps.png"),
+        Claim("parallel_lines", "with lines the continuous-time theorem holds the centralised "
+              "law stable at every line, but sampled at 1 MHz it loses accuracy as the lines "
+              f"shorten: bounded, not lost, below {LONG * 1e3:g} mH, tracked from there",
+              f"predicted stable at {int(ln_stable.sum())} of {Ll.size} lines; error "
+              + ", ".join(f"{e:.3g}" for e in ln_err[Ll > 0]) + " V at L_line = "
+              + ", ".join(f"{x:g}" for x in Ll[Ll > 0]) + " H; verdicts "
+              + ", ".join(str(int(x)) for x in ln_verdict[Ll > 0]) + " (0 converged, "
+              "1 bounded, 2 lost)",
+              "predicted stable everywhere; the error falls as L_line grows; no point lost; "
+              f"tracked (< {100 * TRACKED:g} % of V_m) at every L_line >= {LONG * 1e3:g} mH",
+              bool(ln_stable.all() and _monotone(ln_err[Ll > 0], 0, increasing=False)
+                   and not np.any(ln_verdict == 2)
+                   and ln_tracked[Ll >= LONG, cen].all()), "parallel_maps.png"),
+        Claim("parallel_step", "two inverters take up a load step together: each one's "
+              "power doubles with the load (R 50 -> 25 ohm), shared and tracked",
+              f"power after / before: {ratio[0]:.3f} and {ratio[1]:.3f}; at the end "
+              f"sharing error {_pct(step_share)}, tracking error {step_err:.3g} V",
+              f"each ratio within 5 % of 2, sharing error < 1 %, error < "
+              f"{100 * TRACKED:g} % of V_m", bool(all(abs(r - 2) < 0.1 for r in ratio)
+                                                 and step_share < 0.01
+                                                 and step_err < TRACKED * V_m),
+              "parallel_step.png"),
+    ]
+
+
 #: The report's sections, in order: one function and one entry each (see the module's
 #: docstring).
 SECTIONS: list[Section] = [
@@ -602,6 +754,9 @@ SECTIONS: list[Section] = [
     Section("An unknown load: the estimated controller", _estimated,
             ("fig4c_controllers.png", "estimator_noise.png"),
             tuple(s for _, s in FIG4C) + ("estimator_rl", "estimator_noise")),
+    Section("Parallel inverters sharing a load", _parallel,
+            ("parallel_maps.png", "parallel_step.png"),
+            ("parallel_mismatch", "parallel_lines")),
 ]
 
 

@@ -560,16 +560,21 @@ def x_rows(layout) -> tuple[str, ...]:
     """The loop's state rows for parallel inverters: the decisions u.q of the inverters
     after the first, their metrics' rows, and the circulating currents' sums."""
     return (tuple(f"u.{q}" for q in range(1, layout.inverters))
-            + tuple(r for r, _ in _own_rows(layout))
-            + tuple(f"circ{q}" for q in range(layout.inverters)))
+            + tuple(r for r, _ in _own_rows(layout)) + _circ_rows(layout))
 
 
 def x_values(layout, n: int) -> dict[str, np.ndarray]:
     """Initial values of :func:`x_rows` for ``n`` systems (the metrics' own initial values)."""
     out = {f"u.{q}": np.zeros(n) for q in range(1, layout.inverters)}
     out.update({r: np.full(n, v) for r, v in _own_rows(layout)})
-    out.update({f"circ{q}": np.zeros(n) for q in range(layout.inverters)})
+    out.update({r: np.zeros(n) for r in _circ_rows(layout)})
     return out
+
+
+def _circ_rows(layout) -> tuple[str, ...]:
+    """Per inverter: the sums of d^2, d q1, d q2 over the tracking window, d its output
+    current minus its share (q = z / |z|, the reference's phase: d's fundamental)."""
+    return tuple(f"{r}{q}" for q in range(layout.inverters) for r in ("circ", "circa", "circb"))
 
 
 def _chain(fns, compile_):
@@ -603,7 +608,6 @@ def make_others(layout, ops, window: bool):
     from .step import END, K_WIN
 
     x, k = layout.x, layout.k
-    where = ops.where
     Z1, Z2 = x["z1"], x["z2"]
     fns = []
     for q in range(1, layout.inverters):
@@ -619,41 +623,62 @@ def make_others(layout, ops, window: bool):
         fns.append(ops.compile(_metric(upd, bool(met.window), *_rows_of(layout, q, sfx),
                                        Z1, Z2)))
     if window:
-        NQ, n = layout.inverters, layout.n
-        SH = tuple(k[f"s{q}"] for q in range(NQ))
-        CIRC = tuple(x[f"circ{q}"] for q in range(NQ))
-        XS = tuple(x[f"x{r}"] for r in range(n))
-        if layout.lines:  # the output currents are the lines'
-            IO = tuple(x[f"x{layout.line_row(q)}"] for q in range(NQ))
-            IL = CQ = DV = IO
-        else:
-            IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
-            CQ = tuple(k[f"C{q}"] for q in range(NQ))
-            DV = tuple(k[f"dv{r}"] for r in range(n))
-        LINES = layout.lines
+        circ = ops.compile(_make_circulating(layout, ops))
 
         def circulating(K, X, E, j, kk):
-            act = (kk < E[END, j]) & (kk >= E[K_WIN, j])
-            if LINES:
-                total = X[IL[0], j]
-                for q in range(1, NQ):
-                    total = total + X[IL[q], j]
-                for q in range(NQ):
-                    d = X[IL[q], j] - K[SH[q], j] * total
-                    X[CIRC[q], j] = where(act, X[CIRC[q], j] + d * d, X[CIRC[q], j])
-            else:
-                dv = K[DV[0], j] * X[XS[0], j]
-                for r in range(1, n):
-                    dv = dv + K[DV[r], j] * X[XS[r], j]
-                total = X[IL[0], j] - K[CQ[0], j] * dv
-                for q in range(1, NQ):
-                    total = total + (X[IL[q], j] - K[CQ[q], j] * dv)
-                for q in range(NQ):
-                    d = (X[IL[q], j] - K[CQ[q], j] * dv) - K[SH[q], j] * total
-                    X[CIRC[q], j] = where(act, X[CIRC[q], j] + d * d, X[CIRC[q], j])
+            circ(K, X, j, (kk < E[END, j]) & (kk >= E[K_WIN, j]))
 
         fns.append(ops.compile(circulating))
     return _chain(fns, ops.compile)
+
+
+def _make_circulating(layout, ops):
+    """``circ(K, X, j, act)``: add this sample's d, d q1, d q2 terms (:func:`_circ_rows`)
+    where ``act``; the output currents are the line currents with lines, else
+    i_Lq - C_q v_C' (v_C' from the ``dv`` rows)."""
+    x, k = layout.x, layout.k
+    where, sqrt = ops.where, ops.sqrt
+    NQ, n = layout.inverters, layout.n
+    SH = tuple(k[f"s{q}"] for q in range(NQ))
+    ROWS = tuple(tuple(x[f"{r}{q}"] for r in ("circ", "circa", "circb")) for q in range(NQ))
+    XS = tuple(x[f"x{r}"] for r in range(n))
+    Z1, Z2 = x["z1"], x["z2"]
+    LINES = layout.lines
+    if LINES:  # the output currents are the lines'
+        IL = tuple(x[f"x{layout.line_row(q)}"] for q in range(NQ))
+        CQ, DV = IL, XS
+    else:
+        IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
+        CQ = tuple(k[f"C{q}"] for q in range(NQ))
+        DV = tuple(k[f"dv{r}"] for r in range(n))
+
+    def circ(K, X, j, act):
+        z1 = X[Z1, j]
+        z2 = X[Z2, j]
+        amp = sqrt(z1 * z1 + z2 * z2)
+        q1 = z1 / amp
+        q2 = z2 / amp
+        dv = 0.0 * X[XS[0], j]
+        if not LINES:
+            for r in range(n):
+                dv = dv + K[DV[r], j] * X[XS[r], j]
+        total = 0.0 * dv
+        for q in range(NQ):
+            if LINES:
+                total = total + X[IL[q], j]
+            else:
+                total = total + (X[IL[q], j] - K[CQ[q], j] * dv)
+        for q in range(NQ):
+            if LINES:
+                d = X[IL[q], j] - K[SH[q], j] * total
+            else:
+                d = (X[IL[q], j] - K[CQ[q], j] * dv) - K[SH[q], j] * total
+            S2, SA, SB = ROWS[q]
+            X[S2, j] = where(act, X[S2, j] + d * d, X[S2, j])
+            X[SA, j] = where(act, X[SA, j] + d * q1, X[SA, j])
+            X[SB, j] = where(act, X[SB, j] + d * q2, X[SB, j])
+
+    return circ
 
 
 def _decision(dec, U):
@@ -689,17 +714,8 @@ def join_last(K, X, layout, live) -> None:
         up = X[UPQ, None]
         met.update({r: x[f"{r}{sfx}"] for r in met.rows}, NUMPY_OPS)(
             X, None, live, X[V, None], X[IQ, None], z1, z2, up, up)
-    kk = layout.k
-    if layout.lines:
-        out = [X[x[f"x{layout.line_row(q)}"], None] for q in range(layout.inverters)]
-    else:
-        dv = sum(K[kk[f"dv{r}"], None] * X[x[f"x{r}"], None] for r in range(layout.n))
-        out = [X[x[f"x{layout.current_row(q)}"], None] - K[kk[f"C{q}"], None] * dv
-               for q in range(layout.inverters)]
-    total = sum(out[1:], out[0])
-    for q in range(layout.inverters):  # sample N is in the tracking window
-        d = out[q] - K[kk[f"s{q}"], None] * total
-        X[x[f"circ{q}"], None] = X[x[f"circ{q}"], None] + np.where(live, d * d, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):  # sample N is in the window
+        _make_circulating(layout, NUMPY_OPS)(K, X, None, live)
 
 
 def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.ndarray
@@ -707,10 +723,11 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
     """The parallel inverters' results from the rows after sample N: per inverter q >= 1
     ``switchings.q``, ``switching_frequency.q``, ``peak_i_L.q``, ``power.q`` (NaN, -1 where
     a system has fewer inverters); with lines ``capacitor_error`` (the first's) and
-    ``capacitor_error.q``; ``circulating_current`` (the largest RMS over the tracking
-    window of i_oq - s_q sum_k i_ok, the output currents: i_Lq - C_q v_C' on one node, the
-    line currents with lines) and ``sharing_error`` (the largest |P_q / (s_q sum_k P_k) -
-    1|)."""
+    ``capacitor_error.q``; ``circulating_current``, the largest RMS of the fundamental over
+    the tracking window of d_q = i_oq - s_q sum_k i_ok (the output currents: i_Lq - C_q
+    v_C' on one node, the line currents with lines), ``circulating_rms`` the largest RMS of
+    all of d_q (DC and switching ripple too) and ``sharing_error`` (the largest |P_q /
+    (s_q sum_k P_k) - 1|)."""
     out: dict[str, np.ndarray] = {}
     n_win = ctx["n_win"]
     NQ = layout.inverters
@@ -731,8 +748,12 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
         if "power" in layout.metrics:
             out[f"power{sfx}"] = np.where(there, rows[f"p_sum{sfx}"] / n_win, np.nan)
             power.append(np.where(there, out[f"power{sfx}"], 0.0))
-    circ = np.stack([np.sqrt(rows[f"circ{q}"] / n_win) for q in range(NQ)])
-    out["circulating_current"] = np.max(circ, axis=0)
+    with np.errstate(invalid="ignore"):
+        rms = np.stack([np.sqrt(rows[f"circ{q}"] / n_win) for q in range(NQ)])
+        a = np.stack([2.0 * rows[f"circa{q}"] / n_win for q in range(NQ)])
+        b = np.stack([2.0 * rows[f"circb{q}"] / n_win for q in range(NQ)])
+    out["circulating_current"] = np.max(np.sqrt(0.5 * (a * a + b * b)), axis=0)
+    out["circulating_rms"] = np.max(rms, axis=0)
     if power:
         P = np.stack(power)
         s = np.stack([K[layout.k[f"s{q}"]] for q in range(NQ)])
@@ -758,10 +779,13 @@ def result_metrics(n_inverters: int, lines: bool = False):
                 [cap] if lines else []):
             out.append(Metric(f"{m.name}.{q}", m.units, f"{m.description.split(' (')[0]}, "
                               f"of inverter {q + 1}", m.dtype))
-    out.append(Metric("circulating_current", "A", "the largest RMS, over the last reference "
-                      "period, of an inverter's output current minus its share of the "
-                      "inverters' total (i_oq - s_q sum_k i_ok, i_oq = i_Lq - C_q v_C': what "
-                      "it feeds past its own capacitor)"))
+    out.append(Metric("circulating_current", "A", "the largest RMS of the fundamental, over "
+                      "the last reference period, of an inverter's output current minus its "
+                      "share of the inverters' total (i_oq - s_q sum_k i_ok; i_oq what it "
+                      "feeds past its own capacitor: i_Lq - C_q v_C' on one node, its line's "
+                      "current with lines)"))
+    out.append(Metric("circulating_rms", "A", "as circulating_current, the RMS of all of "
+                      "it (DC and switching ripple too)"))
     out.append(Metric("sharing_error", "1", "the largest |P_q / (s_q sum_k P_k) - 1| of the "
                       "inverters' powers P_q against their intended shares s_q"))
     return out

@@ -6,7 +6,8 @@ import sys
 
 import numpy as np
 
-__all__ = ["plot_convergence", "plot_droop", "plot_pareto", "save_figure"]
+__all__ = ["plot_convergence", "plot_droop", "plot_pareto", "plot_parallel",
+           "plot_parallel_step", "save_figure"]
 
 
 def _subplots(nrows=1, ncols=1, **kw):
@@ -523,3 +524,76 @@ def plot_pareto(ds, *, error: str = "tracking_error", by: str = "f_s", ax=None):
     if fr:
         ax.legend(loc="upper right", fontsize="small")
     return ax.figure, ax, fr
+
+
+_LAWS = ("decentralised", "centralised")
+
+
+def plot_parallel(mismatch, lines, *, drop=None):
+    """Two inverters in parallel: (a) sharing error and (b) circulating current against the
+    second inverter's L (``mismatch``: axes ``L.1`` x ``coordination``); (c) the load
+    voltage's fundamental error and (d) the circulating current against the lines'
+    inductance (``lines``: ``L_line`` x ``coordination``), ``drop`` the closed-form line
+    drop per L_line (drawn dashed).  Returns ``(figure, axes)``."""
+    fig, axes = _subplots(2, 2, figsize=(10, 7), layout="constrained")
+    L1 = np.asarray(mismatch["L.1"].values) * 1e6
+    Ll = np.asarray(lines["L_line"].values)
+    for c, law in enumerate(_LAWS):
+        mm, ln = mismatch.isel(coordination=c), lines.isel(coordination=c)
+        kw = {"marker": "o", "ms": 4, "lw": 1.4, "label": law, "color": f"C{c}"}
+        axes[0, 0].plot(L1, 100 * np.asarray(mm["sharing_error"].values), **kw)
+        axes[0, 1].plot(L1, np.asarray(mm["circulating_current"].values), **kw)
+        axes[1, 0].plot(Ll, np.asarray(ln["fundamental_error"].values), **kw)
+        axes[1, 1].plot(Ll, np.asarray(ln["circulating_current"].values), **kw)
+    if drop is not None:
+        axes[1, 0].plot(Ll, drop, "k--", lw=1.0, label=r"line drop $V_m|Z/(R/s+Z)|$")
+    for ax in axes[0]:
+        ax.axvline(450.0, color="0.5", ls=":", lw=1.0)  # matched filters
+        ax.set_xlabel(r"second inverter's $L$ ($\mu$H; the first's: 450)")
+    axes[0, 0].set_ylabel("sharing error (%)")
+    axes[0, 1].set_ylabel("circulating current: fundamental, RMS (A)")
+    for ax in axes[1]:
+        ax.set_xscale("symlog", linthresh=max(1e-6, float(np.min(Ll[Ll > 0])) if
+                                              np.any(Ll > 0) else 1e-6))
+        ax.set_xlabel(r"line inductance $L_{line}$ (H; 0: one node)")
+    axes[1, 0].set_ylabel("load voltage: fundamental error (V)")
+    axes[1, 1].set_ylabel("circulating current: fundamental, RMS (A)")
+    for ax in axes[1]:
+        ax.set_yscale("log")
+    for ax, tag in zip(axes.flat, "abcd", strict=True):
+        ax.grid(True, which="major", alpha=0.3)
+        ax.set_title(f"({tag})", loc="left", fontsize="medium")
+        ax.legend(frameon=False, fontsize="small")
+    fig.suptitle("Two inverters on R = 25 ohm: filter mismatch (a, b), lines (c, d)",
+                 fontsize="medium")
+    return fig, axes
+
+
+def plot_parallel_step(t, v, outputs, currents, *, t_event: float, period: float, title=""):
+    """Two inverters taking up a load step: each inverter's output current (``outputs``:
+    name -> samples) around the step (top) and each one's power per reference period, the
+    mean of v_C i_L (``currents``: name -> samples), over the run (bottom).  Returns
+    ``(figure, axes)``."""
+    fig, (top, bottom) = _subplots(2, 1, figsize=(8, 6), layout="constrained")
+    t = np.asarray(t)
+    v = np.asarray(v)
+    near = (t > t_event - 2 * period) & (t < t_event + 3 * period)
+    for q, (name, i_o) in enumerate(outputs.items()):
+        top.plot(t[near], np.asarray(i_o)[near], lw=0.9, color=f"C{q}", label=name)
+    k = np.floor(t / period).astype(int)
+    n = int(k.max())
+    for q, (name, i) in enumerate(currents.items()):
+        p = np.bincount(k, weights=v * np.asarray(i), minlength=n + 1) / np.maximum(
+            np.bincount(k, minlength=n + 1), 1)
+        bottom.plot((np.arange(n) + 0.5) * period, p[:n], lw=1.4, color=f"C{q}", label=name)
+    for ax in (top, bottom):
+        ax.axvline(t_event, color="k", ls="--", lw=0.9, label="load step")
+        ax.grid(True, alpha=0.3)
+        ax.legend(frameon=False, fontsize="small", loc="upper left")
+    top.set_ylabel(r"output current $i_L - C\,dv_C/dt$ (A)")
+    top.set_xlabel("time t (s)")
+    bottom.set_ylabel("power per period (W)")
+    bottom.set_xlabel("time t (s)")
+    if title:
+        top.set_title(title, fontsize="medium")
+    return fig, (top, bottom)

@@ -36,6 +36,7 @@ def test_peer_matches_the_reference(peer):
         assert np.max(np.abs(nsw - ref["switchings"])) <= 4
 
 
+@pytest.mark.slow  # .ci/run runs the benchmark's gate itself (throughput.py --quick --check)
 def test_throughput_gate_passes_on_ratios(tmp_path):
     tp = load("throughput")
     out = tmp_path / "b.json"
