@@ -51,6 +51,8 @@ class SimulationResult:
 
         names = (METRIC_NAMES + (droop.METRIC_NAMES if "omega_final" in self.metrics else ())
                  + (ESTIMATOR_NAMES if "estimator_updates" in self.metrics else ()))
+        # the parallel inverters' (hybrid_inverter.parallel.results: power.1, ...)
+        names += tuple(n for n in self.metrics if n not in names)
         for name in names:
             if name not in self.metrics:
                 continue
@@ -71,7 +73,11 @@ class SimulationResult:
         out["n_steps"] = int(np.asarray(self.params.n_steps)[index])
         for name, value in self.params.as_dict().items():
             value = float(np.asarray(value)[index])
-            out[name] = plant_mod.LOAD_NAMES[int(value)] if name == "load" else value
+            if name in ("load", "coordination"):  # by name, as given
+                from .params import PARAMETERS
+
+                value = PARAMETERS[name].choices[int(value)]
+            out[name] = value
         return out
 
 

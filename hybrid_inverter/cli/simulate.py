@@ -201,6 +201,17 @@ def _print_summary(s: dict, fh) -> None:
         lines.append(f"estimator: {s['estimator_updates']} model updates (every "
                      f"{s['est_periods']:g} period(s)); at the end "
                      + (", ".join(est) if est else "no estimate yet"))
+    if "sharing_error" in s:  # parallel inverters: each one's rate and power
+        N = int(s["n_inverters"])
+        each = [f"{q + 1}: {g('switching_frequency' + sfx, ',.0f')} Hz, "
+                f"{g('power' + sfx, '.5g')} W" + (f", capacitor error "
+                                                   f"{g('capacitor_error' + sfx, '.4g')} V"
+                                                   if "capacitor_error" in s else "")
+                for q, sfx in enumerate([""] + [f".{q}" for q in range(1, N)])]
+        lines.append(f"{N} inverters ({s['coordination']}): " + "; ".join(each))
+        lines.append(f"sharing error {g('sharing_error', '.3%')}, circulating current "
+                     f"{g('circulating_current', '.4g')} A RMS at the fundamental "
+                     f"({g('circulating_rms', '.4g')} A with the ripple)")
     if "omega_final" in s:
         lines[1] = (f"predicted margin at the droop's operating point = "
                     f"{g('predicted_margin', '.4f')} ({verdict})")
