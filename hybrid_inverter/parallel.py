@@ -578,7 +578,11 @@ def _circ_rows(layout) -> tuple[str, ...]:
 
 
 def _chain(fns, compile_):
-    """One function ``(K, X, E, j, kk)`` calling each of ``fns`` in turn."""
+    """One function ``(K, X, E, j, kk)`` calling each of ``fns`` in turn (none: nothing)."""
+    if not fns:
+        from .step import _no_others
+
+        return compile_(_no_others)
     first = fns[0]
     if len(fns) == 1:
         return first

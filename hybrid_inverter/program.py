@@ -135,13 +135,13 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     ns = layout.n
     NQ = layout.inverters
     counts = parallel_mod.counts(p)
-    if NQ > 1:
-        _refuse_with_parallel(p, counts > 1, layout)
+    lines = parallel_mod.has_lines(p)
+    if layout.parallel:
+        _refuse_with_parallel(p, (counts > 1) | lines, layout)
     if layout.lines:
         parallel_mod.check_lines(p)
     V_m = np.asarray(p.reference.V_m)
     f = _Fill.empty(n, layout)
-    lines = parallel_mod.has_lines(p)
     for load, idx in plant_mod.groups(p.plant.load):
         for N in np.unique(counts[idx]):
             for line in (False, True):
@@ -385,22 +385,23 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
 
 
 def _refuse_with_parallel(p: Params, several: np.ndarray, layout: Layout) -> None:
-    """One-line errors for what parallel inverters do not run with (yet)."""
+    """One-line errors for what parallel inverters (``several``: n_inverters >= 2 or a
+    line impedance) do not run with (yet)."""
     if layout.droop:
-        raise ParameterError("n_inverters >= 2 is out of range with the droop layer: "
-                             "n_inverters must be 1")
+        raise ParameterError("n_inverters >= 2 or a line (R_line, L_line) is out of range with "
+                             "the droop layer: n_inverters must be 1, without a line")
     if np.any(several & (np.asarray(p.controller.estimator) == 1)):
-        raise ParameterError("estimator = on is out of range with n_inverters >= 2: "
+        raise ParameterError("estimator = on is out of range with n_inverters >= 2 or a line: "
                              "estimator must be off")
     law = p.law
     if np.any(several & ((np.asarray(law.noise_v) > 0) | (np.asarray(law.noise_i) > 0))):
-        raise ParameterError("noise_v, noise_i are out of range with n_inverters >= 2: "
-                             "they must be 0")
+        raise ParameterError("noise_v, noise_i are out of range with n_inverters >= 2 or a "
+                             "line: they must be 0")
     for hat in ("L_hat", "C_hat", "r_L_hat"):
         plant = hat[:-4]
         if np.any(several & (np.asarray(getattr(p.controller, hat))
                              != np.asarray(getattr(p.plant, plant)))):
-            raise ParameterError(f"{hat} is out of range with n_inverters >= 2: each "
+            raise ParameterError(f"{hat} is out of range with n_inverters >= 2 or a line: each "
                                  f"inverter's model of its own filter is its {plant} "
                                  f"({hat} must equal {plant})")
 

@@ -310,6 +310,18 @@ def test_the_decentralised_load_voltage_drops_by_the_line_the_centralised_holds_
     assert np.all(cen["predicted_stable"])
 
 
+def test_one_inverter_may_have_a_line_and_then_runs_as_a_parallel_circuit():
+    m = simulate(Params.create(L_line=[1e-3, 3e-3], r_L=0.1, t_end=0.3), engine="xla").metrics
+    drop = 177.0 * np.abs(1j * 2 * np.pi * 60 * np.array([1e-3, 3e-3])
+                          / (50.0 + 1j * 2 * np.pi * 60 * np.array([1e-3, 3e-3])))
+    assert np.all(np.abs(m["fundamental_error"] - drop) < 0.5)
+    assert np.all(m["capacitor_error"] < 0.01 * 177.0)
+    for kw, match in (({"k_p": 0.01}, "droop layer"), ({"estimator": "on"}, "estimator"),
+                      ({"noise_i": 0.1}, "noise_v")):
+        with pytest.raises(ParameterError, match=match):
+            simulate(Params.create(L_line=1e-3, t_end=1e-4, **kw), engine="xla")
+
+
 def test_a_line_needs_inductance():
     with pytest.raises(ParameterError, match="L_line.1 = 0 is out of range"):
         simulate(Params.create(n_inverters=2, R_line=0.1, L_line=1e-4, t_end=1e-4,
