@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from hybrid_inverter.pareto import front, fronts
 from hybrid_inverter.spec import parse_spec
@@ -20,6 +21,7 @@ def test_front_keeps_exactly_the_non_dominated_points():
     assert front([], []).size == 0
 
 
+@pytest.mark.slow  # CI checks the Pareto claims in reproduce --beyond --quick (.ci/run)
 def test_a_law_sweep_has_a_front_per_f_s_and_the_plot_says_its_ends(tmp_path):
     spec = parse_spec({"fixed": {"t_end": 0.2, "v_C0": 0.0},
                        "axes": {"f_s": [1e5, 1e6], "hysteresis": [0.0, 2.0],

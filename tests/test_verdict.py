@@ -102,6 +102,7 @@ def test_sampled_regulator_is_exact_for_the_zoh_map_and_tends_to_the_continuous_
     assert np.all(np.abs(m["predicted_margin_sampled"] - m["predicted_margin"]) < 1e-3)
 
 
+@pytest.mark.slow  # CI checks the sampling verdicts in reproduce --beyond --quick (.ci/run)
 def test_a_sampling_rate_sweep_reports_verdicts_per_f_s(tmp_path):
     from hybrid_inverter.spec import parse_spec
     from hybrid_inverter.sweep import open_sweep, run_sweep
