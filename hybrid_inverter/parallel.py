@@ -1,4 +1,4 @@
-"""Parallel half-bridges on one load: the circuit and the centralised law's theory.
+"""Parallel half-bridges on one load: the circuit, the theory, the N-bridge simulation's rows.
 
 N inverters, each with its own filter inductor L_j (resistance r_L,j) and DC supply V_DC,j,
 feed one node: their filter capacitors C_j are in parallel there (no line impedance), and
@@ -27,8 +27,9 @@ Hurwitz"); any r_L > 0 in all but one inverter damps it.  Each u_j needs the who
 e; the decentralised law (each inverter on its own measurements) is not covered by this
 argument.
 
-This module is the theory only: the simulator's step drives one bridge (issue 16 builds
-the N-bridge step on it).  Everything is NumPy, for one system at a time.
+The simulation's part: :func:`design` (both laws' gains for a batch), the per-inverter
+rows and updates the step runs (:func:`make_others`), their results (:func:`results`).
+Lines (R_line, L_line) give each inverter its own node: see :func:`native_rows`.
 """
 
 from __future__ import annotations
@@ -39,9 +40,10 @@ from typing import Any
 
 import numpy as np
 
+from . import metrics as metrics_mod
 from . import plant as plant_mod
 from . import theory
-from .params import MAX_INVERTERS, map_leaves
+from .params import MAX_INVERTERS
 from .status import Status
 
 __all__ = ["circuit", "regulator", "Centralised", "solve", "certify"]
@@ -294,18 +296,9 @@ def solve(n_inverters: int, *, V_m=177.0, omega=2 * np.pi * 60.0, alpha=1.0, sha
           **circuit_values) -> Centralised:
     """The centralised law's regulator, P and margins (``circuit_values``: :func:`circuit`)."""
     circ = circuit(n_inverters, **circuit_values)
-    A, B = circ.A, circ.B
-    n, N = B.shape
-    if not theory.hurwitz(A):
-        nan = np.full((N,), np.nan)
-        return Centralised(A, B, np.full((n, 2), np.nan), np.full((N, 2), np.nan),
-                           np.full((n, n), np.nan), nan, int(Status.NOT_HURWITZ))
-    Pi, Gamma, ok = regulator(circ, omega, shares)
-    ok = bool(ok)
-    P = theory.lyapunov(A, alpha)
-    status = Status.OK if ok else Status.REGULATOR_SINGULAR
-    return Centralised(A, B, Pi, Gamma, P, float(V_m) * np.linalg.norm(Gamma, axis=-1),
-                       int(status))
+    sol = _centralised(circ, omega, alpha, shares)
+    return Centralised(circ.A, circ.B, sol.Pi, sol.Gamma, sol.P,
+                       float(V_m) * np.linalg.norm(sol.Gamma, axis=-1), int(sol.status))
 
 
 def certify(sol: Centralised, alpha=1.0, **kw):
@@ -323,8 +316,10 @@ def certify(sol: Centralised, alpha=1.0, **kw):
 #: The loop metrics each inverter after the first has its own of (rows and results with
 #: the suffix ``.q``: ``switchings.1`` is the second inverter's); the first's keep their names.
 PER_INVERTER_METRICS = ("switchings", "peak_i_L", "power")
-#: Per-inverter results of those (``switching_frequency`` derives from ``switchings``).
-_PER_INVERTER_RESULTS = ("switchings", "switching_frequency", "peak_i_L", "power")
+#: Per-inverter results of those: result -> the loop metric it needs
+#: (``switching_frequency`` derives from ``switchings``).
+_PER_INVERTER_RESULTS = {"switchings": "switchings", "switching_frequency": "switchings",
+                         "peak_i_L": "peak_i_L", "power": "power"}
 
 
 def values(p, name: str, N: int) -> np.ndarray:
@@ -336,26 +331,30 @@ def values(p, name: str, N: int) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-def shares(p, N: int) -> np.ndarray:
-    """The intended shares of the first ``N`` inverters: their weights over the sum."""
-    w = values(p, "share", N)
+def _present(p, name: str, N: np.ndarray, width: int) -> np.ndarray:
+    """:func:`values` of ``width`` inverters for every system, 0 where a system has fewer
+    (``N`` inverters per system)."""
+    return np.where(np.arange(width) < N[:, None], values(p, name, width), 0.0)
+
+
+def shares(p, N, width: int | None = None) -> np.ndarray:
+    """The intended shares of each system's ``N`` inverters (one count, or one per system):
+    their weights over the sum, shape ``(n_systems, width)`` (default the largest N; 0 for
+    inverters a system does not have)."""
+    N = np.broadcast_to(np.asarray(N, np.int64), (int(np.size(p.run.f_s)),))
+    w = _present(p, "share", N, int(N.max()) if width is None else width)
     return w / w.sum(axis=-1, keepdims=True)
 
 
 def has_lines(p) -> np.ndarray:
     """Per system of flat parameters ``p``: whether any of its inverters has a line
     impedance (R_line or L_line > 0)."""
-    n = int(np.size(p.run.f_s))
     if p.parallel is None:
-        return np.zeros(n, bool)
+        return np.zeros(int(np.size(p.run.f_s)), bool)
     N = counts(p)
-    out = np.zeros(n, bool)
-    for q in range(int(N.max())):
-        sfx = "" if q == 0 else f"_{q}"
-        line = ((np.asarray(getattr(p.parallel, f"R_line{sfx}")) > 0)
-                | (np.asarray(getattr(p.parallel, f"L_line{sfx}")) > 0))
-        out |= np.broadcast_to(line, (n,)) & (N > q)
-    return out
+    width = int(N.max())
+    return np.any((_present(p, "R_line", N, width) > 0)
+                  | (_present(p, "L_line", N, width) > 0), axis=-1)
 
 
 def check_lines(p) -> None:
@@ -365,12 +364,10 @@ def check_lines(p) -> None:
 
     lines = has_lines(p)
     N = counts(p)
-    for q in range(int(N.max())):
-        name = "L_line" if q == 0 else f"L_line.{q}"
-        value = np.broadcast_to(np.asarray(getattr(p.parallel, name.replace(".", "_"))),
-                                lines.shape)
-        bad = lines & (N > q) & (value <= 0)
-        if np.any(bad):
+    L_line = values(p, "L_line", int(N.max()))
+    for q in range(L_line.shape[-1]):
+        if np.any(lines & (N > q) & (L_line[:, q] <= 0)):
+            name = "L_line" if q == 0 else f"L_line.{q}"
             raise ParameterError(f"{name} = 0 is out of range where a line impedance is given: "
                                  f"every inverter's line needs {name} > 0 H (a line without "
                                  "inductance is not modelled)")
@@ -503,14 +500,9 @@ def k_rows(layout) -> tuple[str, ...]:
 def k_values(p, counts: np.ndarray, layout, A0: np.ndarray) -> dict[str, np.ndarray]:
     """The values of :func:`k_rows` for flat parameters ``p`` (``counts`` inverters per
     system; ``A0`` the continuous A's first row per system, in the layout's order)."""
-    n, N_max = counts.shape[0], layout.inverters
-    s = np.zeros((n, N_max))
-    C = np.zeros((n, N_max))
-    for N in np.unique(counts):
-        at = counts == N
-        sub = map_leaves(lambda v, at=at: np.asarray(v)[at], p)
-        s[at, :N] = shares(sub, int(N)) if N > 1 else 1.0
-        C[at, :N] = values(sub, "C", int(N)) if N > 1 else np.asarray(sub.plant.C)[:, None]
+    N_max = layout.inverters
+    s = shares(p, counts, N_max)
+    C = _present(p, "C", counts, N_max)
     out = {f"s{q}": s[:, q] for q in range(N_max)}
     if not layout.lines:
         out.update({f"C{q}": C[:, q] for q in range(N_max)})
@@ -518,14 +510,12 @@ def k_values(p, counts: np.ndarray, layout, A0: np.ndarray) -> dict[str, np.ndar
     return out
 
 
-def _capacitor_error():
-    from . import metrics as metrics_mod
-
-    return metrics_mod.Metric(
-        "capacitor_error", "V", "max |v_C - v_C_ref| of an inverter's own capacitor over the "
-        "last reference period (with lines; the first inverter's)", rows=("cerr",),
-        init=(0.0,), window=True, update=metrics_mod.max_abs_error("cerr"),
-        result=lambda rows, ctx: rows["cerr"])
+#: With lines, each inverter's own capacitor's error (the registry's metrics see the load's).
+CAPACITOR_ERROR = metrics_mod.Metric(
+    "capacitor_error", "V", "max |v_C - v_C_ref| of an inverter's own capacitor over the last "
+    "reference period (with lines; the first inverter's)", rows=("cerr",), init=(0.0,),
+    window=True, update=metrics_mod.max_abs_error("cerr"),
+    result=lambda rows, ctx: rows["cerr"])
 
 
 def instances(layout) -> list[tuple[int, str, Any]]:
@@ -542,7 +532,7 @@ def instances(layout) -> list[tuple[int, str, Any]]:
         out += [(q, sfx, metrics_mod.REGISTRY[name]) for name in names
                 if name in layout.metrics]
         if layout.lines:
-            out.append((q, sfx, _capacitor_error()))
+            out.append((q, sfx, CAPACITOR_ERROR))
     return out
 
 
@@ -647,14 +637,29 @@ def _make_circulating(layout, ops):
     ROWS = tuple(tuple(x[f"{r}{q}"] for r in ("circ", "circa", "circb")) for q in range(NQ))
     XS = tuple(x[f"x{r}"] for r in range(n))
     Z1, Z2 = x["z1"], x["z2"]
-    LINES = layout.lines
-    if LINES:  # the output currents are the lines'
-        IL = tuple(x[f"x{layout.line_row(q)}"] for q in range(NQ))
-        CQ, DV = IL, XS
-    else:
+    if layout.lines:  # the output currents are the lines', states
+        IO = tuple(x[f"x{layout.line_row(q)}"] for q in range(NQ))
+
+        def slope(K, X, j):  # not needed
+            return 0.0 * X[IO[0], j]
+
+        def out_current(K, X, j, q, dv):
+            return X[IO[q], j]
+    else:  # i_Lq - C_q v_C', v_C' = A[0] x from the dv rows
         IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
         CQ = tuple(k[f"C{q}"] for q in range(NQ))
         DV = tuple(k[f"dv{r}"] for r in range(n))
+
+        def slope(K, X, j):
+            dv = K[DV[0], j] * X[XS[0], j]
+            for r in range(1, n):
+                dv = dv + K[DV[r], j] * X[XS[r], j]
+            return dv
+
+        def out_current(K, X, j, q, dv):
+            return X[IL[q], j] - K[CQ[q], j] * dv
+
+    slope, out_current = ops.compile(slope), ops.compile(out_current)
 
     def circ(K, X, j, act):
         z1 = X[Z1, j]
@@ -662,21 +667,12 @@ def _make_circulating(layout, ops):
         amp = sqrt(z1 * z1 + z2 * z2)
         q1 = z1 / amp
         q2 = z2 / amp
-        dv = 0.0 * X[XS[0], j]
-        if not LINES:
-            for r in range(n):
-                dv = dv + K[DV[r], j] * X[XS[r], j]
-        total = 0.0 * dv
+        dv = slope(K, X, j)
+        total = out_current(K, X, j, 0, dv)
+        for q in range(1, NQ):
+            total = total + out_current(K, X, j, q, dv)
         for q in range(NQ):
-            if LINES:
-                total = total + X[IL[q], j]
-            else:
-                total = total + (X[IL[q], j] - K[CQ[q], j] * dv)
-        for q in range(NQ):
-            if LINES:
-                d = X[IL[q], j] - K[SH[q], j] * total
-            else:
-                d = (X[IL[q], j] - K[CQ[q], j] * dv) - K[SH[q], j] * total
+            d = out_current(K, X, j, q, dv) - K[SH[q], j] * total
             S2, SA, SB = ROWS[q]
             X[S2, j] = where(act, X[S2, j] + d * d, X[S2, j])
             X[SA, j] = where(act, X[SA, j] + d * q1, X[SA, j])
@@ -739,18 +735,18 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
     for q in range(NQ):
         there = counts > q
         sfx = "" if q == 0 else f".{q}"
+        # inverter q's own rows under the metrics' names: each result is the registry's
+        own = {r[:-len(sfx)] if sfx else r: v for r, v in rows.items() if r.endswith(sfx)}
+        names = [] if q == 0 else [n for n, loop in _PER_INVERTER_RESULTS.items()
+                                   if loop in layout.metrics]
         if layout.lines:
-            out[f"capacitor_error{sfx}"] = np.where(there, rows[f"cerr{sfx}"], np.nan)
-        if q == 0:
-            continue
-        if "switchings" in layout.metrics:
-            sw = rows[f"n_switch{sfx}"].astype(np.int64)
-            out[f"switchings{sfx}"] = np.where(there, sw, -1)
-            out[f"switching_frequency{sfx}"] = np.where(there, sw / ctx["t_end"], np.nan)
-        if "peak_i_L" in layout.metrics:
-            out[f"peak_i_L{sfx}"] = np.where(there, rows[f"peak_i_L{sfx}"], np.nan)
-        if "power" in layout.metrics:
-            out[f"power{sfx}"] = np.where(there, rows[f"p_sum{sfx}"] / n_win, np.nan)
+            names.append(CAPACITOR_ERROR.name)
+        ctx_q = dict(ctx)
+        for name in names:
+            met = CAPACITOR_ERROR if name == CAPACITOR_ERROR.name else metrics_mod.REGISTRY[name]
+            value = ctx_q[name] = np.asarray(met.result(own, ctx_q))
+            out[f"{name}{sfx}"] = np.where(there, value, -1 if value.dtype.kind == "i" else np.nan)
+        if q and "power" in names:
             power.append(np.where(there, out[f"power{sfx}"], 0.0))
     with np.errstate(invalid="ignore"):
         rms = np.stack([np.sqrt(rows[f"circ{q}"] / n_win) for q in range(NQ)])
@@ -775,7 +771,7 @@ def result_metrics(n_inverters: int, lines: bool = False):
     from .metrics import Metric
 
     out = []
-    cap = _capacitor_error()
+    cap = CAPACITOR_ERROR
     if lines:
         out.append(cap)
     for q in range(1, n_inverters):
