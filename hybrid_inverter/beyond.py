@@ -739,6 +739,126 @@ def _parallel(ctx: Context) -> list[Claim]:
     ]
 
 
+#: Where two inverters count as synchronised (sharing one frequency and the load) and as
+#: having lost the load: the tracking error's fraction of V_m, and the fundamental
+#: circulating current (A) below which they share.
+LOST = 0.5
+SHARED_CIRCULATING = 0.05
+
+
+def _parallel_droop(ctx: Context) -> list[Claim]:
+    from . import parallel, plot
+    from .params import Params
+
+    gains = ctx.sweep("parallel_droop", quick={"k_p": [-1e-4, 0.0, 1e-4],
+                                               "L.1": [360e-6, 540e-6]})
+    lines = ctx.sweep("parallel_droop_lines", quick={"L_line": [2e-3, 3.5e-3]})
+    V_m = _V_m(gains.spec)
+    fixed = gains.spec.fixed
+    # the law's output impedance (the matched pair's) and the line that makes it inductive
+    p = Params.create(n_inverters=2, R=float(fixed["R"]), r_L=float(fixed["r_L"])).flat()
+    Z_o = complex(parallel.output_impedance(p, 2)[0, 0])
+    L_crit = float(parallel.critical_line_inductance(p, 2)[0, 0])
+    ctx.figure(plot.plot_parallel_droop(gains.ds, lines.ds, critical=L_crit,
+                                        lost_above=LOST * V_m)[0], "parallel_droop.png")
+    g = gains.ds.transpose("k_p", "L.1", "L_line")
+    k_p = np.asarray(g["k_p"].values)
+    L0 = float(fixed.get("L", 450e-6))
+    L1 = np.asarray(g["L.1"].values)
+    Ll = np.asarray(g["L_line"].values)
+    err = np.asarray(g["tracking_error"].values, np.float64)
+    share = np.asarray(g["droop_sharing_error"].values, np.float64)
+    plain = np.asarray(g["sharing_error"].values, np.float64)
+    circ = np.asarray(g["circulating_current"].values, np.float64)
+    near = np.abs(L1 / L0 - 1) <= MATCHED_WITHIN + 1e-12
+    lost = err > LOST * V_m
+
+    def shared(sel):  # every point within 1 % of the closed form, little circulating
+        return bool(sel.any() and np.all(share[sel] < 0.01)
+                    and np.all(circ[sel] < SHARED_CIRCULATING) and not np.any(lost[sel]))
+
+    strong = np.abs(k_p) >= 1e-4
+    node, through = Ll == 0, Ll > 0
+    # mismatched filters (matched ones stay exactly in step: a symmetric equilibrium that
+    # nothing perturbs, stable or not)
+    mism = near & ~np.isclose(L1, L0)
+    rev = (k_p[:, None, None] < 0) & strong[:, None, None] & mism[None, :, None]
+    conv = (k_p[:, None, None] > 0) & strong[:, None, None] & mism[None, :, None]
+    on_node, on_lines = node[None, None, :], through[None, None, :]
+    # the droop corrects what the mismatch alone shares wrongly (k_p = 0, no droop)
+    zero = k_p == 0
+    best = np.where(rev & on_node | conv & on_lines, plain, np.nan)
+    better = bool(zero.any() and mism.any() and np.all(
+        np.nanmax(best[:, mism, :], axis=0) < plain[zero][0][mism, :]))
+    # the sign that synchronises against the line inductance
+    ln = lines.ds.transpose("k_p", "L_line")
+    kl = np.asarray(ln["k_p"].values)
+    Lv = np.asarray(ln["L_line"].values)
+    l_err = np.asarray(ln["tracking_error"].values, np.float64)
+    l_circ = np.asarray(ln["circulating_current"].values, np.float64)
+    sync = (l_err < LOST * V_m) & (l_circ < 1.0)
+    expect = np.where(kl[:, None] < 0, Lv[None, :] < L_crit, Lv[None, :] > L_crit)
+    ctx.numbers["parallel_droop"] = {
+        "output_impedance": [Z_o.real, Z_o.imag], "critical_line_inductance": L_crit,
+        "gains": {"k_p": k_p.tolist(), "L.1": L1.tolist(), "L_line": Ll.tolist(),
+                  "sharing_error": plain.tolist(), "droop_sharing_error": share.tolist(),
+                  "circulating_current": circ.tolist(), "tracking_error": err.tolist()},
+        "lines": {"k_p": kl.tolist(), "L_line": Lv.tolist(), "tracking_error": l_err.tolist(),
+                  "circulating_current": l_circ.tolist(), "synchronised": sync.tolist()}}
+    ctx.note(f"the decentralised law's output impedance Z_o = {Z_o.real:.4f} "
+             f"{Z_o.imag:+.4f}j ohm ({math.degrees(math.atan2(Z_o.imag, Z_o.real)):.1f} deg): "
+             f"capacitive, inductive through a line above {L_crit * 1e3:.3g} mH")
+    ctx.note(f"gain map: k_p {_span(k_p)} (rad/s)/W x L.1 {_span(L1 * 1e6)} uH x L_line "
+             f"{_span(Ll)} H; sign map: k_p {_span(kl)} x L_line {_span(Lv)} H")
+
+    def pct(a) -> str:
+        return _pct(float(np.nanmax(a))) if np.size(a) else "n/a"
+
+    return [
+        Claim("parallel_droop", "the hybrid law's output impedance is capacitive (about 1 / "
+              "(j omega C)): on one node the reversed droop (k_p < 0) shares the load as its "
+              "closed form says at every filter mismatch within 20 %, the conventional one "
+              "(k_p > 0) loses the load (mismatched filters)",
+              f"Z_o = {Z_o.real:.3f} {Z_o.imag:+.3f}j ohm; k_p <= -1e-4: sharing off the "
+              f"closed form by at most {pct(share[rev & on_node])}, circulating at most "
+              f"{_max(circ[rev & on_node]):.3g} A; k_p >= 1e-4: {int(lost[conv & on_node].sum())}"
+              f" of {int((conv & on_node).sum())} points lost (error "
+              f"{_span(err[conv & on_node])} V)",
+              f"Im Z_o < 0; reversed: < 1 % and < {SHARED_CIRCULATING:g} A, tracked; "
+              f"conventional: every point's error > {LOST:g} V_m",
+              bool(Z_o.imag < 0 and shared(rev & on_node)
+                   and np.all(lost[conv & on_node])), "parallel_droop.png"),
+        Claim("parallel_droop", "through lines above the critical inductance (5 mH) it is the "
+              "other way round: the conventional droop shares as its closed form says, the "
+              "reversed one loses the load",
+              f"k_p >= 1e-4: sharing off the closed form by at most "
+              f"{pct(share[conv & on_lines])}, circulating at most "
+              f"{_max(circ[conv & on_lines]):.3g} A; k_p <= -1e-4: "
+              f"{int(lost[rev & on_lines].sum())} of {int((rev & on_lines).sum())} lost",
+              f"conventional: < 1 % and < {SHARED_CIRCULATING:g} A, not lost; reversed: "
+              f"every point's error > {LOST:g} V_m",
+              bool(np.all(Ll[through] > L_crit) and shared(conv & on_lines)
+                   and np.all(lost[rev & on_lines])), "parallel_droop.png"),
+        Claim("parallel_droop", "the synchronising droop corrects the sharing a filter "
+              "mismatch spoils without droop",
+              "largest sharing error with the synchronising droop "
+              f"{pct(best[:, mism, :])}, without droop (k_p = 0) "
+              f"{pct(plain[zero][0][mism, :]) if zero.any() else 'n/a'} (mismatched "
+              "filters, both circuits)",
+              "smaller at every mismatched filter, on one node and through lines",
+              better, "parallel_droop.png"),
+        Claim("parallel_droop_lines", "which sign synchronises switches at the line inductance "
+              f"where the output turns inductive, -Im(Z_o) / omega = {L_crit * 1e3:.3g} mH, "
+              "predicted from the law's gains",
+              "synchronised (error < 0.5 V_m, circulating < 1 A): "
+              + "; ".join(f"k_p = {k:g} at L_line = "
+                          + (", ".join(f"{x * 1e3:g}" for x in Lv[sync[c]]) or "none")
+                          + " mH" for c, k in enumerate(kl)),
+              "k_p < 0 exactly below the critical inductance, k_p > 0 exactly above it",
+              bool(np.array_equal(sync, expect)), "parallel_droop.png"),
+    ]
+
+
 #: The report's sections, in order: one function and one entry each (see the module's
 #: docstring).
 SECTIONS: list[Section] = [
@@ -757,6 +877,8 @@ SECTIONS: list[Section] = [
     Section("Parallel inverters sharing a load", _parallel,
             ("parallel_maps.png", "parallel_step.png"),
             ("parallel_mismatch", "parallel_lines")),
+    Section("Parallel inverters with droop", _parallel_droop, ("parallel_droop.png",),
+            ("parallel_droop", "parallel_droop_lines")),
 ]
 
 

@@ -57,7 +57,7 @@ from functools import cache
 import numpy as np
 
 from .metrics import Metric
-from .params import Params
+from .params import PER_INVERTER_DROOP, Params
 from .status import Status
 from .step import END, K_WIN, N_STOP
 
@@ -122,6 +122,42 @@ K_ROWS = ("cos0", "sin0", "h2_0", "omega_star", "V_star", "P_star", "Q_star", "k
 #: filtered powers, the current omega and V_m, and their extremes over the tracking window.
 X_ROWS = ("acc", "xv1", "xv2", "P_f", "Q_f", "omega", "V_m", "omega_min", "omega_max",
           "V_min", "V_max")
+
+# -- parallel inverters: each its own droop layer (hybrid_inverter.parallel) ---------------
+#: The coefficient rows each parallel inverter has its own of (suffix ``.q`` after the
+#: first): its law's h2 at omega*, its setpoints and gains, its share of 1 / R (its initial
+#: current).  The rest (omega*, V_m*, the filters, the rate) are every inverter's.
+OWN_K = ("h2_0", "P_star", "Q_star", "k_p", "k_q", "inv_R")
+#: With parallel inverters the current channel is measured, not v_C / R: each inverter's
+#: output current (:func:`hybrid_inverter.parallel.make_output_current`) has its boxcar sum
+#: and SOGI, as its v_C has.
+CURRENT_X = ("acc_i", "xi1", "xi2")
+#: Each inverter after the first has its own reference oscillator (its own omega, V_m).
+REFERENCE_X = ("z1", "z2", "cos", "sin")
+
+
+def k_rows(layout) -> tuple[str, ...]:
+    """The droop's coefficient rows of ``layout`` (each parallel inverter's :data:`OWN_K`)."""
+    return K_ROWS + tuple(f"{r}{sfx}" for sfx in layout.suffixes for r in OWN_K)
+
+
+def _own_x(layout) -> tuple[str, ...]:
+    return X_ROWS + (CURRENT_X if layout.parallel else ())
+
+
+def x_rows(layout) -> tuple[str, ...]:
+    """The droop's state rows of ``layout``: every inverter's layer and, after the first,
+    its reference oscillator."""
+    own = _own_x(layout)
+    return own + tuple(f"{r}{sfx}" for sfx in layout.suffixes for r in own + REFERENCE_X)
+
+
+def views(layout, sfx: str = "") -> tuple[dict[str, int], dict[str, int]]:
+    """Inverter ``sfx``'s droop rows under their plain names (``k``, ``x``): its own rows,
+    the shared ones, its reference (``z1`` .. ``sin``) and its law's ``h2``."""
+    k = {n: layout.k[f"{n}{sfx}" if n in OWN_K else n] for n in K_ROWS}
+    x = {n: layout.x[f"{n}{sfx}"] for n in _own_x(layout) + REFERENCE_X + ("h2",)}
+    return k, x
 
 
 # -- the formulas, written once: plain arithmetic, for JAX arrays and the numba kernel ------
@@ -266,14 +302,25 @@ def make_control(layout, ops, window: bool):
 
     It feeds the mean of v_C over samples kk - M .. kk - 1 to the SOGI, divides the powers
     by the boxcar's gain squared, filters them, evaluates the law and moves the reference,
-    all before the decision at kk.
+    all before the decision at kk.  With parallel inverters, each inverter's own layer in
+    turn (its v_C and its measured output current).
     """
-    k, x = layout.k, layout.x
+    from .parallel import _chain
+
+    channel = layout.parallel
+    return _chain([ops.compile(_make_control(*views(layout, sfx), ops, window, channel))
+                   for sfx in ("",) + layout.suffixes], ops.compile)
+
+
+def _make_control(k: dict[str, int], x: dict[str, int], ops, window: bool, channel: bool):
+    """One inverter's droop update (:func:`make_control`); ``channel``: its current is
+    measured (rows :data:`CURRENT_X`), else it is v_C / R (one inverter on the R load)."""
     where = ops.where
     apply_law = ops.compile(_make_apply_law(k, x, ops, window))
     W, DT, M, CM0, SM0, INVM, LM, INVR, A = (k[n] for n in (
         "omega_star", "dt", "M", "cosM0", "sinM0", "inv_M", "lM", "inv_R", "a_lpf"))
     OM, XV1, XV2, ACC, PF, QF = (x[n] for n in ("omega", "xv1", "xv2", "acc", "P_f", "Q_f"))
+    AI, XI1, XI2 = (x[n] for n in CURRENT_X) if channel else (-1, -1, -1)
 
     def control(K, X, E, j, kk):
         live = (kk < E[END, j]) & (kk > 0)
@@ -281,9 +328,17 @@ def make_control(layout, ops, window: bool):
         d = (w_old - K[W, j]) * K[DT, j]  # the period's omega
         cM, sM = rotate_by(K[CM0, j], K[SM0, j], d * K[M, j])
         x1, x2 = observe(X[XV1, j], X[XV2, j], X[ACC, j] * K[INVM, j], K[LM, j], cM, sM)
+        if channel:
+            y1, y2 = observe(X[XI1, j], X[XI2, j], X[AI, j] * K[INVM, j], K[LM, j], cM, sM)
+            X[XI1, j] = where(live, y1, X[XI1, j])
+            X[XI2, j] = where(live, y2, X[XI2, j])
+            X[AI, j] = where(live, 0.0, X[AI, j])
+        else:
+            y1 = x1 * K[INVR, j]
+            y2 = x2 * K[INVR, j]
         G = boxcar_gain(w_old * K[DT, j], K[M, j])
         g2 = 1.0 / (G * G)
-        P, Q = powers(x1, x2, x1 * K[INVR, j], x2 * K[INVR, j])
+        P, Q = powers(x1, x2, y1, y2)
         P_f = X[PF, j] + K[A, j] * (P * g2 - X[PF, j])
         Q_f = X[QF, j] + K[A, j] * (Q * g2 - X[QF, j])
         # the measurement moves on in every live system, the reference only where the
@@ -297,12 +352,16 @@ def make_control(layout, ops, window: bool):
 
 
 def make_reevaluate(layout, ops):
-    """The law once more at an event, with the filtered powers (new setpoints act at once)."""
-    apply_law = _make_apply_law(layout.k, layout.x, ops, True)
-    PF, QF = layout.x["P_f"], layout.x["Q_f"]
+    """The law once more at an event, with the filtered powers (new setpoints act at once;
+    every parallel inverter's)."""
+    laws = []
+    for sfx in ("",) + layout.suffixes:
+        k, x = views(layout, sfx)
+        laws.append((_make_apply_law(k, x, ops, True), x["P_f"], x["Q_f"]))
 
     def reevaluate(K, X, E, j, kk):
-        apply_law(K, X, E, j, kk, kk < E[END, j], X[PF, j], X[QF, j])
+        for apply_law, PF, QF in laws:
+            apply_law(K, X, E, j, kk, kk < E[END, j], X[PF, j], X[QF, j])
 
     return reevaluate
 
@@ -353,6 +412,47 @@ def x_values(K: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             "V_max": -inf}
 
 
+def k_values_parallel(p: Params, counts: np.ndarray, layout, h2_0: np.ndarray
+                      ) -> dict[str, np.ndarray]:
+    """Every parallel inverter's :data:`OWN_K` (``h2_0`` ``(n, N)``: each law's h2 at
+    omega*; ``counts`` inverters per system): its own droop settings and its share of
+    1 / R, the first's too (they replace :func:`k_values`' there)."""
+    from . import parallel
+
+    N = layout.inverters
+    s = parallel.shares(p, counts, N)
+    own = {name: parallel.values(p, name, N) for name in PER_INVERTER_DROOP}
+    out = {}
+    for q, sfx in enumerate(("",) + layout.suffixes):
+        out[f"h2_0{sfx}"] = h2_0[:, q]
+        out[f"inv_R{sfx}"] = s[:, q] / np.asarray(p.plant.R)
+        out.update({f"{name}{sfx}": v[:, q] for name, v in own.items()})
+    return out
+
+
+def x_values_all(K: dict[str, np.ndarray], layout) -> dict[str, np.ndarray]:
+    """:func:`x_values` of every inverter of ``layout`` (rows by name, with suffixes): with
+    parallel inverters the current channel starts on the inverter's share of the load's
+    current (the SOGI of v_C times its share of 1 / R)."""
+    out = {}
+    for sfx in ("",) + layout.suffixes:
+        own = x_values({n: K[f"{n}{sfx}" if n in OWN_K else n] for n in K_ROWS})
+        if layout.parallel:
+            inv_R = K[f"inv_R{sfx}"]
+            own.update(acc_i=np.zeros_like(inv_R), xi1=own["xv1"] * inv_R,
+                       xi2=own["xv2"] * inv_R)
+        out.update({f"{n}{sfx}": v for n, v in own.items()})
+    return out
+
+
+def in_range_all(K: dict[str, np.ndarray], X: dict[str, np.ndarray], layout) -> np.ndarray:
+    """Whether every inverter's law output (rows ``omega``, ``V_m``) is in range."""
+    ok = np.ones(np.shape(K["omega_star"]), bool)
+    for sfx in ("",) + layout.suffixes:
+        ok &= in_range(K, X[f"omega{sfx}"], X[f"V_m{sfx}"])
+    return ok
+
+
 def in_range(K: dict[str, np.ndarray], omega, V) -> np.ndarray:
     """Whether the law's output is inside the droop's range."""
     d = (omega - K["omega_star"]) * K["dt"] * K["M"]
@@ -397,19 +497,128 @@ def operating_point(params: Params) -> dict[str, np.ndarray]:
             "omega_ss": np.where(ok, omega, nan)}
 
 
-def droop_metrics(extra: dict[str, np.ndarray], status, params: Params) -> dict[str, np.ndarray]:
-    """The droop outputs of a run, its closed-form operating point and ``droop_settled``."""
+#: Each parallel inverter's droop outputs after the first's (names with the suffix ``.q``).
+PER_INVERTER_METRICS = ("omega_final", "V_m_final", "P_final", "Q_final", "omega_spread",
+                        "V_m_spread", "V_m_ss", "P_ss")
+#: The parallel inverters' delivered powers against the droop's closed form.
+SHARING_ERROR = Metric(
+    "droop_sharing_error", "1", "the largest |f_q / f_ss,q - 1| of the parallel inverters' "
+    "shares f_q = P_q / sum_k P_k of the delivered power (power, power.q) against those of "
+    "the droop's closed-form operating point (P_ss, P_ss.q)")
+
+
+def result_metrics(n_inverters: int) -> list[Metric]:
+    """The droop outputs parallel inverters add (a store's variables): each inverter's
+    :data:`PER_INVERTER_METRICS` after the first's, and :data:`SHARING_ERROR`."""
+    out = []
+    for q in range(1, n_inverters):
+        for name in PER_INVERTER_METRICS:
+            m = METRICS[name]
+            out.append(Metric(f"{name}.{q}", m.units, f"{m.description.split(' (')[0]}, of "
+                              f"inverter {q + 1}", m.dtype))
+    return out + [SHARING_ERROR]
+
+
+def finish_parallel(X: dict[str, np.ndarray], layout, counts: np.ndarray, n_stop, n_end,
+                    dt) -> dict[str, np.ndarray]:
+    """:func:`finish` of every parallel inverter after the first (suffix ``.q``; NaN where
+    a system has fewer inverters)."""
+    out = {}
+    for q, sfx in enumerate(layout.suffixes, start=1):
+        raw = finish({n: X[f"{n}{sfx}"] for n in X_ROWS}, n_stop, n_end, dt)
+        out.update({f"{n}{sfx}": np.where(counts > q, raw[n], np.nan)
+                    for n in PER_INVERTER_METRICS if n in raw})
+    return out
+
+
+def operating_point_parallel(params: Params, counts: np.ndarray, width: int
+                             ) -> dict[str, np.ndarray]:
+    """The settled operating point of parallel inverters' droop on a resistive load, in
+    closed form (flat ``params``; ``counts`` inverters per system; ``width`` columns).
+
+    In steady state every inverter runs at one frequency omega and (R load, Q_q = 0) at
+    its amplitude V_q = V_m* + k_q,q Q*_q; the load takes P = V^2 / R at the shares'
+    mean amplitude V = sum_q s_q V_q (V_q itself where they are equal).  Each droop law
+    omega = omega* + k_p,q (P*_q - P_q) with sum_q P_q = P gives
+
+        omega - omega* = (sum_q P*_q - P) / sum_q (1 / k_p,q),
+        P_q = P*_q - (omega - omega*) / k_p,q.
+
+    An inverter with k_p = 0 holds omega = omega*: the others deliver their P*_q and it
+    the rest (NaN where two or more have k_p = 0: their split is not the droop's).  Exact
+    on one node (the load's power is the inverters'); with lines the lines' drop and
+    losses are left out.  Returns ``omega_ss``, ``V_m_ss``, ``P_ss`` (the first's) and
+    ``V_m_ss.q``, ``P_ss.q`` (NaN beyond a system's inverters or out of the droop's range).
+    """
+    from . import parallel
+
+    p = params
+    there = np.arange(width) < counts[:, None]
+    s = parallel.shares(p, counts, width)
+    k_p, k_q, P_s, Q_s = (np.where(there, parallel.values(p, n, width), 0.0)
+                          for n in ("k_p", "k_q", "P_star", "Q_star"))
+    V_star = np.asarray(p.reference.V_m)[:, None]
+    V = V_star + k_q * Q_s
+    P = np.sum(s * V, axis=-1) ** 2 / np.asarray(p.plant.R)
+    omega_star = np.asarray(p.reference.omega)
+    zero = there & (k_p == 0)
+    n_zero = zero.sum(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(there & ~zero, 1.0 / k_p, 0.0)
+        d = np.where(n_zero > 0, 0.0, (P_s.sum(axis=-1) - P) / inv.sum(axis=-1))
+        P_q = np.where(zero, ((P - np.sum(np.where(zero, 0.0, P_s), axis=-1))
+                              / np.maximum(n_zero, 1))[:, None], P_s - d[:, None] * inv)
+        P_q = np.where(zero & (n_zero[:, None] > 1), np.nan, P_q)
+        omega = omega_star + d
+        M = np.rint(np.asarray(p.run.f_s) / np.asarray(p.droop.f_droop))
+        ok = ((np.all(V > 0, axis=-1, where=there) & (omega > 0))
+              & (np.abs(d) * M / np.asarray(p.run.f_s) <= DELTA_MAX))
+    ok_q = ok[:, None] & there
+    out = {"omega_ss": np.where(ok, omega, np.nan)}
+    for q in range(width):
+        sfx = f".{q}" if q else ""
+        out[f"V_m_ss{sfx}"] = np.where(ok_q[:, q], V[:, q], np.nan)
+        out[f"P_ss{sfx}"] = np.where(ok_q[:, q], P_q[:, q], np.nan)
+    return out
+
+
+def droop_metrics(extra: dict[str, np.ndarray], status, params: Params, layout=None,
+                  counts: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The droop outputs of a run, its closed-form operating point and ``droop_settled``
+    (with parallel inverters, ``layout`` and ``counts``: every inverter's, settled when
+    each one's is)."""
     shape = params.shape
     out = {k: np.asarray(v).reshape(shape) for k, v in extra.items()}
-    out.update({k: v.reshape(shape) for k, v in operating_point(params).items()})
+    each = layout is not None and layout.parallel
+    point = (operating_point_parallel(params.flat(), counts, layout.inverters) if each
+             else operating_point(params))
+    out.update({k: v.reshape(shape) for k, v in point.items()})
     ref = params.broadcast().reference
     tol_w = SETTLED_RELATIVE * np.asarray(ref.omega)
     tol_v = SETTLED_RELATIVE * np.asarray(ref.V_m)
+    settled = np.asarray(status).reshape(shape) == Status.OK
+    suffixes = ("",) + (layout.suffixes if each else ())
     with np.errstate(invalid="ignore"):
-        out["droop_settled"] = ((np.asarray(status).reshape(shape) == Status.OK)
-                                & (out["omega_spread"] <= tol_w)
-                                & (out["V_m_spread"] <= tol_v))
+        for q, sfx in enumerate(suffixes):
+            absent = counts.reshape(shape) <= q if each else False
+            settled &= absent | ((out[f"omega_spread{sfx}"] <= tol_w)
+                                 & (out[f"V_m_spread{sfx}"] <= tol_v))
+    out["droop_settled"] = settled
     return out
+
+
+def sharing_error(metrics: dict[str, np.ndarray], counts: np.ndarray, width: int
+                  ) -> np.ndarray:
+    """:data:`SHARING_ERROR` from a run's flat ``power``, ``power.q``, ``P_ss``, ``P_ss.q``:
+    the largest |f_q / f_ss,q - 1| of the inverters' shares f_q = P_q / sum_k P_k against
+    the closed form's (NaN where any inverter's closed form or power is NaN)."""
+    sfx = [f".{q}" if q else "" for q in range(width)]
+    there = np.arange(width)[:, None] < counts[None, :]
+    P = np.where(there, np.stack([metrics["power" + s] for s in sfx]), 0.0)
+    P_ss = np.where(there, np.stack([metrics["P_ss" + s] for s in sfx]), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = np.abs((P / P.sum(axis=0)) / (P_ss / P_ss.sum(axis=0)) - 1.0)
+    return np.max(np.where(there, err, 0.0), axis=0)
 
 
 def settling_time(t, x, target, *, after: float = 0.0, band: float | None = None,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Variants", "variants_of", "k_rows", "x_rows", "k_values", "x_values",
-           "make_decide"]
+           "make_decide", "reference_rows"]
 
 
 @dataclass(frozen=True)
@@ -110,6 +110,12 @@ def x_values(v: Variants, h: np.ndarray, sigma0: np.ndarray, suffix: str = ""
     return out
 
 
+def reference_rows(x: dict[str, int], suffix: str = "") -> tuple[int, int]:
+    """The rows (z1, z2) of the reference the law of ``suffix`` tracks: its own oscillator
+    where it has one (parallel inverters, each with its own droop), else the first's."""
+    return x.get(f"z1{suffix}", x["z1"]), x.get(f"z2{suffix}", x["z2"])
+
+
 def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops,
                 suffix: str = ""):
     """``decide(K, X, j, kk, act) -> u``: the law at sample kk, updating its own rows.
@@ -121,7 +127,8 @@ def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops,
     sfx = suffix
     G = tuple(k[f"g{r}{sfx}"] for r in range(n))
     XS = tuple(x[f"x{r}"] for r in range(n))
-    H1, H2, Z1, Z2, UP = k[f"h1{sfx}"], x[f"h2{sfx}"], x["z1"], x["z2"], x[f"u_prev{sfx}"]
+    Z1, Z2 = reference_rows(x, sfx)
+    H1, H2, UP = k[f"h1{sfx}"], x[f"h2{sfx}"], x[f"u_prev{sfx}"]
     D = v.delay
     HIST = tuple(x[f"sigma{d}{sfx}"] for d in range(1, D + 1))
     DELAY = k["delay"] if D else -1

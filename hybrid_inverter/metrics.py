@@ -49,7 +49,9 @@ class Metric:
 
 
 # -- the running updates, in the scalar row form (X[row, j]; see hybrid_inverter.step) ------
-# v, i: v_C and i_L at the sample; z1, z2: the reference; u: the decision, up: the previous.
+# v, i: v_C and i_L at the sample (the tracking window's metrics: the output current, what
+# the inverter feeds past its capacitor); z1, z2: the reference; u: the decision, up: the
+# previous.
 
 def max_abs_error(row):
     def make(r, ops):
@@ -182,8 +184,9 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            result=lambda rows, ctx: ctx["switchings"] / ctx["t_end"]),
     Metric("peak_i_L", "A", "max |i_L| over the run", rows=("peak_i_L",), init=(0.0,),
            update=_peak, result=lambda rows, ctx: rows["peak_i_L"]),
-    Metric("power", "W", "mean of v_C i_L over the last reference period: the real power the "
-           "bridge delivers through its filter inductor (of parallel inverters: the first's)",
+    Metric("power", "W", "mean of v_C i_o over the last reference period: the real power "
+           "the inverter delivers past its filter capacitor (i_o = i_L - C v_C'; of parallel "
+           "inverters: the first's)",
            rows=("p_sum",), init=(0.0,), window=True, update=_power,
            result=lambda rows, ctx: rows["p_sum"] / ctx["n_win"]),
     Metric("v_C_final", "V", "v_C at the end", result=lambda rows, ctx: ctx["v_C"]),

@@ -40,10 +40,11 @@ from typing import Any
 
 import numpy as np
 
+from . import law as law_mod
 from . import metrics as metrics_mod
 from . import plant as plant_mod
 from . import theory
-from .params import MAX_INVERTERS
+from .params import MAX_INVERTERS, PER_INVERTER_DROOP
 from .status import Status
 
 __all__ = ["circuit", "regulator", "Centralised", "solve", "certify"]
@@ -316,6 +317,11 @@ def certify(sol: Centralised, alpha=1.0, **kw):
 #: The loop metrics each inverter after the first has its own of (rows and results with
 #: the suffix ``.q``: ``switchings.1`` is the second inverter's); the first's keep their names.
 PER_INVERTER_METRICS = ("switchings", "peak_i_L", "power")
+#: The metrics that read an inverter's output current instead of its i_L: ``power`` is
+#: what it delivers past its own capacitor (mean v_C i_o over the last reference period;
+#: v_C i_L would add the capacitor's energy change over a window that is not exactly a
+#: period of the droop's frequency).
+OUTPUT_METRICS = ("power",)
 #: Per-inverter results of those: result -> the loop metric it needs
 #: (``switching_frequency`` derives from ``switchings``).
 _PER_INVERTER_RESULTS = {"switchings": "switchings", "switching_frequency": "switchings",
@@ -324,8 +330,10 @@ _PER_INVERTER_RESULTS = {"switchings": "switchings", "switching_frequency": "swi
 
 def values(p, name: str, N: int) -> np.ndarray:
     """Inverter values of flat parameters ``p``: ``name`` (L, C, V_DC, r_L, share, R_line,
-    L_line) of the first ``N`` inverters, shape ``(n_systems, N)``."""
-    first = p.parallel if name in ("share", "R_line", "L_line") else p.plant
+    L_line, and the droop's k_p, k_q, P_star, Q_star) of the first ``N`` inverters, shape
+    ``(n_systems, N)``."""
+    first = (p.parallel if name in ("share", "R_line", "L_line")
+             else p.droop if name in PER_INVERTER_DROOP else p.plant)
     cols = [np.asarray(getattr(first, name), np.float64)]
     cols += [np.asarray(getattr(p.parallel, f"{name}_{q}"), np.float64) for q in range(1, N)]
     return np.stack(cols, axis=-1)
@@ -469,6 +477,40 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
     return Design(circ, g, h, pi_iL, model_status, margin, theory_status)
 
 
+def output_impedance(p, N: int) -> np.ndarray:
+    """Each decentralised law's output impedance at the reference frequency, shape
+    ``(n_systems, N)`` (complex ohms; flat parameters ``p``, the R load).
+
+    Sliding on sigma = g_v e_v + g_i e_i = 0, where its model expects the output current
+    i_o,ref (its share of the load's) and e_i = C e_v' + (i_o - i_o,ref): a deviation dI of
+    the output current moves its capacitor voltage by E_v = -Z_o dI with
+
+        Z_o = rho / (1 + j omega C rho),   rho = g_i / g_v,
+
+    which for Table I's values is nearly 1 / (j omega C): capacitive.  So the power two
+    inverters exchange through their output impedances falls as the leading one's phase
+    rises, the opposite of an inductive line: the conventional P-omega droop drives them
+    apart, the reversed one (k_p < 0) synchronises them, and a line makes the coupling
+    inductive where omega L_line > -Im Z_o (:func:`critical_line_inductance`)."""
+    from . import plant as plant_mod
+
+    d = design(p, plant_mod.LOADS[0], N)
+    rows = d.circuit.rows
+    omega = np.asarray(p.reference.omega, np.float64)[:, None]
+    q = np.arange(N)
+    g_v = d.g[:, q, np.asarray(rows["v"])]
+    g_i = d.g[:, q, np.asarray(rows["iL"])]
+    rho = g_i / g_v
+    return rho / (1.0 + 1j * omega * values(p, "C", N) * rho)
+
+
+def critical_line_inductance(p, N: int) -> np.ndarray:
+    """The line inductance above which each inverter's output is inductive at the reference
+    frequency, -Im(Z_o) / omega (:func:`output_impedance`), shape ``(n_systems, N)``."""
+    omega = np.asarray(p.reference.omega, np.float64)[:, None]
+    return -output_impedance(p, N).imag / omega
+
+
 def _centralised(circ: Circuit, omega, alpha, s) -> theory.Solution:
     """Theorem 1 for the whole circuit, batched: Pi, Gamma (S + (N, 2)), P, status."""
     A = circ.A
@@ -521,14 +563,14 @@ CAPACITOR_ERROR = metrics_mod.Metric(
 def instances(layout) -> list[tuple[int, str, Any]]:
     """The per-inverter metrics a layout runs here, as ``(q, suffix, Metric)``: the
     inverters' after the first (:data:`PER_INVERTER_METRICS`, rows with the suffix
-    ``.q``); with lines also the first's power (its own capacitor's voltage, not the
-    load's) and every inverter's capacitor error."""
+    ``.q``), the first's :data:`OUTPUT_METRICS` (on its own capacitor's voltage and output
+    current) and, with lines, every inverter's capacitor error."""
     from . import metrics as metrics_mod
 
     out = []
     for q in range(layout.inverters):
         sfx = "" if q == 0 else f".{q}"
-        names = PER_INVERTER_METRICS if q else (("power",) if layout.lines else ())
+        names = PER_INVERTER_METRICS if q else OUTPUT_METRICS
         out += [(q, sfx, metrics_mod.REGISTRY[name]) for name in names
                 if name in layout.metrics]
         if layout.lines:
@@ -550,7 +592,8 @@ def x_rows(layout) -> tuple[str, ...]:
     """The loop's state rows for parallel inverters: the decisions u.q of the inverters
     after the first, their metrics' rows, and the circulating currents' sums."""
     return (tuple(f"u.{q}" for q in range(1, layout.inverters))
-            + tuple(r for r, _ in _own_rows(layout)) + _circ_rows(layout))
+            + tuple(r for r, _ in _own_rows(layout)) + _circ_rows(layout)
+            + (() if layout.lines else (VDOT,)))
 
 
 def x_values(layout, n: int) -> dict[str, np.ndarray]:
@@ -558,6 +601,8 @@ def x_values(layout, n: int) -> dict[str, np.ndarray]:
     out = {f"u.{q}": np.zeros(n) for q in range(1, layout.inverters)}
     out.update({r: np.full(n, v) for r, v in _own_rows(layout)})
     out.update({r: np.zeros(n) for r in _circ_rows(layout)})
+    if not layout.lines:
+        out[VDOT] = np.zeros(n)
     return out
 
 
@@ -598,12 +643,13 @@ def make_others(layout, ops, window: bool):
     the inverters after the first (into rows ``u.q``), the per-inverter metrics'
     updates (:func:`instances`) and the circulating currents' sums (in the tracking
     window, with ``window``)."""
-    from . import law as law_mod
     from .step import END, K_WIN
 
     x, k = layout.x, layout.k
-    Z1, Z2 = x["z1"], x["z2"]
     fns = []
+    if not layout.lines and (window or layout.droop):  # v_C' for the output currents
+        fns.append(ops.compile(_make_vdot(layout, ops)))
+    out_current = make_output_current(layout, ops)
     for q in range(1, layout.inverters):
         sfx = f".{q}"
         _, dec = law_mod.make_decide(k, x, layout.n, layout.variants, ops, sfx)
@@ -615,7 +661,10 @@ def make_others(layout, ops, window: bool):
             raise AssertionError("the first inverter's every-sample metrics are the step's")
         upd = ops.compile(met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops))
         fns.append(ops.compile(_metric(upd, bool(met.window), *_rows_of(layout, q, sfx),
-                                       Z1, Z2)))
+                                       *law_mod.reference_rows(x, sfx), q,
+                                       out_current if met.name in OUTPUT_METRICS else None)))
+    if layout.droop:  # each inverter's droop layer: its v_C and output current's boxcars
+        fns.append(ops.compile(_make_droop_accumulate(layout, ops)))
     if window:
         circ = ops.compile(_make_circulating(layout, ops))
 
@@ -626,40 +675,84 @@ def make_others(layout, ops, window: bool):
     return _chain(fns, ops.compile)
 
 
-def _make_circulating(layout, ops):
-    """``circ(K, X, j, act)``: add this sample's d, d q1, d q2 terms (:func:`_circ_rows`)
-    where ``act``; the output currents are the line currents with lines, else
-    i_Lq - C_q v_C' (v_C' from the ``dv`` rows)."""
+def _make_droop_accumulate(layout, ops):
+    """``acc(K, X, E, j, kk)``: sample kk's v_C and output current of each inverter join
+    its droop layer's boxcar sums (rows ``acc``, ``acc_i``, with the inverter's suffix)."""
+    from .step import END
+
+    x = layout.x
+    where = ops.where
+    NQ = layout.inverters
+    sfx = [""] + [f".{q}" for q in range(1, NQ)]
+    V = tuple(x[f"x{layout.voltage_row(q)}"] for q in range(NQ))
+    ACC = tuple(x[f"acc{s}"] for s in sfx)
+    ACCI = tuple(x[f"acc_i{s}"] for s in sfx)
+    out_current = make_output_current(layout, ops)
+
+    def acc(K, X, E, j, kk):
+        act = kk < E[END, j]
+        for q in range(NQ):
+            X[ACC[q], j] = where(act, X[ACC[q], j] + X[V[q], j], X[ACC[q], j])
+            X[ACCI[q], j] = where(act, X[ACCI[q], j] + out_current(K, X, j, q),
+                                  X[ACCI[q], j])
+
+    return acc
+
+
+#: On one node, the row holding this sample's v_C' (the output currents need it).
+VDOT = "vdot"
+
+
+def _make_vdot(layout, ops):
+    """``vdot(K, X, E, j, kk)``: this sample's v_C' = A[0] x (from the ``dv`` rows) into
+    row :data:`VDOT`, computed once for every output current of the sample."""
     x, k = layout.x, layout.k
-    where, sqrt = ops.where, ops.sqrt
-    NQ, n = layout.inverters, layout.n
-    SH = tuple(k[f"s{q}"] for q in range(NQ))
-    ROWS = tuple(tuple(x[f"{r}{q}"] for r in ("circ", "circa", "circb")) for q in range(NQ))
+    n = layout.n
     XS = tuple(x[f"x{r}"] for r in range(n))
-    Z1, Z2 = x["z1"], x["z2"]
+    DV = tuple(k[f"dv{r}"] for r in range(n))
+    VD = x[VDOT]
+
+    def vdot(K, X, E, j, kk):
+        dv = K[DV[0], j] * X[XS[0], j]
+        for r in range(1, n):
+            dv = dv + K[DV[r], j] * X[XS[r], j]
+        X[VD, j] = dv
+
+    return vdot
+
+
+def make_output_current(layout, ops):
+    """``out_current(K, X, j, q)``: inverter q's output current, what it feeds past its own
+    capacitor: its line's current with lines (a state), else i_Lq - C_q v_C' (v_C' the row
+    :data:`VDOT`, set for the sample by :func:`_make_vdot`)."""
+    x, k = layout.x, layout.k
+    NQ = layout.inverters
     if layout.lines:  # the output currents are the lines', states
         IO = tuple(x[f"x{layout.line_row(q)}"] for q in range(NQ))
 
-        def slope(K, X, j):  # not needed
-            return 0.0 * X[IO[0], j]
-
-        def out_current(K, X, j, q, dv):
+        def out_current(K, X, j, q):
             return X[IO[q], j]
-    else:  # i_Lq - C_q v_C', v_C' = A[0] x from the dv rows
+    else:
         IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
         CQ = tuple(k[f"C{q}"] for q in range(NQ))
-        DV = tuple(k[f"dv{r}"] for r in range(n))
+        VD = x[VDOT]
 
-        def slope(K, X, j):
-            dv = K[DV[0], j] * X[XS[0], j]
-            for r in range(1, n):
-                dv = dv + K[DV[r], j] * X[XS[r], j]
-            return dv
+        def out_current(K, X, j, q):
+            return X[IL[q], j] - K[CQ[q], j] * X[VD, j]
 
-        def out_current(K, X, j, q, dv):
-            return X[IL[q], j] - K[CQ[q], j] * dv
+    return ops.compile(out_current)
 
-    slope, out_current = ops.compile(slope), ops.compile(out_current)
+
+def _make_circulating(layout, ops):
+    """``circ(K, X, j, act)``: add this sample's d, d q1, d q2 terms (:func:`_circ_rows`)
+    where ``act``, d from the output currents (:func:`make_output_current`)."""
+    x, k = layout.x, layout.k
+    where, sqrt = ops.where, ops.sqrt
+    NQ = layout.inverters
+    SH = tuple(k[f"s{q}"] for q in range(NQ))
+    ROWS = tuple(tuple(x[f"{r}{q}"] for r in ("circ", "circa", "circb")) for q in range(NQ))
+    Z1, Z2 = x["z1"], x["z2"]
+    out_current = make_output_current(layout, ops)
 
     def circ(K, X, j, act):
         z1 = X[Z1, j]
@@ -667,12 +760,11 @@ def _make_circulating(layout, ops):
         amp = sqrt(z1 * z1 + z2 * z2)
         q1 = z1 / amp
         q2 = z2 / amp
-        dv = slope(K, X, j)
-        total = out_current(K, X, j, 0, dv)
+        total = out_current(K, X, j, 0)
         for q in range(1, NQ):
-            total = total + out_current(K, X, j, q, dv)
+            total = total + out_current(K, X, j, q)
         for q in range(NQ):
-            d = out_current(K, X, j, q, dv) - K[SH[q], j] * total
+            d = out_current(K, X, j, q) - K[SH[q], j] * total
             S2, SA, SB = ROWS[q]
             X[S2, j] = where(act, X[S2, j] + d * d, X[S2, j])
             X[SA, j] = where(act, X[SA, j] + d * q1, X[SA, j])
@@ -690,16 +782,27 @@ def _decision(dec, U):
     return decide
 
 
-def _metric(upd, in_window, V, IQ, UQ, UPQ, Z1, Z2):
+def _metric(upd, in_window, V, IQ, UQ, UPQ, Z1, Z2, q, out_current):
+    """One inverter's metric update: on its v_C and i_L, or (``out_current`` given: the
+    :data:`OUTPUT_METRICS`) on its output current."""
     from .step import END, K_WIN
+
+    OUT = out_current is not None
+    if not OUT:
+        out_current = _no_current
 
     def update(K, X, E, j, kk):
         act = kk < E[END, j]
         if in_window:
             act = act & (kk >= E[K_WIN, j])
-        upd(X, j, act, X[V, j], X[IQ, j], X[Z1, j], X[Z2, j], X[UQ, j], X[UPQ, j])
+        i = out_current(K, X, j, q) if OUT else X[IQ, j]
+        upd(X, j, act, X[V, j], i, X[Z1, j], X[Z2, j], X[UQ, j], X[UPQ, j])
 
     return update
+
+
+def _no_current(K, X, j, q):
+    return 0.0
 
 
 def join_last(K, X, layout, live) -> None:
@@ -708,12 +811,16 @@ def join_last(K, X, layout, live) -> None:
     from .step import NUMPY_OPS
 
     x = layout.x
-    z1, z2 = X[x["z1"], None], X[x["z2"], None]
+    if not layout.lines:
+        _make_vdot(layout, NUMPY_OPS)(K, X, None, None, None)
+    out_current = make_output_current(layout, NUMPY_OPS)
     for q, sfx, met in instances(layout):
         V, IQ, _, UPQ = _rows_of(layout, q, sfx)
+        z1, z2 = (X[r, None] for r in law_mod.reference_rows(x, sfx))
         up = X[UPQ, None]
+        i = out_current(K, X, None, q) if met.name in OUTPUT_METRICS else X[IQ, None]
         met.update({r: x[f"{r}{sfx}"] for r in met.rows}, NUMPY_OPS)(
-            X, None, live, X[V, None], X[IQ, None], z1, z2, up, up)
+            X, None, live, X[V, None], i, z1, z2, up, up)
     with np.errstate(invalid="ignore", divide="ignore"):  # sample N is in the window
         _make_circulating(layout, NUMPY_OPS)(K, X, None, live)
 

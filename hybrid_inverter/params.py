@@ -38,6 +38,8 @@ __all__ = [
     "RunSettings",
     "Droop",
     "DROOP_PARAMETERS",
+    "DROOP_TRIGGERS",
+    "PER_INVERTER_DROOP",
     "PARALLEL_PARAMETERS",
     "PER_INVERTER",
     "MAX_INVERTERS",
@@ -167,8 +169,8 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("seed", "law", 0.0, "", "seed of the measurement noise (the same seed, the "
                   "same noise)", 0.0, strict=False, integer=True),
         # grid-forming droop on top of the switching law (any of these turns it on)
-        ParamInfo("k_p", "droop", 0.0, "(rad/s)/W", "droop gain of omega on real power", 0.0,
-                  strict=False),
+        ParamInfo("k_p", "droop", 0.0, "(rad/s)/W", "droop gain of omega on real power (< 0: "
+                  "the reversed droop, omega rising with P)", None),
         ParamInfo("k_q", "droop", 0.0, "V/VAR", "droop gain of V_m on reactive power", 0.0,
                   strict=False),
         ParamInfo("P_star", "droop", None, "W",
@@ -202,21 +204,31 @@ PARAMETERS: dict[str, ParamInfo] = {
 MAX_INVERTERS = 8
 #: The plant values each parallel inverter has its own of: ``L`` is the first inverter's
 #: (and, not given otherwise, every inverter's), ``L.1`` the second's, up to ``L.7``.
-PER_INVERTER = ("L", "C", "V_DC", "r_L", "share", "R_line", "L_line")
+#: The droop settings each parallel inverter has its own of (its own droop layer).
+PER_INVERTER_DROOP = ("k_p", "k_q", "P_star", "Q_star")
+PER_INVERTER = ("L", "C", "V_DC", "r_L", "share", "R_line", "L_line") + PER_INVERTER_DROOP
 for _base in PER_INVERTER:
     _info = dataclasses.replace(PARAMETERS[_base], description=PARAMETERS[_base].description
                                 .replace("the first inverter's ", "the "))
     for _q in range(1, MAX_INVERTERS):
-        # a filter value follows the first inverter's; a share weight is 1 (equal shares)
+        # a filter value or droop setting follows the first inverter's (P_star not given:
+        # each inverter's share of V_m^2 / R); a share weight is 1 (equal shares)
         _own = _base == "share"
+        _default = ("its share of V_m^2 / R, or P_star where given" if _base == "P_star"
+                    else _base)
         PARAMETERS[f"{_base}.{_q}"] = dataclasses.replace(
             _info, name=f"{_base}.{_q}", record="parallel", default=1.0 if _own else None,
             description=(f"inverter {_q + 1}'s intended share of the load, as a weight" if _own
-                         else f"{_info.description} of inverter {_q + 1} (default: {_base})"))
-del _base, _info, _q, _own
+                         else f"{_info.description.split(' (default')[0]} of inverter "
+                              f"{_q + 1} (default: {_default})"))
+del _base, _info, _q, _own, _default
 
-#: The droop parameters; giving any of them runs the droop layer (see hybrid_inverter.droop).
+#: The droop parameters (see hybrid_inverter.droop).
 DROOP_PARAMETERS = tuple(name for name, p in PARAMETERS.items() if p.record == "droop")
+#: Giving any of these runs the droop layer: the droop's parameters, and the parallel
+#: inverters' own droop settings (``k_p.1``, ...).
+DROOP_TRIGGERS = DROOP_PARAMETERS + tuple(
+    f"{b}.{q}" for b in PER_INVERTER_DROOP for q in range(1, MAX_INVERTERS))
 
 #: The controller's model of a plant value: model name -> plant name (R_hat -> R, ...).
 HAT_OF = {name: name[:-4] for name, p in PARAMETERS.items()
@@ -664,6 +676,21 @@ def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
 
 
 _RECORDS = ("plant", "reference", "controller", "law", "run")
+
+
+def _power_shares(given: Mapping[str, Any], pick, reference, plant):
+    """``share(q)``: inverter q's intended share of V_m^2 / R (its weight over the sum of
+    the first n_inverters' weights; 0 beyond them), the droop's default P_star.q."""
+    N = _check("n_inverters", pick("n_inverters"))
+    w = [_check(n, pick(n)) for n in ["share"] + [f"share.{q}" for q in
+                                                   range(1, MAX_INVERTERS)]]
+    total = sum(np.where(q < N, wq, 0.0) for q, wq in enumerate(w))
+    P = np.asarray(reference.V_m) ** 2 / np.asarray(plant.R)
+
+    def share(q: int) -> np.ndarray:
+        return np.where(q < N, w[q] / total, 0.0) * P
+
+    return share
 _PARALLEL_NAME = {field_name(n): n for n in PARALLEL_PARAMETERS}
 
 
@@ -701,8 +728,9 @@ class Params:
 
         Values may be scalars or arrays; arrays broadcast together into a batch.
         ``R_hat``, ``L_hat``, ``C_hat`` not given follow the plant's ``R``, ``L``, ``C``.
-        Any droop parameter (:data:`DROOP_PARAMETERS`) turns the droop layer on; then
-        ``P_star`` not given is ``V_m^2 / R``, the resistive load's alpha-beta power.
+        Any droop parameter (:data:`DROOP_TRIGGERS`) turns the droop layer on; then
+        ``P_star`` not given is ``V_m^2 / R``, the resistive load's alpha-beta power (with
+        parallel inverters each inverter's share of it, ``P_star.q`` likewise).
 
         Raises:
             ParameterError: an unknown name, a value out of range, or both f and omega.
@@ -729,10 +757,13 @@ class Params:
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
                                  i_L0=pick("i_L0"), i_o0=pick("i_o0"))
         droop = None
-        if any(name in given for name in DROOP_PARAMETERS):
+        parallel_on = any(name in given for name in PARALLEL_PARAMETERS)
+        power_share = _power_shares(given, pick, reference, plant) if parallel_on else None
+        if any(name in given for name in DROOP_TRIGGERS):
             P_star = given.get("P_star")
             if P_star is None:
-                P_star = np.asarray(reference.V_m) ** 2 / np.asarray(plant.R)
+                P_star = (power_share(0) if parallel_on
+                          else np.asarray(reference.V_m) ** 2 / np.asarray(plant.R))
             droop = Droop.create(P_star=P_star, **{n: pick(n) for n in DROOP_PARAMETERS
                                                   if n != "P_star"})
             _check_droop_rate(droop, run, reference.omega)
@@ -741,11 +772,15 @@ class Params:
                 f"V_m = {float(V_m[i] if i else V_m):g} is out of range: with droop the "
                 "amplitude setpoint must be > 0 V"))
         parallel = None
-        if any(name in given for name in PARALLEL_PARAMETERS):
+        if parallel_on:
             def pick_parallel(name):  # inverter q's filter follows the first inverter's
                 if name in given or PARAMETERS[name].default is not None:
                     return pick(name)
-                base = name.partition(".")[0]
+                base, _, q = name.partition(".")
+                if base == "P_star" and "P_star" not in given:
+                    return power_share(int(q))
+                if droop is not None and base in PER_INVERTER_DROOP:
+                    return getattr(droop, base)
                 return getattr(plant, base) if base in PLANT_PARAMETERS else pick(base)
 
             parallel = Parallel.create(**{n: pick_parallel(n) for n in PARALLEL_PARAMETERS})
@@ -760,6 +795,8 @@ class Params:
                                     if getattr(self, r) is not None):
             for field in dataclasses.fields(getattr(self, rec)):
                 name = field.name if rec != "parallel" else _PARALLEL_NAME[field.name]
+                if self.droop is None and name in DROOP_TRIGGERS:
+                    continue  # each inverter's droop settings: only with the droop layer
                 out[name] = getattr(getattr(self, rec), field.name)
         out["f"] = self.reference.omega / _TWO_PI
         return out

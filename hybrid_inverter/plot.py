@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 import numpy as np
@@ -566,6 +567,79 @@ def plot_parallel(mismatch, lines, *, drop=None):
         ax.legend(frameon=False, fontsize="small")
     fig.suptitle("Two inverters on R = 25 ohm: filter mismatch (a, b), lines (c, d)",
                  fontsize="medium")
+    return fig, axes
+
+
+def plot_parallel_droop(gains, lines, *, critical=None, lost_above=None):
+    """Two inverters, each with its own droop: (a) the sharing error and (b) the
+    fundamental circulating current against the droop gain k_p (``gains``: axes ``k_p`` x
+    ``L.1`` x ``L_line``; one curve per filter mismatch, solid on one node, dashed through
+    the lines); (c) the circulating current against the line inductance for each sign of
+    k_p (``lines``: ``k_p`` x ``L_line``), ``critical`` the line inductance above which the
+    output is inductive (drawn dotted).  A point whose tracking error exceeds
+    ``lost_above`` (V) lost the load: its sharing error is drawn at 100 %.  Matched
+    filters (the first inverter's L) share exactly and are left out.
+    Returns ``(figure, axes)``."""
+    from matplotlib.ticker import NullLocator
+
+    fig, axes = _subplots(1, 3, figsize=(13, 4.2), layout="constrained")
+    k_p = np.asarray(gains["k_p"].values)
+    L1 = np.asarray(gains["L.1"].values)
+    Ll = np.asarray(gains["L_line"].values)
+    floor = 1e-5  # log scales: what is below is drawn at the floor (exactly 0 at matched)
+    ceiling = 1.0  # a sharing error past 100 %: the pair lost the load (shares meaningless)
+    L0 = float(np.asarray(gains.attrs.get("L", 450e-6)))
+    for i, l1 in enumerate(L1):
+        if np.isclose(l1, L0):  # matched filters share exactly: nothing to draw on log axes
+            continue
+        for j, line in enumerate(Ll):
+            ds = gains.isel({"L.1": i, "L_line": j})
+            where = "one node" if line == 0 else f"{line * 1e3:g} mH lines"
+            kw = {"marker": "o", "ms": 3.5, "lw": 1.3, "color": f"C{i}",
+                  "ls": "-" if line == 0 else "--",
+                  "label": f"L.1 = {l1 * 1e6:.0f} uH, {where}"}
+            share = np.clip(np.asarray(ds["sharing_error"].values, np.float64), floor,
+                            ceiling)
+            if lost_above is not None:
+                share[np.asarray(ds["tracking_error"].values) > lost_above] = ceiling
+            axes[0].plot(k_p, 100 * share, **kw)
+            axes[1].plot(k_p, np.maximum(np.asarray(ds["circulating_current"].values),
+                                         floor), **kw)
+    small = float(np.min(np.abs(k_p[k_p != 0]))) if np.any(k_p != 0) else 1.0
+    big = float(np.max(np.abs(k_p))) if np.any(k_p != 0) else 1.0
+    decades = [10.0 ** e for e in range(math.ceil(math.log10(small) - 1e-9),
+                                        math.floor(math.log10(big) + 1e-9) + 1)]
+    ticks = sorted([-d for d in decades] + [0.0] + decades)
+    for ax in axes[:2]:
+        ax.set_xscale("symlog", linthresh=small)
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_yscale("log")
+        ax.axvline(0.0, color="0.5", ls=":", lw=1.0)
+        ax.set_xlabel(r"droop gain $k_p$ ((rad/s)/W; < 0: reversed)")
+    axes[0].set_ylabel("sharing error (%; 100: the load lost)")
+    axes[1].set_ylabel("circulating current: fundamental, RMS (A)")
+    Lv = np.asarray(lines["L_line"].values) * 1e3
+    for c, k in enumerate(np.asarray(lines["k_p"].values)):
+        ds = lines.isel(k_p=c)
+        axes[2].plot(Lv, np.maximum(np.asarray(ds["circulating_current"].values).reshape(-1),
+                                    floor), marker="o", ms=4, lw=1.4, color=f"C{c + 3}",
+                     label=f"k_p = {k:g}")
+    if critical is not None:
+        axes[2].axvline(critical * 1e3, color="k", ls=":", lw=1.0,
+                        label=r"$-\mathrm{Im}\,Z_o/\omega$ (inductive above)")
+    axes[2].set_yscale("log")
+    axes[2].set_xlabel(r"line inductance $L_{line}$ (mH)")
+    axes[2].set_ylabel("circulating current: fundamental, RMS (A)")
+    for ax, tag in zip(axes, "abc", strict=True):
+        ax.grid(True, which="major", alpha=0.3)
+        ax.set_title(f"({tag})", loc="left", fontsize="medium")
+    axes[2].legend(frameon=False, fontsize="small", loc="center left")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(labels)),
+               frameon=False, fontsize="small")
+    fig.suptitle("Two inverters with droop on R = 25 ohm: the droop gain (a, b) and the "
+                 "lines (c)", fontsize="medium")
     return fig, axes
 
 

@@ -165,6 +165,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
                                   layout.current_row(q)))
     if layout.parallel:
         K.update(parallel_mod.k_values(p, counts, layout, f.A0))
+    elif layout.output_k_rows:  # the output current i_L - C v_C' (window metrics)
+        K["C0"] = np.asarray(p.plant.C, np.float64)
+        K.update({f"dv{r}": f.A0[:, r] for r in range(ns)})
     X: dict[str, np.ndarray] = {f"x{r}": np.zeros(n) for r in range(ns)}
     X.update({f"y{r}": np.zeros(n) for r in range(ns)})
     X["x0"] = np.array(p.run.v_C0, np.float64)
@@ -185,11 +188,6 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     n_end = np.asarray(p.run.n_steps, np.int64)
     n_stop = np.full(n, INT64_MAX, np.int64)
     M = np.ones(n, np.int64)
-    if layout.droop:
-        K.update(droop_mod.k_values(p, cos, sin, h[:, 0, 1]))
-        X.update(droop_mod.x_values(K))
-        n_stop = np.where(droop_mod.in_range(K, X["omega"], X["V_m"]), n_stop, 0)
-        M = K["M"].astype(np.int64)
     # the law's rows start from sigma_0 (with the droop's reference, where it is on)
     X.update({"u_prev": np.zeros(n)})
     X.update({f"sigma{d}": np.zeros(n) for d in range(1, layout.variants.delay + 1)})
@@ -204,6 +202,15 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         X[f"h2{sfx}"] = h[:, q, 1]
     if layout.parallel:
         X.update(parallel_mod.x_values(layout, n))
+    dx: dict[str, np.ndarray] = {}
+    if layout.droop:  # (every parallel inverter's layer and reference)
+        K.update(droop_mod.k_values(p, cos, sin, h[:, 0, 1]))
+        if layout.parallel:
+            K.update(droop_mod.k_values_parallel(p, counts, layout, h[:, :, 1]))
+        dx = droop_mod.x_values_all(K, layout)
+        X.update(dx)
+        n_stop = np.where(droop_mod.in_range_all(K, X, layout), n_stop, 0)
+        M = K["M"].astype(np.int64)
     Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])
     Xrows = np.stack([np.asarray(X[name], np.float64) for name in layout.x_rows])
     for q, sfx in enumerate(("",) + layout.suffixes):
@@ -212,7 +219,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         with np.errstate(invalid="ignore"):
             sigma0 = sigma_of(Rows(Krows), Rows(Xrows), None)
         for name, value in law_mod.x_values(layout.variants, h[:, q], sigma0, sfx).items():
-            Xrows[layout.x[name]] = value
+            Xrows[layout.x[name]] = dx.get(name, value)  # (h2 at the droop's omega)
     ok = model_status == Status.OK
     end = np.where(ok, np.minimum(n_end, n_stop), 0)
     k_win, k_prev = window_start(p, previous=True)
@@ -387,9 +394,11 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
 def _refuse_with_parallel(p: Params, several: np.ndarray, layout: Layout) -> None:
     """One-line errors for what parallel inverters (``several``: n_inverters >= 2 or a
     line impedance) do not run with (yet)."""
-    if layout.droop:
-        raise ParameterError("n_inverters >= 2 or a line (R_line, L_line) is out of range with "
-                             "the droop layer: n_inverters must be 1, without a line")
+    if layout.droop and np.any(several & (np.asarray(p.parallel.coordination) == 1)):
+        raise ParameterError("coordination = centralised is out of range with the droop "
+                             "layer: each inverter's droop moves its own reference, the "
+                             "centralised law tracks one (coordination must be "
+                             "decentralised)")
     if np.any(several & (np.asarray(p.controller.estimator) == 1)):
         raise ParameterError("estimator = on is out of range with n_inverters >= 2 or a line: "
                              "estimator must be off")
@@ -480,14 +489,19 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     v, i, z1, z2 = (X[x[r], None] for r in (f"x{lay.load_voltage_row}", "x1", "z1", "z2"))
     live = np.ones(n, bool)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        io = i
+        if lay.output_k_rows:  # the window's metrics see the output current
+            K = Rows(prog.K)
+            dv = sum(K[lay.k[f"dv{r}"], None] * X[x[f"x{r}"], None] for r in range(lay.n))
+            io = i - K[lay.k["C0"], None] * dv
         for name in lay.metrics:
             met = metrics_mod.REGISTRY[name]
             if met.window == "previous":  # sample N is in the tracking window only
                 continue
-            if lay.lines and name == "power":  # each inverter's, parallel's
+            if name in lay.inverter_metrics:  # each parallel inverter's, parallel's
                 continue
-            met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(X, None, live, v, i, z1, z2,
-                                                                up, up)
+            met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(
+                X, None, live, v, io if met.window else i, z1, z2, up, up)
         if lay.parallel:
             parallel_mod.join_last(Rows(prog.K), X, lay, live)
     rows = {name: X[x[name], None] for name in lay.x_rows}
@@ -501,11 +515,18 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     extra: dict[str, np.ndarray] = {}
     margin = prog.info["margin"]
     theory_status = prog.info["theory_status"]
+    counts = prog.info["n_inverters"]
     if lay.droop:
-        raw = droop_mod.finish(rows, prog.E[N_STOP], prog.n_end, 1.0 / np.asarray(p.run.f_s))
+        dt = 1.0 / np.asarray(p.run.f_s)
+        raw = droop_mod.finish(rows, prog.E[N_STOP], prog.n_end, dt)
         status = np.where(raw.pop("fault") & (status == Status.OK), Status.DROOP, status)
-        extra.update(droop_mod.droop_metrics(raw, status, p))
-        margin, theory_status = plant_margin(p, extra["V_m_ss"], extra["omega_ss"])
+        if lay.parallel:  # every inverter's; no theorem covers the decentralised law
+            raw.update(droop_mod.finish_parallel(rows, lay, counts, prog.E[N_STOP],
+                                                 prog.n_end, dt))
+            extra.update(droop_mod.droop_metrics(raw, status, p, lay, counts))
+        else:
+            extra.update(droop_mod.droop_metrics(raw, status, p))
+            margin, theory_status = plant_margin(p, extra["V_m_ss"], extra["omega_ss"])
     model_status = prog.info["model_status"]
     status = np.where(model_status != Status.OK, model_status, status).astype(np.int8)
     V_m = extra["V_m_final"] if "V_m_final" in extra else np.asarray(p.reference.V_m)
@@ -525,7 +546,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
                 continue
             out[name] = ctx[name] = np.asarray(met.result(rows, ctx))
         if lay.parallel:
-            out.update(parallel_mod.results(rows, prog.K, lay, ctx, prog.info["n_inverters"]))
+            out.update(parallel_mod.results(rows, prog.K, lay, ctx, counts))
     # a point that never ran, or whose state overflowed (its running maxima may have
     # skipped NaN: GPU max ignores it), has no metric values, only its status
     unrun = (model_status != Status.OK) | (status == Status.NONFINITE)
@@ -539,6 +560,9 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
         elif value.dtype.kind == "i":
             out[name] = np.where(unrun, -1, value)
     out.update(extra)
+    if lay.droop and lay.parallel and "power" in out:
+        out[droop_mod.SHARING_ERROR.name] = droop_mod.sharing_error(out, counts,
+                                                                    lay.inverters)
     return out
 
 

@@ -255,19 +255,18 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     if droop_run:
         M = np.rint(p.run.f_s / p.droop.f_droop)[None, :]
         G = droop.boxcar_gain(raw["omega"] / p.run.f_s[None, :], M)
-        data.update({
-            "omega_ref": (dims, arr(raw["omega"]),
-                          {"units": "rad/s", "long_name": "reference frequency set by droop"}),
-            "V_m_ref": (dims, arr(raw["V_m"]),
-                        {"units": "V", "long_name": "reference amplitude set by droop"}),
-            "P": (dims, arr(raw["P_f"]), {"units": "W", "long_name": "measured real power "
-                                          "(alpha-beta, low-passed)"}),
-            "Q": (dims, arr(raw["Q_f"]), {"units": "VAR", "long_name": "measured reactive "
-                                          "power (alpha-beta, low-passed)"}),
-            "v_C_amplitude": (dims, arr(np.hypot(raw["xv1"], raw["xv2"]) / G),
-                              {"units": "V", "long_name": "amplitude of v_C measured by the "
-                               "SOGI"}),
-        })
+        traced = (("omega_ref", "omega", "rad/s", "reference frequency set by droop"),
+                  ("V_m_ref", "V_m", "V", "reference amplitude set by droop"),
+                  ("P", "P_f", "W", "measured real power (alpha-beta, low-passed)"),
+                  ("Q", "Q_f", "VAR", "measured reactive power (alpha-beta, low-passed)"))
+        for q, sfx in enumerate(("",) + layout.suffixes):  # (each parallel inverter's)
+            of = f" of inverter {q + 1}" if q else ""
+            data.update({f"{name}{sfx}": (dims, arr(raw[f"{row}{sfx}"]),
+                                          {"units": units, "long_name": text + of})
+                         for name, row, units, text in traced})
+        data["v_C_amplitude"] = (dims, arr(np.hypot(raw["xv1"], raw["xv2"]) / G),
+                                 {"units": "V", "long_name": "amplitude of v_C measured by "
+                                  "the SOGI"})
     coords: dict[str, Any] = {"k": ("t", raw["k"], {"long_name": "sample index"})}
     if time is not None:
         coords["t"] = ("t", time if single else time[:, 0], {"units": "s"})

@@ -169,10 +169,10 @@ class SweepSpec:
     @property
     def droop(self) -> bool:
         """Whether the sweep runs the droop layer (any droop parameter fixed or swept)."""
-        from .params import DROOP_PARAMETERS
+        from .params import DROOP_TRIGGERS
 
         names = list(self.fixed) + [axis_parameter(n) for n in self.axes]
-        return any(n in DROOP_PARAMETERS for n in names)
+        return any(n in DROOP_TRIGGERS for n in names)
 
     @property
     def inverters(self) -> int:
@@ -389,9 +389,9 @@ def _events(raw_events, axes, fixed):
     if "t_end" in axes or "f_s" in axes:
         raise SpecError("a sweep with [[events]] cannot have t_end or f_s as an axis")
     t_end = float(fixed.get("t_end", PARAMETERS["t_end"].default))
-    from .params import DROOP_PARAMETERS
+    from .params import DROOP_TRIGGERS
 
-    droop_on = any(n in DROOP_PARAMETERS for n in list(fixed) + list(axes))
+    droop_on = any(n in DROOP_TRIGGERS for n in list(fixed) + list(axes))
     out = []
     for i, raw in enumerate(raw_events):
         if not isinstance(raw, Mapping):

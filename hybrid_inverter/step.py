@@ -81,6 +81,14 @@ class Layout:
         return self.inverters > 1 or self.lines
 
     @property
+    def inverter_metrics(self) -> tuple[str, ...]:
+        """The registry's metrics that parallel inverters compute for the first inverter
+        too, in :mod:`hybrid_inverter.parallel` (on its output current), not the step."""
+        from .parallel import OUTPUT_METRICS
+
+        return OUTPUT_METRICS if self.parallel else ()
+
+    @property
     def n_load(self) -> int:
         """The states of the largest load's one-inverter circuit (2 for R, 3 for RL, RLC)."""
         N = self.inverters
@@ -120,8 +128,17 @@ class Layout:
         for sfx in self.suffixes:
             rows += tuple(f"Bd{r}{sfx}" for r in range(n)) + law_mod.k_rows(
                 n, self.variants, sfx)
-        return (rows + (droop.K_ROWS if self.droop else ())
-                + (parallel.k_rows(self) if self.parallel else ()))
+        return (rows + (droop.k_rows(self) if self.droop else ())
+                + (parallel.k_rows(self) if self.parallel else self.output_k_rows))
+
+    @property
+    def output_k_rows(self) -> tuple[str, ...]:
+        """One inverter's rows for its output current i_L - C v_C' (the window's metrics see
+        it): its C and v_C' as a row of the state (``dv{r}``: the continuous A's first)."""
+        if self.parallel or not any(metrics_mod.REGISTRY[m].window is True
+                                    for m in self.metrics):
+            return ()
+        return ("C0",) + tuple(f"dv{r}" for r in range(self.n))
 
     @cached_property
     def x_rows(self) -> tuple[str, ...]:
@@ -134,7 +151,7 @@ class Layout:
             rows += law_mod.x_rows(self.variants, sfx)
         for name in self.metrics:
             rows += metrics_mod.REGISTRY[name].rows
-        return (rows + (droop.X_ROWS if self.droop else ())
+        return (rows + (droop.x_rows(self) if self.droop else ())
                 + (estimator.X_ROWS if self.estimator else ())
                 + (parallel.x_rows(self) if self.parallel else ()))
 
@@ -160,6 +177,8 @@ def trace_rows(layout: Layout) -> tuple[str, ...]:
     rows = tuple(f"x{r}" for r in range(layout.n)) + ("z1", "z2")
     if layout.droop:
         rows += ("omega", "V_m", "P_f", "Q_f", "xv1", "xv2")
+        rows += tuple(f"{r}{sfx}" for sfx in layout.suffixes for r in ("omega", "V_m", "P_f",
+                                                                       "Q_f"))
     return rows
 
 
@@ -259,10 +278,11 @@ def _no_others(K, X, E, j, kk):
 def metric_updates(layout: Layout, ops: Ops, window):
     """The loop metrics' updates of ``layout`` whose ``window`` is this one (False: every
     sample, True: the tracking window, "previous": the period before it), as one function
-    (with lines, the first inverter's power is :mod:`hybrid_inverter.parallel`'s)."""
+    (:attr:`Layout.inverter_metrics` of parallel inverters are
+    :mod:`hybrid_inverter.parallel`'s)."""
     fns = []
     for name in layout.metrics:
-        if layout.lines and name == "power":
+        if name in layout.inverter_metrics:
             continue
         m = metrics_mod.REGISTRY[name]
         if m.update is not None and m.window == window:
@@ -293,12 +313,23 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     nothing = _chain([], ops.compile)
     in_window = metric_updates(layout, ops, window=True) if window else nothing
     in_prev = metric_updates(layout, ops, window="previous") if window else nothing
-    acc = ops.compile(droop.make_accumulate(x, ops) if layout.droop else _no_layer)
+    # the droop's boxcar (parallel inverters: each one's, in hybrid_inverter.parallel)
+    acc = ops.compile(droop.make_accumulate(x, ops) if layout.droop and not layout.parallel
+                      else _no_layer)
+    # each parallel inverter's own reference oscillator, under droop
+    own_refs = layout.suffixes if layout.droop else ()
+    NREF = len(own_refs)
+    # (index tuples numba can type: never read without own references)
+    RZ1, RZ2, RC, RS = (tuple(x[f"{r}{sfx}"] for sfx in own_refs) or (0,)
+                        for r in droop.REFERENCE_X)
     NOISE, EST = layout.variants.noise, layout.estimator
     draw = ops.compile(noise.make_draw(k, x, ops) if NOISE else _no_draw)
     est = ops.compile(estimator.make_accumulate(x, ops, NOISE) if EST else _no_sums)
     NQ = layout.inverters
     VLOAD = XS[layout.load_voltage_row]
+    # the window's metrics see the output current (one inverter: i_L - C v_C')
+    IO = window and bool(layout.output_k_rows)
+    C0, DV = ((k["C0"], tuple(k[f"dv{r}"] for r in range(n))) if IO else (-1, (0,)))
     OTHERS = layout.parallel
     if OTHERS:  # the other inverters' laws, the per-inverter metrics (hybrid_inverter.parallel)
         from . import parallel
@@ -330,7 +361,13 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         if EST:
             est(X, j, act, v, i, z1, z2)
         always(X, j, act, v, i, z1, z2, u, up)
-        in_window(X, j, act & (kk >= E[K_WIN, j]), v, i, z1, z2, u, up)
+        io = i
+        if IO:
+            dv = K[DV[0], j] * X[XS[0], j]
+            for r in range(1, n):
+                dv = dv + K[DV[r], j] * X[XS[r], j]
+            io = i - K[C0, j] * dv
+        in_window(X, j, act & (kk >= E[K_WIN, j]), v, io, z1, z2, u, up)
         in_prev(X, j, act & (kk >= E[K_PREV, j]) & (kk < E[K_WIN, j]), v, i, z1, z2, u, up)
         for r in range(n):
             a = K[AD[r][0], j] * X[XS[0], j]
@@ -348,8 +385,13 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         sw = X[SIN, j]
         X[Z1, j] = where(act, cw * z1 + sw * z2, z1)
         X[Z2, j] = where(act, cw * z2 - sw * z1, z2)
+        for q in range(NREF):
+            a1 = X[RZ1[q], j]
+            a2 = X[RZ2[q], j]
+            X[RZ1[q], j] = where(act, X[RC[q], j] * a1 + X[RS[q], j] * a2, a1)
+            X[RZ2[q], j] = where(act, X[RC[q], j] * a2 - X[RS[q], j] * a1, a2)
         X[UP, j] = where(act, u, up)
         acc(X, j, act, v)
 
-    control = ops.compile(droop.make_control(layout, ops, window)) if layout.droop else None
+    control = droop.make_control(layout, ops, window) if layout.droop else None
     return ops.compile(advance), control

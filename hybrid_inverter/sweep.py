@@ -99,10 +99,13 @@ def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:
     inverters' too when they are on)."""
     from . import parallel
 
+    several = spec.inverters > 1 or spec.lines
     return {**VARIABLES, **(DROOP_VARIABLES if spec.droop else {}),
             **(ESTIMATOR_VARIABLES if spec.estimator else {}),
             **(_variables(parallel.result_metrics(spec.inverters, spec.lines))
-               if spec.inverters > 1 or spec.lines else {})}
+               if several else {}),
+            **(_variables(droop.result_metrics(spec.inverters))
+               if several and spec.droop else {})}
 
 def chunk_shape_for(shape: tuple[int, ...], chunk_points: int) -> tuple[int, ...]:
     """The largest C-contiguous block of at most ``chunk_points`` points (>= 1 point).

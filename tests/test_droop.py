@@ -246,8 +246,11 @@ def test_scenario_and_spec_events_are_validated_with_every_segment():
 
 
 def test_bad_droop_parameters_are_one_line_errors():
-    with pytest.raises(ParameterError, match="k_p = -1 is out of range"):
-        Params.create(k_p=-1.0)
+    with pytest.raises(ParameterError, match="k_q = -1 is out of range"):
+        Params.create(k_q=-1.0)
+    with pytest.raises(ParameterError, match="k_p = nan is not a finite number|k_p = nan is"):
+        Params.create(k_p=float("nan"))
+    assert float(Params.create(k_p=-1e-4).droop.k_p) == -1e-4  # the reversed droop
     with pytest.raises(ParameterError, match="f_droop = 300000 Hz is out of range"):
         Params.create(k_p=0.01, f_droop=3e5)
     with pytest.raises(ParameterError, match="at least 2 omega"):

@@ -178,7 +178,8 @@ def test_unequal_shares_are_the_decentralised_models_loads():
 
 
 def test_what_parallel_inverters_do_not_run_with_is_a_one_line_error():
-    for kw, match in (({"k_p": 0.01}, "droop layer"), ({"estimator": "on"}, "estimator"),
+    for kw, match in (({"k_p": 0.01, "coordination": "centralised", "r_L": 0.1},
+                       "coordination = centralised .* droop"), ({"estimator": "on"}, "estimator"),
                       ({"noise_v": 1.0}, "noise_v"), ({"L_hat": 5e-4}, "L_hat")):
         with pytest.raises(ParameterError, match=match):
             simulate(Params.create(n_inverters=2, t_end=1e-4, **kw), engine="xla")
@@ -316,7 +317,8 @@ def test_one_inverter_may_have_a_line_and_then_runs_as_a_parallel_circuit():
                           / (50.0 + 1j * 2 * np.pi * 60 * np.array([1e-3, 3e-3])))
     assert np.all(np.abs(m["fundamental_error"] - drop) < 0.5)
     assert np.all(m["capacitor_error"] < 0.01 * 177.0)
-    for kw, match in (({"k_p": 0.01}, "droop layer"), ({"estimator": "on"}, "estimator"),
+    for kw, match in (({"k_p": 0.01, "coordination": "centralised", "r_L": 0.1},
+                       "coordination = centralised .* droop"), ({"estimator": "on"}, "estimator"),
                       ({"noise_i": 0.1}, "noise_v")):
         with pytest.raises(ParameterError, match=match):
             simulate(Params.create(L_line=1e-3, t_end=1e-4, **kw), engine="xla")
@@ -328,3 +330,78 @@ def test_a_line_needs_inductance():
                                **{"L_line.1": 0.0}), engine="xla")
     with pytest.raises(ValueError, match="L_line"):
         parallel.circuit(2, R_line=0.1)
+
+
+# -- each inverter its own droop layer --------------------------------------------------------
+
+#: Two inverters, the second's filter inductor 20 % larger, gains 2 : 1 with P* = 0: the
+#: droop alone sets the split (P_q in proportion to 1 / k_p,q).  The hybrid law's output
+#: impedance is capacitive (about 1 / (j omega C)), so on one node the droop that
+#: synchronises is the reversed one (k_p < 0); through 5 mH lines (inductive overall) the
+#: conventional one.
+DROOP_PAIR = {"n_inverters": 2, "R": 25.0, "r_L": 0.1, "L.1": 540e-6, "P_star": 0.0,
+              "k_p": np.array([-2e-4, 2e-4]), "k_p.1": np.array([-4e-4, 4e-4]),
+              "L_line": np.array([0.0, 5e-3]), "R_line": np.array([0.0, 0.05])}
+
+
+def test_droop_shares_the_load_as_its_closed_form_says_with_mismatched_filters():
+    m = simulate(Params.create(t_end=1.0, **DROOP_PAIR), engine="xla").metrics
+    assert np.all(m["status"] == Status.OK) and np.all(m["droop_settled"])
+    # the closed form: one frequency, P_q = P*_q - (omega - omega*) / k_p,q
+    np.testing.assert_allclose(m["P_ss"] / m["P_ss.1"], 2.0, rtol=1e-12)
+    assert np.all(m["droop_sharing_error"] < 0.01), m["droop_sharing_error"]
+    np.testing.assert_allclose(m["power"] / (m["power"] + m["power.1"]), 2 / 3, rtol=0.01)
+    # both inverters settle at the closed form's frequency, together
+    np.testing.assert_allclose(m["omega_final"], m["omega_ss"], rtol=1e-6)
+    np.testing.assert_allclose(m["omega_final.1"], m["omega_ss"], rtol=1e-6)
+    # the measured powers (alpha-beta: twice the mean power) are the closed form's too
+    np.testing.assert_allclose(m["P_final"], m["P_ss"], rtol=0.01)
+    np.testing.assert_allclose(m["P_final.1"], m["P_ss.1"], rtol=0.01)
+
+
+def test_the_parallel_droops_closed_form():
+    from hybrid_inverter.droop import operating_point_parallel
+
+    def point(**kw):
+        p = Params.create(n_inverters=3, R=20.0, V_m=200.0, **kw).flat()
+        return {k: v[0] for k, v in operating_point_parallel(p, parallel.counts(p), 3).items()}
+
+    P = 200.0 ** 2 / 20.0  # the load's alpha-beta power
+    o = point(k_p=1e-4, **{"k_p.1": 2e-4, "k_p.2": 4e-4, "P_star": 0.0})
+    w = np.array([1e4, 5e3, 2.5e3]) / 1.75e4  # in proportion to 1 / k_p
+    for q, sfx in enumerate(("", ".1", ".2")):
+        np.testing.assert_allclose(o[f"P_ss{sfx}"], w[q] * P, rtol=1e-12)
+    np.testing.assert_allclose(o["omega_ss"], W - P / 1.75e4, rtol=1e-12)
+    # default setpoints: each its share of V_m^2 / R, at omega*
+    o = point(k_p=1e-4, share=2.0)
+    np.testing.assert_allclose([o["P_ss"], o["P_ss.1"], o["P_ss.2"]], [P / 2, P / 4, P / 4])
+    np.testing.assert_allclose(o["omega_ss"], W, rtol=1e-15)
+    # one isochronous inverter (k_p = 0) takes what the others' setpoints leave
+    o = point(k_p=0.0, **{"k_p.1": 1e-4, "k_p.2": 1e-4, "P_star": 100.0})
+    np.testing.assert_allclose([o["P_ss"], o["P_ss.1"], o["P_ss.2"]], [P - 200, 100, 100])
+    assert np.isnan(point(k_p=0.0, **{"k_p.1": 0.0, "k_p.2": 1e-4})["P_ss"])  # split unknown
+
+
+@pytest.mark.slow
+def test_numba_and_xla_agree_on_parallel_droop():
+    p = Params.create(t_end=0.01, **DROOP_PAIR)
+    a = simulate(p, engine="xla").metrics
+    b = simulate(p, engine="numba").metrics
+    for name in SAME + ("power.1", "circulating_current", "omega_final", "omega_final.1",
+                        "P_final", "P_final.1", "V_m_final.1"):
+        np.testing.assert_allclose(b[name], a[name], rtol=1e-9, atol=1e-9, err_msg=name)
+
+
+def test_pallas_runs_parallel_droop_as_xla_and_lowers_it_for_cuda():
+    from hybrid_inverter.engines import pallas_gpu
+
+    if not pallas_gpu.available():
+        pytest.skip("Pallas does not import")
+    p = Params.create(t_end=3e-4, **DROOP_PAIR)  # three droop updates
+    a = simulate(p, engine="xla").metrics
+    b = simulate(p, engine="pallas").metrics
+    for name in SAME + ("power.1", "omega_final", "omega_final.1", "P_final.1"):
+        np.testing.assert_array_equal(b[name], a[name], err_msg=name)
+    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, n_inverters=3, r_L=0.1,
+                                                   k_p=-1e-4, L_line=1e-3))
+    assert text.count("stablehlo.custom_call") == 1

@@ -213,8 +213,9 @@ def _print_summary(s: dict, fh) -> None:
                      f"{g('circulating_current', '.4g')} A RMS at the fundamental "
                      f"({g('circulating_rms', '.4g')} A with the ripple)")
     if "omega_final" in s:
-        lines[1] = (f"predicted margin at the droop's operating point = "
-                    f"{g('predicted_margin', '.4f')} ({verdict})")
+        if "sharing_error" not in s:  # (parallel inverters: no theorem's margin)
+            lines[1] = (f"predicted margin at the droop's operating point = "
+                        f"{g('predicted_margin', '.4f')} ({verdict})")
         lines.append(f"droop: k_p = {s['k_p']:g}, k_q = {s['k_q']:g}, P* = {s['P_star']:g} W, "
                      f"Q* = {s['Q_star']:g} VAR; at the end omega = {g('omega_final', '.6f')} "
                      f"rad/s, V_m = {g('V_m_final', '.4f')} V, P = {g('P_final', '.4f')} W "
@@ -222,4 +223,12 @@ def _print_summary(s: dict, fh) -> None:
                      f"{g('P_ss', '.4f')} W); settled: {s['droop_settled']}"
                      + ("" if s["t_fault"] is None else
                         f"; out of range at t = {s['t_fault']:.6g} s"))
+    if "droop_sharing_error" in s:  # each parallel inverter's own droop
+        N = int(s["n_inverters"])
+        each = [f"{q + 1}: k_p = {s['k_p' + sfx]:g}, omega = {g('omega_final' + sfx, '.6f')}, "
+                f"P = {g('P_final' + sfx, '.5g')} W (closed form {g('P_ss' + sfx, '.5g')})"
+                for q, sfx in enumerate([""] + [f".{q}" for q in range(1, N)])]
+        lines.append("droop of each inverter " + "; ".join(each))
+        lines.append(f"shares against the droop's closed form: off by at most "
+                     f"{g('droop_sharing_error', '.3%')}")
     print("\n".join(lines), file=fh)
