@@ -28,6 +28,10 @@ import numpy as np
 
 from hybrid_inverter import Params, engines, program
 
+# time what a large run does (windows' bookkeeping only from the earliest window on): a
+# small run keeps it on throughout, to compile one kernel instead of two
+engines.SPLIT_ABOVE = 0
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import alternating_times  # noqa: E402
 

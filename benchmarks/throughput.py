@@ -50,6 +50,10 @@ from peers import PEERS  # noqa: E402
 
 from hybrid_inverter import Params, __version__, engines, program  # noqa: E402
 
+# time what a large run does (windows' bookkeeping only from the earliest window on): a
+# small run keeps it on throughout, to compile one kernel instead of two
+engines.SPLIT_ABOVE = 0
+
 #: Floating-point operations of one system-step of the update: the switching function
 #: (4 multiplies, 3 adds), the plant (4 multiplies, 4 adds), the oscillator (4 multiplies,
 #: 2 adds); the metrics are compares and selects, not counted.

@@ -183,8 +183,14 @@ class LyapunovSDP:
         return self.solve_matrix(_A(R, L, C), alpha, _P_closed(R, L, C, alpha), params)
 
     def solve_params(self, params) -> CertificateResult:
-        """Certify P of the controller's model of one system (any load type)."""
+        """Certify P of the controller's model of one system (any load type; parallel
+        inverters: the centralised law's P of the whole circuit)."""
+        from . import parallel
+
         d = _one(params)
+        if parallel.is_parallel(params.flat()):
+            A, P0, shown = parallel.centralised_model(params.flat())
+            return self.solve_matrix(A, d["alpha"], P0, shown)
         if paper_circuit(params):
             return self.solve(d["R_hat"], d["L_hat"], d["C_hat"], d["alpha"])
         from .params import HAT_OF
@@ -522,7 +528,14 @@ def report(params, *, solver: str = DEFAULT_SOLVER, robust=(), largest_range: bo
             with ``plant_range`` (low, high) whether that range is inside, with ``empirical``
             (a 1-D sweep store over R) the tracked loads beside the certified ones.
     """
+    from . import parallel
+
     d = _one(params)
+    if parallel.is_parallel(params.flat()) and (robust or largest_range
+                                                 or fixed_R_hat is not None):
+        raise CertifyError("--robust, --largest-range and --fixed-controller certify one "
+                           "inverter's P: not with n_inverters >= 2 or a line (without "
+                           "them: the centralised law's P of the whole circuit)")
     result: dict[str, Any] = certify_P(solver=solver, params=params).to_dict()
     if robust:
         ranges = {"R": (d["R"], d["R"]), "L": (d["L"], d["L"]), "C": (d["C"], d["C"])}
@@ -605,6 +618,10 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
     from . import engines
     from .sweep import DEFAULT_CHUNK_POINTS, SweepError, SweepStore, chunk_shape_for
 
+    if spec.inverters > 1 or spec.lines:
+        raise CertifyError("--spec: certificate maps are one inverter's (n_inverters >= 2 or "
+                           "a line in the spec); certify a parallel circuit point by point: "
+                           "certify --set n_inverters=...")
     store = SweepStore(out)
     # never deletes: a store, or an empty or new folder, and nothing else
     store.check_usable_or_busy(replacing=False)

@@ -477,6 +477,40 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
     return Design(circ, g, h, pi_iL, model_status, margin, theory_status)
 
 
+def is_parallel(p) -> bool:
+    """Whether one system of flat parameters ``p`` is a parallel circuit (n_inverters >= 2
+    or a line)."""
+    return p.parallel is not None and bool(counts(p)[0] > 1 or has_lines(p)[0])
+
+
+def centralised_model(p) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]:
+    """The centralised law's model of one parallel system (flat ``p``, one system): its A
+    (the controller's load, the filters and lines as they are), P where the theorem
+    applies (else None) and what to show of it (the certificate's parameters, with
+    each inverter's margin V_m ||Gamma_j|| of the model)."""
+    from .plant import LOADS
+
+    N = int(counts(p)[0])
+    lines = bool(has_lines(p)[0])
+    kind = LOADS[int(np.asarray(p.plant.load).reshape(-1)[0])]
+    per = {k: values(p, k, N) for k in ("L", "C", "V_DC", "r_L")}
+    line = {k: values(p, k, N) for k in ("R_line", "L_line")} if lines else None
+    hat = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)
+           for k in ("R", "L_o", "C_o")}
+    model = equations(kind, per, hat, line)
+    sol = _centralised(model, np.asarray(p.reference.omega, np.float64),
+                       np.asarray(p.controller.alpha, np.float64), shares(p, N))
+    ok = sol.status[0] == Status.OK
+    V_m = float(np.asarray(p.reference.V_m).reshape(-1)[0])
+    shown: dict[str, Any] = {"load": kind.name, "n_inverters": float(N),
+                             "R_hat": float(hat["R"][0]),
+                             "alpha": float(np.asarray(p.controller.alpha).reshape(-1)[0])}
+    if ok:
+        for q, m in enumerate(V_m * np.linalg.norm(sol.Gamma[0], axis=-1)):
+            shown[f"margin.{q}" if q else "margin"] = float(m)
+    return model.A[0], (sol.P[0] if ok else None), shown
+
+
 def output_impedance(p, N: int) -> np.ndarray:
     """Each decentralised law's output impedance at the reference frequency, shape
     ``(n_systems, N)`` (complex ohms; flat parameters ``p``, the R load).

@@ -396,8 +396,8 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
                                "recomputed_chunks": sorted(check.bad),
                                "coordinates_rewritten": check.coordinates_rewritten}
     if complete:
-        ds = store.load(["predicted_stable", "tracked", "status", "predicted_margin",
-                         "tracking_error", "verdict", "predicted_verdict"])
+        ds = store.load(["predicted_stable", "tracked", "status", "theory_status",
+                         "predicted_margin", "tracking_error", "verdict", "predicted_verdict"])
         if np.any(np.asarray(ds["status"].values) < 0):  # the data, not the records
             raise SweepError(f"{store.shown}: every chunk is recorded but some points are not "
                              "computed: run 'hybrid-inverter sweep --verify' on it")
@@ -478,10 +478,18 @@ def _predicted_crossing(margin: np.ndarray, values: np.ndarray, axis: int
 
 def agreement(ds) -> dict[str, Any]:
     """Theorem 1 against the simulation: a confusion matrix and boundaries per grid line."""
+    from .status import Status
+
     pred = np.asarray(ds["predicted_stable"].values, bool)
     tracked = np.asarray(ds["tracked"].values, bool)
-    computed = np.asarray(ds["status"].values) >= 0
+    ran = np.asarray(ds["status"].values) >= 0
+    # points no theorem covers (the decentralised law of parallel inverters) predict
+    # nothing: left out of the matrix, counted apart
+    uncovered = (np.asarray(ds["theory_status"].values) == Status.NOT_COVERED
+                 if "theory_status" in ds else np.zeros(pred.shape, bool))
+    computed = ran & ~uncovered
     conf = {
+        "not_covered": int(np.sum(ran & uncovered)),
         "predicted_stable_and_tracked": int(np.sum(pred & tracked & computed)),
         "predicted_stable_not_tracked": int(np.sum(pred & ~tracked & computed)),
         "predicted_unstable_but_tracked": int(np.sum(~pred & tracked & computed)),

@@ -125,3 +125,15 @@ def test_traces_do_not_depend_on_blocks_or_the_grid_offset(engine):
         assert_traces_agree(ref, simulate(p, engine=engine, save_every=10, **kw), exact=True)
     t = ref.trace["k"].values
     assert t[0] == 0 and np.all(np.diff(t[:-1]) == 10) and t[-1] == 3000
+
+
+@pytest.mark.parametrize("engine", ["numba", "xla"])
+def test_results_do_not_depend_on_the_window_split(engine, monkeypatch):
+    # a small run keeps the windows' bookkeeping on throughout (one kernel); a large one
+    # skips it before the earliest window: the same numbers
+    p = varied_batch(20)
+    whole = simulate(p, engine=engine)
+    monkeypatch.setattr(engines, "SPLIT_ABOVE", 0)
+    split = simulate(p, engine=engine)
+    for name in whole.metrics:
+        np.testing.assert_array_equal(whole.metrics[name], split.metrics[name], err_msg=name)

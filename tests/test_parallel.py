@@ -1,5 +1,7 @@
 """Parallel inverters on one node: the circuit, the theory, the N-bridge simulation."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -405,3 +407,34 @@ def test_pallas_runs_parallel_droop_as_xla_and_lowers_it_for_cuda():
     text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, n_inverters=3, r_L=0.1,
                                                    k_p=-1e-4, L_line=1e-3))
     assert text.count("stablehlo.custom_call") == 1
+
+
+def test_certify_gives_the_centralised_p_of_parallel_inverters(tmp_path, capsys):
+    from hybrid_inverter.cli import main
+
+    rc = main(["certify", "--set", "n_inverters=2", "--set", "r_L=0.1", "--set", "L.1=540e-6",
+               "--set", "R=25", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    sol = parallel.solve(2, L=[450e-6, 540e-6], r_L=0.1, R=25.0)
+    assert rc == 0 and out["certified"] and out["parameters"]["n_inverters"] == 2
+    np.testing.assert_allclose(out["P_certified"], sol.P, rtol=1e-6)
+    np.testing.assert_allclose([out["parameters"]["margin"], out["parameters"]["margin.1"]],
+                               sol.margins, rtol=1e-12)
+    assert main(["certify", "--set", "n_inverters=2"]) == 1  # lossless: not Hurwitz
+    assert "not Hurwitz" in capsys.readouterr().out
+    assert main(["certify", "--set", "n_inverters=2", "--set", "r_L=0.1",
+                 "--robust", "R=20:30"]) == 2
+    assert "not with n_inverters >= 2" in capsys.readouterr().err
+
+
+def test_a_sweeps_agreement_leaves_out_the_points_no_theorem_covers(tmp_path):
+    from hybrid_inverter.sweep import run_sweep
+
+    spec = parse_spec({"sweep": {"name": "t"}, "fixed": {"n_inverters": 2, "r_L": 0.1,
+                                                          "t_end": 0.005},
+                       "axes": {"coordination": ["decentralised", "centralised"],
+                                "R": [25.0, 50.0]}})
+    conf = run_sweep(spec, tmp_path / "s", engine="xla", progress=False)["agreement"][
+        "confusion"]
+    assert conf["not_covered"] == 2  # the decentralised law's two points
+    assert sum(v for k, v in conf.items() if k.startswith("predicted_")) == 2

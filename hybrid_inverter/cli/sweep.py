@@ -220,7 +220,9 @@ def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
           f"{conf['predicted_stable_not_tracked']:>11}")
     print(f"  predicted unstable  {conf['predicted_unstable_but_tracked']:>7}   "
           f"{conf['predicted_unstable_not_tracked']:>11}")
-    print(f"  agreement {100 * conf['accuracy']:.1f} % of grid points")
+    print(f"  agreement {100 * conf['accuracy']:.1f} % of grid points"
+          + (f" ({conf['not_covered']} points no theorem covers, the decentralised law of "
+             "parallel inverters, left out)" if conf.get("not_covered") else ""))
     for name, b in summary["agreement"]["boundaries"].items():
         if b["n_with_both_boundaries"] == 0:
             print(f"  along {name}: no line crosses both boundaries "

@@ -16,7 +16,8 @@ Every engine runs the one step of :mod:`hybrid_inverter.step`; they differ in ho
 The blocked driver is written once, here (:func:`integrate`): blocks of ``block_steps``
 samples (progress between blocks), each split where the earliest window starts (the
 reference period before the tracking window; spans before it skip the windows'
-bookkeeping), systems grouped by their droop period M.
+bookkeeping; a small run, :data:`SPLIT_ABOVE`, does not split), systems grouped by their
+droop period M.
 Engines agree within the tolerances stated in ``tests/test_engines.py``.
 """
 
@@ -30,7 +31,7 @@ from .. import checks
 from ..step import K_PREV
 
 __all__ = ["ENGINES", "DEFAULT_BLOCK_STEPS", "resolve", "integrate", "record", "block_plan",
-           "window_split", "multiples"]
+           "window_split", "multiples", "SPLIT_ABOVE"]
 
 ENGINES = ("auto", "xla", "numba", "pallas")
 
@@ -128,6 +129,14 @@ def block_plan(n_total: int, block_steps: int) -> tuple[int, int]:
     return n_blocks, -(-n_total // n_blocks)
 
 
+#: A run of at most this much work (systems x samples) keeps the windows' bookkeeping on
+#: from its start instead of splitting where the earliest window begins: one compiled
+#: kernel per layout instead of two.  There the bookkeeping costs a fraction of a second,
+#: a second kernel's first compilation (numba) ten seconds to a minute.  The numbers are
+#: the same either way (before its window a system's bookkeeping changes nothing).
+SPLIT_ABOVE = 5e8
+
+
 def window_split(a: int, b: int, first_win: int) -> list[tuple[int, int, bool]]:
     """Samples [a, b) as spans ``(start, stop, window)``: window bookkeeping only from
     ``first_win`` (the earliest window of the batch) on."""
@@ -153,6 +162,8 @@ def _drive(prog, name: str, k_start: int, k_stop: int, block_steps: int, progres
     parts = [(cols, mod.prepare(prog.layout, M, prog.K[:, cols], prog.X[:, cols],
                                 prog.E[:, cols])) for cols, M in groups_of(prog)]
     first_win = int(prog.E[K_PREV].min())  # the earliest window (the previous period's)
+    if prog.n * (k_stop - k_start) <= SPLIT_ABOVE:  # small: the window kernel throughout
+        first_win = k_start
     k = k_start
     while k < k_stop:
         k_next = min(k_stop, k + max(1, block_steps))

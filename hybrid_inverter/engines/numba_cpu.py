@@ -20,10 +20,26 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["available", "prepare", "cache_dir", "LANES", "SOURCE_KEY", "SOURCES"]
+__all__ = ["available", "prepare", "cache_dir", "LANES", "lanes", "SOURCE_KEY", "SOURCES"]
 
-#: Systems per register block (four AVX-512 vectors of float64 per state field).
+#: Systems per register block (four AVX-512 vectors of float64 per state field), at most.
 LANES = 32
+#: A block's rows (K, X, E of its lanes) are to fit this much of the L1 data cache: a
+#: larger layout (several parallel inverters) runs fewer lanes per block (:func:`lanes`).
+BLOCK_BYTES = 24 * 1024
+
+
+def lanes(layout) -> int:
+    """Systems per block for ``layout``: :data:`LANES`, halved (down to 4) until the
+    block's rows fit :data:`BLOCK_BYTES`.  Results do not depend on it (each lane's
+    arithmetic is its own)."""
+    from ..step import E_ROWS
+
+    row_bytes = 8 * (len(layout.k_rows) + len(layout.x_rows) + len(E_ROWS))
+    n = LANES
+    while n > 4 and n * row_bytes > BLOCK_BYTES:
+        n //= 2
+    return n
 
 
 def _sources() -> tuple[str, ...]:
@@ -101,6 +117,7 @@ def _make_kernel(layout, window: bool, trace: bool):
         control = advance  # never called
     ROWS = tuple(layout.x[r] for r in trace_rows(layout))
     NR, UP = len(ROWS), layout.x[TRACE_AFTER]
+    LN = lanes(layout)
 
     # All lane state lives in local 2-D arrays (K, X, E) so that the loop over lanes has
     # one base pointer per array: LLVM then proves the rows independent and vectorizes it.
@@ -108,14 +125,14 @@ def _make_kernel(layout, window: bool, trace: bool):
     # multiples f, f + every, ... of the span are recorded into T[s, :, system].
     def run(C, S, N, k0, k1, M, T, f, every):  # pragma: no cover - compiled
         n = C.shape[1]
-        n_blocks = (n + LANES - 1) // LANES
+        n_blocks = (n + LN - 1) // LN
         for blk in nb.prange(n_blocks):
-            lo = blk * LANES
-            m = min(LANES, n - lo)
-            K = np.empty((nk, LANES))
-            X = np.empty((nx, LANES))
-            E = np.empty((ne, LANES), np.int64)
-            for j in range(LANES):
+            lo = blk * LN
+            m = min(LN, n - lo)
+            K = np.empty((nk, LN))
+            X = np.empty((nx, LN))
+            E = np.empty((ne, LN), np.int64)
+            for j in range(LN):
                 # padding lanes repeat the block's last system; they are never written back
                 q = lo + min(j, m - 1)
                 for r in range(nk):
@@ -132,9 +149,9 @@ def _make_kernel(layout, window: bool, trace: bool):
                         for j in range(m):
                             T[s, q, lo + j] = X[ROWS[q], j]
                 if DROOP and k % M == 0:
-                    for j in range(LANES):
+                    for j in range(LN):
                         control(K, X, E, j, k)
-                for j in range(LANES):
+                for j in range(LN):
                     advance(K, X, E, j, k)
                 if TRACE and k == nxt:
                     for j in range(m):
