@@ -828,9 +828,11 @@ def _parallel_droop(ctx: Context) -> list[Claim]:
               f"conventional: every point's error > {LOST:g} V_m",
               bool(Z_o.imag < 0 and shared(rev & on_node)
                    and np.all(lost[conv & on_node])), "parallel_droop.png"),
-        Claim("parallel_droop", "through lines above the critical inductance (5 mH) it is the "
-              "other way round: the conventional droop shares as its closed form says, the "
-              "reversed one loses the load",
+        Claim("parallel_droop", "through "
+              + ", ".join(f"{x * 1e3:g}" for x in Ll[through]) + " mH lines (the critical "
+              f"inductance: {L_crit * 1e3:.3g} mH) it is the other way round: the "
+              "conventional droop shares as its closed form says, the reversed one loses the "
+              "load",
               f"k_p >= 1e-4: sharing off the closed form by at most "
               f"{pct(share[conv & on_lines])}, circulating at most "
               f"{_max(circ[conv & on_lines]):.3g} A; k_p <= -1e-4: "

@@ -424,9 +424,10 @@ def k_values_parallel(p: Params, counts: np.ndarray, layout, h2_0: np.ndarray
     own = {name: parallel.values(p, name, N) for name in PER_INVERTER_DROOP}
     out = {}
     for q, sfx in enumerate(("",) + layout.suffixes):
+        there = counts > q  # an inverter a system does not have: its law idles at omega*
         out[f"h2_0{sfx}"] = h2_0[:, q]
         out[f"inv_R{sfx}"] = s[:, q] / np.asarray(p.plant.R)
-        out.update({f"{name}{sfx}": v[:, q] for name, v in own.items()})
+        out.update({f"{name}{sfx}": np.where(there, v[:, q], 0.0) for name, v in own.items()})
     return out
 
 
@@ -498,7 +499,7 @@ def operating_point(params: Params) -> dict[str, np.ndarray]:
 
 
 #: Each parallel inverter's droop outputs after the first's (names with the suffix ``.q``).
-PER_INVERTER_METRICS = ("omega_final", "V_m_final", "P_final", "Q_final", "omega_spread",
+PER_INVERTER_RESULTS = ("omega_final", "V_m_final", "P_final", "Q_final", "omega_spread",
                         "V_m_spread", "V_m_ss", "P_ss")
 #: The parallel inverters' delivered powers against the droop's closed form.
 SHARING_ERROR = Metric(
@@ -509,10 +510,10 @@ SHARING_ERROR = Metric(
 
 def result_metrics(n_inverters: int) -> list[Metric]:
     """The droop outputs parallel inverters add (a store's variables): each inverter's
-    :data:`PER_INVERTER_METRICS` after the first's, and :data:`SHARING_ERROR`."""
+    :data:`PER_INVERTER_RESULTS` after the first's, and :data:`SHARING_ERROR`."""
     out = []
     for q in range(1, n_inverters):
-        for name in PER_INVERTER_METRICS:
+        for name in PER_INVERTER_RESULTS:
             m = METRICS[name]
             out.append(Metric(f"{name}.{q}", m.units, f"{m.description.split(' (')[0]}, of "
                               f"inverter {q + 1}", m.dtype))
@@ -527,7 +528,7 @@ def finish_parallel(X: dict[str, np.ndarray], layout, counts: np.ndarray, n_stop
     for q, sfx in enumerate(layout.suffixes, start=1):
         raw = finish({n: X[f"{n}{sfx}"] for n in X_ROWS}, n_stop, n_end, dt)
         out.update({f"{n}{sfx}": np.where(counts > q, raw[n], np.nan)
-                    for n in PER_INVERTER_METRICS if n in raw})
+                    for n in PER_INVERTER_RESULTS if n in raw})
     return out
 
 

@@ -696,7 +696,8 @@ def make_others(layout, ops, window: bool):
         upd = ops.compile(met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops))
         fns.append(ops.compile(_metric(upd, bool(met.window), *_rows_of(layout, q, sfx),
                                        *law_mod.reference_rows(x, sfx), q,
-                                       out_current if met.name in OUTPUT_METRICS else None)))
+                                       out_current if met.name in OUTPUT_METRICS else None,
+                                       ops.compile)))
     if layout.droop:  # each inverter's droop layer: its v_C and output current's boxcars
         fns.append(ops.compile(_make_droop_accumulate(layout, ops)))
     if window:
@@ -816,14 +817,14 @@ def _decision(dec, U):
     return decide
 
 
-def _metric(upd, in_window, V, IQ, UQ, UPQ, Z1, Z2, q, out_current):
+def _metric(upd, in_window, V, IQ, UQ, UPQ, Z1, Z2, q, out_current, ops_compile):
     """One inverter's metric update: on its v_C and i_L, or (``out_current`` given: the
     :data:`OUTPUT_METRICS`) on its output current."""
     from .step import END, K_WIN
 
     OUT = out_current is not None
     if not OUT:
-        out_current = _no_current
+        out_current = ops_compile(_no_current)
 
     def update(K, X, E, j, kk):
         act = kk < E[END, j]

@@ -134,9 +134,11 @@ class Layout:
     @property
     def output_k_rows(self) -> tuple[str, ...]:
         """One inverter's rows for its output current i_L - C v_C' (the window's metrics see
-        it): its C and v_C' as a row of the state (``dv{r}``: the continuous A's first)."""
-        if self.parallel or not any(metrics_mod.REGISTRY[m].window is True
-                                    for m in self.metrics):
+        it, where the run has an output metric: ``power``): its C and v_C' as a row of the
+        state (``dv{r}``: the continuous A's first)."""
+        from .parallel import OUTPUT_METRICS
+
+        if self.parallel or not any(m in self.metrics for m in OUTPUT_METRICS):
             return ()
         return ("C0",) + tuple(f"dv{r}" for r in range(self.n))
 
