@@ -819,6 +819,17 @@ class Params:
         return map_leaves(lambda x: np.ascontiguousarray(x).reshape(-1),
                                       self.broadcast())
 
+    def __getattr__(self, name: str) -> Any:
+        """A parameter's value by its name: ``p.V_m``, ``p.R``, ``p.k_p`` (what
+        :meth:`as_dict` holds; per-inverter names are ``p.as_dict()["L.1"]``)."""
+        if name.startswith("_") or name not in PARAMETERS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        values = self.as_dict()
+        if name not in values:
+            layer = PARAMETERS[name].record
+            raise AttributeError(f"{name} is not set: this run has no {layer} layer")
+        return values[name]
+
     def __getitem__(self, index) -> Params:
         """One system (or a sub-batch) of a broadcast batch."""
         return map_leaves(lambda x: np.asarray(x)[index], self.broadcast())

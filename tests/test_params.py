@@ -115,3 +115,19 @@ def test_records_become_pytrees_whenever_jax_is_imported():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert int(out) > 10
+
+
+def test_a_parameter_reads_by_its_name():
+    import copy
+    import pickle
+
+    p = Params.create(V_m=200.0, R=[10.0, 20.0])
+    assert float(p.V_m) == 200.0 and list(p.R) == [10.0, 20.0]
+    assert float(p.f) == pytest.approx(60.0) and float(p.L_hat) == float(p.L)
+    with pytest.raises(AttributeError, match="k_p is not set: this run has no droop layer"):
+        _ = p.k_p
+    assert float(Params.create(k_p=0.01).k_p) == 0.01
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = p.nope
+    q = pickle.loads(pickle.dumps(p))  # attribute lookups of copy and pickle still work
+    assert float(copy.deepcopy(q).V_m) == 200.0
