@@ -613,13 +613,15 @@ def sharing_error(metrics: dict[str, np.ndarray], counts: np.ndarray, width: int
     """:data:`SHARING_ERROR` from a run's flat ``power``, ``power.q``, ``P_ss``, ``P_ss.q``:
     the largest |f_q / f_ss,q - 1| of the inverters' shares f_q = P_q / sum_k P_k against
     the closed form's (NaN where any inverter's closed form or power is NaN)."""
+    from . import parallel
+
     sfx = [f".{q}" if q else "" for q in range(width)]
     there = np.arange(width)[:, None] < counts[None, :]
     P = np.where(there, np.stack([metrics["power" + s] for s in sfx]), 0.0)
     P_ss = np.where(there, np.stack([metrics["P_ss" + s] for s in sfx]), 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        err = np.abs((P / P.sum(axis=0)) / (P_ss / P_ss.sum(axis=0)) - 1.0)
-    return np.max(np.where(there, err, 0.0), axis=0)
+        shares = P_ss / P_ss.sum(axis=0)
+    return parallel.share_error(P, shares, there)
 
 
 def settling_time(t, x, target, *, after: float = 0.0, band: float | None = None,

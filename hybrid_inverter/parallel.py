@@ -897,12 +897,18 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
     out["circulating_current"] = np.max(np.sqrt(0.5 * (a * a + b * b)), axis=0)
     out["circulating_rms"] = np.max(rms, axis=0)
     if power:
-        P = np.stack(power)
         s = np.stack([K[layout.k[f"s{q}"]] for q in range(NQ)])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            err = np.abs(P / (s * P.sum(axis=0)) - 1.0)
-        out["sharing_error"] = np.max(np.where(s > 0, err, 0.0), axis=0)
+        out["sharing_error"] = share_error(np.stack(power), s, s > 0)
     return out
+
+
+def share_error(P: np.ndarray, s: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """The largest |P_q / (s_q sum_k P_k) - 1| over the inverters ``present`` (axis 0:
+    the inverters; ``P`` their powers, ``s`` their intended shares of the total, 0 for an
+    inverter a system does not have)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = np.abs(P / (s * P.sum(axis=0)) - 1.0)
+    return np.max(np.where(present, err, 0.0), axis=0)
 
 
 def result_metrics(n_inverters: int, lines: bool = False):
