@@ -169,7 +169,6 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         K["C0"] = np.asarray(p.plant.C, np.float64)
         K.update({f"dv{r}": f.A0[:, r] for r in range(ns)})
     X: dict[str, np.ndarray] = {f"x{r}": np.zeros(n) for r in range(ns)}
-    X.update({f"y{r}": np.zeros(n) for r in range(ns)})
     X["x0"] = np.array(p.run.v_C0, np.float64)
     X["x1"] = np.array(p.run.i_L0, np.float64)
     if layout.n_load > 2:  # the load's inductor current, where the load type has one

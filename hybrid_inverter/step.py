@@ -147,8 +147,8 @@ class Layout:
         from . import droop, estimator, parallel
 
         n = self.n
-        rows = (tuple(f"x{r}" for r in range(n)) + tuple(f"y{r}" for r in range(n))
-                + ("z1", "z2", "cos", "sin") + law_mod.x_rows(self.variants))
+        rows = (tuple(f"x{r}" for r in range(n)) + ("z1", "z2", "cos", "sin")
+                + law_mod.x_rows(self.variants))
         for sfx in self.suffixes:
             rows += law_mod.x_rows(self.variants, sfx)
         for name in self.metrics:
@@ -292,6 +292,33 @@ def metric_updates(layout: Layout, ops: Ops, window):
     return _chain(fns, ops.compile)
 
 
+def make_plant(layout: Layout, ops: Ops):
+    """``plant(K, X, j, u, act)``: the exact ZOH update x <- A_d x + B_d u of column j (u
+    the first inverter's decision, the others' in rows ``u.q``, which become ``u_prev.q``),
+    where ``act``.
+
+    Written out as straight-line code (one sum per state, in the order A_d's columns, then
+    each inverter's B_d column): a loop over states left in the step stops LLVM from
+    vectorizing numba's loop over lanes once the body is large (eight inverters: nine
+    states of seventeen terms each).  The same text runs on every engine.
+    """
+    n, x, k, NQ = layout.n, layout.x, layout.k, layout.inverters
+    lines = ["def plant(K, X, j, u, act):"]
+    for r in range(n):
+        terms = [f"K[{k[f'Ad{r}_{c}']}, j] * X[{x[f'x{c}']}, j]" for c in range(n)]
+        terms.append(f"K[{k[f'Bd{r}']}, j] * u")
+        terms += [f"K[{k[f'Bd{r}.{q}']}, j] * X[{x[f'u.{q}']}, j]" for q in range(1, NQ)]
+        lines.append(f"    y{r} = " + " + ".join(terms))
+    for r in range(n):
+        lines.append(f"    X[{x[f'x{r}']}, j] = where(act, y{r}, X[{x[f'x{r}']}, j])")
+    for q in range(1, NQ):
+        U, UP = x[f"u.{q}"], x[f"u_prev.{q}"]
+        lines.append(f"    X[{UP}, j] = where(act, X[{U}, j], X[{UP}, j])")
+    namespace = {"where": ops.where}
+    exec(compile("\n".join(lines), f"<plant of layout {layout.key}>", "exec"), namespace)
+    return ops.compile(namespace["plant"])
+
+
 def make_step(layout: Layout, ops: Ops, window: bool):
     """``(advance, control)`` for ``layout``: the sample's step, and the droop's update.
 
@@ -305,9 +332,6 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     n, x, k = layout.n, layout.x, layout.k
     where = ops.where
     XS = tuple(x[f"x{r}"] for r in range(n))
-    YS = tuple(x[f"y{r}"] for r in range(n))
-    AD = tuple(tuple(k[f"Ad{r}_{c}"] for c in range(n)) for r in range(n))
-    BD = tuple(k[f"Bd{r}"] for r in range(n))
     Z1, Z2, COS, SIN, UP = x["z1"], x["z2"], x["cos"], x["sin"], x["u_prev"]
     _, decide = law_mod.make_decide(k, x, n, layout.variants, ops)
     decide = ops.compile(decide)
@@ -327,7 +351,6 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     NOISE, EST = layout.variants.noise, layout.estimator
     draw = ops.compile(noise.make_draw(k, x, ops) if NOISE else _no_draw)
     est = ops.compile(estimator.make_accumulate(x, ops, NOISE) if EST else _no_sums)
-    NQ = layout.inverters
     VLOAD = XS[layout.load_voltage_row]
     # the window's metrics see the output current (one inverter: i_L - C v_C')
     IO = window and bool(layout.output_k_rows)
@@ -339,14 +362,7 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         others = parallel.make_others(layout, ops, window)
     else:
         others = ops.compile(_no_others)
-    if NQ > 1:
-        BDQ = tuple(tuple(k[f"Bd{r}.{q}"] for q in range(1, NQ)) for r in range(n))
-        UQ = tuple(x[f"u.{q}"] for q in range(1, NQ))
-        UPQ = tuple(x[f"u_prev.{q}"] for q in range(1, NQ))
-    else:
-        # never read (no loop trips); index tuples numba can type
-        BDQ = tuple((0,) for _ in range(n))
-        UQ = UPQ = (0,)
+    plant = make_plant(layout, ops)
 
     def advance(K, X, E, j, kk):
         act = kk < E[END, j]
@@ -371,18 +387,7 @@ def make_step(layout: Layout, ops: Ops, window: bool):
             io = i - K[C0, j] * dv
         in_window(X, j, act & (kk >= E[K_WIN, j]), v, io, z1, z2, u, up)
         in_prev(X, j, act & (kk >= E[K_PREV, j]) & (kk < E[K_WIN, j]), v, i, z1, z2, u, up)
-        for r in range(n):
-            a = K[AD[r][0], j] * X[XS[0], j]
-            for c in range(1, n):
-                a = a + K[AD[r][c], j] * X[XS[c], j]
-            a = a + K[BD[r], j] * u
-            for q in range(NQ - 1):
-                a = a + K[BDQ[r][q], j] * X[UQ[q], j]
-            X[YS[r], j] = a
-        for r in range(n):
-            X[XS[r], j] = where(act, X[YS[r], j], X[XS[r], j])
-        for q in range(NQ - 1):
-            X[UPQ[q], j] = where(act, X[UQ[q], j], X[UPQ[q], j])
+        plant(K, X, j, u, act)
         cw = X[COS, j]
         sw = X[SIN, j]
         X[Z1, j] = where(act, cw * z1 + sw * z2, z1)

@@ -77,6 +77,38 @@ def available() -> bool:
 
 
 _OPS = None
+_SELECT = None
+
+
+def select():
+    """``select(c, a, b)``: LLVM's ``select`` instruction (a if c else b, both evaluated).
+
+    ``a if c else b`` compiles to a branch; LLVM sinks the computation of ``a`` into it
+    when that is its only use, and a lane loop with a branch in it is not vectorized
+    (two or more inverters: their bodies got large enough for that).  A select has no
+    branch to sink into; the numbers are the same (both operands are computed either way).
+    """
+    global _SELECT
+    if _SELECT is None:
+        from numba.core import types
+        from numba.extending import intrinsic
+
+        @intrinsic
+        def select_(typingctx, c, a, b):
+            t = typingctx.unify_types(a, b)
+            if t is None:
+                return None
+
+            def codegen(context, builder, signature, args):
+                cv, av, bv = args
+                return builder.select(context.cast(builder, cv, c, types.boolean),
+                                      context.cast(builder, av, a, t),
+                                      context.cast(builder, bv, b, t))
+
+            return t(c, a, b), codegen
+
+        _SELECT = select_
+    return _SELECT
 
 
 def ops():
@@ -93,7 +125,8 @@ def ops():
         def inline(f):
             return nb.njit(inline="always", fastmath=False, error_model="numpy")(f)
 
-        _OPS = Ops(where=inline(lambda c, a, b: a if c else b), abs=inline(lambda a: abs(a)),
+        sel = select()
+        _OPS = Ops(where=inline(lambda c, a, b: sel(c, a, b)), abs=inline(lambda a: abs(a)),
                    sqrt=inline(lambda a: np.sqrt(a)), minimum=inline(lambda a, b: min(a, b)),
                    maximum=inline(lambda a, b: max(a, b)), not_=inline(lambda a: not a),
                    log=inline(lambda a: np.log(a)), cos=inline(lambda a: np.cos(a)),
@@ -119,8 +152,11 @@ def _make_kernel(layout, window: bool, trace: bool):
     NR, UP = len(ROWS), layout.x[TRACE_AFTER]
     LN = lanes(layout)
 
-    # All lane state lives in local 2-D arrays (K, X, E) so that the loop over lanes has
-    # one base pointer per array: LLVM then proves the rows independent and vectorizes it.
+    # All lane state lives in one local 2-D array W (K, X and E its slices, E viewed as
+    # int64) so that every row of the loop over lanes is at a constant offset from one
+    # base pointer: LLVM then proves the rows independent and vectorizes the loop without
+    # runtime alias checks (three separate arrays needed more checks than it allows from
+    # four inverters on: the loop stayed scalar).
     # With TRACE (a compile-time constant: the metrics-only kernel has no trace code) the
     # multiples f, f + every, ... of the span are recorded into T[s, :, system].
     def run(C, S, N, k0, k1, M, T, f, every):  # pragma: no cover - compiled
@@ -129,9 +165,10 @@ def _make_kernel(layout, window: bool, trace: bool):
         for blk in nb.prange(n_blocks):
             lo = blk * LN
             m = min(LN, n - lo)
-            K = np.empty((nk, LN))
-            X = np.empty((nx, LN))
-            E = np.empty((ne, LN), np.int64)
+            W = np.empty((nk + nx + ne, LN))
+            K = W[:nk]
+            X = W[nk:nk + nx]
+            E = W[nk + nx:].view(np.int64)
             for j in range(LN):
                 # padding lanes repeat the block's last system; they are never written back
                 q = lo + min(j, m - 1)
@@ -165,8 +202,9 @@ def _make_kernel(layout, window: bool, trace: bool):
                     N[r, lo + j] = E[r, j]
 
     # numba names its cache files after the function's qualified name: with the sources'
-    # hash and the layout in it, a kernel compiled from other sources is never found
-    run.__qualname__ = f"run_{layout.key}_w{int(window)}_t{int(trace)}_{SOURCE_KEY}"
+    # hash, the layout and the block size in it, a kernel compiled from other sources (or
+    # for other blocks) is never found
+    run.__qualname__ = f"run_{layout.key}_w{int(window)}_t{int(trace)}_l{LN}_{SOURCE_KEY}"
     options = dict(parallel=True, fastmath=False, boundscheck=False, error_model="numpy")
     try:
         disp = nb.njit(cache=True, **options)(run)

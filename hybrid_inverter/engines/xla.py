@@ -32,14 +32,8 @@ def _steps(layout: Layout, window: bool):
     return make_step(layout, JAX_OPS, window)
 
 
-def _scratch(layout: Layout) -> tuple[int, ...]:
-    """Rows the step writes before it reads them (the plant's new state): not carried."""
-    return tuple(layout.x[f"y{r}"] for r in range(layout.n))
-
-
 def _wrap(fn, layout, K, X_all):
-    scratch = set(_scratch(layout))
-    kept = tuple(i for i in range(len(X_all)) if i not in scratch)
+    kept = tuple(range(len(X_all)))  # every row is carried (the step has no scratch rows)
 
     def body(kk, carry):
         rows = list(X_all)
