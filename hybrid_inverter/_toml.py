@@ -21,7 +21,7 @@ import numpy as np
 from ._text import printable
 
 __all__ = ["MAX_BYTES", "shipped", "resolve", "read_toml", "load_toml", "require_table",
-           "reject_unknown", "number"]
+           "reject_unknown", "number", "dumps"]
 
 #: Largest spec or scenario file read (explicit axis lists of a million values fit).
 MAX_BYTES = 64 * 2**20
@@ -142,3 +142,48 @@ def parameter_value(name: str, value: Any, where: str, error: type[Exception]) -
         except ParameterError as exc:
             raise error(f"{where}: {exc}") from None
     return number(value, where, error)
+
+
+def _key(name: str) -> str:
+    import re
+
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else json_string(name)
+
+
+def json_string(text: str) -> str:
+    """``text`` as a TOML basic string (JSON's escapes are TOML's)."""
+    import json
+
+    return json.dumps(text, ensure_ascii=False)
+
+
+def _value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json_string(value)
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        return repr(float(value))  # shortest round-trip form; inf and nan are TOML's too
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{_key(k)} = {_value(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, list | tuple | np.ndarray):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML form for {type(value).__name__}")
+
+
+def dumps(data: Mapping[str, Any], header: str = "") -> str:
+    """The TOML text of ``data``: top-level tables of values (numbers, strings, lists,
+    inline tables) and arrays of tables (a list of tables, as ``[[events]]``), in order.
+    ``tomllib.loads(dumps(data)) == data`` for such data."""
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    for section, table in data.items():
+        if isinstance(table, list):
+            for entry in table:
+                lines += ["", f"[[{_key(section)}]]"]
+                lines += [f"{_key(k)} = {_value(v)}" for k, v in entry.items()]
+            continue
+        lines += ["", f"[{_key(section)}]"]
+        lines += [f"{_key(k)} = {_value(v)}" for k, v in table.items()]
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -691,6 +691,7 @@ def _certify_into(store, spec, solver: str) -> dict[str, Any]:
     group.update_attributes({"certificate_solver": sdp.solver,
                              "certificate_residual_tol": RESIDUAL_TOL})
     store.record_certificates(list(CERTIFICATE_VARIABLES))
+    store.consolidate()
     return {"n_points": spec.n_points, "n_unique": int(len(unique)), "solver": sdp.solver,
             "n_P_certified": int(certified_P.sum()), "n_plant_certified": int(plant_ok.sum()),
             "n_certified_stable": int(stable.sum()),

@@ -10,10 +10,9 @@ import numpy as np
 from . import outputs
 from ._text import printable
 
-__all__ = ["TRACE_SUFFIXES", "check_trace_path", "write_trace"]
+__all__ = ["TRACE_SUFFIXES", "check_trace_path", "write_trace", "csv_columns"]
 
 TRACE_SUFFIXES = (".nc", ".csv")
-_CSV_COLUMNS = ("t", "v_C", "i_L", "v_C_ref", "i_L_ref", "u")
 
 
 def check_trace_path(path: str | os.PathLike, what: str = "--out") -> Path:
@@ -48,12 +47,29 @@ def write_trace(ds, path: str | os.PathLike, what: str = "--out") -> Path:
     return outputs.write_file(path, lambda tmp: _write_csv(ds, tmp), what)
 
 
+def csv_columns(ds) -> list[str]:
+    """The columns of a trace's CSV: ``t``, the sample index ``k``, then every variable
+    over time (the NetCDF's: droop, parallel inverters, the load's state), in its order."""
+    first = [c for c in ("t", "k") if c in ds.variables]
+    return first + [name for name, var in ds.data_vars.items()
+                    if var.dims == ("t",) and name not in first]
+
+
 def _write_csv(ds, path: Path) -> None:
+    """A CSV trace: ``#`` lines first (every attribute as ``# name = JSON value``, then
+    ``# units:`` and the columns' units), then the header and a row per sample (17
+    significant digits: float64 exactly)."""
+    from . import jsonio
+
     if "system" in ds.dims:
         raise ValueError("CSV traces hold one system; use .nc for a batch")
-    cols = [np.asarray(ds[c].values, dtype=np.float64) for c in _CSV_COLUMNS]
+    names = csv_columns(ds)
+    cols = [np.asarray(ds[c].values, dtype=np.float64) for c in names]
     with open(path, "w", encoding="utf-8") as fh:
         for key, value in ds.attrs.items():
-            fh.write(f"# {key} = {value!r}\n")
-        fh.write(",".join(_CSV_COLUMNS) + "\n")
+            value = value.item() if isinstance(value, np.generic) else value
+            fh.write(f"# {key} = {jsonio.dumps(value)}\n")
+        fh.write("# units: " + ",".join(str(ds[c].attrs.get("units", "1")) for c in names)
+                 + "\n")
+        fh.write(",".join(names) + "\n")
         np.savetxt(fh, np.column_stack(cols), delimiter=",", fmt="%.17g")

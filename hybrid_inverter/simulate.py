@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from . import checks, droop, engines
+from . import cf, checks, droop, engines
 from . import metrics as metrics_mod
 from . import plant as plant_mod
 from .checks import ArgumentError
@@ -43,6 +43,70 @@ class SimulationResult:
     metrics: dict[str, np.ndarray]
     trace: Any = None
     engine: str = "xla"
+
+    def final_amplitude(self) -> np.ndarray:
+        """The reference's amplitude at the end of each run (under droop, the droop's)."""
+        if "V_m_final" in self.metrics:
+            return np.asarray(self.metrics["V_m_final"])
+        return np.broadcast_to(np.asarray(self.params.reference.V_m, np.float64),
+                               self.params.shape)
+
+    def tracked(self, below: float = 0.01) -> np.ndarray:
+        """Whether each run tracked (status ok, tracking error < ``below`` V_m: a sweep's
+        ``tracked`` with its default ``tracked_below``)."""
+        from .verdict import tracked
+
+        return tracked(self.metrics["status"], self.metrics["tracking_error"],
+                       self.final_amplitude(), below)
+
+    def to_xarray(self, tracked_below: float = 0.01):
+        """The batch's results as an ``xarray.Dataset`` along one dimension ``system``
+        (the batch flattened in C order; ``batch_shape`` in the attributes): every
+        parameter and every metric as a variable with its units, ``tracked`` (with
+        ``tracked_below``) and ``predicted_stable``; ``status``, ``theory_status`` and the
+        verdicts as codes with CF ``flag_values`` / ``flag_meanings``.  The trace, if any,
+        stays in :attr:`trace`."""
+        import xarray as xr
+
+        from .params import PARAMETERS
+
+        shape = self.params.shape
+        size = int(np.prod(shape, dtype=np.int64))
+        data: dict[str, Any] = {}
+        for name, value in self.params.as_dict().items():
+            info = PARAMETERS.get(name)
+            values = np.broadcast_to(np.asarray(value), shape).reshape(size)
+            attrs = {"units": info.unit if info else "", "long_name":
+                     info.description if info else name}
+            if info is not None and info.choices is not None:
+                values = np.asarray([info.choices[int(c)] for c in values])
+                attrs.pop("units")
+            data[name] = ("system", values, attrs)
+        for name, value in self.metrics.items():
+            m = metrics_mod.REGISTRY.get(name)
+            attrs = {"units": m.units, "long_name": m.description} if m else {}
+            data[name] = ("system", np.asarray(value).reshape(size),
+                          {**attrs, **cf.flag_attributes(name)})
+        data["n_steps"] = ("system", np.broadcast_to(np.asarray(self.params.n_steps),
+                                                     shape).reshape(size),
+                           {"units": "1", "long_name": "sampling periods simulated"})
+        data["tracked"] = ("system", self.tracked(tracked_below).reshape(size),
+                           {"long_name": f"status ok and tracking error < {tracked_below:g} "
+                                         "V_m"})
+        ds = xr.Dataset(data, coords={"system": np.arange(size)})
+        ds.attrs.update(cf.global_attributes("hybrid_inverter simulate: results"))
+        ds.attrs.update(batch_shape=list(shape), engine=self.engine,
+                        tracked_below=tracked_below)
+        return ds
+
+    def to_dataframe(self, tracked_below: float = 0.01):
+        """The batch's results as a ``pandas.DataFrame``, a row per system (the batch
+        flattened in C order): the columns of :meth:`to_xarray`, the codes as words
+        (``status`` ``ok``, ``verdict`` ``converged``, ...)."""
+        df = self.to_xarray(tracked_below).to_dataframe()
+        for name in df.columns:
+            df[name] = cf.as_words(name, df[name], missing=None)
+        return df
 
     def summary(self, index=()) -> dict[str, Any]:
         """Metrics and parameters of one system as plain Python values (JSON-ready)."""
@@ -273,6 +337,8 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     else:
         data["time"] = (dims, t, {"units": "s"})
     ds = xr.Dataset(data, coords=coords)
+    ds.attrs.update(cf.global_attributes("hybrid_inverter simulate: trace of the hybrid law "
+                                         "u = -sign(B^T P e)"))
     for name, value in params.as_dict().items():
         if name == "load":
             codes = np.asarray(value).reshape(-1).astype(int)

@@ -417,3 +417,97 @@ def _events(raw_events, axes, fixed):
 def load_spec(path: str | Path, *, overrides: Mapping[str, float] | None = None) -> SweepSpec:
     """Read and validate a TOML sweep spec. Raises SpecError (one line)."""
     return load_toml(path, SpecError, "spec", parse_spec, overrides=overrides)
+
+
+AXIS_SYNTAX = ("NAME=START:STOP:NUM (linear), NAME=START:STOP:NUM:log, or NAME=V1,V2,... "
+               "(the values)")
+
+
+def _cli_number(text: str, where: str) -> float | int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise SpecError(f"{where}: {printable(repr(text), 40)} is not a number") from None
+    return int(value) if value.is_integer() and abs(value) < 2**53 and "." not in text \
+        and "e" not in text.lower() else value
+
+
+def parse_axis(text: str) -> tuple[str, Any]:
+    """``--axis`` text as a spec's axis: its name and the TOML value it stands for
+    (``R=10:200:40`` is ``{ start = 10, stop = 200, num = 40 }``, ``V_m=100:1000:20:log``
+    adds ``scale = "log"``, ``omega=377,754`` is the list ``[377, 754]``; a choice such
+    as ``load=R,RL`` lists names).  Raises SpecError (one line) for text of another form."""
+    name, sep, rest = text.partition("=")
+    name, rest = name.strip(), rest.strip()
+    where = f"--axis {printable(text, 60)}"
+    if not sep or not name or not rest:
+        raise SpecError(f"{where}: expected {AXIS_SYNTAX}")
+    if name not in PARAMETERS and not name.startswith("events."):
+        raise SpecError(f"{where}: unknown parameter {printable(repr(name), 60)}: known "
+                        f"parameters are {known_text()}")
+    info = PARAMETERS.get(name)
+    if ":" in rest:
+        parts = [s.strip() for s in rest.split(":")]
+        if len(parts) not in (3, 4) or (len(parts) == 4 and parts[3] not in ("log", "linear")):
+            raise SpecError(f"{where}: expected {AXIS_SYNTAX}")
+        num = _cli_number(parts[2], f"{where}: NUM")
+        if not isinstance(num, int):
+            raise SpecError(f"{where}: NUM = {parts[2]} must be an integer >= 1")
+        axis: dict[str, Any] = {"start": _cli_number(parts[0], f"{where}: START"),
+                                "stop": _cli_number(parts[1], f"{where}: STOP"), "num": num}
+        if len(parts) == 4 and parts[3] == "log":
+            axis["scale"] = "log"
+        return name, axis
+    items = [s.strip() for s in rest.split(",")]
+    if info is not None and info.choices is not None:
+        return name, items
+    return name, [_cli_number(s, f"{where}: value {i + 1}") for i, s in enumerate(items)]
+
+
+def _fixed_value(name: str, text: str) -> Any:
+    """``--fixed NAME=VALUE`` text as the TOML value (a choice's name, a number, or one
+    number per inverter, comma-separated, for a per-inverter parameter)."""
+    from .params import PER_INVERTER
+
+    where = f"--fixed {name}"
+    info = PARAMETERS.get(name)
+    if info is None:
+        raise SpecError(f"{where}: unknown parameter {printable(repr(name), 60)}: known "
+                        f"parameters are {known_text()}")
+    if info.choices is not None:
+        return text.strip()
+    if "," in text and name in PER_INVERTER:
+        return [_cli_number(s.strip(), where) for s in text.split(",")]
+    return _cli_number(text.strip(), where)
+
+
+def spec_data(base: Mapping[str, Any] | None = None, *, axes: list[str] = (),
+              fixed: list[str] = (), name: str | None = None) -> dict[str, Any]:
+    """A spec's TOML document from the command line: ``base`` (a spec file's, or none)
+    with the ``--axis`` texts (:func:`parse_axis`; an axis of ``base`` of the same name is
+    replaced, a new one follows its axes) and the ``--fixed NAME=VALUE`` texts (replacing
+    an axis or a fixed value of that name).  Validate it with :func:`parse_spec`; write it
+    with :func:`hybrid_inverter._toml.dumps`."""
+    data = {k: (dict(v) if isinstance(v, Mapping) else list(v))
+            for k, v in (base or {}).items()}
+    data.setdefault("sweep", {})
+    if name is not None:
+        data["sweep"]["name"] = name
+    elif not base:
+        data["sweep"]["name"] = "command line"
+    fx = data.setdefault("fixed", {})
+    ax = data.setdefault("axes", {})
+    for text in fixed:
+        key, sep, value = text.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise SpecError(f"--fixed {printable(text, 60)}: expected NAME=VALUE, e.g. "
+                            "--fixed t_end=2")
+        ax.pop(key, None)
+        fx[key] = _fixed_value(key, value)
+    for text in axes:
+        key, value = parse_axis(text)
+        fx.pop(key, None)
+        ax[key] = value
+    order = ["sweep", "fixed", "axes", "metrics", "events"]
+    return {k: data[k] for k in order + [k for k in data if k not in order] if k in data}

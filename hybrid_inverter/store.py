@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from . import jsonio, outputs
+from . import cf, jsonio, outputs
 from ._text import printable
 
 __all__ = ["SweepError", "StoreBusy", "SweepStore", "Verification", "MARKER", "digest"]
@@ -312,10 +312,12 @@ class SweepStore:
         for name, (dtype, fill, units, desc) in variables_of(spec).items():
             group.create_array(name, shape=spec.shape, chunks=chunk, dtype=dtype,
                                fill_value=fill, dimension_names=dims,
-                               attributes={"units": units, "long_name": desc})
+                               attributes={"units": units, "long_name": desc,
+                                           **cf.flag_attributes(name)})
         self.records_path.mkdir(exist_ok=True)
         # last: a group with these attributes is a store whose creation completed
         group.update_attributes({
+            **cf.global_attributes(f"hybrid_inverter sweep: {spec.name or spec.source}"),
             "store_id": store_id,
             "spec": spec.canonical_json(),
             "spec_toml": spec_text,
@@ -328,6 +330,7 @@ class SweepStore:
             "tracked_below": spec.tracked_below,
             "fixed": jsonio.dumps(spec.fixed),
         })
+        self.consolidate()
 
     # -- metadata -------------------------------------------------------------------------
     def group(self, mode: str = "r"):
@@ -339,7 +342,9 @@ class SweepStore:
             raise SweepError(f"{printable(meta)}: missing: the store's metadata is gone; start "
                              "again with --overwrite")
         try:
-            group = zarr.open_group(str(self.zarr_path), mode=mode)
+            # the tool reads every array's own metadata, never the consolidated copy (a
+            # missing or damaged file must be seen)
+            group = zarr.open_group(str(self.zarr_path), mode=mode, use_consolidated=False)
             attrs = dict(group.attrs)
         except Exception as exc:  # noqa: BLE001 - zarr raises many kinds on bad metadata
             raise SweepError(f"{printable(meta)}: corrupt metadata ({printable(exc, 80)}): "
@@ -368,6 +373,20 @@ class SweepStore:
 
     def set_attrs(self, **attrs) -> None:
         self.group("r+").update_attributes(attrs)
+        self.consolidate()
+
+    def consolidate(self) -> None:
+        """Consolidate the metadata (every array's and the group's, in the group's
+        ``zarr.json``), so that ``xr.open_zarr`` reads it in one go without a warning; done
+        after every change of metadata (chunks of data do not change it)."""
+        import warnings
+
+        import zarr
+
+        with warnings.catch_warnings():  # zarr: "not part of the Zarr format 3 spec (yet)"
+            warnings.filterwarnings("ignore", message="Consolidated metadata",
+                                    category=UserWarning)
+            zarr.consolidate_metadata(str(self.zarr_path))
 
     # -- chunks -----------------------------------------------------------------------------
     def recorded(self) -> set[int]:

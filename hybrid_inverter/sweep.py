@@ -18,6 +18,7 @@ writes a store at a time (an advisory lock).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -35,6 +36,8 @@ from .spec import SweepSpec
 from .status import Status
 from .store import MARKER as _MARKER
 from .store import StoreBusy, SweepError, SweepStore
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "VARIABLES",
@@ -72,7 +75,8 @@ _FILL = {"f8": np.nan, "i8": -1, "i1": -1, "bool": False}
 
 def _variables(metrics) -> dict[str, tuple[str, Any, str, str]]:
     return {m.name: (m.dtype, _FILL[m.dtype], m.units, m.description
-                     + (" (-1: not computed)" if m.dtype in ("i1", "i8") else ""))
+                     + (" (-1: not computed)" if m.dtype in ("i1", "i8")
+                        and "not computed" not in m.description else ""))
             for m in metrics}
 
 
@@ -158,7 +162,14 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
                    block_steps: int, progress: Callable[[int], None] | None):
     n = flat.size
     padded = np.concatenate([flat, np.full(pad_to - n, flat[-1])]) if pad_to > n else flat
-    progress = progress if progress is not None else False
+    if progress is None:
+        progress = False
+    else:  # the engines report samples of the batch: as a fraction of the chunk
+        total = max(1, int(np.max(spec.params(padded).n_steps)))
+        report = progress
+
+        def progress(k):
+            report(k / total)
     if spec.events:  # a scheduled run per point; the metrics refer to the final segment
         from .scenario import run_scenario
 
@@ -178,10 +189,9 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     out["n_steps"] = np.asarray(p.run.n_steps)[:n]
     # relative to the reference's amplitude at the end: under droop, the droop's V_m
     V_m = out["V_m_final"] if "V_m_final" in out else np.asarray(p.reference.V_m)[:n]
-    with np.errstate(invalid="ignore"):
-        out["tracked"] = ((out["status"] == Status.OK)
-                          & (out["tracking_error"] < spec.tracked_below * V_m))
-    from .verdict import classify, predict
+    from .verdict import classify, predict, tracked
+
+    out["tracked"] = tracked(out["status"], out["tracking_error"], V_m, spec.tracked_below)
 
     out["verdict"] = classify(out["status"], out["tracking_error"], out["previous_error"],
                               out["fundamental_error"], V_m,
@@ -195,10 +205,14 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
 
 
 def _run_chunk(spec: SweepSpec, path: str, ch: _Chunk, pad_to: int, engine: str,
-               block_steps: int) -> tuple[int, int]:
-    """Compute one chunk, write its region, then record it. Returns (points, steps)."""
+               block_steps: int, progress: Callable[[float], None] | None = None
+               ) -> tuple[int, int]:
+    """Compute one chunk, write its region, then record it. Returns (points, steps).
+    ``progress`` (optional) is told the points' worth of the chunk done as it goes."""
     store = SweepStore(path)
-    values, steps = _chunk_metrics(spec, ch.flat, pad_to, engine, block_steps, None)
+    values, steps = _chunk_metrics(spec, ch.flat, pad_to, engine, block_steps,
+                                   None if progress is None
+                                   else (lambda frac: progress(frac * ch.size)))
     shape = tuple(r.stop - r.start for r in ch.region)
     store.write_chunk(ch.index, ch.region, {k: v.reshape(shape) for k, v in values.items()})
     return ch.size, steps
@@ -240,6 +254,7 @@ class _Progress:
         self.total_points = total_points
         self.points = done_points
         self.session_points = 0
+        self.partial, self.shown = 0.0, 0  # of the chunk in flight: done, on the bar
         self.steps = 0
         self.t0 = time.perf_counter()
         self.last = 0.0
@@ -250,25 +265,43 @@ class _Progress:
             self.bar = tqdm(total=total_points, initial=done_points, unit="pt",
                             desc="sweep", leave=True, dynamic_ncols=True)
 
+    def within(self, points: float) -> None:
+        """The chunk in flight has done ``points`` more points' worth of its samples."""
+        self.partial += points
+        if self.bar is not None:  # whole points (tqdm shows a float count with decimals)
+            whole = int(self.partial) - self.shown
+            if whole > 0:
+                self.shown += whole
+                self.bar.update(whole)
+        elif not self.silent:
+            self._line(final=False)
+
     def chunk_done(self, points: int, steps: int) -> None:
         self.points += points
         self.steps += steps
+        self.session_points += points
         rate = self.steps / max(1e-9, time.perf_counter() - self.t0)
         if self.bar is not None:
             self.bar.set_postfix_str(f"{rate:.3g} system-steps/s", refresh=False)
-            self.bar.update(points)
-            return
-        if self.silent:
-            return
+            self.bar.update(points - self.shown)
+        self.partial, self.shown = 0.0, 0
+        if self.bar is None and not self.silent:
+            self._line(final=self.points == self.total_points, rate=rate)
+
+    def _line(self, final: bool, rate: float | None = None) -> None:
+        """A plain progress line, at most every 10 s (and at the end)."""
         now = time.perf_counter() - self.t0
-        self.session_points += points
-        if now - self.last >= 10.0 or self.points == self.total_points:
-            self.last = now
-            left = self.total_points - self.points
-            eta = left * now / max(1, self.session_points)
-            print(f"sweep: {self.points:,}/{self.total_points:,} points, "
-                  f"{rate:.3g} system-steps/s, {now:.0f} s elapsed" +
-                  (f", ETA {eta:.0f} s" if left else ""), file=sys.stderr, flush=True)
+        if not final and now - self.last < 10.0:
+            return
+        self.last = now
+        points = self.points + self.partial
+        session = self.session_points + self.partial
+        left = self.total_points - points
+        eta = left * now / max(1e-9, session)
+        print(f"sweep: {int(points):,}/{self.total_points:,} points"
+              + (f", {rate:.3g} system-steps/s" if rate is not None else "")
+              + f", {now:.0f} s elapsed" + (f", ETA {eta:.0f} s" if left > 0 else ""),
+              file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:
@@ -380,11 +413,18 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
     done_points = sum(ch.size for ch in chunks if ch.index in done)
     if stop_after_chunks is not None:
         todo = todo[:stop_after_chunks]
+    log.info("%s: %d chunk(s) of up to %s points: %d stored and verified, %d damaged, "
+             "%d to compute (engine %s)", store.shown, len(chunks), f"{pad_to:,}", len(done),
+             len(check.bad), len(todo), used)
     bar = _Progress(spec.n_points, done_points, progress)
     try:
         if executor == "local":
             for ch in todo:
-                bar.chunk_done(*_run_chunk(spec, str(store.path), ch, pad_to, used, block_steps))
+                t0 = time.perf_counter()
+                bar.chunk_done(*_run_chunk(spec, str(store.path), ch, pad_to, used, block_steps,
+                                           bar.within))
+                log.info("chunk %d: %s point(s) computed and stored in %.2f s", ch.index,
+                         f"{ch.size:,}", time.perf_counter() - t0)
         else:
             _run_dask(spec, store, todo, pad_to, used, block_steps, bar, scheduler, workers)
     finally:
@@ -392,7 +432,8 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
     done = done | {ch.index for ch in todo}
     complete = len(done) == len(chunks)
     summary: dict[str, Any] = {"complete": complete, "n_points": spec.n_points,
-                               "n_chunks": len(chunks), "engine": used,
+                               "n_chunks": len(chunks), "computed_chunks": len(todo),
+                               "engine": used,
                                "recomputed_chunks": sorted(check.bad),
                                "coordinates_rewritten": check.coordinates_rewritten}
     if complete:
@@ -445,6 +486,58 @@ def open_sweep(path: str | os.PathLike):
     return store.load_all()
 
 
+#: ``export``'s table formats (file suffixes).
+EXPORT_FORMATS = ("csv", "parquet")
+
+
+def metrics_table(ds):
+    """A store's results as a ``pandas.DataFrame``: a row per grid point (C order), the
+    axes first, then every variable; the status and verdict codes as words (``ok``,
+    ``converged``, ...; ``not_computed`` where a point is not computed yet)."""
+    from . import cf
+
+    dims = list(ds["status"].dims)
+    df = ds.drop_attrs(deep=True).to_dataframe().reset_index()[
+        dims + sorted(ds.data_vars)]
+    for name in df.columns:
+        df[name] = cf.as_words(name, df[name])
+    return df
+
+
+def export_store(path: str | os.PathLike, out: str | os.PathLike, fmt: str) -> int:
+    """Write a store's :func:`metrics_table` to ``out`` as ``fmt`` (csv or parquet; the
+    store's attributes as ``#`` lines of a CSV, as the file's metadata in Parquet).
+    Returns the rows written.  Raises SweepError (not a store, parquet without pyarrow)."""
+    from . import outputs
+
+    if fmt not in EXPORT_FORMATS:
+        raise SweepError(f"--format {printable(fmt, 20)}: must be one of "
+                         f"{', '.join(EXPORT_FORMATS)}")
+    if fmt == "parquet":
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise SweepError("--format parquet needs pyarrow (pip install "
+                             "'hybrid_inverter[parquet]' or pip install pyarrow)") from None
+    ds = open_sweep(path)
+    df = metrics_table(ds)
+    attrs = {k: (v if isinstance(v, str) else jsonio.dumps(v)) for k, v in ds.attrs.items()}
+
+    def write(tmp) -> None:
+        if fmt == "parquet":
+            df.attrs.update(attrs)  # pandas keeps DataFrame.attrs in the Parquet metadata
+            df.to_parquet(tmp, index=False)
+            return
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            for key in ("Conventions", "title", "history", "source", "spec"):
+                if key in attrs:
+                    fh.write(f"# {key} = {jsonio.dumps(attrs[key])}\n")
+            df.to_csv(fh, index=False, float_format="%.17g")
+
+    outputs.write_file(out, write, "--out")
+    return len(df)
+
+
 def _first_false(mask: np.ndarray, axis: int) -> np.ndarray:
     """Index of the first False along ``axis`` after at least one True; -1 if none."""
     m = np.moveaxis(mask, axis, -1)
@@ -478,7 +571,6 @@ def _predicted_crossing(margin: np.ndarray, values: np.ndarray, axis: int
 
 def agreement(ds) -> dict[str, Any]:
     """Theorem 1 against the simulation: a confusion matrix and boundaries per grid line."""
-    from .status import Status
 
     pred = np.asarray(ds["predicted_stable"].values, bool)
     tracked = np.asarray(ds["tracked"].values, bool)

@@ -50,6 +50,17 @@ class Verdict(IntEnum):
         return ", ".join(f"{v.value} {v.label}" for v in cls) + f", {NOT_COMPUTED} not computed"
 
 
+def tracked(status, tracking_error, V_m, below: float = CONVERGED_BELOW) -> np.ndarray:
+    """Whether each run tracked: status ok and tracking error < ``below`` V_m (V_m the
+    reference's amplitude at the end: under droop, the droop's)."""
+    from .status import Status
+
+    with np.errstate(invalid="ignore"):
+        return ((np.asarray(status) == Status.OK)
+                & (np.asarray(tracking_error, np.float64)
+                   < below * np.asarray(V_m, np.float64)))
+
+
 def classify(status, tracking_error, previous_error, fundamental_error, V_m, *,
              converged_below: float = CONVERGED_BELOW, lost_above: float = LOST_ABOVE,
              growth: float = GROWTH) -> np.ndarray:

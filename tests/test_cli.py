@@ -48,11 +48,34 @@ def test_json_output_and_csv_trace(tmp_path):
     assert data["R"] == 60.0 and data["R_hat"] == 60.0 and data["status"] == "ok"
     lines = (tmp_path / "out" / "tr.csv").read_text().splitlines()
     header = [ln for ln in lines if not ln.startswith("#")][0]
-    assert header == "t,v_C,i_L,v_C_ref,i_L_ref,u"
-    assert "# R = 60.0" in lines
+    assert header == "t,k,v_C,i_L,v_C_ref,i_L_ref,u"
+    assert "# R = 60.0" in lines and "# Conventions = \"CF-1.10\"" in lines
+    assert "# units: s,1,V,A,V,A,1" in lines
     rows = [ln for ln in lines if not ln.startswith("#")][1:]
     assert len(rows) == 20_000 // 10 + 1
     assert (tmp_path / "out" / "simulate.png").exists()
+
+
+def test_csv_trace_has_every_variable_of_the_netcdf_and_json_attributes(tmp_path):
+    import xarray as xr
+
+    out = tmp_path / "out"
+    args = ("simulate", "--set", "t_end=0.02", "--set", "k_p=1e-4", "--out-dir", str(out),
+            "--no-figure", "--save-every", "100")
+    assert run(*args, "--out", "tr.nc").returncode == 0
+    proc = run(*args, "--out", "tr.csv")
+    assert proc.returncode == 0, proc.stderr
+    ds = xr.load_dataset(out / "tr.nc")
+    lines = (out / "tr.csv").read_text().splitlines()
+    attrs = {ln[2:].split(" = ", 1)[0]: json.loads(ln.split(" = ", 1)[1])
+             for ln in lines if ln.startswith("# ") and " = " in ln}
+    assert attrs["k_p"] == 1e-4 and attrs["source"].startswith("hybrid_inverter ")
+    header = [ln for ln in lines if not ln.startswith("#")][0].split(",")
+    assert set(ds.data_vars) <= set(header) and "omega_ref" in header and "P" in header
+    skip = sum(ln.startswith("#") for ln in lines)
+    table = np.genfromtxt(out / "tr.csv", delimiter=",", skip_header=skip, names=True)
+    for name in ds.data_vars:
+        np.testing.assert_array_equal(table[name], ds[name].values.astype(np.float64))
 
 
 @pytest.mark.parametrize(

@@ -368,3 +368,159 @@ def test_bad_event_sweeps(data, fragment):
     with pytest.raises(SpecError) as info:
         parse_spec({"fixed": {"t_end": 1.0}, **data})
     assert fragment in str(info.value)
+
+
+def test_axes_from_the_command_line_equal_the_spec_they_save(tmp_path):
+    import tomllib
+
+    from hybrid_inverter import _toml
+    from hybrid_inverter.spec import parse_spec, spec_data
+
+    out, saved = tmp_path / "cli", tmp_path / "cli.toml"
+    proc = run_cli("sweep", "--axis", "R=10:200:3", "--axis", "V_m=100:1000:2:log",
+                   "--axis", "load=R,RL", "--fixed", "t_end=0.002", "--out", str(out),
+                   "--save-spec", str(saved), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert "12 points (3 R x 2 V_m x 2 load)" in proc.stdout
+    text = saved.read_text()
+    assert 'V_m = { start = 100, stop = 1000, num = 2, scale = "log" }' in text
+    again = run_cli("sweep", str(saved), "--out", str(tmp_path / "file"))
+    assert again.returncode == 0, again.stderr
+    a, b = open_sweep(out), open_sweep(tmp_path / "file")
+    assert a.attrs["spec"] == b.attrs["spec"]
+    np.testing.assert_array_equal(a["tracking_error"].values, b["tracking_error"].values)
+    np.testing.assert_allclose(a["V_m"].values, np.geomspace(100, 1000, 2))
+    # a shipped spec with an axis replaced, one added and a fixed value: the TOML written
+    # reads back as the same document
+    data = spec_data(tomllib.loads(Path(_toml.resolve("quick", "spec")).read_text()),
+                     axes=["omega=377,754", "R=20:40:3"], fixed=["t_end=0.5"])
+    assert list(data["axes"]) == ["V_m", "omega", "R"] and data["fixed"]["t_end"] == 0.5
+    assert tomllib.loads(_toml.dumps(data)) == data
+    spec = parse_spec(data)
+    assert spec.shape == (12, 2, 3)
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--axis", "R"], "--axis R: expected NAME=START:STOP:NUM"),
+    (["--axis", "R=1:2:3.5"], "NUM = 3.5 must be an integer"),
+    (["--axis", "nope=1:2:3"], "unknown parameter 'nope'"),
+    (["--axis", "R=1,x"], "value 2: 'x' is not a number"),
+    (["--axis", "R=-1:2:3"], "axes.R: R = -1"),
+    (["--fixed", "t_end=1"], "give the grid's axes"),
+    (["--axis", "R=1:2:3", "--fixed", "load=RX"], "load = 'RX' is unknown"),
+])
+def test_bad_command_line_axes_are_one_line_errors(tmp_path, args, fragment):
+    proc = run_cli("sweep", *args, "--out", str(tmp_path / "r"), "--save-spec",
+                   str(tmp_path / "s.toml"))
+    assert proc.returncode == 2
+    assert fragment in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s.toml").exists()
+
+
+def test_save_spec_never_overwrites_a_file_it_did_not_write(tmp_path):
+    mine = tmp_path / "mine.toml"
+    mine.write_text("# my notes\n")
+    proc = run_cli("sweep", "--axis", "R=10:20:2", "--save-spec", str(mine))
+    assert proc.returncode == 2 and "was not written by hybrid-inverter" in proc.stderr
+    assert mine.read_text() == "# my notes\n"
+
+
+def test_progress_advances_within_a_chunk(tmp_path, monkeypatch):
+    import hybrid_inverter.sweep as sweep_mod
+    from hybrid_inverter.spec import parse_spec
+
+    spec = parse_spec({"fixed": {"t_end": 0.02}, "axes": {"R": [20.0, 40.0, 60.0]}})
+    seen = []
+
+    class Spy(sweep_mod._Progress):
+        def within(self, points):
+            seen.append(points)
+            super().within(points)
+
+    monkeypatch.setattr(sweep_mod, "_Progress", Spy)
+    sweep_mod.run_sweep(spec, tmp_path / "r", progress=False, block_steps=2000)
+    # one chunk of 3 points, 20,000 samples in blocks of 2,000: reports adding up to it
+    assert len(seen) >= 10 and abs(sum(seen) - 3.0) < 1e-9
+
+
+def test_quiet_verbose_and_a_rerun_that_finds_everything_done(tmp_path):
+    out = str(tmp_path / "r")
+    args = ("sweep", "--axis", "R=20,40", "--fixed", "t_end=0.002", "--out", out)
+    quiet = run_cli("-q", *args)
+    assert quiet.returncode == 0 and quiet.stdout == "" and quiet.stderr == ""
+    again = run_cli(*args, "-v")
+    assert again.returncode == 0, again.stderr
+    assert "was already computed and verified: nothing to run" in again.stdout
+    assert "1 stored and verified, 0 damaged, 0 to compute" in again.stderr
+    as_json = run_cli(*args, "-q", "--json")  # what --json asks for is still printed
+    assert json.loads(as_json.stdout)["computed_chunks"] == 0
+    both = run_cli(*args, "-q", "-v")
+    assert both.returncode == 2 and "not allowed with argument" in both.stderr
+
+
+def test_store_has_cf_attributes_flags_and_consolidated_metadata(tmp_path):
+    import warnings
+
+    import xarray as xr
+
+    out = tmp_path / "r"
+    proc = run_cli("sweep", "--axis", "R=20,40", "--fixed", "t_end=0.002", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "unconsolidated metadata" warning
+        ds = xr.open_zarr(out / "results.zarr")
+    assert ds.attrs["Conventions"] == "CF-1.10" and "sweep" in ds.attrs["title"]
+    assert ds.attrs["history"].endswith(f"hybrid-inverter sweep --axis R=20,40 --fixed "
+                                        f"t_end=0.002 --out {out}")
+    assert ds.attrs["source"].startswith("hybrid_inverter ")
+    assert ds["status"].attrs["flag_values"][:2] == [-1, 0]
+    assert ds["status"].attrs["flag_meanings"].split()[:3] == ["not_computed", "ok",
+                                                               "non_finite"]
+    assert ds["verdict"].attrs["flag_meanings"] == "not_computed converged bounded lost"
+    assert bool(ds.attrs["complete"])  # the attributes set at the end are consolidated too
+
+
+def test_export_csv_and_parquet_tables_of_a_store(tmp_path):
+    import pandas as pd
+
+    out = tmp_path / "r"
+    assert run_cli("sweep", "--axis", "R=20,40", "--axis", "V_m=100,200,300", "--fixed",
+                   "t_end=0.002", "--out", str(out)).returncode == 0
+    ds = open_sweep(out)
+    proc = run_cli("export", str(out))
+    assert proc.returncode == 0 and "6 rows" in proc.stdout, proc.stderr
+    table = pd.read_csv(out / "metrics.csv", comment="#")
+    assert list(table.columns[:2]) == ["R", "V_m"] and len(table) == 6
+    assert set(table["status"]) == {"ok"}
+    np.testing.assert_array_equal(table["tracking_error"].to_numpy(),
+                                  ds["tracking_error"].values.reshape(-1))
+    assert run_cli("export", str(out), "--out", str(tmp_path / "t.parquet")).returncode == 0
+    pq = pd.read_parquet(tmp_path / "t.parquet")
+    np.testing.assert_array_equal(pq["switchings"].to_numpy(),
+                                  ds["switchings"].values.reshape(-1))
+    assert pq.attrs["Conventions"] == "CF-1.10"
+    bad = run_cli("export", str(out), "--out", str(tmp_path / "t.txt"))
+    assert bad.returncode == 2 and "must end in .csv" in bad.stderr
+    again = run_cli("export", str(out))  # its own file: replaced; a user's: refused
+    assert again.returncode == 0
+    (tmp_path / "mine.csv").write_text("x\n")
+    refused = run_cli("export", str(out), "--out", str(tmp_path / "mine.csv"))
+    assert refused.returncode == 2 and (tmp_path / "mine.csv").read_text() == "x\n"
+
+
+def test_results_as_an_xarray_dataset_and_a_dataframe():
+    from hybrid_inverter import Params, simulate
+
+    r = simulate(Params.create(R=[[20.0], [50.0]], V_m=[177.0, 900.0], t_end=0.02))
+    ds = r.to_xarray()
+    assert ds.sizes["system"] == 4 and ds.attrs["batch_shape"] == [2, 2]
+    np.testing.assert_array_equal(ds["R"].values, [20.0, 20.0, 50.0, 50.0])
+    np.testing.assert_array_equal(ds["tracking_error"].values,
+                                  r.metrics["tracking_error"].reshape(-1))
+    assert ds["tracking_error"].attrs["units"] == "V" and ds["load"].values[0] == "R"
+    np.testing.assert_array_equal(ds["tracked"].values, r.tracked().reshape(-1))
+    assert "predicted_stable" in ds and ds["status"].attrs["flag_values"][0] == -1
+    df = r.to_dataframe(tracked_below=0.5)
+    assert len(df) == 4 and set(df["status"]) == {"ok"}
+    assert list(df["tracked"]) == list(r.tracked(0.5).reshape(-1))
+    assert list(df["verdict"])[0] in ("converged", "bounded", "lost")

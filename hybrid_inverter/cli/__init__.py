@@ -34,7 +34,41 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for group in GROUPS:
         group.register(sub)
+    # -q / -v before the command or after it (a command's own default must not reset the
+    # main parser's value: SUPPRESS)
+    for p, default in [(parser, None)] + [(c, argparse.SUPPRESS) for c in sub.choices.values()]:
+        group = p.add_mutually_exclusive_group()
+        group.add_argument("-q", "--quiet", action="store_true",
+                           default=False if default is None else default,
+                           help="print nothing but errors and warnings (and what --json "
+                                "asks for); no progress bar")
+        group.add_argument("-v", "--verbose", action="count",
+                           default=0 if default is None else default,
+                           help="say what is done on the way (chunks, engines, caches) on "
+                                "stderr; -vv for more")
     return parser
+
+
+def _configure_output(args) -> None:
+    """-q / -v: the package's log level (its messages go to stderr, one line each), and
+    under -q no progress bar and no standard output unless --json asked for it."""
+    import logging
+
+    log = logging.getLogger("hybrid_inverter")
+    if not any(getattr(h, "_hybrid_inverter_cli", False) for h in log.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter(f"{PROG}: %(message)s"))
+        handler._hybrid_inverter_cli = True
+        log.addHandler(handler)
+        log.propagate = False
+    verbose, quiet = getattr(args, "verbose", 0), getattr(args, "quiet", False)
+    log.setLevel(logging.ERROR if quiet else logging.WARNING if not verbose
+                 else logging.INFO if verbose == 1 else logging.DEBUG)
+    if quiet:
+        if hasattr(args, "progress"):
+            args.progress = False
+        if not getattr(args, "json", False):
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - restored by main
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,13 +79,23 @@ def main(argv: list[str] | None = None) -> int:
     # reported in one line) its sibling reads are dropped at exit, and asyncio would log
     # "Task was destroyed but it is pending!" for each of them
     logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    from .. import cf
+
     parser = build_parser()
+    cf.set_command(list(sys.argv[1:] if argv is None else argv))
     try:
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return 2
-        return args.func(args)
+        stdout = sys.stdout
+        _configure_output(args)
+        try:
+            return args.func(args)
+        finally:
+            if sys.stdout is not stdout:
+                sys.stdout.close()
+                sys.stdout = stdout
     except (UsageError, ParameterError, ValueError) as exc:  # incl. Spec/Scenario errors
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2

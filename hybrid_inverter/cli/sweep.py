@@ -23,6 +23,8 @@ examples:
   {PROG} sweep sweeps/fig5_top.toml --out runs/fig5_top --set t_end=2
   {PROG} sweep sweeps/map_vm_omega.toml --out runs/vm_omega --executor dask --workers 4
   {PROG} sweep quick --out runs/quick          # a shipped spec by name, from any folder
+  {PROG} sweep --axis R=10:200:40 --axis V_m=100:1000:20:log --fixed t_end=2 --out runs/x
+  {PROG} sweep quick --axis R=20,50 --save-spec quick_r.toml   # write the TOML only
   {PROG} sweep --verify runs/quick
   {PROG} sweep --resume runs/quick
   {PROG} plot runs/quick
@@ -60,6 +62,16 @@ def register(sub) -> None:
                     help="resume a store with the spec it was made from (no SPEC needed)")
     sw.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a fixed value of the spec (repeatable)")
+    sw.add_argument("--axis", action="append", default=[], metavar="NAME=RANGE",
+                    help="an axis of the grid (repeatable, in the order of the dimensions): "
+                         "NAME=START:STOP:NUM, NAME=START:STOP:NUM:log or NAME=V1,V2,...; "
+                         "with SPEC it replaces the spec's axis of that name or adds one")
+    sw.add_argument("--fixed", action="append", default=[], metavar="NAME=VALUE",
+                    help="a fixed value (repeatable; a per-inverter one as V1,V2,...); with "
+                         "SPEC it replaces the spec's value or axis of that name")
+    sw.add_argument("--name", default=None, help="the sweep's name (in its store and figures)")
+    sw.add_argument("--save-spec", default=None, metavar="FILE",
+                    help="write the equivalent TOML spec to FILE (without --out: only that)")
     sw.add_argument("--overwrite", action="store_true",
                     help="replace an existing store (even one from another spec); only a "
                          "store or an empty folder is ever replaced, nothing else")
@@ -97,19 +109,61 @@ def register(sub) -> None:
                     help="the error of the Pareto front (default tracking_error)")
     pl.set_defaults(func=_cmd_plot)
 
+    ex = sub.add_parser("export", help="write a sweep store's results as a CSV or Parquet "
+                        "table", description=EXPORT_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ex.add_argument("store", metavar="DIR", help="a sweep store written by 'sweep'")
+    ex.add_argument("--format", default=None, choices=["csv", "parquet"],
+                    help="table format (default: from --out's suffix, else csv)")
+    ex.add_argument("--out", default=None, metavar="FILE",
+                    help="the table (default DIR/metrics.csv or DIR/metrics.parquet)")
+    ex.set_defaults(func=_cmd_export)
 
-def _cmd_sweep(args) -> int:
-    from .. import _toml
-    from .. import spec as spec_mod
+
+EXPORT_HELP = f"""\
+Write a sweep store's results as a table: a row per grid point (C order), the axes first,
+then every stored variable; status and verdicts as words (ok, converged, ...;
+not_computed for a point not computed yet).  CSV (17 significant digits, the store's
+title, history, source and spec as '#' lines) or Parquet (needs pyarrow; the store's
+attributes in the file's metadata).
+
+examples:
+  {PROG} export runs/quick                          # runs/quick/metrics.csv
+  {PROG} export runs/quick --format parquet --out quick.parquet
+"""
+
+
+def _cmd_export(args) -> int:
     from .. import sweep as sweep_mod
 
-    modes = [m for m, v in (("SPEC --out DIR", args.spec), ("--verify", args.verify),
+    fmt = args.format
+    if fmt is None:
+        suffix = Path(args.out).suffix.lower().lstrip(".") if args.out else ""
+        fmt = suffix if suffix in sweep_mod.EXPORT_FORMATS else "csv"
+    out = Path(args.out) if args.out else Path(args.store) / f"metrics.{fmt}"
+    if out.suffix.lower() != f".{fmt}":
+        raise UsageError(f"--out {printable(out)}: a {fmt} table must end in .{fmt}")
+    outputs.check_target(out, "--out")
+    rows = sweep_mod.export_store(args.store, out, fmt)
+    print(f"wrote {printable(out)} ({rows:,} rows)")
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from .. import sweep as sweep_mod
+
+    built = bool(args.axis or args.fixed or args.name is not None or args.save_spec)
+    new_run = args.spec is not None or built
+    modes = [m for m, v in (("SPEC --out DIR", new_run or None), ("--verify", args.verify),
                             ("--resume", args.resume)) if v is not None]
-    if args.spec is not None and args.out is None:
-        raise UsageError("SPEC needs --out DIR, the result store (see --help)")
-    if len(modes) != 1 or (args.out is not None and args.spec is None):
-        raise UsageError("give one of: SPEC --out DIR, --verify STORE, --resume STORE "
+    if len(modes) != 1 or (args.out is not None and not new_run):
+        raise UsageError("give one of: SPEC --out DIR, --axis ... --out DIR, --verify STORE, "
+                         "--resume STORE (see --help)")
+    if args.spec is None and built and not args.axis:
+        raise UsageError("without SPEC, give the grid's axes: --axis NAME=START:STOP:NUM "
                          "(see --help)")
+    if new_run and args.out is None and args.save_spec is None:
+        raise UsageError("SPEC needs --out DIR, the result store (see --help)")
     if args.verify is not None:
         return _verify(args.verify, args.json)
     overrides = parse_sets(args.set)
@@ -132,8 +186,12 @@ def _cmd_sweep(args) -> int:
         text, engine = attrs.get("spec_toml", ""), args.engine or attrs["engine"]
     else:
         out = args.out
-        spec = spec_mod.load_spec(args.spec, overrides=overrides)
-        text = _toml.resolve(args.spec, "spec").read_text(encoding="utf-8")
+        spec, text = _new_spec(args, overrides)
+        if args.save_spec is not None:
+            outputs.write_text(args.save_spec, text, "--save-spec")
+            print(f"wrote {printable(args.save_spec)}")
+            if out is None:
+                return 0
         engine = args.engine or "auto"
     t0 = time.perf_counter()
     try:
@@ -155,6 +213,39 @@ def _cmd_sweep(args) -> int:
         return 0
     _print_agreement(summary, spec, out, elapsed)
     return 0
+
+
+def _new_spec(args, overrides):
+    """The spec of a new run and its TOML text: SPEC as written, or the document built
+    from SPEC (if any) and --axis, --fixed, --name (:func:`hybrid_inverter.spec.spec_data`)."""
+    from .. import _toml
+    from .. import spec as spec_mod
+
+    if not (args.axis or args.fixed or args.name is not None):
+        spec = spec_mod.load_spec(args.spec, overrides=overrides)
+        return spec, _toml.resolve(args.spec, "spec").read_text(encoding="utf-8")
+    base, source = None, "command line"
+    if args.spec is not None:
+        path = _toml.resolve(args.spec, "spec")
+        base, source = _toml.read_toml(path, spec_mod.SpecError, "spec"), str(path)
+    data = spec_mod.spec_data(base, axes=args.axis, fixed=args.fixed, name=args.name)
+    try:
+        spec = spec_mod.parse_spec(data, overrides=overrides, source=source)
+    except spec_mod.SpecError as exc:
+        raise spec_mod.SpecError(f"{printable(source)}: {exc}") from None
+    if overrides:  # --set values join the fixed ones in the text written
+        data["fixed"].update({k: _fixed_text(k, v) for k, v in overrides.items()})
+    header = (f"Written by {PROG} sweep from "
+              + (f"{printable(args.spec)} with " if args.spec else "")
+              + "the command line.")
+    return spec, _toml.dumps(data, header=header)
+
+
+def _fixed_text(name: str, value: float):
+    from ..params import PARAMETERS
+
+    info = PARAMETERS[name]
+    return info.choices[int(value)] if info.choices is not None else value
 
 
 def _verify(path, as_json: bool) -> int:
@@ -207,6 +298,9 @@ def _print_verdicts(v: dict | None, spec) -> None:
 
 def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
     conf = summary["agreement"]["confusion"]
+    if summary.get("computed_chunks") == 0 and not summary["recomputed_chunks"]:
+        print(f"every one of the {summary['n_chunks']} chunk(s) of {printable(out)} was already "
+              "computed and verified: nothing to run (the summary is the store's)")
     print(f"sweep {printable(spec.name or spec.source, 80)}: {summary['n_points']:,} points "
           f"({' x '.join(f'{n} {k}' for k, n in zip(spec.axes, spec.shape, strict=True))}) "
           f"in {elapsed:.1f} s, engine {summary['engine']}, results in {printable(out)}")
