@@ -156,6 +156,12 @@ def _predicted_verdict(rows, ctx):
     return predict(ctx["margin_sampled"], ctx["error_sampled"], ctx["V_m"])
 
 
+def _decay_rate(rows, ctx):
+    """-ln(e_last / e_prev) over one reference period, per second."""
+    period = ctx["n_win"] / ctx["f_s"]
+    return -np.log(ctx["tracking_error"] / ctx["previous_error"]) / period
+
+
 def _rms(rows, ctx):
     return np.sqrt(rows["err_sq"] / ctx["n_win"])
 
@@ -168,6 +174,11 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "last (NaN if the run is shorter than two periods): with tracking_error, whether "
            "the error still grows", rows=("err_prev",), init=(0.0,), window="previous",
            update=max_abs_error("err_prev"), result=_previous),
+    Metric("error_decay_rate", "1/s", "decay rate of the per-period error envelope, "
+           "-ln(tracking_error / previous_error) / T over the last two reference periods: "
+           "> 0 the error still shrinks (as exp(-rate t): converging, if slowly), about 0 "
+           "it holds, < 0 it grows; NaN if shorter than two periods",
+           needs=("tracking_error", "previous_error"), result=_decay_rate),
     Metric("rms_error", "V", "RMS of v_C - v_C_ref over the last reference period",
            rows=("err_sq",), init=(0.0,), window=True, update=_err_sq, result=_rms),
     Metric("thd", "1", "THD_F of v_C over the last reference period: the RMS of everything "

@@ -402,6 +402,7 @@ class Design:
     g: np.ndarray  # S + (N, n): inverter q's sigma_q = g_q x - h_q z
     h: np.ndarray  # S + (N, 2)
     pi_iL: np.ndarray  # S + (2,): the first inverter's i_L row of its model's Pi
+    Pi: np.ndarray  # S + (n, 2): the whole circuit's, on the controller's model (shares s)
     model_status: np.ndarray  # S: whether every controller exists
     margin: np.ndarray  # S: max_q V_m ||Gamma_q|| of the plant (centralised), else NaN
     theory_status: np.ndarray  # S
@@ -474,7 +475,7 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
                 pi_iL[dec] = one.Pi[dec, 1, :]
             model_status[dec] = np.where(model_status[dec] != Status.OK, model_status[dec],
                                          one.status[dec])
-    return Design(circ, g, h, pi_iL, model_status, margin, theory_status)
+    return Design(circ, g, h, pi_iL, sol_h.Pi, model_status, margin, theory_status)
 
 
 def is_parallel(p) -> bool:

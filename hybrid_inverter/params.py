@@ -154,6 +154,10 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("i_L0", "run", 0.0, "A", "initial inductor current", None),
         ParamInfo("i_o0", "run", 0.0, "A", "initial current of the load's inductor L_o "
                   "(RL, RLC)", None),
+        ParamInfo("start", "run", 0.0, "", "initial state: given (v_C0, i_L0, i_o0) or "
+                  "reference (x(0) = Pi z(0), the steady state of the ideal law on the "
+                  "controller's model: on the reference from the first sample)", None,
+                  choices=("given", "reference")),
         # sampled law variants (hybrid_inverter.law), all off by default
         ParamInfo("delay", "law", 0.0, "samples", "control delay: u acts on the measurement "
                   "of this many samples ago", 0.0, strict=False, integer=True),
@@ -554,16 +558,19 @@ class Law:
 @_pytree
 @dataclass(frozen=True)
 class RunSettings:
-    """Sampling rate f_s (Hz), horizon t_end (s) and the initial state v_C0 (V), i_L0 (A)."""
+    """Sampling rate f_s (Hz), horizon t_end (s), the initial state v_C0 (V), i_L0 (A),
+    i_o0 (A), and ``start``: 0 that state, 1 the reference's steady state x(0) = Pi z(0)."""
 
     f_s: Any
     t_end: Any
     v_C0: Any
     i_L0: Any
     i_o0: Any
+    start: Any = 0.0
 
     @classmethod
-    def create(cls, f_s=1e6, t_end=4.0, v_C0=70.0, i_L0=0.0, i_o0=0.0) -> RunSettings:
+    def create(cls, f_s=1e6, t_end=4.0, v_C0=70.0, i_L0=0.0, i_o0=0.0,
+               start=0.0) -> RunSettings:
         """Validated run settings (Fig. 3 defaults). Raises ParameterError."""
         f_s, t_end = _check("f_s", f_s), _check("t_end", t_end)
         n = np.rint(np.asarray(t_end) * np.asarray(f_s))
@@ -579,7 +586,7 @@ class RunSettings:
                                      located=f"t_end = {te:g} s at f_s = {fs:g} Hz"
                                              f"{_located(idx)} {tail}")
         return cls(f_s=f_s, t_end=t_end, v_C0=_check("v_C0", v_C0), i_L0=_check("i_L0", i_L0),
-                   i_o0=_check("i_o0", i_o0))
+                   i_o0=_check("i_o0", i_o0), start=_check("start", start))
 
     @property
     def n_steps(self) -> np.ndarray:
@@ -755,7 +762,7 @@ class Params:
                                             est_periods=pick("est_periods"))
         law = Law.create(**{n: pick(n) for n, p in PARAMETERS.items() if p.record == "law"})
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
-                                 i_L0=pick("i_L0"), i_o0=pick("i_o0"))
+                                 i_L0=pick("i_L0"), i_o0=pick("i_o0"), start=pick("start"))
         droop = None
         parallel_on = any(name in given for name in PARALLEL_PARAMETERS)
         power_share = _power_shares(given, pick, reference, plant) if parallel_on else None

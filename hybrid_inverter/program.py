@@ -179,6 +179,11 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             X[f"x{layout.voltage_row(q)}"] = np.where(counts > q, p.run.v_C0, 0.0)
     if layout.lines:  # the RLC load's own node starts at v_C0 (lines start at 0 A)
         X[f"x{layout.load_voltage_row}"] = np.array(p.run.v_C0, np.float64)
+    on_ref = np.asarray(p.run.start) == 1  # x(0) = Pi z(0), z(0) = (0, V_m)
+    if np.any(on_ref):
+        for r in range(ns):
+            X[f"x{r}"] = np.where(on_ref, f.pi[:, r, 1] * V_m, X[f"x{r}"])
+    if layout.lines:
         f.mirror_initial(X)
     X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "h2": h[:, 0, 1]})
     for name in layout.metrics:
@@ -244,6 +249,7 @@ class _Fill:
     g: np.ndarray
     h: np.ndarray
     pi_iL: np.ndarray
+    pi: np.ndarray  # (systems, n, 2): the controller model's Pi (x(0) = Pi z(0) starts)
     margin: np.ndarray
     margin_sampled: np.ndarray
     error_sampled: np.ndarray
@@ -259,7 +265,8 @@ class _Fill:
         ns, NQ = layout.n, layout.inverters
         z = np.zeros
         return cls(z((n, ns, ns)), z((n, ns, NQ)), z((n, NQ, ns)), z((n, NQ, 2)), z((n, 2)),
-                   z(n), z(n), z(n), z(n, np.int8), z(n, np.int8), z(n), z(n), z((n, ns)))
+                   z((n, ns, 2)), z(n), z(n), z(n), z(n, np.int8), z(n, np.int8), z(n), z(n),
+                   z((n, ns)))
 
     def mirror(self, idx, row: int, c: np.ndarray) -> None:
         self.mirrors.append((idx, row, c))
@@ -305,6 +312,7 @@ def _build_one(p, load, idx, layout, f: _Fill) -> None:
     model, A_h, B_h, gg, hh = _design(p, load, idx)
     f.g[idx, 0, :m], f.h[idx, 0] = gg, hh
     f.pi_iL[idx] = model.Pi[:, 1, :]
+    f.pi[idx, :m] = model.Pi
     f.model_status[idx] = model.status
     # per system: is the controller's model the plant?
     same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
@@ -374,6 +382,7 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
     c, s = discretize.rotation(np.asarray(sub.reference.omega), dt)
     f.cos[idx], f.sin[idx] = c, s
     f.pi_iL[idx] = d.pi_iL
+    f.pi[ii, pos[None, :, None], np.arange(2)[None, None, :]] = d.Pi
     f.model_status[idx] = d.model_status
     f.margin[idx] = d.margin
     f.theory_status[idx] = d.theory_status
@@ -531,7 +540,8 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     V_m = extra["V_m_final"] if "V_m_final" in extra else np.asarray(p.reference.V_m)
     ctx: dict[str, Any] = {"n_win": (prog.n_end - k_win + 1).astype(np.float64),
                            "n_prev": (k_win - prog.E[K_PREV]).astype(np.float64), "V_m": V_m,
-                           "t_end": np.asarray(p.run.t_end), "v_C": rows["x0"],
+                           "t_end": np.asarray(p.run.t_end), "f_s": np.asarray(p.run.f_s),
+                           "v_C": rows["x0"],
                            "i_L": rows["x1"], "status": status, "margin": margin,
                            "margin_sampled": prog.info["margin_sampled"],
                            "error_sampled": prog.info["error_sampled"],

@@ -137,9 +137,9 @@ class SimulationResult:
         out["n_steps"] = int(np.asarray(self.params.n_steps)[index])
         for name, value in self.params.as_dict().items():
             value = float(np.asarray(value)[index])
-            if name in ("load", "coordination"):  # by name, as given
-                from .params import PARAMETERS
+            from .params import PARAMETERS
 
+            if name in PARAMETERS and PARAMETERS[name].choices is not None:  # by name
                 value = PARAMETERS[name].choices[int(value)]
             out[name] = value
         return out

@@ -435,15 +435,18 @@ def test_a_store_killed_while_being_created_starts_again(tmp_path):
 
 
 def test_a_store_of_the_previous_format_is_refused_with_what_to_do(tmp_path, reference_store):
-    """Format 3 (before the verdict and its metrics) cannot be resumed."""
+    """Format 4 (before error_decay_rate) cannot be resumed."""
+    from hybrid_inverter.store import FORMAT_VERSION
+
     out = tmp_path / "s"
     shutil.copytree(reference_store, out)
     marker = json.loads((out / MARKER).read_text())
-    (out / MARKER).write_text(json.dumps({**marker, "format_version": 3}))
+    (out / MARKER).write_text(json.dumps({**marker, "format_version": FORMAT_VERSION - 1}))
     spec = tmp_path / "s.toml"
     spec.write_text(SPEC_TOML)
     proc = run("sweep", str(spec), "--out", str(out))
-    one_line_error(proc, "store format 3, this version reads format 4")
+    one_line_error(proc, f"store format {FORMAT_VERSION - 1}, this version reads format "
+                         f"{FORMAT_VERSION}")
     assert "--overwrite" in proc.stderr
     assert run("sweep", str(spec), "--out", str(out), "--overwrite").returncode == 0
     assert verify_store(out)["intact"]
