@@ -154,7 +154,7 @@ def json_string(text: str) -> str:
     """``text`` as a TOML basic string (JSON's escapes are TOML's)."""
     import json
 
-    return json.dumps(text, ensure_ascii=False)
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")  # TOML: no DEL
 
 
 def _value(value: Any) -> str:

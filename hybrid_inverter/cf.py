@@ -54,7 +54,12 @@ def as_words(name: str, codes, missing: str | None = "not_computed"):
     enum = _enum(name)
     if enum is None:
         return codes
-    return [enum(int(c)).label if int(c) >= 0 else missing for c in codes]
+    return [_word(enum(int(c))) if int(c) >= 0 else missing for c in codes]
+
+
+def _word(code) -> str:
+    """A code's label as one word (``non_finite``, ``droop_out_of_range``)."""
+    return "_".join(code.label.replace("-", "_").split())
 
 
 def flag_attributes(name: str) -> dict[str, Any]:
@@ -64,5 +69,5 @@ def flag_attributes(name: str) -> dict[str, Any]:
     enum = _enum(name)
     if enum is None:
         return {}
-    words = ["not_computed"] + ["_".join(e.label.replace("-", "_").split()) for e in enum]
+    words = ["not_computed"] + [_word(e) for e in enum]
     return {"flag_values": [-1] + [int(e) for e in enum], "flag_meanings": " ".join(words)}

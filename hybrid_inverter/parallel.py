@@ -475,7 +475,11 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
                 pi_iL[dec] = one.Pi[dec, 1, :]
             model_status[dec] = np.where(model_status[dec] != Status.OK, model_status[dec],
                                          one.status[dec])
-    return Design(circ, g, h, pi_iL, sol_h.Pi, model_status, margin, theory_status)
+    # the whole circuit's steady state on the model (a reference start; it needs no P, so
+    # not a Hurwitz model either: NaN only where the regulator equations are singular)
+    Pi_model, _, solvable = regulator(model, omega, s)
+    Pi_model = np.where(solvable[..., None, None], Pi_model, np.nan)
+    return Design(circ, g, h, pi_iL, Pi_model, model_status, margin, theory_status)
 
 
 def is_parallel(p) -> bool:

@@ -313,13 +313,20 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
     return ax.figure, ax, artists
 
 
-def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
+def plot_sweep(ds, *, boundaries=None, max_panels: int = 9, var: str = "tracking_error"):
     """The figure for a sweep of any dimension: 1-D line, 2-D heatmap, 3-D small multiples.
+
+    ``var``: the variable drawn (default the tracking error, with the theorem's boundary
+    and the verdicts over it; another: :func:`plot_variable`).  The data set's dimension
+    order picks the axes (2-D: (y, x); 3-D: panels, y, x): transpose it to choose.
 
     Returns:
         ``(figure, axes)``.
     """
-    dims = list(ds["tracking_error"].dims)
+    dims = list(ds[var].dims)
+    if var != "tracking_error" and len(dims) in (1, 2):
+        fig, ax, _ = plot_variable(ds, var)
+        return fig, [ax]
     if len(dims) == 1:
         b = None
         if boundaries and dims[0] in boundaries:
@@ -340,12 +347,102 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9):
                                  layout="constrained", squeeze=False)
         units = ds[lead].attrs.get("units", "")
         for ax, j in zip(axes.flat, picks, strict=False):
-            plot_sweep_2d(ds.isel({lead: j}), ax=ax,
-                          title=f"{lead} = {values[j]:.4g} {units}".strip())
+            panel, what = ds.isel({lead: j}), f"{lead} = {values[j]:.4g} {units}".strip()
+            if var == "tracking_error":
+                plot_sweep_2d(panel, ax=ax, title=what)
+            else:
+                plot_variable(panel, var, ax=ax, title=what)
         for ax in list(axes.flat)[picks.size:]:
             ax.set_visible(False)
         return fig, list(axes.flat)
     raise ValueError(f"cannot plot a {len(dims)}-D sweep: slice it to 3 dimensions or fewer")
+
+
+def _categories(da):
+    """A coded variable's (code, word) pairs from its CF flags; None for another one."""
+    values, words = da.attrs.get("flag_values"), da.attrs.get("flag_meanings")
+    if values is None or words is None:
+        return None
+    return list(zip((int(v) for v in values), str(words).split(), strict=True))
+
+
+def _log_scale(z: np.ndarray) -> bool:
+    """A positive quantity over more than two decades is drawn on a log scale."""
+    z = z[np.isfinite(z)]
+    return bool(z.size and np.all(z > 0) and z.max() / z.min() > 100.0)
+
+
+def plot_variable(ds, name: str, *, ax=None, title=None):
+    """Any stored variable of a 1-D or 2-D sweep: a line against the axis (1-D), a heatmap
+    over ``ds[name].dims`` = (y, x) (2-D; transpose the data set to swap them).  A coded
+    variable (status, verdicts) is drawn as categories with their words, a boolean as
+    two, a positive one over more than two decades on a log scale; points not computed
+    (NaN, code -1) stay blank.  Returns ``(figure, axes, artists)``."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
+
+    da = ds[name]
+    dims = list(da.dims)
+    if len(dims) not in (1, 2):
+        raise ValueError(f"plot_variable draws 1-D or 2-D data, not {len(dims)}-D")
+    if ax is None:
+        _, ax = _subplots(figsize=(7, 3.8 if len(dims) == 1 else 5), layout="constrained")
+    cats = _categories(da)
+    z = np.asarray(da.values)
+    if z.dtype == bool:
+        cats, z = [(0, "false"), (1, "true")], z.astype(np.int64)
+    if cats is not None:
+        codes = [c for c, _ in cats if c >= 0]
+        z = np.where(np.isin(z, codes), z, np.nan).astype(float)
+    else:
+        z = z.astype(float)
+    artists = []
+    if len(dims) == 1:
+        x = np.asarray(ds[dims[0]].values)
+        if cats is not None:
+            artists.append(ax.scatter(x, z, s=16, color="C0"))
+            ax.set_yticks([c for c, _ in cats if c >= 0],
+                          [w for c, w in cats if c >= 0])
+        else:
+            artists += ax.plot(x, z, color="C0", lw=1.0, marker=".")
+            if _log_scale(z):
+                ax.set_yscale("log")
+            ax.set_ylabel(_label(ds, name))
+        if _is_log(x):
+            ax.set_xscale("log")
+        ax.set_xlabel(_label(ds, dims[0]))
+        ax.grid(True, alpha=0.3)
+    else:
+        ydim, xdim = dims
+        x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
+        xlog, ylog = _is_log(x), _is_log(y)
+        X, Y = _edges(x, xlog), _edges(y, ylog)
+        if cats is not None:
+            shown = [(c, w) for c, w in cats if c >= 0 and np.any(z == c)] or cats[1:2]
+            cmap = ListedColormap([f"C{i}" for i in range(len(shown))])
+            index = np.full(z.shape, np.nan)
+            for i, (c, _) in enumerate(shown):
+                index[z == c] = i
+            norm = BoundaryNorm(np.arange(len(shown) + 1) - 0.5, len(shown))
+            mesh = ax.pcolormesh(X, Y, np.ma.masked_invalid(index), cmap=cmap, norm=norm,
+                                 shading="flat")
+            cbar = ax.figure.colorbar(mesh, ax=ax, ticks=np.arange(len(shown)))
+            cbar.ax.set_yticklabels([w for _, w in shown])
+            cbar.set_label(name)
+        else:
+            norm = LogNorm() if _log_scale(z) else None
+            mesh = ax.pcolormesh(X, Y, np.ma.masked_invalid(z), cmap="viridis", norm=norm,
+                                 shading="flat")
+            ax.figure.colorbar(mesh, ax=ax).set_label(_label(ds, name))
+        artists.append(mesh)
+        if xlog:
+            ax.set_xscale("log")
+        if ylog:
+            ax.set_yscale("log")
+        ax.set_xlabel(_label(ds, xdim))
+        ax.set_ylabel(_label(ds, ydim))
+    if title:
+        ax.set_title(title)
+    return ax.figure, ax, artists
 
 
 def plot_sweeps_1d(panels, *, ncols: int = 3):

@@ -181,6 +181,11 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         X[f"x{layout.load_voltage_row}"] = np.array(p.run.v_C0, np.float64)
     on_ref = np.asarray(p.run.start) == 1  # x(0) = Pi z(0), z(0) = (0, V_m)
     if np.any(on_ref):
+        bad = on_ref & ~np.all(np.isfinite(f.pi), axis=(1, 2))
+        if np.any(bad):
+            raise ParameterError("start = reference is out of range where the regulator "
+                                 "equations of the controller's model are singular (no "
+                                 "steady state to start on): start must be given")
         for r in range(ns):
             X[f"x{r}"] = np.where(on_ref, f.pi[:, r, 1] * V_m, X[f"x{r}"])
     if layout.lines:
@@ -213,6 +218,17 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             K.update(droop_mod.k_values_parallel(p, counts, layout, h[:, :, 1]))
         dx = droop_mod.x_values_all(K, layout)
         X.update(dx)
+        if np.any(on_ref):  # Pi z(0) is the steady state at omega*, V_m*: the droop's start
+            moved = np.zeros(n, bool)
+            for sfx in ("",) + layout.suffixes:
+                moved |= ~np.isclose(dx[f"omega{sfx}"], K["omega_star"], rtol=1e-9, atol=0)
+                moved |= ~np.isclose(dx[f"V_m{sfx}"], K["V_star"], rtol=1e-9, atol=0)
+            if np.any(on_ref & moved):
+                raise ParameterError("start = reference is out of range with droop setpoints "
+                                     "that move the reference at once (P_star other than "
+                                     "V_m^2 / R, or k_q Q_star other than 0: its first "
+                                     "omega and V_m are not omega*, V_m*): start must be "
+                                     "given, or the setpoints the defaults")
         n_stop = np.where(droop_mod.in_range_all(K, X, layout), n_stop, 0)
         M = K["M"].astype(np.int64)
     Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])

@@ -488,23 +488,38 @@ def spec_data(base: Mapping[str, Any] | None = None, *, axes: list[str] = (),
     replaced, a new one follows its axes) and the ``--fixed NAME=VALUE`` texts (replacing
     an axis or a fixed value of that name).  Validate it with :func:`parse_spec`; write it
     with :func:`hybrid_inverter._toml.dumps`."""
-    data = {k: (dict(v) if isinstance(v, Mapping) else list(v))
+    data = {k: (dict(v) if isinstance(v, Mapping) else list(v) if isinstance(v, list) else v)
             for k, v in (base or {}).items()}
-    data.setdefault("sweep", {})
+    try:  # one spelling of each per-inverter value (L.1, not L = [..] or L.1 as a table)
+        for section, lists in (("fixed", True), ("axes", False)):
+            if isinstance(data.get(section), Mapping):
+                data[section] = expand_per_inverter(data[section], f"{section}.", lists=lists)
+    except ParameterError as exc:
+        raise SpecError(str(exc)) from None
+    if not isinstance(data.setdefault("sweep", {}), Mapping):
+        raise SpecError("[sweep] must be a table")
     if name is not None:
         data["sweep"]["name"] = name
     elif not base:
         data["sweep"]["name"] = "command line"
     fx = data.setdefault("fixed", {})
     ax = data.setdefault("axes", {})
+    if not (isinstance(fx, Mapping) and isinstance(ax, Mapping)):
+        raise SpecError("[fixed] and [axes] must be tables")
     for text in fixed:
         key, sep, value = text.partition("=")
         key = key.strip()
         if not sep or not key:
             raise SpecError(f"--fixed {printable(text, 60)}: expected NAME=VALUE, e.g. "
                             "--fixed t_end=2")
-        ax.pop(key, None)
-        fx[key] = _fixed_value(key, value)
+        value = _fixed_value(key, value)
+        values = value if isinstance(value, list) else [value]
+        names = [key if q == 0 else f"{key}.{q}" for q in range(len(values))]
+        if isinstance(value, list) and not 1 <= len(values) <= 8:
+            raise SpecError(f"--fixed {key}: {len(values)} values, one per inverter is 1 to 8")
+        for name, v in zip(names, values, strict=True):
+            ax.pop(name, None)
+            fx[name] = v
     for text in axes:
         key, value = parse_axis(text)
         fx.pop(key, None)

@@ -162,6 +162,9 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
                    block_steps: int, progress: Callable[[int], None] | None):
     n = flat.size
     padded = np.concatenate([flat, np.full(pad_to - n, flat[-1])]) if pad_to > n else flat
+    log.debug("grid points %d .. %d: a batch of %d (padded to %d), engine %s, blocks of %d "
+              "samples%s", int(flat[0]), int(flat[-1]), n, padded.size, engine, block_steps,
+              ", scheduled" if spec.events else "")
     if progress is None:
         progress = False
     else:  # the engines report samples of the batch: as a fraction of the chunk
@@ -422,7 +425,7 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
             for ch in todo:
                 t0 = time.perf_counter()
                 bar.chunk_done(*_run_chunk(spec, str(store.path), ch, pad_to, used, block_steps,
-                                           bar.within))
+                                           None if bar.silent else bar.within))
                 log.info("chunk %d: %s point(s) computed and stored in %.2f s", ch.index,
                          f"{ch.size:,}", time.perf_counter() - t0)
         else:
@@ -497,7 +500,7 @@ def metrics_table(ds):
     from . import cf
 
     dims = list(ds["status"].dims)
-    df = ds.drop_attrs(deep=True).to_dataframe().reset_index()[
+    df = ds.to_dataframe().reset_index()[
         dims + sorted(ds.data_vars)]
     for name in df.columns:
         df[name] = cf.as_words(name, df[name])

@@ -438,7 +438,7 @@ def test_progress_advances_within_a_chunk(tmp_path, monkeypatch):
             super().within(points)
 
     monkeypatch.setattr(sweep_mod, "_Progress", Spy)
-    sweep_mod.run_sweep(spec, tmp_path / "r", progress=False, block_steps=2000)
+    sweep_mod.run_sweep(spec, tmp_path / "r", progress=None, block_steps=2000)  # lines
     # one chunk of 3 points, 20,000 samples in blocks of 2,000: reports adding up to it
     assert len(seen) >= 10 and abs(sum(seen) - 3.0) < 1e-9
 
@@ -524,3 +524,71 @@ def test_results_as_an_xarray_dataset_and_a_dataframe():
     assert len(df) == 4 and set(df["status"]) == {"ok"}
     assert list(df["tracked"]) == list(r.tracked(0.5).reshape(-1))
     assert list(df["verdict"])[0] in ("converged", "bounded", "lost")
+
+
+def test_plot_any_variable_along_chosen_axes(tmp_path):
+    out = tmp_path / "r"
+    assert run_cli("sweep", "--axis", "R=20,40,60", "--axis", "V_m=100,900", "--fixed",
+                   "t_end=0.002", "--out", str(out), "-q").returncode == 0
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from hybrid_inverter.plot import plot_sweep
+
+    ds = open_sweep(out)
+    fig, (ax,) = plot_sweep(ds.transpose("V_m", "R"), var="switching_frequency")
+    assert ax.get_xlabel() == "R (ohm)" and ax.get_ylabel() == "V_m (V)"
+    assert fig.axes[-1].get_ylabel() == "switching_frequency (Hz)"  # the colour scale
+    fig, (ax,) = plot_sweep(ds, var="verdict")
+    words = [t.get_text() for t in fig.axes[-1].get_yticklabels()]
+    codes = set(np.unique(ds["verdict"].values))
+    assert words == [w for c, w in ((0, "converged"), (1, "bounded"), (2, "lost"))
+                     if c in codes]
+    for args in (["--var", "status", "--x", "V_m"], ["--var", "tracked"],
+                 ["--x", "V_m", "--y", "R"]):
+        proc = run_cli("plot", str(out), *args, "--out", str(tmp_path / "f.png"))
+        assert proc.returncode == 0, proc.stderr
+    for args, fragment in ((["--var", "nope"], "--var nope: not a variable"),
+                           (["--x", "L"], "--x L: not an axis of this sweep"),
+                           (["--x", "R", "--y", "R"], "both R")):
+        proc = run_cli("plot", str(out), *args, "--out", str(tmp_path / "g.png"))
+        assert proc.returncode == 2 and fragment in proc.stderr
+
+
+def test_command_line_values_replace_every_spelling_of_a_per_inverter_value(tmp_path):
+    import tomllib
+
+    from hybrid_inverter import _toml
+    from hybrid_inverter.spec import parse_spec, spec_data
+
+    dotted = tomllib.loads('[fixed]\nn_inverters = 2\nL.1 = 5e-4\n[axes]\nR = [20.0, 30.0]\n')
+    spec = parse_spec(spec_data(dotted, axes=["L.1=4e-4,6e-4"]))
+    assert "L.1" in spec.axes and "L.1" not in spec.fixed
+    listed = tomllib.loads('[fixed]\nn_inverters = 2\nL = [4e-4, 5e-4]\n[axes]\nR = [20.0]\n')
+    data = spec_data(listed, fixed=["L=6e-4,7e-4", "t_end=0.01"])
+    assert data["fixed"]["L"] == 6e-4 and data["fixed"]["L.1"] == 7e-4
+    assert (parse_spec(tomllib.loads(_toml.dumps(data))).canonical_json()
+            == parse_spec(data).canonical_json())
+    named = spec_data(None, axes=["R=1,2"], name="a\x7fb \"q\" \u03a9")
+    assert tomllib.loads(_toml.dumps(named))["sweep"]["name"] == "a\x7fb \"q\" \u03a9"
+    # --set over a spec file, saved: the saved spec is the run's
+    path = tmp_path / "s.toml"
+    path.write_text('[fixed]\nn_inverters = 2\nL = [4e-4, 5e-4]\nt_end = 0.002\n'
+                    '[axes]\nR = [20.0, 30.0]\n')
+    saved = tmp_path / "saved.toml"
+    proc = run_cli("sweep", str(path), "--set", "L=6e-4", "--save-spec", str(saved))
+    assert proc.returncode == 0, proc.stderr
+    from hybrid_inverter.spec import load_spec
+
+    assert (load_spec(saved).canonical_json()
+            == load_spec(path, overrides={"L": 6e-4}).canonical_json())
+
+
+def test_a_reference_start_under_droop_needs_the_nominal_setpoints():
+    from hybrid_inverter import Params, simulate
+    from hybrid_inverter.params import ParameterError
+
+    ok = simulate(Params.create(k_p=1e-4, t_end=0.05, start="reference"))
+    assert ok.metrics["tracking_error"] < 0.01 * 177.0
+    with pytest.raises(ParameterError, match="start = reference is out of range with droop"):
+        simulate(Params.create(k_p=1e-4, P_star=300.0, t_end=0.05, start="reference"))

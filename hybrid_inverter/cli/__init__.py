@@ -10,6 +10,7 @@ running.  Errors are one line on stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 
@@ -44,23 +45,34 @@ def build_parser() -> argparse.ArgumentParser:
                                 "asks for); no progress bar")
         group.add_argument("-v", "--verbose", action="count",
                            default=0 if default is None else default,
-                           help="say what is done on the way (chunks, engines, caches) on "
-                                "stderr; -vv for more")
+                           help="say what is done on the way (a sweep's chunks) on stderr; "
+                                "-vv also each batch")
     return parser
+
+
+class _Stderr(logging.StreamHandler):
+    """A handler writing to whatever ``sys.stderr`` is when a message is logged."""
+
+    def __init__(self):
+        super().__init__()
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):  # StreamHandler sets it; the current stderr is always used
+        pass
 
 
 def _configure_output(args) -> None:
     """-q / -v: the package's log level (its messages go to stderr, one line each), and
     under -q no progress bar and no standard output unless --json asked for it."""
-    import logging
-
     log = logging.getLogger("hybrid_inverter")
-    if not any(getattr(h, "_hybrid_inverter_cli", False) for h in log.handlers):
-        handler = logging.StreamHandler(sys.stderr)
+    if not any(isinstance(h, _Stderr) for h in log.handlers):
+        handler = _Stderr()
         handler.setFormatter(logging.Formatter(f"{PROG}: %(message)s"))
-        handler._hybrid_inverter_cli = True
         log.addHandler(handler)
-        log.propagate = False
     verbose, quiet = getattr(args, "verbose", 0), getattr(args, "quiet", False)
     log.setLevel(logging.ERROR if quiet else logging.WARNING if not verbose
                  else logging.INFO if verbose == 1 else logging.DEBUG)
@@ -73,8 +85,6 @@ def _configure_output(args) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
-    import logging
-
     # zarr reads chunks in its own asyncio loop; when one read fails (a damaged chunk,
     # reported in one line) its sibling reads are dropped at exit, and asyncio would log
     # "Task was destroyed but it is pending!" for each of them

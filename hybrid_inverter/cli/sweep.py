@@ -104,6 +104,15 @@ def register(sub) -> None:
     pl.add_argument("--pareto", action="store_true",
                     help="the Pareto fronts of switching frequency against the error, per "
                     "f_s where f_s is an axis, instead of the map")
+    pl.add_argument("--var", default="tracking_error", metavar="NAME",
+                    help="the stored variable to draw (default tracking_error, with the "
+                         "theorem's boundary; any other: switching_frequency, thd, "
+                         "error_decay_rate, status, verdict, tracked, ...)")
+    pl.add_argument("--x", default=None, metavar="AXIS",
+                    help="the axis along x (default: the last)")
+    pl.add_argument("--y", default=None, metavar="AXIS",
+                    help="the axis along y of a 2-D or 3-D sweep (default: the one before "
+                         "the last)")
     pl.add_argument("--error", default="tracking_error",
                     choices=["tracking_error", "rms_error", "thd", "fundamental_error"],
                     help="the error of the Pareto front (default tracking_error)")
@@ -221,7 +230,7 @@ def _new_spec(args, overrides):
     from .. import _toml
     from .. import spec as spec_mod
 
-    if not (args.axis or args.fixed or args.name is not None):
+    if not (args.axis or args.fixed or args.name is not None or args.save_spec):
         spec = spec_mod.load_spec(args.spec, overrides=overrides)
         return spec, _toml.resolve(args.spec, "spec").read_text(encoding="utf-8")
     base, source = None, "command line"
@@ -356,6 +365,11 @@ def _cmd_plot(args) -> int:
     if len(ds["tracking_error"].dims) > 3:
         raise UsageError(f"{printable(store)}: a {len(ds['tracking_error'].dims)}-D sweep cannot "
                          "be drawn (3 dimensions at most)")
+    if args.var not in ds.data_vars:
+        names = ", ".join(sorted(n for n in ds.data_vars if ds[n].dims))
+        raise UsageError(f"--var {printable(args.var, 40)}: not a variable of this store; "
+                         f"its variables are {names}")
+    ds = _arrange(ds, args.x, args.y)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -364,13 +378,32 @@ def _cmd_plot(args) -> int:
     boundaries = None
     if "agreement" in ds.attrs and computed == status.size:
         boundaries = json.loads(ds.attrs["agreement"])["boundaries"]
-    fig, _ = plot_sweep(ds, boundaries=boundaries)
+    fig, _ = plot_sweep(ds, boundaries=boundaries, var=args.var)
     save_figure(fig, out)
     if computed < status.size:
         print(f"{PROG}: warning: {status.size - computed:,} of {status.size:,} points are not "
               "computed yet (blank in the figure)", file=sys.stderr)
     print(f"wrote {printable(out)}")
     return 0
+
+
+def _arrange(ds, x: str | None, y: str | None):
+    """The data set with its dimensions ordered (the rest, y, x) for --x / --y."""
+    dims = list(ds["tracking_error"].dims)
+    for flag, name in (("--x", x), ("--y", y)):
+        if name is not None and name not in dims:
+            raise UsageError(f"{flag} {printable(name, 40)}: not an axis of this sweep; its "
+                             f"axes are {', '.join(dims)}")
+    if y is not None and len(dims) < 2:
+        raise UsageError("--y: a 1-D sweep has one axis, drawn along x")
+    if x is not None and x == y:
+        raise UsageError(f"--x and --y are both {x}: give two different axes")
+    rest = [d for d in dims if d not in (x, y)]
+    x = x if x is not None else rest.pop()
+    if y is None and len(dims) >= 2:
+        y = rest.pop()
+    order = rest + ([y] if y is not None else []) + [x]
+    return ds.transpose(*order)
 
 
 def _plot_pareto(ds, store: Path, out: Path, error: str) -> int:
