@@ -226,6 +226,18 @@ def _trades_switchings(name: str) -> bool:
     return info is not None and info.record == "law"
 
 
+def _map_axes(ax, ds, xdim: str, ydim: str, xlog: bool, ylog: bool, title) -> None:
+    """A map's scales, axis labels (name and units) and title."""
+    if xlog:
+        ax.set_xscale("log")
+    if ylog:
+        ax.set_yscale("log")
+    ax.set_xlabel(_label(ds, xdim))
+    ax.set_ylabel(_label(ds, ydim))
+    if title:
+        ax.set_title(title)
+
+
 def plot_sweep_2d(ds, *, ax=None, title=None):
     """Heatmap of log10 tracking error, the predicted boundary V_m||Gamma|| = 1 over it."""
     if ax is None:
@@ -297,14 +309,7 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
         cs2 = ax.contour(x, y, tracked, levels=[0.5], colors="C1", linewidths=1.2)
         artists.append(cs2)
         ax.plot([], [], color="C1", lw=1.2, label="empirical boundary (tracked)")
-    if xlog:
-        ax.set_xscale("log")
-    if ylog:
-        ax.set_yscale("log")
-    ax.set_xlabel(_label(ds, xdim))
-    ax.set_ylabel(_label(ds, ydim))
-    if title:
-        ax.set_title(title)
+    _map_axes(ax, ds, xdim, ydim, xlog, ylog, title)
     if ax.get_legend_handles_labels()[0]:
         leg = ax.legend(loc="upper right", fontsize="small", framealpha=0.7)
         leg.get_frame().set_facecolor("0.3")
@@ -434,12 +439,7 @@ def plot_variable(ds, name: str, *, ax=None, title=None):
                                  shading="flat")
             ax.figure.colorbar(mesh, ax=ax).set_label(_label(ds, name))
         artists.append(mesh)
-        if xlog:
-            ax.set_xscale("log")
-        if ylog:
-            ax.set_yscale("log")
-        ax.set_xlabel(_label(ds, xdim))
-        ax.set_ylabel(_label(ds, ydim))
+        _map_axes(ax, ds, xdim, ydim, xlog, ylog, None)
     if title:
         ax.set_title(title)
     return ax.figure, ax, artists
