@@ -16,13 +16,13 @@ import sys
 
 from .._text import printable
 from ..params import ParameterError
-from . import certify, info, paper, simulate, sweep
+from . import certify, info, paper, simulate, spectrum, sweep
 from ._common import PROG, Parser, UsageError
 
 __all__ = ["main", "PROG", "UsageError"]
 
 #: The command groups, in the order ``--help`` lists them.
-GROUPS = (simulate, sweep, certify, paper, info)
+GROUPS = (simulate, sweep, certify, paper, spectrum, info)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,180 @@
+"""The spectrum of a run's v_C: harmonics over its last reference periods, THD, a figure.
+
+The window is the last ``periods`` reference periods of a trace (its final omega: under
+droop, the droop's), round(periods T / dt) samples as the metrics' windows are. Each
+harmonic k f (amplitude, phase) is v_C's least-squares projection on cos / sin of
+k omega t over the window (with the DC); the figure's amplitude spectrum is the window's
+FFT. What
+lies above half the trace's sampling rate (the switching ripple, in the default 10 kHz
+trace) aliases: record every sample (``--save-every 1``) for the whole spectrum.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ._text import printable
+
+__all__ = ["Spectrum", "SpectrumError", "read_trace", "spectrum", "plot_spectrum"]
+
+
+class SpectrumError(ValueError):
+    """A trace that cannot give a spectrum (one line)."""
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """Harmonics 1 .. H of v_C over a window of whole reference periods."""
+
+    f: float  # the fundamental (Hz)
+    periods: int
+    t0: float  # the window [t0, t1] (s)
+    t1: float
+    harmonics: np.ndarray  # (H,): 1 .. H
+    amplitude: np.ndarray  # (H,) V, peak
+    phase: np.ndarray  # (H,) degrees, of sin (k omega t + phase)
+    dc: float
+    rms: float  # of v_C over the window
+    thd: float  # sqrt(sum_{k >= 2} A_k^2) / A_1, harmonics 2 .. H
+    thd_f: float  # every component but the fundamental (DC, ripple) over the fundamental's RMS
+    freq: np.ndarray  # the window's FFT: frequencies (Hz)
+    fft_amplitude: np.ndarray  # and peak amplitudes (V)
+    sample_rate: float  # of the trace (Hz)
+
+    def table(self) -> list[dict]:
+        """One row per harmonic (JSON-ready)."""
+        a1 = self.amplitude[0]
+        return [{"harmonic": int(k), "f_Hz": float(k * self.f), "amplitude_V": float(a),
+                 "phase_deg": float(ph), "percent_of_fundamental": float(100 * a / a1)
+                 if a1 > 0 else None}
+                for k, a, ph in zip(self.harmonics, self.amplitude, self.phase, strict=True)]
+
+
+def read_trace(path: str | os.PathLike):
+    """A trace written by ``simulate --out`` (.nc or .csv) as an ``xarray.Dataset`` of one
+    system.  Raises SpectrumError (one line)."""
+    import json
+
+    import xarray as xr
+
+    path = Path(path)
+    shown = printable(path)
+    if not path.is_file():
+        raise SpectrumError(f"{shown}: no such trace file (write one with simulate --out)")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".nc":
+            ds = xr.load_dataset(path, engine="h5netcdf")
+        elif suffix == ".csv":
+            attrs, skip = {}, 0
+            with open(path, encoding="utf-8") as fh:
+                for line in fh:
+                    if not line.startswith("#"):
+                        break
+                    skip += 1
+                    key, sep, value = line[2:].partition(" = ")
+                    if sep:
+                        attrs[key.strip()] = json.loads(value)
+            table = np.genfromtxt(path, delimiter=",", skip_header=skip, names=True)
+            data = {n: ("t", np.atleast_1d(table[n])) for n in table.dtype.names if n != "t"}
+            ds = xr.Dataset(data, coords={"t": np.atleast_1d(table["t"])}, attrs=attrs)
+        else:
+            raise SpectrumError(f"{shown}: a trace is .nc or .csv, not "
+                                f"{printable(repr(suffix or 'nothing'), 20)}")
+    except SpectrumError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a damaged or foreign file
+        raise SpectrumError(f"{shown}: cannot be read as a trace ({printable(exc, 80)})") from None
+    if "v_C" not in ds or "t" not in ds.coords:
+        raise SpectrumError(f"{shown}: not a trace of hybrid-inverter (no t and v_C)")
+    if "system" in ds.dims:
+        raise SpectrumError(f"{shown}: a batch trace: give the trace of one system")
+    return ds
+
+
+def _fundamental(ds) -> float:
+    """The reference's final frequency (Hz): the droop's last omega_ref, else omega."""
+    if "omega_ref" in ds:
+        return float(np.asarray(ds["omega_ref"].values)[-1]) / (2 * np.pi)
+    if "omega" in ds.attrs:
+        return float(ds.attrs["omega"]) / (2 * np.pi)
+    raise SpectrumError("the trace has no reference frequency (attribute omega)")
+
+
+def spectrum(ds, *, periods: int = 4, harmonics: int = 40) -> Spectrum:
+    """The spectrum of v_C over the trace's last ``periods`` reference periods."""
+    if not (isinstance(periods, int) and periods >= 1):
+        raise SpectrumError(f"--periods {periods}: must be an integer >= 1")
+    if not (isinstance(harmonics, int) and harmonics >= 1):
+        raise SpectrumError(f"--harmonics {harmonics}: must be an integer >= 1")
+    t = np.asarray(ds["t"].values, np.float64)
+    v = np.asarray(ds["v_C"].values, np.float64)
+    f = _fundamental(ds)
+    if t.size < 4 or not np.all(np.isfinite(v)):
+        raise SpectrumError("the trace is too short or not finite")
+    dt = float(np.median(np.diff(t)))
+    t1 = float(t[-1])
+    m = int(round(periods / f / dt))  # the window: the last m samples (as the metrics')
+    if m > t.size:
+        raise SpectrumError(f"--periods {periods}: the trace covers "
+                            f"{(t1 - t[0] + dt) * f:.2f} reference periods")
+    tw, vw = t[-m:], v[-m:]
+    nyquist = 0.5 / dt
+    H = int(min(harmonics, np.floor(nyquist / f)))
+    if H < 1:
+        raise SpectrumError(f"the trace's rate {1 / dt:g} Hz is below twice the "
+                            f"fundamental {f:g} Hz")
+    omega = 2 * np.pi * f
+    k = np.arange(1, H + 1)
+    basis = [np.ones_like(tw)]
+    for j in k:
+        basis += [np.sin(j * omega * tw), np.cos(j * omega * tw)]
+    coef, *_ = np.linalg.lstsq(np.stack(basis, axis=1), vw, rcond=None)
+    a, b = coef[1::2], coef[2::2]  # v = dc + sum a_k sin + b_k cos
+    amp = np.hypot(a, b)
+    phase = np.degrees(np.arctan2(b, a))
+    rms = float(np.sqrt(np.mean(vw ** 2)))
+    a1 = amp[0]
+    thd = float(np.sqrt(np.sum(amp[1:] ** 2)) / a1) if a1 > 0 else np.nan
+    rest = max(0.0, rms ** 2 - 0.5 * a1 ** 2)
+    thd_f = float(np.sqrt(rest) / (a1 / np.sqrt(2))) if a1 > 0 else np.nan
+    spec = np.fft.rfft(vw) / vw.size
+    fft_amp = np.abs(spec) * 2
+    fft_amp[0] /= 2
+    freq = np.fft.rfftfreq(vw.size, dt)
+    return Spectrum(f=f, periods=periods, t0=float(tw[0]), t1=t1, harmonics=k,
+                    amplitude=amp, phase=phase, dc=float(coef[0]), rms=rms, thd=thd,
+                    thd_f=thd_f, freq=freq, fft_amplitude=fft_amp, sample_rate=1 / dt)
+
+
+def plot_spectrum(s: Spectrum, *, title: str | None = None):
+    """The window's amplitude spectrum (log scale) with the harmonics marked, and the
+    harmonics 2 .. H in percent of the fundamental.  Returns ``(figure, axes)``."""
+    from .plot import _subplots
+
+    fig, (a, b) = _subplots(2, 1, figsize=(6.5, 5.0), layout="constrained")
+    floor = max(1e-6 * s.amplitude[0], 1e-12)
+    pos = s.freq > 0  # a log frequency axis: the harmonics and the ripple both show
+    a.loglog(s.freq[pos], np.maximum(s.fft_amplitude[pos], floor), color="0.35", lw=0.7,
+             label="FFT of the window")
+    a.loglog(s.harmonics * s.f, np.maximum(s.amplitude, floor), "o", ms=3.5, color="C0",
+             label="harmonics (least squares)")
+    a.set_xlabel("frequency (Hz)")
+    a.set_ylabel(r"amplitude of $v_C$ (V)")
+    a.set_xlim(0.5 * s.f, s.freq[-1])
+    a.legend(frameon=False, fontsize="small", loc="upper right")
+    a.grid(True, alpha=0.3)
+    if s.harmonics.size > 1:
+        pct = 100 * s.amplitude[1:] / s.amplitude[0]
+        b.bar(s.harmonics[1:], pct, color="C0", width=0.7)
+    b.set_xlabel(f"harmonic of f = {s.f:g} Hz")
+    b.set_ylabel("% of the fundamental")
+    b.grid(True, axis="y", alpha=0.3)
+    a.set_title(title or f"Spectrum of $v_C$ over the last {s.periods} periods: "
+                f"THD {100 * s.thd:.3g} % (harmonics 2-{s.harmonics[-1]}), "
+                f"THD$_F$ {100 * s.thd_f:.3g} %", fontsize="medium")
+    return fig, (a, b)
