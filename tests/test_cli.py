@@ -59,12 +59,13 @@ def test_json_output_and_csv_trace(tmp_path):
 def test_csv_trace_has_every_variable_of_the_netcdf_and_json_attributes(tmp_path):
     import xarray as xr
 
-    out = tmp_path / "out"
-    args = ("simulate", "--set", "t_end=0.02", "--set", "k_p=1e-4", "--out-dir", str(out),
-            "--no-figure", "--save-every", "100")
-    assert run(*args, "--out", "tr.nc").returncode == 0
-    proc = run(*args, "--out", "tr.csv")
-    assert proc.returncode == 0, proc.stderr
+    from hybrid_inverter import Params, simulate
+    from hybrid_inverter.io import write_trace
+
+    out = tmp_path / "out"  # in this process: one compilation of the droop's trace kernel
+    trace = simulate(Params.create(t_end=0.02, k_p=1e-4), save_every=100).trace
+    write_trace(trace, out / "tr.nc")
+    write_trace(trace, out / "tr.csv")
     ds = xr.load_dataset(out / "tr.nc")
     lines = (out / "tr.csv").read_text().splitlines()
     attrs = {ln[2:].split(" = ", 1)[0]: json.loads(ln.split(" = ", 1)[1])

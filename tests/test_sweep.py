@@ -480,7 +480,7 @@ def test_store_has_cf_attributes_flags_and_consolidated_metadata(tmp_path):
     assert bool(ds.attrs["complete"])  # the attributes set at the end are consolidated too
 
 
-def test_export_csv_and_parquet_tables_of_a_store(tmp_path):
+def test_export_csv_and_parquet_tables_of_a_store(tmp_path, capsys):
     import pandas as pd
 
     out = tmp_path / "r"
@@ -494,18 +494,21 @@ def test_export_csv_and_parquet_tables_of_a_store(tmp_path):
     assert set(table["status"]) == {"ok"}
     np.testing.assert_array_equal(table["tracking_error"].to_numpy(),
                                   ds["tracking_error"].values.reshape(-1))
-    assert run_cli("export", str(out), "--out", str(tmp_path / "t.parquet")).returncode == 0
+    from hybrid_inverter.cli import main
+
+    assert main(["export", str(out), "--out", str(tmp_path / "t.parquet")]) == 0
     pq = pd.read_parquet(tmp_path / "t.parquet")
     np.testing.assert_array_equal(pq["switchings"].to_numpy(),
                                   ds["switchings"].values.reshape(-1))
     assert pq.attrs["Conventions"] == "CF-1.10"
-    bad = run_cli("export", str(out), "--out", str(tmp_path / "t.txt"))
-    assert bad.returncode == 2 and "must end in .csv" in bad.stderr
-    again = run_cli("export", str(out))  # its own file: replaced; a user's: refused
-    assert again.returncode == 0
+    from hybrid_inverter.cli import main  # in this process (each CLI start costs)
+
+    assert main(["export", str(out), "--out", str(tmp_path / "t.txt")]) == 2
+    assert "must end in .csv" in capsys.readouterr().err
+    assert main(["export", str(out)]) == 0  # its own file: replaced; a user's: refused
     (tmp_path / "mine.csv").write_text("x\n")
-    refused = run_cli("export", str(out), "--out", str(tmp_path / "mine.csv"))
-    assert refused.returncode == 2 and (tmp_path / "mine.csv").read_text() == "x\n"
+    assert main(["export", str(out), "--out", str(tmp_path / "mine.csv")]) == 2
+    assert (tmp_path / "mine.csv").read_text() == "x\n"
 
 
 def test_results_as_an_xarray_dataset_and_a_dataframe():
@@ -526,7 +529,7 @@ def test_results_as_an_xarray_dataset_and_a_dataframe():
     assert list(df["verdict"])[0] in ("converged", "bounded", "lost")
 
 
-def test_plot_any_variable_along_chosen_axes(tmp_path):
+def test_plot_any_variable_along_chosen_axes(tmp_path, capsys):
     out = tmp_path / "r"
     assert run_cli("sweep", "--axis", "R=20,40,60", "--axis", "V_m=100,900", "--fixed",
                    "t_end=0.002", "--out", str(out), "-q").returncode == 0
@@ -544,15 +547,19 @@ def test_plot_any_variable_along_chosen_axes(tmp_path):
     codes = set(np.unique(ds["verdict"].values))
     assert words == [w for c, w in ((0, "converged"), (1, "bounded"), (2, "lost"))
                      if c in codes]
-    for args in (["--var", "status", "--x", "V_m"], ["--var", "tracked"],
-                 ["--x", "V_m", "--y", "R"]):
-        proc = run_cli("plot", str(out), *args, "--out", str(tmp_path / "f.png"))
-        assert proc.returncode == 0, proc.stderr
+    proc = run_cli("plot", str(out), "--var", "status", "--x", "V_m", "--out",
+                   str(tmp_path / "f.png"))
+    assert proc.returncode == 0 and (tmp_path / "f.png").exists(), proc.stderr
+    from hybrid_inverter.cli import main  # the rest in this process (each CLI start costs)
+
+    for i, args in enumerate((["--var", "tracked"], ["--x", "V_m", "--y", "R"])):
+        assert main(["plot", str(out), *args, "--out", str(tmp_path / f"f{i}.png")]) == 0
     for args, fragment in ((["--var", "nope"], "--var nope: not a variable"),
                            (["--x", "L"], "--x L: not an axis of this sweep"),
                            (["--x", "R", "--y", "R"], "both R")):
-        proc = run_cli("plot", str(out), *args, "--out", str(tmp_path / "g.png"))
-        assert proc.returncode == 2 and fragment in proc.stderr
+        assert main(["plot", str(out), *args, "--out", str(tmp_path / "g.png")]) == 2
+        assert fragment in capsys.readouterr().err
+    assert not (tmp_path / "g.png").exists()
 
 
 def test_command_line_values_replace_every_spelling_of_a_per_inverter_value(tmp_path):
