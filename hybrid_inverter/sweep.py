@@ -165,10 +165,13 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     log.debug("grid points %d .. %d: a batch of %d (padded to %d), engine %s, blocks of %d "
               "samples%s", int(flat[0]), int(flat[-1]), n, padded.size, engine, block_steps,
               ", scheduled" if spec.events else "")
+    # the batch's parameters, built once (a scheduled run builds its segments itself, and
+    # needs these only for the progress' total)
+    params = spec.params(padded) if progress is not None or not spec.events else None
     if progress is None:
         progress = False
     else:  # the engines report samples of the batch: as a fraction of the chunk
-        total = max(1, int(np.max(spec.params(padded).n_steps)))
+        total = max(1, int(np.max(params.n_steps)))
         report = progress
 
         def progress(k):
@@ -181,8 +184,7 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     else:
         from .simulate import simulate
 
-        r = simulate(spec.params(padded), engine=engine, block_steps=block_steps,
-                     progress=progress)
+        r = simulate(params, engine=engine, block_steps=block_steps, progress=progress)
     p, metrics = r.params.flat(), r.metrics
     out = {name: np.asarray(metrics[name]).reshape(-1)[:n] for name in variables_of(spec)
            if name in metrics}
