@@ -162,11 +162,14 @@ def test_every_engine_matches_the_numpy_reference(engine):
 
 def test_the_variants_change_the_run_and_each_one_is_off_at_its_default():
     base = simulate(Params.create(t_end=0.01)).summary()
-    off = simulate(Params.create(t_end=0.01, delay=0, dwell=1, hysteresis=0.0)).summary()
-    assert off == base
-    for extra in ({"delay": 2}, {"dwell": 4}, {"hysteresis": 0.4}):
-        on = simulate(Params.create(t_end=0.01, **extra)).summary()
-        assert on["switchings"] < base["switchings"], extra
+    # one batch, one layout with every variant: system 0 has each at its default value
+    batch = simulate(Params.create(t_end=0.01, delay=[0, 2, 0, 0], dwell=[1, 1, 4, 1],
+                                   hysteresis=[0.0, 0.0, 0.0, 0.4]))
+    sw = batch.metrics["switchings"]
+    for name in ("tracking_error", "rms_error", "thd", "peak_i_L", "v_C_final", "i_L_final"):
+        assert batch.metrics[name][0] == base[name], name
+    assert sw[0] == base["switchings"]
+    assert np.all(sw[1:] < base["switchings"]), sw
 
 
 def test_dwell_bounds_the_switching_frequency():

@@ -118,8 +118,8 @@ def test_resume_after_a_partial_run_equals_an_uninterrupted_one(tmp_path):
 
 def test_a_sigkilled_sweep_resumes_to_the_same_store(tmp_path):
     spec_path = tmp_path / "spec.toml"
-    spec_path.write_text('[fixed]\nt_end = 1.0\n[axes]\nV_m = { start = 100, stop = 900, '
-                         'num = 12 }\n')
+    spec_path.write_text('[fixed]\nt_end = 0.6\n[axes]\nV_m = { start = 100, stop = 900, '
+                         'num = 10 }\n')
     cmd = [sys.executable, "-m", "hybrid_inverter", "sweep", str(spec_path), "--no-progress",
            "--chunk-points", "1", "--engine", "xla"]
     env = dict(os.environ, CI="1")
@@ -130,17 +130,16 @@ def test_a_sigkilled_sweep_resumes_to_the_same_store(tmp_path):
     while time.time() < deadline and proc.poll() is None:
         if len(SweepStore(killed).recorded()) >= 2:
             break
-        time.sleep(0.05)
+        time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     n_done = len(SweepStore(killed).recorded())
-    assert 2 <= n_done < 12, n_done  # killed mid-way
+    assert 2 <= n_done < 10, n_done  # killed mid-way
     resumed = subprocess.run(cmd + ["--out", str(killed)], env=env, capture_output=True,
                              text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr
-    clean = tmp_path / "clean"
-    subprocess.run(cmd + ["--out", str(clean)], env=env, check=True, capture_output=True,
-                   timeout=600)
+    clean = tmp_path / "clean"  # (the same sweep, uninterrupted, in this process)
+    run_sweep(load_spec(spec_path), clean, chunk_points=1, engine="xla")
     assert_same_store(clean, killed)
 
 
