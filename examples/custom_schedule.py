@@ -4,8 +4,9 @@
 
 A scenario is a start and a list of events, each changing plant or reference values at a
 time t (``controller = "updated"``: the controller is redesigned for the new plant;
-``"fixed"``: it keeps its model).  The run records a trace; this script prints the error
-before and after each event and draws v_C against its reference around them.
+``"fixed"``: it keeps its model).  The run records a trace; this script prints each
+segment's results (its own last period, and the prediction for its plant), the error two
+periods after each event, and draws v_C against its reference around them.
 """
 
 from __future__ import annotations
@@ -33,11 +34,13 @@ def main(out: Path) -> None:
     tr = result.trace
     t, err = tr["t"].values, np.abs(tr["v_C"].values - tr["v_C_ref"].values)
     period = 1 / 60.0
-    for ev in scn.events:
-        before = err[(t > ev.t - period) & (t <= ev.t)].max()
+    for seg in result.segment_table():  # each segment over its own last period
+        print(f"{seg['t_start']:.2f} to {seg['t_end']:.2f} s ({seg['controller']}): R = "
+              f"{seg['R']:g} ohm, V_m = {seg['V_m']:g} V, tracking error "
+              f"{seg['tracking_error']:.3f} V, predicted margin {seg['predicted_margin']:.3f}")
+    for ev in scn.events:  # and from the trace: two periods after each event
         after = err[(t > ev.t + 2 * period) & (t <= ev.t + 3 * period)].max()
-        print(f"event at {ev.t:.2f} s {dict(ev.changes)}: max error {before:.2f} V in the "
-              f"period before, {after:.2f} V two periods after")
+        print(f"event at {ev.t:.2f} s {dict(ev.changes)}: {after:.2f} V two periods after")
     m = result.summary()
     print(f"last period: tracking error {m['tracking_error']:.3f} V, "
           f"{m['switching_frequency'] / 1e3:.1f} kHz mean switching")

@@ -122,6 +122,8 @@ K_ROWS = ("cos0", "sin0", "h2_0", "omega_star", "V_star", "P_star", "Q_star", "k
 #: filtered powers, the current omega and V_m, and their extremes over the tracking window.
 X_ROWS = ("acc", "xv1", "xv2", "P_f", "Q_f", "omega", "V_m", "omega_min", "omega_max",
           "V_min", "V_max")
+#: Those kept over the tracking window (each parallel inverter's with its suffix).
+WINDOW_ROWS = ("omega_min", "omega_max", "V_min", "V_max")
 
 # -- parallel inverters: each its own droop layer (hybrid_inverter.parallel) ---------------
 #: The coefficient rows each parallel inverter has its own of (suffix ``.q`` after the

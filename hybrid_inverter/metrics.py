@@ -206,10 +206,18 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            result=lambda rows, ctx: ctx["status"]),
     Metric("predicted_margin", "1", "Theorem 1's V_m ||Gamma||_2 of the plant (under droop at "
            "its closed-form operating point, inf if none; NaN where the theorem does not "
-           "apply: see theory_status)", result=lambda rows, ctx: ctx["margin"]),
-    Metric("predicted_stable", "1", "the plant is Hurwitz and the predicted margin < 1",
+           "apply: see theory_status); with a controller model that is not the plant, the "
+           "amplitude of the input the model's law needs to hold the error on its surface "
+           "(hybrid_inverter.theory.mismatch)", result=lambda rows, ctx: ctx["margin"]),
+    Metric("predicted_offset", "V", "the amplitude of v_C - v_C_ref a controller model that "
+           "is not the plant leaves in steady state, the law sliding on its surface "
+           "(hybrid_inverter.theory.mismatch; 0 where the model is the plant)",
+           result=lambda rows, ctx: ctx["offset"]),
+    Metric("predicted_stable", "1", "the plant is Hurwitz and the predicted margin < 1 (with a "
+           "controller model that is not the plant also: the motion on the law's surface "
+           "decays, so the error settles at predicted_offset)",
            "bool", result=lambda rows, ctx: (ctx["theory_status"] == Status.OK) & (
-               np.nan_to_num(ctx["margin"], nan=np.inf) < 1.0)),
+               np.nan_to_num(ctx["margin"], nan=np.inf) < 1.0) & ctx["sliding"]),
     Metric("predicted_margin_sampled", "1", "V_m ||Gamma_d||_2 of the sampled-data regulator "
            "equations with the exact ZOH map (hybrid_inverter.theory.regulator_sampled): the "
            "input the sampled law must average stays in [-1, 1] only if it is < 1 (NaN "

@@ -627,6 +627,12 @@ def _own_rows(layout) -> list[tuple[str, float]]:
             for r, v in zip(met.rows, met.init, strict=True) if f"{r}{sfx}" not in have]
 
 
+def window_rows(layout) -> list[str]:
+    """The rows of :func:`instances`' window metrics and the circulating currents' sums."""
+    return [f"{r}{sfx}" for _, sfx, met in instances(layout) if met.window
+            for r in met.rows] + list(_circ_rows(layout))
+
+
 def x_rows(layout) -> tuple[str, ...]:
     """The loop's state rows for parallel inverters: the decisions u.q of the inverters
     after the first, their metrics' rows, and the circulating currents' sums."""

@@ -34,7 +34,8 @@ from .status import Status
 from .step import E_ROWS, END, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
 __all__ = ["Program", "layout_of", "build", "redesign", "period_samples", "window_start",
-           "finish", "circuit_values", "plant_margin", "decide_at", "INT64_MAX"]
+           "finish", "window_rows", "circuit_values", "plant_margin", "decide_at",
+           "INT64_MAX"]
 
 INT64_MAX = np.iinfo(np.int64).max
 
@@ -246,7 +247,8 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     E = np.stack([{"end": end, "k_win": k_win, "n_stop": n_stop, "k_prev": k_prev}[name]
                   for name in E_ROWS]).astype(np.int64)
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
-            "margin": f.margin, "margin_sampled": f.margin_sampled,
+            "margin": f.margin, "offset": f.offset, "sliding": f.sliding,
+            "margin_sampled": f.margin_sampled,
             "error_sampled": f.error_sampled, "pi_iL": f.pi_iL, "n_inverters": counts}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
 
@@ -274,6 +276,8 @@ class _Fill:
     cos: np.ndarray
     sin: np.ndarray
     A0: np.ndarray  # the continuous A's first row (v_C'), in the layout's order
+    offset: np.ndarray  # the error a controller model that is not the plant leaves
+    sliding: np.ndarray  # whether the law's motion on its surface decays (bool)
     mirrors: list = field(default_factory=list)  # (systems, row, c (systems, n))
 
     @classmethod
@@ -282,7 +286,7 @@ class _Fill:
         z = np.zeros
         return cls(z((n, ns, ns)), z((n, ns, NQ)), z((n, NQ, ns)), z((n, NQ, 2)), z((n, 2)),
                    z((n, ns, 2)), z(n), z(n), z(n), z(n, np.int8), z(n, np.int8), z(n), z(n),
-                   z((n, ns)))
+                   z((n, ns)), z(n), np.ones(n, bool))
 
     def mirror(self, idx, row: int, c: np.ndarray) -> None:
         self.mirrors.append((idx, row, c))
@@ -334,6 +338,12 @@ def _build_one(p, load, idx, layout, f: _Fill) -> None:
     same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
     truth = model if same.all() else theory.solve(A, B, omega[idx])
     f.margin[idx] = truth.margin(V_m[idx])
+    if not same.all():  # the model's gains and reference state on the plant
+        margin, offset, sliding = theory.mismatch(A, B, gg, model.Pi, omega[idx], V_m[idx])
+        applies = truth.status == Status.OK  # (NaN where the plant has no theorem)
+        f.margin[idx] = np.where(same, f.margin[idx], np.where(applies, margin, np.nan))
+        f.offset[idx] = np.where(same, 0.0, np.where(applies, offset, np.nan))
+        f.sliding[idx] = same | (applies & sliding)
     _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
     f.margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
                                      V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
@@ -497,6 +507,18 @@ def window_start(p: Params, previous: bool = False):
     return k_win
 
 
+def window_rows(layout: Layout) -> tuple[str, ...]:
+    """The state rows the windows' metrics keep (the tracking window's and the period's
+    before it; parallel inverters' too): what starts afresh with each segment's windows."""
+    rows = [r for name in layout.metrics if metrics_mod.REGISTRY[name].window
+            for r in metrics_mod.REGISTRY[name].rows]
+    if layout.parallel:
+        rows += parallel_mod.window_rows(layout)
+    if layout.droop:  # the droop's extremes of omega and V_m
+        rows += [f"{r}{sfx}" for sfx in ("",) + layout.suffixes for r in droop_mod.WINDOW_ROWS]
+    return tuple(dict.fromkeys(rows))
+
+
 def finish(prog: Program) -> dict[str, np.ndarray]:
     """Every metric of the registry (and the droop's outputs) from the rows after sample N.
 
@@ -561,7 +583,8 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
                            "i_L": rows["x1"], "status": status, "margin": margin,
                            "margin_sampled": prog.info["margin_sampled"],
                            "error_sampled": prog.info["error_sampled"],
-                           "theory_status": theory_status}
+                           "theory_status": theory_status, "offset": prog.info["offset"],
+                           "sliding": prog.info["sliding"]}
     out: dict[str, np.ndarray] = {}
     with np.errstate(invalid="ignore", divide="ignore"):
         for name, met in metrics_mod.REGISTRY.items():
@@ -577,6 +600,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     unrun = (model_status != Status.OK) | (status == Status.NONFINITE)
     for name, value in out.items():
         if name in ("status", "theory_status", "predicted_margin", "predicted_stable",
+                    "predicted_offset",
                     "predicted_margin_sampled", "predicted_error_sampled",
                     "predicted_verdict", "verdict"):  # they say what did not run
             continue

@@ -6,7 +6,13 @@ built with one layout (the union of theirs), so the state rows carry over unchan
 segment's start the coefficients are the new segment's, the oscillator's rotation and h2
 too (the droop layer instead evaluates its law once more: new setpoints act at once), and
 a change of V_m rescales the reference so that it stays continuous in phase.  Each system
-ends at its own N; the tracking window is the last segment's.
+ends at its own N.
+
+Every segment has its own windows: its last reference period (and the one before it for
+``previous_error``), inside the segment (a window never spans an event: a segment shorter
+than a period has a shorter window).  At a segment's end its metrics are taken
+(:func:`hybrid_inverter.program.finish` on a copy of the rows) and the windows' rows start
+afresh; the run's metrics are the last segment's, its switchings and peak over the run.
 """
 
 from __future__ import annotations
@@ -23,34 +29,101 @@ from .params import Params
 from .status import Status
 from .step import END, K_PREV, K_WIN, NUMPY_OPS, Rows
 
-__all__ = ["Outcome", "run"]
+__all__ = ["Outcome", "Segment", "SEGMENT_METRICS", "HORIZON", "run", "split_at"]
+
+#: The mode of a boundary that changes nothing (:func:`split_at`): results at a horizon.
+HORIZON = "horizon"
+
+
+#: What each segment of a scheduled run reports (of :func:`program.finish`'s metrics;
+#: ``switchings`` and ``switching_frequency`` counted within the segment).
+SEGMENT_METRICS = ("tracking_error", "previous_error", "rms_error", "fundamental_error", "thd",
+                   "error_decay_rate", "switchings", "switching_frequency", "status",
+                   "verdict", "predicted_margin", "predicted_offset", "predicted_stable",
+                   "theory_status")
 
 
 @dataclass(frozen=True)
 class Outcome:
-    """What :func:`run` returns: the last program (rows at the end), flat metrics, a trace."""
+    """What :func:`run` returns: the last program (rows at the end), flat metrics, a trace,
+    and per segment (:data:`SEGMENT_METRICS` and the segment's parameters)."""
 
     program: program.Program
     metrics: dict[str, np.ndarray]
     trace: dict[str, np.ndarray] | None
     engine: str
+    segments: tuple = ()
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of a run: samples ``[k_start, k_end]`` (``k_end`` per system), the
+    controller mode from its start, its flat parameters at its end (the plant, the
+    controller's model, the reference) and its metrics (flat)."""
+
+    k_start: int
+    k_end: np.ndarray
+    mode: str
+    params: Params
+    metrics: dict[str, np.ndarray]
+
+
+def _segment(prog: program.Program, k0: int, k_end: np.ndarray, mode: str,
+             metrics: dict[str, np.ndarray], switched_before: np.ndarray) -> Segment:
+    """A segment's record from the metrics at its end (switchings: the run's so far)."""
+    out = {name: np.asarray(metrics[name]) for name in SEGMENT_METRICS if name in metrics}
+    if "switchings" in out:
+        p = prog.info["params"]
+        count = np.where(out["switchings"] >= 0, out["switchings"] - switched_before, -1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["switching_frequency"] = np.where(
+                count >= 0, count * np.asarray(p.run.f_s) / np.maximum(k_end - k0, 1), np.nan)
+        out["switchings"] = count
+    never = k_end <= k0  # the system had ended before the segment began
+    for name, value in out.items():
+        if value.dtype.kind == "f":
+            out[name] = np.where(never, np.nan, value)
+    return Segment(k_start=k0, k_end=k_end, mode=mode, params=prog.info["params"],
+                   metrics=out)
+
+
+def split_at(segments: list, modes, samples) -> tuple[list, list]:
+    """``segments`` and their ``modes`` with a boundary at each of ``samples`` that changes
+    nothing (mode :data:`HORIZON`): each reports the results of the period before it, the
+    run itself is unchanged (a sample that already starts a segment adds none)."""
+    segs = list(segments)
+    ms = list(modes) if modes is not None else [None] * len(segs)
+    for k in sorted({int(k) for k in samples}):
+        starts = [k0 for k0, _ in segs]
+        if k in starts:
+            continue
+        i = max(j for j, k0 in enumerate(starts) if k0 < k)
+        segs.insert(i + 1, (k, segs[i][1]))
+        ms.insert(i + 1, HORIZON)
+    return segs, ms
 
 
 def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
-           phase) -> program.Program:
-    """``new`` with the state of ``old`` at sample ``k0`` (see the module's docstring)."""
+           phase, horizon: bool = False) -> program.Program:
+    """``new`` with the state of ``old`` at sample ``k0`` (see the module's docstring;
+    at a ``horizon`` nothing changes: only the windows start afresh)."""
     lay = new.layout
     X = np.array(old.X)
-    # the new segment's reference and model (every parallel inverter's)
-    for name in ("cos", "sin", "h2") + tuple(f"h2{sfx}" for sfx in lay.suffixes):
+    # the new segment's reference and model (every parallel inverter's), and its windows'
+    # rows as they start
+    for name in (("cos", "sin", "h2") + tuple(f"h2{sfx}" for sfx in lay.suffixes)
+                 + program.window_rows(lay)):
         X[lay.x[name]] = new.x(name)
     E = np.array(old.E)
+    E[K_WIN], E[K_PREV] = new.E[K_WIN], new.E[K_PREV]  # the new segment's windows
     stopped = new.info["model_status"] != Status.OK
     E[END] = np.where(stopped, np.minimum(E[END], k0), E[END])
     status = np.where(old.info["model_status"] != Status.OK, old.info["model_status"],
                       new.info["model_status"])
     info = dict(new.info, model_status=status)
     out = new.replace(X=X, E=E, info=info)
+    if horizon:
+        return out
     if lay.droop:
         from .droop import make_reevaluate
 
@@ -85,7 +158,8 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
             estimator (:mod:`hybrid_inverter.estimator`) from the segment's start (a system
             already estimating carries on, its windows unchanged unless the reference or
             the window changes); ``"fixed"`` stops it and keeps the model it has,
-            ``"updated"`` stops it at the segment's own model; None leaves it as it is.
+            ``"updated"`` stops it at the segment's own model; None leaves it as it is;
+            :data:`HORIZON` changes nothing (a boundary of :func:`split_at`).
 
     Returns:
         An :class:`Outcome` with flat metrics (:func:`hybrid_inverter.program.finish`).
@@ -100,22 +174,25 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         layout = dataclasses.replace(layout, estimator=True)
     flats = [p.flat() for _, p in segments]
     final = flats[-1]
-    k_win, k_prev = program.window_start(final, previous=True)  # the run's windows, for
-    # every segment
     N = np.asarray(final.run.n_steps, np.int64)
     n_max = int(N.max())
     est = _Estimation(flats[0], layout) if layout.estimator else None
+    starts = [k0 for k0, _ in segments]
+    ends = [np.minimum(N, k1) for k1 in starts[1:]] + [N]  # each segment's last sample
 
-    def build(fp):
+    def build(fp, j):
         seg = program.build(fp, layout=layout)
         seg.E[END] = np.minimum(seg.E[END],
                                 np.where(seg.info["model_status"] == Status.OK, N, 0))
-        seg.E[K_WIN] = k_win
-        seg.E[K_PREV] = k_prev
+        n_T = program.period_samples(fp.run.f_s, fp.reference.omega)
+        seg.E[K_WIN] = np.maximum(starts[j], ends[j] - n_T + 1)  # the segment's windows
+        seg.E[K_PREV] = np.maximum(starts[j], ends[j] - 2 * n_T + 1)
         return seg.replace(n_end=N)
 
     prog = None
     traces = []
+    records = []
+    switched = np.zeros(N.shape, np.int64)
     phase = np.zeros(N.shape)
 
     def advance(prog, k_a, k_b, last):
@@ -135,10 +212,10 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         k1 = segments[j + 1][0] if j + 1 < len(segments) else n_max
         if est is not None:
             fp, prog = est.enter(fp, modes[j] if j else None, k0, prog)
-        seg = build(fp)
+        seg = build(fp, j)
         if prog is not None:
             seg = _carry(seg, prog, k0, np.asarray(flats[j - 1].reference.V_m),
-                         np.asarray(fp.reference.V_m), phase)
+                         np.asarray(fp.reference.V_m), phase, modes[j] == HORIZON)
         phase = phase + np.asarray(fp.reference.omega) * (k1 - k0) / np.asarray(fp.run.f_s)
         prog, k = seg, k0
         while True:  # pieces between the estimator's updates (one piece without it)
@@ -149,6 +226,13 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
                 fp, prog = est.update(fp, prog, k)          # event or at the end
             if k >= k1:
                 break
+        mode = "start" if j == 0 else (modes[j] or "fixed")
+        if j + 1 < len(segments):  # its metrics at its end, sample k1 (rows copied)
+            rec = _segment(prog, k0, ends[j], mode,
+                           program.finish(prog.replace(n_end=ends[j])), switched)
+            records.append(rec)
+            switched = np.where(rec.metrics["switchings"] >= 0,
+                                switched + rec.metrics["switchings"], switched)
     raw: dict[str, Any] | None = None
     if traces:
         raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
@@ -159,7 +243,11 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         out["predicted_error_sampled"] = np.where(ran, np.nan, out["predicted_error_sampled"])
         out["predicted_verdict"] = np.where(ran, -1, out["predicted_verdict"]).astype(
             out["predicted_verdict"].dtype)
-    return Outcome(program=prog, metrics=out, trace=raw, engine=used)
+    records.append(_segment(prog, starts[-1], ends[-1],
+                            "start" if len(segments) == 1 else (modes[-1] or "fixed"), out,
+                            switched))
+    return Outcome(program=prog, metrics=out, trace=raw, engine=used,
+                   segments=tuple(records))
 
 
 class _Estimation:

@@ -50,7 +50,14 @@ from .params import (
     expand_per_inverter,
     known_text,
 )
-from .simulate import SimulationResult, check_metrics, check_run_arguments, run_with_progress
+from .simulate import (
+    SimulationResult,
+    check_metrics,
+    check_run_arguments,
+    horizon_samples,
+    run_with_progress,
+    split_at,
+)
 
 __all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenario",
            "run_scenario"]
@@ -230,9 +237,10 @@ def _segments(scn: Scenario):
 
 
 def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = "auto",
-                 block_steps: int = engines.DEFAULT_BLOCK_STEPS, progress=False, metrics=None
-                 ) -> SimulationResult:
-    """Simulate a scheduled run, segment by segment (metrics as :func:`simulate`).
+                 block_steps: int = engines.DEFAULT_BLOCK_STEPS, progress=False, metrics=None,
+                 horizons=None) -> SimulationResult:
+    """Simulate a scheduled run, segment by segment (metrics as :func:`simulate`; each
+    segment's in ``result.segments``, and at each of ``horizons`` as :func:`simulate`).
 
     Values in ``scn.values`` and in the events' changes may be arrays: they broadcast into
     a batch (e.g. the load after a change as an axis), all with the same event times.
@@ -256,6 +264,8 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
     modes = [None] + [e.controller if (e.controller != "fixed"
                                        or any(n in e.changes for n in PLANT_FIELDS)) else None
                       for e in scn.events]
+    segs, modes = split_at(segs, modes, horizon_samples(segs[-1][1], horizons,
+                                                        [k for k, _ in segs[1:]]))
     return run_with_progress(segs, segs[-1][1], save_every=save_every, block_steps=block_steps,
                              progress=progress, engine=engine, metrics=metrics, events=events,
                              modes=modes)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 from collections.abc import Callable
@@ -37,12 +38,54 @@ class SimulationResult:
             ``u`` (and the load's state, ``i_o`` or ``i_Lo``) when a trace was asked for,
             else None.
         engine: the engine that ran the loop (``xla``, ``numba`` or ``pallas``).
+        segments: per segment of a scheduled run (one for a plain run), a
+            :class:`~hybrid_inverter.run.Segment`: its samples, the controller mode from
+            its start, its parameters at its end (the plant, the controller's model, the
+            reference; flat) and :data:`~hybrid_inverter.run.SEGMENT_METRICS` of shape
+            ``S``, over its own last reference period.  :meth:`segment_table` gives them
+            as plain values.
     """
 
     params: Params
     metrics: dict[str, np.ndarray]
     trace: Any = None
     engine: str = "xla"
+    segments: tuple = ()
+
+    def segment_table(self, index=()) -> list[dict[str, Any]]:
+        """One system's segments as plain Python values (JSON-ready): ``t_start``,
+        ``t_end`` (s), ``controller`` (``start``, ``fixed``, ``updated`` or
+        ``estimated``), the plant's values and the controller model's (``R``, ``R_hat``,
+        ...; ``model_is_plant``), ``V_m``, ``f``, and the segment's metrics."""
+        from .params import MODEL_NAME, PARAMETERS, PLANT_PARAMETERS
+
+        shape = self.params.shape
+        flat = int(np.ravel_multi_index(index, shape)) if shape else 0
+        rows = []
+        for seg in self.segments:
+            values = seg.params.as_dict()
+            f_s = float(np.asarray(values["f_s"]).reshape(-1)[flat])
+            row: dict[str, Any] = {"t_start": seg.k_start / f_s,
+                                   "t_end": float(np.asarray(seg.k_end).reshape(-1)[flat]) / f_s,
+                                   "controller": seg.mode}
+            same = True
+            for name in PLANT_PARAMETERS + tuple(MODEL_NAME[n] for n in PLANT_PARAMETERS
+                                                 if n in MODEL_NAME) + ("V_m", "f"):
+                v = float(np.asarray(values[name]).reshape(-1)[flat])
+                if PARAMETERS[name].choices is not None:
+                    v = PARAMETERS[name].choices[int(v)]
+                row[name] = v
+            for name, hat in MODEL_NAME.items():
+                same &= row[name] == row[hat]
+            unused = {"R": ("L_o", "C_o"), "RL": ("C_o",)}.get(row["load"], ())
+            unused += ("r_L",) if row["r_L"] == row["r_L_hat"] == 0 else ()
+            for name in unused:  # values the segment's circuit does not have
+                row.pop(name)
+                row.pop(MODEL_NAME[name])
+            row["model_is_plant"] = bool(same)
+            row.update(_plain(seg.metrics, flat))
+            rows.append(row)
+        return rows
 
     def final_amplitude(self) -> np.ndarray:
         """The reference's amplitude at the end of each run (under droop, the droop's)."""
@@ -117,23 +160,8 @@ class SimulationResult:
                  + (ESTIMATOR_NAMES if "estimator_updates" in self.metrics else ()))
         # the parallel inverters' (hybrid_inverter.parallel.results: power.1, ...)
         names += tuple(n for n in self.metrics if n not in names)
-        for name in names:
-            if name not in self.metrics:
-                continue
-            value = np.asarray(self.metrics[name])[index]
-            if name in ("status", "theory_status"):
-                out[name] = Status(int(value)).label
-            elif name in ("verdict", "predicted_verdict"):
-                from .verdict import Verdict
-
-                out[name] = Verdict(int(value)).label if int(value) >= 0 else None
-            elif value.dtype == bool:
-                out[name] = bool(value)
-            elif np.issubdtype(value.dtype, np.integer):
-                out[name] = int(value)
-            else:
-                v = float(value)
-                out[name] = v if np.isfinite(v) else None  # JSON has no NaN
+        out.update(_plain({name: np.asarray(self.metrics[name])[index] for name in names
+                           if name in self.metrics}))
         out["n_steps"] = int(np.asarray(self.params.n_steps)[index])
         for name, value in self.params.as_dict().items():
             value = float(np.asarray(value)[index])
@@ -142,7 +170,31 @@ class SimulationResult:
             if name in PARAMETERS and PARAMETERS[name].choices is not None:  # by name
                 value = PARAMETERS[name].choices[int(value)]
             out[name] = value
+        if len(self.segments) > 1:
+            out["segments"] = self.segment_table(index)
         return out
+
+
+def _plain(metrics: dict[str, Any], at=()) -> dict[str, Any]:
+    """Metrics (element ``at`` of each) as plain Python values: status and verdict codes by
+    name, NaN and inf as None (JSON has neither)."""
+    out: dict[str, Any] = {}
+    for name, value in metrics.items():
+        value = np.asarray(value).reshape(-1)[at] if at != () else np.asarray(value)
+        if name in ("status", "theory_status"):
+            out[name] = Status(int(value)).label
+        elif name in ("verdict", "predicted_verdict"):
+            from .verdict import Verdict
+
+            out[name] = Verdict(int(value)).label if int(value) >= 0 else None
+        elif value.dtype == bool:
+            out[name] = bool(value)
+        elif np.issubdtype(value.dtype, np.integer):
+            out[name] = int(value)
+        else:
+            v = float(value)
+            out[name] = v if np.isfinite(v) else None
+    return out
 
 
 def progress_enabled() -> bool:
@@ -172,6 +224,7 @@ def simulate(
     progress: bool | Callable[[int], None] | None = False,
     engine: str = "auto",
     metrics=None,
+    horizons=None,
 ) -> SimulationResult:
     """Simulate one system, or every system of a batch, with the exact sampled-data step.
 
@@ -188,6 +241,10 @@ def simulate(
             loop (the same samples).
         metrics: the loop metrics to compute (names of
             :data:`hybrid_inverter.metrics.LOOP`; default all).
+        horizons: times (s), increasing, inside (0, t_end): the results at each too (the
+            error over the reference period before it, ...), in
+            :attr:`SimulationResult.segments` (and the last one at t_end); the run is the
+            same.
 
     Returns:
         A :class:`SimulationResult` with metrics of shape ``S``.
@@ -201,9 +258,59 @@ def simulate(
     save_every, block_steps = check_run_arguments(params, save_every, block_steps)
     metrics = check_metrics(metrics)
     params = params.broadcast()
-    return run_with_progress([(0, params)], params, save_every=save_every,
+    segments, modes = split_at([(0, params)], None, horizon_samples(params, horizons))
+    return run_with_progress(segments, params, save_every=save_every,
                              block_steps=block_steps, progress=progress, engine=engine,
-                             metrics=metrics)
+                             metrics=metrics, modes=modes)
+
+
+def horizon_samples(params: Params, horizons, events=()) -> list[int]:
+    """The samples round(t f_s) of ``horizons`` (times in s, increasing, in (0, t_end) of
+    every system), checked (ArgumentError naming ``horizons``); none for None.  Each
+    must lie two reference periods or more before the next horizon, event (``events``:
+    their samples) or t_end: the window of the results there (the last period and the one
+    before it) never reaches back past a horizon."""
+    if horizons is None:
+        return []
+    values = np.atleast_1d(np.asarray(horizons, dtype=object))
+    try:
+        times = np.asarray([float(v) for v in values if not isinstance(v, (bool, str))])
+    except (TypeError, ValueError):
+        times = np.array([np.nan])
+    if times.size != values.size or times.ndim != 1 or not np.all(np.isfinite(times)):
+        raise ArgumentError(f"horizons must be finite times in seconds, not "
+                            f"{str(horizons)[:60]}")
+    f_s = np.unique(np.asarray(params.run.f_s))
+    if f_s.size != 1:
+        raise ArgumentError("horizons need one f_s for the whole batch (the samples are "
+                            "shared)")
+    t_end = float(np.min(params.run.t_end))
+    if times.size and (times.min() <= 0 or times.max() >= t_end):
+        raise ArgumentError(f"horizons are out of range: each must lie in 0 < t < t_end = "
+                            f"{t_end:g} s")
+    samples = np.rint(times * float(f_s[0])).astype(np.int64)
+    if np.any(np.diff(samples) <= 0):
+        raise ArgumentError("horizons must be in increasing order, at least one sample apart")
+    from .program import period_samples
+
+    n_T = int(np.max(period_samples(params.run.f_s, params.reference.omega)))
+    ends = np.sort(np.concatenate([samples, np.asarray(events, np.int64),
+                                   [int(np.min(params.n_steps))]]))
+    for k in samples:
+        after = ends[ends > k]
+        if after[0] - k < 2 * n_T:
+            raise ArgumentError(f"horizons: t = {k / float(f_s[0]):g} s is out of range: each "
+                                f"horizon must lie at least two reference periods "
+                                f"({2 * n_T / float(f_s[0]):g} s) before the next horizon, "
+                                f"event or t_end")
+    return samples.tolist()
+
+
+def split_at(segments, modes, samples):
+    """:func:`hybrid_inverter.run.split_at` (imported here when needed)."""
+    from .run import split_at as split
+
+    return split(segments, modes, samples)
 
 
 def run_with_progress(segments, params: Params, *, save_every, block_steps, progress, engine,
@@ -229,7 +336,17 @@ def run_with_progress(segments, params: Params, *, save_every, block_steps, prog
         trace = _trace_dataset(params, out.trace, out.program.layout)
         if events is not None:
             trace.attrs["events"] = events
-    return SimulationResult(params=params, metrics=metrics_out, trace=trace, engine=out.engine)
+    segments = tuple(dataclasses.replace(
+        seg, k_end=np.asarray(seg.k_end).reshape(shape),
+        metrics={k: np.asarray(v).reshape(shape) for k, v in seg.metrics.items()})
+        for seg in out.segments)
+    result = SimulationResult(params=params, metrics=metrics_out, trace=trace,
+                              engine=out.engine, segments=segments)
+    if trace is not None and len(segments) > 1 and shape == ():
+        from . import jsonio
+
+        trace.attrs["segments"] = jsonio.dumps(result.segment_table())
+    return result
 
 
 def check_metrics(metrics) -> tuple[str, ...] | None:

@@ -52,8 +52,9 @@ ZARR = "results.zarr"
 RECORDS = "chunks_done"
 LOCK = ".hybrid-inverter.lock"
 FORMAT = "hybrid_inverter sweep store"
-FORMAT_VERSION = 5  # 3: thd, theory_status, the load types and law variants; 4: verdict,
-#   previous_error, fundamental_error and the verdict's thresholds; 5: error_decay_rate
+FORMAT_VERSION = 6  # 3: thd, theory_status, the load types and law variants; 4: verdict,
+#   previous_error, fundamental_error and the verdict's thresholds; 5: error_decay_rate;
+#   6: predicted_offset (and predicted_margin, predicted_stable with a model mismatch)
 #: Entries of a store folder that the tool owns (besides the figures it recorded).
 _OWN = (MARKER, ZARR, RECORDS, LOCK, outputs.MANIFEST)
 #: A temporary file of the tool's left by a killed process: the identity being replaced, or

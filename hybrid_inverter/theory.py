@@ -26,7 +26,7 @@ import numpy as np
 from .status import Status
 
 __all__ = ["Solution", "solve", "regulator", "regulator_sampled", "sampling_error",
-           "clipping_loss", "lyapunov", "hurwitz", "solve_linear"]
+           "mismatch", "clipping_loss", "lyapunov", "hurwitz", "solve_linear"]
 
 #: Condition number above which the regulator equations count as singular.
 COND_MAX = 1e12
@@ -202,6 +202,67 @@ def sampling_error(A, B, g, Gamma, omega, V_m, tau) -> np.ndarray:
     M = np.where(finite[..., None, None], M, np.eye(n + 1))
     E = np.linalg.solve(M, np.where(finite[..., None], rhs, 0)[..., None])[..., 0]
     return np.where(finite, np.abs(E[..., 0]), np.nan)
+
+
+def mismatch(A, B, g, Pi, omega, V_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ideal law on a plant (A, B) with the gains g = B^T P_hat and reference state
+    Pi_hat of a controller model that is not the plant: ``(margin, offset, stable)``.
+
+    With e = x - Pi_hat z the error obeys e' = A e + D z + B u, D = A Pi_hat - Pi_hat S:
+    where the model is the plant, D z = -B Gamma z and the law tracks (Theorem 1); where it
+    is not, D z has a part no input cancels, and the law holds the error on its surface
+    g e = 0 at best.  Sliding there (the equivalent control), the error settles to a
+    sinusoid; as phasors at omega (sin -> 1, cos -> j, as :func:`sampling_error`),
+    (j omega I - A) E - B U = V_m (D_1 + j D_2) with g E = 0:
+
+    * ``offset`` = |E_1|, the amplitude of v_C - v_C_ref that remains (0 for the plant);
+    * ``margin`` = |U|, the amplitude of the input that holds the error there: the bridge
+      supplies it only if it is < 1 (for the plant, V_m ||Gamma||: Theorem 1's margin);
+    * ``stable``: whether the motion on the surface decays (the eigenvalues of Q A on
+      g e = 0, Q = I - B g / (g B), have negative real parts).  Where P_hat certifies the
+      plant (A^T P_hat + P_hat A < 0) it does; past that edge the error grows however
+      small the offset (the paper's Fig. 4 (b) at 80 ohm).
+
+    A prediction for f_s -> infinity (the sampled law adds :func:`sampling_error`'s
+    chatter), checked against the simulation in tests/test_scenario.py.  NaN (and not
+    stable) where any input is.
+    """
+    A = np.asarray(A, np.float64)
+    n = A.shape[-1]
+    B, g, Pi = (np.asarray(v, np.float64) for v in (B, g, Pi))
+    w = np.asarray(omega, np.float64)
+    shape = np.broadcast_shapes(A.shape[:-2], B.shape[:-1], g.shape[:-1], Pi.shape[:-2],
+                                w.shape, np.shape(V_m))
+    A = np.broadcast_to(A, shape + (n, n))
+    B, g = np.broadcast_to(B, shape + (n,)), np.broadcast_to(g, shape + (n,))
+    Pi = np.broadcast_to(Pi, shape + (n, 2))
+    w = np.broadcast_to(w, shape)
+    AP = np.einsum("...ij,...jk->...ik", A, Pi)
+    D1 = AP[..., 0] + w[..., None] * Pi[..., 1]  # (Pi S)[:, 0] = -omega Pi[:, 1]
+    D2 = AP[..., 1] - w[..., None] * Pi[..., 0]  # (Pi S)[:, 1] = omega Pi[:, 0]
+    M = np.zeros(shape + (n + 1, n + 1), complex)
+    M[..., :n, :n] = 1j * w[..., None, None] * np.eye(n) - A
+    M[..., :n, n] = -B
+    M[..., n, :n] = g
+    rhs = np.zeros(shape + (n + 1,), complex)
+    rhs[..., :n] = np.asarray(V_m, np.float64)[..., None] * (D1 + 1j * D2)
+    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
+    M = np.where(finite[..., None, None], M, np.eye(n + 1))
+    y = np.linalg.solve(M, np.where(finite[..., None], rhs, 0)[..., None])[..., 0]
+    offset = np.where(finite, np.abs(y[..., 0]), np.nan)
+    margin = np.where(finite, np.abs(y[..., n]), np.nan)
+    # the motion on g e = 0: Q A restricted to the surface (an orthonormal basis N of it)
+    gs = np.where(finite[..., None], g, 1.0)
+    b = np.einsum("...i,...i->...", gs, np.where(finite[..., None], B, 1.0))
+    Q = np.eye(n) - np.einsum("...i,...j->...ij", np.where(finite[..., None], B, 1.0),
+                              gs) / np.where(b != 0, b, 1.0)[..., None, None]
+    N = np.swapaxes(np.linalg.svd(gs[..., None, :])[2][..., 1:, :], -1, -2)
+    As = np.einsum("...ji,...jk,...kl,...lm->...im", N, Q,
+                   np.where(finite[..., None, None], A, 0.0), N)
+    ok = np.all(np.isfinite(As), axis=(-2, -1))  # (an overflow in extreme circuits)
+    As = np.where(ok[..., None, None], As, -np.eye(n - 1))
+    stable = finite & ok & (b > 0) & np.all(np.linalg.eigvals(As).real < 0.0, axis=-1)
+    return margin, offset, stable
 
 
 def clipping_loss(margin) -> np.ndarray:

@@ -5,6 +5,9 @@ Re-recorded once since (issue 14), when the ZOH set-up moved from JAX's expm to 
 switch count and status stayed the same).  A value near 0 (a state at a zero crossing) is
 compared to 1e-12 of its batch's largest value instead: builds of NumPy/SciPy differ in the
 last bit of expm (numpy 2.4.6, scipy 1.17.1: 7.5e-13 V on -0.522 V, 1.4e-12 relative).
+One value changed by intent since (issue 17): the fixed controller's predicted_margin after
+its load step is the model's law's input on the plant (theory.mismatch), no longer the
+plant's own V_m ||Gamma||.
 
 Regenerate (only when a change of the numbers is intended, and say why in the commit):
     python tests/test_golden.py
