@@ -420,7 +420,7 @@ FIXED_CONTROLLER = (("R", "fixed_controller_R"), ("RL", "fixed_controller_rl"),
 
 
 def _fixed_controller(ctx: Context) -> list[Claim]:
-    from . import plot
+    from . import plot, style
     from .certify import empirical_range, fixed_controller_range
     from .params import Params
     from .status import Status
@@ -442,7 +442,7 @@ def _fixed_controller(ctx: Context) -> list[Claim]:
         at_hat = np.isclose(R, R_hat)
         hat_ok = bool(at_hat.any() and tracked[at_hat].all() and inside[at_hat].all())
         worst = float(np.max(err[inside])) if inside.any() else math.nan
-        panels[f"{load} load, controller fixed at R_hat = {R_hat:g} ohm"] = ds.assign(
+        panels[f"{load} load, {style.quantity('R_hat', R_hat)}"] = ds.assign(
             certified_plant=(("R",), inside))
         cert = (f"({rng.R_min:.4g}, {rng.R_max:.4g})" if np.isfinite(rng.R_min) else "none")
         span = (f"[{emp['tracked_R_min']:g}, {emp['tracked_R_max']:g}]"
@@ -469,7 +469,9 @@ def _fixed_controller(ctx: Context) -> list[Claim]:
             "R_hat certified and tracked; no certified grid load lost (the certificate "
             "bounds a mismatched controller's error, it does not promise 1 % of V_m)",
             hat_ok and not lost.any(), "fixed_controller.png"))
-    ctx.figure(plot.plot_sweeps_1d(panels)[0], "fixed_controller.png")
+    ctx.figure(plot.plot_sweeps_1d(panels, title=plot.sweep_title(
+        ds, "A controller fixed at its model against the plant's load",
+        ("R_hat", "V_m", "f_s", "t_end")))[0], "fixed_controller.png")
     ctx.note("Why the claims do not ask for one range inside the other: for a controller "
              "whose model is not the plant, A(R)^T P_hat + P_hat A(R) < 0 makes the error "
              "ultimately bounded (the model's mismatch drives it like a disturbance), not "
@@ -485,7 +487,7 @@ FIG4C = (("fixed", "fig4c"), ("updated", "fig4c_updated"), ("estimated", "fig4c_
 
 
 def _estimated(ctx: Context) -> list[Claim]:
-    from . import plot
+    from . import paper, plot
     from .status import Status
 
     runs = {mode: ctx.sweep(name, quick={"events.0.R": 17}) for mode, name in FIG4C}
@@ -501,8 +503,9 @@ def _estimated(ctx: Context) -> list[Claim]:
     from .certify import fixed_controller_range
 
     cert = fixed_controller_range(50.0)
-    fig, _, _ = plot.plot_fig4c({"R": R, "errors": err, "V_m": V_m,
-                                 "certified_R_max": cert.R_max})
+    data = {"R": R, "errors": err, "V_m": V_m, "certified_R_max": cert.R_max}
+    fig, _, _ = plot.plot_fig4c(data, title=paper.fig4c_title(
+        data, what="Fig. 4 (c), three controllers"))
     ctx.figure(fig, "fig4c_controllers.png")
 
     def tracked_span(m):
@@ -655,11 +658,10 @@ def _parallel(ctx: Context) -> list[Claim]:
     currents = {f"inverter {q + 1}": np.asarray(tr[n].values)
                 for q, n in enumerate(("i_L", "i_L.1"))}
     outputs = {name: i - C[q] * dv for q, (name, i) in enumerate(currents.items())}
-    L = [float(scn.params().plant.L), float(scn.params().parallel.L_1)]
     fig, _ = plot.plot_parallel_step(
         t, v, outputs, currents, t_event=t_event, period=period,
-        title=f"Two inverters (L = {L[0] * 1e6:.0f} and {L[1] * 1e6:.0f} uH, decentralised "
-              "laws) take up a load step together")
+        title=plot.run_title(tr, "Two inverters take up a load step",
+                             ("L", "L.1", "R", "r_L", "coordination", "V_m", "f_s")))
     ctx.figure(fig, "parallel_step.png")
 
     def power(name, t0):  # mean of v_C i_L over the last whole period before t0

@@ -9,7 +9,8 @@ import numpy as np
 from .scenario import Event, Scenario, run_scenario
 
 __all__ = ["fig4_load_step", "fig4c_sweep", "fig4c_controllers", "fig4_panel", "fig6_droop",
-           "fig6_scenario", "FIG4_LOADS", "FIG4C_LOADS", "CONTROLLERS"]
+           "fig6_scenario", "figure_title", "fig4c_title", "FIG4_LOADS", "FIG4C_LOADS",
+           "CONTROLLERS", "TITLE_KEYS"]
 
 #: Fig. 4 (a), (b): the load after the step at t = 1 s (from 50 ohm).
 FIG4_LOADS = (60.0, 80.0)
@@ -182,3 +183,31 @@ def fig6_scenario(overrides=None):
     from .scenario import load_scenario
 
     return load_scenario(shipped("scenario")["fig6_droop"], overrides=overrides)
+
+
+#: The key parameters the title of each of the paper's figures drawn from a run states.
+TITLE_KEYS = {"Fig. 3": ("R", "V_m", "f", "f_s", "v_C0"), "Fig. 4": ("R", "V_m", "f", "f_s"),
+              "Fig. 6": ("R", "k_p", "k_q", "f_lpf", "f_s")}
+
+
+def figure_title(figure: str, trace) -> str:
+    """The title ``reproduce`` and the ``fig4`` / ``fig6`` commands give one of the paper's
+    figures drawn from a run (``figure``: "Fig. 3", "Fig. 4 (a)", ...): the figure, then
+    the run's :data:`TITLE_KEYS` and its events, read from its trace."""
+    from .params import PARAMETERS
+    from .plot import run_title
+
+    # Fig. 4's batch starts at Table I's load (its trace holds the loads after the step)
+    start = {"R": PARAMETERS["R"].default} if figure.startswith("Fig. 4") else None
+    return run_title(trace, figure, TITLE_KEYS[figure[:6]], start=start)
+
+
+def fig4c_title(data, *, t_event: float = 1.0, what: str = "Fig. 4 (c)") -> str:
+    """The title of Fig. 4 (c) from its data (:func:`fig4c_sweep` or
+    :func:`fig4c_controllers`): the load before the step, V_m, the loads after it."""
+    from . import style
+
+    R = np.asarray(data["R"], float)
+    return style.title(what, style.quantity("R", 50.0), style.quantity("V_m", data["V_m"]),
+                       f"at {style.quantity('t', float(t_event), 's')}: $R$ = "
+                       f"{R.min():g} to {R.max():g} $\\Omega$")

@@ -7,14 +7,22 @@ import sys
 
 import numpy as np
 
+from . import style
+
 __all__ = ["plot_convergence", "plot_droop", "plot_pareto", "plot_parallel",
-           "plot_parallel_step", "save_figure"]
+           "plot_parallel_step", "save_figure", "run_title", "sweep_title", "figure_style"]
+
+#: The print style (width, font sizes) figures are drawn in: see :mod:`.style`.
+figure_style = style.figure_style
 
 
 def _subplots(nrows=1, ncols=1, **kw):
     """A new figure and its axes: pyplot's where pyplot is in use (a script's
     ``plt.show()``, Jupyter), else a bare Figure (no GUI backend: the command line saves
-    files and starts a third of a second sooner)."""
+    files and starts a third of a second sooner).  Inside
+    :func:`hybrid_inverter.style.figure_style` the style's width (the height in the
+    aspect ratio of ``figsize``) and its print settings."""
+    kw["figsize"] = style.figsize(kw.get("figsize", (6.4, 4.8)))
     pyplot = sys.modules.get("matplotlib.pyplot")
     if pyplot is not None:
         return pyplot.subplots(nrows, ncols, **kw)
@@ -23,6 +31,16 @@ def _subplots(nrows=1, ncols=1, **kw):
     fig_kw = {k: kw.pop(k) for k in ("figsize", "layout") if k in kw}
     fig = Figure(**fig_kw)
     return fig, fig.subplots(nrows, ncols, **kw)
+
+
+def _figure(**kw):
+    """A new figure without axes (pyplot's where pyplot is in use, as :func:`_subplots`)."""
+    pyplot = sys.modules.get("matplotlib.pyplot")
+    if pyplot is not None:
+        return pyplot.figure(**kw)
+    from matplotlib.figure import Figure
+
+    return Figure(**kw)
 
 
 def _period_envelope(t, err, period):
@@ -55,67 +73,154 @@ def _min_max(t, y, bins: int = 2000):
     return t[idx], y[idx]
 
 
-def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=()):
+def _error_panel(ax, t, err, period, *, events=()):
+    """|v_C - v_C,ref| over the whole run on a log scale: the trace's samples (minimum and
+    maximum per pixel), their maximum over each reference period, each event marked (and
+    numbered where there are several).  Returns the lines."""
+    floor = np.finfo(float).tiny
+    lines = ax.semilogy(*_min_max(t, np.maximum(err, floor)), color="C3", lw=0.5,
+                        alpha=0.35, label="|error| (trace samples)")
+    t_env, e_env = _period_envelope(t, err, period)
+    if t_env.size:
+        lines += ax.semilogy(t_env, e_env, color="C3", lw=1.4,
+                             label="max over each reference period")
+    for j, te in enumerate(events):
+        lines.append(ax.axvline(te, color="k", ls="--", lw=0.9,
+                                label="event" if j == 0 else None))
+        if len(events) > 1:
+            ax.annotate(str(j + 1), (te, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(2, -2), textcoords="offset points", va="top")
+    ax.set_xlabel(style.label("t", "s"))
+    ax.set_ylabel(r"$|v_C - v_{C,\mathrm{ref}}|$ (V)")
+    ax.set_xlim(0, t[-1])
+    positive = err[err > 0]
+    if positive.size:
+        ax.set_ylim(max(positive.min(), positive.max() * 1e-8), positive.max() * 2)
+    ax.grid(True, which="major", alpha=0.3)
+    style.plain_log_ticks(ax.yaxis)
+    return lines
+
+
+def _voltages(ax, t, v, v_ref, window):
+    """v_C over its reference in ``window`` (a boolean mask of the trace's samples)."""
+    lines = ax.plot(t[window], v_ref[window], color="0.55", lw=2.0,
+                    label=r"$v_{C,\mathrm{ref}}$")
+    lines += ax.plot(t[window], v[window], color="C0", lw=0.8, label=r"$v_C$")
+    if window.any():
+        ax.set_xlim(t[window][0], t[window][-1])
+    ax.set_xlabel(style.label("t", "s"))
+    return lines
+
+
+def _trace_arrays(trace):
+    t = np.asarray(trace["t"].values)
+    omega = trace.attrs.get("omega")
+    period = 2 * np.pi / omega if omega else None
+    return t, np.asarray(trace["v_C"].values), np.asarray(trace["v_C_ref"].values), period
+
+
+def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=(), title=None):
     """The paper's Fig. 3 layout from a single-system trace.
 
     Top: v_C and v_C,ref over [0, t_zoom]; bottom: |v_C - v_C,ref| over the whole run on a
-    log scale.
+    log scale; one legend below both.
 
     Args:
         trace: an ``xarray.Dataset`` with ``t``, ``v_C``, ``v_C_ref``.
         t_zoom: end of the top panel's window (s), or its ``(start, end)``.
         axes: two matplotlib axes to draw into; new ones in a new figure when None.
         events: times (s) of scheduled changes, marked in both panels.
+        title: the figure's title (e.g. :func:`run_title`); none when None.
 
     Returns:
         ``(figure, axes, lines)``.
     """
     if axes is None:
-        fig, axes = _subplots(2, 1, figsize=(7.5, 5.5), layout="constrained")
+        fig, axes = _subplots(2, 1, figsize=(7.16, 5.5), layout="constrained")
     else:
         fig = axes[0].figure
-    t = np.asarray(trace["t"].values)
-    omega = trace.attrs.get("omega")
-    period = 2 * np.pi / omega if omega else None
-    v = np.asarray(trace["v_C"].values)
-    v_ref = np.asarray(trace["v_C_ref"].values)
+    t, v, v_ref, period = _trace_arrays(trace)
     z0, z1 = (0.0, t_zoom) if np.isscalar(t_zoom) else t_zoom
-    zoom = (t >= z0) & (t <= min(z1, t[-1]))
     top, bottom = axes
-    lines = []
-    lines += top.plot(t[zoom], v_ref[zoom], color="0.55", lw=2.2, label=r"$v_{C,\mathrm{ref}}$")
-    lines += top.plot(t[zoom], v[zoom], color="C0", lw=0.9, label=r"$v_C$")
-    top.set_xlabel("time t (s)")
+    lines = _voltages(top, t, v, v_ref, (t >= z0) & (t <= min(z1, t[-1])))
     top.set_ylabel("voltage (V)")
-    top.set_xlim(t[zoom][0], t[zoom][-1])
-    top.legend(loc="upper right", ncols=2, frameon=False)
-    top.set_title(r"capacitor voltage and its reference")
-    err = np.abs(v - v_ref)
-    floor = np.finfo(float).tiny
-    lines += bottom.semilogy(*_min_max(t, np.maximum(err, floor)), color="C3", lw=0.5,
-                             alpha=0.35, label="|error| (trace samples)")
-    t_env, e_env = _period_envelope(t, err, period)
-    if t_env.size:
-        lines += bottom.semilogy(t_env, e_env, color="C3", lw=1.6,
-                                 label="max over each reference period")
-        bottom.legend(loc="upper right", frameon=False)
-    bottom.set_xlabel("time t (s)")
-    bottom.set_ylabel(r"$|v_C - v_{C,\mathrm{ref}}|$ (V)")
-    bottom.set_xlim(0, t[-1])
-    positive = err[err > 0]
-    if positive.size:
-        bottom.set_ylim(max(positive.min(), positive.max() * 1e-8), positive.max() * 2)
-    bottom.grid(True, which="major", alpha=0.3)
-    bottom.set_title("absolute voltage tracking error")
-    for j, te in enumerate(events):
-        for ax in (top, bottom):
-            if ax is top and not (z0 <= te <= z1):
-                continue
-            lines.append(ax.axvline(te, color="k", ls="--", lw=0.9,
-                                    label="event" if (j == 0 and ax is bottom) else None))
-    if events:
-        bottom.legend(loc="upper right", frameon=False)
+    top.set_title("(a) capacitor voltage and its reference")
+    for te in events:
+        if z0 <= te <= z1:
+            lines.append(top.axvline(te, color="k", ls="--", lw=0.9))
+    lines += _error_panel(bottom, t, np.abs(v - v_ref), period, events=events)
+    bottom.set_title("(b) absolute voltage tracking error")
+    if title:
+        fig.suptitle(title)
+    style.legend_outside(fig)
     return fig, axes, lines
+
+
+#: Zoom panels a scheduled run's figure draws (one per event); more events: one overview.
+MAX_EVENT_ZOOMS = 4
+
+
+def plot_schedule(trace, events, *, segments=None, title=None):
+    """A scheduled run from its single-system trace: every event.
+
+    Top: v_C and v_C,ref around each event (a panel per event, from two reference periods
+    before it to six after; with more than :data:`MAX_EVENT_ZOOMS` events one panel over
+    the whole run, its minimum and maximum per pixel); bottom: |v_C - v_C,ref| over the
+    whole run, each event marked and numbered, and with ``segments``
+    (:meth:`~hybrid_inverter.simulate.SimulationResult.segment_table`) each segment's
+    tracking error over its last period and, where its controller's model is not its
+    plant, the offset that predicts.
+
+    Returns:
+        ``(figure, axes)`` (the zoom panels, then the error panel).
+    """
+    events = list(events)
+    t, v, v_ref, period = _trace_arrays(trace)
+    span = period or (t[-1] - t[0]) / 50
+    zoomed = 0 < len(events) <= MAX_EVENT_ZOOMS
+    n_zoom = len(events) if zoomed else 1
+    ncols = style.columns(n_zoom, n_zoom)  # (stacked where the width is narrow)
+    rows = -(-n_zoom // ncols)
+    fig = _figure(figsize=style.figsize((7.16, 3.0 + 2.5 * rows)), layout="constrained")
+    mosaic = [[f"z{r * ncols + c}" if r * ncols + c < n_zoom else "." for c in range(ncols)]
+              for r in range(rows)] + [["error"] * ncols]
+    panels = fig.subplot_mosaic(mosaic, height_ratios=[1] * rows + [max(1, rows)])
+    zooms, bottom = [panels[f"z{i}"] for i in range(n_zoom)], panels["error"]
+    for i, ax in enumerate(zooms):
+        if zoomed:
+            te = events[i]
+            _voltages(ax, t, v, v_ref, (t >= te - 2 * span) & (t <= te + 6 * span))
+            ax.axvline(te, color="k", ls="--", lw=0.9)
+            ax.set_title(f"({chr(97 + i)}) event {i + 1}: {style.quantity('t', te, 's')}")
+        else:
+            ax.plot(*_min_max(t, v_ref), color="0.55", lw=1.2, label=r"$v_{C,\mathrm{ref}}$")
+            ax.plot(*_min_max(t, v), color="C0", lw=0.6, label=r"$v_C$")
+            for te in events:
+                ax.axvline(te, color="k", ls="--", lw=0.9)
+            ax.set_xlabel(style.label("t", "s"))
+            ax.set_title(f"(a) the whole run, {len(events)} events")
+    zooms[0].set_ylabel("voltage (V)")
+    _error_panel(bottom, t, np.abs(v - v_ref), period, events=events)
+    drawn = False
+    for seg in segments or []:  # a controller model that is not the plant leaves an offset
+        off = seg.get("predicted_offset")
+        if off:
+            bottom.hlines(off, seg["t_start"], seg["t_end"], colors="C2", linestyles=":",
+                          lw=1.8, label=None if drawn else "predicted offset (model mismatch)")
+            drawn = True
+    first = True
+    for seg in segments or []:
+        e = seg.get("tracking_error")
+        if e is not None and e > 0:
+            bottom.plot([seg["t_end"]], [e], "D", color="k", ms=4,
+                        label="segment's error (its last period)" if first else None)
+            bottom.annotate(f"{e:.3g} V", (seg["t_end"], e), xytext=(-4, 5),
+                            textcoords="offset points", ha="right")
+            first = False
+    bottom.set_title(f"({chr(97 + n_zoom)}) absolute voltage tracking error")
+    fig.suptitle(title or f"scheduled run: {len(events)} event(s)")
+    style.legend_outside(fig)
+    return fig, zooms + [bottom]
 
 
 def save_figure(fig, path, what: str = "--out") -> None:
@@ -136,8 +241,101 @@ def save_figure(fig, path, what: str = "--out") -> None:
 
 
 def _label(ds, name: str) -> str:
-    units = ds[name].attrs.get("units", "")
-    return f"{name} ({units})" if units and units != "1" else name
+    """The label of a data set's variable or axis: its symbol (or words) and units in
+    mathtext (:func:`hybrid_inverter.style.label`: ``R`` -> ``$R$ ($\\Omega$)``)."""
+    return style.label(name, ds[name].attrs.get("units", ""))
+
+
+def _plain(value):
+    """A parameter's value from a trace: a number or a word, or the sorted distinct values
+    of a batch's per-system variable (one value: that value)."""
+    v = np.asarray(value).reshape(-1)
+    if v.dtype.kind in "fiub":
+        u = np.unique(v.astype(float))
+        return float(u[0]) if u.size == 1 else u.tolist()
+    u = sorted({str(x) for x in v})
+    return u[0] if len(u) == 1 else ", ".join(u)
+
+
+def _event_parts(events) -> list[str]:
+    """Title parts for scheduled events (their JSON form: t, changes, controller)."""
+    from .params import PARAMETERS
+
+    parts = []
+    for ev in events:
+        changes = ev.get("changes") or {}
+        text = ", ".join(style.quantity(n, v) for n, v in changes.items())
+        plant = any(getattr(PARAMETERS.get(n.split(".")[0]), "record", "") == "plant"
+                    for n in changes)
+        ctl = ev.get("controller")
+        word = f"{ctl} controller" if ctl and (plant or not changes) else ""
+        parts.append(f"at {style.quantity('t', float(ev['t']), 's')}: "
+                     + "; ".join(x for x in (text, word) if x))
+    return parts
+
+
+def run_title(trace, what: str, names=("R", "V_m", "f", "f_s"), *, start=None,
+              width_in=None) -> str:
+    """The title of a run's figure: ``what``, then the run's values of ``names`` at the
+    start, then each scheduled event (the trace's ``events``):
+    ``Fig. 3: $R$ = 50 $\\Omega$, $V_m$ = 177 V, ...``.
+
+    The values come from ``start`` (name -> value at t = 0) where given, else from the
+    trace: its first segment's values, its attributes, or a batch's per-system variables.
+    The last two hold the values after the events, so a name an event changes is left
+    out unless ``start`` or a segment gives it.
+    """
+    import json
+
+    attrs = getattr(trace, "attrs", {})
+    try:
+        events = json.loads(attrs.get("events", "[]"))
+    except (TypeError, ValueError):
+        events = []
+    try:
+        first = json.loads(attrs.get("segments", "[]"))[0]
+    except (TypeError, ValueError, IndexError, KeyError):
+        first = {}
+    first = {**first, **(start or {})}
+    changed = {n for ev in events for n in (ev.get("changes") or {})}
+    parts = []
+    for n in names:
+        if n in first and first[n] is not None:
+            parts.append(style.quantity(n, _plain(first[n])))
+        elif n in changed:
+            continue
+        elif n in attrs:
+            parts.append(style.quantity(n, _plain(attrs[n])))
+        elif n in getattr(trace, "data_vars", ()):
+            parts.append(style.quantity(n, _plain(trace[n].values)))
+    return style.title(what, *parts, *_event_parts(events), width_in=width_in)
+
+
+def sweep_title(ds, what: str | None = None, names=None, *, width_in=None) -> str:
+    """The title of a sweep's figure: ``what`` (default the spec's name), then its key
+    parameters: the spec's fixed values (only ``names`` where given; R, V_m, f and f_s at
+    their defaults where neither fixed nor an axis), then each event.  Without a stored
+    spec, ``what`` alone (or '')."""
+    import json
+
+    from .params import PARAMETERS
+
+    try:
+        spec = json.loads(ds.attrs["spec"])
+    except (KeyError, TypeError, ValueError):
+        return what or ""
+    axes = {name for name, _ in spec.get("axes", [])}
+    fixed = dict(spec.get("fixed") or {})
+    for n in ("R", "V_m", "f_s"):
+        if n not in axes and n not in fixed:
+            fixed[n] = PARAMETERS[n].default
+    if not {"omega", "f"} & (axes | set(fixed)):
+        fixed["f"] = PARAMETERS["f"].default
+    order = list(PARAMETERS)
+    keys = sorted(fixed, key=lambda n: order.index(n) if n in order else len(order))
+    parts = [style.quantity(n, fixed[n]) for n in keys if names is None or n in names]
+    return style.title(what or spec.get("name") or "sweep", *parts,
+                       *_event_parts(spec.get("events") or []), width_in=width_in)
 
 
 def _is_log(values) -> bool:
@@ -161,15 +359,37 @@ def _edges(values, log: bool):
     return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
 
 
-def plot_sweep_1d(ds, *, ax=None, boundary=None):
+def _panels(n: int, ncols: int, panel: tuple[float, float], extra: float = 0.6):
+    """A constrained figure of ``n`` panels in at most ``ncols`` columns (fewer where the
+    style's width is narrow: the panels stack), each ``panel`` (width, height) inches at
+    the nominal size, ``extra`` inches of height for a title and a legend.  The panels
+    share the style's width; their height stays ``panel``'s (grown in proportion beyond a
+    page width).  Returns ``(figure, the n axes in reading order)``; grid cells left over
+    are hidden."""
+    ncols = style.columns(n, ncols)
+    nrows = -(-n // ncols)
+    w = style.width() or panel[0] * ncols
+    size = (w, (panel[1] * nrows + extra) * style.panel_scale())
+    fig, axes = _subplots(nrows, ncols, figsize=size, layout="constrained", squeeze=False)
+    flat = list(axes.flat)
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return fig, flat[:n]
+
+
+def plot_sweep_1d(ds, *, ax=None, boundary=None, title=None):
     """Error against the axis (Fig. 5 style), the predicted cutoff as a dotted line.
 
     Args:
         ds: a 1-D sweep dataset (``tracking_error``, ``tracked``, ``predicted_margin``).
         boundary: the interpolated predicted cutoff (axis value), drawn when finite.
+        ax: the axes to draw into (the caller then places the legend:
+            :func:`hybrid_inverter.style.legend_outside`); a new figure when None, its
+            legend below the axes.
     """
-    if ax is None:
-        _, ax = _subplots(figsize=(7, 3.8), layout="constrained")
+    own = ax is None
+    if own:
+        _, ax = _subplots(figsize=(7.16, 4.0), layout="constrained")
     (name,) = ds["tracking_error"].dims
     x = np.asarray(ds[name].values)
     err = np.asarray(ds["tracking_error"].values, dtype=float)
@@ -187,8 +407,10 @@ def plot_sweep_1d(ds, *, ax=None, boundary=None):
         artists.append(ax.scatter(x[out], np.full(out.sum(), floor), s=30, color="k",
                                   marker="v", zorder=4, label="droop out of range"))
     if boundary is not None and np.isfinite(boundary):
+        units = ds[name].attrs.get("units", "")
         artists.append(ax.axvline(boundary, color="k", ls=":", lw=1.5,
-                                  label=f"predicted cutoff V_m||Gamma|| = 1 ({boundary:.4g})"))
+                                  label=f"predicted cutoff {style.label('predicted_margin')}"
+                                        f" = 1: {style.quantity(name, boundary, units)}"))
     if "certified_plant" in ds:
         cert = np.asarray(ds["certified_plant"].values, bool)
         if cert.any() and not cert.all():
@@ -201,20 +423,21 @@ def plot_sweep_1d(ds, *, ax=None, boundary=None):
     if _is_log(x):
         ax.set_xscale("log")
     ax.set_xlabel(_label(ds, name))
-    ax.set_ylabel("tracking error (V)")
+    ax.set_ylabel(_label(ds, "tracking_error"))
     ax.grid(True, which="major", alpha=0.3)
-    handles, labels = ax.get_legend_handles_labels()
     if _trades_switchings(name) and "switching_frequency" in ds:
         # a law variant trades tracking for fewer switchings: show both
         right = ax.twinx()
         f_sw = np.asarray(ds["switching_frequency"].values, dtype=float) / 1e3
         artists += right.plot(x, f_sw, color="C2", lw=1.2, marker=".", label="switching "
-                              "frequency")
+                              "frequency (right axis)")
         right.set_ylabel("mean switching frequency (kHz)", color="C2")
         right.set_ylim(0, None)
-        h2, l2 = right.get_legend_handles_labels()
-        handles, labels = handles + h2, labels + l2
-    ax.legend(handles, labels, frameon=False, fontsize="small")
+    style.plain_log_ticks(ax.xaxis, ax.yaxis)
+    if title:
+        ax.set_title(title)
+    if own:
+        style.legend_outside(ax.figure)
     return ax.figure, ax, artists
 
 
@@ -227,7 +450,7 @@ def _trades_switchings(name: str) -> bool:
 
 
 def _map_axes(ax, ds, xdim: str, ydim: str, xlog: bool, ylog: bool, title) -> None:
-    """A map's scales, axis labels (name and units) and title."""
+    """A map's scales, axis labels (symbols and units) and title."""
     if xlog:
         ax.set_xscale("log")
     if ylog:
@@ -238,22 +461,35 @@ def _map_axes(ax, ds, xdim: str, ydim: str, xlog: bool, ylog: bool, title) -> No
         ax.set_title(title)
 
 
+#: A map's legend (below the figure): a grey ground, so that the white marks show.
+MAP_LEGEND = {"frameon": True, "facecolor": "0.45", "edgecolor": "none", "framealpha": 1.0,
+              "labelcolor": "w"}
+
+
 def plot_sweep_2d(ds, *, ax=None, title=None):
-    """Heatmap of log10 tracking error, the predicted boundary V_m||Gamma|| = 1 over it."""
-    if ax is None:
-        _, ax = _subplots(figsize=(7, 5), layout="constrained")
+    """Heatmap of the tracking error (a log colour scale, in V), the predicted boundary
+    V_m ||Gamma|| = 1 over it.  With ``ax`` given the caller places the legend
+    (:func:`hybrid_inverter.style.legend_outside` with :data:`MAP_LEGEND`); a new figure
+    gets it below the axes."""
+    from matplotlib.colors import LogNorm
+
+    own = ax is None
+    if own:
+        _, ax = _subplots(figsize=(7.16, 5.6), layout="constrained")
     ydim, xdim = ds["tracking_error"].dims
     x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
     xlog, ylog = _is_log(x), _is_log(y)
     err = np.asarray(ds["tracking_error"].values, dtype=float)
     status = np.asarray(ds["status"].values)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # a run the droop stopped early has no error over the final period: left blank
-        z = np.log10(np.where((err > 0) & (status != 2), err, np.nan))
+    # a run the droop stopped early has no error over the final period: left blank
+    z = np.where((err > 0) & np.isfinite(err) & (status != 2), err, np.nan)
+    shown = z[np.isfinite(z)]
+    norm = LogNorm(vmin=shown.min(), vmax=shown.max()) if shown.size else None
     mesh = ax.pcolormesh(_edges(x, xlog), _edges(y, ylog), np.ma.masked_invalid(z),
-                         cmap="viridis", shading="flat")
+                         cmap="viridis", norm=norm, shading="flat")
     cbar = ax.figure.colorbar(mesh, ax=ax)
-    cbar.set_label("log10 tracking error (V)")
+    cbar.set_label(_label(ds, "tracking_error"))
+    style.plain_log_ticks(cbar.ax.yaxis)
     artists = [mesh]
     if np.any(status == 1):
         yy, xx = np.nonzero(status == 1)
@@ -274,9 +510,11 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
     if x.size > 1 and y.size > 1 and np.nanmin(margin) < 1.0 < np.nanmax(margin):
         cs = ax.contour(x, y, margin, levels=[1.0], colors="w", linestyles=":", linewidths=2)
         artists.append(cs)
-        ax.plot([], [], color="w", ls=":", lw=2, label="predicted boundary V_m||Gamma|| = 1")
+        ax.plot([], [], color="w", ls=":", lw=2,
+                label=f"predicted boundary {style.label('predicted_margin')} = 1")
     for name, color, label in (("certified_stable", "c", "certified (SDP + Theorem 1)"),
-                               ("certified_plant", "m", "fixed P certified for the plant")):
+                               ("certified_plant", "m",
+                                r"fixed $P(\hat{R})$ certified for the plant")):
         if name not in ds:
             continue
         if name == "certified_stable" and "certified_plant" in ds and not bool(
@@ -293,10 +531,10 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
                                     (2, "x", "lost (locked off, or growing)")):
             yy, xx = np.nonzero(verdict == code)
             if yy.size:
-                style = ({"facecolors": "none", "edgecolors": "w"} if marker == "o"
-                         else {"color": "w"})
+                mark = ({"facecolors": "none", "edgecolors": "w"} if marker == "o"
+                        else {"color": "w"})
                 artists.append(ax.scatter(x[xx], y[yy], marker=marker, s=14, label=label,
-                                          linewidths=0.9, **style))
+                                          linewidths=0.9, **mark))
         if "predicted_verdict" in ds:  # where the sampled-data prediction says otherwise
             pred = np.asarray(ds["predicted_verdict"].values)
             yy, xx = np.nonzero((pred >= 0) & (verdict >= 0) & (pred != verdict))
@@ -310,56 +548,56 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
         artists.append(cs2)
         ax.plot([], [], color="C1", lw=1.2, label="empirical boundary (tracked)")
     _map_axes(ax, ds, xdim, ydim, xlog, ylog, title)
-    if ax.get_legend_handles_labels()[0]:
-        leg = ax.legend(loc="upper right", fontsize="small", framealpha=0.7)
-        leg.get_frame().set_facecolor("0.3")
-        for text in leg.get_texts():
-            text.set_color("w")
+    if own:
+        style.legend_outside(ax.figure, **MAP_LEGEND)
     return ax.figure, ax, artists
 
 
-def plot_sweep(ds, *, boundaries=None, max_panels: int = 9, var: str = "tracking_error"):
+def plot_sweep(ds, *, boundaries=None, max_panels: int = 9, var: str = "tracking_error",
+               title=None):
     """The figure for a sweep of any dimension: 1-D line, 2-D heatmap, 3-D small multiples.
 
     ``var``: the variable drawn (default the tracking error, with the theorem's boundary
     and the verdicts over it; another: :func:`plot_variable`).  The data set's dimension
     order picks the axes (2-D: (y, x); 3-D: panels, y, x): transpose it to choose.
+    ``title``: default :func:`sweep_title` (the spec's name and key parameters); '' none.
 
     Returns:
         ``(figure, axes)``.
     """
     dims = list(ds[var].dims)
+    if title is None:
+        title = sweep_title(ds, width_in=style.width() or style.WIDTHS["double"])
     if var != "tracking_error" and len(dims) in (1, 2):
-        fig, ax, _ = plot_variable(ds, var)
+        fig, ax, _ = plot_variable(ds, var, title=title)
         return fig, [ax]
     if len(dims) == 1:
         b = None
         if boundaries and dims[0] in boundaries:
             b = boundaries[dims[0]].get("predicted")
-        fig, ax, _ = plot_sweep_1d(ds, boundary=b)
+        fig, ax, _ = plot_sweep_1d(ds, boundary=b, title=title)
         return fig, [ax]
     if len(dims) == 2:
-        fig, ax, _ = plot_sweep_2d(ds)
+        fig, ax, _ = plot_sweep_2d(ds, title=title)
         return fig, [ax]
     if len(dims) == 3:
         lead = dims[0]
         values = np.asarray(ds[lead].values)
         picks = np.unique(np.linspace(0, values.size - 1, min(max_panels, values.size))
                           .round().astype(int))
-        ncols = min(3, picks.size)
-        nrows = -(-picks.size // ncols)
-        fig, axes = _subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows),
-                                 layout="constrained", squeeze=False)
+        fig, axes = _panels(picks.size, 3, (2.4, 2.3), extra=0.9)
         units = ds[lead].attrs.get("units", "")
-        for ax, j in zip(axes.flat, picks, strict=False):
-            panel, what = ds.isel({lead: j}), f"{lead} = {values[j]:.4g} {units}".strip()
+        for ax, j in zip(axes, picks, strict=True):
+            panel, what = ds.isel({lead: j}), style.quantity(lead, float(values[j]), units)
             if var == "tracking_error":
                 plot_sweep_2d(panel, ax=ax, title=what)
             else:
                 plot_variable(panel, var, ax=ax, title=what)
-        for ax in list(axes.flat)[picks.size:]:
-            ax.set_visible(False)
-        return fig, list(axes.flat)
+        if var == "tracking_error":
+            style.legend_outside(fig, **MAP_LEGEND)
+        if title:
+            fig.suptitle(title)
+        return fig, axes
     raise ValueError(f"cannot plot a {len(dims)}-D sweep: slice it to 3 dimensions or fewer")
 
 
@@ -379,10 +617,11 @@ def _log_scale(z: np.ndarray) -> bool:
 
 def plot_variable(ds, name: str, *, ax=None, title=None):
     """Any stored variable of a 1-D or 2-D sweep: a line against the axis (1-D), a heatmap
-    over ``ds[name].dims`` = (y, x) (2-D; transpose the data set to swap them).  A coded
-    variable (status, verdicts) is drawn as categories with their words, a boolean as
-    two, a positive one over more than two decades on a log scale; points not computed
-    (NaN, code -1) stay blank.  Returns ``(figure, axes, artists)``."""
+    over ``ds[name].dims`` = (y, x) (2-D; transpose the data set to swap them) with its
+    colour scale labelled by the variable and its units.  A coded variable (status,
+    verdicts) is drawn as categories with their words, a boolean as two, a positive one
+    over more than two decades on a log scale; points not computed (NaN, code -1) stay
+    blank.  Returns ``(figure, axes, artists)``."""
     from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
 
     da = ds[name]
@@ -390,7 +629,8 @@ def plot_variable(ds, name: str, *, ax=None, title=None):
     if len(dims) not in (1, 2):
         raise ValueError(f"plot_variable draws 1-D or 2-D data, not {len(dims)}-D")
     if ax is None:
-        _, ax = _subplots(figsize=(7, 3.8 if len(dims) == 1 else 5), layout="constrained")
+        _, ax = _subplots(figsize=(7.16, 4.0 if len(dims) == 1 else 5.2),
+                          layout="constrained")
     cats = _categories(da)
     z = np.asarray(da.values)
     if z.dtype == bool:
@@ -407,6 +647,7 @@ def plot_variable(ds, name: str, *, ax=None, title=None):
             artists.append(ax.scatter(x, z, s=16, color="C0"))
             ax.set_yticks([c for c, _ in cats if c >= 0],
                           [w for c, w in cats if c >= 0])
+            ax.set_ylabel(_label(ds, name))
         else:
             artists += ax.plot(x, z, color="C0", lw=1.0, marker=".")
             if _log_scale(z):
@@ -432,12 +673,14 @@ def plot_variable(ds, name: str, *, ax=None, title=None):
                                  shading="flat")
             cbar = ax.figure.colorbar(mesh, ax=ax, ticks=np.arange(len(shown)))
             cbar.ax.set_yticklabels([w for _, w in shown])
-            cbar.set_label(name)
+            cbar.set_label(_label(ds, name))
         else:
             norm = LogNorm() if _log_scale(z) else None
             mesh = ax.pcolormesh(X, Y, np.ma.masked_invalid(z), cmap="viridis", norm=norm,
                                  shading="flat")
-            ax.figure.colorbar(mesh, ax=ax).set_label(_label(ds, name))
+            cbar = ax.figure.colorbar(mesh, ax=ax)
+            cbar.set_label(_label(ds, name))
+            style.plain_log_ticks(cbar.ax.yaxis)
         artists.append(mesh)
         _map_axes(ax, ds, xdim, ydim, xlog, ylog, None)
     if title:
@@ -445,55 +688,61 @@ def plot_variable(ds, name: str, *, ax=None, title=None):
     return ax.figure, ax, artists
 
 
-def plot_sweeps_1d(panels, *, ncols: int = 3):
+def plot_sweeps_1d(panels, *, ncols: int = 3, title=None):
     """Side by side, one 1-D sweep per panel (:func:`plot_sweep_1d`: error against the axis,
     tracked or not, the edges of a ``certified_plant`` range), titled by the keys of
-    ``panels`` (title -> data set).  Returns ``(figure, axes)``."""
-    ncols = max(1, min(ncols, len(panels)))
-    nrows = -(-len(panels) // ncols)
-    fig, axes = _subplots(nrows, ncols, figsize=(4.8 * ncols, 3.8 * nrows),
-                          layout="constrained", squeeze=False)
-    for ax, (title, ds) in zip(axes.flat, panels.items(), strict=False):
+    ``panels`` (title -> data set); one legend below them all.  Returns
+    ``(figure, axes)``."""
+    fig, axes = _panels(len(panels), ncols, (2.4, 2.3))
+    for ax, (what, ds) in zip(axes, panels.items(), strict=True):
         plot_sweep_1d(ds, ax=ax)
-        ax.set_title(title, fontsize="medium")
-    for ax in list(axes.flat)[len(panels):]:
-        ax.set_visible(False)
-    return fig, list(axes.flat)
+        ax.set_title(what)
+    style.legend_outside(fig)
+    if title:
+        fig.suptitle(title)
+    return fig, axes
 
 
-def plot_fig4_load_step(trace, loads, *, t_event=1.0, title="", ax=None):
-    """Fig. 4 (a)/(b): |v_C - v_C,ref| (max per reference period) for each load, log scale."""
-    if ax is None:
-        _, ax = _subplots(figsize=(7, 3.8), layout="constrained")
+def plot_fig4_load_step(trace, loads, *, t_event=1.0, title="", ax=None, R_before=50.0):
+    """Fig. 4 (a)/(b): |v_C - v_C,ref| (max per reference period) for each load, log scale.
+    With ``ax`` given the caller places the legend."""
+    own = ax is None
+    if own:
+        _, ax = _subplots(figsize=(7.16, 3.9), layout="constrained")
     t = np.asarray(trace["t"].values)
     err = np.abs(np.asarray(trace["v_C"].values) - np.asarray(trace["v_C_ref"].values))
     period = 2 * np.pi / float(np.asarray(trace["omega"].values).reshape(-1)[0])
     artists = []
     for j, R in enumerate(loads):
         te, ee = _period_envelope(t, err[:, j], period)
-        artists += ax.semilogy(te, ee, lw=1.5, label=f"R: 50 -> {R:g} ohm")
+        artists += ax.semilogy(te, ee, lw=1.5,
+                               label=rf"$R$: {R_before:g} $\rightarrow$ {R:g} $\Omega$")
     artists.append(ax.axvline(t_event, color="k", ls="--", lw=0.9, label="load step"))
-    ax.set_xlabel("time t (s)")
+    ax.set_xlabel(style.label("t", "s"))
     ax.set_ylabel(r"max $|v_C - v_{C,\mathrm{ref}}|$ per period (V)")
     ax.set_xlim(0, t[-1])
+    style.plain_log_ticks(ax.yaxis)
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(frameon=False)
     if title:
         ax.set_title(title)
+    if own:
+        style.legend_outside(ax.figure)
     return ax.figure, ax, artists
 
 
-def plot_fig4c(data, *, ax=None):
+def plot_fig4c(data, *, ax=None, title=""):
     """Fig. 4 (c): tracking error at the horizon against the load after the step; with
     ``data["errors"]`` (:func:`hybrid_inverter.paper.fig4c_controllers`) one line per
-    controller (fixed, updated, estimated)."""
-    if ax is None:
-        _, ax = _subplots(figsize=(7, 3.8), layout="constrained")
+    controller (fixed, updated, estimated).  With ``ax`` given the caller places the
+    legend."""
+    own = ax is None
+    if own:
+        _, ax = _subplots(figsize=(7.16, 4.0), layout="constrained")
     R = np.asarray(data["R"])
     errors = data.get("errors") or {"fixed": data["tracking_error"]}
-    labels = {"fixed": "fixed controller (R_hat = 50 ohm)",
-              "updated": "updated controller (told the new R)",
-              "estimated": "estimated controller (online estimate of R)"}
+    labels = {"fixed": f"fixed controller ({style.quantity('R_hat', 50.0)})",
+              "updated": r"updated controller (told the new $R$)",
+              "estimated": r"estimated controller (online estimate of $R$)"}
     styles = {"fixed": ("o-", "C0"), "updated": ("s-", "C2"), "estimated": ("^-", "C3")}
     artists = []
     for mode, err in errors.items():
@@ -502,24 +751,30 @@ def plot_fig4c(data, *, ax=None):
                                label=labels.get(mode, mode))
     if np.isfinite(data.get("certified_R_max", np.nan)):
         artists.append(ax.axvline(data["certified_R_max"], color="c", ls="--", lw=1.4,
-                                  label=f"fixed controller certified up to R = "
-                                        f"{data['certified_R_max']:.3g} ohm"))
+                                  label="fixed controller certified up to "
+                                        + style.quantity("R", data["certified_R_max"])))
     artists.append(ax.axhline(0.01 * data["V_m"], color="0.5", ls=":", lw=1.0,
-                              label="1 % of V_m"))
-    ax.set_xlabel("load after the step R (ohm)")
-    ax.set_ylabel("tracking error at t = 4 s (V)")
+                              label=r"1 % of $V_m$"))
+    ax.set_xlabel("load after the step, " + style.label("R", "ohm"))
+    ax.set_ylabel(r"tracking error at $t$ = 4 s (V)")
+    style.plain_log_ticks(ax.yaxis)
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(frameon=False, fontsize="small")
+    if title:
+        ax.set_title(title)
+    if own:
+        style.legend_outside(ax.figure)
     return ax.figure, ax, artists
 
 
 def plot_droop(trace, *, t_event=None, t_zoom=None, omega_ss=None, V_m_ss=None, title=""):
     """The paper's Fig. 6 from a droop run's trace, plus what droop did to the reference.
 
-    Top: v_C and v_C,ref over a zoom window (the amplitude settling after the setpoint
-    step); middle: the whole run; bottom: the reference amplitude droop commands and the
-    measured amplitude of v_C (left axis), the reference frequency (right axis), with the
-    closed-form operating point dotted.
+    (a) v_C and v_C,ref over a zoom window (the amplitude settling after the setpoint
+    step); (b) the whole run's tracking error, the maximum of |v_C - v_C,ref| in each
+    reference period (120 periods of the waveform itself would be a solid band); (c) the
+    reference amplitude droop commands and the measured amplitude of v_C (left axis), the
+    reference frequency (right axis), with the closed-form operating point dotted.  One
+    legend below the panels.
 
     Args:
         trace: a single-system droop trace (``t``, ``v_C``, ``v_C_ref``, ``V_m_ref``,
@@ -529,7 +784,7 @@ def plot_droop(trace, *, t_event=None, t_zoom=None, omega_ss=None, V_m_ss=None, 
     Returns:
         ``(figure, axes)``.
     """
-    fig, axes = _subplots(3, 1, figsize=(7.5, 8.2), layout="constrained")
+    fig, axes = _subplots(3, 1, figsize=(7.16, 7.6), layout="constrained")
     t = np.asarray(trace["t"].values)
     v = np.asarray(trace["v_C"].values)
     v_ref = np.asarray(trace["v_C_ref"].values)
@@ -538,48 +793,54 @@ def plot_droop(trace, *, t_event=None, t_zoom=None, omega_ss=None, V_m_ss=None, 
         t_zoom = (max(0.0, t0 - 0.03), min(t[-1], t0 + 0.12))
     z = (t >= t_zoom[0]) & (t <= t_zoom[1])
     top, mid, bot = axes
-    # the whole run at most ~2500 points wide: enough for the eye, small files
-    every = max(1, t.size // 2500)
-    for ax, sel in ((top, z), (mid, slice(None, None, every))):
-        ax.plot(t[sel], v_ref[sel], color="0.55", lw=2.2, label=r"$v_{C,\mathrm{ref}}$")
-        ax.plot(t[sel], v[sel], color="C0", lw=0.8, label=r"$v_C$")
-        ax.set_ylabel("voltage (V)")
-        ax.set_xlabel("time t (s)")
-        ax.set_xlim(t[sel][0], t[sel][-1])
-    amp = np.asarray(trace["V_m_ref"].values)
+    top.plot(t[z], v_ref[z], color="0.55", lw=2.2, label=r"$v_{C,\mathrm{ref}}$")
+    top.plot(t[z], v[z], color="C0", lw=0.8, label=r"$v_C$")
+    top.set_ylabel("voltage (V)")
+    top.set_xlim(t[z][0], t[z][-1])
     if V_m_ss is not None:
         for sign in (1, -1):
-            top.axhline(sign * V_m_ss, color="k", ls=":", lw=0.8)
-    top.set_title("zoom: the amplitude reaches the setpoint droop commands")
-    top.legend(loc="upper right", ncols=2, frameon=False, fontsize="small")
-    mid.set_title("the whole run: the output cannot be told from its reference")
+            top.axhline(sign * V_m_ss, color="k", ls=":", lw=0.8,
+                        label=r"closed-form $\pm V_m$" if sign > 0 else None)
+    top.set_title(r"(a) $v_C$ and $v_{C,\mathrm{ref}}$ around the setpoint step", loc="left")
+    omega = np.asarray(trace["omega_ref"].values, dtype=float)
+    t_env, e_env = _period_envelope(t, np.abs(v - v_ref), 2 * np.pi / np.nanmean(omega))
+    mid.plot(t_env, e_env, color="C3", lw=1.4, marker=".", ms=3,
+             label=r"max $|v_C - v_{C,\mathrm{ref}}|$ per period")
+    mid.set_ylim(0, 1.15 * float(np.max(e_env)) if e_env.size else None)
+    mid.set_ylabel("tracking error (V)")
+    mid.set_xlim(t[0], t[-1])
+    mid.grid(True, which="major", alpha=0.3)
+    mid.set_title("(b) tracking error over the whole run: its maximum in each reference "
+                  "period", loc="left")
+    amp = np.asarray(trace["V_m_ref"].values)
     bot.plot(t, amp, color="C2", lw=3.0, alpha=0.6, label=r"$V_m$ set by droop")
     bot.plot(t, np.asarray(trace["v_C_amplitude"].values), color="C0", lw=0.8,
-             label=r"amplitude of $v_C$ (measured)")
+             label=r"amplitude of $v_C$")
     if V_m_ss is not None:
-        bot.axhline(V_m_ss, color="C2", ls=":", lw=1.0)
+        bot.axhline(V_m_ss, color="C2", ls=":", lw=1.0, label=r"closed-form $V_m$")
     bot.set_ylabel("amplitude (V)")
-    bot.set_xlabel("time t (s)")
     bot.set_xlim(t[0], t[-1])
     lo, hi = np.nanmin(amp), np.nanmax(amp)
     pad = max(1.0, 0.15 * (hi - lo))
     bot.set_ylim(lo - pad, hi + pad)
     right = bot.twinx()
-    right.plot(t, np.asarray(trace["omega_ref"].values), color="C3", lw=1.2,
-               label=r"$\omega$ set by droop")
+    right.plot(t, omega, color="C3", lw=1.2, label=r"$\omega$ set by droop (right)")
     if omega_ss is not None:
-        right.axhline(omega_ss, color="C3", ls=":", lw=1.0, label="closed-form operating point")
-    right.set_ylabel(r"$\omega$ (rad/s)")
+        right.axhline(omega_ss, color="C3", ls=":", lw=1.0, label=r"closed-form $\omega$")
+    right.set_ylabel(style.label("omega", "rad/s"))
     right.ticklabel_format(useOffset=False, axis="y")
-    h1, l1 = bot.get_legend_handles_labels()
-    h2, l2 = right.get_legend_handles_labels()
-    bot.legend(h1 + h2, l1 + l2, loc="lower right", frameon=False, fontsize="small")
-    bot.set_title("droop's reference: amplitude and frequency")
+    bot.set_title("(c) droop's reference: amplitude and frequency", loc="left")
+    top.set_xlabel(style.label("t", "s"))
+    bot.set_xlabel(style.label("t", "s"))
+    mid.sharex(bot)  # (b) and (c): the whole run, one time axis
+    mid.tick_params(labelbottom=False)
     if t_event is not None:
         for ax in axes:
             if ax is top and not (t_zoom[0] <= t_event <= t_zoom[1]):
                 continue
-            ax.axvline(t_event, color="k", ls="--", lw=0.9)
+            ax.axvline(t_event, color="k", ls="--", lw=0.9,
+                       label="setpoint step" if ax is top else None)
+    style.legend_outside(fig)
     if title:
         fig.suptitle(title)
     return fig, list(axes) + [right]
@@ -589,42 +850,52 @@ def plot_droop(trace, *, t_event=None, t_zoom=None, omega_ss=None, V_m_ss=None, 
 _SHORT = {"hysteresis": "h", "dwell": "m", "delay": "d"}
 
 
-def plot_pareto(ds, *, error: str = "tracking_error", by: str = "f_s", ax=None):
+def plot_pareto(ds, *, error: str = "tracking_error", by: str = "f_s", ax=None, title=None):
     """Pareto fronts of a sweep (:func:`hybrid_inverter.pareto.fronts`): every usable point
     (status ok, not lost) as a dot, each group's front as a line with its points labelled by
-    their parameters.  Returns ``(figure, axes, fronts)``."""
+    their parameters.  ``title``: default :func:`sweep_title`.  With ``ax`` given the
+    caller places the legend.  Returns ``(figure, axes, fronts)``."""
     from .pareto import fronts as fronts_of
 
-    if ax is None:
-        _, ax = _subplots(figsize=(8, 5.5), layout="constrained")
+    own = ax is None
+    if own:
+        _, ax = _subplots(figsize=(7.16, 5.2), layout="constrained")
     fr = fronts_of(ds, error=error, by=by)
     dims = [d for d in ds[error].dims if d != by]
     for k, f in enumerate(fr):
         color = f"C{k % 10}"
-        label = ", ".join(f"{n} = {v:.4g}" for n, v in f["group"].items()) or "all points"
+        label = ", ".join(style.quantity(n, v) for n, v in f["group"].items()) or "all points"
         ax.scatter(f["points"]["rate"] / 1e3, f["points"]["error"], s=8, color=color,
                    alpha=0.3, linewidths=0)
         rate = np.array([p["rate"] for p in f["front"]]) / 1e3
         err = np.array([p["error"] for p in f["front"]])
         ax.plot(rate, err, "o-", color=color, ms=4, lw=1.4, label=f"front, {label}")
         for p, x_, y_ in zip(f["front"], rate, err, strict=True):
-            ax.annotate(", ".join(f"{_SHORT.get(d, d)}={p[d]:g}" for d in dims), (x_, y_),
-                        textcoords="offset points",
-                        xytext=(3, 3), fontsize=6, color=color)
+            ax.annotate(", ".join(f"${_SHORT.get(d, d)}$={p[d]:g}" if d in _SHORT
+                                  else f"{d}={p[d]:g}" for d in dims), (x_, y_),
+                        textcoords="offset points", xytext=(3, 3), fontsize=6, color=color)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("mean switching frequency (kHz)")
-    units = ds[error].attrs.get("units", "")
-    ax.set_ylabel(f"{error} ({units})" if units and units != "1" else error)
-    ax.set_title("Pareto fronts: switchings against error (usable points: not lost; "
-                 "h: hysteresis in A, m: dwell in samples)", fontsize="medium")
+    ax.set_ylabel(_label(ds, error))
+    style.plain_log_ticks(ax.xaxis, ax.yaxis)
+    if title is None:
+        title = sweep_title(ds, "Pareto fronts, usable points (not lost)",
+                            width_in=ax.figure.get_figwidth())
+    if title:
+        ax.set_title(title)
     ax.grid(True, which="major", alpha=0.3)
-    if fr:
-        ax.legend(loc="upper right", fontsize="small")
+    if own and fr:
+        names = [f"${_SHORT[d]}$: {d} ({style.units_text(ds[d].attrs.get('units', ''))})"
+                 for d in dims if d in _SHORT]
+        style.legend_outside(ax.figure, title="; ".join(names) or None)
     return ax.figure, ax, fr
 
 
 _LAWS = ("decentralised", "centralised")
+
+#: What the parallel figures' titles state.
+_PARALLEL_KEYS = ("R", "r_L", "V_m", "f_s")
 
 
 def plot_parallel(mismatch, lines, *, drop=None):
@@ -632,38 +903,48 @@ def plot_parallel(mismatch, lines, *, drop=None):
     second inverter's L (``mismatch``: axes ``L.1`` x ``coordination``); (c) the load
     voltage's fundamental error and (d) the circulating current against the lines'
     inductance (``lines``: ``L_line`` x ``coordination``), ``drop`` the closed-form line
-    drop per L_line (drawn dashed).  Returns ``(figure, axes)``."""
-    fig, axes = _subplots(2, 2, figsize=(10, 7), layout="constrained")
+    drop per L_line (drawn dashed).  One legend below the panels.
+    Returns ``(figure, axes)``: the four axes (a) to (d)."""
+    from .params import PARAMETERS
+
+    fig, axes = _panels(4, 2, (3.58, 2.5))
+    a, b, c, d = axes
     L1 = np.asarray(mismatch["L.1"].values) * 1e6
     Ll = np.asarray(lines["L_line"].values)
-    for c, law in enumerate(_LAWS):
-        mm, ln = mismatch.isel(coordination=c), lines.isel(coordination=c)
-        kw = {"marker": "o", "ms": 4, "lw": 1.4, "label": law, "color": f"C{c}"}
-        axes[0, 0].plot(L1, 100 * np.asarray(mm["sharing_error"].values), **kw)
-        axes[0, 1].plot(L1, np.asarray(mm["circulating_current"].values), **kw)
-        axes[1, 0].plot(Ll, np.asarray(ln["fundamental_error"].values), **kw)
-        axes[1, 1].plot(Ll, np.asarray(ln["circulating_current"].values), **kw)
+    for q, law in enumerate(_LAWS):
+        mm, ln = mismatch.isel(coordination=q), lines.isel(coordination=q)
+        kw = {"marker": "o", "ms": 4, "lw": 1.4, "label": f"{law} law", "color": f"C{q}"}
+        a.plot(L1, 100 * np.asarray(mm["sharing_error"].values), **kw)
+        b.plot(L1, np.asarray(mm["circulating_current"].values), **kw)
+        c.plot(Ll, np.asarray(ln["fundamental_error"].values), **kw)
+        d.plot(Ll, np.asarray(ln["circulating_current"].values), **kw)
     if drop is not None:
-        axes[1, 0].plot(Ll, drop, "k--", lw=1.0, label=r"line drop $V_m|Z/(R/s+Z)|$")
-    for ax in axes[0]:
-        ax.axvline(450.0, color="0.5", ls=":", lw=1.0)  # matched filters
-        ax.set_xlabel(r"second inverter's $L$ ($\mu$H; the first's: 450)")
-    axes[0, 0].set_ylabel("sharing error (%)")
-    axes[0, 1].set_ylabel("circulating current: fundamental, RMS (A)")
-    for ax in axes[1]:
+        c.plot(Ll, drop, "k--", lw=1.0, label=r"line drop $V_m|Z/(R/s+Z)|$")
+    try:
+        import json
+
+        L0 = float(json.loads(mismatch.attrs["spec"])["fixed"].get("L"))
+    except (KeyError, TypeError, ValueError):
+        L0 = PARAMETERS["L"].default
+    for ax in (a, b):
+        ax.axvline(L0 * 1e6, color="0.5", ls=":", lw=1.0,
+                   label=f"matched filters, {style.quantity('L', L0)}")
+        ax.set_xlabel(style.label("L.1", "uH"))
+    a.set_ylabel("sharing error (%)")
+    for ax in (b, d):
+        ax.set_ylabel("circulating current,\nfundamental RMS (A)")
+    for ax in (c, d):
         ax.set_xscale("symlog", linthresh=max(1e-6, float(np.min(Ll[Ll > 0])) if
                                               np.any(Ll > 0) else 1e-6))
-        ax.set_xlabel(r"line inductance $L_{line}$ (H; 0: one node)")
-    axes[1, 0].set_ylabel("load voltage: fundamental error (V)")
-    axes[1, 1].set_ylabel("circulating current: fundamental, RMS (A)")
-    for ax in axes[1]:
+        ax.set_xlabel(style.label("L_line", "H") + "; 0: one node")
         ax.set_yscale("log")
-    for ax, tag in zip(axes.flat, "abcd", strict=True):
+    c.set_ylabel("fundamental error of\nthe load voltage (V)")
+    for ax, tag in zip(axes, "abcd", strict=True):
         ax.grid(True, which="major", alpha=0.3)
-        ax.set_title(f"({tag})", loc="left", fontsize="medium")
-        ax.legend(frameon=False, fontsize="small")
-    fig.suptitle("Two inverters on R = 25 ohm: filter mismatch (a, b), lines (c, d)",
-                 fontsize="medium")
+        ax.set_title(f"({tag})", loc="left")
+    style.legend_outside(fig)
+    fig.suptitle(sweep_title(mismatch, "Two inverters: filter mismatch (a, b), lines (c, d)",
+                             _PARALLEL_KEYS, width_in=fig.get_figwidth()))
     return fig, axes
 
 
@@ -675,11 +956,11 @@ def plot_parallel_droop(gains, lines, *, critical=None, lost_above=None):
     k_p (``lines``: ``k_p`` x ``L_line``), ``critical`` the line inductance above which the
     output is inductive (drawn dotted).  A point whose tracking error exceeds
     ``lost_above`` (V) lost the load: its sharing error is drawn at 100 %.  Matched
-    filters (the first inverter's L) share exactly and are left out.
-    Returns ``(figure, axes)``."""
+    filters (the first inverter's L) share exactly and are left out.  One legend below
+    the panels.  Returns ``(figure, axes)``."""
     from matplotlib.ticker import NullLocator
 
-    fig, axes = _subplots(1, 3, figsize=(13, 4.2), layout="constrained")
+    fig, axes = _panels(3, 3, (2.39, 2.2), extra=1.1)
     k_p = np.asarray(gains["k_p"].values)
     L1 = np.asarray(gains["L.1"].values)
     Ll = np.asarray(gains["L_line"].values)
@@ -691,10 +972,10 @@ def plot_parallel_droop(gains, lines, *, critical=None, lost_above=None):
             continue
         for j, line in enumerate(Ll):
             ds = gains.isel({"L.1": i, "L_line": j})
-            where = "one node" if line == 0 else f"{line * 1e3:g} mH lines"
+            where = "one node" if line == 0 else style.quantity("L_line", float(line))
             kw = {"marker": "o", "ms": 3.5, "lw": 1.3, "color": f"C{i}",
                   "ls": "-" if line == 0 else "--",
-                  "label": f"L.1 = {l1 * 1e6:.0f} uH, {where}"}
+                  "label": f"{style.quantity('L.1', float(l1))}, {where}"}
             share = np.clip(np.asarray(ds["sharing_error"].values, np.float64), floor,
                             ceiling)
             if lost_above is not None:
@@ -709,43 +990,40 @@ def plot_parallel_droop(gains, lines, *, critical=None, lost_above=None):
     ticks = sorted([-d for d in decades] + [0.0] + decades)
     for ax in axes[:2]:
         ax.set_xscale("symlog", linthresh=small)
-        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks], rotation=90)
         ax.xaxis.set_minor_locator(NullLocator())
         ax.set_yscale("log")
         ax.axvline(0.0, color="0.5", ls=":", lw=1.0)
-        ax.set_xlabel(r"droop gain $k_p$ ((rad/s)/W; < 0: reversed)")
-    axes[0].set_ylabel("sharing error (%; 100: the load lost)")
-    axes[1].set_ylabel("circulating current: fundamental, RMS (A)")
+        ax.set_xlabel(style.label("k_p", "(rad/s)/W") + "; < 0: reversed")
+    axes[0].set_ylabel("sharing error (%;\n100: the load lost)")
+    axes[1].set_ylabel("circulating current,\nfundamental RMS (A)")
     Lv = np.asarray(lines["L_line"].values) * 1e3
     for c, k in enumerate(np.asarray(lines["k_p"].values)):
         ds = lines.isel(k_p=c)
         axes[2].plot(Lv, np.maximum(np.asarray(ds["circulating_current"].values).reshape(-1),
                                     floor), marker="o", ms=4, lw=1.4, color=f"C{c + 3}",
-                     label=f"k_p = {k:g}")
+                     label=style.quantity("k_p", float(k)))
     if critical is not None:
         axes[2].axvline(critical * 1e3, color="k", ls=":", lw=1.0,
                         label=r"$-\mathrm{Im}\,Z_o/\omega$ (inductive above)")
     axes[2].set_yscale("log")
-    axes[2].set_xlabel(r"line inductance $L_{line}$ (mH)")
-    axes[2].set_ylabel("circulating current: fundamental, RMS (A)")
+    axes[2].set_xlabel(style.label("L_line", "mH"))
+    axes[2].set_ylabel("circulating current,\nfundamental RMS (A)")
     for ax, tag in zip(axes, "abc", strict=True):
         ax.grid(True, which="major", alpha=0.3)
-        ax.set_title(f"({tag})", loc="left", fontsize="medium")
-    axes[2].legend(frameon=False, fontsize="small", loc="center left")
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(labels)),
-               frameon=False, fontsize="small")
-    fig.suptitle("Two inverters with droop on R = 25 ohm: the droop gain (a, b) and the "
-                 "lines (c)", fontsize="medium")
+        ax.set_title(f"({tag})", loc="left")
+    style.legend_outside(fig)
+    fig.suptitle(sweep_title(gains, "Two inverters with droop: gain (a, b), lines (c)",
+                             _PARALLEL_KEYS, width_in=fig.get_figwidth()))
     return fig, axes
 
 
 def plot_parallel_step(t, v, outputs, currents, *, t_event: float, period: float, title=""):
     """Two inverters taking up a load step: each inverter's output current (``outputs``:
     name -> samples) around the step (top) and each one's power per reference period, the
-    mean of v_C i_L (``currents``: name -> samples), over the run (bottom).  Returns
-    ``(figure, axes)``."""
-    fig, (top, bottom) = _subplots(2, 1, figsize=(8, 6), layout="constrained")
+    mean of v_C i_L (``currents``: name -> samples), over the run (bottom).  One legend
+    below the panels.  Returns ``(figure, axes)``."""
+    fig, (top, bottom) = _subplots(2, 1, figsize=(7.16, 5.6), layout="constrained")
     t = np.asarray(t)
     v = np.asarray(v)
     near = (t > t_event - 2 * period) & (t < t_event + 3 * period)
@@ -760,11 +1038,10 @@ def plot_parallel_step(t, v, outputs, currents, *, t_event: float, period: float
     for ax in (top, bottom):
         ax.axvline(t_event, color="k", ls="--", lw=0.9, label="load step")
         ax.grid(True, alpha=0.3)
-        ax.legend(frameon=False, fontsize="small", loc="upper left")
+        ax.set_xlabel(style.label("t", "s"))
     top.set_ylabel(r"output current $i_L - C\,dv_C/dt$ (A)")
-    top.set_xlabel("time t (s)")
     bottom.set_ylabel("power per period (W)")
-    bottom.set_xlabel("time t (s)")
+    style.legend_outside(fig)
     if title:
-        top.set_title(title, fontsize="medium")
+        fig.suptitle(title)
     return fig, (top, bottom)

@@ -137,7 +137,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     period = 1 / 60
     early = float(np.max(err[(t >= 0.5 - period) & (t <= 0.5)]))
     final = float(r.metrics["tracking_error"])
-    fig, _, _ = plot.plot_convergence(tr)
+    fig, _, _ = plot.plot_convergence(tr, title=paper.figure_title("Fig. 3", tr))
     plot.save_figure(fig, out / "fig3.png")
     numbers["fig3"] = {"error_at_0.5s": early, "error_at_end": final}
     claims.append(Claim("Fig. 3", "the error converges from a 70 V initial offset",
@@ -152,8 +152,9 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
         r = paper.fig4_load_step(mode, t_event=t_step, t_end=t_end)
         e = [float(x) for x in r.metrics["tracking_error"]]
         f4[panel] = dict(zip(("R60", "R80"), e, strict=True))
-        fig, _, _ = plot.plot_fig4_load_step(r.trace, paper.FIG4_LOADS, t_event=t_step,
-                                        title=f"Fig. 4 ({panel}): {mode} controller")
+        fig, _, _ = plot.plot_fig4_load_step(
+            r.trace, paper.FIG4_LOADS, t_event=t_step,
+            title=paper.figure_title(f"Fig. 4 ({panel})", r.trace))
         plot.save_figure(fig, out / f"fig4{panel}.png")
     numbers["fig4"] = f4
     claims.append(Claim("Fig. 4 (a)", "with the controller updated, the inverter tracks "
@@ -172,7 +173,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     step("Fig. 4 (c)")
     loads = np.linspace(10.0, 90.0, 17 if quick else 81)
     d = paper.fig4c_sweep(loads=loads, t_event=t_step, t_end=t_end)
-    fig, _, _ = plot.plot_fig4c(d)
+    fig, _, _ = plot.plot_fig4c(d, title=paper.fig4c_title(d, t_event=t_step))
     plot.save_figure(fig, out / "fig4c.png")
     ok = d["tracking_error"] < 0.01 * d["V_m"]
     above = loads[(loads > 50) & ~ok]
@@ -199,7 +200,9 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
         spec = _spec(name, {**fixed, "t_end": t_end}, {axis: grid})
         s, ds = sweep_into(out, spec)
         b = s["agreement"]["boundaries"][axis]
-        fig, _ = plot.plot_sweep(ds, boundaries=s["agreement"]["boundaries"])
+        what = "Fig. 5 (" + ("top" if axis == "V_m" else "bottom") + ")"
+        fig, _ = plot.plot_sweep(ds, boundaries=s["agreement"]["boundaries"],
+                                 title=plot.sweep_title(ds, what))
         plot.save_figure(fig, out / f"{name}.png")
         numbers[name] = {"empirical": b["empirical"], "predicted": b["predicted"],
                          "grid_step": b["grid_step"],
@@ -221,7 +224,8 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
     r6, rep6 = paper.fig6_droop(scn)
     fig, _ = plot.plot_droop(r6.trace, t_event=rep6["t_event"],
                              omega_ss=rep6["closed_form"]["omega"],
-                             V_m_ss=rep6["closed_form"]["V_m"])
+                             V_m_ss=rep6["closed_form"]["V_m"],
+                             title=paper.figure_title("Fig. 6", r6.trace))
     plot.save_figure(fig, out / "fig6.png")
     numbers["fig6"] = rep6
     dev = abs(rep6["closed_form"]["omega"] - 2 * math.pi * 60)
@@ -243,7 +247,7 @@ def reproduce(out_dir: str | os.PathLike = "reproduce", *, quick: bool = False,
                  {"V_m": {"start": 100, "stop": 1000, "num": 19 if quick else 91},
                   "omega": {"start": 100, "stop": 3000, "num": 15 if quick else 60}})
     s, ds = sweep_into(out, spec)
-    fig, _ = plot.plot_sweep(ds)
+    fig, _ = plot.plot_sweep(ds, title=plot.sweep_title(ds, "Stability map"))
     plot.save_figure(fig, out / "map_vm_omega.png")
     acc = s["agreement"]["confusion"]["accuracy"]
     numbers["map_vm_omega"] = s["agreement"]["confusion"]

@@ -539,8 +539,8 @@ def test_plot_any_variable_along_chosen_axes(tmp_path, capsys):
 
     ds = open_sweep(out)
     fig, (ax,) = plot_sweep(ds.transpose("V_m", "R"), var="switching_frequency")
-    assert ax.get_xlabel() == "R (ohm)" and ax.get_ylabel() == "V_m (V)"
-    assert fig.axes[-1].get_ylabel() == "switching_frequency (Hz)"  # the colour scale
+    assert ax.get_xlabel() == r"$R$ ($\Omega$)" and ax.get_ylabel() == "$V_m$ (V)"
+    assert fig.axes[-1].get_ylabel() == "switching frequency (Hz)"  # the colour scale
     fig, (ax,) = plot_sweep(ds, var="verdict")
     words = [t.get_text() for t in fig.axes[-1].get_yticklabels()]
     codes = set(np.unique(ds["verdict"].values))

@@ -17,7 +17,7 @@ import sys
 from .._text import printable
 from ..params import ParameterError
 from . import certify, info, paper, simulate, spectrum, sweep
-from ._common import PROG, Parser, UsageError
+from ._common import FIGURE_COMMANDS, PROG, Parser, UsageError, add_width_flag
 
 __all__ = ["main", "PROG", "UsageError"]
 
@@ -35,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for group in GROUPS:
         group.register(sub)
+    for name in FIGURE_COMMANDS:  # one --width for every command that draws
+        add_width_flag(sub.choices[name])
     # -q / -v before the command or after it (a command's own default must not reset the
     # main parser's value: SUPPRESS)
     for p, default in [(parser, None)] + [(c, argparse.SUPPRESS) for c in sub.choices.values()]:
@@ -100,8 +102,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         stdout = sys.stdout
         _configure_output(args)
+        from ..style import figure_style
+
         try:
-            return args.func(args)
+            with figure_style(getattr(args, "width", None)):  # only a drawing command's
+                return args.func(args)
         finally:
             if sys.stdout is not stdout:
                 sys.stdout.close()

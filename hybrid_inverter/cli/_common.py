@@ -9,7 +9,8 @@ from .. import outputs
 from ..params import PARAMETERS, parse_value
 
 __all__ = ["PROG", "UsageError", "Parser", "parse_sets", "param_table", "add_progress_flags",
-           "FIGURE_SUFFIXES", "check_out_dir", "parse_range"]
+           "FIGURE_SUFFIXES", "FIGURE_COMMANDS", "add_width_flag", "check_out_dir",
+           "parse_range"]
 
 PROG = "hybrid-inverter"
 
@@ -55,6 +56,30 @@ def add_progress_flags(parser: argparse.ArgumentParser, help_text: str) -> None:
 
 
 FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+#: The commands that draw figures: each takes --width.
+FIGURE_COMMANDS = ("simulate", "plot", "fig4", "fig6", "reproduce", "spectrum")
+
+
+def _width(text: str) -> float:
+    from ..style import parse_width
+
+    try:
+        return parse_width(text)
+    except ValueError as exc:  # argparse prints "argument --width: <this>", exit 2
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_width_flag(parser: argparse.ArgumentParser) -> None:
+    """--width into ``args.width`` (inches; the presets single and double)."""
+    from ..style import WIDTHS
+
+    parser.add_argument("--width", type=_width, default="double", metavar="IN",
+                        help=f"figure width in inches (1 to 20), or single "
+                             f"({WIDTHS['single']:g} in, a journal column) or double "
+                             f"({WIDTHS['double']:g} in, a page width; the default); the "
+                             "height follows each figure's aspect ratio, text stays at "
+                             "print sizes (8 pt)")
 
 
 def check_out_dir(path: Path) -> Path:

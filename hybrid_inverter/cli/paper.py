@@ -29,7 +29,8 @@ FIG6_HELP = f"""\
 The paper's Fig. 6: droop control sets the reference of the hybrid law,
 omega = omega* + k_p (P* - P), V_m = V_m* + k_q (Q* - Q), with k_p = 0.01 (rad/s)/W,
 k_q = 0.0025 V/VAR; at t = 0.2 s V_m* steps from 177 V to 185 V (P* = 177^2 / 50 W).
-Writes fig6.png (zoom, whole run, droop's amplitude and frequency), fig6.nc (the trace)
+Writes fig6.png (zoom, the error per period over the run, droop's amplitude and
+frequency), fig6.nc (the trace)
 and fig6.json: the settled values against the closed-form operating point, settling times.
 
 examples:
@@ -129,15 +130,16 @@ def _cmd_fig4(args) -> int:
     drawn, data = paper.fig4_panel(args.panel)
     if args.panel in ("a", "b"):
         mode = data["controller"]
-        fig, _, _ = plot_fig4_load_step(drawn.trace, paper.FIG4_LOADS,
-                                        title=f"Fig. 4 ({args.panel}): {mode} controller")
+        fig, _, _ = plot_fig4_load_step(
+            drawn.trace, paper.FIG4_LOADS,
+            title=paper.figure_title(f"Fig. 4 ({args.panel})", drawn.trace))
         print(f"Fig. 4 ({args.panel}), load 50 ohm -> R at t = 1 s, {mode} controller:")
         print("  R after (ohm)   tracking error at 4 s (V)   RMS (V)")
         for row in data["rows"]:
             print(f"  {row['R_after']:>13g}   {row['tracking_error_at_4s']:>25.4g}   "
                   f"{row['rms_error_at_4s']:.4g}")
     else:
-        fig, _, _ = plot_fig4c(drawn)
+        fig, _, _ = plot_fig4c(drawn, title=paper.fig4c_title(drawn))
         modes = list(drawn["errors"])
         print("Fig. 4 (c), load 50 ohm -> R at t = 1 s, tracking error at t = 4 s (V):")
         print("  R (ohm)" + "".join(f"{m:>12}" for m in modes) + "   R estimated (ohm)")
@@ -182,7 +184,7 @@ def _cmd_fig6(args) -> int:
     t_event = rep["t_event"] if scn.events else None
     fig, _ = plot_droop(r.trace, t_event=t_event, omega_ss=rep["closed_form"]["omega"],
                         V_m_ss=rep["closed_form"]["V_m"],
-                        title="Fig. 6: droop control over the hybrid switching law")
+                        title=paper.figure_title("Fig. 6", r.trace))
     save_figure(fig, png, "--out-dir")
     io.write_trace(r.trace, nc, "--out-dir")
     outputs.write_text(js, jsonio.dumps(rep, indent=2) + "\n", "--out-dir")

@@ -37,6 +37,7 @@ examples:
   {PROG} simulate --set V_m=800 --out-dir runs/above_cutoff --out trace.csv
   {PROG} simulate --scenario scenarios/fig4b_80.toml
   {PROG} simulate --set load=RL --set L_o=0.02 --set delay=1 --json
+  {PROG} simulate --set R=150 --set V_m=200 --set t_end=2 --horizons 0.5,1,1.5
 
 A scenario file holds [fixed] values and [[events]] (t, new plant values: load, R, L, C,
 V_DC, L_o, C_o, r_L; new V_m / omega / f; controller = "updated", "fixed" or "estimated"); --set
@@ -53,6 +54,10 @@ def register(sub) -> None:
                      help="override a parameter (repeatable)")
     sim.add_argument("--scenario", default=None, metavar="FILE",
                      help="a TOML schedule of load, reference and controller changes")
+    sim.add_argument("--horizons", default=None, metavar="T1,T2,...",
+                     help="also report the results at these times (s, increasing, in "
+                          "(0, t_end)): the error over the period before each, its decay "
+                          "rate, ...; the run is the same")
     sim.add_argument("--save-every", type=int, default=None, metavar="N",
                      help="keep every N-th sample in the trace (default: a 10 kHz trace, "
                           "N = f_s / 10 kHz)")
@@ -112,15 +117,28 @@ def _cmd_simulate(args) -> int:
     outputs.check_space(trace_path.parent, samples * per_sample
                         + (2**18 if figure_path else 0), "--out")
 
-    from ..simulate import simulate
+    from ..simulate import horizon_samples, simulate
 
+    horizons = None
+    if args.horizons is not None:
+        try:
+            horizons = [float(v) for v in args.horizons.split(",")]
+        except ValueError:
+            raise UsageError(f"--horizons {printable(args.horizons, 60)}: must be times in "
+                             "seconds, comma-separated (e.g. 0.5,1,2)") from None
+        try:
+            horizon_samples(params, horizons)
+        except ValueError as exc:  # (ArgumentError: one line, before anything runs)
+            raise UsageError(f"--horizons: {exc}") from None
     t0 = time.perf_counter()
     if scenario is not None:
         from ..scenario import run_scenario
 
-        result = run_scenario(scenario, save_every=save_every, progress=args.progress)
+        result = run_scenario(scenario, save_every=save_every, progress=args.progress,
+                              horizons=horizons)
     else:
-        result = simulate(params, save_every=save_every, progress=args.progress)
+        result = simulate(params, save_every=save_every, progress=args.progress,
+                          horizons=horizons)
     elapsed = time.perf_counter() - t0
     summary = result.summary()
 
@@ -130,7 +148,7 @@ def _cmd_simulate(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        from ..plot import plot_convergence, save_figure
+        from ..plot import plot_convergence, run_title, save_figure
 
         if result.params.droop is not None:
             from ..plot import plot_droop
@@ -139,11 +157,13 @@ def _cmd_simulate(args) -> int:
             fig, _ = plot_droop(result.trace, t_event=times[0] if times else None,
                                 omega_ss=summary["omega_ss"], V_m_ss=summary["V_m_ss"])
         elif scenario is not None and scenario.events:
-            times = [e.t for e in scenario.events]
-            fig, _, _ = plot_convergence(result.trace, events=times,
-                                         t_zoom=(max(0.0, times[0] - 0.05), times[0] + 0.15))
+            from ..plot import plot_schedule
+
+            fig, _ = plot_schedule(result.trace, [e.t for e in scenario.events],
+                                   segments=summary.get("segments"),
+                                   title=run_title(result.trace, stem))
         else:
-            fig, _, _ = plot_convergence(result.trace)
+            fig, _, _ = plot_convergence(result.trace, title=run_title(result.trace, stem))
         save_figure(fig, figure_path, "--figure")
 
     info = sys.stderr if args.json else sys.stdout
@@ -151,10 +171,49 @@ def _cmd_simulate(args) -> int:
         print(jsonio.dumps(summary, indent=2))
     else:
         _print_summary(summary, info)
+        if "segments" in summary:
+            _print_segments(summary["segments"], info)
     print(f"wrote {printable(trace_path)}" + (f" and {printable(figure_path)}" if figure_path
                                                else "")
           + f" ({summary['n_steps']:,} steps in {elapsed:.1f} s)", file=info)
     return 0 if summary["status"] == "ok" else 1
+
+
+def _print_segments(segments: list[dict], fh) -> None:
+    """A scheduled run's segments, a line each: the plant values that change and the
+    controller's model of them, the error over the segment's last period and the
+    prediction for its plant with its controller (a model that is not the plant shows in
+    the predicted offset and stability)."""
+    from ..params import MODEL_NAME
+
+    keys = [k for k in segments[0] if k in MODEL_NAME or k in ("V_m", "f")]
+    shown = [k for k in keys if len({seg.get(k) for seg in segments}) > 1
+             or (k in MODEL_NAME and any(seg.get(k) != seg.get(MODEL_NAME[k])
+                                         for seg in segments))] or ["R"]
+
+    def num(v, fmt):
+        return "n/a" if v is None else format(v, fmt)
+
+    if all(seg["controller"] in ("start", "horizon") for seg in segments):  # no events
+        print("at each horizon (over the reference period before it):", file=fh)
+        for seg in segments:
+            print(f"  t = {seg['t_end']:g} s: error {num(seg['tracking_error'], '.4g')} V "
+                  f"(RMS {num(seg['rms_error'], '.4g')} V), decay rate "
+                  f"{num(seg['error_decay_rate'], '.3g')} 1/s, "
+                  f"{seg['verdict'] or 'no verdict'}", file=fh)
+        return
+    print("per segment (each over its own last reference period; the prediction for its "
+          "plant with its controller's model):", file=fh)
+    for i, seg in enumerate(segments):
+        values = ", ".join(f"{k} = {seg[k]:g}" + (f" (model {seg[MODEL_NAME[k]]:g})"
+                                                  if k in MODEL_NAME else "")
+                           for k in shown if k in seg)
+        pred = "stable" if seg["predicted_stable"] else "NOT stable"
+        print(f"  {i}: {seg['t_start']:g} to {seg['t_end']:g} s, {seg['controller']}: "
+              f"{values}; error {num(seg['tracking_error'], '.4g')} V "
+              f"(RMS {num(seg['rms_error'], '.4g')} V, {seg['verdict'] or 'no verdict'}); "
+              f"predicted {pred}, margin {num(seg['predicted_margin'], '.4f')}, offset "
+              f"{num(seg['predicted_offset'], '.4g')} V", file=fh)
 
 
 def _print_summary(s: dict, fh) -> None:
@@ -165,7 +224,9 @@ def _print_summary(s: dict, fh) -> None:
     lines = [
         f"R = {s['R']:g} ohm, L = {s['L']:g} H, C = {s['C']:g} F, V_DC = {s['V_DC']:g} V, "
         f"V_m = {s['V_m']:g} V, f = {s['f']:g} Hz, f_s = {s['f_s']:g} Hz, t_end = {s['t_end']:g} s",
-        f"predicted margin V_m ||Gamma|| = {g('predicted_margin', '.4f')} ({verdict})",
+        f"predicted margin V_m ||Gamma|| = {g('predicted_margin', '.4f')} ({verdict}"
+        + (f"; the controller's model is not the plant: predicted offset "
+           f"{g('predicted_offset', '.4g')} V" if s.get("predicted_offset") else "") + ")",
         f"tracking error (max |v_C - v_C_ref|, last period) = {g('tracking_error', '.6g')} V",
         f"RMS error (last period)                           = {g('rms_error', '.6g')} V",
         f"sampled-data verdict: {s['verdict'] or 'not computed'} (period before the last: max "

@@ -38,11 +38,13 @@ holding anything the tool did not write is refused, never deleted.
 
 PLOT_HELP = f"""\
 Draw a sweep: 1-D as tracking error against the axis with the predicted cutoff dotted
-(the paper's Fig. 5), 2-D as a heatmap of log10 tracking error with the predicted
-boundary over it, 3-D as small multiples of 2-D slices.
+(the paper's Fig. 5), 2-D as a heatmap of the tracking error (a log colour scale) with
+the predicted boundary over it, 3-D as small multiples of 2-D slices.  Titled by the
+spec's name and its key parameters; --width sets the width for print.
 
-example:
+examples:
   {PROG} plot runs/quick --out quick.svg
+  {PROG} plot runs/quick --width single --out quick.pdf
 """
 
 

@@ -1,0 +1,158 @@
+"""Scheduled runs per segment, and the prediction for a controller model that is not the plant
+(hybrid_inverter.theory.mismatch)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hybrid_inverter import Params, plant, simulate, theory
+from hybrid_inverter.certify import fixed_controller_range
+from hybrid_inverter.program import circuit_values
+from hybrid_inverter.run import SEGMENT_METRICS
+from hybrid_inverter.scenario import parse_scenario, run_scenario
+
+WINDOWED = ("tracking_error", "previous_error", "rms_error", "thd", "fundamental_error")
+STEPS = {"fixed": {"t_end": 0.12},  # (segments of 2.4 reference periods)
+         "events": [{"t": 0.04, "R": 45.0, "controller": "fixed"},
+                    {"t": 0.08, "R": 20.0, "controller": "updated"}]}
+
+
+def mismatch_of(values):
+    """theory.mismatch for flat parameters ``values`` (the R load)."""
+    p = Params.create(values).flat()
+    load = plant.LOADS[int(p.plant.load[0])]
+    A, B = plant.circuit(load, circuit_values(p, slice(None), hat=False))
+    A_h, B_h = plant.circuit(load, circuit_values(p, slice(None), hat=True))
+    model = theory.solve(A_h, B_h, p.reference.omega)
+    g, _ = model.gains(B_h)
+    return theory.mismatch(A, B, g, model.Pi, p.reference.omega, p.reference.V_m), model
+
+
+def test_each_segment_reports_its_own_last_period():
+    r = run_scenario(parse_scenario(STEPS))
+    assert len(r.segments) == 3
+    first = simulate(Params.create(t_end=0.04))  # the run up to the first event
+    for name in WINDOWED + ("status", "verdict", "predicted_margin", "predicted_stable"):
+        assert r.segments[0].metrics[name] == first.metrics[name], name
+    for name in WINDOWED:  # the last segment (two periods and more long): the run's
+        assert r.segments[-1].metrics[name] == r.metrics[name], name
+    counts = [int(s.metrics["switchings"]) for s in r.segments]
+    assert sum(counts) == int(r.metrics["switchings"])
+    assert counts[0] == int(first.metrics["switchings"])
+    assert [s.mode for s in r.segments] == ["start", "fixed", "updated"]
+    assert set(SEGMENT_METRICS) <= set(r.segments[1].metrics)
+    table = r.summary()["segments"]
+    assert [(s["t_start"], s["t_end"]) for s in table] == [(0, 0.04), (0.04, 0.08), (0.08, 0.12)]
+    assert [s["R"] for s in table] == [50.0, 45.0, 20.0]
+    assert [s["R_hat"] for s in table] == [50.0, 50.0, 20.0]
+    assert [s["model_is_plant"] for s in table] == [True, False, True]
+    assert table[1]["predicted_offset"] > 0 and table[2]["predicted_offset"] == 0
+    assert "L_o" not in table[0]  # (the R load has none)
+
+
+def test_a_segment_shorter_than_a_period_has_a_window_of_its_own():
+    d = {"fixed": {"t_end": 0.05}, "events": [{"t": 0.045, "V_m": 200.0}]}
+    r = run_scenario(parse_scenario(d), save_every=1)
+    tr = r.trace
+    after = tr["t"].values >= 0.045 - 1e-12
+    err = np.abs(tr["v_C"].values - tr["v_C_ref"].values)
+    assert r.metrics["tracking_error"] == pytest.approx(err[after].max(), rel=1e-12)
+    assert np.isnan(r.metrics["previous_error"])  # no whole period before it in the segment
+
+
+def test_a_model_mismatch_shows_in_the_margin_offset_and_stability():
+    scn = {"fixed": {"t_end": 1.4},
+           "events": [{"t": 1.0, "R": 80.0, "controller": "fixed"}]}  # Fig. 4 (b)
+    r = run_scenario(parse_scenario(scn))
+    last = r.summary()["segments"][-1]
+    assert not last["model_is_plant"] and last["predicted_stable"] is False
+    assert r.summary()["predicted_stable"] is False  # the run's prediction too
+    assert last["previous_error"] < last["tracking_error"]  # and the error grows
+
+
+@pytest.mark.parametrize("R", [10.0, 20.0])
+def test_the_predicted_offset_is_the_fixed_controllers_steady_error(R):
+    """A smaller load than the model's: the error settles at the sliding law's offset (the
+    sampled law at 1 MHz within 10 %)."""
+    s = simulate(Params.create(R=R, R_hat=50.0, t_end=0.5)).summary()
+    assert s["predicted_stable"] is True
+    assert s["fundamental_error"] == pytest.approx(s["predicted_offset"], rel=0.1)
+
+
+def test_mismatch_is_theorem_1_for_the_plant_and_its_edge_the_certificate():
+    (margin, offset, stable), model = mismatch_of({"R": [30.0, 50.0, 90.0]})
+    np.testing.assert_allclose(margin, model.margin(177.0 * np.ones(3)), rtol=1e-9)
+    np.testing.assert_allclose(offset, 0.0, atol=1e-9)
+    assert stable.all()
+    R_max = fixed_controller_range(50.0).R_max  # where P_hat stops certifying the plant
+    (_, offset, stable), _ = mismatch_of({"R": [0.999 * R_max, 1.001 * R_max],
+                                          "R_hat": 50.0})
+    assert stable.tolist() == [True, False] and np.all(offset > 0)
+
+
+def test_simulate_scenario_prints_and_stores_the_segments(tmp_path, capsys):
+    from hybrid_inverter import cli
+
+    path = tmp_path / "steps.toml"
+    path.write_text('[fixed]\nt_end = 0.12\n[[events]]\nt = 0.04\nR = 45.0\n'
+                    'controller = "fixed"\n[[events]]\nt = 0.08\nR = 20.0\n'
+                    'controller = "updated"\n')
+    code = cli.main(["simulate", "--scenario", str(path), "--out-dir", str(tmp_path),
+                     "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and len(out["segments"]) == 3
+    assert out["segments"][1]["controller"] == "fixed"
+    import xarray as xr
+
+    with xr.open_dataset(tmp_path / "steps.nc") as tr:
+        assert json.loads(tr.attrs["segments"]) == out["segments"]
+    assert (tmp_path / "steps.png").exists()
+    cli.main(["simulate", "--scenario", str(path), "--out-dir", str(tmp_path / "b"),
+              "--no-figure"])
+    text = capsys.readouterr().out
+    assert "per segment" in text and "2: 0.08 to 0.12 s, updated: R = 20 (model 20)" in text
+
+
+def same(a, b):
+    return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=np.asarray(a).dtype.kind == "f")
+
+
+@pytest.mark.parametrize("values", [{}, {"k_p": 0.01, "k_q": 0.0025, "v_C0": 0.0,
+                                         "i_L0": 166.8186}], ids=["plain", "droop"])
+def test_horizons_report_the_error_there_and_leave_the_run_as_it_is(values):
+    p = Params.create(t_end=0.11, **values)
+    plain = simulate(p)
+    split = simulate(p, horizons=[0.04, 0.075])
+    for name, value in plain.metrics.items():
+        assert same(split.metrics[name], value), name
+    assert [s.mode for s in split.segments] == ["start", "horizon", "horizon"]
+    early = simulate(Params.create(t_end=0.04, **values))  # the run stopped at a horizon
+    for name in WINDOWED:
+        assert same(split.segments[0].metrics[name], early.metrics[name]), name
+    assert [s["t_end"] for s in split.segment_table()] == [0.04, 0.075, 0.11]
+
+
+@pytest.mark.parametrize("horizons, message", [
+    ("0.5,5", "0 < t < t_end"), ("0.2,0.1", "increasing"), ("x", "comma-separated"),
+    ("0", "0 < t < t_end"), ("0.5,0.52", "two reference periods"),
+    ("0.99", "two reference periods")])
+def test_bad_horizons_are_one_line_errors(tmp_path, capsys, horizons, message):
+    from hybrid_inverter import cli
+
+    code = cli.main(["simulate", "--set", "t_end=1", "--horizons", horizons,
+                     "--out-dir", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_horizons_in_a_scheduled_run():
+    scn = parse_scenario(STEPS)
+    plain = run_scenario(scn)
+    split = run_scenario(scn, horizons=[0.005])
+    assert [s.mode for s in split.segments] == ["start", "horizon", "fixed", "updated"]
+    for name, value in plain.metrics.items():
+        assert same(split.metrics[name], value), name
+    with pytest.raises(ValueError, match="before the next horizon, event or t_end"):
+        run_scenario(scn, horizons=[0.035])  # 5 ms before the event at 0.04 s
