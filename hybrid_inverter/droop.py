@@ -123,7 +123,7 @@ K_ROWS = ("cos0", "sin0", "h2_0", "omega_star", "V_star", "P_star", "Q_star", "k
 X_ROWS = ("acc", "xv1", "xv2", "P_f", "Q_f", "omega", "V_m", "omega_min", "omega_max",
           "V_min", "V_max")
 #: Those kept over the tracking window (each parallel inverter's with its suffix).
-WINDOW_ROWS = ("omega_min", "omega_max", "V_min", "V_max")
+WINDOW_ROWS = {"omega_min": np.inf, "omega_max": -np.inf, "V_min": np.inf, "V_max": -np.inf}
 
 # -- parallel inverters: each its own droop layer (hybrid_inverter.parallel) ---------------
 #: The coefficient rows each parallel inverter has its own of (suffix ``.q`` after the

@@ -8,7 +8,9 @@ switching), so nothing about a metric is written twice.  A *derived* metric has 
 ``result``, computed from the other results and the run's context (``ctx``).
 
 The tracking window is the last reference period: samples k in [N - n_T + 1, N] with
-n_T = round(2 pi f_s / omega).  Engines compute the loop metrics a run asks for
+n_T = round(2 pi f_s / omega) (a run, or a segment of a scheduled run, shorter than
+n_T has a shorter window: there ``thd``, ``fundamental_error`` and ``power``, which need a
+whole period, are NaN).  Engines compute the loop metrics a run asks for
 (:data:`LOOP`, by default all); stores, ``--json`` and traces use these names.
 """
 
@@ -122,6 +124,12 @@ def _thd_sums(r, ops):
     return update
 
 
+def whole_period(ctx, value):
+    """``value`` where the window is a whole reference period, else NaN: a fundamental
+    (THD, power) over part of a period is not one (a segment shorter than a period)."""
+    return np.where(ctx["n_win"] >= ctx["n_period"], value, np.nan)
+
+
 def _thd(rows, ctx):
     n = ctx["n_win"]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -129,7 +137,7 @@ def _thd(rows, ctx):
         b = 2.0 * rows["thd_b"] / n
         v1_sq = 0.5 * (a * a + b * b)
         out = np.sqrt(np.maximum(rows["thd_v2"] / n - v1_sq, 0.0)) / np.sqrt(v1_sq)
-    return np.where(np.isfinite(out), out, np.nan)
+    return whole_period(ctx, np.where(np.isfinite(out), out, np.nan))
 
 
 def _previous(rows, ctx):
@@ -140,7 +148,7 @@ def _previous(rows, ctx):
 def _fundamental(rows, ctx):
     a = 2.0 * rows["thd_a"] / ctx["n_win"]  # v_C's fundamental in phase with the reference
     b = 2.0 * rows["thd_b"] / ctx["n_win"]  # and in quadrature
-    return np.hypot(a - ctx["V_m"], b)
+    return whole_period(ctx, np.hypot(a - ctx["V_m"], b))
 
 
 def _verdict(rows, ctx):
@@ -199,7 +207,7 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "the inverter delivers past its filter capacitor (i_o = i_L - C v_C'; of parallel "
            "inverters: the first's)",
            rows=("p_sum",), init=(0.0,), window=True, update=_power,
-           result=lambda rows, ctx: rows["p_sum"] / ctx["n_win"]),
+           result=lambda rows, ctx: whole_period(ctx, rows["p_sum"] / ctx["n_win"])),
     Metric("v_C_final", "V", "v_C at the end", result=lambda rows, ctx: ctx["v_C"]),
     Metric("i_L_final", "A", "i_L at the end", result=lambda rows, ctx: ctx["i_L"]),
     Metric("status", "1", f"run status: {Status.describe()}", "i1",

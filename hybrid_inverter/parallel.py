@@ -627,10 +627,12 @@ def _own_rows(layout) -> list[tuple[str, float]]:
             for r, v in zip(met.rows, met.init, strict=True) if f"{r}{sfx}" not in have]
 
 
-def window_rows(layout) -> list[str]:
-    """The rows of :func:`instances`' window metrics and the circulating currents' sums."""
-    return [f"{r}{sfx}" for _, sfx, met in instances(layout) if met.window
-            for r in met.rows] + list(_circ_rows(layout))
+def window_rows(layout) -> dict[str, float]:
+    """The rows of :func:`instances`' window metrics and the circulating currents' sums,
+    with their initial values."""
+    rows = {f"{r}{sfx}": v for _, sfx, met in instances(layout) if met.window
+            for r, v in zip(met.rows, met.init, strict=True)}
+    return rows | dict.fromkeys(_circ_rows(layout), 0.0)
 
 
 def x_rows(layout) -> tuple[str, ...]:
@@ -905,7 +907,8 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
         rms = np.stack([np.sqrt(rows[f"circ{q}"] / n_win) for q in range(NQ)])
         a = np.stack([2.0 * rows[f"circa{q}"] / n_win for q in range(NQ)])
         b = np.stack([2.0 * rows[f"circb{q}"] / n_win for q in range(NQ)])
-    out["circulating_current"] = np.max(np.sqrt(0.5 * (a * a + b * b)), axis=0)
+    out["circulating_current"] = metrics_mod.whole_period(
+        ctx, np.max(np.sqrt(0.5 * (a * a + b * b)), axis=0))
     out["circulating_rms"] = np.max(rms, axis=0)
     if power:
         s = np.stack([K[layout.k[f"s{q}"]] for q in range(NQ)])

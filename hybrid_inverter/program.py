@@ -334,16 +334,8 @@ def _build_one(p, load, idx, layout, f: _Fill) -> None:
     f.pi_iL[idx] = model.Pi[:, 1, :]
     f.pi[idx, :m] = model.Pi
     f.model_status[idx] = model.status
-    # per system: is the controller's model the plant?
-    same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
-    truth = model if same.all() else theory.solve(A, B, omega[idx])
-    f.margin[idx] = truth.margin(V_m[idx])
-    if not same.all():  # the model's gains and reference state on the plant
-        margin, offset, sliding = theory.mismatch(A, B, gg, model.Pi, omega[idx], V_m[idx])
-        applies = truth.status == Status.OK  # (NaN where the plant has no theorem)
-        f.margin[idx] = np.where(same, f.margin[idx], np.where(applies, margin, np.nan))
-        f.offset[idx] = np.where(same, 0.0, np.where(applies, offset, np.nan))
-        f.sliding[idx] = same | (applies & sliding)
+    same, truth, f.margin[idx], f.offset[idx], f.sliding[idx] = _predict(
+        A, B, model, A_h, B_h, gg, omega[idx], V_m[idx])
     _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
     f.margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
                                      V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
@@ -413,6 +405,11 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
     f.margin[idx] = d.margin
     f.theory_status[idx] = d.theory_status
     f.margin_sampled[idx] = f.error_sampled[idx] = np.nan
+    matched = np.ones(idx.size, bool)  # (no prediction of a mismatch's offset here)
+    for plant_name, hat in MODEL_NAME.items():
+        matched &= np.asarray(getattr(sub.controller, hat)) == np.asarray(
+            getattr(sub.plant, plant_name))
+    f.offset[idx] = np.where(matched, 0.0, np.nan)
     if layout.lines:
         def in_layout(c):  # a row of the native state, in the layout's order
             out = np.zeros(c.shape[:-1] + (layout.n,))
@@ -449,6 +446,25 @@ def _refuse_with_parallel(p: Params, several: np.ndarray, layout: Layout) -> Non
                                  f"({hat} must equal {plant})")
 
 
+def _predict(A, B, model, A_h, B_h, g, omega, V_m):
+    """The prediction for plants (A, B) under controllers designed on (A_h, B_h) (``model``,
+    their gains ``g``): ``(same, truth, margin, offset, sliding)``: whether the model is
+    the plant, the plant's theory, Theorem 1's margin (with a model that is not the plant
+    :func:`hybrid_inverter.theory.mismatch`'s, NaN where the plant has no theorem), the
+    offset it leaves (NaN where the motion on the surface does not decay: no steady state)
+    and whether that motion decays."""
+    same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
+    truth = model if same.all() else theory.solve(A, B, omega)
+    margin, offset, sliding = truth.margin(V_m), np.zeros(same.shape), np.ones(same.shape, bool)
+    if not same.all():  # the model's gains and reference state on the plant
+        m, off, slides = theory.mismatch(A, B, g, model.Pi, omega, V_m)
+        applies = truth.status == Status.OK
+        margin = np.where(same, margin, np.where(applies, m, np.nan))
+        offset = np.where(same, 0.0, np.where(applies & slides, off, np.nan))
+        sliding = same | (applies & slides)
+    return same, truth, margin, offset, sliding
+
+
 def _design(p: Params, load, idx):
     """The controller of systems ``idx`` (of one load type) from its model's values: the
     theory's solution, the model's A and B, and the law's g and h."""
@@ -470,11 +486,16 @@ def redesign(prog: Program, params: Params, cols, k: int) -> Program:
     K, X = np.array(prog.K), np.array(prog.X)
     pi_iL = np.array(prog.info["pi_iL"])
     status = np.array(prog.info["model_status"])
+    pred = {name: np.array(prog.info[name]) for name in ("margin", "offset", "sliding")}
     p = params.flat()
     sub = map_leaves(lambda v: np.asarray(v)[cols], p)
     for load, idx in plant_mod.groups(sub.plant.load):
-        model, _, _, gg, hh = _design(sub, load, idx)
+        model, A_h, B_h, gg, hh = _design(sub, load, idx)
         at = cols[idx]
+        A, B = plant_mod.circuit(load, circuit_values(sub, idx, hat=False))
+        (_, _, pred["margin"][at], pred["offset"][at], pred["sliding"][at]) = _predict(
+            A, B, model, A_h, B_h, gg, np.asarray(sub.reference.omega)[idx],
+            np.asarray(sub.reference.V_m)[idx])
         g = np.zeros((idx.size, lay.n))
         g[:, :load.n] = gg
         law = map_leaves(lambda v, idx=idx: np.asarray(v)[idx], sub.law)
@@ -483,7 +504,7 @@ def redesign(prog: Program, params: Params, cols, k: int) -> Program:
         X[lay.x["h2"], at] = hh[:, 1]
         pi_iL[at] = model.Pi[:, 1, :]
         status[at] = np.where(status[at] != Status.OK, status[at], model.status)
-    info = dict(prog.info, params=p, pi_iL=pi_iL, model_status=status)
+    info = dict(prog.info, params=p, pi_iL=pi_iL, model_status=status, **pred)
     E = np.array(prog.E)
     E[END] = np.where(status != Status.OK, np.minimum(E[END], k), E[END])
     return prog.replace(K=K, X=X, E=E, info=info)
@@ -507,16 +528,19 @@ def window_start(p: Params, previous: bool = False):
     return k_win
 
 
-def window_rows(layout: Layout) -> tuple[str, ...]:
+def window_rows(layout: Layout) -> dict[str, float]:
     """The state rows the windows' metrics keep (the tracking window's and the period's
-    before it; parallel inverters' too): what starts afresh with each segment's windows."""
-    rows = [r for name in layout.metrics if metrics_mod.REGISTRY[name].window
-            for r in metrics_mod.REGISTRY[name].rows]
+    before it; parallel inverters' and the droop's too) and their initial values: what
+    starts afresh with each segment's windows."""
+    rows = {r: v for name in layout.metrics if metrics_mod.REGISTRY[name].window
+            for r, v in zip(metrics_mod.REGISTRY[name].rows, metrics_mod.REGISTRY[name].init,
+                            strict=True)}
     if layout.parallel:
-        rows += parallel_mod.window_rows(layout)
+        rows.update(parallel_mod.window_rows(layout))
     if layout.droop:  # the droop's extremes of omega and V_m
-        rows += [f"{r}{sfx}" for sfx in ("",) + layout.suffixes for r in droop_mod.WINDOW_ROWS]
-    return tuple(dict.fromkeys(rows))
+        rows.update({f"{r}{sfx}": v for sfx in ("",) + layout.suffixes
+                     for r, v in droop_mod.WINDOW_ROWS.items()})
+    return rows
 
 
 def finish(prog: Program) -> dict[str, np.ndarray]:
@@ -577,6 +601,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     status = np.where(model_status != Status.OK, model_status, status).astype(np.int8)
     V_m = extra["V_m_final"] if "V_m_final" in extra else np.asarray(p.reference.V_m)
     ctx: dict[str, Any] = {"n_win": (prog.n_end - k_win + 1).astype(np.float64),
+                           "n_period": period_samples(p.run.f_s, p.reference.omega),
                            "n_prev": (k_win - prog.E[K_PREV]).astype(np.float64), "V_m": V_m,
                            "t_end": np.asarray(p.run.t_end), "f_s": np.asarray(p.run.f_s),
                            "v_C": rows["x0"],

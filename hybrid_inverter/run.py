@@ -33,6 +33,9 @@ __all__ = ["Outcome", "Segment", "SEGMENT_METRICS", "HORIZON", "run", "split_at"
 
 #: The mode of a boundary that changes nothing (:func:`split_at`): results at a horizon.
 HORIZON = "horizon"
+#: The mode of an event that changes no plant value: the controller keeps its model (and
+#: an estimator runs on).
+KEPT = "kept"
 
 
 #: What each segment of a scheduled run reports (of :func:`program.finish`'s metrics;
@@ -72,6 +75,7 @@ def _segment(prog: program.Program, k0: int, k_end: np.ndarray, mode: str,
              metrics: dict[str, np.ndarray], switched_before: np.ndarray) -> Segment:
     """A segment's record from the metrics at its end (switchings: the run's so far)."""
     out = {name: np.asarray(metrics[name]) for name in SEGMENT_METRICS if name in metrics}
+    k_end = np.minimum(k_end, prog.E[END])  # (a system stopped early)
     if "switchings" in out:
         p = prog.info["params"]
         count = np.where(out["switchings"] >= 0, out["switchings"] - switched_before, -1)
@@ -103,16 +107,25 @@ def split_at(segments: list, modes, samples) -> tuple[list, list]:
     return segs, ms
 
 
+def _restart_windows(prog: program.Program, k_win, k_prev) -> program.Program:
+    """``prog`` with new windows from ``k_win`` (and ``k_prev``) on, their rows as they
+    start: all that changes at a horizon."""
+    lay = prog.layout
+    X, E = np.array(prog.X), np.array(prog.E)
+    for name, value in program.window_rows(lay).items():
+        X[lay.x[name]] = value
+    E[K_WIN], E[K_PREV] = k_win, k_prev
+    return prog.replace(X=X, E=E)
+
+
 def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
-           phase, horizon: bool = False) -> program.Program:
-    """``new`` with the state of ``old`` at sample ``k0`` (see the module's docstring;
-    at a ``horizon`` nothing changes: only the windows start afresh)."""
+           phase) -> program.Program:
+    """``new`` with the state of ``old`` at sample ``k0`` (see the module's docstring)."""
     lay = new.layout
-    X = np.array(old.X)
-    # the new segment's reference and model (every parallel inverter's), and its windows'
-    # rows as they start
-    for name in (("cos", "sin", "h2") + tuple(f"h2{sfx}" for sfx in lay.suffixes)
-                 + program.window_rows(lay)):
+    # the new segment's windows, their rows as they start
+    X = np.array(_restart_windows(old, new.E[K_WIN], new.E[K_PREV]).X)
+    # the new segment's reference and model (every parallel inverter's)
+    for name in ("cos", "sin", "h2") + tuple(f"h2{sfx}" for sfx in lay.suffixes):
         X[lay.x[name]] = new.x(name)
     E = np.array(old.E)
     E[K_WIN], E[K_PREV] = new.E[K_WIN], new.E[K_PREV]  # the new segment's windows
@@ -122,8 +135,6 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
                       new.info["model_status"])
     info = dict(new.info, model_status=status)
     out = new.replace(X=X, E=E, info=info)
-    if horizon:
-        return out
     if lay.droop:
         from .droop import make_reevaluate
 
@@ -180,13 +191,16 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
     starts = [k0 for k0, _ in segments]
     ends = [np.minimum(N, k1) for k1 in starts[1:]] + [N]  # each segment's last sample
 
+    def windows(fp, j):  # the segment's: its last period, and the one before it
+        n_T = program.period_samples(fp.run.f_s, fp.reference.omega)
+        return (np.maximum(starts[j], ends[j] - n_T + 1),
+                np.maximum(starts[j], ends[j] - 2 * n_T + 1))
+
     def build(fp, j):
         seg = program.build(fp, layout=layout)
         seg.E[END] = np.minimum(seg.E[END],
                                 np.where(seg.info["model_status"] == Status.OK, N, 0))
-        n_T = program.period_samples(fp.run.f_s, fp.reference.omega)
-        seg.E[K_WIN] = np.maximum(starts[j], ends[j] - n_T + 1)  # the segment's windows
-        seg.E[K_PREV] = np.maximum(starts[j], ends[j] - 2 * n_T + 1)
+        seg.E[K_WIN], seg.E[K_PREV] = windows(fp, j)
         return seg.replace(n_end=N)
 
     prog = None
@@ -212,10 +226,13 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         k1 = segments[j + 1][0] if j + 1 < len(segments) else n_max
         if est is not None:
             fp, prog = est.enter(fp, modes[j] if j else None, k0, prog)
-        seg = build(fp, j)
-        if prog is not None:
-            seg = _carry(seg, prog, k0, np.asarray(flats[j - 1].reference.V_m),
-                         np.asarray(fp.reference.V_m), phase, modes[j] == HORIZON)
+        if j and modes[j] == HORIZON:  # nothing changes but the windows
+            seg = _restart_windows(prog, *windows(fp, j))
+        else:
+            seg = build(fp, j)
+            if prog is not None:
+                seg = _carry(seg, prog, k0, np.asarray(flats[j - 1].reference.V_m),
+                             np.asarray(fp.reference.V_m), phase)
         phase = phase + np.asarray(fp.reference.omega) * (k1 - k0) / np.asarray(fp.run.f_s)
         prog, k = seg, k0
         while True:  # pieces between the estimator's updates (one piece without it)
@@ -226,7 +243,7 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
                 fp, prog = est.update(fp, prog, k)          # event or at the end
             if k >= k1:
                 break
-        mode = "start" if j == 0 else (modes[j] or "fixed")
+        mode = "start" if j == 0 else (modes[j] or KEPT)
         if j + 1 < len(segments):  # its metrics at its end, sample k1 (rows copied)
             rec = _segment(prog, k0, ends[j], mode,
                            program.finish(prog.replace(n_end=ends[j])), switched)
@@ -244,7 +261,7 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         out["predicted_verdict"] = np.where(ran, -1, out["predicted_verdict"]).astype(
             out["predicted_verdict"].dtype)
     records.append(_segment(prog, starts[-1], ends[-1],
-                            "start" if len(segments) == 1 else (modes[-1] or "fixed"), out,
+                            "start" if len(segments) == 1 else (modes[-1] or KEPT), out,
                             switched))
     return Outcome(program=prog, metrics=out, trace=raw, engine=used,
                    segments=tuple(records))

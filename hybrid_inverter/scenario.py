@@ -264,8 +264,7 @@ def run_scenario(scn: Scenario, *, save_every: int | None = None, engine: str = 
     modes = [None] + [e.controller if (e.controller != "fixed"
                                        or any(n in e.changes for n in PLANT_FIELDS)) else None
                       for e in scn.events]
-    segs, modes = split_at(segs, modes, horizon_samples(segs[-1][1], horizons,
-                                                        [k for k, _ in segs[1:]]))
+    segs, modes = split_at(segs, modes, horizon_samples(segs[-1][1], horizons, segs))
     return run_with_progress(segs, segs[-1][1], save_every=save_every, block_steps=block_steps,
                              progress=progress, engine=engine, metrics=metrics, events=events,
                              modes=modes)

@@ -54,9 +54,10 @@ class SimulationResult:
 
     def segment_table(self, index=()) -> list[dict[str, Any]]:
         """One system's segments as plain Python values (JSON-ready): ``t_start``,
-        ``t_end`` (s), ``controller`` (``start``, ``fixed``, ``updated`` or
-        ``estimated``), the plant's values and the controller model's (``R``, ``R_hat``,
-        ...; ``model_is_plant``), ``V_m``, ``f``, and the segment's metrics."""
+        ``t_end`` (s), ``controller`` (``start``, ``fixed``, ``updated``, ``estimated``,
+        ``kept`` for an event that changes no plant value, ``horizon``), the plant's
+        values and the controller model's (``R``, ``R_hat``, ...; ``model_is_plant``),
+        ``V_m``, ``f``, and the segment's metrics."""
         from .params import MODEL_NAME, PARAMETERS, PLANT_PARAMETERS
 
         shape = self.params.shape
@@ -68,21 +69,19 @@ class SimulationResult:
             row: dict[str, Any] = {"t_start": seg.k_start / f_s,
                                    "t_end": float(np.asarray(seg.k_end).reshape(-1)[flat]) / f_s,
                                    "controller": seg.mode}
-            same = True
             for name in PLANT_PARAMETERS + tuple(MODEL_NAME[n] for n in PLANT_PARAMETERS
                                                  if n in MODEL_NAME) + ("V_m", "f"):
                 v = float(np.asarray(values[name]).reshape(-1)[flat])
                 if PARAMETERS[name].choices is not None:
                     v = PARAMETERS[name].choices[int(v)]
                 row[name] = v
-            for name, hat in MODEL_NAME.items():
-                same &= row[name] == row[hat]
             unused = {"R": ("L_o", "C_o"), "RL": ("C_o",)}.get(row["load"], ())
             unused += ("r_L",) if row["r_L"] == row["r_L_hat"] == 0 else ()
             for name in unused:  # values the segment's circuit does not have
                 row.pop(name)
                 row.pop(MODEL_NAME[name])
-            row["model_is_plant"] = bool(same)
+            row["model_is_plant"] = all(row[name] == row[hat] for name, hat in
+                                        MODEL_NAME.items() if name in row)
             row.update(_plain(seg.metrics, flat))
             rows.append(row)
         return rows
@@ -264,12 +263,13 @@ def simulate(
                              metrics=metrics, modes=modes)
 
 
-def horizon_samples(params: Params, horizons, events=()) -> list[int]:
+def horizon_samples(params: Params, horizons, segments=()) -> list[int]:
     """The samples round(t f_s) of ``horizons`` (times in s, increasing, in (0, t_end) of
     every system), checked (ArgumentError naming ``horizons``); none for None.  Each
-    must lie two reference periods or more before the next horizon, event (``events``:
-    their samples) or t_end: the window of the results there (the last period and the one
-    before it) never reaches back past a horizon."""
+    must lie two reference periods (of the segment it lies in: ``segments``, a scheduled
+    run's ``(k_start, Params)``; else ``params``'s) or more before the next horizon,
+    event or t_end: the window of the results there (the last period and the one before
+    it) never reaches back past a horizon."""
     if horizons is None:
         return []
     values = np.atleast_1d(np.asarray(horizons, dtype=object))
@@ -293,10 +293,12 @@ def horizon_samples(params: Params, horizons, events=()) -> list[int]:
         raise ArgumentError("horizons must be in increasing order, at least one sample apart")
     from .program import period_samples
 
-    n_T = int(np.max(period_samples(params.run.f_s, params.reference.omega)))
-    ends = np.sort(np.concatenate([samples, np.asarray(events, np.int64),
-                                   [int(np.min(params.n_steps))]]))
+    segments = list(segments) or [(0, params)]
+    ends = np.sort(np.concatenate([samples, [k0 for k0, _ in segments[1:]],
+                                   [int(np.min(params.n_steps))]]).astype(np.int64))
     for k in samples:
+        p = [sp for k0, sp in segments if k0 < k][-1]  # the segment it lies in
+        n_T = int(np.max(period_samples(p.run.f_s, p.reference.omega)))
         after = ends[ends > k]
         if after[0] - k < 2 * n_T:
             raise ArgumentError(f"horizons: t = {k / float(f_s[0]):g} s is out of range: each "

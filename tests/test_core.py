@@ -155,9 +155,11 @@ def test_every_engine_matches_the_numpy_reference(engine):
         summary = got.summary(j)
         assert summary["status"] == "ok"
         assert summary["switchings"] == ref["switchings"], case
-        for name in ("tracking_error", "rms_error", "thd", "peak_i_L", "v_C_final",
-                     "i_L_final"):
+        for name in ("tracking_error", "rms_error", "peak_i_L", "v_C_final", "i_L_final"):
             assert summary[name] == pytest.approx(ref[name], rel=RTOL, abs=1e-9), (case, name)
+        # 4 ms, less than a reference period: no fundamental, so no THD (a number over part
+        # of a period would be wrong)
+        assert summary["thd"] is None and summary["fundamental_error"] is None, case
 
 
 def test_the_variants_change_the_run_and_each_one_is_off_at_its_default():
@@ -166,7 +168,7 @@ def test_the_variants_change_the_run_and_each_one_is_off_at_its_default():
     batch = simulate(Params.create(t_end=0.01, delay=[0, 2, 0, 0], dwell=[1, 1, 4, 1],
                                    hysteresis=[0.0, 0.0, 0.0, 0.4]))
     sw = batch.metrics["switchings"]
-    for name in ("tracking_error", "rms_error", "thd", "peak_i_L", "v_C_final", "i_L_final"):
+    for name in ("tracking_error", "rms_error", "peak_i_L", "v_C_final", "i_L_final"):
         assert batch.metrics[name][0] == base[name], name
     assert sw[0] == base["switchings"]
     assert np.all(sw[1:] < base["switchings"]), sw

@@ -158,8 +158,8 @@ def test_without_resistance_the_centralised_law_has_no_controller_and_no_numbers
 
 def test_a_batch_may_mix_inverter_counts_and_absent_inverters_have_no_results():
     N = np.array([1, 2, 3])
-    m = simulate(Params.create(n_inverters=N, R=30.0 / N, t_end=0.005), engine="xla").metrics
-    one = simulate(Params.create(R=30.0, t_end=0.005), engine="xla").metrics
+    m = simulate(Params.create(n_inverters=N, R=30.0 / N, t_end=0.02), engine="xla").metrics
+    one = simulate(Params.create(R=30.0, t_end=0.02), engine="xla").metrics  # (a period)
     for name in SAME:  # every system is the single inverter on 30 ohm
         np.testing.assert_allclose(m[name], np.full(3, one[name]), rtol=1e-9, atol=1e-9,
                                    err_msg=name)

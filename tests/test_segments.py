@@ -59,6 +59,9 @@ def test_a_segment_shorter_than_a_period_has_a_window_of_its_own():
     err = np.abs(tr["v_C"].values - tr["v_C_ref"].values)
     assert r.metrics["tracking_error"] == pytest.approx(err[after].max(), rel=1e-12)
     assert np.isnan(r.metrics["previous_error"])  # no whole period before it in the segment
+    for name in ("thd", "fundamental_error", "power"):  # they need a whole period
+        assert np.isnan(r.metrics[name]), name
+    assert r.summary()["verdict"] != "lost"
 
 
 def test_a_model_mismatch_shows_in_the_margin_offset_and_stability():
@@ -123,14 +126,14 @@ def same(a, b):
 def test_horizons_report_the_error_there_and_leave_the_run_as_it_is(values):
     p = Params.create(t_end=0.11, **values)
     plain = simulate(p)
-    split = simulate(p, horizons=[0.04, 0.075])
+    split = simulate(p, horizons=[0.04, 0.07505])  # (not a multiple of the droop's rate)
     for name, value in plain.metrics.items():
         assert same(split.metrics[name], value), name
     assert [s.mode for s in split.segments] == ["start", "horizon", "horizon"]
     early = simulate(Params.create(t_end=0.04, **values))  # the run stopped at a horizon
     for name in WINDOWED:
         assert same(split.segments[0].metrics[name], early.metrics[name]), name
-    assert [s["t_end"] for s in split.segment_table()] == [0.04, 0.075, 0.11]
+    assert [s["t_end"] for s in split.segment_table()] == [0.04, 0.07505, 0.11]
 
 
 @pytest.mark.parametrize("horizons, message", [
@@ -156,3 +159,25 @@ def test_horizons_in_a_scheduled_run():
         assert same(split.metrics[name], value), name
     with pytest.raises(ValueError, match="before the next horizon, event or t_end"):
         run_scenario(scn, horizons=[0.035])  # 5 ms before the event at 0.04 s
+    faster = parse_scenario({"fixed": {"t_end": 0.3}, "events": [{"t": 0.2, "f": 120.0}]})
+    with pytest.raises(ValueError, match="two reference periods"):  # (of 60 Hz, before it)
+        run_scenario(faster, horizons=[0.18])
+
+
+def test_the_prediction_follows_the_estimated_model():
+    r = simulate(Params.create(R=20.0, R_hat=50.0, estimator="on", t_end=0.2))
+    assert r.metrics["estimator_updates"] > 0
+    assert r.metrics["R_estimated"] == pytest.approx(20.0, rel=1e-3)
+    assert r.metrics["predicted_offset"] < 0.01  # the model it reached, not R_hat's 5.6 V
+    fixed = simulate(Params.create(R=20.0, R_hat=50.0, t_end=0.2))
+    assert fixed.metrics["predicted_offset"] > 5.0
+    split = simulate(Params.create(R=20.0, R_hat=50.0, estimator="on", t_end=0.2),
+                     horizons=[0.1])
+    for name, value in r.metrics.items():
+        assert same(split.metrics[name], value), name
+
+
+def test_parallel_inverters_with_a_model_mismatch_have_no_offset_prediction():
+    r = simulate(Params.create(R=80.0, R_hat=50.0, n_inverters=2, t_end=0.01))
+    assert np.isnan(r.metrics["predicted_offset"])
+    assert simulate(Params.create(n_inverters=2, t_end=0.01)).metrics["predicted_offset"] == 0
