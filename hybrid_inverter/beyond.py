@@ -603,6 +603,7 @@ def _parallel(ctx: Context) -> list[Claim]:
     from . import plot
     from ._toml import resolve
     from .scenario import load_scenario, run_scenario
+    from .verdict import Verdict
 
     mm = ctx.sweep("parallel_mismatch", quick={"L.1": [300e-6, 400e-6, 450e-6, 500e-6,
                                                        600e-6, 900e-6]})
@@ -722,8 +723,8 @@ def _parallel(ctx: Context) -> list[Claim]:
               f"predicted stable at {int(ln_stable.sum())} of {Ll.size} lines; error "
               + ", ".join(f"{e:.3g}" for e in ln_err[Ll > 0]) + " V at L_line = "
               + ", ".join(f"{x:g}" for x in Ll[Ll > 0]) + " H; verdicts "
-              + ", ".join(str(int(x)) for x in ln_verdict[Ll > 0]) + " (0 converged, "
-              "1 bounded, 2 lost)",
+              + ", ".join(Verdict(int(x)).label if x >= 0 else "none"
+                          for x in ln_verdict[Ll > 0]),
               "predicted stable everywhere; the error falls as L_line grows; no point lost; "
               f"tracked (< {100 * TRACKED:g} % of V_m) at every L_line >= {LONG * 1e3:g} mH",
               bool(ln_stable.all() and _monotone(ln_err[Ll > 0], 0, increasing=False)

@@ -200,7 +200,7 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            rows=("n_switch",), init=(0.0,), update=_n_switch,
            result=lambda rows, ctx: rows["n_switch"].astype(np.int64)),
     Metric("switching_frequency", "Hz", "mean switching frequency, switchings / t_end",
-           result=lambda rows, ctx: ctx["switchings"] / ctx["t_end"]),
+           needs=("switchings",), result=lambda rows, ctx: ctx["switchings"] / ctx["t_end"]),
     Metric("peak_i_L", "A", "max |i_L| over the run", rows=("peak_i_L",), init=(0.0,),
            update=_peak, result=lambda rows, ctx: rows["peak_i_L"]),
     Metric("power", "W", "mean of v_C i_o over the last reference period: the real power "

@@ -16,7 +16,7 @@ from . import cf, checks, droop, engines
 from . import metrics as metrics_mod
 from . import plant as plant_mod
 from .checks import ArgumentError
-from .params import Params
+from .params import PARAMETERS, Params
 from .status import Status
 
 __all__ = ["SimulationResult", "simulate", "progress_enabled", "progress_bar", "METRIC_NAMES"]
@@ -58,7 +58,7 @@ class SimulationResult:
         ``kept`` for an event that changes no plant value, ``horizon``), the plant's
         values and the controller model's (``R``, ``R_hat``, ...; ``model_is_plant``),
         ``V_m``, ``f``, and the segment's metrics."""
-        from .params import MODEL_NAME, PARAMETERS, PLANT_PARAMETERS
+        from .params import MODEL_NAME, PLANT_PARAMETERS
 
         shape = self.params.shape
         flat = int(np.ravel_multi_index(index, shape)) if shape else 0
@@ -459,9 +459,10 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     ds.attrs.update(cf.global_attributes("hybrid_inverter simulate: trace of the hybrid law "
                                          "u = -sign(B^T P e)"))
     for name, value in params.as_dict().items():
-        if name == "load":
+        choices = PARAMETERS[name].choices if name in PARAMETERS else None
+        if choices is not None:  # by name (load R, estimator off, start given, ...)
             codes = np.asarray(value).reshape(-1).astype(int)
-            value = np.asarray([plant_mod.LOAD_NAMES[c] for c in codes])
+            value = np.asarray([choices[c] for c in codes])
             if single:
                 ds.attrs[name] = str(value[0])
             else:

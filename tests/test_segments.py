@@ -181,3 +181,15 @@ def test_parallel_inverters_with_a_model_mismatch_have_no_offset_prediction():
     r = simulate(Params.create(R=80.0, R_hat=50.0, n_inverters=2, t_end=0.01))
     assert np.isnan(r.metrics["predicted_offset"])
     assert simulate(Params.create(n_inverters=2, t_end=0.01)).metrics["predicted_offset"] == 0
+
+
+def test_one_loop_metric_alone_and_choice_attributes_by_name():
+    """The README's ``simulate(p, metrics=["tracking_error"])``: the metrics that need
+    others (switching_frequency needs switchings) are left out, not a KeyError; a trace's
+    choice parameters are attributes by name."""
+    r = simulate(Params.create(t_end=0.02), metrics=["tracking_error"], save_every=100)
+    assert "tracking_error" in r.metrics and "switching_frequency" not in r.metrics
+    assert r.metrics["tracking_error"] == simulate(Params.create(t_end=0.02)).metrics[
+        "tracking_error"]
+    assert (r.trace.attrs["load"], r.trace.attrs["estimator"], r.trace.attrs["start"]) == (
+        "R", "off", "given")
