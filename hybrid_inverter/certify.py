@@ -643,7 +643,7 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
 def _certify_into(store, spec, solver: str) -> dict[str, Any]:
     from . import plant, theory
     from .params import HAT_OF, Params
-    from .program import circuit_values, plant_margin
+    from .program import circuit_values, model_is_plant, plant_margin
 
     model_names = (*HAT_OF, "alpha")
     p = spec.params().flat()
@@ -674,9 +674,7 @@ def _certify_into(store, spec, solver: str) -> dict[str, Any]:
     margin, theory_status = plant_margin(p, np.asarray(p.reference.V_m),
                                          np.asarray(p.reference.omega))
     applies = theory_status == 0
-    matched = np.ones(inverse.shape, bool)
-    for h in model_names[:-1]:
-        matched &= np.asarray(getattr(ctl, h)) == np.asarray(getattr(pl, HAT_OF[h]))
+    matched = model_is_plant(p)
     stable = certified_P & plant_ok & matched & applies & (np.nan_to_num(margin, nan=2.0) < 1.0)
     values = {"certified_P": certified_P, "certificate_relative_difference": diff_u[inverse],
               "certified_plant": plant_ok, "certified_stable": stable}

@@ -407,11 +407,10 @@ def x_values(K: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
                                K["dt"])
     G = boxcar_gain(omega0 * K["dt"], K["M"])
     lag = 0.5 * (K["M"] - 1.0) * omega0 * K["dt"]  # the boxcar's mean lags by this phase
-    inf = np.full_like(zero, np.inf)
     return {"z1": zero, "z2": V0, "cos": cos, "sin": sin, "h2": h2, "acc": zero,
             "xv1": V0 * G * np.sin(lag), "xv2": V0 * G * np.cos(lag), "P_f": P0, "Q_f": Q0,
-            "omega": omega0, "V_m": V0, "omega_min": inf, "omega_max": -inf, "V_min": inf,
-            "V_max": -inf}
+            "omega": omega0, "V_m": V0,
+            **{r: np.full_like(zero, v) for r, v in WINDOW_ROWS.items()}}
 
 
 def k_values_parallel(p: Params, counts: np.ndarray, layout, h2_0: np.ndarray

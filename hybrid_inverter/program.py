@@ -34,8 +34,8 @@ from .status import Status
 from .step import E_ROWS, END, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
 __all__ = ["Program", "layout_of", "build", "redesign", "period_samples", "window_start",
-           "finish", "window_rows", "circuit_values", "plant_margin", "decide_at",
-           "INT64_MAX"]
+           "finish", "window_rows", "circuit_values", "model_is_plant", "plant_margin",
+           "decide_at", "INT64_MAX"]
 
 INT64_MAX = np.iinfo(np.int64).max
 
@@ -107,6 +107,15 @@ def circuit_values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
         src = getattr(ctl, MODEL_NAME[name]) if hat and name in MODEL_NAME else getattr(pl, name)
         out[name] = np.asarray(src)[idx]
     return out
+
+
+def model_is_plant(p: Params) -> np.ndarray:
+    """Per system of flat parameters: whether every value of the controller's model is the
+    plant's (R_hat = R, L_hat = L, ...)."""
+    same = np.ones(np.shape(p.run.f_s), bool)
+    for name, hat in MODEL_NAME.items():
+        same &= np.asarray(getattr(p.controller, hat)) == np.asarray(getattr(p.plant, name))
+    return same
 
 
 def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Program:
@@ -405,11 +414,8 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
     f.margin[idx] = d.margin
     f.theory_status[idx] = d.theory_status
     f.margin_sampled[idx] = f.error_sampled[idx] = np.nan
-    matched = np.ones(idx.size, bool)  # (no prediction of a mismatch's offset here)
-    for plant_name, hat in MODEL_NAME.items():
-        matched &= np.asarray(getattr(sub.controller, hat)) == np.asarray(
-            getattr(sub.plant, plant_name))
-    f.offset[idx] = np.where(matched, 0.0, np.nan)
+    # (no prediction of a mismatch's offset here)
+    f.offset[idx] = np.where(model_is_plant(sub), 0.0, np.nan)
     if layout.lines:
         def in_layout(c):  # a row of the native state, in the layout's order
             out = np.zeros(c.shape[:-1] + (layout.n,))

@@ -203,6 +203,9 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         seg.E[K_WIN], seg.E[K_PREV] = windows(fp, j)
         return seg.replace(n_end=N)
 
+    def label(j):  # a segment's controller mode, as its record names it
+        return "start" if j == 0 else (modes[j] or KEPT)
+
     prog = None
     traces = []
     records = []
@@ -243,9 +246,8 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
                 fp, prog = est.update(fp, prog, k)          # event or at the end
             if k >= k1:
                 break
-        mode = "start" if j == 0 else (modes[j] or KEPT)
         if j + 1 < len(segments):  # its metrics at its end, sample k1 (rows copied)
-            rec = _segment(prog, k0, ends[j], mode,
+            rec = _segment(prog, k0, ends[j], label(j),
                            program.finish(prog.replace(n_end=ends[j])), switched)
             records.append(rec)
             switched = np.where(rec.metrics["switchings"] >= 0,
@@ -260,8 +262,7 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         out["predicted_error_sampled"] = np.where(ran, np.nan, out["predicted_error_sampled"])
         out["predicted_verdict"] = np.where(ran, -1, out["predicted_verdict"]).astype(
             out["predicted_verdict"].dtype)
-    records.append(_segment(prog, starts[-1], ends[-1],
-                            "start" if len(segments) == 1 else (modes[-1] or KEPT), out,
+    records.append(_segment(prog, starts[-1], ends[-1], label(len(segments) - 1), out,
                             switched))
     return Outcome(program=prog, metrics=out, trace=raw, engine=used,
                    segments=tuple(records))

@@ -50,13 +50,13 @@ from .params import (
     expand_per_inverter,
     known_text,
 )
+from .run import split_at
 from .simulate import (
     SimulationResult,
     check_metrics,
     check_run_arguments,
     horizon_samples,
     run_with_progress,
-    split_at,
 )
 
 __all__ = ["ScenarioError", "Event", "Scenario", "load_scenario", "parse_scenario",

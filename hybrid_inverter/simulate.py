@@ -257,6 +257,8 @@ def simulate(
     save_every, block_steps = check_run_arguments(params, save_every, block_steps)
     metrics = check_metrics(metrics)
     params = params.broadcast()
+    from .run import split_at
+
     segments, modes = split_at([(0, params)], None, horizon_samples(params, horizons))
     return run_with_progress(segments, params, save_every=save_every,
                              block_steps=block_steps, progress=progress, engine=engine,
@@ -306,13 +308,6 @@ def horizon_samples(params: Params, horizons, segments=()) -> list[int]:
                                 f"({2 * n_T / float(f_s[0]):g} s) before the next horizon, "
                                 f"event or t_end")
     return samples.tolist()
-
-
-def split_at(segments, modes, samples):
-    """:func:`hybrid_inverter.run.split_at` (imported here when needed)."""
-    from .run import split_at as split
-
-    return split(segments, modes, samples)
 
 
 def run_with_progress(segments, params: Params, *, save_every, block_steps, progress, engine,

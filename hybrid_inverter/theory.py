@@ -192,16 +192,26 @@ def sampling_error(A, B, g, Gamma, omega, V_m, tau) -> np.ndarray:
     Gamma = np.asarray(Gamma, np.float64)
     sigma = -np.asarray(tau) * b * np.asarray(V_m) * (Gamma[..., 0] + 1j * Gamma[..., 1])
     shape = np.broadcast_shapes(A.shape[:-2], np.shape(sigma))
+    rhs = np.zeros(shape + (n + 1,), complex)
+    rhs[..., n] = sigma
+    y, finite = _sliding_phasors(A, B, g, omega, rhs)
+    return np.where(finite, np.abs(y[..., 0]), np.nan)
+
+
+def _sliding_phasors(A, B, g, omega, rhs):
+    """Solve (j omega I - A) E - B U = rhs[:n], g E = rhs[n] for the phasors (E, U) of an
+    error sliding on the surface g e = rhs[n] (the law's input U): ``(y, finite)`` with
+    y = (E, U), zeros where any input is not finite (``finite`` False)."""
+    n = A.shape[-1]
+    shape = rhs.shape[:-1]
     M = np.zeros(shape + (n + 1, n + 1), complex)
     M[..., :n, :n] = 1j * np.asarray(omega)[..., None, None] * np.eye(n) - A
     M[..., :n, n] = -B
     M[..., n, :n] = g
-    rhs = np.zeros(shape + (n + 1,), complex)
-    rhs[..., n] = sigma
-    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.isfinite(rhs[..., n])
+    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
     M = np.where(finite[..., None, None], M, np.eye(n + 1))
-    E = np.linalg.solve(M, np.where(finite[..., None], rhs, 0)[..., None])[..., 0]
-    return np.where(finite, np.abs(E[..., 0]), np.nan)
+    y = np.linalg.solve(M, np.where(finite[..., None], rhs, 0)[..., None])[..., 0]
+    return y, finite
 
 
 def mismatch(A, B, g, Pi, omega, V_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -240,15 +250,9 @@ def mismatch(A, B, g, Pi, omega, V_m) -> tuple[np.ndarray, np.ndarray, np.ndarra
     AP = np.einsum("...ij,...jk->...ik", A, Pi)
     D1 = AP[..., 0] + w[..., None] * Pi[..., 1]  # (Pi S)[:, 0] = -omega Pi[:, 1]
     D2 = AP[..., 1] - w[..., None] * Pi[..., 0]  # (Pi S)[:, 1] = omega Pi[:, 0]
-    M = np.zeros(shape + (n + 1, n + 1), complex)
-    M[..., :n, :n] = 1j * w[..., None, None] * np.eye(n) - A
-    M[..., :n, n] = -B
-    M[..., n, :n] = g
     rhs = np.zeros(shape + (n + 1,), complex)
     rhs[..., :n] = np.asarray(V_m, np.float64)[..., None] * (D1 + 1j * D2)
-    finite = np.all(np.isfinite(M), axis=(-2, -1)) & np.all(np.isfinite(rhs), axis=-1)
-    M = np.where(finite[..., None, None], M, np.eye(n + 1))
-    y = np.linalg.solve(M, np.where(finite[..., None], rhs, 0)[..., None])[..., 0]
+    y, finite = _sliding_phasors(A, B, g, w, rhs)
     offset = np.where(finite, np.abs(y[..., 0]), np.nan)
     margin = np.where(finite, np.abs(y[..., n]), np.nan)
     # the motion on g e = 0: Q A restricted to the surface (an orthonormal basis N of it)

@@ -117,7 +117,7 @@ def _cmd_simulate(args) -> int:
     outputs.check_space(trace_path.parent, samples * per_sample
                         + (2**18 if figure_path else 0), "--out")
 
-    from ..simulate import horizon_samples, simulate
+    from ..simulate import simulate
 
     horizons = None
     if args.horizons is not None:
@@ -126,10 +126,7 @@ def _cmd_simulate(args) -> int:
         except ValueError:
             raise UsageError(f"--horizons {printable(args.horizons, 60)}: must be times in "
                              "seconds, comma-separated (e.g. 0.5,1,2)") from None
-        try:
-            horizon_samples(params, horizons)
-        except ValueError as exc:  # (ArgumentError: one line, before anything runs)
-            raise UsageError(f"--horizons: {exc}") from None
+        # (the times are checked by simulate / run_scenario, before anything runs)
     t0 = time.perf_counter()
     if scenario is not None:
         from ..scenario import run_scenario
