@@ -11,7 +11,9 @@ recorded at the default decimation (every 100th sample: ``hybrid-inverter simula
 10 kHz).  Runs alternate after a warm-up (so all see the same machine load); the ratio of
 each case's median to the plain run's is its cost.  Targets: at most 1.30 for the droop
 layer, each law variant and the trace (the issues' "at most 30 %"); the loads' ratios are
-reported.
+reported.  A law variant's cost does not grow with its value (the delay's ring of sigma:
+O(1) work per sample): delay = 2000, dwell = 2000 and hysteresis = 50 A are timed against
+delay = 1, dwell = 5 and hysteresis = 0.5 A, with the same 1.30 target.
 Prints JSON.
 """
 
@@ -38,16 +40,20 @@ from _timing import alternating_times  # noqa: E402
 TARGET = 1.30
 #: The trace's default decimation at 1 MHz (``hybrid-inverter simulate``: 10 kHz).
 TRACE_EVERY = 100
-#: case -> (what it changes, whether it has the target)
+#: case -> (what it changes, whether it has the target, the case it is timed against)
 CASES = {
-    "plain": ({}, False),
-    "droop": ({"k_p": 0.01, "k_q": 0.0025}, True),
-    "RL": ({"load": "RL"}, False),
-    "RLC": ({"load": "RLC", "r_L": 0.1}, False),
-    "delay=1": ({"delay": 1}, True),
-    "dwell=5": ({"dwell": 5}, True),
-    "hysteresis=0.5A": ({"hysteresis": 0.5}, True),
-    f"trace every {TRACE_EVERY}": ({}, True),  # recorded inside the engine's loop
+    "plain": ({}, False, "plain"),
+    "droop": ({"k_p": 0.01, "k_q": 0.0025}, True, "plain"),
+    "RL": ({"load": "RL"}, False, "plain"),
+    "RLC": ({"load": "RLC", "r_L": 0.1}, False, "plain"),
+    "delay=1": ({"delay": 1}, True, "plain"),
+    "dwell=5": ({"dwell": 5}, True, "plain"),
+    "hysteresis=0.5A": ({"hysteresis": 0.5}, True, "plain"),
+    # the same variants at large values: the cost must not grow with the value
+    "delay=2000": ({"delay": 2000}, True, "delay=1"),
+    "dwell=2000": ({"dwell": 2000}, True, "dwell=5"),
+    "hysteresis=50A": ({"hysteresis": 50.0}, True, "hysteresis=0.5A"),
+    f"trace every {TRACE_EVERY}": ({}, True, "plain"),  # recorded inside the engine's loop
 }
 
 
@@ -73,7 +79,7 @@ def main(argv=None) -> int:
         args.systems, args.steps, args.repeats = 1024, 20_000, 5
     engine = engines.resolve(args.engine)
     runs = {}
-    for name, (extra, _) in CASES.items():
+    for name, (extra, _, _) in CASES.items():
         prog = program.build(batch(args.systems, args.steps, extra, args.f_droop))
         runs[name] = prog
         engines.integrate(prog, engine=engine, k_stop=200)  # compile and warm up
@@ -90,9 +96,9 @@ def main(argv=None) -> int:
     med = {k: statistics.median(v) for k, v in times.items()}
     per = {k: v / (args.systems * args.steps) * 1e9 for k, v in med.items()}
     cases = {}
-    for name, (_, targeted) in CASES.items():
-        ratio = med[name] / med["plain"]
-        cases[name] = {"ns_per_system_step": per[name], "ratio": ratio}
+    for name, (_, targeted, against) in CASES.items():
+        ratio = med[name] / med[against]
+        cases[name] = {"ns_per_system_step": per[name], "ratio": ratio, "against": against}
         if targeted:
             cases[name].update(target_ratio=TARGET, meets_target=ratio <= TARGET)
     json.dump({"benchmark": "overhead", "engine": engine, "systems": args.systems,

@@ -562,7 +562,22 @@ def report(params, *, solver: str = DEFAULT_SOLVER, robust=(), largest_range: bo
             out["plant_range"] = [lo, hi]
             out["plant_range_certified"] = bool(rng.R_min < lo and hi < rng.R_max)
         result["fixed_controller"] = out
+    result["all_certified"] = all_certified(result)
     return result
+
+
+def all_certified(result: dict[str, Any]) -> bool:
+    """Whether every certificate a :func:`report` asked for holds: P, the common P of
+    ``--robust``, the widest range's, the fixed controller's check on both sides and its
+    plant range (the CLI's exit status is 0 only then)."""
+    ok = bool(result["certified"])
+    for key in ("robust", "largest_robust_range"):
+        if key in result:
+            ok &= bool(result[key]["certified"])
+    f = result.get("fixed_controller")
+    if f is not None:
+        ok &= bool(f["checked"]) and bool(f.get("plant_range_certified", True))
+    return ok
 
 
 def empirical_range(path, rng: RangeResult) -> dict[str, Any]:

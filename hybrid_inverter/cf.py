@@ -45,7 +45,7 @@ def _enum(name: str):
     from .verdict import Verdict
 
     return {"status": Status, "theory_status": Status, "verdict": Verdict,
-            "predicted_verdict": Verdict}.get(name)
+            "estimated_verdict": Verdict}.get(name)
 
 
 def as_words(name: str, codes, missing: str | None = "not_computed"):
@@ -64,7 +64,7 @@ def _word(code) -> str:
 
 def flag_attributes(name: str) -> dict[str, Any]:
     """``flag_values`` and ``flag_meanings`` of a coded result (``status``,
-    ``theory_status``, ``verdict``, ``predicted_verdict``; -1: not computed); {} for
+    ``theory_status``, ``verdict``, ``estimated_verdict``; -1: not computed); {} for
     another name."""
     enum = _enum(name)
     if enum is None:

@@ -105,8 +105,9 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric("omega_ss", "rad/s", "closed-form settled omega (resistive load)"),
     Metric("V_m_ss", "V", "closed-form settled V_m (resistive load)"),
     Metric("P_ss", "W", "closed-form settled real power (resistive load)"),
-    Metric("droop_settled", "1", "status ok and omega, V_m spreads over the last period below "
-           "1e-3 of their setpoints", "bool"),
+    Metric("droop_settled", "1", "status ok, the run kept tracking (verdict converged or "
+           "bounded) and omega, V_m spreads over the last period below 1e-3 of their "
+           "setpoints", "bool"),
     Metric("t_fault", "s", "when the droop went out of range (NaN: never)"),
 )}
 METRIC_NAMES = tuple(METRICS)

@@ -3,7 +3,10 @@
 sigma_k = B^T P e_k = g x_k - h z_k with e_k = x_k - Pi z_k of the controller's model
 (g = B^T P, h = g Pi); sign(0) = +1.  Then, in this order:
 
-* ``delay`` d >= 0 samples: the law acts on sigma_{k-d} (on sigma_0 while k < d);
+* ``delay`` d >= 0 samples: the law acts on sigma_{k-d} (on sigma_0 while k < d), kept in
+  a ring of D slots (D the batch's longest delay; sigma_k goes to slot k mod D after the
+  law has read slot (k - d) mod D): O(1) work per sample whatever the delay (the ring is
+  a block of rows, :attr:`hybrid_inverter.step.Layout.blocks`);
 * ``hysteresis`` h >= 0 (amperes): u_{k-1} is kept while |sigma| < h g_iL, i.e. while the
   error, measured as the inductor current that would give the same sigma, is inside a band
   of h amperes.  g_iL = (B^T P)_{i_L} = V_DC / (2 L) P_{i_L i_L} > 0 for every load type and
@@ -25,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Variants", "variants_of", "k_rows", "x_rows", "k_values", "x_values",
-           "make_decide", "reference_rows"]
+           "make_decide", "reference_rows", "ring_rows"]
 
 
 @dataclass(frozen=True)
@@ -64,13 +67,18 @@ def k_rows(n: int, v: Variants, suffix: str = "") -> tuple[str, ...]:
             + (noise.K_ROWS if v.noise else ()))
 
 
+def ring_rows(v: Variants, suffix: str = "") -> tuple[str, ...]:
+    """The delay's ring of sigma: slot s holds sigma_k of the last k = s mod D (D slots, a
+    block of rows the step indexes at run time)."""
+    return tuple(f"ring{s}{suffix}" for s in range(v.delay))
+
+
 def x_rows(v: Variants, suffix: str = "") -> tuple[str, ...]:
-    """State rows: h2 (moves with omega under droop), u_prev, sigma's history, k_last, the
-    sample's noise (the first inverter's only)."""
+    """State rows: h2 (moves with omega under droop), u_prev, the delay's ring of sigma,
+    k_last, the sample's noise (the first inverter's only)."""
     from . import noise
 
-    return ((f"h2{suffix}", f"u_prev{suffix}")
-            + tuple(f"sigma{d}{suffix}" for d in range(1, v.delay + 1))
+    return ((f"h2{suffix}", f"u_prev{suffix}") + ring_rows(v, suffix)
             + ((f"k_last{suffix}",) if v.dwell else ())
             + (noise.X_ROWS if v.noise and not suffix else ()))
 
@@ -97,10 +105,11 @@ def k_values(v: Variants, law, g: np.ndarray, h: np.ndarray, suffix: str = "",
 
 def x_values(v: Variants, h: np.ndarray, sigma0: np.ndarray, suffix: str = ""
              ) -> dict[str, np.ndarray]:
-    """Initial state rows: the history holds sigma_0, u_{-1} = -sign(sigma_0), k_last = 0."""
+    """Initial state rows: every slot of the ring holds sigma_0, u_{-1} = -sign(sigma_0),
+    k_last = 0."""
     out = {f"h2{suffix}": h[:, 1], f"u_prev{suffix}": np.where(sigma0 >= 0.0, -1.0, 1.0)}
-    for d in range(1, v.delay + 1):
-        out[f"sigma{d}{suffix}"] = sigma0
+    for name in ring_rows(v, suffix):
+        out[name] = sigma0
     if v.dwell:
         out[f"k_last{suffix}"] = np.zeros_like(sigma0)
     if v.noise and not suffix:  # drawn at each sample before the law decides
@@ -130,8 +139,9 @@ def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops,
     Z1, Z2 = reference_rows(x, sfx)
     H1, H2, UP = k[f"h1{sfx}"], x[f"h2{sfx}"], x[f"u_prev{sfx}"]
     D = v.delay
-    HIST = tuple(x[f"sigma{d}{sfx}"] for d in range(1, D + 1))
+    RING = x[f"ring0{sfx}"] if D else -1  # the ring's first row (its D rows follow)
     DELAY = k["delay"] if D else -1
+    ring_get, ring_set, i64, rem = ops.ring_get, ops.ring_set, ops.i64, ops.rem
     DWELL, KLAST = (k["dwell"], x[f"k_last{sfx}"]) if v.dwell else (-1, -1)
     BAND = k[f"band{sfx}"] if v.hysteresis else -1
     HYST, DW, NOISE = v.hysteresis, v.dwell, v.noise and not sfx
@@ -151,11 +161,12 @@ def make_decide(k: dict[str, int], x: dict[str, int], n: int, v: Variants, ops,
         sigma = sigma_of(K, X, j)
         s = sigma
         if D:
-            for d in range(1, D + 1):
-                s = where(K[DELAY, j] == d, X[HIST[d - 1], j], s)
-            for d in range(D - 1, 0, -1):
-                X[HIST[d], j] = where(act, X[HIST[d - 1], j], X[HIST[d], j])
-            X[HIST[0], j] = where(act, sigma, X[HIST[0], j])
+            # slot (k - d) mod D holds sigma_{k-d} (sigma_0 while k < d: not written yet);
+            # read it before sigma_k overwrites slot k mod D (the same slot where d = D)
+            d = i64(K[DELAY, j])
+            s = where(d > 0, ring_get(X, RING, D, rem(kk - d + D, D), j), sigma)
+            at = rem(kk, D)
+            ring_set(X, RING, D, at, j, where(act, sigma, ring_get(X, RING, D, at, j)))
         u = where(s >= 0.0, -1.0, 1.0)  # sign(0) = +1
         up = X[UP, j]
         if HYST:

@@ -24,7 +24,8 @@ import numpy as np
 
 from .status import Status
 
-__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "metric"]
+__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "metric", "fit", "first_weight", "FIT_ROWS",
+           "FIT_SUMS"]
 
 
 @dataclass(frozen=True)
@@ -111,17 +112,86 @@ def _power(r, ops):
     return update
 
 
-def _thd_sums(r, ops):
-    V2, A, B = r["thd_v2"], r["thd_a"], r["thd_b"]
+#: The least-squares fit's running sums over the tracking window (DESIGN 5.3): the error
+#: e = v_C - z_1 regressed on [1, s, c], s, c = z / |z| the reference oscillator's own sine
+#: and cosine (exact at the samples).  Sums of the small error, not of the 177 V signal, so
+#: one float64 pass keeps its rounding floor near 1e-8 of the fundamental (z_1 lies in the
+#: basis: the residual is v_C's).  With the window's count, ten sums (``fit_z``: |z|, for
+#: V_1's amplitude); the ``*0`` rows keep the window's first sample, which :func:`fit`
+#: weighs so that the window spans exactly one reference period (:func:`first_weight`).
+FIT_SUMS = ("fit_s", "fit_c", "fit_ss", "fit_sc", "fit_cc", "fit_e", "fit_es", "fit_ec",
+            "fit_ee", "fit_z")
+FIT_ROWS = FIT_SUMS + ("fit_first", "fit_s0", "fit_c0", "fit_e0", "fit_z0")
+
+
+def _fit_terms(s, c, e, amp):
+    """What one sample adds to each of :data:`FIT_SUMS`, in their order."""
+    return (s, c, s * s, s * c, c * c, e, e * s, e * c, e * e, amp)
+
+
+def _fit_sums(r, ops):
+    SUMS = tuple(r[name] for name in FIT_SUMS)
+    FIRST, S0, C0, E0, Z0 = (r[name] for name in FIT_ROWS[len(FIT_SUMS):])
     where, sqrt = ops.where, ops.sqrt
+    terms_of = ops.compile(_fit_terms)
 
     def update(X, j, act, v, i, z1, z2, u, up):
-        q = v / sqrt(z1 * z1 + z2 * z2)
-        X[V2, j] = where(act, X[V2, j] + v * v, X[V2, j])
-        X[A, j] = where(act, X[A, j] + q * z1, X[A, j])
-        X[B, j] = where(act, X[B, j] + q * z2, X[B, j])
+        amp = sqrt(z1 * z1 + z2 * z2)
+        s = z1 / amp
+        c = z2 / amp
+        e = v - z1
+        terms = terms_of(s, c, e, amp)
+        for q in range(len(SUMS)):
+            X[SUMS[q], j] = where(act, X[SUMS[q], j] + terms[q], X[SUMS[q], j])
+        first = act & (X[FIRST, j] > 0.0)
+        X[S0, j] = where(first, s, X[S0, j])
+        X[C0, j] = where(first, c, X[C0, j])
+        X[E0, j] = where(first, e, X[E0, j])
+        X[Z0, j] = where(first, amp, X[Z0, j])
+        X[FIRST, j] = where(act, 0.0, X[FIRST, j])
 
     return update
+
+
+def first_weight(n, n_exact):
+    """The weight of a window's first sample so that its ``n`` samples (each standing for
+    the interval dt after it) span ``n_exact`` samples, one reference period 2 pi f_s /
+    omega: 1 + n_exact - n, in [0.5, 1.5] for n = round(n_exact).  Harmonics then leak into
+    the fit's basis only at O(dt^2) (a pure sine with 1 % of third harmonic: 1 % to 6e-6 at
+    50 kHz, 8e-9 at 1 MHz), where a window of round(n_exact) samples has O(dt)."""
+    return 1.0 + np.asarray(n_exact, np.float64) - np.asarray(n, np.float64)
+
+
+def fit(rows, n, n_exact=None):
+    """The window's least-squares fit from :data:`FIT_ROWS` over ``n`` samples, the first
+    weighted by :func:`first_weight` (``n_exact``; None: weight 1).
+
+    Returns ``(dc, a, b, residual, amplitude, weight)``: e ~ dc + a s + b c, the residual's
+    weighted energy (sum of squares, >= 0), the reference's mean amplitude |z| and the sum
+    of the weights (all ``(systems,)``).
+    """
+    n = np.asarray(n, np.float64)
+    w = np.zeros_like(n) if n_exact is None else first_weight(n, n_exact) - 1.0
+    first = rows["fit_s0"], rows["fit_c0"], rows["fit_e0"], rows["fit_z0"]
+    S = {name: rows[name] + w * term
+         for name, term in zip(FIT_SUMS, _fit_terms(*first), strict=True)}
+    W = n + w
+    G = np.stack([np.stack([W, S["fit_s"], S["fit_c"]], -1),
+                  np.stack([S["fit_s"], S["fit_ss"], S["fit_sc"]], -1),
+                  np.stack([S["fit_c"], S["fit_sc"], S["fit_cc"]], -1)], -2)
+    r = np.stack([S["fit_e"], S["fit_es"], S["fit_ec"]], -1)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        ok = np.all(np.isfinite(G), axis=(-2, -1)) & np.all(np.isfinite(r), axis=-1) & (n >= 3)
+        # a window of samples that did not count (a system that never ran) has no fit:
+        # [1, s, c] over a period are orthogonal, det G = W^3 / 4 there
+        ok &= np.abs(np.linalg.det(np.where(ok[..., None, None], G, np.eye(3)))) > 1e-6 * W ** 3
+        Gs = np.where(ok[..., None, None], G, np.eye(3))
+        theta = np.linalg.solve(Gs, np.where(ok[..., None], r, 0.0)[..., None])[..., 0]
+        theta = np.where(ok[..., None], theta, np.nan)
+        # the residual's energy, sum e^2 - theta . r (>= 0 in exact arithmetic)
+        residual = np.maximum(S["fit_ee"] - np.sum(theta * r, axis=-1), 0.0)
+        amplitude = S["fit_z"] / W
+    return theta[..., 0], theta[..., 1], theta[..., 2], residual, amplitude, W
 
 
 def whole_period(ctx, value):
@@ -131,12 +201,10 @@ def whole_period(ctx, value):
 
 
 def _thd(rows, ctx):
-    n = ctx["n_win"]
+    _, a, b, residual, amp, W = fit(rows, ctx["n_win"], ctx["n_exact"])
     with np.errstate(divide="ignore", invalid="ignore"):
-        a = 2.0 * rows["thd_a"] / n
-        b = 2.0 * rows["thd_b"] / n
-        v1_sq = 0.5 * (a * a + b * b)
-        out = np.sqrt(np.maximum(rows["thd_v2"] / n - v1_sq, 0.0)) / np.sqrt(v1_sq)
+        v1 = np.hypot(amp + a, b)  # v_C's fundamental: the reference's plus the error's
+        out = np.sqrt(residual / W) / (v1 / np.sqrt(2.0))
     return whole_period(ctx, np.where(np.isfinite(out), out, np.nan))
 
 
@@ -146,9 +214,15 @@ def _previous(rows, ctx):
 
 
 def _fundamental(rows, ctx):
-    a = 2.0 * rows["thd_a"] / ctx["n_win"]  # v_C's fundamental in phase with the reference
-    b = 2.0 * rows["thd_b"] / ctx["n_win"]  # and in quadrature
-    return whole_period(ctx, np.hypot(a - ctx["V_m"], b))
+    # the error's fundamental over the window (the least-squares fit): v_C's phasor's
+    # distance from the reference's
+    _, a, b, _, _, _ = fit(rows, ctx["n_win"], ctx["n_exact"])
+    return whole_period(ctx, np.hypot(a, b))
+
+
+def _dc(rows, ctx):
+    dc, _, _, _, _, _ = fit(rows, ctx["n_win"], ctx["n_exact"])
+    return whole_period(ctx, dc)
 
 
 def _verdict(rows, ctx):
@@ -158,7 +232,7 @@ def _verdict(rows, ctx):
                     ctx["fundamental_error"], ctx["V_m"])
 
 
-def _predicted_verdict(rows, ctx):
+def _estimated_verdict(rows, ctx):
     from .verdict import predict
 
     return predict(ctx["margin_sampled"], ctx["error_sampled"], ctx["V_m"])
@@ -189,13 +263,19 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            needs=("tracking_error", "previous_error"), result=_decay_rate),
     Metric("rms_error", "V", "RMS of v_C - v_C_ref over the last reference period",
            rows=("err_sq",), init=(0.0,), window=True, update=_err_sq, result=_rms),
-    Metric("thd", "1", "THD_F of v_C over the last reference period: the RMS of everything "
-           "but the fundamental (DC, harmonics, switching ripple at the samples) over the "
-           "fundamental's RMS", rows=("thd_v2", "thd_a", "thd_b"), init=(0.0, 0.0, 0.0),
-           window=True, update=_thd_sums, result=_thd),
+    Metric("thd", "1", "THD_F of v_C over the last reference period: the RMS of what a "
+           "least-squares fit of DC and the fundamental leaves (harmonics, switching ripple "
+           "at the samples) over the fundamental's RMS; no leakage floor whatever the "
+           "window's length (DESIGN 5.3)", rows=FIT_ROWS,
+           init=(0.0,) * len(FIT_SUMS) + (1.0, 0.0, 0.0, 0.0, 0.0),
+           window=True, update=_fit_sums, result=_thd),
     Metric("fundamental_error", "V", "|V_1 - V_m|: the distance of v_C's fundamental over "
            "the last reference period (amplitude and phase, as a phasor) from the "
-           "reference's", needs=("thd",), result=_fundamental),
+           "reference's: the fundamental of the error's least-squares fit", needs=("thd",),
+           result=_fundamental),
+    Metric("dc_error", "V", "the DC component of v_C - v_C_ref over the last reference "
+           "period (the least-squares fit's constant; not counted in thd)", needs=("thd",),
+           result=_dc),
     Metric("switchings", "1", "number of switchings of u over the run (k in [1, N))", "i8",
            rows=("n_switch",), init=(0.0,), update=_n_switch,
            result=lambda rows, ctx: rows["n_switch"].astype(np.int64)),
@@ -231,14 +311,18 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "input the sampled law must average stays in [-1, 1] only if it is < 1 (NaN "
            "where Theorem 1 does not apply; under droop at the nominal setpoints)",
            result=lambda rows, ctx: ctx["margin_sampled"]),
-    Metric("predicted_error_sampled", "V", "the fundamental error the sampled law is predicted "
-           "to leave (hybrid_inverter.theory.sampling_error, tau = (delay + 1) / f_s, plus "
-           "the fundamental a clipped input loses where V_m ||Gamma_d|| > 1; NaN with "
+    Metric("estimated_error_sampled", "V", "an estimate, not a bound: the fundamental error "
+           "the phasor estimate of the sampled law gives (hybrid_inverter.theory."
+           "sampling_error, tau = (delay + 1) / f_s, plus the fundamental a clipped input "
+           "loses where V_m ||Gamma_d|| > 1; measured: within 1 % at delay 0 from 1 MHz to "
+           "50 kHz, 20-46 % high with a delay, several times low above the cutoff; NaN with "
            "dwell, hysteresis, droop or a controller model that is not the plant)",
            result=lambda rows, ctx: ctx["error_sampled"]),
-    Metric("predicted_verdict", "1", "the verdict the sampled-data theory predicts "
-           "(hybrid_inverter.verdict.predict, default thresholds): 0 converged, 1 bounded, "
-           "2 lost, -1 no prediction", "i1", result=_predicted_verdict),
+    Metric("estimated_verdict", "1", "the verdict the sampled-data estimate gives "
+           "(hybrid_inverter.verdict.predict, default thresholds): lost where V_m "
+           "||Gamma_d|| > 1 (the bridge cannot give the input the reference needs) or the "
+           "estimated error is above lost_above V_m; 0 converged, 1 bounded, 2 lost, -1 no "
+           "estimate", "i1", result=_estimated_verdict),
     Metric("theory_status", "1", "whether Theorem 1 applies to the plant: 0 ok, 3 A not "
            "Hurwitz, 4 regulator equations singular, 5 no theorem covers the law (parallel "
            "inverters, decentralised)", "i1",

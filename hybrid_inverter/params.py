@@ -69,6 +69,11 @@ class ParameterError(ValueError):
         self.shape = shape
 
 
+#: Fewest samples per reference period: a tracking window (one period) of fewer samples
+#: measures nothing (the reference's Nyquist rate is 2; a fit of DC and the fundamental
+#: needs 3).
+MIN_SAMPLES_PER_PERIOD = 10
+
 #: Most sampling periods one run may have: the step counters stay exact (int64 and
 #: float64 alike), and no run anywhere near it could finish anyway.
 MAX_STEPS = 2**53
@@ -102,11 +107,13 @@ class ParamInfo:
             return f"one of {', '.join(self.choices)}"
         unit = f" {self.unit}" if self.unit else ""
         kind = "a whole number" if self.integer else "a finite number"
+        if self.integer and self.maximum is None:
+            unit += " (at most 2^53)"
         if self.minimum is None:
             return kind
-        if self.maximum is not None:
-            return f"{kind} from {self.minimum:g} to {self.maximum:g}{unit}"
         op = ">" if self.strict else ">="
+        if self.maximum is not None:
+            return f"{kind} {op} {self.minimum:g} and <= {self.maximum:g}{unit}"
         return f"{kind} {op} {self.minimum:g}{unit}"
 
 
@@ -127,7 +134,8 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("L_o", "plant", L_O_DEFAULT, "H", "load inductance (RL: in series with R; "
                   "RLC: in parallel)", 0.0),
         ParamInfo("C_o", "plant", C_O_DEFAULT, "F", "load capacitance (RLC, in parallel; "
-                  "default tunes L_o C_o to 60 Hz)", 0.0),
+                  "default 352 uF: resonant at 60 Hz with the default L_o = 20 mH, not "
+                  "retuned when L_o changes)", 0.0),
         ParamInfo("r_L", "plant", 0.0, "ohm", "resistance of the filter inductor", 0.0,
                   strict=False),
         ParamInfo("V_m", "reference", 177.0, "V", "reference amplitude", 0.0, strict=False),
@@ -148,7 +156,9 @@ PARAMETERS: dict[str, ParamInfo] = {
                   choices=("off", "on")),
         ParamInfo("est_periods", "controller", 1.0, "periods", "the estimator's window and "
                   "update interval, in reference periods", 1.0, strict=False, integer=True),
-        ParamInfo("f_s", "run", 1e6, "Hz", "sampling and switching frequency", 0.0),
+        ParamInfo("f_s", "run", 1e6, "Hz", "sampling and switching frequency (at most 100 MHz: "
+                  "no half-bridge switches faster; at least 10 samples per reference period)",
+                  0.0, maximum=1e8),
         ParamInfo("t_end", "run", 4.0, "s", "simulated horizon", 0.0),
         ParamInfo("v_C0", "run", 70.0, "V", "initial capacitor voltage", None),
         ParamInfo("i_L0", "run", 0.0, "A", "initial inductor current", None),
@@ -249,6 +259,34 @@ def axis_parameter(name: str) -> str:
     return name.split(".", 2)[2] if name.startswith("events.") else name
 
 
+def inverter_of(name: str) -> int:
+    """The inverter a parameter belongs to: q for a per-inverter ``NAME.q``, else 0."""
+    base, dot, q = name.partition(".")
+    return int(q) if dot and base in PER_INVERTER and q.isdigit() else 0
+
+
+def check_inverters(given: Mapping[str, Any], n_max: int, where: str = "") -> None:
+    """Refuse (one line) a per-inverter value for an inverter no system has: ``NAME.q``
+    with q >= ``n_max`` (the most inverters of any system the values describe)."""
+    for name in given:
+        q = inverter_of(name)
+        if q >= n_max:
+            base = name.partition(".")[0]
+            allowed = (f"{base}.1 to {base}.{n_max - 1}" if n_max > 2 else
+                       f"{base}.1" if n_max == 2 else "none: one inverter")
+            raise ParameterError(f"{where}{name} is out of range: it sets inverter {q + 1}, "
+                                 f"but n_inverters = {n_max} (per-inverter values of {base}: "
+                                 f"{allowed})")
+
+
+def drop_absent_inverters(values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` without the per-inverter ones for inverters that none of its systems has
+    (a chunk of a validated grid whose points all have fewer inverters than the grid's
+    most: those values do not apply to it)."""
+    n_max = int(np.max(values.get("n_inverters", 1.0)))
+    return {k: v for k, v in values.items() if inverter_of(k) < n_max}
+
+
 def known_text() -> str:
     """The known parameters, for an error message (the per-inverter ones as a pattern)."""
     plain = [n for n in PARAMETERS if "." not in n]
@@ -282,6 +320,12 @@ def expand_per_inverter(values: Mapping[str, Any], where: str = "", lists: bool 
 
 def _as_float_array(name: str, value: Any) -> np.ndarray:
     raw = np.asarray(value)
+    if raw.dtype.kind == "O" and all(isinstance(x, int) and not isinstance(x, bool)
+                                     for x in raw.reshape(-1)):
+        # whole numbers too large for int64: numbers all the same (then out of range)
+        raw = np.asarray([float(x) if abs(x) < 2**1023 else (math.inf if x > 0 else -math.inf)
+                          for x in raw.reshape(-1)], np.float64).reshape(raw.shape)
+        value = raw
     if raw.dtype.kind not in "iuf":  # strings, booleans, objects: not numbers
         raise ParameterError(f"{name} = {_short(value)} is not a number")
     try:
@@ -666,6 +710,17 @@ def _at(x, shape, idx) -> float:
     return float(np.broadcast_to(x, shape)[idx])
 
 
+def _check_samples_per_period(run: RunSettings, reference: Reference) -> None:
+    per = np.asarray(run.f_s) * _TWO_PI / np.asarray(reference.omega)
+    few = per < MIN_SAMPLES_PER_PERIOD
+    _raise_at(few, lambda i: (
+        f"f_s = {_at(run.f_s, few.shape, i):g} Hz is out of range: at least "
+        f"{MIN_SAMPLES_PER_PERIOD} samples per reference period are needed (f_s >= "
+        f"{MIN_SAMPLES_PER_PERIOD * _at(reference.omega, few.shape, i) / _TWO_PI:g} Hz at "
+        f"f = {_at(reference.omega, few.shape, i) / _TWO_PI:g} Hz): a tracking window of "
+        "fewer samples measures nothing"))
+
+
 def _check_droop_rate(droop: Droop, run: RunSettings, omega) -> None:
     ratio = np.asarray(run.f_s) / np.asarray(droop.f_droop)
     M = np.rint(ratio)
@@ -753,6 +808,8 @@ class Params:
         def pick(name):
             return given.get(name, PARAMETERS[name].default)
 
+        check_inverters(given, int(np.max(_check("n_inverters", pick("n_inverters")))))
+
         plant = Plant.create(**{n: pick(n) for n in PLANT_PARAMETERS})
         reference = Reference.create(V_m=pick("V_m"), omega=given.get("omega"),
                                      f=given.get("f"))
@@ -763,6 +820,7 @@ class Params:
         law = Law.create(**{n: pick(n) for n, p in PARAMETERS.items() if p.record == "law"})
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
                                  i_L0=pick("i_L0"), i_o0=pick("i_o0"), start=pick("start"))
+        _check_samples_per_period(run, reference)
         droop = None
         parallel_on = any(name in given for name in PARALLEL_PARAMETERS)
         power_share = _power_shares(given, pick, reference, plant) if parallel_on else None
@@ -798,12 +856,15 @@ class Params:
     def as_dict(self) -> dict[str, Any]:
         """Flat mapping from the paper's names to values (``f`` derived from ``omega``)."""
         out: dict[str, Any] = {}
+        n_max = (int(np.max(self.parallel.n_inverters)) if self.parallel is not None else 1)
         for rec in _RECORDS + tuple(r for r in ("droop", "parallel")
                                     if getattr(self, r) is not None):
             for field in dataclasses.fields(getattr(self, rec)):
                 name = field.name if rec != "parallel" else _PARALLEL_NAME[field.name]
                 if self.droop is None and name in DROOP_TRIGGERS:
                     continue  # each inverter's droop settings: only with the droop layer
+                if inverter_of(name) >= n_max:
+                    continue  # an inverter no system has
                 out[name] = getattr(getattr(self, rec), field.name)
         out["f"] = self.reference.omega / _TWO_PI
         return out

@@ -535,13 +535,13 @@ def plot_sweep_2d(ds, *, ax=None, title=None):
                         else {"color": "w"})
                 artists.append(ax.scatter(x[xx], y[yy], marker=marker, s=14, label=label,
                                           linewidths=0.9, **mark))
-        if "predicted_verdict" in ds:  # where the sampled-data prediction says otherwise
-            pred = np.asarray(ds["predicted_verdict"].values)
+        if "estimated_verdict" in ds:  # where the sampled-data estimate says otherwise
+            pred = np.asarray(ds["estimated_verdict"].values)
             yy, xx = np.nonzero((pred >= 0) & (verdict >= 0) & (pred != verdict))
             if yy.size:
                 artists.append(ax.scatter(x[xx], y[yy], marker="s", s=60, facecolors="none",
                                           edgecolors="r", linewidths=1.2,
-                                          label="predicted verdict differs"))
+                                          label="estimated verdict differs"))
     tracked = np.asarray(ds["tracked"].values, dtype=float)
     if x.size > 1 and y.size > 1 and 0 < tracked.mean() < 1:
         cs2 = ax.contour(x, y, tracked, levels=[0.5], colors="C1", linewidths=1.2)

@@ -29,13 +29,14 @@ from . import noise as noise_mod
 from . import parallel as parallel_mod
 from . import plant as plant_mod
 from . import theory
+from . import verdict as verdict_mod
 from .params import MODEL_NAME, ParameterError, Params, map_leaves
 from .status import Status
 from .step import E_ROWS, END, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
 
-__all__ = ["Program", "layout_of", "build", "redesign", "period_samples", "window_start",
-           "finish", "window_rows", "circuit_values", "model_is_plant", "plant_margin",
-           "decide_at", "INT64_MAX"]
+__all__ = ["Program", "layout_of", "build", "redesign", "period_samples", "period_exact",
+           "window_start", "finish", "window_rows", "refuse_uncontrolled", "circuit_values",
+           "model_is_plant", "plant_margin", "decide_at", "INT64_MAX"]
 
 INT64_MAX = np.iinfo(np.int64).max
 
@@ -209,7 +210,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     M = np.ones(n, np.int64)
     # the law's rows start from sigma_0 (with the droop's reference, where it is on)
     X.update({"u_prev": np.zeros(n)})
-    X.update({f"sigma{d}": np.zeros(n) for d in range(1, layout.variants.delay + 1)})
+    X.update({r: np.zeros(n) for r in law_mod.ring_rows(layout.variants)})
     if layout.variants.dwell:
         X["k_last"] = np.zeros(n)
     if layout.variants.noise:
@@ -516,10 +517,37 @@ def redesign(prog: Program, params: Params, cols, k: int) -> Program:
     return prog.replace(K=K, X=X, E=E, info=info)
 
 
+def refuse_uncontrolled(prog: Program) -> None:
+    """Raise a one-line ParameterError, before any work, where no system of ``prog`` has a
+    controller (its model not Hurwitz, or its regulator equations singular): a run of
+    nothing but statuses.  (A sweep's points that have none are data: their status.)"""
+    status = np.asarray(prog.info["model_status"])
+    if status.size == 0 or np.any(status == Status.OK):
+        return
+    p = prog.info["params"]
+    why = Status(int(status[0]))
+    if why == Status.NOT_HURWITZ and np.all(np.asarray(p.plant.r_L) == 0):
+        several = parallel_mod.counts(p) > 1
+        what, which = (("coordination = centralised of n_inverters >= 2 (the bridges' "
+                        "inductors form a loop with no resistance)", "r_L and each r_L.q")
+                       if np.any(several) else
+                       ("the RLC load (a DC current circulates through the bridge, L and "
+                        "L_o)", "r_L"))
+        raise ParameterError(f"r_L = 0 is out of range for {what}: the controller's model "
+                             f"is not Hurwitz, no P exists; {which} must be > 0")
+    raise ParameterError(f"no controller can be built for this run ({why.label}): "
+                         f"{why.message}")
+
+
 def period_samples(f_s, omega) -> np.ndarray:
     """Samples per reference period, round(2 pi f_s / omega) (at least 1), int64."""
     return np.maximum(1, np.rint(2.0 * math.pi * np.asarray(f_s) / np.asarray(omega))
                       ).astype(np.int64)
+
+
+def period_exact(f_s, omega) -> np.ndarray:
+    """Samples per reference period, 2 pi f_s / omega, not rounded (the fit's weights)."""
+    return 2.0 * math.pi * np.asarray(f_s, np.float64) / np.asarray(omega, np.float64)
 
 
 def window_start(p: Params, previous: bool = False):
@@ -608,6 +636,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     V_m = extra["V_m_final"] if "V_m_final" in extra else np.asarray(p.reference.V_m)
     ctx: dict[str, Any] = {"n_win": (prog.n_end - k_win + 1).astype(np.float64),
                            "n_period": period_samples(p.run.f_s, p.reference.omega),
+                           "n_exact": period_exact(p.run.f_s, p.reference.omega),
                            "n_prev": (k_win - prog.E[K_PREV]).astype(np.float64), "V_m": V_m,
                            "t_end": np.asarray(p.run.t_end), "f_s": np.asarray(p.run.f_s),
                            "v_C": rows["x0"],
@@ -632,13 +661,19 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     for name, value in out.items():
         if name in ("status", "theory_status", "predicted_margin", "predicted_stable",
                     "predicted_offset",
-                    "predicted_margin_sampled", "predicted_error_sampled",
-                    "predicted_verdict", "verdict"):  # they say what did not run
+                    "predicted_margin_sampled", "estimated_error_sampled",
+                    "estimated_verdict", "verdict"):  # they say what did not run
             continue
         if value.dtype.kind == "f":
             out[name] = np.where(unrun, np.nan, value)
         elif value.dtype.kind == "i":
             out[name] = np.where(unrun, -1, value)
+    if "droop_settled" in extra:  # a droop that lost v_C never settled (and without the
+        # verdict, which needs the windows' errors, nothing says it did not)
+        settled = extra.pop("droop_settled")
+        if "verdict" in out:
+            extra["droop_settled"] = settled & verdict_mod.kept_tracking(
+                out["verdict"]).reshape(settled.shape)
     out.update(extra)
     if lay.droop and lay.parallel and "power" in out:
         out[droop_mod.SHARING_ERROR.name] = droop_mod.sharing_error(out, counts,

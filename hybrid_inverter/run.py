@@ -41,6 +41,7 @@ KEPT = "kept"
 #: What each segment of a scheduled run reports (of :func:`program.finish`'s metrics;
 #: ``switchings`` and ``switching_frequency`` counted within the segment).
 SEGMENT_METRICS = ("tracking_error", "previous_error", "rms_error", "fundamental_error", "thd",
+                   "dc_error",
                    "error_decay_rate", "switchings", "switching_frequency", "status",
                    "verdict", "predicted_margin", "predicted_offset", "predicted_stable",
                    "theory_status")
@@ -233,6 +234,8 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
             seg = _restart_windows(prog, *windows(fp, j))
         else:
             seg = build(fp, j)
+            if j == 0:
+                program.refuse_uncontrolled(seg)
             if prog is not None:
                 seg = _carry(seg, prog, k0, np.asarray(flats[j - 1].reference.V_m),
                              np.asarray(fp.reference.V_m), phase)
@@ -259,9 +262,9 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
     if est is not None:
         out.update(est.metrics())
         ran = out["estimator_updates"] >= 0  # a model that moved: no sampled prediction
-        out["predicted_error_sampled"] = np.where(ran, np.nan, out["predicted_error_sampled"])
-        out["predicted_verdict"] = np.where(ran, -1, out["predicted_verdict"]).astype(
-            out["predicted_verdict"].dtype)
+        out["estimated_error_sampled"] = np.where(ran, np.nan, out["estimated_error_sampled"])
+        out["estimated_verdict"] = np.where(ran, -1, out["estimated_verdict"]).astype(
+            out["estimated_verdict"].dtype)
     records.append(_segment(prog, starts[-1], ends[-1], label(len(segments) - 1), out,
                             switched))
     return Outcome(program=prog, metrics=out, trace=raw, engine=used,

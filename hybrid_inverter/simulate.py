@@ -60,6 +60,7 @@ class SimulationResult:
         ``V_m``, ``f``, and the segment's metrics."""
         from .params import MODEL_NAME, PLANT_PARAMETERS
 
+        index = self._system(index)
         shape = self.params.shape
         flat = int(np.ravel_multi_index(index, shape)) if shape else 0
         rows = []
@@ -150,8 +151,25 @@ class SimulationResult:
             df[name] = cf.as_words(name, df[name], missing=None)
         return df
 
+    def _system(self, index) -> tuple[int, ...]:
+        """``index`` as a tuple into the batch's shape; IndexError (one line) naming the
+        batch's shape where it is not one system of it."""
+        shape = self.params.shape
+        idx = tuple(index) if isinstance(index, tuple | list) else (index,)
+        ok = len(idx) == len(shape) and all(
+            isinstance(i, int | np.integer) and not isinstance(i, bool) and -n <= i < n
+            for i, n in zip(idx, shape, strict=True))
+        if not ok:
+            what = ("a result of one system: give no index" if not shape else
+                    f"a batch of shape {shape}: give {len(shape)} whole number(s) "
+                    f"within it")
+            raise IndexError(f"index {index!r} is not one system of {what}")
+        return tuple(int(i) % n for i, n in zip(idx, shape, strict=True))
+
     def summary(self, index=()) -> dict[str, Any]:
-        """Metrics and parameters of one system as plain Python values (JSON-ready)."""
+        """Metrics and parameters of one system as plain Python values (JSON-ready).
+        Raises IndexError (one line) where ``index`` is not one system of the batch."""
+        index = self._system(index)
         out: dict[str, Any] = {}
         from .estimator import METRIC_NAMES as ESTIMATOR_NAMES
 
@@ -182,7 +200,7 @@ def _plain(metrics: dict[str, Any], at=()) -> dict[str, Any]:
         value = np.asarray(value).reshape(-1)[at] if at != () else np.asarray(value)
         if name in ("status", "theory_status"):
             out[name] = Status(int(value)).label
-        elif name in ("verdict", "predicted_verdict"):
+        elif name in ("verdict", "estimated_verdict"):
             from .verdict import Verdict
 
             out[name] = Verdict(int(value)).label if int(value) >= 0 else None

@@ -35,6 +35,7 @@ from .params import (
     ParameterError,
     Params,
     axis_parameter,
+    drop_absent_inverters,
     expand_per_inverter,
     known_text,
 )
@@ -205,14 +206,14 @@ class SweepSpec:
         if flat_index is None:
             flat_index = np.arange(self.n_points)
         values, _ = self._values_and_events(self._axis_values_at(flat_index))
-        return Params.create(values)
+        return Params.create(drop_absent_inverters(values))
 
     def scenario(self, flat_index: np.ndarray):
         """The scheduled run of the grid points at ``flat_index`` (values as arrays)."""
         from .scenario import Scenario
 
         values, events = self._values_and_events(self._axis_values_at(flat_index))
-        return Scenario(values=values, events=events, name=self.name)
+        return Scenario(values=drop_absent_inverters(values), events=events, name=self.name)
 
 
 #: Most values one axis may have, and most points a grid may have (even with ``--yes``):
@@ -342,9 +343,13 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
     for name in fixed:
         if name in axes:
             raise SpecError(f"{name} is both fixed and an axis")
-    # Validate every value where it stands: the fixed ones together, each axis alone.
+    # Validate every value where it stands: the fixed ones together, each axis alone (with
+    # the most inverters of the grid: a per-inverter value for an inverter that no grid
+    # point has is refused, one that some point has is not)
+    most = ({"n_inverters": float(np.max(axes["n_inverters"]))} if "n_inverters" in axes
+            else {})
     try:
-        Params.create(fixed)
+        Params.create({**fixed, **most})
     except ParameterError as exc:
         raise SpecError(f"[fixed] {exc}") from None
     for name, values in axes.items():
@@ -356,22 +361,18 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
                 raise SpecError(f"axes.{name}: {exc}") from None
             continue
         try:
-            Params.create({**fixed, name: values})
+            Params.create({**fixed, **(most if name != "n_inverters" else {}), name: values})
         except ParameterError as exc:
             raise SpecError(f"axes.{name}: {exc}") from None
-    from .verdict import GROWTH, LOST_ABOVE
+    from .verdict import GROWTH, LOST_ABOVE, ThresholdError, check_threshold
 
     thresholds = {}
-    for key, default, low, what in (("tracked_below", DEFAULT_TRACKED_BELOW, 0.0,
-                                     "a number > 0 (a fraction of V_m)"),
-                                    ("lost_above", LOST_ABOVE, 0.0,
-                                     "a number > 0 (a fraction of V_m)"),
-                                    ("growth", GROWTH, 1.0, "a number > 1 (a ratio)")):
-        value = metrics.get(key, default)
-        if (isinstance(value, bool) or not isinstance(value, (int, float))
-                or not (low < float(value) < math.inf)):
-            raise SpecError(f"metrics.{key} = {printable(repr(value), 60)} must be {what}")
-        thresholds[key] = float(value)
+    for key, default in (("tracked_below", DEFAULT_TRACKED_BELOW), ("lost_above", LOST_ABOVE),
+                         ("growth", GROWTH)):
+        try:
+            thresholds[key] = check_threshold(key, metrics.get(key, default), "metrics.")
+        except ThresholdError as exc:
+            raise SpecError(str(exc)) from None
     spec = SweepSpec(fixed=fixed, axes=axes, **thresholds,
                      name=_text_field(meta, "name", "sweep"),
                      description=_text_field(meta, "description", "sweep"),
@@ -506,6 +507,15 @@ def spec_data(base: Mapping[str, Any] | None = None, *, axes: list[str] = (),
     ax = data.setdefault("axes", {})
     if not (isinstance(fx, Mapping) and isinstance(ax, Mapping)):
         raise SpecError("[fixed] and [axes] must be tables")
+    given: dict[str, str] = {}  # each name once on the command line: --axis or --fixed
+
+    def once(key: str, flag: str) -> None:
+        if key in given:
+            both = "twice" if given[key] == flag else f"as {given[key]} and as {flag}"
+            raise SpecError(f"{flag} {printable(key, 40)}: given {both}: each name once on "
+                            "the command line (an axis or a fixed value)")
+        given[key] = flag
+
     for text in fixed:
         key, sep, value = text.partition("=")
         key = key.strip()
@@ -518,10 +528,12 @@ def spec_data(base: Mapping[str, Any] | None = None, *, axes: list[str] = (),
         if isinstance(value, list) and not 1 <= len(values) <= 8:
             raise SpecError(f"--fixed {key}: {len(values)} values, one per inverter is 1 to 8")
         for name, v in zip(names, values, strict=True):
+            once(name, "--fixed")
             ax.pop(name, None)
             fx[name] = v
     for text in axes:
         key, value = parse_axis(text)
+        once(key, "--axis")
         fx.pop(key, None)
         ax[key] = value
     order = ["sweep", "fixed", "axes", "metrics", "events"]

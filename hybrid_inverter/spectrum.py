@@ -1,12 +1,16 @@
 """The spectrum of a run's v_C: harmonics over its last reference periods, THD, a figure.
 
 The window is the last ``periods`` reference periods of a trace (its final omega: under
-droop, the droop's), round(periods T / dt) samples as the metrics' windows are. Each
-harmonic k f (amplitude, phase) is v_C's least-squares projection on cos / sin of
-k omega t over the window (with the DC); the figure's amplitude spectrum is the window's
-FFT. What
-lies above half the trace's sampling rate (the switching ripple, in the default 10 kHz
-trace) aliases: record every sample (``--save-every 1``) for the whole spectrum.
+droop, the droop's), m = round(periods T / dt) samples as the metrics' windows are, its
+first sample weighted so that the window spans exactly ``periods`` periods
+(:func:`hybrid_inverter.metrics.first_weight`).  The harmonics k f (amplitude, phase) are
+a weighted least-squares fit of v_C on DC and cos / sin of k omega t, k = 1 .. H, over
+the window: no leakage whatever the window's length.  THD is over harmonics 2 .. H;
+THD_F is what a fit of DC and the fundamental alone leaves, over the fundamental's RMS,
+the ``thd`` metric's definition (the two agree on a trace of every sample, one period).
+The figure's amplitude spectrum is the window's FFT.  What lies above half the trace's
+sampling rate (the switching ripple, in the default 10 kHz trace) aliases: record every
+sample (``--save-every 1``) for the whole spectrum; :attr:`Spectrum.notes` says so.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ._text import printable
+from .metrics import first_weight
 
 __all__ = ["Spectrum", "SpectrumError", "read_trace", "spectrum", "plot_spectrum"]
 
@@ -40,10 +45,13 @@ class Spectrum:
     dc: float
     rms: float  # of v_C over the window
     thd: float  # sqrt(sum_{k >= 2} A_k^2) / A_1, harmonics 2 .. H
-    thd_f: float  # every component but the fundamental (DC, ripple) over the fundamental's RMS
+    #: the RMS of what a least-squares fit of DC and the fundamental leaves (harmonics,
+    #: ripple) over the fundamental's RMS: the thd metric's definition
+    thd_f: float
     freq: np.ndarray  # the window's FFT: frequencies (Hz)
     fft_amplitude: np.ndarray  # and peak amplitudes (V)
     sample_rate: float  # of the trace (Hz)
+    notes: tuple[str, ...] = ()  # what the trace's rate cannot resolve
 
     def table(self) -> list[dict]:
         """One row per harmonic (JSON-ready)."""
@@ -63,8 +71,12 @@ def read_trace(path: str | os.PathLike):
 
     path = Path(path)
     shown = printable(path)
-    if not path.is_file():
+    if not path.exists():
         raise SpectrumError(f"{shown}: no such trace file (write one with simulate --out)")
+    if not path.is_file():
+        what = "a folder" if path.is_dir() else "not a regular file (a device, a pipe)"
+        raise SpectrumError(f"{shown}: is {what}, not a trace file (write one with "
+                            "simulate --out)")
     suffix = path.suffix.lower()
     try:
         if suffix == ".nc":
@@ -123,32 +135,59 @@ def spectrum(ds, *, periods: int = 4, harmonics: int = 40) -> Spectrum:
         raise SpectrumError(f"--periods {periods}: the trace covers "
                             f"{(t1 - t[0] + dt) * f:.2f} reference periods")
     tw, vw = t[-m:], v[-m:]
+    # the first sample weighted so that the window spans exactly `periods` periods, as the
+    # thd metric's (hybrid_inverter.metrics.first_weight): no leakage floor
+    w = np.ones(m)
+    w[0] = first_weight(m, periods / (f * dt))
+    sw = np.sqrt(w)
     nyquist = 0.5 / dt
-    H = int(min(harmonics, np.floor(nyquist / f)))
+    H_max = int(np.floor(nyquist / f - 1e-9))
+    H = int(min(harmonics, H_max))
     if H < 1:
         raise SpectrumError(f"the trace's rate {1 / dt:g} Hz is below twice the "
                             f"fundamental {f:g} Hz")
+    notes = []
+    if harmonics > H:
+        notes.append(f"the trace's rate {1 / dt:g} Hz resolves harmonics up to {H} "
+                     f"(below its Nyquist rate {nyquist:g} Hz), not the {harmonics} asked")
+    f_s = float(ds.attrs["f_s"]) if "f_s" in ds.attrs else None
+    if f_s is not None and dt * f_s > 1.0 + 1e-6:
+        notes.append(f"the trace keeps every {dt * f_s:.4g}th sample of the run at "
+                     f"{f_s:g} Hz: what lies above {nyquist:g} Hz (the switching ripple) "
+                     "aliases into the table and THD_F; record every sample (simulate "
+                     "--save-every 1) for the run's thd metric")
     omega = 2 * np.pi * f
+
+    def lstsq(cols):
+        basis = np.stack(cols, axis=1)
+        coef, *_ = np.linalg.lstsq(basis * sw[:, None], vw * sw, rcond=None)
+        return coef, vw - basis @ coef
+
     k = np.arange(1, H + 1)
     basis = [np.ones_like(tw)]
     for j in k:
         basis += [np.sin(j * omega * tw), np.cos(j * omega * tw)]
-    coef, *_ = np.linalg.lstsq(np.stack(basis, axis=1), vw, rcond=None)
+    coef, _ = lstsq(basis)
     a, b = coef[1::2], coef[2::2]  # v = dc + sum a_k sin + b_k cos
     amp = np.hypot(a, b)
     phase = np.degrees(np.arctan2(b, a))
-    rms = float(np.sqrt(np.mean(vw ** 2)))
+    W = float(w.sum())
+    rms = float(np.sqrt(np.sum(w * vw ** 2) / W))
     a1 = amp[0]
     thd = float(np.sqrt(np.sum(amp[1:] ** 2)) / a1) if a1 > 0 else np.nan
-    rest = max(0.0, rms ** 2 - 0.5 * a1 ** 2)
-    thd_f = float(np.sqrt(rest) / (a1 / np.sqrt(2))) if a1 > 0 else np.nan
+    # THD_F: what a fit of DC and the fundamental alone leaves, the metric's definition
+    fund, residual = lstsq(basis[:3])
+    v1 = float(np.hypot(fund[1], fund[2]))
+    thd_f = (float(np.sqrt(np.sum(w * residual ** 2) / W) / (v1 / np.sqrt(2)))
+             if v1 > 0 else np.nan)
     spec = np.fft.rfft(vw) / vw.size
     fft_amp = np.abs(spec) * 2
     fft_amp[0] /= 2
     freq = np.fft.rfftfreq(vw.size, dt)
     return Spectrum(f=f, periods=periods, t0=float(tw[0]), t1=t1, harmonics=k,
                     amplitude=amp, phase=phase, dc=float(coef[0]), rms=rms, thd=thd,
-                    thd_f=thd_f, freq=freq, fft_amplitude=fft_amp, sample_rate=1 / dt)
+                    thd_f=thd_f, freq=freq, fft_amplitude=fft_amp, sample_rate=1 / dt,
+                    notes=tuple(notes))
 
 
 def plot_spectrum(s: Spectrum, *, title: str | None = None):

@@ -33,7 +33,8 @@ from . import law as law_mod
 from . import metrics as metrics_mod
 
 __all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END",
-           "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER"]
+           "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER", "stack_blocks",
+           "unstack_blocks"]
 
 #: The int64 rows of ``E``: the system's end (its last sample N, or where the droop
 #: stopped it), the tracking window's first sample, the droop's stop sample (else max), and
@@ -158,6 +159,17 @@ class Layout:
                 + (parallel.x_rows(self) if self.parallel else ()))
 
     @cached_property
+    def blocks(self) -> tuple[tuple[int, int], ...]:
+        """``(first, size)`` of each block of state rows the step indexes at run time (the
+        delay's ring of sigma, each inverter's): consecutive rows, which the JAX engines
+        keep as one array (:func:`stack_blocks`)."""
+        out = []
+        if self.variants.delay:
+            for sfx in ("",) + self.suffixes:
+                out.append((self.x[f"ring0{sfx}"], self.variants.delay))
+        return tuple(out)
+
+    @cached_property
     def k(self) -> dict[str, int]:
         return {name: i for i, name in enumerate(self.k_rows)}
 
@@ -203,6 +215,15 @@ class Ops:
     sin: Any
     u64: Any  # to uint64 (the noise's counter-based hash: wrapping integer arithmetic)
     f64: Any  # to float64
+    i64: Any  # to int64 (a sample count held in a float row)
+    rem: Any  # a % b for a >= 0, b > 0 (integers)
+    #: ``ring_get(X, first, size, pos, j)``: row ``first + pos`` of a block of ``size``
+    #: rows (:attr:`Layout.blocks`), ``pos`` per lane or one for all;
+    #: ``ring_set(X, first, size, pos, j, value)`` writes it (``pos`` one for all lanes).
+    #: numba indexes the rows; the JAX engines keep a block as one ``(size, n)`` array (or
+    #: a Pallas reference), so the work is O(1) in ``size``.
+    ring_get: Any = None
+    ring_set: Any = None
     compile: Any = staticmethod(lambda f: f)  # numba: njit each piece
 
 
@@ -221,25 +242,105 @@ class Rows:
         self.rows[index[0]] = value
 
 
+def _numpy_ring_get(X, first, size, pos, j):
+    rows = np.stack(np.broadcast_arrays(*(X[first + s, j] for s in range(size))))
+    pos = np.broadcast_to(np.asarray(pos, np.int64), rows.shape[1:])
+    return np.take_along_axis(rows, pos[None], 0)[0]
+
+
+def _numpy_ring_set(X, first, size, pos, j, value):
+    for s in range(size):
+        X[first + s, j] = np.where(np.asarray(pos) == s, value, X[first + s, j])
+
+
 #: The step run on NumPy rows (setup, finish); ``JAX_OPS``, the step traced by JAX (xla and
 #: Pallas engines), is made when first used (the numba engine never imports JAX).
 NUMPY_OPS = Ops(where=np.where, abs=np.abs, sqrt=np.sqrt, minimum=np.minimum,
                 maximum=np.maximum, not_=np.logical_not, log=np.log, cos=np.cos, sin=np.sin,
                 u64=lambda a: np.asarray(a).astype(np.uint64),
-                f64=lambda a: np.asarray(a).astype(np.float64))
+                f64=lambda a: np.asarray(a).astype(np.float64),
+                i64=lambda a: np.asarray(a).astype(np.int64),
+                rem=lambda a, b: np.asarray(a) % b,
+                ring_get=_numpy_ring_get, ring_set=_numpy_ring_set)
+
+
+def is_ref(value) -> bool:
+    """Whether ``value`` is a JAX reference (a Pallas kernel's buffer, read and written in
+    place), not an array."""
+    import jax
+
+    try:
+        return hasattr(jax.typeof(value), "inner_aval")  # an AbstractRef
+    except TypeError:
+        return False
+
+
+def _jax_ops() -> Ops:
+    import jax.numpy as jnp
+    from jax import lax
+
+    def ring_get(X, first, size, pos, j):
+        block = X[first, j]  # (size, n): the block as one array (Rows holds it stacked)
+        pos = jnp.asarray(pos, jnp.int64)
+        if is_ref(block):
+            from jax.experimental.pallas import triton as plt
+
+            lane = jnp.arange(block.shape[1])
+            return plt.load(block.at[jnp.broadcast_to(pos, lane.shape), lane])
+        if pos.ndim == 0:
+            return lax.dynamic_index_in_dim(block, pos, 0, keepdims=False)
+        return jnp.take_along_axis(block, pos[None, :], axis=0)[0]
+
+    def ring_set(X, first, size, pos, j, value):
+        block = X[first, j]
+        pos = jnp.asarray(pos, jnp.int64)
+        if is_ref(block):
+            from jax.experimental.pallas import triton as plt
+
+            lane = jnp.arange(block.shape[1])
+            plt.store(block.at[jnp.broadcast_to(pos, lane.shape), lane], value)
+            return
+        X[first, j] = lax.dynamic_update_index_in_dim(block, value, pos, 0)
+
+    return Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
+               maximum=jnp.maximum, not_=jnp.logical_not, log=jnp.log, cos=jnp.cos,
+               sin=jnp.sin, u64=lambda a: jnp.asarray(a).astype(jnp.uint64),
+               f64=lambda a: jnp.asarray(a).astype(jnp.float64),
+               i64=lambda a: jnp.asarray(a).astype(jnp.int64),
+               rem=lambda a, b: lax.rem(jnp.asarray(a, jnp.int64), jnp.int64(b)),
+               ring_get=ring_get, ring_set=ring_set)
 
 
 def __getattr__(name: str):
     if name == "JAX_OPS":
-        import jax.numpy as jnp
-
-        ops = Ops(where=jnp.where, abs=jnp.abs, sqrt=jnp.sqrt, minimum=jnp.minimum,
-                  maximum=jnp.maximum, not_=jnp.logical_not, log=jnp.log, cos=jnp.cos,
-                  sin=jnp.sin, u64=lambda a: jnp.asarray(a).astype(jnp.uint64),
-                  f64=lambda a: jnp.asarray(a).astype(jnp.float64))
+        ops = _jax_ops()
         globals()["JAX_OPS"] = ops
         return ops
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def stack_blocks(layout: Layout, rows):
+    """``rows`` (a sequence of per-row vectors) with each of :attr:`Layout.blocks` as one
+    ``(size, n)`` array at its first row and None in its other rows (how the JAX engines
+    carry them)."""
+    import jax.numpy as jnp
+
+    out = list(rows)
+    for first, size in layout.blocks:
+        out[first] = jnp.stack(out[first:first + size])
+        for r in range(first + 1, first + size):
+            out[r] = None
+    return out
+
+
+def unstack_blocks(layout: Layout, rows):
+    """The inverse of :func:`stack_blocks`: every row a vector again."""
+    out = list(rows)
+    for first, size in layout.blocks:
+        block = out[first]
+        for s in range(size):
+            out[first + s] = block[s]
+    return out
 
 
 def _chain(fns, compile_):

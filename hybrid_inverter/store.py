@@ -52,9 +52,10 @@ ZARR = "results.zarr"
 RECORDS = "chunks_done"
 LOCK = ".hybrid-inverter.lock"
 FORMAT = "hybrid_inverter sweep store"
-FORMAT_VERSION = 6  # 3: thd, theory_status, the load types and law variants; 4: verdict,
+FORMAT_VERSION = 7  # 3: thd, theory_status, the load types and law variants; 4: verdict,
 #   previous_error, fundamental_error and the verdict's thresholds; 5: error_decay_rate;
-#   6: predicted_offset (and predicted_margin, predicted_stable with a model mismatch)
+#   6: predicted_offset (and predicted_margin, predicted_stable with a model mismatch);
+#   7: thd and fundamental_error by a least-squares fit (no leakage floor), dc_error
 #: Entries of a store folder that the tool owns (besides the figures it recorded).
 _OWN = (MARKER, ZARR, RECORDS, LOCK, outputs.MANIFEST)
 #: A temporary file of the tool's left by a killed process: the identity being replaced, or
@@ -161,6 +162,11 @@ class SweepStore:
         kind = self.kind()
         if kind == "not-folder":
             raise SweepError(f"{what} {self.shown}: exists and is not a folder: choose another "
+                             f"{what}")
+        here = Path.cwd().resolve()
+        if self.path.resolve() in (here, *here.parents):
+            raise SweepError(f"{what} {self.shown}: is the current folder or one of its "
+                             f"parents: a sweep store is a folder of its own; choose another "
                              f"{what}")
         if kind == "missing":  # it will be created: try where (an OutputError otherwise)
             outputs.check_folder(self.path, what)

@@ -174,7 +174,7 @@ _VARIABLES = {
     "switching_frequency": "switching frequency", "peak_i_L": r"peak $|i_L|$",
     "power": "power", "v_C_final": r"final $v_C$", "i_L_final": r"final $i_L$",
     "predicted_margin": r"$V_m\|\Gamma\|$", "predicted_margin_sampled": r"$V_m\|\Gamma_d\|$",
-    "predicted_error_sampled": "predicted fundamental error",
+    "estimated_error_sampled": "estimated fundamental error",
     "sharing_error": "sharing error", "circulating_current": "circulating current",
     "circulating_rms": "circulating current (RMS)",
     "R_estimated": r"estimated $R$", "L_o_estimated": r"estimated $L_o$",

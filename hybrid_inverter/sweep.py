@@ -202,8 +202,8 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
                               out["fundamental_error"], V_m,
                               converged_below=spec.tracked_below,
                               lost_above=spec.lost_above, growth=spec.growth)
-    out["predicted_verdict"] = predict(out["predicted_margin_sampled"],
-                                       out["predicted_error_sampled"], V_m,
+    out["estimated_verdict"] = predict(out["predicted_margin_sampled"],
+                                       out["estimated_error_sampled"], V_m,
                                        converged_below=spec.tracked_below,
                                        lost_above=spec.lost_above)
     return out, sum(int(x) for x in out["n_steps"])  # exact, whatever the counts
@@ -443,7 +443,7 @@ def _run_locked(store, spec, chunk, used, block_steps, progress, stop_after_chun
                                "coordinates_rewritten": check.coordinates_rewritten}
     if complete:
         ds = store.load(["predicted_stable", "tracked", "status", "theory_status",
-                         "predicted_margin", "tracking_error", "verdict", "predicted_verdict"])
+                         "predicted_margin", "tracking_error", "verdict", "estimated_verdict"])
         if np.any(np.asarray(ds["status"].values) < 0):  # the data, not the records
             raise SweepError(f"{store.shown}: every chunk is recorded but some points are not "
                              "computed: run 'hybrid-inverter sweep --verify' on it")
@@ -614,6 +614,14 @@ def agreement(ds) -> dict[str, Any]:
             "n_with_both_boundaries": int(np.sum(both)),
             "n_empirical_only": int(np.sum(np.isfinite(empirical) & ~np.isfinite(predicted))),
             "n_predicted_only": int(np.sum(~np.isfinite(empirical) & np.isfinite(predicted))),
+            # why a line with a predicted cutoff has no empirical boundary: it tracks
+            # throughout, or it does not track at its first point
+            "n_predicted_only_tracked_throughout": int(np.sum(
+                ~np.isfinite(empirical) & np.isfinite(predicted)
+                & np.moveaxis(tracked, axis, -1).all(-1))),
+            "n_predicted_only_untracked_at_start": int(np.sum(
+                ~np.isfinite(empirical) & np.isfinite(predicted)
+                & ~np.moveaxis(tracked, axis, -1)[..., 0])),
             "grid_step": step,
             "median_abs_difference_in_steps": (float(np.median(np.abs(diff_steps)))
                                                if diff_steps.size else None),
@@ -628,21 +636,22 @@ def agreement(ds) -> dict[str, Any]:
 
 
 def verdicts(ds) -> dict[str, Any]:
-    """The sampled-data verdicts (hybrid_inverter.verdict): counts, the predicted verdicts'
-    agreement with them (the three classes), and both per f_s where f_s is an axis."""
+    """The sampled-data verdicts (hybrid_inverter.verdict): counts, the sampled-data
+    estimate's verdicts' agreement with them (the three classes), and both per f_s where
+    f_s is an axis."""
     from .verdict import NOT_COMPUTED, Verdict
 
     v = np.asarray(ds["verdict"].values)
-    pred = np.asarray(ds["predicted_verdict"].values)
+    pred = np.asarray(ds["estimated_verdict"].values)
 
     def counts(sel) -> dict[str, Any]:  # sel: flat indices of the grid
         vv, pp = v.reshape(-1)[sel], pred.reshape(-1)[sel]
         out: dict[str, Any] = {c.label: int(np.sum(vv == c)) for c in Verdict}
         out["not_computed"] = int(np.sum(vv == NOT_COMPUTED))
-        out["predicted"] = {c.label: int(np.sum(pp == c)) for c in Verdict}
+        out["estimated"] = {c.label: int(np.sum(pp == c)) for c in Verdict}
         known = (vv != NOT_COMPUTED) & (pp != NOT_COMPUTED)
-        out["n_predicted"] = int(np.sum(known))
-        out["prediction_agrees"] = (float(np.mean(vv[known] == pp[known])) if np.any(known)
+        out["n_estimated"] = int(np.sum(known))
+        out["estimate_agrees"] = (float(np.mean(vv[known] == pp[known])) if np.any(known)
                                     else None)
         return out
 

@@ -25,8 +25,9 @@ import numpy as np
 
 from .status import Status
 
-__all__ = ["Verdict", "classify", "predict", "CONVERGED_BELOW", "LOST_ABOVE", "GROWTH",
-           "NOT_COMPUTED"]
+__all__ = ["Verdict", "classify", "predict", "kept_tracking", "tracked", "prediction_words",
+           "check_threshold", "ThresholdError", "THRESHOLDS", "CONVERGED_BELOW", "LOST_ABOVE",
+           "GROWTH", "NOT_COMPUTED"]
 
 #: Defaults: converged below 1 % of V_m (a sweep's ``tracked_below``), lost when the
 #: fundamental is off by half of V_m or the per-period error grows by half.
@@ -50,11 +51,53 @@ class Verdict(IntEnum):
         return ", ".join(f"{v.value} {v.label}" for v in cls) + f", {NOT_COMPUTED} not computed"
 
 
+class ThresholdError(ValueError):
+    """A verdict threshold out of its range (one line naming it)."""
+
+
+#: Each threshold's lower bound (exclusive) and what it is: the API and specs check alike.
+THRESHOLDS = {"tracked_below": (0.0, "a number > 0 (a fraction of V_m)"),
+              "converged_below": (0.0, "a number > 0 (a fraction of V_m)"),
+              "lost_above": (0.0, "a number > 0 (a fraction of V_m)"),
+              "growth": (1.0, "a number > 1 (a ratio)")}
+
+
+def check_threshold(name: str, value, where: str = "") -> float:
+    """``value`` as a float if it is in ``name``'s range (:data:`THRESHOLDS`); else a
+    one-line ThresholdError naming it (``where``: its place, e.g. ``metrics.``)."""
+    low, what = THRESHOLDS[name]
+    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.integer,
+                                                            np.floating))
+    if not ok or not (low < float(value) < np.inf):
+        from ._text import printable
+
+        raise ThresholdError(f"{where}{name} = {printable(repr(value), 60)} must be {what}")
+    return float(value)
+
+
+def kept_tracking(verdict) -> np.ndarray:
+    """Whether each run kept tracking: its verdict is converged or bounded (not lost, and
+    computed).  Every derived verdict that says a run settled, tracked or shared asks this
+    first (:data:`hybrid_inverter.droop.METRICS`' ``droop_settled``)."""
+    v = np.asarray(verdict)
+    return (v == Verdict.CONVERGED) | (v == Verdict.BOUNDED)
+
+
+def prediction_words(theory_status: str, predicted_stable: bool) -> str:
+    """What Theorem 1 says of a run, in words: ``predicted stable``, ``NOT predicted stable``
+    (its condition fails) or, where its assumptions fail, why there is no prediction
+    (``theory_status`` a :class:`~hybrid_inverter.status.Status` label)."""
+    if theory_status == Status.NOT_COVERED.label:
+        return "no theorem covers this law (decentralised): no prediction"
+    if theory_status in (Status.NOT_HURWITZ.label, Status.REGULATOR_SINGULAR.label):
+        return f"no prediction: Theorem 1 does not apply ({theory_status})"
+    return "predicted stable" if predicted_stable else "NOT predicted stable"
+
+
 def tracked(status, tracking_error, V_m, below: float = CONVERGED_BELOW) -> np.ndarray:
     """Whether each run tracked: status ok and tracking error < ``below`` V_m (V_m the
     reference's amplitude at the end: under droop, the droop's)."""
-    from .status import Status
-
+    below = check_threshold("tracked_below", below)
     with np.errstate(invalid="ignore"):
         return ((np.asarray(status) == Status.OK)
                 & (np.asarray(tracking_error, np.float64)
@@ -64,7 +107,11 @@ def tracked(status, tracking_error, V_m, below: float = CONVERGED_BELOW) -> np.n
 def classify(status, tracking_error, previous_error, fundamental_error, V_m, *,
              converged_below: float = CONVERGED_BELOW, lost_above: float = LOST_ABOVE,
              growth: float = GROWTH) -> np.ndarray:
-    """The verdict (int8) of each run from its metrics (see the module's docstring)."""
+    """The verdict (int8) of each run from its metrics (see the module's docstring).
+    Raises ThresholdError for a threshold out of range."""
+    converged_below = check_threshold("converged_below", converged_below)
+    lost_above = check_threshold("lost_above", lost_above)
+    growth = check_threshold("growth", growth)
     status = np.asarray(status)
     te, prev, fe = (np.asarray(x, np.float64) for x in (tracking_error, previous_error,
                                                          fundamental_error))
@@ -81,19 +128,24 @@ def classify(status, tracking_error, previous_error, fundamental_error, V_m, *,
 
 def predict(margin_sampled, error_sampled, V_m, *, converged_below: float = CONVERGED_BELOW,
             lost_above: float = LOST_ABOVE) -> np.ndarray:
-    """The verdict the theory predicts (int8) from the predicted fundamental error
-    (``predicted_error_sampled``: the sampling error of
-    :func:`hybrid_inverter.theory.sampling_error`, plus the fundamental lost where
-    V_m ||Gamma_d|| > 1 clips the input, :func:`hybrid_inverter.theory.clipping_loss`):
-    lost above ``lost_above`` x V_m, converged below ``converged_below`` x V_m, else
-    bounded, as :func:`classify` judges the simulated
-    fundamental; -1 where there is no prediction (no controller, droop, dwell, hysteresis,
-    or a controller model that is not the plant)."""
+    """The verdict the sampled-data estimate gives (int8): an estimate, not a theorem
+    (DESIGN 5.4).  Lost where V_m ||Gamma_d|| > 1 (``margin_sampled``: past the cutoff the
+    bridge cannot give the input the reference needs, and the estimate of the error is
+    several times low there) or where the estimated fundamental error
+    (``estimated_error_sampled``: :func:`hybrid_inverter.theory.sampling_error`, plus the
+    fundamental a clipped input loses, :func:`hybrid_inverter.theory.clipping_loss`) is
+    above ``lost_above`` x V_m; converged below ``converged_below`` x V_m; else bounded, as
+    :func:`classify` judges the simulated fundamental.  -1 where there is no estimate (no
+    controller, droop, dwell, hysteresis, or a controller model that is not the plant)."""
+    converged_below = check_threshold("converged_below", converged_below)
+    lost_above = check_threshold("lost_above", lost_above)
     margin = np.asarray(margin_sampled, np.float64)
     err = np.asarray(error_sampled, np.float64)
     V_m = np.abs(np.asarray(V_m, np.float64))
     with np.errstate(invalid="ignore"):
-        lost = err > lost_above * V_m
-        converged = err < converged_below * V_m
+        # past the cutoff the bridge cannot give the input the reference needs: the estimate
+        # of the error is then several times low (DESIGN 5.4), its own margin says lost
+        lost = (err > lost_above * V_m) | (margin > 1.0)
+        converged = (err < converged_below * V_m) & ~lost
     out = np.where(lost, Verdict.LOST, np.where(converged, Verdict.CONVERGED, Verdict.BOUNDED))
     return np.where(np.isfinite(err) & np.isfinite(margin), out, NOT_COMPUTED).astype(np.int8)

@@ -148,12 +148,18 @@ def test_the_centralised_law_tracks_where_the_theorem_says_and_is_lost_past_it()
 
 
 def test_without_resistance_the_centralised_law_has_no_controller_and_no_numbers():
+    # in a batch, the system without a controller is a status (the other runs)
     m = simulate(Params.create(n_inverters=2, R=25.0, coordination="centralised",
-                               t_end=1e-3), engine="xla").metrics
-    assert int(m["status"]) == Status.NOT_HURWITZ == int(m["theory_status"])
+                               r_L=[0.0, 0.1], t_end=1e-3), engine="xla").metrics
+    assert int(m["status"][0]) == Status.NOT_HURWITZ == int(m["theory_status"][0])
     for name in ("tracking_error", "power", "power.1", "circulating_current"):
-        assert np.isnan(m[name]), name
-    assert int(m["switchings.1"]) == -1
+        assert np.isnan(m[name][0]), name
+    assert int(m["switchings.1"][0]) == -1
+    assert int(m["status"][1]) == Status.OK and m["switchings.1"][1] > 0
+    # alone it is refused before any work
+    with pytest.raises(ParameterError, match="r_L = 0 is out of range for coordination"):
+        simulate(Params.create(n_inverters=2, R=25.0, coordination="centralised",
+                               t_end=1e-3), engine="xla")
 
 
 def test_a_batch_may_mix_inverter_counts_and_absent_inverters_have_no_results():
@@ -185,7 +191,7 @@ def test_what_parallel_inverters_do_not_run_with_is_a_one_line_error():
                       ({"noise_v": 1.0}, "noise_v"), ({"L_hat": 5e-4}, "L_hat")):
         with pytest.raises(ParameterError, match=match):
             simulate(Params.create(n_inverters=2, t_end=1e-4, **kw), engine="xla")
-    with pytest.raises(ParameterError, match="n_inverters = 9 is out of range: .* from 1 to 8"):
+    with pytest.raises(ParameterError, match="n_inverters = 9 is out of range: .* >= 1 and <= 8"):
         Params.create(n_inverters=9)
     with pytest.raises(ParameterError, match="unknown parameter 'L.8'.*L.q"):
         Params.create(**{"L.8": 1e-3})

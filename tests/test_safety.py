@@ -236,9 +236,9 @@ def test_overwrite_of_the_parent_folder_is_refused(tmp_path):
     spec = work / "s.toml"
     spec.write_text(SPEC_TOML)
     one_line_error(run("sweep", "s.toml", "--out", "..", "--overwrite", cwd=work),
-                   "is not a sweep store")
+                   "is the current folder or one of its parents")
     one_line_error(run("sweep", "s.toml", "--out", ".", "--overwrite", cwd=work),
-                   "is not a sweep store (s.toml)")
+                   "is the current folder or one of its parents")
     assert (tmp_path / "precious.dat").read_text() == "x" and spec.exists()
 
 
@@ -661,9 +661,9 @@ def test_spice_netlist_follows_the_sampling_period_or_refuses():
         (_, _, _, rise, fall, width, period), (tstep, _, _, tmax) = lines(f_s)
         assert period == pytest.approx(dt) and width > 0 and rise == fall == pytest.approx(dt / 1e3)
         assert tmax <= dt / 20 and tstep == pytest.approx(dt)
-    with pytest.raises(spice.SpiceError, match="too fast for the ngspice netlist"):
-        spice.netlist(Params.create(f_s=1e9, t_end=1e-3), t_end=1e-3)
+    with pytest.raises(ParameterError, match="f_s = 1e[+]09 is out of range"):
+        Params.create(f_s=1e9)  # faster than any half-bridge (the netlist's limit too)
     with pytest.raises(spice.SpiceError, match="coarser than the sampling period"):
         spice.validate(Params.create(), t_end=1e-3, max_step=1e-6)
     proc = run("validate", "--spice", "--set", "f_s=1e9", "--t-end", "0.001")
-    one_line_error(proc, "too fast for the ngspice netlist")
+    one_line_error(proc, "f_s = 1e+09 is out of range")

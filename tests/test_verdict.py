@@ -59,6 +59,8 @@ def test_previous_error_is_the_max_over_the_period_before_the_last():
 
 
 def test_fundamental_error_is_the_phasor_distance_from_the_reference():
+    """The error's fundamental by a least-squares fit over the last period (its first
+    sample weighted so that the window spans one period exactly), from the trace."""
     p = Params.create(t_end=0.05, f_s=2e5)
     w = float(p.reference.omega)
     r = simulate(p, save_every=1)
@@ -66,9 +68,16 @@ def test_fundamental_error_is_the_phasor_distance_from_the_reference():
     v = r.trace["v_C"].values[-n_T:]
     z1 = r.trace["v_C_ref"].values[-n_T:]
     t = r.trace["t"].values[-n_T:]
-    ref_cos = np.cos(w * t)  # z2 / |z|
-    a, b = 2 * np.mean(v * z1 / 177.0), 2 * np.mean(v * ref_cos)
-    assert r.metrics["fundamental_error"] == pytest.approx(np.hypot(a - 177.0, b), rel=1e-6)
+    weight = np.ones(n_T)
+    weight[0] = 1 + 2 * np.pi * 2e5 / w - n_T
+    basis = np.stack([np.ones(n_T), np.sin(w * t), np.cos(w * t)], axis=1)
+    sw = np.sqrt(weight)
+    (dc, a, b), *_ = np.linalg.lstsq(basis * sw[:, None], (v - z1) * sw, rcond=None)
+    assert r.metrics["fundamental_error"] == pytest.approx(np.hypot(a, b), rel=1e-6)
+    assert r.metrics["dc_error"] == pytest.approx(dc, rel=1e-6)
+    # the old projection (2/n sum over round(f_s / f) samples) is off by its leakage
+    a_old, b_old = 2 * np.mean(v * z1 / 177.0), 2 * np.mean(v * np.cos(w * t))
+    assert abs(np.hypot(a_old - 177.0, b_old) / np.hypot(a, b) - 1) > 1e-6
 
 
 def plant_of(p):
@@ -116,8 +125,8 @@ def test_a_sampling_rate_sweep_reports_verdicts_per_f_s(tmp_path):
     assert v[0, 1] == Verdict.LOST  # 10 kHz with a 3-sample delay: locked far off
     per = summary["verdicts"]["per_f_s"]
     assert [row["f_s"] for row in per] == [1e4, 2e4, 2e6]
-    assert per[0]["lost"] == 1 and per[2]["prediction_agrees"] == 1.0
-    assert np.asarray(ds["predicted_verdict"].values)[2, 0] == Verdict.CONVERGED
+    assert per[0]["lost"] == 1 and per[2]["estimate_agrees"] == 1.0
+    assert np.asarray(ds["estimated_verdict"].values)[2, 0] == Verdict.CONVERGED
     assert summary["verdicts"]["all"]["converged"] + summary["verdicts"]["all"]["bounded"] \
         + summary["verdicts"]["all"]["lost"] == 6
 
@@ -139,14 +148,14 @@ def test_predicted_sampling_error_matches_the_simulated_fundamental_without_dela
     # 10 kHz to 1 MHz (2 s from rest, Table I); with a delay it overestimates, at most 2x
     p = Params.create(t_end=2.0, v_C0=0.0, f_s=[1e4, 1e5, 1e6, 1e5], delay=[0, 0, 0, 2])
     m = simulate(p).metrics
-    ratio = m["predicted_error_sampled"] / m["fundamental_error"]
+    ratio = m["estimated_error_sampled"] / m["fundamental_error"]
     assert np.all(np.abs(ratio[:3] - 1) < 0.1), ratio
     assert 1.0 < ratio[3] < 2.0, ratio
-    assert list(m["predicted_verdict"]) == list(m["verdict"]) == [
+    assert list(m["estimated_verdict"]) == list(m["verdict"]) == [
         Verdict.BOUNDED, Verdict.BOUNDED, Verdict.CONVERGED, Verdict.BOUNDED]
     # no prediction where it does not apply
     q = simulate(Params.create(t_end=0.01, dwell=3)).metrics
-    assert np.isnan(q["predicted_error_sampled"]) and q["predicted_verdict"] == NOT_COMPUTED
+    assert np.isnan(q["estimated_error_sampled"]) and q["estimated_verdict"] == NOT_COMPUTED
 
 
 def test_clipping_loss_and_the_prediction_past_the_bridge_limit():
@@ -159,9 +168,13 @@ def test_clipping_loss_and_the_prediction_past_the_bridge_limit():
     t = np.linspace(0.0, 2 * np.pi, 200001)[:-1]
     f1 = 2 * np.mean(np.clip(2 * np.sin(t), -1, 1) * np.sin(t))
     assert loss[2] == pytest.approx(1 - f1 / 2, rel=1e-6)
-    # slightly past the limit the loss is small: still converged when predicted so
-    assert predict(1.003, 0.5 + 177.0 * clipping_loss(1.003), 177.0) == Verdict.CONVERGED
+    # past the limit the estimate says lost, however small its clipping loss (the estimate
+    # of the error is several times low there: at V_m = 900 V it gave 100 V where the
+    # simulation has 745 V, and called it bounded)
+    assert predict(0.997, 0.5, 177.0) == Verdict.CONVERGED
+    assert predict(1.003, 0.5 + 177.0 * clipping_loss(1.003), 177.0) == Verdict.LOST
     assert predict(3.0, 177.0 * clipping_loss(3.0), 177.0) == Verdict.LOST
+    assert predict(1.26, 100.0, 900.0) == Verdict.LOST
     # a controller model that is not the plant: no prediction
     m = simulate(Params.create(t_end=0.01, R=60.0, R_hat=50.0)).metrics
-    assert m["predicted_verdict"] == NOT_COMPUTED
+    assert m["estimated_verdict"] == NOT_COMPUTED

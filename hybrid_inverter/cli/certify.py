@@ -14,6 +14,10 @@ go where the paper stops: one P for a whole range of loads (--robust), the wides
 range around the nominal R (--largest-range), and the plant loads for which a controller
 built for R_hat stays certified (--fixed-controller).
 
+exit status: 0 when every certificate asked for holds (P, and the common P of --robust,
+the range of --largest-range, the fixed controller's range and --plant-range where
+given); 1 when any does not (the output says which); 2 for bad input.
+
 examples:
   {PROG} certify
   {PROG} certify --set R=80 --json
@@ -96,7 +100,7 @@ def _cmd_certify(args) -> int:
         print(jsonio.dumps(result, indent=2))
     else:
         print(_format_certificate(result))
-    return 0 if result["certified"] else 1
+    return 0 if result["all_certified"] else 1
 
 
 def _format_certificate(r: dict) -> str:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .. import checks, jsonio, outputs
 from .._text import printable
+from ..verdict import prediction_words
 from ._common import (
     FIGURE_SUFFIXES,
     PROG,
@@ -205,11 +206,11 @@ def _print_segments(segments: list[dict], fh) -> None:
         values = ", ".join(f"{k} = {seg[k]:g}" + (f" (model {seg[MODEL_NAME[k]]:g})"
                                                   if k in MODEL_NAME else "")
                            for k in shown if k in seg)
-        pred = "stable" if seg["predicted_stable"] else "NOT stable"
+        pred = prediction_words(seg["theory_status"], seg["predicted_stable"])
         print(f"  {i}: {seg['t_start']:g} to {seg['t_end']:g} s, {seg['controller']}: "
               f"{values}; error {num(seg['tracking_error'], '.4g')} V "
               f"(RMS {num(seg['rms_error'], '.4g')} V, {seg['verdict'] or 'no verdict'}); "
-              f"predicted {pred}, margin {num(seg['predicted_margin'], '.4f')}, offset "
+              f"{pred}, margin {num(seg['predicted_margin'], '.4f')}, offset "
               f"{num(seg['predicted_offset'], '.4g')} V", file=fh)
 
 
@@ -217,7 +218,8 @@ def _print_summary(s: dict, fh) -> None:
     def g(name, fmt):  # summary() gives None for NaN / inf (JSON has neither)
         return "n/a" if s[name] is None else format(s[name], fmt)
 
-    verdict = "predicted stable" if s["predicted_stable"] else "NOT predicted stable"
+    verdict = prediction_words(s["theory_status"], s["predicted_stable"])
+    lost = s["verdict"] == "lost"
     lines = [
         f"R = {s['R']:g} ohm, L = {s['L']:g} H, C = {s['C']:g} F, V_DC = {s['V_DC']:g} V, "
         f"V_m = {s['V_m']:g} V, f = {s['f']:g} Hz, f_s = {s['f_s']:g} Hz, t_end = {s['t_end']:g} s",
@@ -228,8 +230,8 @@ def _print_summary(s: dict, fh) -> None:
         f"RMS error (last period)                           = {g('rms_error', '.6g')} V",
         f"sampled-data verdict: {s['verdict'] or 'not computed'} (period before the last: max "
         f"error {g('previous_error', '.4g')} V; fundamental off by "
-        f"{g('fundamental_error', '.4g')} V, predicted {g('predicted_error_sampled', '.4g')} V: "
-        f"{s['predicted_verdict'] or 'no prediction'})",
+        f"{g('fundamental_error', '.4g')} V; the sampled-data estimate (not a bound) "
+        f"{g('estimated_error_sampled', '.4g')} V: {s['estimated_verdict'] or 'no estimate'})",
         f"switchings = {s['switchings']:,} (mean {g('switching_frequency', ',.0f')} Hz), "
         f"peak |i_L| = {g('peak_i_L', '.4g')} A, THD of v_C = {g('thd', '.3%')}, "
         f"status = {s['status']}",
@@ -278,7 +280,9 @@ def _print_summary(s: dict, fh) -> None:
                      f"Q* = {s['Q_star']:g} VAR; at the end omega = {g('omega_final', '.6f')} "
                      f"rad/s, V_m = {g('V_m_final', '.4f')} V, P = {g('P_final', '.4f')} W "
                      f"(closed form: {g('omega_ss', '.6f')} rad/s, {g('V_m_ss', '.4f')} V, "
-                     f"{g('P_ss', '.4f')} W); settled: {s['droop_settled']}"
+                     f"{g('P_ss', '.4f')} W" + ("; not reached: the run lost tracking"
+                                                if lost else "")
+                     + f"); settled: {s.get('droop_settled', 'n/a')}"
                      + ("" if s["t_fault"] is None else
                         f"; out of range at t = {s['t_fault']:.6g} s"))
     if "droop_sharing_error" in s:  # each parallel inverter's own droop
@@ -288,5 +292,7 @@ def _print_summary(s: dict, fh) -> None:
                 for q, sfx in enumerate([""] + [f".{q}" for q in range(1, N)])]
         lines.append("droop of each inverter " + "; ".join(each))
         lines.append(f"shares against the droop's closed form: off by at most "
-                     f"{g('droop_sharing_error', '.3%')}")
+                     f"{g('droop_sharing_error', '.3%')}"
+                     + (" (the run lost tracking: no operating point to share)"
+                        if lost else ""))
     print("\n".join(lines), file=fh)

@@ -11,10 +11,11 @@ from ._common import FIGURE_SUFFIXES, PROG, UsageError
 HELP = f"""\
 The spectrum of v_C over the last reference periods of a trace written by
 'simulate --out' (.nc or .csv): the harmonic table (amplitude, phase, percent of the
-fundamental), THD over the harmonics, THD_F (everything but the fundamental: the switching
-ripple too) and a figure. The fundamental is the reference's final frequency (under droop,
-the droop's). Ripple above half the trace's rate aliases: record every sample for the
-whole spectrum (simulate --save-every 1).
+fundamental), DC, THD over the harmonics, THD_F (everything but DC and the fundamental:
+the switching ripple too; the thd metric's definition) and a figure. The fundamental is
+the reference's final frequency (under droop, the droop's). Ripple above half the trace's
+rate aliases (a note says so): record every sample for the whole spectrum (simulate
+--save-every 1).
 
 examples:
   {PROG} simulate --set t_end=0.2 --save-every 1 --out run.nc --no-figure
@@ -64,6 +65,7 @@ def _cmd_spectrum(args) -> int:
         print(jsonio.dumps({"f_Hz": s.f, "periods": s.periods, "window_s": [s.t0, s.t1],
                             "trace_rate_Hz": s.sample_rate, "dc_V": s.dc, "rms_V": s.rms,
                             "thd": s.thd, "thd_f": s.thd_f, "harmonics": s.table(),
+                            "notes": list(s.notes),
                             "figure": None if out is None else str(out)}, indent=2))
         return 0
     print(f"{printable(trace)}: v_C over the last {s.periods} periods of f = {s.f:g} Hz "
@@ -71,7 +73,9 @@ def _cmd_spectrum(args) -> int:
     print(f"  fundamental {s.amplitude[0]:.4g} V at {s.phase[0]:+.2f} deg, DC {s.dc:+.3g} V, "
           f"RMS {s.rms:.4g} V")
     print(f"  THD {100 * s.thd:.4g} % (harmonics 2..{s.harmonics[-1]}), THD_F "
-          f"{100 * s.thd_f:.4g} % (everything but the fundamental)")
+          f"{100 * s.thd_f:.4g} % (everything but DC and the fundamental)")
+    for line in s.notes:
+        print(f"  note: {line}")
     print("  harmonic   f (Hz)   amplitude (V)   % of fundamental   phase (deg)")
     for row in s.table()[:max(1, min(len(s.table()), 15))]:
         pct = row["percent_of_fundamental"]

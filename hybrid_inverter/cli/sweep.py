@@ -289,21 +289,21 @@ def _print_verdicts(v: dict | None, spec) -> None:
     if not v:
         return
     a = v["all"]
-    agrees = ("n/a" if a["prediction_agrees"] is None
-              else f"{100 * a['prediction_agrees']:.1f} %")
+    agrees = ("n/a" if a["estimate_agrees"] is None
+              else f"{100 * a['estimate_agrees']:.1f} %")
     print(f"Sampled-data verdicts (converged: error < {spec.tracked_below:g} V_m; lost: "
           f"fundamental off by > {spec.lost_above:g} V_m or error growing x"
           f"{spec.growth:g}): {a['converged']} converged, {a['bounded']} bounded, "
           f"{a['lost']} lost" + (f", {a['not_computed']} not computed"
                                  if a["not_computed"] else "")
-          + f"; the sampled-data prediction agrees at {agrees} of "
-          f"{a['n_predicted']} predicted points")
+          + f"; the sampled-data estimate (not a bound) agrees at {agrees} of the "
+          f"{a['n_estimated']} points it covers")
     for row in v.get("per_f_s", []):
-        agrees = ("n/a" if row["prediction_agrees"] is None
-                  else f"{100 * row['prediction_agrees']:.0f} %")
-        pr = row["predicted"]
+        agrees = ("n/a" if row["estimate_agrees"] is None
+                  else f"{100 * row['estimate_agrees']:.0f} %")
+        pr = row["estimated"]
         print(f"  f_s = {row['f_s']:<10.4g} simulated {row['converged']:>3} converged "
-              f"{row['bounded']:>3} bounded {row['lost']:>3} lost; predicted "
+              f"{row['bounded']:>3} bounded {row['lost']:>3} lost; estimated "
               f"{pr['converged']:>3} / {pr['bounded']:>3} / {pr['lost']:>3}; agree {agrees}")
 
 
@@ -331,8 +331,11 @@ def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
     for name, b in summary["agreement"]["boundaries"].items():
         if b["n_with_both_boundaries"] == 0:
             print(f"  along {name}: no line crosses both boundaries "
-                  f"({b['n_empirical_only']} lose tracking with no predicted cutoff, "
-                  f"{b['n_predicted_only']} keep tracking past the predicted cutoff)")
+                  f"({b['n_empirical_only']} lose tracking with no predicted cutoff; of the "
+                  f"{b['n_predicted_only']} with a predicted cutoff, "
+                  f"{b['n_predicted_only_tracked_throughout']} keep tracking past it and "
+                  f"{b['n_predicted_only_untracked_at_start']} do not track at their first "
+                  f"point)")
             continue
         line = (f"  along {name}: {b['n_with_both_boundaries']} of {b['n_lines']} line(s) cross "
                 f"both; empirical - predicted boundary: median "

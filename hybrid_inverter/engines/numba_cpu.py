@@ -126,12 +126,19 @@ def ops():
             return nb.njit(inline="always", fastmath=False, error_model="numpy")(f)
 
         sel = select()
+
+        def ring_set(X, first, size, pos, j, value):
+            X[first + pos, j] = value
+
         _OPS = Ops(where=inline(lambda c, a, b: sel(c, a, b)), abs=inline(lambda a: abs(a)),
                    sqrt=inline(lambda a: np.sqrt(a)), minimum=inline(lambda a, b: min(a, b)),
                    maximum=inline(lambda a, b: max(a, b)), not_=inline(lambda a: not a),
                    log=inline(lambda a: np.log(a)), cos=inline(lambda a: np.cos(a)),
                    sin=inline(lambda a: np.sin(a)), u64=inline(lambda a: np.uint64(a)),
-                   f64=inline(lambda a: np.float64(a)), compile=inline)
+                   f64=inline(lambda a: np.float64(a)), i64=inline(lambda a: np.int64(a)),
+                   rem=inline(lambda a, b: a % b),
+                   ring_get=inline(lambda X, first, size, pos, j: X[first + pos, j]),
+                   ring_set=inline(ring_set), compile=inline)
     return _OPS
 
 

@@ -71,16 +71,30 @@ def works() -> bool:
     return _WORKS[backend]
 
 
-def _kernel(layout, M: int, window: bool, nk: int, nx: int, n_s: int):
+def _flat_rows(layout) -> tuple[int, ...]:
+    """The state rows the kernel takes one by one (into registers): all but the blocks'
+    (:attr:`~hybrid_inverter.step.Layout.blocks`, each one 2-D array kept in memory)."""
+    absorbed = {first + s for first, size in layout.blocks for s in range(size)}
+    return tuple(r for r in range(len(layout.x_rows)) if r not in absorbed)
+
+
+def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
     from .xla import record_rows, run_rows
 
     ne = len(E_ROWS)
+    flat = _flat_rows(layout)
+    nf, nb = len(flat), len(layout.blocks)
 
     def run(kk_ref, *refs):
         K = tuple(r[...] for r in refs[:nk])
-        X = tuple(r[...] for r in refs[nk:nk + nx])
-        E = tuple(r[...] for r in refs[nk + nx:nk + nx + ne])
-        out = refs[nk + nx + ne:]
+        X = [None] * len(layout.x_rows)
+        for r, ref in zip(flat, refs[nk:nk + nf], strict=True):
+            X[r] = ref[...]
+        E = tuple(r[...] for r in refs[nk + nf:nk + nf + ne])
+        out = refs[nk + nf + ne + nb:]  # (the blocks' inputs are aliased to their outputs)
+        for (first, _), ref in zip(layout.blocks, out[nf + ne:nf + ne + nb], strict=True):
+            X[first] = ref  # in memory, read and written at run-time indices
+        X = tuple(X)
         if n_s:  # a trace: slot s of every row into T_ref[s, q, :]
             T_ref = out[-1]
 
@@ -93,8 +107,8 @@ def _kernel(layout, M: int, window: bool, nk: int, nx: int, n_s: int):
                                   kk_ref[2], n_s, put, jnp.int64(0))
         else:
             X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1])
-        for r, value in zip(out, X + E, strict=False):
-            r[...] = value
+        for ref, value in zip(out, tuple(X[r] for r in flat) + tuple(E), strict=False):
+            ref[...] = value
 
     return run
 
@@ -109,31 +123,41 @@ def compiler_params():
 
 @partial(jax.jit, static_argnames=("layout", "M", "window", "interpret", "block", "n_s",
                                    "debug"))
-def _call(kk, K, X, E, *, layout, M, window: bool, interpret: bool, block: int, n_s: int = 0,
-          debug: bool = False):
+def _call(kk, K, X, E, B=(), *, layout, M, window: bool, interpret: bool, block: int,
+          n_s: int = 0, debug: bool = False):
+    """The kernel over rows ``K``, ``X`` (:func:`_flat_rows`), ``E`` and the blocks ``B``
+    (``(size, n)`` each).  Returns ``(X, E, B, trace)``."""
     from jax.experimental import pallas as pl
 
     n = K[0].shape[0]
     spec = pl.BlockSpec((block,), lambda i: (i,))
-    out_shape = [jax.ShapeDtypeStruct((n,), x.dtype) for x in X + E]
-    out_specs = [spec] * (len(X) + len(E))
+    bspecs = [pl.BlockSpec((b.shape[0], block), lambda i: (0, i)) for b in B]
+    out_shape = [jax.ShapeDtypeStruct((n,), x.dtype) for x in X + E] + [
+        jax.ShapeDtypeStruct(b.shape, b.dtype) for b in B]
+    out_specs = [spec] * (len(X) + len(E)) + bspecs
     if n_s:
         n_t = len(trace_rows(layout)) + 1
         out_shape.append(jax.ShapeDtypeStruct((n_s, n_t, n), jnp.float64))
         out_specs.append(pl.BlockSpec((n_s, n_t, block), lambda i: (0, 0, i)))
+    n_in = 1 + len(K) + len(X) + len(E)
     res = pl.pallas_call(
-        _kernel(layout, M, window, len(K), len(X), n_s),
+        _kernel(layout, M, window, len(K), n_s),
         out_shape=out_shape,
         grid=(n // block,),
-        in_specs=[pl.BlockSpec((4,), lambda i: (0,))] + [spec] * (len(K) + len(X) + len(E)),
+        in_specs=[pl.BlockSpec((4,), lambda i: (0,))] + [spec] * (len(K) + len(X) + len(E))
+        + bspecs,
         out_specs=out_specs,
+        # each block's output starts as its input (the kernel changes it in place)
+        input_output_aliases={n_in + q: len(X) + len(E) + q for q in range(len(B))},
         interpret=interpret,
         compiler_params=None if interpret else compiler_params(),
         name=KERNEL_NAME,
         debug=debug,
-    )(kk, *K, *X, *E)
+    )(kk, *K, *X, *E, *B)
     trace = res[-1] if n_s else None
-    return tuple(res[:len(X)]), tuple(res[len(X):len(X) + len(E)]), trace
+    nx, ne = len(X), len(E)
+    return (tuple(res[:nx]), tuple(res[nx:nx + ne]), tuple(res[nx + ne:nx + ne + len(B)]),
+            trace)
 
 
 class _Runner:
@@ -147,15 +171,18 @@ class _Runner:
             rows = np.asarray(rows)
             if pad:  # copies of the last system
                 rows = np.concatenate([rows, np.repeat(rows[:, -1:], pad, axis=1)], axis=1)
-            return tuple(jnp.asarray(r) for r in rows)
+            return rows
 
-        self.K, self.X, self.E = prep(K), prep(X), prep(E)
+        X = prep(X)
+        self.K, self.E = (tuple(jnp.asarray(r) for r in prep(rows)) for rows in (K, E))
+        self.X = tuple(jnp.asarray(X[r]) for r in _flat_rows(layout))
+        self.B = tuple(jnp.asarray(X[first:first + size]) for first, size in layout.blocks)
 
     def _run(self, a, b, window, every=1, n_s=0):
         kk = jnp.asarray([a, b, every, 0], jnp.int64)
-        self.X, self.E, T = _call(kk, self.K, self.X, self.E, layout=self.layout, M=self.M,
-                                  window=window, interpret=self.interpret, block=self.block,
-                                  n_s=n_s)
+        self.X, self.E, self.B, T = _call(kk, self.K, self.X, self.E, self.B,
+                                          layout=self.layout, M=self.M, window=window,
+                                          interpret=self.interpret, block=self.block, n_s=n_s)
         return T
 
     def span(self, a: int, b: int, window: bool) -> None:
@@ -168,8 +195,12 @@ class _Runner:
         out[...] = np.asarray(T[:out.shape[0], :, :self.n])  # only the slots used leave
 
     def result(self):
-        return (np.stack([np.asarray(r)[:self.n] for r in self.X]),
-                np.stack([np.asarray(r)[:self.n] for r in self.E]))
+        X = np.empty((len(self.layout.x_rows), self.n))
+        for r, row in zip(_flat_rows(self.layout), self.X, strict=True):
+            X[r] = np.asarray(row)[:self.n]
+        for (first, size), block in zip(self.layout.blocks, self.B, strict=True):
+            X[first:first + size] = np.asarray(block)[:, :self.n]
+        return X, np.stack([np.asarray(r)[:self.n] for r in self.E])
 
 
 #: The custom call a Triton kernel lowers to (what XLA:GPU compiles and launches).
@@ -206,7 +237,7 @@ def lower_for_cuda(params=None, *, window: bool = True, save_every: int = 0,
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         exp = jax.export.export(jax.jit(f), platforms=["cuda"], disabled_checks=checks)(
-            kk, r.K, r.X, r.E)
+            kk, r.K, r.X, r.E, r.B)
     if triton_ir:
         text = out.getvalue()
         return text[text.index("The Triton module"):]

@@ -20,7 +20,17 @@ from jax import lax
 
 from .. import _x64  # noqa: F401
 from ..params import register_pytrees
-from ..step import JAX_OPS, TRACE_AFTER, Layout, Rows, make_step, trace_rows
+from ..step import (
+    JAX_OPS,
+    TRACE_AFTER,
+    Layout,
+    Rows,
+    is_ref,
+    make_step,
+    stack_blocks,
+    trace_rows,
+    unstack_blocks,
+)
 
 __all__ = ["run_rows", "record_rows", "prepare"]
 
@@ -32,14 +42,27 @@ def _steps(layout: Layout, window: bool):
     return make_step(layout, JAX_OPS, window)
 
 
+def _carried(X) -> tuple[int, ...]:
+    """The rows of ``X`` a loop carries: every row (the step has no scratch rows), a block
+    as one array (:func:`~hybrid_inverter.step.stack_blocks`), but not the rows a block
+    absorbed (None) nor a block the Pallas kernel keeps in memory (a reference, changed in
+    place)."""
+    return tuple(i for i, row in enumerate(X) if row is not None and not is_ref(row))
+
+
+def _join(X_all, kept, values) -> list:
+    """``X_all`` with the carried rows ``kept`` replaced by ``values``."""
+    rows = list(X_all)
+    for i, value in zip(kept, values, strict=True):
+        rows[i] = value
+    return rows
+
+
 def _wrap(fn, layout, K, X_all):
-    kept = tuple(range(len(X_all)))  # every row is carried (the step has no scratch rows)
+    kept = _carried(X_all)
 
     def body(kk, carry):
-        rows = list(X_all)
-        for i, value in zip(kept, carry[0], strict=True):
-            rows[i] = value
-        X, E = Rows(rows), Rows(carry[1])
+        X, E = Rows(_join(X_all, kept, carry[0])), Rows(carry[1])
         fn(K, X, E, None, kk)
         return tuple(X.rows[i] for i in kept), tuple(E.rows)
 
@@ -47,16 +70,14 @@ def _wrap(fn, layout, K, X_all):
 
 
 def run_rows(layout: Layout, M: int, window: bool, K, X, E, k0, k1):
-    """Samples k0 .. k1 - 1 of rows ``X``, ``E`` (tuples of vectors); ``K`` a tuple too."""
+    """Samples k0 .. k1 - 1 of rows ``X``, ``E`` (tuples of vectors, the blocks of ``X``
+    stacked: :func:`~hybrid_inverter.step.stack_blocks`); ``K`` a tuple too."""
     Kr = Rows(K)
     advance, control = _steps(layout, window)
     adv, kept = _wrap(advance, layout, Kr, X)
     carry = (tuple(X[i] for i in kept), tuple(E))
     out = _loop(layout, M, adv, control, Kr, X, carry, k0, k1)
-    rows = list(X)
-    for i, value in zip(kept, out[0], strict=True):
-        rows[i] = value
-    return tuple(rows), out[1]
+    return tuple(_join(X, kept, out[0])), out[1]
 
 
 def _loop(layout, M, adv, control, Kr, X, carry, k0, k1):
@@ -76,7 +97,8 @@ def _loop(layout, M, adv, control, Kr, X, carry, k0, k1):
 
 @partial(jax.jit, static_argnames=("layout", "M", "window"))
 def _span(K, X, E, k0, k1, *, layout, M, window):
-    return run_rows(layout, M, window, K, X, E, k0, k1)
+    X, E = run_rows(layout, M, window, K, tuple(stack_blocks(layout, X)), E, k0, k1)
+    return tuple(unstack_blocks(layout, X)), E
 
 
 class _Runner:
@@ -140,17 +162,21 @@ def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s:
     UP = layout.x[TRACE_AFTER]
     f = (a + every - 1) // every * every
     X, E = run_rows(layout, M, window, K, X, E, a, jnp.minimum(f, b))
+    kept = _carried(X)
 
     def slot(s, carry):
-        X, E, T = carry
+        Xc, E, T = carry
+        X = tuple(_join(X0, kept, Xc))
         k = f + s * every
         sample = tuple(X[r] for r in idx)
         X, E = run_rows(layout, M, window, K, X, E, k, jnp.minimum(k + 1, b))
         T = put(T, s, sample + (X[UP],))
         X, E = run_rows(layout, M, window, K, X, E, k + 1, jnp.minimum(k + every, b))
-        return X, E, T
+        return tuple(X[i] for i in kept), E, T
 
-    return lax.fori_loop(0, n_s, slot, (tuple(X), tuple(E), T))
+    X0 = X
+    Xc, E, T = lax.fori_loop(0, n_s, slot, (tuple(X[i] for i in kept), tuple(E), T))
+    return tuple(_join(X0, kept, Xc)), E, T
 
 
 def slots(b_minus_a: int, every: int) -> int:
@@ -167,4 +193,6 @@ def _record(K, X, E, a, b, every, *, layout, M, window, n_s):
     def put(T, s, values):
         return lax.dynamic_update_index_in_dim(T, jnp.stack(values), s, axis=0)
 
-    return record_rows(layout, M, window, K, X, E, a, b, every, n_s, put, T)
+    X, E, T = record_rows(layout, M, window, K, tuple(stack_blocks(layout, X)), E, a, b,
+                          every, n_s, put, T)
+    return tuple(unstack_blocks(layout, X)), E, T
