@@ -64,10 +64,11 @@ def sampling_delay_ds(fundamental, predicted_off=0):
     return xr.Dataset(
         {"fundamental_error": (dims, fundamental), "tracking_error": (dims, 2 * fundamental),
          "switching_frequency": (dims, f_s[:, None] / (1 + delay[None, :])),
-         "verdict": (dims, verdict), "predicted_verdict": (dims, pred),
+         "verdict": (dims, verdict), "estimated_verdict": (dims, pred),
          "status": (dims, np.zeros(shape, np.int8)), "tracked": (dims, np.zeros(shape, bool)),
          "predicted_stable": (dims, np.ones(shape, bool)),
-         "predicted_margin": (dims, np.full(shape, 0.25))},
+         "predicted_margin": (dims, np.full(shape, 0.25)),
+         "predicted_margin_sampled": (dims, np.full(shape, 0.25))},
         coords={"f_s": f_s, "delay": delay})
 
 
@@ -98,7 +99,7 @@ def test_sampling_delay_claims_follow_their_criteria(tmp_path):
     claims = run_section(ctx, "Sampling rate and delay")
     assert [c.holds for c in claims] == [False, True, True]
     assert "85.0 %" in claims[0].measured
-    assert ctx.numbers["sampling_delay"]["verdicts"]["all"]["prediction_agrees"] == 0.85
+    assert ctx.numbers["sampling_delay"]["verdicts"]["all"]["estimate_agrees"] == 0.85
 
     # the error falls with the delay somewhere: not monotone, the scaling claim fails
     bad = good.copy()
@@ -232,7 +233,7 @@ def test_a_tiny_run_writes_every_file_and_computes_every_verdict(tmp_path):
         assert (tmp_path / "stores" / name).is_dir()
     on_disk = json.loads((tmp_path / "report_beyond.json").read_text())
     assert on_disk["size"] == "tiny" and on_disk["all_hold"] == rep["all_hold"]
-    assert len(on_disk["claims"]) == 31
+    assert len(on_disk["claims"]) == 35
     text = (tmp_path / "report_beyond.md").read_text()
     for c in on_disk["claims"]:
         assert isinstance(c["holds"], bool) and c["measured"] and c["criterion"]
