@@ -113,41 +113,47 @@ def _power(r, ops):
 
 
 #: The least-squares fit's running sums over the tracking window (DESIGN 5.3): the error
-#: e = v_C - z_1 regressed on [1, s, c], s, c = z / |z| the reference oscillator's own sine
-#: and cosine (exact at the samples).  Sums of the small error, not of the 177 V signal, so
-#: one float64 pass keeps its rounding floor near 1e-8 of the fundamental (z_1 lies in the
-#: basis: the residual is v_C's).  With the window's count, ten sums (``fit_z``: |z|, for
-#: V_1's amplitude); the ``*0`` rows keep the window's first sample, which :func:`fit`
-#: weighs so that the window spans exactly one reference period (:func:`first_weight`).
-FIT_SUMS = ("fit_s", "fit_c", "fit_ss", "fit_sc", "fit_cc", "fit_e", "fit_es", "fit_ec",
-            "fit_ee", "fit_z")
-FIT_ROWS = FIT_SUMS + ("fit_first", "fit_s0", "fit_c0", "fit_e0", "fit_z0")
+#: e = v_C - z_1 regressed on [1, z_1, z_2], the reference oscillator's own sine and cosine
+#: (exact at the samples; z = V_m [sin, cos], so the span of [1, z / |z|] without droop;
+#: under droop the amplitude V_m(t) of the reference the law tracks).  Sums of the small
+#: error, not of the 177 V signal, so one float64 pass keeps its rounding floor near 1e-8
+#: of the fundamental (z_1 lies in the basis: the residual is v_C's).  With the window's
+#: count, ten sums; no square root or division per sample.  The ``*_0`` rows keep the
+#: window's first sample, which :func:`fit` weighs so that the window spans exactly one
+#: reference period (:func:`first_weight`).
+FIT_SUMS = ("fit_z1", "fit_z2", "fit_z11", "fit_z12", "fit_z22", "fit_e", "fit_ez1",
+            "fit_ez2", "fit_ee")
+FIT_ROWS = FIT_SUMS + ("fit_first", "fit_z1_0", "fit_z2_0", "fit_e_0")
 
 
-def _fit_terms(s, c, e, amp):
+def _fit_terms(z1, z2, e):
     """What one sample adds to each of :data:`FIT_SUMS`, in their order."""
-    return (s, c, s * s, s * c, c * c, e, e * s, e * c, e * e, amp)
+    return (z1, z2, z1 * z1, z1 * z2, z2 * z2, e, e * z1, e * z2, e * e)
 
 
 def _fit_sums(r, ops):
-    SUMS = tuple(r[name] for name in FIT_SUMS)
-    FIRST, S0, C0, E0, Z0 = (r[name] for name in FIT_ROWS[len(FIT_SUMS):])
-    where, sqrt = ops.where, ops.sqrt
+    S1, S2, S3, S4, S5, S6, S7, S8, S9 = (r[name] for name in FIT_SUMS)
+    FIRST, Z10, Z20, E0 = (r[name] for name in FIT_ROWS[len(FIT_SUMS):])
+    where = ops.where
     terms_of = ops.compile(_fit_terms)
 
     def update(X, j, act, v, i, z1, z2, u, up):
-        amp = sqrt(z1 * z1 + z2 * z2)
-        s = z1 / amp
-        c = z2 / amp
         e = v - z1
-        terms = terms_of(s, c, e, amp)
-        for q in range(len(SUMS)):
-            X[SUMS[q], j] = where(act, X[SUMS[q], j] + terms[q], X[SUMS[q], j])
+        # straight-line code (a loop over the sums keeps numba's lane loop from vectorizing)
+        t1, t2, t3, t4, t5, t6, t7, t8, t9 = terms_of(z1, z2, e)
+        X[S1, j] = where(act, X[S1, j] + t1, X[S1, j])
+        X[S2, j] = where(act, X[S2, j] + t2, X[S2, j])
+        X[S3, j] = where(act, X[S3, j] + t3, X[S3, j])
+        X[S4, j] = where(act, X[S4, j] + t4, X[S4, j])
+        X[S5, j] = where(act, X[S5, j] + t5, X[S5, j])
+        X[S6, j] = where(act, X[S6, j] + t6, X[S6, j])
+        X[S7, j] = where(act, X[S7, j] + t7, X[S7, j])
+        X[S8, j] = where(act, X[S8, j] + t8, X[S8, j])
+        X[S9, j] = where(act, X[S9, j] + t9, X[S9, j])
         first = act & (X[FIRST, j] > 0.0)
-        X[S0, j] = where(first, s, X[S0, j])
-        X[C0, j] = where(first, c, X[C0, j])
+        X[Z10, j] = where(first, z1, X[Z10, j])
+        X[Z20, j] = where(first, z2, X[Z20, j])
         X[E0, j] = where(first, e, X[E0, j])
-        X[Z0, j] = where(first, amp, X[Z0, j])
         X[FIRST, j] = where(act, 0.0, X[FIRST, j])
 
     return update
@@ -157,8 +163,8 @@ def first_weight(n, n_exact):
     """The weight of a window's first sample so that its ``n`` samples (each standing for
     the interval dt after it) span ``n_exact`` samples, one reference period 2 pi f_s /
     omega: 1 + n_exact - n, in [0.5, 1.5] for n = round(n_exact).  Harmonics then leak into
-    the fit's basis only at O(dt^2) (a pure sine with 1 % of third harmonic: 1 % to 6e-6 at
-    50 kHz, 8e-9 at 1 MHz), where a window of round(n_exact) samples has O(dt)."""
+    the fit's basis only at O(dt^2) (a pure sine with 1 % of third harmonic: 1 % to 4e-6 at
+    50 kHz, 3e-9 at 1 MHz), where a window of round(n_exact) samples has O(dt)."""
     return 1.0 + np.asarray(n_exact, np.float64) - np.asarray(n, np.float64)
 
 
@@ -166,32 +172,37 @@ def fit(rows, n, n_exact=None):
     """The window's least-squares fit from :data:`FIT_ROWS` over ``n`` samples, the first
     weighted by :func:`first_weight` (``n_exact``; None: weight 1).
 
-    Returns ``(dc, a, b, residual, amplitude, weight)``: e ~ dc + a s + b c, the residual's
-    weighted energy (sum of squares, >= 0), the reference's mean amplitude |z| and the sum
-    of the weights (all ``(systems,)``).
+    Returns ``(dc, a, b, residual, amplitude, weight)``: e ~ dc + a s + b c with s, c the
+    reference's unit sine and cosine (a, b in volts), the residual's weighted energy (sum of
+    squares, >= 0), the reference's RMS amplitude |z| over the window and the sum of the
+    weights (all ``(systems,)``).
     """
     n = np.asarray(n, np.float64)
     w = np.zeros_like(n) if n_exact is None else first_weight(n, n_exact) - 1.0
-    first = rows["fit_s0"], rows["fit_c0"], rows["fit_e0"], rows["fit_z0"]
+    first = rows["fit_z1_0"], rows["fit_z2_0"], rows["fit_e_0"]
     S = {name: rows[name] + w * term
          for name, term in zip(FIT_SUMS, _fit_terms(*first), strict=True)}
     W = n + w
-    G = np.stack([np.stack([W, S["fit_s"], S["fit_c"]], -1),
-                  np.stack([S["fit_s"], S["fit_ss"], S["fit_sc"]], -1),
-                  np.stack([S["fit_c"], S["fit_sc"], S["fit_cc"]], -1)], -2)
-    r = np.stack([S["fit_e"], S["fit_es"], S["fit_ec"]], -1)
+    G = np.stack([np.stack([W, S["fit_z1"], S["fit_z2"]], -1),
+                  np.stack([S["fit_z1"], S["fit_z11"], S["fit_z12"]], -1),
+                  np.stack([S["fit_z2"], S["fit_z12"], S["fit_z22"]], -1)], -2)
+    r = np.stack([S["fit_e"], S["fit_ez1"], S["fit_ez2"]], -1)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        ok = np.all(np.isfinite(G), axis=(-2, -1)) & np.all(np.isfinite(r), axis=-1) & (n >= 3)
+        amplitude = np.sqrt((S["fit_z11"] + S["fit_z22"]) / W)
+        ok = (np.all(np.isfinite(G), axis=(-2, -1)) & np.all(np.isfinite(r), axis=-1)
+              & (n >= 3) & (amplitude > 0))
         # a window of samples that did not count (a system that never ran) has no fit:
-        # [1, s, c] over a period are orthogonal, det G = W^3 / 4 there
-        ok &= np.abs(np.linalg.det(np.where(ok[..., None, None], G, np.eye(3)))) > 1e-6 * W ** 3
+        # [1, z1, z2] over a period are orthogonal, det G = W^3 |z|^4 / 4 there
+        scale = np.where(ok, W * amplitude ** 2, 1.0)
+        det = np.linalg.det(np.where(ok[..., None, None], G, np.eye(3)))
+        ok &= np.abs(det) > 1e-6 * W * scale ** 2
         Gs = np.where(ok[..., None, None], G, np.eye(3))
         theta = np.linalg.solve(Gs, np.where(ok[..., None], r, 0.0)[..., None])[..., 0]
         theta = np.where(ok[..., None], theta, np.nan)
         # the residual's energy, sum e^2 - theta . r (>= 0 in exact arithmetic)
         residual = np.maximum(S["fit_ee"] - np.sum(theta * r, axis=-1), 0.0)
-        amplitude = S["fit_z"] / W
-    return theta[..., 0], theta[..., 1], theta[..., 2], residual, amplitude, W
+    return (theta[..., 0], theta[..., 1] * amplitude, theta[..., 2] * amplitude, residual,
+            amplitude, W)
 
 
 def whole_period(ctx, value):
@@ -267,7 +278,7 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "least-squares fit of DC and the fundamental leaves (harmonics, switching ripple "
            "at the samples) over the fundamental's RMS; no leakage floor whatever the "
            "window's length (DESIGN 5.3)", rows=FIT_ROWS,
-           init=(0.0,) * len(FIT_SUMS) + (1.0, 0.0, 0.0, 0.0, 0.0),
+           init=(0.0,) * len(FIT_SUMS) + (1.0, 0.0, 0.0, 0.0),
            window=True, update=_fit_sums, result=_thd),
     Metric("fundamental_error", "V", "|V_1 - V_m|: the distance of v_C's fundamental over "
            "the last reference period (amplitude and phase, as a phasor) from the "
