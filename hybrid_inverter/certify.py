@@ -40,6 +40,7 @@ __all__ = [
     "CertifyError",
     "CertificateResult",
     "LyapunovSDP",
+    "certify_centralised",
     "certify_P",
     "fixed_controller_range",
     "robust_common_P",
@@ -101,7 +102,7 @@ def plant_A(params, *, model: bool = False):
     """``R -> A(R)`` of the plant (or with ``model`` the controller's model) of one system,
     its other values fixed."""
     from . import plant
-    from .program import circuit_values
+    from .circuits import circuit_values
 
     d = _one(params)
     load = plant.LOADS[int(d["load"])]
@@ -185,11 +186,11 @@ class LyapunovSDP:
     def solve_params(self, params) -> CertificateResult:
         """Certify P of the controller's model of one system (any load type; parallel
         inverters: the centralised law's P of the whole circuit)."""
-        from . import parallel
+        from . import circuits
 
         d = _one(params)
-        if parallel.is_parallel(params.flat()):
-            A, P0, shown = parallel.centralised_model(params.flat())
+        if circuits.is_parallel(params.flat()):
+            A, P0, shown = circuits.centralised_model(params.flat())
             return self.solve_matrix(A, d["alpha"], P0, shown)
         if paper_circuit(params):
             return self.solve(d["R_hat"], d["L_hat"], d["C_hat"], d["alpha"])
@@ -528,10 +529,10 @@ def report(params, *, solver: str = DEFAULT_SOLVER, robust=(), largest_range: bo
             with ``plant_range`` (low, high) whether that range is inside, with ``empirical``
             (a 1-D sweep store over R) the tracked loads beside the certified ones.
     """
-    from . import parallel
+    from . import circuits
 
     d = _one(params)
-    if parallel.is_parallel(params.flat()) and (robust or largest_range
+    if circuits.is_parallel(params.flat()) and (robust or largest_range
                                                  or fixed_R_hat is not None):
         raise CertifyError("--robust, --largest-range and --fixed-controller certify one "
                            "inverter's P: not with n_inverters >= 2 or a line (without "
@@ -657,8 +658,8 @@ def certify_sweep(spec, out, *, solver: str = DEFAULT_SOLVER) -> dict[str, Any]:
 
 def _certify_into(store, spec, solver: str) -> dict[str, Any]:
     from . import plant, theory
+    from .circuits import circuit_values, model_is_plant, plant_margin
     from .params import HAT_OF, Params
-    from .program import circuit_values, model_is_plant, plant_margin
 
     model_names = (*HAT_OF, "alpha")
     p = spec.params().flat()
@@ -709,3 +710,14 @@ def _certify_into(store, spec, solver: str) -> dict[str, Any]:
             "n_P_certified": int(certified_P.sum()), "n_plant_certified": int(plant_ok.sum()),
             "n_certified_stable": int(stable.sum()),
             "max_relative_difference": float(np.nanmax(diff_u)) if len(diff_u) else math.nan}
+
+
+def certify_centralised(sol, alpha=1.0, **kw) -> CertificateResult:
+    """Certify the centralised law's P of parallel inverters with cvxpy (a
+    :class:`LyapunovSDP` on the N-inverter A of ``sol``, a
+    :class:`hybrid_inverter.circuits.Centralised`)."""
+    from .status import Status
+
+    P0 = sol.P if sol.status == Status.OK else None
+    return LyapunovSDP(**kw).solve_matrix(sol.A, alpha, P0,
+                                          {"n_inverters": int(sol.B.shape[1])})

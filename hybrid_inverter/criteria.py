@@ -12,31 +12,40 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["within_one_cell", "monotone", "loglog_slope", "divides_rate", "ratio_within",
-           "sufficient", "settles_at_offset", "inside", "matches_drop", "sign_switch"]
+           "sufficient", "settles_at_offset", "matches_drop", "sign_switch", "fewer_switchings",
+           "dominated", "all_below", "shares_as_predicted", "smaller_everywhere"]
+
+
+def _near(a, b) -> np.ndarray:
+    """Where ``b``'s class is ``a``'s at the point or at one of its grid neighbours (one
+    step along any axis; no wrap-around)."""
+    near = a == b
+    for axis in range(a.ndim):
+        for shift in (1, -1):
+            nb = np.roll(a, shift, axis=axis)
+            valid = np.ones(a.shape, bool)
+            edge = [slice(None)] * a.ndim
+            edge[axis] = 0 if shift == 1 else -1  # np.roll wraps around: not a neighbour
+            valid[tuple(edge)] = False
+            near |= valid & (nb == b)
+    return near
 
 
 def within_one_cell(simulated, estimated) -> dict:
     """Whether an estimated class map is right to within one grid cell of the simulated one.
 
-    A point where the estimate differs must have a grid neighbour (one step along any
-    axis) whose simulated class is the estimated one: a boundary drawn one cell off, which
-    no finer statement can resolve on this grid.  Points either side does not compute (-1)
-    are left out.  Returns ``holds`` (and some points compared), ``n`` compared,
-    ``agree`` (the fraction equal), ``off_boundary`` (the points wrong by more than a cell).
+    At a point where the estimate differs, a grid neighbour (one step along any axis) must
+    have the estimated class in the simulation, and one must have the simulated class in
+    the estimate: the two maps' boundaries lie at most one cell apart, which no finer
+    statement can resolve on this grid (an estimate of one class everywhere fails wherever
+    the simulation has a region of another).  Points either side does not compute (-1) are
+    left out.  Returns ``holds`` (and some points compared), ``n`` compared, ``agree`` (the
+    fraction equal), ``off_boundary`` (the points wrong by more than a cell).
     """
     sim = np.asarray(simulated)
     est = np.asarray(estimated)
     known = (sim >= 0) & (est >= 0)
-    near = sim == est  # the estimate is the point's own class or a neighbour's
-    for axis in range(sim.ndim):
-        for shift in (1, -1):
-            nb = np.roll(sim, shift, axis=axis)
-            valid = np.ones(sim.shape, bool)
-            edge = [slice(None)] * sim.ndim
-            edge[axis] = 0 if shift == 1 else -1  # np.roll wraps around: not a neighbour
-            valid[tuple(edge)] = False
-            near |= valid & (nb == est)
-    off = known & ~near
+    off = known & ~(_near(sim, est) & _near(est, sim))
     n = int(known.sum())
     return {"holds": bool(n > 0 and not off.any()), "n": n,
             "agree": float(np.mean(sim[known] == est[known])) if n else float("nan"),
@@ -81,7 +90,8 @@ def divides_rate(rate, m, kept, tol: float) -> dict:
         return {"holds": False, "worst": float("nan")}
     with np.errstate(invalid="ignore", divide="ignore"):
         off = np.abs(rate * m[None, :] / rate[:, one[:1]] - 1.0)
-    use = kept & kept[:, one[:1]] & np.isfinite(off)
+    # (m = 1 itself is 0 off by construction: only the dwells judge)
+    use = kept & kept[:, one[:1]] & np.isfinite(off) & (m != 1)[None, :]
     worst = float(off[use].max()) if use.any() else float("nan")
     return {"holds": bool(use.sum() >= 2 and worst <= tol), "worst": worst}
 
@@ -125,12 +135,6 @@ def settles_at_offset(error, offset, own, where, tol: float, minimum: int = 3) -
     return {"holds": holds, "n": n, "worst": worst}
 
 
-def inside(inner, outer) -> bool:
-    """Whether every point of ``inner`` is one of ``outer`` (and ``inner`` has one)."""
-    inner, outer = np.asarray(inner, bool), np.asarray(outer, bool)
-    return bool(inner.any() and not np.any(inner & ~outer))
-
-
 def matches_drop(error, drop, own, tol: float) -> dict:
     """Whether the load's voltage is off by a line's drop: |error - drop| <= (1 + ``tol``)
     ``own`` at every line (the drop and the law's own error ``own`` add as phasors)."""
@@ -145,15 +149,61 @@ def sign_switch(synchronised, k_p, L_line, L_crit: float, band: float) -> dict:
     """Whether the droop's sign that synchronises switches at ``L_crit``, to within
     ``band`` (a fraction of it): k_p < 0 synchronises at every line below
     (1 - band) L_crit and at none above (1 + band) L_crit, k_p > 0 the other way round
-    (``synchronised`` ``(k_p, L_line)``); the lines inside the band are not judged, but
-    the grid needs a line outside it on either side.  Returns ``holds``, ``below`` and
+    (``synchronised`` ``(k_p, L_line)``; k_p = 0 is neither).  The lines inside the band
+    are not judged, but the grid needs a judged line on either side within twice the band
+    (else it does not resolve the claim's precision).  Returns ``holds``, ``below`` and
     ``above`` (the nearest judged lines either side)."""
     sync = np.asarray(synchronised, bool)
     k_p, L = np.asarray(k_p, np.float64), np.asarray(L_line, np.float64)
     lo, hi = L < (1.0 - band) * L_crit, L > (1.0 + band) * L_crit
     judged = lo | hi
+    signed = k_p != 0
     expect = np.where(k_p[:, None] < 0, lo[None, :], hi[None, :])
-    return {"holds": bool(lo.any() and hi.any() and np.any(k_p < 0) and np.any(k_p > 0)
-                          and np.array_equal(sync[:, judged], expect[:, judged])),
-            "below": float(L[lo].max()) if lo.any() else float("nan"),
-            "above": float(L[hi].min()) if hi.any() else float("nan")}
+    below = float(L[lo].max()) if lo.any() else float("nan")
+    above = float(L[hi].min()) if hi.any() else float("nan")
+    resolved = (below >= (1.0 - 2 * band) * L_crit) and (above <= (1.0 + 2 * band) * L_crit)
+    return {"holds": bool(resolved and np.any(k_p < 0) and np.any(k_p > 0)
+                          and np.array_equal(sync[signed][:, judged],
+                                             expect[signed][:, judged])),
+            "below": below, "above": above}
+
+
+def fewer_switchings(front: list[dict], plain: dict, limit: float, factor: float) -> dict:
+    """Whether a point of a Pareto ``front`` (``rate``, ``error`` each) errs less than
+    ``limit`` at ``factor`` times fewer switchings than the ``plain`` law or more.  Returns
+    ``holds``, ``best`` (the least switching such point, or None) and its ``factor``."""
+    good = [p for p in front if p["error"] < limit]
+    best = min(good, key=lambda p: p["rate"]) if good else None
+    got = plain["rate"] / best["rate"] if best else float("nan")
+    return {"holds": bool(best is not None and got >= factor), "best": best, "factor": got}
+
+
+def dominated(front: list[dict], point: dict) -> list[dict]:
+    """The points of ``front`` that switch less and err less than ``point`` (none: it is
+    on the front)."""
+    return [p for p in front if p["rate"] < point["rate"] and p["error"] < point["error"]]
+
+
+def all_below(values, limit, ok=True) -> bool:
+    """Whether every one of ``values`` is finite, below ``limit`` and ``ok`` (some value at
+    all)."""
+    values = np.asarray(values, np.float64)
+    ok = np.broadcast_to(np.asarray(ok, bool), values.shape)
+    return bool(values.size and np.all(ok & np.isfinite(values) & (values < limit)))
+
+
+def shares_as_predicted(error, circulating, lost, where, error_max: float,
+                        circulating_max: float) -> bool:
+    """Whether parallel inverters share as their closed form says at every point ``where``
+    (some at all): sharing ``error`` below ``error_max``, ``circulating`` current below
+    ``circulating_max``, none ``lost``."""
+    where = np.asarray(where, bool)
+    return bool(where.any() and all_below(np.asarray(error)[where], error_max)
+                and all_below(np.asarray(circulating)[where], circulating_max)
+                and not np.any(np.asarray(lost)[where]))
+
+
+def smaller_everywhere(a, b) -> bool:
+    """Whether ``a`` is below ``b`` at every point (both finite; some point at all)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return bool(a.size and np.all(np.isfinite(a) & np.isfinite(b) & (a < b)))

@@ -52,14 +52,18 @@ engine; with xla to a few ulps, where XLA fuses multiply-adds differently).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
 
-from .metrics import Metric
-from .params import PER_INVERTER_DROOP, Params
+from . import circuits
+from .circuits import plant_margin
+from .layer import Layer, chain
+from .metrics import Metric, share_error
+from .params import PER_INVERTER_DROOP, ParameterError, Params
 from .status import Status
-from .step import END, K_WIN, N_STOP
+from .step import END, K_WIN, N_STOP, make_output_current
 
 __all__ = [
     "DELTA_MAX",
@@ -168,20 +172,12 @@ def views(layout, sfx: str = "") -> tuple[dict[str, int], dict[str, int]]:
 #: The helpers the numba kernel calls from compiled code: registered with numba when the
 #: numba engine makes its operations (:func:`register_jitable`), so that importing this
 #: module does not import numba (a rejected input answers without it).
-JITABLE: list = []
+JITABLE_ALL: list = []
 
 
 def _jitable(fn):
-    JITABLE.append(fn)
+    JITABLE_ALL.append(fn)
     return fn
-
-
-def register_jitable() -> None:
-    """Make :data:`JITABLE` callable from numba-compiled code (idempotent)."""
-    from numba.extending import register_jitable as register
-
-    while JITABLE:
-        register(JITABLE.pop())
 
 
 # series coefficients as products (a multiply is cheaper than a divide, and at 0 still exact)
@@ -308,11 +304,9 @@ def make_control(layout, ops, window: bool):
     all before the decision at kk.  With parallel inverters, each inverter's own layer in
     turn (its v_C and its measured output current).
     """
-    from .parallel import _chain
-
     channel = layout.parallel
-    return _chain([ops.compile(_make_control(*views(layout, sfx), ops, window, channel))
-                   for sfx in ("",) + layout.suffixes], ops.compile)
+    return chain([ops.compile(_make_control(*views(layout, sfx), ops, window, channel))
+                  for sfx in layout.all_suffixes], ops.compile, "K, X, E, j, kk")
 
 
 def _make_control(k: dict[str, int], x: dict[str, int], ops, window: bool, channel: bool):
@@ -419,11 +413,9 @@ def k_values_parallel(p: Params, counts: np.ndarray, layout, h2_0: np.ndarray
     """Every parallel inverter's :data:`OWN_K` (``h2_0`` ``(n, N)``: each law's h2 at
     omega*; ``counts`` inverters per system): its own droop settings and its share of
     1 / R, the first's too (they replace :func:`k_values`' there)."""
-    from . import parallel
-
     N = layout.inverters
-    s = parallel.shares(p, counts, N)
-    own = {name: parallel.values(p, name, N) for name in PER_INVERTER_DROOP}
+    s = circuits.shares(p, counts, N)
+    own = {name: circuits.values(p, name, N) for name in PER_INVERTER_DROOP}
     out = {}
     for q, sfx in enumerate(("",) + layout.suffixes):
         there = counts > q  # an inverter a system does not have: its law idles at omega*
@@ -553,12 +545,10 @@ def operating_point_parallel(params: Params, counts: np.ndarray, width: int
     losses are left out.  Returns ``omega_ss``, ``V_m_ss``, ``P_ss`` (the first's) and
     ``V_m_ss.q``, ``P_ss.q`` (NaN beyond a system's inverters or out of the droop's range).
     """
-    from . import parallel
-
     p = params
     there = np.arange(width) < counts[:, None]
-    s = parallel.shares(p, counts, width)
-    k_p, k_q, P_s, Q_s = (np.where(there, parallel.values(p, n, width), 0.0)
+    s = circuits.shares(p, counts, width)
+    k_p, k_q, P_s, Q_s = (np.where(there, circuits.values(p, n, width), 0.0)
                           for n in ("k_p", "k_q", "P_star", "Q_star"))
     V_star = np.asarray(p.reference.V_m)[:, None]
     V = V_star + k_q * Q_s
@@ -615,15 +605,13 @@ def sharing_error(metrics: dict[str, np.ndarray], counts: np.ndarray, width: int
     """:data:`SHARING_ERROR` from a run's flat ``power``, ``power.q``, ``P_ss``, ``P_ss.q``:
     the largest |f_q / f_ss,q - 1| of the inverters' shares f_q = P_q / sum_k P_k against
     the closed form's (NaN where any inverter's closed form or power is NaN)."""
-    from . import parallel
-
     sfx = [f".{q}" if q else "" for q in range(width)]
     there = np.arange(width)[:, None] < counts[None, :]
     P = np.where(there, np.stack([metrics["power" + s] for s in sfx]), 0.0)
     P_ss = np.where(there, np.stack([metrics["P_ss" + s] for s in sfx]), 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         shares = P_ss / P_ss.sum(axis=0)
-    return parallel.share_error(P, shares, there)
+    return share_error(P, shares, there)
 
 
 def settling_time(t, x, target, *, after: float = 0.0, band: float | None = None,
@@ -713,3 +701,170 @@ def measure_power(v, i, *, omega: float, f_s: float = 1e6, k_sogi: float = math.
     t = np.arange(1, np.shape(P)[0] + 1) * M * dt
     return {"t": t, "P": np.asarray(P), "Q": np.asarray(Q), "P_f": np.asarray(P_f),
             "Q_f": np.asarray(Q_f)}
+
+
+# -- the layer ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Droop(Layer):
+    """Grid-forming droop on top of the law (every inverter its own, on parallel ones)."""
+
+    name = "droop"
+
+    @classmethod
+    def of(cls, p):
+        return cls() if p.droop is not None else None
+
+    def jitables(self):
+        return tuple(JITABLE_ALL)
+
+    def k_rows(self, layout):
+        return k_rows(layout)
+
+    def x_rows(self, layout):
+        return x_rows(layout)
+
+    def window_rows(self, layout):
+        return {f"{r}{sfx}": v for sfx in layout.all_suffixes for r, v in WINDOW_ROWS.items()}
+
+    def trace_rows(self, layout):
+        return (("omega", "V_m", "P_f", "Q_f", "xv1", "xv2")
+                + tuple(f"{r}{sfx}" for sfx in layout.suffixes
+                        for r in ("omega", "V_m", "P_f", "Q_f")))
+
+    def needs_output_current(self, layout):
+        return layout.parallel  # each inverter's measured current (one inverter: v_C / R)
+
+    def check(self, b):
+        p = b.p
+        if np.any(np.asarray(p.plant.load) != 0):
+            raise ParameterError("load is out of range: the droop layer measures the power of "
+                                 "the R load only (load = R)")
+        if p.parallel is not None and np.any(
+                b.info["several"] & (np.asarray(p.parallel.coordination) == 1)):
+            raise ParameterError("coordination = centralised is out of range with the droop "
+                                 "layer: each inverter's droop moves its own reference, the "
+                                 "centralised law tracks one (coordination must be "
+                                 "decentralised)")
+
+    def excludes_estimate(self, p):
+        return np.ones(np.shape(p.run.f_s), bool)  # the estimate is for a fixed reference
+
+    def k_values(self, b):
+        lay, h = b.layout, b.info["h"]
+        K = k_values(b.p, b.K["cos"], b.K["sin"], h[:, 0, 1])
+        if lay.parallel:
+            K.update(k_values_parallel(b.p, b.info["counts"], lay, h[:, :, 1]))
+        return K
+
+    def x_values(self, b):
+        """The layer's start (every inverter's), which moves the reference's rows (z, the
+        rotation, each law's h2) to the law's first output; refuses ``start = reference``
+        where that is not the reference's steady state, and stops a system whose first
+        output is out of range."""
+        lay, K = b.layout, b.K
+        dx = x_values_all(K, lay)
+        on_ref = np.asarray(b.p.run.start) == 1
+        if np.any(on_ref):  # Pi z(0) is the steady state at omega*, V_m*: the droop's start
+            moved = np.zeros(b.n, bool)
+            for sfx in lay.all_suffixes:
+                moved |= ~np.isclose(dx[f"omega{sfx}"], K["omega_star"], rtol=1e-9, atol=0)
+                moved |= ~np.isclose(dx[f"V_m{sfx}"], K["V_star"], rtol=1e-9, atol=0)
+            if np.any(on_ref & moved):
+                raise ParameterError("start = reference is out of range with droop setpoints "
+                                     "that move the reference at once (P_star other than "
+                                     "V_m^2 / R, or k_q Q_star other than 0: its first "
+                                     "omega and V_m are not omega*, V_m*): start must be "
+                                     "given, or the setpoints the defaults")
+        out = dict(b.X)
+        out.update(dx)
+        b.stop = ~in_range_all(K, out, lay)
+        b.M = K["M"].astype(np.int64)
+        return dx
+
+    def control_period(self, b):
+        return b.M
+
+    def make_sample(self, layout, ops, window):
+        if not layout.parallel:  # the boxcar of v_C (its current is v_C / R)
+            acc = ops.compile(make_accumulate(layout.x, ops))
+            V = layout.x[f"x{layout.load_voltage_row}"]
+
+            def boxcar(K, X, E, j, kk):
+                acc(X, j, kk < E[END, j], X[V, j])
+
+            return boxcar
+        return _make_parallel_accumulate(layout, ops)
+
+    def make_after(self, layout, ops):
+        """Each parallel inverter's own reference oscillator advances by its rotation."""
+        if not layout.suffixes:
+            return None
+        where = ops.where
+        x = layout.x
+        RZ1, RZ2, RC, RS = (tuple(x[f"{r}{sfx}"] for sfx in layout.suffixes)
+                            for r in REFERENCE_X)
+        NREF = len(layout.suffixes)
+
+        def rotate(K, X, E, j, kk):
+            act = kk < E[END, j]
+            for q in range(NREF):
+                a1 = X[RZ1[q], j]
+                a2 = X[RZ2[q], j]
+                X[RZ1[q], j] = where(act, X[RC[q], j] * a1 + X[RS[q], j] * a2, a1)
+                X[RZ2[q], j] = where(act, X[RC[q], j] * a2 - X[RS[q], j] * a1, a2)
+
+        return rotate
+
+    def make_control(self, layout, ops, window):
+        return make_control(layout, ops, window)
+
+    def finish_state(self, f):
+        lay, p = f.layout, f.p
+        counts = f.prog.info["n_inverters"]
+        dt = 1.0 / np.asarray(p.run.f_s)
+        raw = finish(f.rows, f.prog.E[N_STOP], f.prog.n_end, dt)
+        f.status = np.where(raw.pop("fault") & (f.status == Status.OK), Status.DROOP,
+                            f.status)
+        if lay.parallel:  # every inverter's; no theorem covers the decentralised law
+            raw.update(finish_parallel(f.rows, lay, counts, f.prog.E[N_STOP], f.prog.n_end,
+                                       dt))
+            f.extra.update(droop_metrics(raw, f.status, p, lay, counts))
+        else:
+            f.extra.update(droop_metrics(raw, f.status, p))
+            f.ctx["margin"], f.ctx["theory_status"] = plant_margin(
+                p, f.extra["V_m_ss"], f.extra["omega_ss"])
+        f.ctx["V_m"] = f.extra["V_m_final"]  # the verdicts read the droop's amplitude
+
+    def finalize(self, f, out):
+        from .verdict import kept_tracking
+
+        settled = out.pop("droop_settled")  # a droop that lost v_C never settled (and
+        if "verdict" in out:                # without the verdict nothing says it did not)
+            out["droop_settled"] = settled & kept_tracking(out["verdict"]).reshape(
+                settled.shape)
+        if f.layout.parallel and "power" in out:
+            out[SHARING_ERROR.name] = sharing_error(out, f.prog.info["n_inverters"],
+                                                    f.layout.inverters)
+
+
+def _make_parallel_accumulate(layout, ops):
+    """``acc(K, X, E, j, kk)``: sample kk's v_C and output current of each inverter join
+    its droop layer's boxcar sums (rows ``acc``, ``acc_i``, with the inverter's suffix)."""
+    x = layout.x
+    where = ops.where
+    NQ = layout.inverters
+    sfx = layout.all_suffixes
+    V = tuple(x[f"x{layout.voltage_row(q)}"] for q in range(NQ))
+    ACC = tuple(x[f"acc{s}"] for s in sfx)
+    ACCI = tuple(x[f"acc_i{s}"] for s in sfx)
+    out_current = make_output_current(layout, ops)
+
+    def acc(K, X, E, j, kk):
+        act = kk < E[END, j]
+        for q in range(NQ):
+            X[ACC[q], j] = where(act, X[ACC[q], j] + X[V[q], j], X[ACC[q], j])
+            X[ACCI[q], j] = where(act, X[ACCI[q], j] + out_current(K, X, j, q),
+                                  X[ACCI[q], j])
+
+    return acc

@@ -44,12 +44,17 @@ by about sqrt(2 / n) (16,667 samples per 60 Hz period at 1 MHz: 1.1 %).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from . import noise as noise_mod
+from .layer import Layer
 from .metrics import Metric
+from .params import ParameterError
 
 __all__ = ["X_ROWS", "RESIDUAL_MAX", "METRICS", "METRIC_NAMES", "make_accumulate", "fit",
-           "admittance", "residual", "window_samples", "reset"]
+           "admittance", "residual", "window_samples", "reset", "Estimator"]
 
 #: The accumulated sums of the current window.
 X_ROWS = ("est_vz1", "est_vz2", "est_iz1", "est_iz2", "est_z11", "est_z12", "est_z22",
@@ -74,8 +79,6 @@ METRIC_NAMES = tuple(METRICS)
 def make_accumulate(x: dict[str, int], ops, noise: bool):
     """``accumulate(X, j, act, v, i, z1, z2)``: this sample's measurement into the sums
     (v, i the true state; the noise rows of :mod:`hybrid_inverter.noise` added if on)."""
-    from . import noise as noise_mod
-
     VZ1, VZ2, IZ1, IZ2, Z11, Z12, Z22, VV = (x[r] for r in X_ROWS)
     NV, NI = (x[r] for r in noise_mod.X_ROWS) if noise else (-1, -1)
     where = ops.where
@@ -162,3 +165,47 @@ def fit(load: str, Y: np.ndarray, omega, L_o_hat) -> dict[str, np.ndarray]:
             C_o = (Y.imag + 1.0 / (omega * np.asarray(L_o_hat))) / omega
             return {"R": R, "C_o": np.where((C_o > 0) & np.isfinite(C_o), C_o, np.nan)}
         return {"R": R}
+
+
+@dataclass(frozen=True)
+class Estimator(Layer):
+    """The online load estimator's sums, accumulated at every sample (the model's update
+    between spans is :mod:`hybrid_inverter.run`'s)."""
+
+    name = "estimator"
+
+    @classmethod
+    def of(cls, p):
+        return cls() if np.any(np.asarray(p.controller.estimator) == 1) else None
+
+    def x_rows(self, layout):
+        return X_ROWS
+
+    def excludes_estimate(self, p):
+        return np.asarray(p.controller.estimator) == 1
+
+    def check(self, b):
+        p = b.p
+        if b.layout.layer("droop") is not None:
+            raise ParameterError("estimator = on is out of range with the droop layer: the "
+                                 "estimator fits the load at a fixed reference frequency "
+                                 "(estimator = off)")
+        if np.any(b.info["several"] & (np.asarray(p.controller.estimator) == 1)):
+            raise ParameterError("estimator = on is out of range with n_inverters >= 2 or a "
+                                 "line: estimator must be off")
+
+    def x_values(self, b):
+        return {r: np.zeros(b.n) for r in X_ROWS}
+
+    def make_sample(self, layout, ops, window):
+        from .step import END
+
+        x = layout.x
+        noise = all(r in x for r in noise_mod.X_ROWS)  # the law's measurement, if noisy
+        accumulate = ops.compile(make_accumulate(x, ops, noise))
+        V, I, Z1, Z2 = (x[f"x{layout.load_voltage_row}"], x["x1"], x["z1"], x["z2"])
+
+        def sums(K, X, E, j, kk):
+            accumulate(X, j, kk < E[END, j], X[V, j], X[I, j], X[Z1, j], X[Z2, j])
+
+        return sums

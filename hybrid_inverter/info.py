@@ -32,7 +32,7 @@ def _numba_cache() -> dict[str, Any]:
     from .engines import numba_cpu
 
     out: dict[str, Any] = {"available": numba_cpu.available(),
-                           "source_key": numba_cpu.SOURCE_KEY, "dir": None,
+                           "source_key": numba_cpu.core_key(), "dir": None,
                            "writable": False, "kernels": 0, "stale_kernels": 0}
     if not out["available"]:
         return out
@@ -41,8 +41,9 @@ def _numba_cache() -> dict[str, Any]:
         return out
     files = [f for f in os.listdir(path) if f.startswith("numba_cpu.run_")] \
         if os.path.isdir(path) else []
-    current = {f.split(".py")[0] for f in files if numba_cpu.SOURCE_KEY in f}
-    stale = {f.split(".py")[0] for f in files if numba_cpu.SOURCE_KEY not in f}
+    key = numba_cpu.core_key()  # (a kernel's name ends in it and its layers' key)
+    current = {f.split(".py")[0] for f in files if key in f}
+    stale = {f.split(".py")[0] for f in files if key not in f}
     out.update(dir=str(path), writable=True, kernels=len(current), stale_kernels=len(stale))
     return out
 

@@ -24,8 +24,8 @@ import numpy as np
 
 from .status import Status
 
-__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "metric", "fit", "first_weight", "FIT_ROWS",
-           "FIT_SUMS"]
+__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "loop", "metric", "fit", "first_weight",
+           "FIT_ROWS", "FIT_SUMS", "OUTPUT_METRICS", "share_error"]
 
 
 @dataclass(frozen=True)
@@ -231,6 +231,15 @@ def _fundamental(rows, ctx):
     return whole_period(ctx, np.hypot(a, b))
 
 
+def share_error(P: np.ndarray, s: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """The largest |P_q / (s_q sum_k P_k) - 1| over the inverters ``present`` (axis 0:
+    the inverters; ``P`` their powers, ``s`` their intended shares of the total, 0 for an
+    inverter a system does not have)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = np.abs(P / (s * P.sum(axis=0)) - 1.0)
+    return np.max(np.where(present, err, 0.0), axis=0)
+
+
 def _dc(rows, ctx):
     dc, _, _, _, _, _ = fit(rows, ctx["n_win"], ctx["n_exact"])
     return whole_period(ctx, dc)
@@ -343,10 +352,21 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            needs=("tracking_error", "previous_error", "thd"), result=_verdict),
 )}
 
+#: The metrics that read the inverter's output current instead of its i_L: ``power`` is
+#: what it delivers past its own capacitor (mean v_C i_o over the last reference period;
+#: v_C i_L would add the capacitor's energy change over a window that is not exactly a
+#: period of the droop's frequency).
+OUTPUT_METRICS = ("power",)
+
 #: The metrics with loop rows (what an engine can be asked to compute).
 LOOP = tuple(name for name, m in REGISTRY.items() if m.update is not None)
 #: What a run computes unless told otherwise.
 DEFAULT = LOOP
+
+
+def loop() -> tuple[str, ...]:
+    """The metrics with loop rows now registered (:data:`LOOP` plus any added since)."""
+    return tuple(name for name, m in REGISTRY.items() if m.update is not None)
 
 
 def metric(name: str) -> Metric:

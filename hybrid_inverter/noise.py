@@ -19,10 +19,14 @@ so engines agree on the noise to rounding, not bit for bit.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["X_ROWS", "K_ROWS", "make_draw", "make_normals", "splitmix64", "normals"]
+from .layer import Layer
+from .params import ParameterError
+
+__all__ = ["X_ROWS", "K_ROWS", "make_draw", "make_normals", "splitmix64", "normals", "Noise"]
 
 #: State rows: the noise added to this sample's measurements of v_C and i_L.
 X_ROWS = ("noise_v_k", "noise_i_k")
@@ -94,3 +98,57 @@ def make_draw(k: dict[str, int], x: dict[str, int], ops):
         X[NI, j] = K[SI, j] * n2
 
     return draw
+
+
+@dataclass(frozen=True)
+class Noise(Layer):
+    """Measurement noise on the law's samples of v_C and i_L (the first inverter's only;
+    several inverters or lines are refused)."""
+
+    name = "noise"
+
+    @classmethod
+    def of(cls, p):
+        on = np.any(np.asarray(p.law.noise_v) > 0) or np.any(np.asarray(p.law.noise_i) > 0)
+        return cls() if on else None
+
+    def excludes_estimate(self, p):
+        return (np.asarray(p.law.noise_v) > 0) | (np.asarray(p.law.noise_i) > 0)
+
+    def k_rows(self, layout):
+        return K_ROWS
+
+    def x_rows(self, layout):
+        return X_ROWS
+
+    def check(self, b):
+        law = b.p.law
+        noisy = (np.asarray(law.noise_v) > 0) | (np.asarray(law.noise_i) > 0)
+        if np.any(b.info["several"] & noisy):
+            raise ParameterError("noise_v, noise_i are out of range with n_inverters >= 2 or "
+                                 "a line: they must be 0")
+
+    def k_values(self, b):
+        return {name: np.asarray(getattr(b.p.law, name), np.float64) for name in K_ROWS}
+
+    def x_values(self, b):
+        return {r: np.zeros(b.n) for r in X_ROWS}
+
+    def make_measure(self, layout, ops):
+        draw = ops.compile(make_draw(layout.k, layout.x, ops))
+
+        def measure(K, X, E, j, kk):
+            draw(K, X, j, kk)
+
+        return measure
+
+    def make_measure_term(self, layout, ops, sfx):
+        if sfx:  # the first inverter's measurement only
+            return None
+        G0, G1 = layout.k["g0"], layout.k["g1"]
+        NV, NI = (layout.x[r] for r in X_ROWS)
+
+        def term(K, X, j):  # the law's g on the measured v_C and i_L
+            return K[G0, j] * X[NV, j] + K[G1, j] * X[NI, j]
+
+        return term

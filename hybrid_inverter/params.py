@@ -170,7 +170,9 @@ PARAMETERS: dict[str, ParamInfo] = {
                   choices=("given", "reference")),
         # sampled law variants (hybrid_inverter.law), all off by default
         ParamInfo("delay", "law", 0.0, "samples", "control delay: u acts on the measurement "
-                  "of this many samples ago", 0.0, strict=False, integer=True),
+                  "of this many samples ago (a ring of that many slots per system; fewer "
+                  "than the run's samples)", 0.0, strict=False, integer=True,
+                  maximum=65536.0),
         ParamInfo("dwell", "law", 1.0, "samples", "minimum dwell: samples between two "
                   "switchings (1: off)", 1.0, strict=False, integer=True),
         ParamInfo("hysteresis", "law", 0.0, "A", "hysteresis band of the switching function, "
@@ -821,6 +823,11 @@ class Params:
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
                                  i_L0=pick("i_L0"), i_o0=pick("i_o0"), start=pick("start"))
         _check_samples_per_period(run, reference)
+        long = np.asarray(law.delay) >= run.n_steps
+        _raise_at(long, lambda i: (
+            f"delay = {_at(law.delay, long.shape, i):g} is out of range: the run has "
+            f"{_at(run.n_steps, long.shape, i):g} samples (t_end f_s), so the law would act "
+            "on sigma_0 throughout: delay must be fewer samples than the run's"))
         droop = None
         parallel_on = any(name in given for name in PARALLEL_PARAMETERS)
         power_share = _power_shares(given, pick, reference, plant) if parallel_on else None

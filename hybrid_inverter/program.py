@@ -1,10 +1,12 @@
-"""A program: plant + law + reference + metrics (+ the droop layer) as an engine executes it.
+"""A program: plant + law + reference + metrics + layers, as an engine executes it.
 
 :func:`build` turns validated parameters into the rows of :mod:`hybrid_inverter.step`
 (``K``, ``X``, ``E``), solving the theory for the controller's model on the way
-(:mod:`hybrid_inverter.theory`); :func:`finish` turns the rows after the last sample into
-the metrics of :mod:`hybrid_inverter.metrics`.  Engines (:mod:`hybrid_inverter.engines`)
-only advance the rows.
+(:mod:`hybrid_inverter.theory`), then asks each layer of the layout
+(:class:`hybrid_inverter.layer.Layer`, :data:`hybrid_inverter.layers.LAYERS`) for its rows;
+:func:`finish` turns the rows after the last sample into the metrics of
+:mod:`hybrid_inverter.metrics` and the layers' results.  It names no layer: it iterates
+over the layout's.  Engines (:mod:`hybrid_inverter.engines`) only advance the rows.
 
 Systems of a batch may have different load types: the program carries the largest n, and
 a smaller plant's extra states have zero rows and columns in A_d, B_d and g (they stay 0).
@@ -21,18 +23,17 @@ from typing import Any
 
 import numpy as np
 
-from . import droop as droop_mod
-from . import estimator as estimator_mod
+from . import circuits, theory
 from . import law as law_mod
 from . import metrics as metrics_mod
-from . import noise as noise_mod
-from . import parallel as parallel_mod
 from . import plant as plant_mod
-from . import theory
-from . import verdict as verdict_mod
-from .params import MODEL_NAME, ParameterError, Params, map_leaves
+from . import step as step_mod
+from .circuits import circuit_values, model_is_plant, plant_margin
+from .layer import Build, Finish
+from .layers import LAYERS
+from .params import ParameterError, Params, map_leaves
 from .status import Status
-from .step import E_ROWS, END, K_PREV, K_WIN, N_STOP, NUMPY_OPS, Layout, Rows
+from .step import E_ROWS, END, K_PREV, K_WIN, NUMPY_OPS, Layout, Rows
 
 __all__ = ["Program", "layout_of", "build", "redesign", "period_samples", "period_exact",
            "window_start", "finish", "window_rows", "refuse_uncontrolled", "circuit_values",
@@ -50,7 +51,8 @@ class Program:
         K, X, E: ``(len(layout.k_rows), n)``, ``(len(layout.x_rows), n)`` float64 and
             ``(3, n)`` int64 (see :data:`hybrid_inverter.step.E_ROWS`).
         n_end: each system's last sample N.
-        M: each system's droop period in samples (1 without droop).
+        M: each system's control period in samples (1 without a layer that has a control
+            hook).
         info: per-system values for the results (theory, the i_L row of Pi, ...).
     """
 
@@ -79,17 +81,16 @@ class Program:
 
 
 def layout_of(params: Params, metrics=None) -> Layout:
-    """The layout a batch needs (the largest plant, the variants in use, droop or not)."""
+    """The layout a batch needs: the largest plant, its inverters and lines, the metrics
+    and the layers of :data:`hybrid_inverter.layers.LAYERS` its systems use."""
     p = params.flat()
     n = max(load.n for load, _ in plant_mod.groups(p.plant.load))
-    inverters = int(parallel_mod.counts(p).max())
-    lines = bool(np.any(parallel_mod.has_lines(p)))
+    inverters = int(circuits.counts(p).max())
+    lines = bool(np.any(circuits.has_lines(p)))
+    layers = tuple(layer for kind in LAYERS if (layer := kind.of(p)) is not None)
     return Layout(n=n + inverters - 1 + (2 * inverters if lines else 0),
-                  variants=law_mod.variants_of(p.law),
                   metrics=tuple(metrics) if metrics is not None else metrics_mod.DEFAULT,
-                  droop=p.droop is not None,
-                  estimator=bool(np.any(np.asarray(p.controller.estimator) == 1)),
-                  inverters=inverters, lines=lines)
+                  inverters=inverters, lines=lines, layers=layers)
 
 
 def _discretize(A, B, f_s, omega):
@@ -99,28 +100,12 @@ def _discretize(A, B, f_s, omega):
     return discretize.zoh(A, B, dt), discretize.rotation(omega, dt)
 
 
-def circuit_values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
-    """The circuit values (:data:`hybrid_inverter.plant.VALUES`) of systems ``idx`` of flat
-    parameters: the plant's, or with ``hat`` the controller's model (R_hat for R, ...)."""
-    pl, ctl = p.plant, p.controller
-    out = {}
-    for name in plant_mod.VALUES:
-        src = getattr(ctl, MODEL_NAME[name]) if hat and name in MODEL_NAME else getattr(pl, name)
-        out[name] = np.asarray(src)[idx]
-    return out
-
-
-def model_is_plant(p: Params) -> np.ndarray:
-    """Per system of flat parameters: whether every value of the controller's model is the
-    plant's (R_hat = R, L_hat = L, ...)."""
-    same = np.ones(np.shape(p.run.f_s), bool)
-    for name, hat in MODEL_NAME.items():
-        same &= np.asarray(getattr(p.controller, hat)) == np.asarray(getattr(p.plant, name))
-    return same
-
-
 def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Program:
     """The program of a batch (flattened), ready for an engine.
+
+    The core's rows (the plant, each inverter's law, the reference, the metrics), then each
+    layer's (:class:`hybrid_inverter.layer.Layer`: its checks, rows and values), then each
+    law's start from its sigma_0.
 
     Args:
         params: validated parameters (any batch shape; flattened here).
@@ -136,22 +121,25 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         raise ValueError("the layout does not cover this batch")
     p = params.flat()
     n = int(np.size(p.run.f_s))
-    if layout.droop and np.any(np.asarray(p.plant.load) != 0):
-        raise ParameterError("load is out of range: the droop layer measures the power of the "
-                             "R load only (load = R)")
-    if layout.droop and layout.estimator:
-        raise ParameterError("estimator = on is out of range with the droop layer: the "
-                             "estimator fits the load at a fixed reference frequency "
-                             "(estimator = off)")
     ns = layout.n
     NQ = layout.inverters
-    counts = parallel_mod.counts(p)
-    lines = parallel_mod.has_lines(p)
+    counts = circuits.counts(p)
+    lines = circuits.has_lines(p)
+    several = (counts > 1) | lines
+    b = Build(p=p, n=n, layout=layout, K={}, X={},
+              info={"counts": counts, "lines": lines, "several": several})
+    for layer in layout.layers:
+        layer.check(b)
     if layout.parallel:
-        _refuse_with_parallel(p, (counts > 1) | lines, layout)
+        _refuse_with_parallel(p, several)
     if layout.lines:
-        parallel_mod.check_lines(p)
+        circuits.check_lines(p)
     V_m = np.asarray(p.reference.V_m)
+    uncovered = np.zeros(n, bool)  # where a layer leaves the sampled-data estimate
+    for layer in layout.layers:
+        ex = layer.excludes_estimate(p)
+        if ex is not None:
+            uncovered |= np.broadcast_to(ex, (n,))
     f = _Fill.empty(n, layout)
     for load, idx in plant_mod.groups(p.plant.load):
         for N in np.unique(counts[idx]):
@@ -160,26 +148,27 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
                 if at.size and (N > 1 or line):
                     _build_parallel(p, load, int(N), line, at, layout, f)
                 elif at.size:
-                    _build_one(p, load, at, layout, f)
+                    _build_one(p, load, at, layout, f, uncovered)
     f.apply_mirrors()
     Ad, Bd, g, h, cos, sin = f.Ad, f.Bd, f.g, f.h, f.cos, f.sin
     theory_status, model_status = f.theory_status, f.model_status
-    K: dict[str, np.ndarray] = {}
+    K = b.K
     for r in range(ns):
         K[f"Bd{r}"] = Bd[:, r, 0]
         for c in range(ns):
             K[f"Ad{r}_{c}"] = Ad[:, r, c]
-    K.update(law_mod.k_values(layout.variants, p.law, g[:, 0], h[:, 0]))
-    for q, sfx in enumerate(layout.suffixes, start=1):
-        K.update({f"Bd{r}{sfx}": Bd[:, r, q] for r in range(ns)})
-        K.update(law_mod.k_values(layout.variants, p.law, g[:, q], h[:, q], sfx,
-                                  layout.current_row(q)))
-    if layout.parallel:
-        K.update(parallel_mod.k_values(p, counts, layout, f.A0))
-    elif layout.output_k_rows:  # the output current i_L - C v_C' (window metrics)
-        K["C0"] = np.asarray(p.plant.C, np.float64)
-        K.update({f"dv{r}": f.A0[:, r] for r in range(ns)})
-    X: dict[str, np.ndarray] = {f"x{r}": np.zeros(n) for r in range(ns)}
+    for q, sfx in enumerate(layout.all_suffixes):
+        if q:
+            K.update({f"Bd{r}{sfx}": Bd[:, r, q] for r in range(ns)})
+        K.update(law_mod.k_values(g[:, q], h[:, q], sfx))
+    if layout.output_current:  # each inverter's C, and v_C' (the continuous A's first row)
+        C = circuits.present(p, "C", counts, NQ)
+        K.update({f"C{q}": C[:, q] for q in range(NQ)})
+        if not layout.lines:
+            K.update({f"dv{r}": f.A0[:, r] for r in range(ns)})
+    K["cos"], K["sin"] = cos, sin  # (not rows: what a layer's values start from)
+    X = b.X
+    X.update({f"x{r}": np.zeros(n) for r in range(ns)})
     X["x0"] = np.array(p.run.v_C0, np.float64)
     X["x1"] = np.array(p.run.i_L0, np.float64)
     if layout.n_load > 2:  # the load's inductor current, where the load type has one
@@ -201,56 +190,43 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             X[f"x{r}"] = np.where(on_ref, f.pi[:, r, 1] * V_m, X[f"x{r}"])
     if layout.lines:
         f.mirror_initial(X)
-    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "h2": h[:, 0, 1]})
+    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin})
+    for q, sfx in enumerate(layout.all_suffixes):  # (u_prev set from sigma_0 below)
+        X.update({f"h2{sfx}": h[:, q, 1], f"u_prev{sfx}": np.zeros(n)})
+    X.update({f"u.{q}": np.zeros(n) for q in range(1, NQ)})
+    if layout.output_current and not layout.lines:
+        X[step_mod.VDOT] = np.zeros(n)
     for name in layout.metrics:
         met = metrics_mod.REGISTRY[name]
         X.update({r: np.full(n, v) for r, v in zip(met.rows, met.init, strict=True)})
+    b.info.update(g=g, h=h, A0=f.A0)
+    moved: dict[str, np.ndarray] = {}  # the core's rows a layer moved (droop's reference)
+    for layer in layout.layers:
+        K.update(layer.k_values(b))
+        values = layer.x_values(b)
+        moved.update({r: v for r, v in values.items() if r in X})
+        X.update(values)
+    del K["cos"], K["sin"]
     n_end = np.asarray(p.run.n_steps, np.int64)
     n_stop = np.full(n, INT64_MAX, np.int64)
+    if b.stop is not None:
+        n_stop = np.where(b.stop, 0, n_stop)
     M = np.ones(n, np.int64)
-    # the law's rows start from sigma_0 (with the droop's reference, where it is on)
-    X.update({"u_prev": np.zeros(n)})
-    X.update({r: np.zeros(n) for r in law_mod.ring_rows(layout.variants)})
-    if layout.variants.dwell:
-        X["k_last"] = np.zeros(n)
-    if layout.variants.noise:
-        X.update({r: np.zeros(n) for r in noise_mod.X_ROWS})
-    if layout.estimator:
-        X.update({r: np.zeros(n) for r in estimator_mod.X_ROWS})
-    for q, sfx in enumerate(layout.suffixes, start=1):  # the rest set from sigma_0 below
-        X.update({r: np.zeros(n) for r in law_mod.x_rows(layout.variants, sfx)})
-        X[f"h2{sfx}"] = h[:, q, 1]
-    if layout.parallel:
-        X.update(parallel_mod.x_values(layout, n))
-    dx: dict[str, np.ndarray] = {}
-    if layout.droop:  # (every parallel inverter's layer and reference)
-        K.update(droop_mod.k_values(p, cos, sin, h[:, 0, 1]))
-        if layout.parallel:
-            K.update(droop_mod.k_values_parallel(p, counts, layout, h[:, :, 1]))
-        dx = droop_mod.x_values_all(K, layout)
-        X.update(dx)
-        if np.any(on_ref):  # Pi z(0) is the steady state at omega*, V_m*: the droop's start
-            moved = np.zeros(n, bool)
-            for sfx in ("",) + layout.suffixes:
-                moved |= ~np.isclose(dx[f"omega{sfx}"], K["omega_star"], rtol=1e-9, atol=0)
-                moved |= ~np.isclose(dx[f"V_m{sfx}"], K["V_star"], rtol=1e-9, atol=0)
-            if np.any(on_ref & moved):
-                raise ParameterError("start = reference is out of range with droop setpoints "
-                                     "that move the reference at once (P_star other than "
-                                     "V_m^2 / R, or k_q Q_star other than 0: its first "
-                                     "omega and V_m are not omega*, V_m*): start must be "
-                                     "given, or the setpoints the defaults")
-        n_stop = np.where(droop_mod.in_range_all(K, X, layout), n_stop, 0)
-        M = K["M"].astype(np.int64)
+    for layer in layout.layers:
+        period = layer.control_period(b)
+        if period is not None:
+            M = np.asarray(period, np.int64)
     Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])
     Xrows = np.stack([np.asarray(X[name], np.float64) for name in layout.x_rows])
-    for q, sfx in enumerate(("",) + layout.suffixes):
-        sigma_of, _ = law_mod.make_decide(layout.k, layout.x, ns, layout.variants, NUMPY_OPS,
-                                          sfx)
+    for q, sfx in enumerate(layout.all_suffixes):  # each law starts from its sigma_0
+        sigma_of, _ = step_mod.make_decide(layout, NUMPY_OPS, sfx)
         with np.errstate(invalid="ignore"):
             sigma0 = sigma_of(Rows(Krows), Rows(Xrows), None)
-        for name, value in law_mod.x_values(layout.variants, h[:, q], sigma0, sfx).items():
-            Xrows[layout.x[name]] = dx.get(name, value)  # (h2 at the droop's omega)
+        start = law_mod.x_values(h[:, q], sigma0, sfx)
+        for layer in layout.layers:
+            start.update(layer.start(b, q, sfx, sigma0))
+        for name, value in start.items():
+            Xrows[layout.x[name]] = moved.get(name, value)  # (h2 at the droop's omega)
     ok = model_status == Status.OK
     end = np.where(ok, np.minimum(n_end, n_stop), 0)
     k_win, k_prev = window_start(p, previous=True)
@@ -329,7 +305,7 @@ class _Fill:
             self.mirror(idx, layout.line_row(q), i_out[:, q])
 
 
-def _build_one(p, load, idx, layout, f: _Fill) -> None:
+def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
     """Fill the rows of systems ``idx`` (one half-bridge, load type ``load``)."""
     m = load.n
     omega = np.asarray(p.reference.omega)
@@ -351,14 +327,11 @@ def _build_one(p, load, idx, layout, f: _Fill) -> None:
                                      V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
     law = p.law
     tau = (np.asarray(law.delay, np.float64)[idx] + 1.0) / np.asarray(p.run.f_s)[idx]
-    covered = ((np.asarray(law.dwell)[idx] <= 1) & (np.asarray(law.hysteresis)[idx] == 0)
-               & (np.asarray(law.noise_v)[idx] == 0) & (np.asarray(law.noise_i)[idx] == 0)
-               & (np.asarray(p.controller.estimator)[idx] == 0)
-               & same & (model.status == Status.OK) & (not layout.droop))
-    # the prediction covers the delay, not dwell, hysteresis, noise, droop, an estimated
-    # model or a model that is not the plant; where the needed input exceeds the
-    # bridge's (V_m ||Gamma_d|| > 1) it is clipped near its peaks, and the fundamental
-    # it loses adds
+    covered = ~uncovered[idx] & same & (model.status == Status.OK)
+    # the estimate covers the delay (its tau), not a layer that says otherwise (dwell,
+    # hysteresis, noise, droop, an estimated model) nor a model that is not the plant;
+    # where the needed input exceeds the bridge's (V_m ||Gamma_d|| > 1) it is clipped near
+    # its peaks, and the fundamental it loses adds
     f.error_sampled[idx] = np.where(
         covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
         + V_m[idx] * theory.clipping_loss(f.margin_sampled[idx]), np.nan)
@@ -395,7 +368,7 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
     from . import discretize
 
     sub = map_leaves(lambda v: np.asarray(v)[idx], p)
-    d = parallel_mod.design(sub, load, N, lines)
+    d = circuits.design(sub, load, N, lines)
     circ = d.circuit
     dt = 1.0 / np.asarray(sub.run.f_s)
     pos = _native_positions(layout, circ.rows, N, lines, circ.A.shape[-1])
@@ -429,21 +402,9 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
             f.mirror(idx, layout.load_voltage_row, in_layout(circ.v_load))
 
 
-def _refuse_with_parallel(p: Params, several: np.ndarray, layout: Layout) -> None:
+def _refuse_with_parallel(p: Params, several: np.ndarray) -> None:
     """One-line errors for what parallel inverters (``several``: n_inverters >= 2 or a
-    line impedance) do not run with (yet)."""
-    if layout.droop and np.any(several & (np.asarray(p.parallel.coordination) == 1)):
-        raise ParameterError("coordination = centralised is out of range with the droop "
-                             "layer: each inverter's droop moves its own reference, the "
-                             "centralised law tracks one (coordination must be "
-                             "decentralised)")
-    if np.any(several & (np.asarray(p.controller.estimator) == 1)):
-        raise ParameterError("estimator = on is out of range with n_inverters >= 2 or a line: "
-                             "estimator must be off")
-    law = p.law
-    if np.any(several & ((np.asarray(law.noise_v) > 0) | (np.asarray(law.noise_i) > 0))):
-        raise ParameterError("noise_v, noise_i are out of range with n_inverters >= 2 or a "
-                             "line: they must be 0")
+    line impedance) do not run with: a model of an inverter's filter other than its own."""
     for hat in ("L_hat", "C_hat", "r_L_hat"):
         plant = hat[:-4]
         if np.any(several & (np.asarray(getattr(p.controller, hat))
@@ -505,8 +466,12 @@ def redesign(prog: Program, params: Params, cols, k: int) -> Program:
             np.asarray(sub.reference.V_m)[idx])
         g = np.zeros((idx.size, lay.n))
         g[:, :load.n] = gg
-        law = map_leaves(lambda v, idx=idx: np.asarray(v)[idx], sub.law)
-        for name, value in law_mod.k_values(lay.variants, law, g, hh).items():
+        rows = law_mod.k_values(g, hh)
+        part = Build(p=map_leaves(lambda v, idx=idx: np.asarray(v)[idx], sub), n=idx.size,
+                     layout=lay, K={}, X={}, info={"g": g[:, None, :], "h": hh[:, None, :]})
+        for layer in lay.layers:  # the rows that follow the law's gains (a band)
+            rows.update(layer.law_k_values(part))
+        for name, value in rows.items():
             K[lay.k[name], at] = value
         X[lay.x["h2"], at] = hh[:, 1]
         pi_iL[at] = model.Pi[:, 1, :]
@@ -526,9 +491,11 @@ def refuse_uncontrolled(prog: Program) -> None:
         return
     p = prog.info["params"]
     why = Status(int(status[0]))
-    if why == Status.NOT_HURWITZ and np.all(np.asarray(p.plant.r_L) == 0):
-        several = parallel_mod.counts(p) > 1
-        what, which = (("coordination = centralised of n_inverters >= 2 (the bridges' "
+    several = circuits.counts(p) > 1
+    rlc = np.asarray(p.plant.load) == plant_mod.LOAD_NAMES.index("RLC")
+    if (why == Status.NOT_HURWITZ and np.all(np.asarray(p.plant.r_L) == 0)
+            and np.all(several | rlc)):
+        what, which = (("the centralised law of two or more inverters (the bridges' "
                         "inductors form a loop with no resistance)", "r_L and each r_L.q")
                        if np.any(several) else
                        ("the RLC load (a DC current circulates through the bridge, L and "
@@ -564,25 +531,28 @@ def window_start(p: Params, previous: bool = False):
 
 def window_rows(layout: Layout) -> dict[str, float]:
     """The state rows the windows' metrics keep (the tracking window's and the period's
-    before it; parallel inverters' and the droop's too) and their initial values: what
-    starts afresh with each segment's windows."""
+    before it; the layers' too) and their initial values: what starts afresh with each
+    segment's windows."""
     rows = {r: v for name in layout.metrics if metrics_mod.REGISTRY[name].window
             for r, v in zip(metrics_mod.REGISTRY[name].rows, metrics_mod.REGISTRY[name].init,
                             strict=True)}
-    if layout.parallel:
-        rows.update(parallel_mod.window_rows(layout))
-    if layout.droop:  # the droop's extremes of omega and V_m
-        rows.update({f"{r}{sfx}": v for sfx in ("",) + layout.suffixes
-                     for r, v in droop_mod.WINDOW_ROWS.items()})
+    for layer in layout.layers:
+        rows.update(layer.window_rows(layout))
     return rows
 
 
+#: Results that say what did not run: kept as they are where a system did not run.
+_STATUS_RESULTS = ("status", "theory_status", "predicted_margin", "predicted_stable",
+                   "predicted_offset", "predicted_margin_sampled", "estimated_error_sampled",
+                   "estimated_verdict", "verdict")
+
+
 def finish(prog: Program) -> dict[str, np.ndarray]:
-    """Every metric of the registry (and the droop's outputs) from the rows after sample N.
+    """Every metric of the registry (and the layers' outputs) from the rows after sample N.
 
     The last sample N joins the loop metrics through their own updates; a run that
     overflowed has status non-finite (decided from the final state, which stays non-finite
-    once it is: never from a running max), one the droop stopped status droop; both a
+    once it is: never from a running max), one a layer stopped its own status; both a
     non-finite run and a point without a controller have NaN metrics and switchings -1.
     """
     lay = prog.layout
@@ -594,20 +564,21 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
     live = np.ones(n, bool)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         io = i
-        if lay.output_k_rows:  # the window's metrics see the output current
+        if lay.output_current:  # the window's metrics see the output current
             K = Rows(prog.K)
-            dv = sum(K[lay.k[f"dv{r}"], None] * X[x[f"x{r}"], None] for r in range(lay.n))
-            io = i - K[lay.k["C0"], None] * dv
+            if not lay.lines:
+                step_mod.make_vdot(lay, NUMPY_OPS)(K, X, None)
+            io = step_mod.make_output_current(lay, NUMPY_OPS)(K, X, None, 0)
         for name in lay.metrics:
             met = metrics_mod.REGISTRY[name]
             if met.window == "previous":  # sample N is in the tracking window only
                 continue
-            if name in lay.inverter_metrics:  # each parallel inverter's, parallel's
+            if name in lay.owned_metrics:  # a layer's (each parallel inverter's)
                 continue
             met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(
                 X, None, live, v, io if met.window else i, z1, z2, up, up)
-        if lay.parallel:
-            parallel_mod.join_last(Rows(prog.K), X, lay, live)
+        for layer in lay.layers:
+            layer.join_last(lay, Rows(prog.K), X, live)
     rows = {name: X[x[name], None] for name in lay.x_rows}
     p = prog.info["params"]
     k_win = prog.E[K_WIN]
@@ -616,35 +587,24 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
         state.append(rows["peak_i_L"])
     finite = np.all(np.isfinite(state), axis=0)
     status = np.where(finite, Status.OK, Status.NONFINITE).astype(np.int8)
-    extra: dict[str, np.ndarray] = {}
-    margin = prog.info["margin"]
-    theory_status = prog.info["theory_status"]
-    counts = prog.info["n_inverters"]
-    if lay.droop:
-        dt = 1.0 / np.asarray(p.run.f_s)
-        raw = droop_mod.finish(rows, prog.E[N_STOP], prog.n_end, dt)
-        status = np.where(raw.pop("fault") & (status == Status.OK), Status.DROOP, status)
-        if lay.parallel:  # every inverter's; no theorem covers the decentralised law
-            raw.update(droop_mod.finish_parallel(rows, lay, counts, prog.E[N_STOP],
-                                                 prog.n_end, dt))
-            extra.update(droop_mod.droop_metrics(raw, status, p, lay, counts))
-        else:
-            extra.update(droop_mod.droop_metrics(raw, status, p))
-            margin, theory_status = plant_margin(p, extra["V_m_ss"], extra["omega_ss"])
-    model_status = prog.info["model_status"]
-    status = np.where(model_status != Status.OK, model_status, status).astype(np.int8)
-    V_m = extra["V_m_final"] if "V_m_final" in extra else np.asarray(p.reference.V_m)
     ctx: dict[str, Any] = {"n_win": (prog.n_end - k_win + 1).astype(np.float64),
                            "n_period": period_samples(p.run.f_s, p.reference.omega),
                            "n_exact": period_exact(p.run.f_s, p.reference.omega),
-                           "n_prev": (k_win - prog.E[K_PREV]).astype(np.float64), "V_m": V_m,
+                           "n_prev": (k_win - prog.E[K_PREV]).astype(np.float64),
+                           "V_m": np.asarray(p.reference.V_m),
                            "t_end": np.asarray(p.run.t_end), "f_s": np.asarray(p.run.f_s),
-                           "v_C": rows["x0"],
-                           "i_L": rows["x1"], "status": status, "margin": margin,
+                           "v_C": rows["x0"], "i_L": rows["x1"],
+                           "margin": prog.info["margin"],
                            "margin_sampled": prog.info["margin_sampled"],
                            "error_sampled": prog.info["error_sampled"],
-                           "theory_status": theory_status, "offset": prog.info["offset"],
-                           "sliding": prog.info["sliding"]}
+                           "theory_status": prog.info["theory_status"],
+                           "offset": prog.info["offset"], "sliding": prog.info["sliding"]}
+    f = Finish(p=p, layout=lay, prog=prog, rows=rows, status=status, ctx=ctx)
+    for layer in lay.layers:  # a layer's status and operating point
+        layer.finish_state(f)
+    model_status = prog.info["model_status"]
+    status = np.where(model_status != Status.OK, model_status, f.status).astype(np.int8)
+    ctx["status"] = status
     out: dict[str, np.ndarray] = {}
     with np.errstate(invalid="ignore", divide="ignore"):
         for name, met in metrics_mod.REGISTRY.items():
@@ -653,57 +613,33 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
             if any(need not in lay.metrics for need in met.needs):
                 continue
             out[name] = ctx[name] = np.asarray(met.result(rows, ctx))
-        if lay.parallel:
-            out.update(parallel_mod.results(rows, prog.K, lay, ctx, counts))
+        for layer in lay.layers:
+            layer.finish(f, out)
     # a point that never ran, or whose state overflowed (its running maxima may have
     # skipped NaN: GPU max ignores it), has no metric values, only its status
     unrun = (model_status != Status.OK) | (status == Status.NONFINITE)
     for name, value in out.items():
-        if name in ("status", "theory_status", "predicted_margin", "predicted_stable",
-                    "predicted_offset",
-                    "predicted_margin_sampled", "estimated_error_sampled",
-                    "estimated_verdict", "verdict"):  # they say what did not run
+        if name in _STATUS_RESULTS:  # they say what did not run
             continue
         if value.dtype.kind == "f":
             out[name] = np.where(unrun, np.nan, value)
         elif value.dtype.kind == "i":
             out[name] = np.where(unrun, -1, value)
-    if "droop_settled" in extra:  # a droop that lost v_C never settled (and without the
-        # verdict, which needs the windows' errors, nothing says it did not)
-        settled = extra.pop("droop_settled")
-        if "verdict" in out:
-            extra["droop_settled"] = settled & verdict_mod.kept_tracking(
-                out["verdict"]).reshape(settled.shape)
-    out.update(extra)
-    if lay.droop and lay.parallel and "power" in out:
-        out[droop_mod.SHARING_ERROR.name] = droop_mod.sharing_error(out, counts,
-                                                                    lay.inverters)
+    out.update(f.extra)
+    for layer in lay.layers:
+        layer.finalize(f, out)
     return out
-
-
-def plant_margin(p: Params, V_m, omega) -> tuple[np.ndarray, np.ndarray]:
-    """Theorem 1 for the plants of flat ``p`` at amplitude ``V_m`` and frequency ``omega``:
-    the margin and the theory's status (margin inf where V_m or omega is not finite: the
-    droop's settled operating point where there is none)."""
-    margin = np.full(V_m.shape, np.inf)
-    status = np.zeros(V_m.shape, np.int8)
-    there = np.isfinite(V_m) & np.isfinite(omega)
-    for load, idx in plant_mod.groups(p.plant.load):
-        idx = idx[there[idx]]
-        if idx.size:
-            A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
-            sol = theory.solve(A, B, omega[idx])
-            margin[idx] = sol.margin(V_m[idx])
-            status[idx] = sol.status
-    return margin, status
 
 
 def decide_at(prog: Program, k: int) -> np.ndarray:
     """The decision the law would take at sample ``k`` from the rows (no state changes)."""
     lay = prog.layout
-    _, decide = law_mod.make_decide(lay.k, lay.x, lay.n, lay.variants, NUMPY_OPS)
+    _, decide = step_mod.make_decide(lay, NUMPY_OPS)
     K, X = Rows(prog.K), Rows([np.array(r) for r in prog.X])
+    E = Rows(np.array(prog.E))
     with np.errstate(invalid="ignore", over="ignore"):
-        if lay.variants.noise:  # the measurement the law would take there
-            noise_mod.make_draw(lay.k, lay.x, NUMPY_OPS)(K, X, None, np.full(prog.n, k))
+        for layer in lay.layers:  # the measurement the law would take there
+            measure = layer.make_measure(lay, NUMPY_OPS)
+            if measure is not None:
+                measure(K, X, E, None, np.full(prog.n, k))
         return np.asarray(decide(K, X, None, k, np.zeros(prog.n, bool)))

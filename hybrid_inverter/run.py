@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 
 from . import engines, program
+from .droop import Droop, make_reevaluate
+from .estimator import Estimator
 from .params import Params
 from .status import Status
 from .step import END, K_PREV, K_WIN, NUMPY_OPS, Rows
@@ -136,8 +138,7 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
                       new.info["model_status"])
     info = dict(new.info, model_status=status)
     out = new.replace(X=X, E=E, info=info)
-    if lay.droop:
-        from .droop import make_reevaluate
+    if lay.layer(Droop) is not None:
 
         Xr, Er = Rows(out.X), Rows(out.E)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -182,13 +183,13 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
     for _, p in segments:
         own = program.layout_of(p, metrics)
         layout = own if layout is None else layout.union(own)
-    if "estimated" in modes[1:] and not layout.estimator:  # (build refuses it with droop)
-        layout = dataclasses.replace(layout, estimator=True)
+    if "estimated" in modes[1:] and layout.layer(Estimator) is None:  # (refused with droop)
+        layout = layout.union(dataclasses.replace(layout, layers=(Estimator(),)))
     flats = [p.flat() for _, p in segments]
     final = flats[-1]
     N = np.asarray(final.run.n_steps, np.int64)
     n_max = int(N.max())
-    est = _Estimation(flats[0], layout) if layout.estimator else None
+    est = _Estimation(flats[0], layout) if layout.layer(Estimator) is not None else None
     starts = [k0 for k0, _ in segments]
     ends = [np.minimum(N, k1) for k1 in starts[1:]] + [N]  # each segment's last sample
 

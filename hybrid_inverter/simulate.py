@@ -15,6 +15,7 @@ import numpy as np
 from . import cf, checks, droop, engines
 from . import metrics as metrics_mod
 from . import plant as plant_mod
+from ._text import printable
 from .checks import ArgumentError
 from .params import PARAMETERS, Params
 from .status import Status
@@ -163,7 +164,7 @@ class SimulationResult:
             what = ("a result of one system: give no index" if not shape else
                     f"a batch of shape {shape}: give {len(shape)} whole number(s) "
                     f"within it")
-            raise IndexError(f"index {index!r} is not one system of {what}")
+            raise IndexError(f"index {printable(repr(index), 60)} is not one system of {what}")
         return tuple(int(i) % n for i, n in zip(idx, shape, strict=True))
 
     def summary(self, index=()) -> dict[str, Any]:
@@ -370,13 +371,13 @@ def check_metrics(metrics) -> tuple[str, ...] | None:
         return None
     if isinstance(metrics, str):
         metrics = (metrics,)
-    out = []
+    out, known = [], metrics_mod.loop()
     for name in metrics:
-        if name not in metrics_mod.LOOP:
+        if name not in known:
             raise ArgumentError(f"metrics: {name!r} is not a loop metric: choose from "
-                                f"{', '.join(metrics_mod.LOOP)}")
+                                f"{', '.join(known)}")
         out.append(name)
-    return tuple(n for n in metrics_mod.LOOP if n in out)
+    return tuple(n for n in known if n in out)
 
 
 def check_run_arguments(params, save_every, block_steps) -> tuple[int | None, int]:
@@ -407,7 +408,7 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     t = raw["k"][:, None] / p.run.f_s[None, :]  # (m, n): systems may have different f_s
     raw = dict(raw, v_C=raw["x0"], i_L=raw["x1"])
     z1, z2 = raw["z1"], raw["z2"]
-    droop_run = layout.droop  # the droop layer records its omega, V_m, powers, SOGI
+    droop_run = layout.layer("droop") is not None  # it records omega, V_m, powers, SOGI
     pi22 = raw["pi22"]
     if droop_run:
         pi22 = pi22 * raw["omega"] / p.reference.omega[None, :]

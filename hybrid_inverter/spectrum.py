@@ -149,10 +149,11 @@ def spectrum(ds, *, periods: int = 4, harmonics: int = 40) -> Spectrum:
     notes = []
     if harmonics > H:
         notes.append(f"the trace's rate {1 / dt:g} Hz resolves harmonics up to {H} "
-                     f"(below its Nyquist rate {nyquist:g} Hz), not the {harmonics} asked")
+                     f"(below its Nyquist frequency {nyquist:g} Hz), not the {harmonics} "
+                     "asked")
     f_s = float(ds.attrs["f_s"]) if "f_s" in ds.attrs else None
     if f_s is not None and dt * f_s > 1.0 + 1e-6:
-        notes.append(f"the trace keeps every {dt * f_s:.4g}th sample of the run at "
+        notes.append(f"the trace keeps one sample in {dt * f_s:.4g} of the run at "
                      f"{f_s:g} Hz: what lies above {nyquist:g} Hz (the switching ripple) "
                      "aliases into the table and THD_F; record every sample (simulate "
                      "--save-every 1) for the run's thd metric")

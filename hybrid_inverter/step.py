@@ -7,7 +7,7 @@ z_{k+1} = [[c, s], [-s, c]] z_k.  The running metrics (:mod:`hybrid_inverter.met
 every sample.  A system is frozen once k reaches its own last sample.
 
 A batch lives in three 2-D arrays, one column per system: ``K`` (coefficients), ``X`` (the
-float state) and ``E`` (int64: the system's end, the window's first sample, the droop's
+float state) and ``E`` (int64: the system's end, the window's first sample, a layer's
 stop sample).  Rows are found by name through a :class:`Layout`, never by a literal
 index.  The step is written for one column ``j`` in scalar arithmetic through an ``Ops``
 namespace (select, abs, sqrt):
@@ -17,6 +17,12 @@ namespace (select, abs, sqrt):
   (every lane at once), for the xla and Pallas engines.
 
 So there is one definition of the update; engines differ only in how they loop.
+
+What the step knows: the plant of one or several inverters, each inverter's law, the
+reference, the metrics.  Every feature on top (the law's variants, noise, the estimator,
+droop, the parallel inverters' own results) is a layer of the layout
+(:class:`hybrid_inverter.layer.Layer`): the step calls each layer's hooks in the layout's
+order and names none of them.
 """
 
 from __future__ import annotations
@@ -31,13 +37,15 @@ import numpy as np
 from . import _x64  # noqa: F401
 from . import law as law_mod
 from . import metrics as metrics_mod
+from .layer import chain, compose
 
 __all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END",
            "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER", "stack_blocks",
-           "unstack_blocks"]
+           "unstack_blocks", "make_decide", "make_output_current", "make_vdot", "VDOT",
+           "CORE_SOURCES"]
 
-#: The int64 rows of ``E``: the system's end (its last sample N, or where the droop
-#: stopped it), the tracking window's first sample, the droop's stop sample (else max), and
+#: The int64 rows of ``E``: the system's end (its last sample N, or where a layer stopped
+#: it), the tracking window's first sample, a layer's stop sample (else max), and
 #: the first sample of the reference period before the window (the "previous" window).
 E_ROWS = ("end", "k_win", "n_stop", "k_prev")
 END, K_WIN, N_STOP, K_PREV = (E_ROWS.index(name)
@@ -46,48 +54,63 @@ END, K_WIN, N_STOP, K_PREV = (E_ROWS.index(name)
 
 @dataclass(frozen=True)
 class Layout:
-    """What a batch's loop carries: n plant states, law variants, metrics, the droop layer,
-    the load estimator's sums (:mod:`hybrid_inverter.estimator`).
+    """What a batch's loop carries: n plant states for ``inverters`` half-bridges (with or
+    without ``lines`` to the load), the metrics, and the layers on top of the law
+    (:class:`hybrid_inverter.layer.Layer` instances, in the registry's order).
 
     Static (hashable): one compiled program per layout.
     """
 
     n: int
-    variants: law_mod.Variants = law_mod.Variants()
     metrics: tuple[str, ...] = metrics_mod.DEFAULT
-    droop: bool = False
-    estimator: bool = False
-    #: half-bridges in parallel (:mod:`hybrid_inverter.parallel`): inverter q >= 1 has its
-    #: own input column ``Bd{r}.{q}``, law rows (suffix ``.{q}``) and metric rows
+    #: half-bridges on the load: inverter q >= 1 has its own input column ``Bd{r}.{q}``,
+    #: law rows (suffix ``.{q}``) and decision row ``u.{q}``
     inverters: int = 1
-    #: the parallel inverters have lines to the load: each its own capacitor node and
-    #: line current, and the load's voltage a row of its own
+    #: the inverters have lines to the load: each its own capacitor node and line
+    #: current, and the load's voltage a row of its own
     lines: bool = False
+    layers: tuple = ()
 
     def union(self, other: Layout) -> Layout:
         """A layout that can run both (scheduled runs: every segment shares one)."""
-        if (self.droop != other.droop or self.metrics != other.metrics
-                or self.inverters != other.inverters or self.lines != other.lines):
-            raise ValueError("layouts differ in the droop layer, the metrics, the number "
-                             "of inverters or their lines")
+        if (self.metrics != other.metrics or self.inverters != other.inverters
+                or self.lines != other.lines):
+            raise ValueError("layouts differ in the metrics, the number of inverters or "
+                             "their lines")
+        mine = {type(layer): layer for layer in self.layers}
+        theirs = {type(layer): layer for layer in other.layers}
+        order = [type(layer) for layer in self.layers]
+        order += [t for t in (type(layer) for layer in other.layers) if t not in mine]
+        layers = tuple(mine[t].union(theirs[t]) if t in mine and t in theirs
+                       else mine.get(t, theirs.get(t)) for t in order)
+        layers = tuple(sorted(layers, key=lambda layer: layer.rank))  # the registry's order
         n_load = max(self.n_load, other.n_load)
-        return Layout(self.n - self.n_load + n_load, self.variants.union(other.variants),
-                      self.metrics, self.droop, self.estimator or other.estimator,
-                      self.inverters, self.lines)
+        return Layout(self.n - self.n_load + n_load, self.metrics, self.inverters,
+                      self.lines, layers)
+
+    def layer(self, kind):
+        """The layout's layer of class ``kind`` (or a name), None if it has none."""
+        for layer in self.layers:
+            if (layer.name == kind) if isinstance(kind, str) else isinstance(layer, kind):
+                return layer
+        return None
 
     @property
     def parallel(self) -> bool:
-        """Whether the loop carries :mod:`hybrid_inverter.parallel`'s rows (several
-        inverters, or lines)."""
+        """Whether the circuit has several inverters, or lines."""
         return self.inverters > 1 or self.lines
 
-    @property
-    def inverter_metrics(self) -> tuple[str, ...]:
-        """The registry's metrics that parallel inverters compute for the first inverter
-        too, in :mod:`hybrid_inverter.parallel` (on its output current), not the step."""
-        from .parallel import OUTPUT_METRICS
+    @cached_property
+    def owned_metrics(self) -> tuple[str, ...]:
+        """The registry's metrics a layer computes itself (the step leaves them out)."""
+        return tuple(m for layer in self.layers for m in layer.owned_metrics(self))
 
-        return OUTPUT_METRICS if self.parallel else ()
+    @cached_property
+    def output_current(self) -> bool:
+        """Whether the loop computes the inverters' output currents (an output metric of
+        the window, or a layer that reads them)."""
+        return (any(m in self.metrics for m in metrics_mod.OUTPUT_METRICS)
+                or any(layer.needs_output_current(self) for layer in self.layers))
 
     @property
     def n_load(self) -> int:
@@ -116,58 +139,47 @@ class Layout:
 
     @property
     def suffixes(self) -> tuple[str, ...]:
-        """The row suffixes of the parallel inverters after the first (``.1``, ...)."""
+        """The row suffixes of the inverters after the first (``.1``, ...)."""
         return tuple(f".{q}" for q in range(1, self.inverters))
+
+    @property
+    def all_suffixes(self) -> tuple[str, ...]:
+        """Every inverter's row suffix (``""`` for the first)."""
+        return ("",) + self.suffixes
 
     @cached_property
     def k_rows(self) -> tuple[str, ...]:
-        from . import droop, parallel
-
         n = self.n
         rows = (tuple(f"Ad{r}_{c}" for r in range(n) for c in range(n))
-                + tuple(f"Bd{r}" for r in range(n)) + law_mod.k_rows(n, self.variants))
+                + tuple(f"Bd{r}" for r in range(n)) + law_mod.k_rows(n))
         for sfx in self.suffixes:
-            rows += tuple(f"Bd{r}{sfx}" for r in range(n)) + law_mod.k_rows(
-                n, self.variants, sfx)
-        return (rows + (droop.k_rows(self) if self.droop else ())
-                + (parallel.k_rows(self) if self.parallel else self.output_k_rows))
-
-    @property
-    def output_k_rows(self) -> tuple[str, ...]:
-        """One inverter's rows for its output current i_L - C v_C' (the window's metrics see
-        it, where the run has an output metric: ``power``): its C and v_C' as a row of the
-        state (``dv{r}``: the continuous A's first)."""
-        from .parallel import OUTPUT_METRICS
-
-        if self.parallel or not any(m in self.metrics for m in OUTPUT_METRICS):
-            return ()
-        return ("C0",) + tuple(f"dv{r}" for r in range(self.n))
+            rows += tuple(f"Bd{r}{sfx}" for r in range(n)) + law_mod.k_rows(n, sfx)
+        if self.output_current:  # each inverter's C, and v_C' (the continuous A's first)
+            rows += tuple(f"C{q}" for q in range(self.inverters))
+            if not self.lines:
+                rows += tuple(f"dv{r}" for r in range(n))
+        return rows + tuple(r for layer in self.layers for r in layer.k_rows(self))
 
     @cached_property
     def x_rows(self) -> tuple[str, ...]:
-        from . import droop, estimator, parallel
-
         n = self.n
-        rows = (tuple(f"x{r}" for r in range(n)) + ("z1", "z2", "cos", "sin")
-                + law_mod.x_rows(self.variants))
-        for sfx in self.suffixes:
-            rows += law_mod.x_rows(self.variants, sfx)
+        rows = tuple(f"x{r}" for r in range(n)) + ("z1", "z2", "cos", "sin")
+        for sfx in self.all_suffixes:
+            rows += law_mod.x_rows(sfx)
+        rows += tuple(f"u.{q}" for q in range(1, self.inverters))
+        if self.output_current and not self.lines:
+            rows += (VDOT,)
         for name in self.metrics:
             rows += metrics_mod.REGISTRY[name].rows
-        return (rows + (droop.x_rows(self) if self.droop else ())
-                + (estimator.X_ROWS if self.estimator else ())
-                + (parallel.x_rows(self) if self.parallel else ()))
+        return rows + tuple(r for layer in self.layers for r in layer.x_rows(self))
 
     @cached_property
     def blocks(self) -> tuple[tuple[int, int], ...]:
-        """``(first, size)`` of each block of state rows the step indexes at run time (the
-        delay's ring of sigma, each inverter's): consecutive rows, which the JAX engines
-        keep as one array (:func:`stack_blocks`)."""
-        out = []
-        if self.variants.delay:
-            for sfx in ("",) + self.suffixes:
-                out.append((self.x[f"ring0{sfx}"], self.variants.delay))
-        return tuple(out)
+        """``(first, size)`` of each block of state rows the step indexes at run time (a
+        layer's ring): consecutive rows, which the JAX engines keep as one array
+        (:func:`stack_blocks`)."""
+        return tuple((self.x[first], size) for layer in self.layers
+                     for first, size in layer.blocks(self))
 
     @cached_property
     def k(self) -> dict[str, int]:
@@ -180,20 +192,32 @@ class Layout:
     @cached_property
     def key(self) -> str:
         """A short stable name of the layout (part of compiled kernels' names)."""
-        text = repr((self.n, self.variants, self.metrics, self.droop, self.estimator,
-                     self.inverters, self.lines))
+        text = repr((self.n, self.metrics, self.inverters, self.lines, self.layers))
         return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+    @cached_property
+    def sources(self) -> tuple[str, ...]:
+        """Every file whose code the layout's step compiles: the core's and its layers'."""
+        out = list(CORE_SOURCES)
+        for layer in self.layers:
+            out += [s for s in layer.sources() if s not in out]
+        return tuple(out)
+
+
+#: On one node, the row holding this sample's v_C' (the output currents need it).
+VDOT = "vdot"
+
+#: The files of the core's code the step compiles (a layer adds its own,
+#: :meth:`hybrid_inverter.layer.Layer.sources`; an engine its own file).
+CORE_SOURCES = tuple(m.__file__ for m in (law_mod, metrics_mod)) + (
+    __file__, __import__("hybrid_inverter.layer", fromlist=["Layer"]).__file__)
 
 
 def trace_rows(layout: Layout) -> tuple[str, ...]:
     """The state rows a trace records at a sample, before its step: the plant, the reference,
-    the droop's.  Then :data:`TRACE_AFTER` after the step (the decision held from it)."""
+    the layers'.  Then :data:`TRACE_AFTER` after the step (the decision held from it)."""
     rows = tuple(f"x{r}" for r in range(layout.n)) + ("z1", "z2")
-    if layout.droop:
-        rows += ("omega", "V_m", "P_f", "Q_f", "xv1", "xv2")
-        rows += tuple(f"{r}{sfx}" for sfx in layout.suffixes for r in ("omega", "V_m", "P_f",
-                                                                       "Q_f"))
-    return rows
+    return rows + tuple(r for layer in layout.layers for r in layer.trace_rows(layout))
 
 
 #: The row a trace records after a sample's step: u_k, recorded as ``u``.
@@ -224,6 +248,8 @@ class Ops:
     #: a Pallas reference), so the work is O(1) in ``size``.
     ring_get: Any = None
     ring_set: Any = None
+    #: who executes: "numpy", "jax" or "numba" (a layer's helpers may need registering)
+    kind: str = "numpy"
     compile: Any = staticmethod(lambda f: f)  # numba: njit each piece
 
 
@@ -308,7 +334,7 @@ def _jax_ops() -> Ops:
                f64=lambda a: jnp.asarray(a).astype(jnp.float64),
                i64=lambda a: jnp.asarray(a).astype(jnp.int64),
                rem=lambda a, b: lax.rem(jnp.asarray(a, jnp.int64), jnp.int64(b)),
-               ring_get=ring_get, ring_set=ring_set)
+               ring_get=ring_get, ring_set=ring_set, kind="jax")
 
 
 def __getattr__(name: str):
@@ -319,17 +345,14 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def stack_blocks(layout: Layout, rows):
-    """``rows`` (a sequence of per-row vectors) with each of :attr:`Layout.blocks` as one
-    ``(size, n)`` array at its first row and None in its other rows (how the JAX engines
-    carry them)."""
-    import jax.numpy as jnp
-
-    out = list(rows)
+def stack_blocks(layout: Layout, X: np.ndarray) -> list:
+    """The rows of ``X`` (a 2-D array) as the JAX engines carry them: each of
+    :attr:`Layout.blocks` as one ``(size, n)`` array at its first row, None in the rows it
+    absorbed, the others as they are."""
+    out = list(X)
     for first, size in layout.blocks:
-        out[first] = jnp.stack(out[first:first + size])
-        for r in range(first + 1, first + size):
-            out[r] = None
+        out[first] = X[first:first + size]
+        out[first + 1:first + size] = [None] * (size - 1)
     return out
 
 
@@ -344,48 +367,17 @@ def unstack_blocks(layout: Layout, rows):
 
 
 def _chain(fns, compile_):
-    """One function calling each of ``fns`` in turn (numba cannot loop over functions)."""
-    if not fns:
-        def nothing(X, j, act, v, i, z1, z2, u, up):
-            return None
-
-        return compile_(nothing)
-    first = fns[0]
-    if len(fns) == 1:
-        return first
-    rest = _chain(fns[1:], compile_)
-
-    def both(X, j, act, v, i, z1, z2, u, up):
-        first(X, j, act, v, i, z1, z2, u, up)
-        rest(X, j, act, v, i, z1, z2, u, up)
-
-    return compile_(both)
-
-
-def _no_layer(X, j, act, v):
-    return None
-
-
-def _no_draw(K, X, j, kk):
-    return None
-
-
-def _no_sums(X, j, act, v, i, z1, z2):
-    return None
-
-
-def _no_others(K, X, E, j, kk):
-    return None
+    """One metric update calling each of ``fns`` in turn (numba cannot loop over functions)."""
+    return chain(fns, compile_, "X, j, act, v, i, z1, z2, u, up")
 
 
 def metric_updates(layout: Layout, ops: Ops, window):
     """The loop metrics' updates of ``layout`` whose ``window`` is this one (False: every
     sample, True: the tracking window, "previous": the period before it), as one function
-    (:attr:`Layout.inverter_metrics` of parallel inverters are
-    :mod:`hybrid_inverter.parallel`'s)."""
+    (the metrics a layer computes itself, :attr:`Layout.owned_metrics`, left out)."""
     fns = []
     for name in layout.metrics:
-        if name in layout.inverter_metrics:
+        if name in layout.owned_metrics:
             continue
         m = metrics_mod.REGISTRY[name]
         if m.update is not None and m.window == window:
@@ -420,72 +412,135 @@ def make_plant(layout: Layout, ops: Ops):
     return ops.compile(namespace["plant"])
 
 
+def make_vdot(layout: Layout, ops: Ops):
+    """``vdot(K, X, j)``: this sample's v_C' = A[0] x (from the ``dv`` rows) into the row
+    :data:`VDOT`, once for every output current of the sample (on one node)."""
+    x, k, n = layout.x, layout.k, layout.n
+    XS = tuple(x[f"x{r}"] for r in range(n))
+    DV = tuple(k[f"dv{r}"] for r in range(n))
+    VD = x[VDOT]
+
+    def vdot(K, X, j):
+        dv = K[DV[0], j] * X[XS[0], j]
+        for r in range(1, n):
+            dv = dv + K[DV[r], j] * X[XS[r], j]
+        X[VD, j] = dv
+
+    return ops.compile(vdot)
+
+
+def make_output_current(layout: Layout, ops: Ops):
+    """``out_current(K, X, j, q)``: inverter q's output current, what it feeds past its own
+    capacitor: its line's current with lines (a state), else i_Lq - C_q v_C' (v_C' the row
+    :data:`VDOT`, set for the sample by :func:`make_vdot`)."""
+    x, k = layout.x, layout.k
+    NQ = layout.inverters
+    if layout.lines:  # the output currents are the lines', states
+        IO = tuple(x[f"x{layout.line_row(q)}"] for q in range(NQ))
+
+        def out_current(K, X, j, q):
+            return X[IO[q], j]
+    else:
+        IL = tuple(x[f"x{layout.current_row(q)}"] for q in range(NQ))
+        CQ = tuple(k[f"C{q}"] for q in range(NQ))
+        VD = x[VDOT]
+
+        def out_current(K, X, j, q):
+            return X[IL[q], j] - K[CQ[q], j] * X[VD, j]
+
+    return ops.compile(out_current)
+
+
+def make_decide(layout: Layout, ops: Ops, sfx: str = ""):
+    """``decide(K, X, j, kk, act) -> u``: inverter ``sfx``'s law at sample kk with every
+    layer's measurement term, sigma filter and decision filter (:mod:`hybrid_inverter.law`)."""
+    c = ops.compile
+    terms = [c(f) for layer in layout.layers
+             if (f := layer.make_measure_term(layout, ops, sfx)) is not None]
+    sigmas = [f for layer in layout.layers
+              if (f := layer.make_sigma(layout, ops, sfx)) is not None]
+    switches = [f for layer in layout.layers
+                if (f := layer.make_switch(layout, ops, sfx)) is not None]
+    term = None
+    if terms:
+        term = terms[0] if len(terms) == 1 else c(_sum_terms(terms))
+    return law_mod.make_decide(layout.k, layout.x, layout.n, ops, sfx, term=term,
+                               sigma=compose([c(f) for f in sigmas], c,
+                                             "K, X, j, kk, act, sigma, s", "s"),
+                               switch=compose([c(f) for f in switches], c,
+                                              "K, X, j, kk, act, s, u, up", "u"))
+
+
+def _sum_terms(terms):
+    namespace = {f"t{i}": t for i, t in enumerate(terms)}
+    body = " + ".join(f"t{i}(K, X, j)" for i in range(len(terms)))
+    exec(f"def term(K, X, j):\n    return {body}\n", namespace)
+    return namespace["term"]
+
+
 def make_step(layout: Layout, ops: Ops, window: bool):
-    """``(advance, control)`` for ``layout``: the sample's step, and the droop's update.
+    """``(advance, control)`` for ``layout``: the sample's step, and the layers' control
+    hook.
 
-    ``advance(K, X, E, j, k)`` runs sample k of column j.  ``control`` (None without droop)
-    runs before it at the droop's update samples (k a positive multiple of M).  ``window``
-    False leaves out the windows' bookkeeping (for spans before the earliest window, the
-    previous period's).
+    ``advance(K, X, E, j, k)`` runs sample k of column j.  ``control`` (None without a
+    layer that has one) runs before it at the control period's samples (k a positive
+    multiple of the system's M).  ``window`` False leaves out the windows' bookkeeping (for
+    spans before the earliest window, the previous period's).
     """
-    from . import droop, estimator, noise
-
-    n, x, k = layout.n, layout.x, layout.k
+    n, x = layout.n, layout.x
+    c = ops.compile
     where = ops.where
     XS = tuple(x[f"x{r}"] for r in range(n))
     Z1, Z2, COS, SIN, UP = x["z1"], x["z2"], x["cos"], x["sin"], x["u_prev"]
-    _, decide = law_mod.make_decide(k, x, n, layout.variants, ops)
-    decide = ops.compile(decide)
+    decide = c(make_decide(layout, ops)[1])
+    NQ = layout.inverters
+    OTHERS = NQ > 1
+    # the other inverters' decisions into rows u.q (before the plant's update)
+    others = chain([c(_decision(c(make_decide(layout, ops, sfx)[1]), x[f"u{sfx}"]))
+                    for sfx in layout.suffixes], c, "K, X, E, j, kk")
     always = metric_updates(layout, ops, window=False)
-    nothing = _chain([], ops.compile)
+    nothing = _chain([], c)
     in_window = metric_updates(layout, ops, window=True) if window else nothing
     in_prev = metric_updates(layout, ops, window="previous") if window else nothing
-    # the droop's boxcar (parallel inverters: each one's, in hybrid_inverter.parallel)
-    acc = ops.compile(droop.make_accumulate(x, ops) if layout.droop and not layout.parallel
-                      else _no_layer)
-    # each parallel inverter's own reference oscillator, under droop
-    own_refs = layout.suffixes if layout.droop else ()
-    NREF = len(own_refs)
-    # (index tuples numba can type: never read without own references)
-    RZ1, RZ2, RC, RS = (tuple(x[f"{r}{sfx}"] for sfx in own_refs) or (0,)
-                        for r in droop.REFERENCE_X)
-    NOISE, EST = layout.variants.noise, layout.estimator
-    draw = ops.compile(noise.make_draw(k, x, ops) if NOISE else _no_draw)
-    est = ops.compile(estimator.make_accumulate(x, ops, NOISE) if EST else _no_sums)
+    hooks = [(f, layer) for layer in layout.layers
+             if (f := layer.make_measure(layout, ops)) is not None]
+    measure = chain([c(f) for f, _ in hooks], c, "K, X, E, j, kk")
+    sample = chain([c(f) for layer in layout.layers
+                    if (f := layer.make_sample(layout, ops, window)) is not None],
+                   c, "K, X, E, j, kk")
+    after = chain([c(f) for layer in layout.layers
+                   if (f := layer.make_after(layout, ops)) is not None], c, "K, X, E, j, kk")
+    MEASURE = bool(hooks)
     VLOAD = XS[layout.load_voltage_row]
-    # the window's metrics see the output current (one inverter: i_L - C v_C')
-    IO = window and bool(layout.output_k_rows)
-    C0, DV = ((k["C0"], tuple(k[f"dv{r}"] for r in range(n))) if IO else (-1, (0,)))
-    OTHERS = layout.parallel
-    if OTHERS:  # the other inverters' laws, the per-inverter metrics (hybrid_inverter.parallel)
-        from . import parallel
-
-        others = parallel.make_others(layout, ops, window)
-    else:
-        others = ops.compile(_no_others)
+    # the output currents (v_C' once per sample, on one node): every sample where a layer
+    # reads them, else in the window for the window's output metrics
+    EVERY = any(layer.needs_output_current(layout) is True for layer in layout.layers)
+    VDOT_ON = layout.output_current and not layout.lines and (window or EVERY)
+    vdot = make_vdot(layout, ops) if VDOT_ON else c(_no_vdot)
+    # the window's metrics see the first inverter's output current (past its capacitor)
+    IO = window and layout.output_current
+    out_current = make_output_current(layout, ops) if IO else c(_no_current)
     plant = make_plant(layout, ops)
 
     def advance(K, X, E, j, kk):
         act = kk < E[END, j]
         up = X[UP, j]
-        if NOISE:  # this sample's measurement noise, before the law measures
-            draw(K, X, j, kk)
+        if MEASURE:  # this sample's measurement, before the laws measure
+            measure(K, X, E, j, kk)
         u = decide(K, X, j, kk, act)
-        if OTHERS:  # their decisions (rows u.q) and metrics, from the state before the step
+        if OTHERS:  # the other inverters' decisions (rows u.q), from the state before the step
             others(K, X, E, j, kk)
+        if VDOT_ON:
+            vdot(K, X, j)
+        sample(K, X, E, j, kk)
         v = X[VLOAD, j]  # the load's voltage (v_C without lines)
         i = X[XS[1], j]
         z1 = X[Z1, j]
         z2 = X[Z2, j]
-        if EST:
-            est(X, j, act, v, i, z1, z2)
         always(X, j, act, v, i, z1, z2, u, up)
         io = i
         if IO:
-            dv = K[DV[0], j] * X[XS[0], j]
-            for r in range(1, n):
-                dv = dv + K[DV[r], j] * X[XS[r], j]
-            io = i - K[C0, j] * dv
+            io = out_current(K, X, j, 0)
         in_window(X, j, act & (kk >= E[K_WIN, j]), v, io, z1, z2, u, up)
         in_prev(X, j, act & (kk >= E[K_PREV, j]) & (kk < E[K_WIN, j]), v, i, z1, z2, u, up)
         plant(K, X, j, u, act)
@@ -493,13 +548,25 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         sw = X[SIN, j]
         X[Z1, j] = where(act, cw * z1 + sw * z2, z1)
         X[Z2, j] = where(act, cw * z2 - sw * z1, z2)
-        for q in range(NREF):
-            a1 = X[RZ1[q], j]
-            a2 = X[RZ2[q], j]
-            X[RZ1[q], j] = where(act, X[RC[q], j] * a1 + X[RS[q], j] * a2, a1)
-            X[RZ2[q], j] = where(act, X[RC[q], j] * a2 - X[RS[q], j] * a1, a2)
         X[UP, j] = where(act, u, up)
-        acc(X, j, act, v)
+        after(K, X, E, j, kk)
 
-    control = droop.make_control(layout, ops, window) if layout.droop else None
-    return ops.compile(advance), control
+    controls = [c(f) for layer in layout.layers
+                if (f := layer.make_control(layout, ops, window)) is not None]
+    control = chain(controls, c, "K, X, E, j, kk") if controls else None
+    return c(advance), control
+
+
+def _decision(dec, U):
+    def decide(K, X, E, j, kk):
+        X[U, j] = dec(K, X, j, kk, kk < E[END, j])
+
+    return decide
+
+
+def _no_vdot(K, X, j):
+    return None
+
+
+def _no_current(K, X, j, q):
+    return 0.0

@@ -233,7 +233,7 @@ def test_a_tiny_run_writes_every_file_and_computes_every_verdict(tmp_path):
         assert (tmp_path / "stores" / name).is_dir()
     on_disk = json.loads((tmp_path / "report_beyond.json").read_text())
     assert on_disk["size"] == "tiny" and on_disk["all_hold"] == rep["all_hold"]
-    assert len(on_disk["claims"]) == 35
+    assert len(on_disk["claims"]) == 38
     text = (tmp_path / "report_beyond.md").read_text()
     for c in on_disk["claims"]:
         assert isinstance(c["holds"], bool) and c["measured"] and c["criterion"]

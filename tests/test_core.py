@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from hybrid_inverter import Params, law, metrics, model, plant, simulate, theory
+from hybrid_inverter import Params, metrics, model, plant, program, simulate, theory
 from hybrid_inverter.engines import numba_cpu
 from hybrid_inverter.params import ParameterError
 from hybrid_inverter.status import Status
@@ -314,8 +314,10 @@ def test_thd_of_a_tracked_sinusoid_is_small_and_of_a_distorted_one_is_not():
 
 
 def test_law_variants_of_a_batch():
+    from hybrid_inverter.variants import Delay
+
     p = Params.create(delay=[0, 3], dwell=[1, 1], hysteresis=[0.0, 0.0])
-    assert law.variants_of(p.law) == law.Variants(delay=3, dwell=False, hysteresis=False)
+    assert program.layout_of(p).layers == (Delay(3),)  # only the delay, of the longest
 
 
 def test_a_sweep_over_a_law_variant_plots_the_switching_frequency_too():

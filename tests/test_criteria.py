@@ -34,6 +34,11 @@ def test_within_one_cell_fails_an_estimate_wrong_inside_a_region():
     assert not criteria.within_one_cell(sim, est)["holds"]
     # nothing compared: no verdict
     assert not criteria.within_one_cell(np.full(3, -1), np.full(3, C))["holds"]
+    # an estimate of one class everywhere on a banded map: every point is on a boundary of
+    # the simulation, but the estimate has no boundary at all
+    sim = np.array([[C, B, L]] * 3)
+    got = criteria.within_one_cell(sim, np.full((3, 3), B))
+    assert not got["holds"] and got["off_boundary"] == 6
 
 
 def test_monotone_passes_and_fails():
@@ -61,6 +66,10 @@ def test_divides_rate_passes_the_rate_over_m_and_fails_m_plus_one():
     wrong[:, 0] = 842e3
     got = criteria.divides_rate(wrong, m, kept, 0.02)
     assert not got["holds"] and got["worst"] > 0.3
+    # m = 1's own ratio is 1 by construction: it alone judges nothing
+    only_one = kept.copy()
+    only_one[:, 1:] = False
+    assert not criteria.divides_rate(rate, m, only_one, 0.02)["holds"]
     # lost points are left out
     bad = rate.copy()
     bad[1, 3] *= 2
@@ -75,14 +84,11 @@ def test_ratio_within():
     assert not criteria.ratio_within([4.0], [4.0], 0.10)  # one point is no law
 
 
-def test_sufficient_and_inside():
+def test_sufficient():
     stable = np.array([True, True, False])
     assert criteria.sufficient(stable, [True, True, False])
     assert not criteria.sufficient(stable, [True, False, True])  # a stable point fails
     assert not criteria.sufficient([False, False], [True, True])  # nothing predicted
-    assert criteria.inside([False, True], [True, True])
-    assert not criteria.inside([True, False], [False, True])
-    assert not criteria.inside([False, False], [True, True])
 
 
 def test_settles_at_offset():
@@ -105,14 +111,51 @@ def test_matches_drop():
 
 
 def test_sign_switch():
-    L = np.array([1e-3, 2e-3, 2.5e-3, 2.75e-3, 2.85e-3, 3.5e-3, 5e-3])
-    k_p = np.array([-1e-4, 1e-4])
-    sync = np.array([L < 2.8e-3, L > 2.8e-3])
+    L = np.array([1e-3, 2e-3, 2.5e-3, 2.75e-3, 2.85e-3, 3.2e-3, 5e-3])
+    k_p = np.array([-1e-4, 0.0, 1e-4])
+    sync = np.array([L < 2.8e-3, np.zeros(L.size, bool), L > 2.8e-3])
     sync[0, 3] = False  # inside the band (2.52 to 3.08 mH): not judged
-    got = criteria.sign_switch(sync, k_p, L, 2.8e-3, 0.1)
-    assert got["holds"] and got["below"] == 2.5e-3 and got["above"] == 3.5e-3
-    late = np.array([L < 4e-3, L > 4e-3])  # the switch between 3.5 and 5 mH
+    got = criteria.sign_switch(sync, k_p, L, 2.8e-3, 0.1)  # (k_p = 0 is neither)
+    assert got["holds"] and got["below"] == 2.5e-3 and got["above"] == 3.2e-3
+    late = np.array([L < 4e-3, L < 0, L > 4e-3])  # the switch between 3.2 and 5 mH
     assert not criteria.sign_switch(late, k_p, L, 2.8e-3, 0.1)["holds"]
     assert not criteria.sign_switch(sync[:1], k_p[:1], L, 2.8e-3, 0.1)["holds"]  # one sign
     # no judged line above the band: no claim
     assert not criteria.sign_switch(sync[:, :5], k_p, L[:5], 2.8e-3, 0.1)["holds"]
+    # a grid too coarse for the precision (0.5 and 10 mH around 2.8 mH): no claim
+    coarse = np.array([0.5e-3, 10e-3])
+    assert not criteria.sign_switch(np.array([[True, False], [False, False], [False, True]]),
+                                    k_p, coarse, 2.8e-3, 0.1)["holds"]
+
+
+def test_fewer_switchings_and_dominated():
+    front = [{"rate": 1e5, "error": 3.0}, {"rate": 1.4e5, "error": 0.4},
+             {"rate": 4e5, "error": 0.24}]
+    plain = {"rate": 8.4e5, "error": 0.36}
+    got = criteria.fewer_switchings(front, plain, 1.77, 4.0)
+    assert got["holds"] and got["best"]["rate"] == 1.4e5 and got["factor"] == 6.0
+    assert not criteria.fewer_switchings(front, plain, 0.3, 4.0)["holds"]  # 2.1 times only
+    assert not criteria.fewer_switchings(front[:1], plain, 1.77, 4.0)["holds"]  # none below
+    assert criteria.dominated(front, plain) == [front[2]]
+    assert criteria.dominated(front, {"rate": 1e5, "error": 0.2}) == []  # on the front
+
+
+def test_all_below():
+    assert criteria.all_below([0.3, 0.5], 1.77)
+    assert not criteria.all_below([0.3, 2.0], 1.77)
+    assert not criteria.all_below([0.3, np.nan], 1.77)  # a point that did not run
+    assert not criteria.all_below([0.3, 0.5], 1.77, [True, False])  # a status not ok
+    assert not criteria.all_below([], 1.77)
+
+
+def test_shares_as_predicted_and_smaller_everywhere():
+    err, circ = np.array([0.001, 0.02, 0.005]), np.array([0.01, 0.01, 0.3])
+    lost = np.array([False, False, False])
+    assert criteria.shares_as_predicted(err, circ, lost, [True, False, False], 0.01, 0.05)
+    assert not criteria.shares_as_predicted(err, circ, lost, [True, True, False], 0.01, 0.05)
+    assert not criteria.shares_as_predicted(err, circ, lost, [True, False, True], 0.01, 0.05)
+    assert not criteria.shares_as_predicted(err, circ, ~lost, [True, False, False], 0.01,
+                                            0.05)
+    assert not criteria.shares_as_predicted(err, circ, lost, [False] * 3, 0.01, 0.05)
+    assert criteria.smaller_everywhere([0.009, 0.007], [0.015, 0.012])
+    assert not criteria.smaller_everywhere([0.009, 0.013], [0.015, 0.012])

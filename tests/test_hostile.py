@@ -23,7 +23,8 @@ CASES = [
     ("t_end 1e400", {}, ["simulate", "--set", "t_end=1e400"], {2}),
     ("t_end negative", {}, ["simulate", "--set", "t_end=-1"], {2}),
     ("f_s below one sample", {}, ["simulate", "--set", "f_s=0.1", "--set", "t_end=1"], {2}),
-    ("tiny R", {}, ["simulate", "--set", "R=1e-300", "--set", "t_end=0.001", "--json"], {0, 1}),
+    # no controller can be built (the model's A overflows): refused before any work
+    ("tiny R", {}, ["simulate", "--set", "R=1e-300", "--set", "t_end=0.001", "--json"], {2}),
     ("huge V_DC overflows", {}, ["simulate", "--set", "V_DC=1e305", "--set", "t_end=0.01",
                                  "--json", "--no-figure"], {0, 1}),
     ("save-every huge", {}, ["simulate", "--set", "t_end=0.001", "--save-every",

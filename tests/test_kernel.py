@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from hybrid_inverter import Params, engines, law, program, simulate
+from hybrid_inverter import Params, engines, program, simulate
 from hybrid_inverter._x64 import require_float64
 from hybrid_inverter.engines import xla
 from hybrid_inverter.status import Status
-from hybrid_inverter.step import JAX_OPS, NUMPY_OPS, Rows
+from hybrid_inverter.step import JAX_OPS, NUMPY_OPS, Rows, make_decide
 
 #: Metrics of two float64 implementations of the same sampled system (same decisions).
 RTOL_METRIC = 1e-9
@@ -77,7 +77,7 @@ def test_sign_of_zero_is_plus_one(ops):
     """u = -sign(B^T P e) with sign(0) = +1: a zero switching function gives u = -1."""
     prog = program.build(Params.create(R=[40.0, 50.0, 60.0], t_end=1e-5))
     lay = prog.layout
-    _, decide = law.make_decide(lay.k, lay.x, lay.n, lay.variants, ops)
+    _, decide = make_decide(lay, ops)
     K, X = np.zeros_like(prog.K), np.zeros_like(prog.X)
     K[lay.k["g0"]] = [0.0, 1.0, 1.0]
     act = np.zeros(3, bool)

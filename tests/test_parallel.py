@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from hybrid_inverter import ParameterError, Params, parallel, plant, simulate, theory
+from hybrid_inverter import ParameterError, Params, circuits, plant, simulate, theory
+from hybrid_inverter.certify import certify_centralised
 from hybrid_inverter.spec import parse_spec
 from hybrid_inverter.status import Status
 
@@ -16,12 +17,12 @@ W = 2 * np.pi * 60
 def test_one_inverter_is_the_single_inverter_theory(load):
     values = {"R": 37.0, "L": 450e-6, "C": 2.5e-3, "V_DC": 1200.0, "L_o": 20e-3,
               "C_o": plant.C_O_DEFAULT, "r_L": 0.1}
-    A, B = parallel.circuit(1, load=load, **values)
+    A, B = circuits.circuit(1, load=load, **values)
     A1, B1 = plant.circuit(plant.LOADS[plant.LOAD_NAMES.index(load)],
                            {k: np.asarray(v) for k, v in values.items()})
     np.testing.assert_allclose(A, A1, rtol=1e-15)
     np.testing.assert_allclose(B[:, 0], B1, rtol=1e-15)
-    sol = parallel.solve(1, load=load, **values)
+    sol = circuits.solve(1, load=load, **values)
     one = theory.solve(A1, B1, W)
     np.testing.assert_allclose(sol.Pi, one.Pi, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(sol.Gamma[0], one.Gamma, rtol=1e-9)
@@ -32,7 +33,7 @@ def test_one_inverter_is_the_single_inverter_theory(load):
 def test_n_identical_inverters_sharing_equally_are_one_inverter_on_n_times_the_load(N):
     # with equal currents, (N C) v' = N i - v / R is C v' = i - v / (N R): each inverter
     # needs the input of one inverter on the load N R
-    sol = parallel.solve(N, R=50.0, r_L=0.1)
+    sol = circuits.solve(N, R=50.0, r_L=0.1)
     one = theory.solve(*plant.circuit(plant.LOADS[0], {
         "R": np.asarray(50.0 * N), "L": np.asarray(450e-6), "C": np.asarray(2.5e-3),
         "V_DC": np.asarray(1200.0), "L_o": np.asarray(0.02), "C_o": np.asarray(1e-4),
@@ -45,7 +46,7 @@ def test_n_identical_inverters_sharing_equally_are_one_inverter_on_n_times_the_l
 
 def test_the_regulator_equations_hold_with_unequal_filters_and_shares():
     shares = [0.5, 0.3, 0.2]
-    sol = parallel.solve(3, L=[450e-6, 540e-6, 400e-6], C=[2.5e-3, 2e-3, 3e-3],
+    sol = circuits.solve(3, L=[450e-6, 540e-6, 400e-6], C=[2.5e-3, 2e-3, 3e-3],
                          V_DC=[1200.0, 1100.0, 1250.0], r_L=[0.0, 0.05, 0.1], load="RL",
                          shares=shares)
     S = np.array([[0.0, W], [-W, 0.0]])
@@ -54,7 +55,7 @@ def test_the_regulator_equations_hold_with_unequal_filters_and_shares():
     np.testing.assert_allclose(sol.Pi[0], [1.0, 0.0])
     # each inverter feeds its own capacitor and its share of the rest: the output currents
     # i_Lj - C_j v' (v' = A[0] x) split as the shares
-    currents = sol.Pi[[parallel.current_row(3, j) for j in range(3)]]  # RL: i_o is row 2
+    currents = sol.Pi[[circuits.current_row(3, j) for j in range(3)]]  # RL: i_o is row 2
     dv = sol.A[0] @ sol.Pi
     out = currents - np.array([2.5e-3, 2e-3, 3e-3])[:, None] * dv[None, :]
     np.testing.assert_allclose(out / out.sum(axis=0), np.array(shares)[:, None] *
@@ -67,35 +68,35 @@ def test_each_margin_is_the_amplitude_of_the_input_its_share_needs():
     # I_j): its amplitude is V_m ||Gamma_j||
     L, C, r_L, R, V_m = [450e-6, 600e-6], [2.5e-3, 2.0e-3], [0.1, 0.2], 25.0, 177.0
     for shares in ([0.5, 0.5], [0.8, 0.2]):
-        sol = parallel.solve(2, R=R, L=L, C=C, r_L=r_L, V_m=V_m, shares=shares)
+        sol = circuits.solve(2, R=R, L=L, C=C, r_L=r_L, V_m=V_m, shares=shares)
         V = -1j * V_m
         for j in range(2):
             current = V * (1j * W * C[j] + shares[j] / R)
             u = (2 / 1200.0) * (V + (r_L[j] + 1j * W * L[j]) * current)
             np.testing.assert_allclose(sol.margins[j], abs(u), rtol=1e-9)
-    assert not parallel.solve(2, R=R, r_L=0.1, V_m=2000.0).predicted_stable
+    assert not circuits.solve(2, R=R, r_L=0.1, V_m=2000.0).predicted_stable
 
 
 def test_the_centralised_p_is_certified_by_cvxpy():
-    sol = parallel.solve(2, L=[450e-6, 540e-6], r_L=0.1)
-    cert = parallel.certify(sol)
+    sol = circuits.solve(2, L=[450e-6, 540e-6], r_L=0.1)
+    cert = certify_centralised(sol)
     assert cert.certified and cert.relative_difference < 1e-6
 
 
 def test_bad_circuits_are_errors_or_statuses():
     with pytest.raises(ValueError, match="n_inverters = 9 is out of range"):
-        parallel.circuit(9)
+        circuits.circuit(9)
     with pytest.raises(ValueError, match="L: 3 values for 2 inverters"):
-        parallel.circuit(2, L=[1e-3, 2e-3, 3e-3])
+        circuits.circuit(2, L=[1e-3, 2e-3, 3e-3])
     with pytest.raises(ValueError, match="shares"):
-        parallel.solve(2, r_L=0.1, shares=[0.7, 0.7])
+        circuits.solve(2, r_L=0.1, shares=[0.7, 0.7])
     # without resistance in the inductors a current can circulate between two bridges
     # undamped (d/dt (L_1 i_1 - L_2 i_2) depends on the inputs only): A is not Hurwitz,
     # Theorem 1's argument does not apply: a status, no numbers
-    sol = parallel.solve(2, r_L=0.0)
+    sol = circuits.solve(2, r_L=0.0)
     assert sol.status == Status.NOT_HURWITZ and not sol.predicted_stable
     assert np.all(np.isnan(sol.margins))
-    assert parallel.solve(2, r_L=[0.0, 0.1]).status == Status.OK
+    assert circuits.solve(2, r_L=[0.0, 0.1]).status == Status.OK
 
 
 # -- the N-bridge simulation -----------------------------------------------------------------
@@ -135,7 +136,7 @@ def test_the_centralised_law_tracks_where_the_theorem_says_and_is_lost_past_it()
     p = Params.create(n_inverters=2, R=25.0, r_L=0.1, coordination="centralised", V_m=V_m,
                       t_end=0.3, **{"L.1": 540e-6})
     m = simulate(p, engine="xla").metrics
-    margins = [parallel.solve(2, R=25.0, r_L=0.1, L=[450e-6, 540e-6], V_m=v).margins.max()
+    margins = [circuits.solve(2, R=25.0, r_L=0.1, L=[450e-6, 540e-6], V_m=v).margins.max()
                for v in V_m]
     np.testing.assert_allclose(m["predicted_margin"], margins, rtol=1e-12)
     np.testing.assert_array_equal(m["predicted_stable"], [True, True, False])
@@ -157,7 +158,7 @@ def test_without_resistance_the_centralised_law_has_no_controller_and_no_numbers
     assert int(m["switchings.1"][0]) == -1
     assert int(m["status"][1]) == Status.OK and m["switchings.1"][1] > 0
     # alone it is refused before any work
-    with pytest.raises(ParameterError, match="r_L = 0 is out of range for coordination"):
+    with pytest.raises(ParameterError, match="r_L = 0 is out of range for the centralised law"):
         simulate(Params.create(n_inverters=2, R=25.0, coordination="centralised",
                                t_end=1e-3), engine="xla")
 
@@ -263,7 +264,7 @@ def test_with_lines_the_centralised_margin_is_the_input_its_share_needs_through_
     # bridge needs u_j = (2 / V_DC) (V_Cj + (r_L + j omega L_j) I_Lj)
     L, C, r_L, Rl, Ll = [450e-6, 600e-6], [2.5e-3, 2e-3], [0.1, 0.2], [0.05, 0.1], [1e-4, 3e-4]
     R, V_m = 25.0, 177.0
-    sol = parallel.solve(2, R=R, L=L, C=C, r_L=r_L, R_line=Rl, L_line=Ll, V_m=V_m)
+    sol = circuits.solve(2, R=R, L=L, C=C, r_L=r_L, R_line=Rl, L_line=Ll, V_m=V_m)
     assert sol.status == Status.OK
     V = -1j * V_m
     for j in range(2):
@@ -275,11 +276,11 @@ def test_with_lines_the_centralised_margin_is_the_input_its_share_needs_through_
     S = np.array([[0.0, W], [-W, 0.0]])
     resid = sol.Pi @ S - sol.A @ sol.Pi - sol.B @ sol.Gamma
     assert np.max(np.abs(resid)) < 1e-9 * np.max(np.abs(sol.A @ sol.Pi))
-    circ = parallel.circuit(2, R=R, L=L, C=C, r_L=r_L, R_line=Rl, L_line=Ll)
+    circ = circuits.circuit(2, R=R, L=L, C=C, r_L=r_L, R_line=Rl, L_line=Ll)
     np.testing.assert_allclose(circ.v_load @ sol.Pi, [1.0, 0.0], atol=1e-12)
-    assert parallel.certify(sol).certified
+    assert certify_centralised(sol).certified
     for load in ("RL", "RLC"):  # every load type with lines: Hurwitz, solvable, certified
-        s = parallel.solve(3, load=load, R=20.0, r_L=0.1, L_line=2e-4, R_line=0.02)
+        s = circuits.solve(3, load=load, R=20.0, r_L=0.1, L_line=2e-4, R_line=0.02)
         assert s.status == Status.OK and s.predicted_stable, load
 
 
@@ -337,7 +338,7 @@ def test_a_line_needs_inductance():
         simulate(Params.create(n_inverters=2, R_line=0.1, L_line=1e-4, t_end=1e-4,
                                **{"L_line.1": 0.0}), engine="xla")
     with pytest.raises(ValueError, match="L_line"):
-        parallel.circuit(2, R_line=0.1)
+        circuits.circuit(2, R_line=0.1)
 
 
 # -- each inverter its own droop layer --------------------------------------------------------
@@ -372,7 +373,7 @@ def test_the_parallel_droops_closed_form():
 
     def point(**kw):
         p = Params.create(n_inverters=3, R=20.0, V_m=200.0, **kw).flat()
-        return {k: v[0] for k, v in operating_point_parallel(p, parallel.counts(p), 3).items()}
+        return {k: v[0] for k, v in operating_point_parallel(p, circuits.counts(p), 3).items()}
 
     P = 200.0 ** 2 / 20.0  # the load's alpha-beta power
     o = point(k_p=1e-4, **{"k_p.1": 2e-4, "k_p.2": 4e-4, "P_star": 0.0})
@@ -421,7 +422,7 @@ def test_certify_gives_the_centralised_p_of_parallel_inverters(tmp_path, capsys)
     rc = main(["certify", "--set", "n_inverters=2", "--set", "r_L=0.1", "--set", "L.1=540e-6",
                "--set", "R=25", "--json"])
     out = json.loads(capsys.readouterr().out)
-    sol = parallel.solve(2, L=[450e-6, 540e-6], r_L=0.1, R=25.0)
+    sol = circuits.solve(2, L=[450e-6, 540e-6], r_L=0.1, R=25.0)
     assert rc == 0 and out["certified"] and out["parameters"]["n_inverters"] == 2
     np.testing.assert_allclose(out["P_certified"], sol.P, rtol=1e-6)
     np.testing.assert_allclose([out["parameters"]["margin"], out["parameters"]["margin.1"]],

@@ -113,27 +113,42 @@ def test_shipped_files_are_used_by_name_from_any_folder(tmp_path):
 def test_numba_cache_is_keyed_on_every_compiled_source():
     import hashlib
 
-    from hybrid_inverter import droop, estimator, law, metrics, noise, parallel, program, step
+    from hybrid_inverter import law, layer, metrics, program, step
     from hybrid_inverter.engines import numba_cpu
+    from hybrid_inverter.layers import LAYERS
 
-    # every module whose functions the kernel compiles is hashed into its name
-    assert {Path(p).name for p in numba_cpu.SOURCES} == {
-        Path(m.__file__).name for m in (numba_cpu, step, law, metrics, droop, noise, estimator,
-                                        parallel)}
-    # and a module written in the step's scalar row form (ops.where, ops.compile) that is
-    # not among them would be served stale from the cache: none is left out
+    # a layout with every layer: its kernels' names hash the core's files and every
+    # layer's (what each layer class says it compiles, derived, not a hand list)
+    p = Params.create(t_end=1e-5, delay=[0, 2], dwell=[1, 3], hysteresis=[0.0, 0.5],
+                      noise_v=[0.0, 1.0], estimator=["off", "on"])
+    lay = program.build(p).layout
+    assert {type(x) for x in lay.layers} >= {k for k in LAYERS if k.name in
+                                             ("noise", "delay", "hysteresis", "dwell",
+                                              "estimator")}
+    files = {Path(f).name for f in numba_cpu.sources(lay)}
+    assert {Path(m.__file__).name for m in (numba_cpu, step, law, metrics, layer)} <= files
+    assert {"noise.py", "variants.py", "estimator.py"} <= files
+    droop_lay = program.build(Params.create(t_end=1e-5, k_p=0.01)).layout
+    assert "droop.py" in {Path(f).name for f in numba_cpu.sources(droop_lay)}
+    # a module written in the step's scalar row form (ops.where, ops.compile) is the core's
+    # or a registered layer's: none is left out of the key
     package = Path(step.__file__).parent
     row_form = {p.name for p in package.rglob("*.py")
                 if "ops.where" in p.read_text() or "ops.compile" in p.read_text()}
-    assert row_form <= {Path(p).name for p in numba_cpu.SOURCES}
+    known = {Path(f).name for f in step.CORE_SOURCES} | {Path(numba_cpu.__file__).name}
+    for kind in LAYERS:
+        known |= {Path(s).name for s in kind.sources(kind.__new__(kind))}
+    assert row_form <= known, row_form - known
     h = hashlib.sha256()
-    for path in numba_cpu.SOURCES:
+    for path in (numba_cpu.__file__,) + tuple(step.CORE_SOURCES):
         h.update(Path(path).read_bytes())
-    assert numba_cpu.SOURCE_KEY == h.hexdigest()[:16]
+    assert numba_cpu.core_key() == h.hexdigest()[:12]
     layout = program.build(Params.create(t_end=1e-5)).layout
     kernel_ = numba_cpu.kernel(layout, True)
-    assert numba_cpu.SOURCE_KEY in kernel_.py_func.__qualname__  # names its cache files
+    assert numba_cpu.source_key(layout) in kernel_.py_func.__qualname__  # its cache files
     assert layout.key in kernel_.py_func.__qualname__  # and the layout it was built for
+    # an edit of a layer's file changes the key of the layouts that hold it only
+    assert numba_cpu.source_key(lay) != numba_cpu.source_key(layout)
 
 
 def test_a_second_process_loads_the_numba_kernels_instead_of_compiling_them():

@@ -8,7 +8,7 @@ import pytest
 
 from hybrid_inverter import Params, plant, simulate, theory
 from hybrid_inverter.certify import fixed_controller_range
-from hybrid_inverter.program import circuit_values
+from hybrid_inverter.circuits import circuit_values
 from hybrid_inverter.run import SEGMENT_METRICS
 from hybrid_inverter.scenario import parse_scenario, run_scenario
 

@@ -63,7 +63,7 @@ def test_reproduce_beyond_quick_every_claim_holds(tmp_path):
 
     assert main(["reproduce", "--beyond", "--quick", "--out-dir", str(tmp_path)]) == 0
     rep = json.loads((tmp_path / "report_beyond.json").read_text())
-    assert rep["all_hold"] and rep["size"] == "quick" and len(rep["claims"]) == 35
+    assert rep["all_hold"] and rep["size"] == "quick" and len(rep["claims"]) == 38
     for name in beyond.output_files():
         if name.endswith(".png"):
             assert (tmp_path / name).stat().st_size > 10_000, name

@@ -12,7 +12,7 @@ from hybrid_inverter import Params, simulate, theory
                                          ("RLC", {"r_L": 0.05})])
 def test_a_reference_start_is_pi_z0_and_tracks_from_the_first_period(load, extra):
     from hybrid_inverter import plant as plant_mod
-    from hybrid_inverter.program import circuit_values
+    from hybrid_inverter.circuits import circuit_values
 
     p = Params.create(load=load, R=30.0, t_end=0.01, start="reference", **extra)
     r = simulate(p, save_every=1)

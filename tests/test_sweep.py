@@ -52,12 +52,12 @@ def test_shipped_specs_load_and_have_the_promised_grids():
                       "map_rl": (30, 30), "law_delay": (13,), "law_dwell": (12,),
                       "sampling_delay": (13, 4), "sampling_dwell": (13, 8),
                       "pareto_law": (3, 7, 6), "map_rlc": (30, 30),
-                      "fixed_controller_rl": (81,), "fixed_controller_rlc": (81,),
+                      "fixed_controller_rl": (86,), "fixed_controller_rlc": (81,),
                       "map_rlc_co": (30, 30), "fig4c_estimated": (81,),
                       "estimator_noise": (7, 6), "fig4c_updated": (81,),
                       "estimator_rl": (6,), "parallel_mismatch": (12, 2),
                       "parallel_lines": (8, 2), "parallel_droop": (9, 5, 2),
-                      "parallel_droop_lines": (2, 9)}
+                      "parallel_droop_lines": (2, 10)}
     r = load_spec(SWEEPS / "map_r_omega.toml").axes["R"]
     np.testing.assert_allclose(r[1] / r[0], r[-1] / r[-2])  # log scale
 

@@ -58,7 +58,7 @@ def test_the_decentralised_law_is_said_to_have_no_theorem(capsys, tmp_path):
 
 def test_a_run_with_no_controller_is_refused_before_work(capsys, tmp_path):
     for args, fragment in ((("--set", "n_inverters=2", "--set", "coordination=centralised"),
-                            "r_L = 0 is out of range for coordination = centralised"),
+                            "r_L = 0 is out of range for the centralised law"),
                            (("--set", "load=RLC"), "r_L = 0 is out of range for the RLC load")):
         one_line(capsys, fragment, "simulate", *args, "--out-dir", str(tmp_path / "o"))
         assert not (tmp_path / "o").exists()  # nothing written
@@ -149,7 +149,9 @@ def test_verdict_thresholds_are_checked_by_the_api_as_by_specs():
 
 
 def test_one_line_messages_for_numbers_folders_and_indices(capsys, tmp_path):
-    with pytest.raises(ParameterError, match=r"delay = 1e\+25 is out of range.*at most 2\^53"):
+    with pytest.raises(ParameterError, match=r"dwell = 1e\+25 is out of range.*at most 2\^53"):
+        Params.create(dwell=10**25)
+    with pytest.raises(ParameterError, match=r"delay = 1e\+25 is out of range.*<= 65536"):
         Params.create(delay=10**25)
     with pytest.raises(ParameterError, match="delay = inf is out of range"):
         Params.create(delay=10**400)
@@ -182,3 +184,31 @@ def test_the_delays_ring_gives_the_shifted_history_and_is_one_block(engine):
                        engine=engine).metrics
         for name in ("switchings", "tracking_error", "v_C_final"):
             assert np.asarray(batch[name])[q] == np.asarray(one[name]), (d, name)
+
+
+def test_the_delays_ring_gives_what_the_shift_register_gave():
+    """Against numbers recorded from the former implementation (a shift register of D
+    rows, commit 760cc39, xla: ``tests/golden/delay_shift_register.json``): bit for bit on
+    xla, the switch counts exactly and the rest to 1e-12 on numba (engines agree to
+    rounding)."""
+    from pathlib import Path
+
+    golden = json.loads((Path(__file__).parent / "golden" / "delay_shift_register.json")
+                        .read_text())
+    p = Params.create(t_end=5e-3, delay=[0, 1, 3, 7], R=[20.0, 50.0, 70.0, 90.0],
+                      dwell=[1, 1, 3, 1], hysteresis=[0.0, 0.2, 0.0, 0.0])
+    for engine in ("xla", "numba"):
+        m = simulate(p, engine=engine).metrics
+        for name, want in golden.items():
+            if engine == "xla" or name == "switchings":
+                np.testing.assert_array_equal(np.asarray(m[name]), want, err_msg=(engine, name))
+            else:
+                np.testing.assert_allclose(np.asarray(m[name]), want, rtol=1e-12,
+                                           err_msg=(engine, name))
+
+
+def test_a_delay_as_long_as_the_run_or_a_huge_one_is_refused():
+    with pytest.raises(ParameterError, match="the run has 1000 samples"):
+        Params.create(delay=1000, t_end=1e-3)
+    with pytest.raises(ParameterError, match="<= 65536 samples"):
+        Params.create(delay=10**6)

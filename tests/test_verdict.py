@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hybrid_inverter import Params, discretize, plant, simulate, theory
-from hybrid_inverter.program import circuit_values
+from hybrid_inverter.circuits import circuit_values
 from hybrid_inverter.status import Status
 from hybrid_inverter.verdict import NOT_COMPUTED, Verdict, classify
 

@@ -230,8 +230,10 @@ def _print_summary(s: dict, fh) -> None:
         f"RMS error (last period)                           = {g('rms_error', '.6g')} V",
         f"sampled-data verdict: {s['verdict'] or 'not computed'} (period before the last: max "
         f"error {g('previous_error', '.4g')} V; fundamental off by "
-        f"{g('fundamental_error', '.4g')} V; the sampled-data estimate (not a bound) "
-        f"{g('estimated_error_sampled', '.4g')} V: {s['estimated_verdict'] or 'no estimate'})",
+        f"{g('fundamental_error', '.4g')} V; "
+        + (f"the sampled-data estimate (not a bound) {g('estimated_error_sampled', '.4g')} V: "
+           f"{s['estimated_verdict']})" if s["estimated_verdict"] else
+           "no sampled-data estimate for this run)"),
         f"switchings = {s['switchings']:,} (mean {g('switching_frequency', ',.0f')} Hz), "
         f"peak |i_L| = {g('peak_i_L', '.4g')} A, THD of v_C = {g('thd', '.3%')}, "
         f"status = {s['status']}",

@@ -17,7 +17,7 @@ The blocked driver is written once, here (:func:`integrate`): blocks of ``block_
 samples (progress between blocks), each split where the earliest window starts (the
 reference period before the tracking window; spans before it skip the windows'
 bookkeeping; a small run, :data:`SPLIT_ABOVE`, does not split), systems grouped by their
-droop period M.
+control period M (a layer's control hook runs at its multiples).
 Engines agree within the tolerances stated in ``tests/test_engines.py``.
 """
 
@@ -148,7 +148,7 @@ def window_split(a: int, b: int, first_win: int) -> list[tuple[int, int, bool]]:
 
 
 def groups_of(prog) -> list[tuple[slice | np.ndarray, int]]:
-    """Systems by droop period M: ``(columns, M)`` per group (one group: every column)."""
+    """Systems by control period M: ``(columns, M)`` per group (one group: every column)."""
     Ms = np.unique(prog.M)
     if Ms.size == 1:
         return [(slice(None), int(Ms[0]))]

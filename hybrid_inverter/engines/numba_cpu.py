@@ -10,8 +10,9 @@ A trace is recorded inside the same loop (a compile-time variant of the kernel).
 
 The compiled kernels are cached on disk (``cache=True``).  numba checks only the stamp of
 the file that calls it, so the kernels' names carry a hash of every file whose code they
-compile (:data:`SOURCE_KEY`: this file and the step's modules) and of the layout: an edit
-of any of them compiles afresh instead of serving a stale kernel.  The cache entries are
+compile (:func:`source_key`: this file, the core's modules and those the layout's layers
+name, :attr:`hybrid_inverter.step.Layout.sources`) and of the layout: an edit of any of
+them compiles afresh instead of serving a stale kernel.  The cache entries are
 keyed on that name (not on numba's pickle of the closure, which differs in every process),
 so a second process loads the kernels instead of compiling them.
 """
@@ -20,51 +21,73 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["available", "prepare", "cache_dir", "LANES", "lanes", "SOURCE_KEY", "SOURCES"]
+__all__ = ["available", "prepare", "cache_dir", "LANES", "lanes", "source_key", "sources"]
 
 #: Systems per register block (four AVX-512 vectors of float64 per state field), at most.
 LANES = 32
 #: A block's rows (K, X, E of its lanes) are to fit this much of the L1 data cache: a
 #: larger layout (several parallel inverters) runs fewer lanes per block (:func:`lanes`).
 BLOCK_BYTES = 24 * 1024
+#: ... and the rows it streams through (the delay's ring), in L2 (a slot written d samples
+#: ago is read again: a ring of 2000 slots runs 16 lanes per block).
+STREAM_BYTES = 256 * 1024
 
 
 def lanes(layout) -> int:
     """Systems per block for ``layout``: :data:`LANES`, halved (down to 4) until the
-    block's rows fit :data:`BLOCK_BYTES`.  Results do not depend on it (each lane's
-    arithmetic is its own)."""
+    block's rows fit :data:`BLOCK_BYTES`.  The rows of a block the step indexes at run time
+    (:attr:`~hybrid_inverter.step.Layout.blocks`, the delay's ring) do not count: a sample
+    touches one of them, and they stream through the cache.  Results do not depend on it
+    (each lane's arithmetic is its own)."""
     from ..step import E_ROWS
 
-    row_bytes = 8 * (len(layout.k_rows) + len(layout.x_rows) + len(E_ROWS))
+    streamed = sum(size for _, size in layout.blocks)
+    row_bytes = 8 * (len(layout.k_rows) + len(layout.x_rows) - streamed + len(E_ROWS))
     n = LANES
-    while n > 4 and n * row_bytes > BLOCK_BYTES:
+    while n > 4 and (n * row_bytes > BLOCK_BYTES or n * 8 * streamed > STREAM_BYTES):
         n //= 2
     return n
 
 
-def _sources() -> tuple[str, ...]:
-    from .. import droop, estimator, law, metrics, noise, parallel, step
-
-    return (__file__, step.__file__, law.__file__, metrics.__file__, droop.__file__,
-            noise.__file__, estimator.__file__, parallel.__file__)
-
-
-#: Every file whose code the kernels compile.
-SOURCES = _sources()
+def sources(layout) -> tuple[str, ...]:
+    """Every file whose code the kernels of ``layout`` compile: this engine's, the core's
+    and its layers' (:attr:`hybrid_inverter.step.Layout.sources`: derived from what the
+    layout holds, not a hand list)."""
+    return (__file__,) + tuple(layout.sources)
 
 
-def _source_key() -> str:
+_KEYS: dict[tuple[str, ...], str] = {}
+
+
+def _hash(files: tuple[str, ...], length: int) -> str:
     import hashlib
     from pathlib import Path
 
-    h = hashlib.sha256()
-    for path in SOURCES:
-        h.update(Path(path).read_bytes())
-    return h.hexdigest()[:16]
+    if (files, length) not in _KEYS:
+        h = hashlib.sha256()
+        for path in files:
+            h.update(Path(path).read_bytes())
+        _KEYS[files, length] = h.hexdigest()[:length]
+    return _KEYS[files, length]
 
 
-#: Part of every kernel's name, so numba's on-disk cache is keyed on all of its sources.
-SOURCE_KEY = _source_key()
+def _core() -> tuple[str, ...]:
+    from ..step import CORE_SOURCES
+
+    return (__file__,) + tuple(CORE_SOURCES)
+
+
+def core_key() -> str:
+    """A hash of this engine's file and the core's (:data:`hybrid_inverter.step.
+    CORE_SOURCES`): the part of every kernel's name that every layout shares."""
+    return _hash(_core(), 12)
+
+
+def source_key(layout) -> str:
+    """:func:`core_key` and a hash of the files of the layout's layers (part of every
+    kernel's name, so numba's on-disk cache is keyed on all of its sources)."""
+    core = set(_core())
+    return core_key() + _hash(tuple(s for s in sources(layout) if s not in core), 8)
 
 
 def available() -> bool:
@@ -116,13 +139,13 @@ def ops():
     global _OPS
     if _OPS is None:
         import numba as nb
+        from numba.core.registry import CPUDispatcher
 
-        from .. import droop
         from ..step import Ops
 
-        droop.register_jitable()  # the droop's helpers, called from the compiled step
-
-        def inline(f):
+        def inline(f):  # (idempotent: a piece compiled already stays as it is)
+            if isinstance(f, CPUDispatcher):
+                return f
             return nb.njit(inline="always", fastmath=False, error_model="numpy")(f)
 
         sel = select()
@@ -138,7 +161,7 @@ def ops():
                    f64=inline(lambda a: np.float64(a)), i64=inline(lambda a: np.int64(a)),
                    rem=inline(lambda a, b: a % b),
                    ring_get=inline(lambda X, first, size, pos, j: X[first + pos, j]),
-                   ring_set=inline(ring_set), compile=inline)
+                   ring_set=inline(ring_set), compile=inline, kind="numba")
     return _OPS
 
 
@@ -150,10 +173,11 @@ def _make_kernel(layout, window: bool, trace: bool):
 
     from ..step import E_ROWS, TRACE_AFTER, make_step, trace_rows
 
+    _register(layout)
     advance, control = make_step(layout, ops(), window)
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
-    DROOP, TRACE = layout.droop, trace
-    if not DROOP:
+    CONTROL, TRACE = control is not None, trace
+    if not CONTROL:
         control = advance  # never called
     ROWS = tuple(layout.x[r] for r in trace_rows(layout))
     NR, UP = len(ROWS), layout.x[TRACE_AFTER]
@@ -192,7 +216,7 @@ def _make_kernel(layout, window: bool, trace: bool):
                     for q in range(NR):
                         for j in range(m):
                             T[s, q, lo + j] = X[ROWS[q], j]
-                if DROOP and k % M == 0:
+                if CONTROL and k % M == 0:
                     for j in range(LN):
                         control(K, X, E, j, k)
                 for j in range(LN):
@@ -211,7 +235,8 @@ def _make_kernel(layout, window: bool, trace: bool):
     # numba names its cache files after the function's qualified name: with the sources'
     # hash, the layout and the block size in it, a kernel compiled from other sources (or
     # for other blocks) is never found
-    run.__qualname__ = f"run_{layout.key}_w{int(window)}_t{int(trace)}_l{LN}_{SOURCE_KEY}"
+    run.__qualname__ = (f"run_{layout.key}_w{int(window)}_t{int(trace)}_l{LN}_"
+                        f"{source_key(layout)}")
     options = dict(parallel=True, fastmath=False, boundscheck=False, error_model="numpy")
     try:
         disp = nb.njit(cache=True, **options)(run)
@@ -229,6 +254,21 @@ def cache_dir() -> str | None:
     disp = kernel(build(Params.create(t_end=1e-5)).layout, True)  # a name, no compilation
     cache = getattr(disp, "_cache", None)
     return getattr(cache, "_cache_path", None)
+
+
+_REGISTERED: set = set()
+
+
+def _register(layout) -> None:
+    """Make the plain helpers the layout's layers call from the step callable from numba-
+    compiled code (:meth:`hybrid_inverter.layer.Layer.jitables`; once each)."""
+    from numba.extending import register_jitable
+
+    for layer in layout.layers:
+        for fn in layer.jitables():
+            if fn not in _REGISTERED:
+                register_jitable(fn)
+                _REGISTERED.add(fn)
 
 
 def _keyed_cache(py_func, key: str):

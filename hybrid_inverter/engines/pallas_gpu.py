@@ -7,7 +7,7 @@ rows into registers, runs the span with the loop compiled into the kernel, and w
 rows back once.
 
 The loop inside is :func:`hybrid_inverter.engines.xla.run_rows`, the one step definition
-traced by JAX on vectors of ``BLOCK`` systems, so the update is defined once (droop
+traced by JAX on vectors of ``BLOCK`` systems, so the update is defined once (layers
 included).  Off GPU the same kernel runs in Pallas' interpret mode (slow; it is how the
 tests exercise this code on CPU).
 """

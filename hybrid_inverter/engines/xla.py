@@ -2,9 +2,9 @@
 
 Every row of ``K``, ``X``, ``E`` is a vector over the batch, so the scalar step applied to
 :class:`~hybrid_inverter.step.Rows` advances every system at once (what ``vmap`` of the step
-would do); a ``lax.fori_loop`` runs the samples of a span.  With the droop layer, whose
-update falls on multiples of M, the loop is (advance to the next multiple) then (update,
-advance M samples) per period: no branch per sample.  :func:`run_rows` and
+would do); a ``lax.fori_loop`` runs the samples of a span.  With a control hook (a layer's,
+at the multiples of M), the loop is (advance to the next multiple) then (control, advance M
+samples) per period: no branch per sample.  :func:`run_rows` and
 :func:`record_rows` (a trace recorded from inside the loop) are also the body of the Pallas
 engine.
 """
@@ -81,7 +81,7 @@ def run_rows(layout: Layout, M: int, window: bool, K, X, E, k0, k1):
 
 
 def _loop(layout, M, adv, control, Kr, X, carry, k0, k1):
-    if not layout.droop:
+    if control is None:  # no layer with a control hook
         return lax.fori_loop(k0, k1, adv, carry)
     ctl, _ = _wrap(control, layout, Kr, X)
     first = jnp.minimum((k0 + M - 1) // M * M, k1)
@@ -97,12 +97,11 @@ def _loop(layout, M, adv, control, Kr, X, carry, k0, k1):
 
 @partial(jax.jit, static_argnames=("layout", "M", "window"))
 def _span(K, X, E, k0, k1, *, layout, M, window):
-    X, E = run_rows(layout, M, window, K, tuple(stack_blocks(layout, X)), E, k0, k1)
-    return tuple(unstack_blocks(layout, X)), E
+    return run_rows(layout, M, window, K, X, E, k0, k1)
 
 
 class _Runner:
-    """One group of systems (one droop period M) on the device(s) between spans."""
+    """One group of systems (one control period M) on the device(s) between spans."""
 
     def __init__(self, layout, M, K, X, E):
         self.layout, self.M = layout, M
@@ -114,18 +113,23 @@ class _Runner:
             # the partitioned program computes exactly what one device would)
             pad = -n % len(devices)
             mesh = jax.sharding.Mesh(np.array(devices), ("systems",))
-            sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("systems"))
+            P = jax.sharding.PartitionSpec
 
             def place(x):
+                if x is None:
+                    return None
                 x = np.asarray(x)
                 if pad:
-                    x = np.concatenate([x, np.repeat(x[-1:], pad)])
-                return jax.device_put(x, sharding)
+                    x = np.concatenate([x, np.repeat(x[..., -1:], pad, axis=-1)], axis=-1)
+                spec = P("systems") if x.ndim == 1 else P(None, "systems")
+                return jax.device_put(x, jax.sharding.NamedSharding(mesh, spec))
         else:
             def place(x):
-                return jnp.asarray(x)
+                return None if x is None else jnp.asarray(x)
         self.K = tuple(place(r) for r in K)
-        self.X = tuple(place(r) for r in X)
+        # a block of rows (a ring) is one (size, n) array throughout: the compiled span
+        # takes as many arguments whatever its size
+        self.X = tuple(place(r) for r in stack_blocks(layout, np.asarray(X)))
         self.E = tuple(place(r) for r in E)
 
     def span(self, a: int, b: int, window: bool) -> None:
@@ -139,7 +143,7 @@ class _Runner:
         out[...] = np.asarray(T[:out.shape[0], :, :self.n])  # only the slots used leave
 
     def result(self):
-        return (np.stack([np.asarray(r)[:self.n] for r in self.X]),
+        return (np.stack([np.asarray(r)[:self.n] for r in unstack_blocks(self.layout, self.X)]),
                 np.stack([np.asarray(r)[:self.n] for r in self.E]))
 
 
@@ -193,6 +197,4 @@ def _record(K, X, E, a, b, every, *, layout, M, window, n_s):
     def put(T, s, values):
         return lax.dynamic_update_index_in_dim(T, jnp.stack(values), s, axis=0)
 
-    X, E, T = record_rows(layout, M, window, K, tuple(stack_blocks(layout, X)), E, a, b,
-                          every, n_s, put, T)
-    return tuple(unstack_blocks(layout, X)), E, T
+    return record_rows(layout, M, window, K, X, E, a, b, every, n_s, put, T)
