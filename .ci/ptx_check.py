@@ -51,7 +51,8 @@ def main() -> int:
         return 2
 
     from hybrid_inverter import Params
-    from hybrid_inverter.engines import pallas_gpu
+    from hybrid_inverter.sim import program
+    from hybrid_inverter.sim.engines import pallas_gpu
 
     captured = {}
     lower = registration.lowering.lower_jaxpr_to_triton_module
@@ -72,7 +73,8 @@ def main() -> int:
     for name, (params, every) in variants.items():
         row: dict = {}
         try:
-            text = pallas_gpu.lower_for_cuda(params, save_every=every)
+            prog = None if params is None else program.build(params)
+            text = pallas_gpu.lower_for_cuda(prog, save_every=every)
             row["lowers"] = pallas_gpu.TRITON_CALL in text
             buf = io.BytesIO()
             captured["module"].module.operation.write_bytecode(buf)

@@ -15,7 +15,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from hybrid_inverter.scenario import parse_scenario, run_scenario
+from hybrid_inverter.sim.scenario import parse_scenario, run_scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import alternating_times  # noqa: E402

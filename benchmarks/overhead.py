@@ -28,7 +28,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from hybrid_inverter import Params, engines, program
+from hybrid_inverter import Params
+from hybrid_inverter.sim import engines, program
 
 # time what a large run does (windows' bookkeeping only from the earliest window on): a
 # small run keeps it on throughout, to compile one kernel instead of two

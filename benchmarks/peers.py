@@ -1,7 +1,7 @@
 """What a user would otherwise write: the same sampled-data update, three hand-written ways.
 
-Each peer advances the same batch (the rows of ``hybrid_inverter.program.build``, read by
-name) with the same update and the same running metrics as ``hybrid_inverter.step`` (the
+Each peer advances the same batch (the rows of ``hybrid_inverter.sim.program.build``, read by
+name) with the same update and the same running metrics as ``hybrid_inverter.core.step`` (the
 switching law with sign(0) = +1, the exact ZOH plant update, the oscillator rotation, the
 switch count, the peak current and the error over the tracking window), written from
 scratch here, so the benchmark compares the project's engines with code a user could write:
@@ -24,7 +24,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from hybrid_inverter.step import K_WIN
+from hybrid_inverter.core.step import K_WIN
 
 __all__ = ["PEERS", "coefficient_rows"]
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hybrid_inverter import engines, program
-from hybrid_inverter.spec import parse_spec
-from hybrid_inverter.sweep import run_sweep
+from hybrid_inverter.sim import engines, program
+from hybrid_inverter.sweeps.spec import parse_spec
+from hybrid_inverter.sweeps.sweep import run_sweep
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import alternating_times  # noqa: E402

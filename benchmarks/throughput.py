@@ -48,7 +48,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import alternating_times  # noqa: E402
 from peers import PEERS  # noqa: E402
 
-from hybrid_inverter import Params, __version__, engines, program  # noqa: E402
+from hybrid_inverter import Params, __version__
+from hybrid_inverter.sim import engines, program  # noqa: E402
 
 # time what a large run does (windows' bookkeeping only from the earliest window on): a
 # small run keeps it on throughout, to compile one kernel instead of two
@@ -184,7 +185,7 @@ def lean_ratio(default, params, n_steps, repeats, block_steps) -> float:
 
 def ngspice_row(n_steps: int = 2000) -> dict:
     """One short single run of the same circuit in ngspice, if it is installed."""
-    from hybrid_inverter import spice
+    from hybrid_inverter.reports import spice
 
     if spice.available() is None:
         return {"name": "ngspice", "kind": "peer", "skipped": "ngspice is not installed"}

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from hybrid_inverter.plot import plot_sweep, save_figure
-from hybrid_inverter.spec import parse_spec
-from hybrid_inverter.sweep import open_sweep, run_sweep
+from hybrid_inverter.sweeps.spec import parse_spec
+from hybrid_inverter.sweeps.sweep import open_sweep, run_sweep
 
 
 def main(out: Path) -> None:

@@ -20,7 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hybrid_inverter.scenario import parse_scenario, run_scenario  # noqa: E402
+from hybrid_inverter.sim.scenario import parse_scenario, run_scenario  # noqa: E402
 
 
 def main(out: Path) -> None:

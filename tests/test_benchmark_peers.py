@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, engines, program
+from hybrid_inverter import Params
+from hybrid_inverter.sim import engines, program
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""`reproduce --beyond`: the report beyond the paper (hybrid_inverter.beyond).
+"""`reproduce --beyond`: the report beyond the paper (hybrid_inverter.reports.beyond).
 
 Verdicts from constructed data (a claim fails when its criterion fails), the command line,
 the refusal to replace what the tool did not write, a tiny run end to end, and adding a
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from hybrid_inverter import beyond
-from hybrid_inverter.beyond import Context, Section, SweepRun, _monotone
-from hybrid_inverter.reproduce import Claim
-from hybrid_inverter.spec import load_spec
-from hybrid_inverter.sweep import agreement, verdicts
+from hybrid_inverter.reports import beyond
+from hybrid_inverter.reports.beyond.context import Context, Section, SweepRun, _monotone
+from hybrid_inverter.reports.reproduce import Claim
+from hybrid_inverter.sweeps.spec import load_spec
+from hybrid_inverter.sweeps.sweep import agreement, verdicts
 
 
 def run(*args, timeout=300):
@@ -157,7 +157,7 @@ def test_sections_declare_what_they_write():
     assert len(set(files)) == len(files) and len(set(stores)) == len(stores)
     assert {"report_beyond.md", "report_beyond.json", "sampling_delay.png",
             "fixed_controller.png"} <= set(files)
-    from hybrid_inverter.reproduce import OUTPUT_FILES, STORES
+    from hybrid_inverter.reports.reproduce import OUTPUT_FILES, STORES
 
     assert not set(files) & set(OUTPUT_FILES) and not set(stores) & set(STORES)
     for name in stores:  # every store is a shipped spec of that name
@@ -166,7 +166,7 @@ def test_sections_declare_what_they_write():
 
 def test_a_section_is_one_function_and_one_entry(tmp_path):
     def mine(ctx):
-        from hybrid_inverter.plot import _subplots
+        from hybrid_inverter.plot.common import _subplots
 
         fig, ax = _subplots()
         ax.plot([0, 1], [0, 1])

@@ -8,9 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from hybrid_inverter import certify as cert
-from hybrid_inverter.spec import parse_spec
-from hybrid_inverter.sweep import open_sweep, run_sweep
+from hybrid_inverter.analysis import certify as cert
+from hybrid_inverter.sweeps.certify import certify_sweep
+from hybrid_inverter.sweeps.spec import parse_spec
+from hybrid_inverter.sweeps.sweep import open_sweep, run_sweep
 
 #: The SDP solves an equality system; Clarabel reaches it to about 1e-10 relative.
 RTOL_SDP = 1e-8
@@ -105,7 +106,7 @@ def test_certificate_maps_join_the_sweep_store(tmp_path):
     spec = parse_spec({"fixed": {"t_end": 0.01, "R_hat": 50.0},
                        "axes": {"R": [40.0, 50.0, 58.0, 60.0, 80.0]}})
     run_sweep(spec, tmp_path / "s")
-    summary = cert.certify_sweep(spec, tmp_path / "s")
+    summary = certify_sweep(spec, tmp_path / "s")
     assert summary["n_unique"] == 1 and summary["n_P_certified"] == 5
     ds = open_sweep(tmp_path / "s").load()
     np.testing.assert_array_equal(ds["certified_plant"].values, [True, True, True, False, False])
@@ -118,7 +119,8 @@ def test_certificate_maps_join_the_sweep_store(tmp_path):
 
 @pytest.mark.parametrize("load", ["RL", "RLC"])
 def test_every_certificate_works_for_other_loads(load):
-    from hybrid_inverter import Params, theory
+    from hybrid_inverter import Params
+    from hybrid_inverter.model import theory
 
     p = Params.create(load=load, r_L=0.1)
     r = cert.certify_P(params=p)
@@ -152,7 +154,7 @@ def test_a_model_that_is_not_hurwitz_is_not_certified_and_does_not_raise():
 def test_certificate_maps_over_load_types(tmp_path):
     spec = parse_spec({"fixed": {"t_end": 0.005, "r_L": 0.1},
                        "axes": {"load": ["R", "RL", "RLC"], "R": [30.0, 50.0]}})
-    summary = cert.certify_sweep(spec, tmp_path / "s")
+    summary = certify_sweep(spec, tmp_path / "s")
     assert summary["n_unique"] == 6 and summary["n_P_certified"] == 6
     run_sweep(spec, tmp_path / "s")
     ds = open_sweep(tmp_path / "s").load()

@@ -60,7 +60,7 @@ def test_csv_trace_has_every_variable_of_the_netcdf_and_json_attributes(tmp_path
     import xarray as xr
 
     from hybrid_inverter import Params, simulate
-    from hybrid_inverter.io import write_trace
+    from hybrid_inverter.sim.io import write_trace
 
     out = tmp_path / "out"  # in this process: one compilation of the droop's trace kernel
     trace = simulate(Params.create(t_end=0.02, k_p=1e-4), save_every=100).trace

@@ -12,10 +12,14 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from hybrid_inverter import Params, metrics, model, plant, program, simulate, theory
-from hybrid_inverter.engines import numba_cpu
-from hybrid_inverter.params import ParameterError
-from hybrid_inverter.status import Status
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.core import metrics
+from hybrid_inverter.model import closed_form as model
+from hybrid_inverter.model import plant, theory
+from hybrid_inverter.model.params import ParameterError
+from hybrid_inverter.sim import program
+from hybrid_inverter.sim.engines import numba_cpu
+from hybrid_inverter.util.status import Status
 
 OMEGA = 2 * math.pi * 60
 #: Metrics of two float64 implementations of the same sampled system (same decisions).
@@ -314,7 +318,7 @@ def test_thd_of_a_tracked_sinusoid_is_small_and_of_a_distorted_one_is_not():
 
 
 def test_law_variants_of_a_batch():
-    from hybrid_inverter.variants import Delay
+    from hybrid_inverter.layers.variants import Delay
 
     p = Params.create(delay=[0, 3], dwell=[1, 1], hysteresis=[0.0, 0.0])
     assert program.layout_of(p).layers == (Delay(3),)  # only the delay, of the longest
@@ -346,8 +350,8 @@ def test_a_sweep_over_a_law_variant_plots_the_switching_frequency_too():
 def test_the_load_type_can_change_at_an_event():
     """R -> RL at 5 ms (updated controller): the run carries a third state from the start,
     zero until the RL load is connected, and equals a fresh RL run from the event's state."""
-    from hybrid_inverter import engines, program
-    from hybrid_inverter.scenario import parse_scenario, run_scenario
+    from hybrid_inverter.sim import engines, program
+    from hybrid_inverter.sim.scenario import parse_scenario, run_scenario
 
     scn = parse_scenario({"fixed": {"t_end": 0.01},
                           "events": [{"t": 0.005, "load": "RL", "controller": "updated"}]})

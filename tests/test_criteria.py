@@ -1,5 +1,5 @@
 """Every criterion of the beyond-the-paper report fed a case it must pass and one it must
-fail (hybrid_inverter.criteria): a criterion that a wrong implementation would meet is a
+fail (hybrid_inverter.analysis.criteria): a criterion that a wrong implementation would meet is a
 bug of the report."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hybrid_inverter import criteria
+from hybrid_inverter.analysis import criteria
 
 C, B, L = 0, 1, 2  # converged, bounded, lost
 

@@ -5,7 +5,8 @@ import scipy.integrate
 import scipy.linalg
 from conftest import RTOL_EXPM, RTOL_ODE
 
-from hybrid_inverter import discretize, model
+from hybrid_inverter.model import closed_form as model
+from hybrid_inverter.model import discretize
 
 RNG = np.random.default_rng(7)
 

@@ -6,12 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, droop, simulate
+from hybrid_inverter import Params, simulate
 from hybrid_inverter.cli import main
-from hybrid_inverter.engines import numba_cpu
-from hybrid_inverter.params import ParameterError
-from hybrid_inverter.scenario import ScenarioError, parse_scenario, run_scenario
-from hybrid_inverter.status import Status
+from hybrid_inverter.layers import droop
+from hybrid_inverter.model.params import ParameterError
+from hybrid_inverter.sim.engines import numba_cpu
+from hybrid_inverter.sim.scenario import ScenarioError, parse_scenario, run_scenario
+from hybrid_inverter.util.status import Status
 
 #: The measurement of an exact sinusoid, after the SOGI and the low-pass have settled:
 #: exact up to rounding accumulated over the run.
@@ -239,7 +240,7 @@ def test_scenario_and_spec_events_are_validated_with_every_segment():
         parse_scenario({"fixed": {"k_p": 0.01}, "events": [{"t": 0.5, "omega": 6000.0}]})
     with pytest.raises(ScenarioError, match="V_m = 0 is out of range"):
         parse_scenario({"fixed": {"k_p": 0.01}, "events": [{"t": 0.5, "V_m": 0.0}]})
-    from hybrid_inverter.spec import SpecError, parse_spec
+    from hybrid_inverter.sweeps.spec import SpecError, parse_spec
 
     with pytest.raises(SpecError, match="needs the droop layer"):
         parse_spec({"axes": {"R": [40.0, 50.0]}, "events": [{"t": 0.5, "P_star": 100.0}]})
@@ -314,8 +315,8 @@ def test_cli_rejects_a_non_droop_scenario_for_fig6(tmp_path, capsys):
 def test_shipped_fig6_scenario_is_the_embedded_default():
     from pathlib import Path
 
-    from hybrid_inverter import paper
-    from hybrid_inverter.scenario import load_scenario
+    from hybrid_inverter.reports import paper
+    from hybrid_inverter.sim.scenario import load_scenario
 
     root = Path(__file__).resolve().parents[1]
     shipped = load_scenario(root / "scenarios" / "fig6_droop.toml")

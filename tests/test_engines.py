@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, engines, simulate
-from hybrid_inverter.engines import EngineError, numba_cpu
-from hybrid_inverter.status import Status
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.sim import engines
+from hybrid_inverter.sim.engines import EngineError, numba_cpu
+from hybrid_inverter.util.status import Status
 
 #: The switching law is discontinuous: engines that round differently (XLA may contract
 #: a multiply-add into an FMA, numba does not) can flip a decision where B^T P e is within

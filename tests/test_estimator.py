@@ -5,8 +5,16 @@ import math
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, estimator, noise, program, simulate
-from hybrid_inverter.scenario import Event, Scenario, ScenarioError, parse_scenario, run_scenario
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.layers import estimator, noise
+from hybrid_inverter.sim import program
+from hybrid_inverter.sim.scenario import (
+    Event,
+    Scenario,
+    ScenarioError,
+    parse_scenario,
+    run_scenario,
+)
 
 V_M = 177.0
 OMEGA = 2 * math.pi * 60
@@ -207,7 +215,7 @@ def test_estimator_inputs_are_checked():
     with pytest.raises(ScenarioError, match="estimated.*droop"):
         parse_scenario({"fixed": {"k_p": 0.01},
                         "events": [{"t": 1.0, "R": 30.0, "controller": "estimated"}]})
-    from hybrid_inverter.params import ParameterError
+    from hybrid_inverter.model.params import ParameterError
 
     with pytest.raises(ParameterError, match="estimator = 'maybe' is unknown"):
         Params.create(estimator="maybe")

@@ -9,11 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, engines, metrics, program, simulate
-from hybrid_inverter.engines import pallas_gpu
-from hybrid_inverter.layer import Layer
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.core import metrics
+from hybrid_inverter.core.layer import Layer
+from hybrid_inverter.core.step import END
 from hybrid_inverter.layers import LAYERS, register
-from hybrid_inverter.step import END
+from hybrid_inverter.sim import engines, program
+from hybrid_inverter.sim.engines import pallas_gpu
 
 
 @dataclass(frozen=True)
@@ -122,7 +124,7 @@ def test_a_layer_runs_on_every_engine_and_changes_nothing_else(registered):
     ref = engines.integrate(prog, engine="xla")
     np.testing.assert_allclose(X, ref.X, rtol=1e-12, atol=1e-9)
     assert "test_extend.py" in " ".join(__import__(
-        "hybrid_inverter.engines.numba_cpu", fromlist=["sources"]).sources(prog.layout))
+        "hybrid_inverter.sim.engines.numba_cpu", fromlist=["sources"]).sources(prog.layout))
 
 
 def test_a_law_variant_runs_on_every_engine(registered):

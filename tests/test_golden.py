@@ -29,7 +29,7 @@ def compute() -> dict:
     """The recorded runs: Fig. 3, a batch over R x V_m x omega, f_s = 100 kHz, a droop run,
     a scheduled load step (fixed controller), all on the numba engine."""
     from hybrid_inverter import Params, simulate
-    from hybrid_inverter.scenario import parse_scenario, run_scenario
+    from hybrid_inverter.sim.scenario import parse_scenario, run_scenario
 
     runs = {}
 

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from hybrid_inverter import engines
-from hybrid_inverter.info import PACKAGES, format_info, info
+from hybrid_inverter.sim import engines
+from hybrid_inverter.sim.info import PACKAGES, format_info, info
 
 
 def run(*args):

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from hybrid_inverter import Params, engines, program, simulate
-from hybrid_inverter._x64 import require_float64
-from hybrid_inverter.engines import xla
-from hybrid_inverter.status import Status
-from hybrid_inverter.step import JAX_OPS, NUMPY_OPS, Rows, make_decide
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.core.step import JAX_OPS, NUMPY_OPS, Rows, make_decide
+from hybrid_inverter.sim import engines, program
+from hybrid_inverter.sim.engines import xla
+from hybrid_inverter.util.status import Status
+from hybrid_inverter.util.x64 import require_float64
 
 #: Metrics of two float64 implementations of the same sampled system (same decisions).
 RTOL_METRIC = 1e-9

@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 from conftest import RTOL_IDENTITY
 
-from hybrid_inverter import model
+from hybrid_inverter.model import closed_form as model
 
 RNG = np.random.default_rng(20260101)
 

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, engines, program, simulate
-from hybrid_inverter.engines import pallas_gpu
-from hybrid_inverter.step import K_PREV
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.core.step import K_PREV
+from hybrid_inverter.sim import engines, program
+from hybrid_inverter.sim.engines import pallas_gpu
 
 pytestmark = pytest.mark.skipif(not pallas_gpu.available(), reason="Pallas does not import")
 
@@ -87,7 +88,8 @@ def test_pallas_kernel_lowers_to_triton_for_cuda_on_a_machine_without_a_gpu(kw, 
     # JAX sends a pallas_call without compiler parameters to Mosaic GPU, which cannot lower
     # this kernel: the engine asks for Triton, and the export for CUDA (no GPU needed)
     # holds the kernel as one Triton custom call
-    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, **kw), save_every=every)
+    text = pallas_gpu.lower_for_cuda(program.build(Params.create(t_end=1e-5, **kw)),
+                                     save_every=every)
     assert pallas_gpu.TRITON_CALL in text and f'name = "{pallas_gpu.KERNEL_NAME}"' in text
     assert text.count("stablehlo.custom_call") == 1
 
@@ -95,8 +97,8 @@ def test_pallas_kernel_lowers_to_triton_for_cuda_on_a_machine_without_a_gpu(kw, 
 def test_the_kernel_with_measurement_noise_and_the_estimator_lowers_for_cuda():
     # the noise's integer hash (uint64: no constant >= 2^63 reaches Triton) and the
     # estimator's sums inside the one span kernel
-    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, noise_v=1.0, noise_i=0.1,
-                                                   estimator="on"))
+    text = pallas_gpu.lower_for_cuda(program.build(Params.create(
+        t_end=1e-5, noise_v=1.0, noise_i=0.1, estimator="on")))
     assert text.count("stablehlo.custom_call") == 1
 
 
@@ -114,8 +116,8 @@ def test_status_does_not_rest_on_nan_propagating_through_max(monkeypatch):
     import jax
     import jax.numpy as jnp
 
-    from hybrid_inverter import step
-    from hybrid_inverter.engines import xla
+    from hybrid_inverter.core import step
+    from hybrid_inverter.sim.engines import xla
 
     p = small_varied_batch()
     ref = simulate(p, engine="xla")

@@ -5,10 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from hybrid_inverter import ParameterError, Params, circuits, plant, simulate, theory
-from hybrid_inverter.certify import certify_centralised
-from hybrid_inverter.spec import parse_spec
-from hybrid_inverter.status import Status
+from hybrid_inverter import ParameterError, Params, simulate
+from hybrid_inverter.analysis.certify import certify_centralised
+from hybrid_inverter.model import circuits, plant, theory
+from hybrid_inverter.sim import program
+from hybrid_inverter.sweeps.spec import parse_spec
+from hybrid_inverter.util.status import Status
 
 W = 2 * np.pi * 60
 
@@ -211,7 +213,7 @@ def test_per_inverter_values_in_a_spec_are_lists_or_dotted_keys():
     assert float(p.parallel.L_2[0]) == 500e-6 and float(p.parallel.C_2[0]) == 2e-3
     assert float(p.parallel.C_1[0]) == 2.5e-3  # follows C
     np.testing.assert_array_equal(np.unique(p.parallel.r_L_1), [0.0, 0.1])
-    from hybrid_inverter.sweep import variables_of
+    from hybrid_inverter.sweeps.variables import variables_of
 
     names = variables_of(spec)
     assert {"power.1", "power.2", "switchings.2", "sharing_error",
@@ -241,7 +243,7 @@ def test_numba_and_xla_agree_on_parallel_inverters(lines):
 
 @pytest.mark.parametrize("lines", [{}, LINES])
 def test_pallas_runs_parallel_inverters_as_xla_and_lowers_them_for_cuda(lines):
-    from hybrid_inverter.engines import pallas_gpu
+    from hybrid_inverter.sim.engines import pallas_gpu
 
     if not pallas_gpu.available():
         pytest.skip("Pallas does not import")
@@ -251,8 +253,8 @@ def test_pallas_runs_parallel_inverters_as_xla_and_lowers_them_for_cuda(lines):
     b = simulate(p, engine="pallas").metrics  # interpret mode on the CPU: XLA's arithmetic
     for name in SAME + ("switchings.1", "power.1", "circulating_current"):
         np.testing.assert_array_equal(b[name], a[name], err_msg=name)
-    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, n_inverters=3, r_L=0.1,
-                                                   **lines))
+    text = pallas_gpu.lower_for_cuda(program.build(Params.create(
+        t_end=1e-5, n_inverters=3, r_L=0.1, **lines)))
     assert text.count("stablehlo.custom_call") == 1
 
 
@@ -369,7 +371,7 @@ def test_droop_shares_the_load_as_its_closed_form_says_with_mismatched_filters()
 
 
 def test_the_parallel_droops_closed_form():
-    from hybrid_inverter.droop import operating_point_parallel
+    from hybrid_inverter.layers.droop import operating_point_parallel
 
     def point(**kw):
         p = Params.create(n_inverters=3, R=20.0, V_m=200.0, **kw).flat()
@@ -402,7 +404,7 @@ def test_numba_and_xla_agree_on_parallel_droop():
 
 
 def test_pallas_runs_parallel_droop_as_xla_and_lowers_it_for_cuda():
-    from hybrid_inverter.engines import pallas_gpu
+    from hybrid_inverter.sim.engines import pallas_gpu
 
     if not pallas_gpu.available():
         pytest.skip("Pallas does not import")
@@ -411,8 +413,8 @@ def test_pallas_runs_parallel_droop_as_xla_and_lowers_it_for_cuda():
     b = simulate(p, engine="pallas").metrics
     for name in SAME + ("power.1", "omega_final", "omega_final.1", "P_final.1"):
         np.testing.assert_array_equal(b[name], a[name], err_msg=name)
-    text = pallas_gpu.lower_for_cuda(Params.create(t_end=1e-5, n_inverters=3, r_L=0.1,
-                                                   k_p=-1e-4, L_line=1e-3))
+    text = pallas_gpu.lower_for_cuda(program.build(Params.create(
+        t_end=1e-5, n_inverters=3, r_L=0.1, k_p=-1e-4, L_line=1e-3)))
     assert text.count("stablehlo.custom_call") == 1
 
 
@@ -435,7 +437,7 @@ def test_certify_gives_the_centralised_p_of_parallel_inverters(tmp_path, capsys)
 
 
 def test_a_sweeps_agreement_leaves_out_the_points_no_theorem_covers(tmp_path):
-    from hybrid_inverter.sweep import run_sweep
+    from hybrid_inverter.sweeps.sweep import run_sweep
 
     spec = parse_spec({"sweep": {"name": "t"}, "fixed": {"n_inverters": 2, "r_L": 0.1,
                                                           "t_end": 0.005},

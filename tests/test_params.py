@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hybrid_inverter import ParameterError, Params
-from hybrid_inverter.params import PARAMETERS, Plant, Reference
+from hybrid_inverter.model.params import PARAMETERS, Plant, Reference
 
 
 def test_defaults_are_table_I_and_fig3():

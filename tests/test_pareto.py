@@ -6,9 +6,9 @@ import sys
 import numpy as np
 import pytest
 
-from hybrid_inverter.pareto import front, fronts
-from hybrid_inverter.spec import parse_spec
-from hybrid_inverter.sweep import open_sweep, run_sweep
+from hybrid_inverter.analysis.pareto import front, fronts
+from hybrid_inverter.sweeps.spec import parse_spec
+from hybrid_inverter.sweeps.sweep import open_sweep, run_sweep
 
 
 def test_front_keeps_exactly_the_non_dominated_points():

@@ -13,8 +13,9 @@ import xarray as xr
 
 matplotlib.use("Agg")
 
-from hybrid_inverter import plot, style  # noqa: E402
+from hybrid_inverter import plot
 from hybrid_inverter.cli import main  # noqa: E402
+from hybrid_inverter.plot import style  # noqa: E402
 
 #: How far (inches) a legend may reach into an axes' box and still count as outside it
 #: (anti-aliasing of the frame; a legend over the data overlaps by far more).
@@ -197,7 +198,7 @@ def _parallel_droop_data():
 @pytest.fixture
 def store(tmp_path, monkeypatch):
     """A store folder that ``plot`` opens: the synthetic map behind a stubbed open_sweep."""
-    from hybrid_inverter import sweep
+    from hybrid_inverter.sweeps import sweep
 
     ds = _map(spec={"name": "tiny", "axes": [["R", [20, 40, 60]], ["V_m", [1, 2]]],
                     "fixed": {}, "events": []})
@@ -208,8 +209,10 @@ def store(tmp_path, monkeypatch):
 
 def test_cli_width_single_gives_a_column_wide_figure(store, monkeypatch):
     sizes = []
+    from hybrid_inverter.cli import sweep as cli_sweep
+
     save = plot.save_figure
-    monkeypatch.setattr(plot, "save_figure",
+    monkeypatch.setattr(cli_sweep, "save_figure",
                         lambda fig, path, *a: (sizes.append(fig.get_size_inches()),
                                                save(fig, path, *a)))
     out = store.parent / "m.png"

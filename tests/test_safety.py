@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 
 from hybrid_inverter import Params, simulate
-from hybrid_inverter.checks import ArgumentError
-from hybrid_inverter.params import ParameterError
-from hybrid_inverter.spec import parse_spec
-from hybrid_inverter.store import MARKER, SweepStore
-from hybrid_inverter.sweep import SweepError, open_sweep, run_sweep, verify_store
+from hybrid_inverter.model.params import ParameterError
+from hybrid_inverter.sweeps.spec import parse_spec
+from hybrid_inverter.sweeps.store import MARKER, SweepStore
+from hybrid_inverter.sweeps.sweep import SweepError, open_sweep, run_sweep, verify_store
+from hybrid_inverter.util.checks import ArgumentError
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -81,7 +81,7 @@ def test_the_wheel_holds_every_subpackage_and_data_file(tmp_path):
     needed = {str(p.relative_to(ROOT)) for p in src.rglob("*")
               if p.is_file() and p.suffix in (".py", ".toml") and "__pycache__" not in p.parts}
     assert needed - names == set()
-    assert "hybrid_inverter/engines/numba_cpu.py" in names
+    assert "hybrid_inverter/sim/engines/numba_cpu.py" in names
     assert "hybrid_inverter/data/scenarios/fig6_droop.toml" in names
     from hybrid_inverter import __version__
 
@@ -101,7 +101,7 @@ def test_one_version_number():
 
 
 def test_shipped_files_are_used_by_name_from_any_folder(tmp_path):
-    from hybrid_inverter import paper
+    from hybrid_inverter.reports import paper
 
     scn = paper.fig6_scenario()  # read from the package's data, not the checkout
     assert scn.events[0].changes["V_m"] == 185.0 and scn.values["k_p"] == 0.01
@@ -113,9 +113,10 @@ def test_shipped_files_are_used_by_name_from_any_folder(tmp_path):
 def test_numba_cache_is_keyed_on_every_compiled_source():
     import hashlib
 
-    from hybrid_inverter import law, layer, metrics, program, step
-    from hybrid_inverter.engines import numba_cpu
+    from hybrid_inverter.core import law, layer, metrics, step
     from hybrid_inverter.layers import LAYERS
+    from hybrid_inverter.sim import program
+    from hybrid_inverter.sim.engines import numba_cpu
 
     # a layout with every layer: its kernels' names hash the core's files and every
     # layer's (what each layer class says it compiles, derived, not a hand list)
@@ -158,7 +159,7 @@ def test_a_second_process_loads_the_numba_kernels_instead_of_compiling_them():
     import sys
 
     code = ("from hybrid_inverter import Params, simulate\n"
-            "from hybrid_inverter.engines import numba_cpu\n"
+            "from hybrid_inverter.sim.engines import numba_cpu\n"
             "simulate(Params.create(t_end=1e-4, V_m=123.0), save_every=10)\n"
             "ks = numba_cpu._KERNELS.values()\n"
             "print(sum(sum(k.stats.cache_hits.values()) for k in ks),"
@@ -231,7 +232,8 @@ def test_a_store_killed_while_being_cleared_or_without_records_recovers(tmp_path
 
 def test_a_chunk_of_negative_nans_reads_back_as_written(tmp_path):
     """All-NaN chunks equal zarr's fill value; they are still written, bit for bit."""
-    from hybrid_inverter.sweep import _chunks, variables_of
+    from hybrid_inverter.sweeps.sweep import _chunks
+    from hybrid_inverter.sweeps.variables import variables_of
 
     out = tmp_path / "s"
     run_sweep(tiny_spec(), out, chunk_points=2, stop_after_chunks=0, progress=False)
@@ -330,7 +332,7 @@ def test_reproduce_refuses_a_stores_folder_it_did_not_write(tmp_path):
 
 
 def test_write_file_is_atomic_and_records_what_it_wrote(tmp_path):
-    from hybrid_inverter import outputs
+    from hybrid_inverter.util import outputs
 
     target = tmp_path / "a.txt"
     outputs.write_text(target, "one")
@@ -351,7 +353,8 @@ def test_write_file_is_atomic_and_records_what_it_wrote(tmp_path):
 
 
 def test_a_full_disk_is_one_line_and_keeps_earlier_files(tmp_path, monkeypatch):
-    from hybrid_inverter import cli, io
+    from hybrid_inverter import cli
+    from hybrid_inverter.sim import io
 
     def full(ds, path, what="--out"):
         raise OSError(28, "No space left on device", str(path))
@@ -441,7 +444,7 @@ def test_corrupt_metadata_is_one_line_naming_the_file(tmp_path, reference_store,
 def test_a_store_killed_while_being_created_starts_again(tmp_path):
     out = tmp_path / "s"
     out.mkdir()
-    from hybrid_inverter.store import FORMAT_VERSION
+    from hybrid_inverter.sweeps.store import FORMAT_VERSION
 
     (out / MARKER).write_text(json.dumps({"format": "hybrid_inverter sweep store",
                                           "format_version": FORMAT_VERSION, "store_id": "x"}))
@@ -451,7 +454,7 @@ def test_a_store_killed_while_being_created_starts_again(tmp_path):
 
 def test_a_store_of_the_previous_format_is_refused_with_what_to_do(tmp_path, reference_store):
     """Format 4 (before error_decay_rate) cannot be resumed."""
-    from hybrid_inverter.store import FORMAT_VERSION
+    from hybrid_inverter.sweeps.store import FORMAT_VERSION
 
     out = tmp_path / "s"
     shutil.copytree(reference_store, out)
@@ -530,7 +533,7 @@ def test_bad_specs_are_refused_before_any_store_exists(tmp_path, text, fragment)
 
 
 def test_scenario_tables_are_strict(tmp_path):
-    from hybrid_inverter.scenario import ScenarioError, parse_scenario
+    from hybrid_inverter.sim.scenario import ScenarioError, parse_scenario
 
     for data, fragment in [({"scenario": {"title": "x"}}, "[scenario]: unknown key(s) title"),
                            ({"scenario": {"name": 3}}, "scenario.name = 3 must be a string"),
@@ -611,7 +614,7 @@ def test_plot_of_a_store_with_nothing_computed_is_an_error(tmp_path):
 # -- 5. strict JSON ----------------------------------------------------------------------------
 
 def test_json_has_null_for_non_finite_numbers(tmp_path):
-    from hybrid_inverter import jsonio
+    from hybrid_inverter.util import jsonio
 
     text = jsonio.dumps({"a": float("nan"), "b": [np.inf, -np.inf, np.float64(1.5)],
                          "c": np.array([np.nan, 2.0]), "d": np.int64(3), "e": np.bool_(True)})
@@ -653,7 +656,7 @@ def test_api_arguments_are_checked_with_a_named_error(tmp_path):
         with pytest.raises(ArgumentError, match=name):
             run_sweep(tiny_spec(), tmp_path / "o", **kwargs)
     assert not (tmp_path / "o").exists()
-    from hybrid_inverter.scenario import run_scenario
+    from hybrid_inverter.sim.scenario import run_scenario
 
     with pytest.raises(ArgumentError, match="scn must be a Scenario"):
         run_scenario({"R": 1.0})
@@ -662,7 +665,7 @@ def test_api_arguments_are_checked_with_a_named_error(tmp_path):
 # -- 7. ngspice netlists that represent the run ------------------------------------------------
 
 def test_spice_netlist_follows_the_sampling_period_or_refuses():
-    from hybrid_inverter import spice
+    from hybrid_inverter.reports import spice
 
     def lines(f_s):
         text = spice.netlist(Params.create(f_s=f_s, t_end=1e-3), t_end=1e-3)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hybrid_inverter import Params, simulate
-from hybrid_inverter.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
+from hybrid_inverter.sim.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
 
 METRICS = ("tracking_error", "rms_error", "switchings", "peak_i_L", "v_C_final", "i_L_final",
            "status")
@@ -41,7 +41,7 @@ def test_updated_controller_equals_a_fresh_run_from_the_state_at_the_event(engin
                           "events": [{"t": t_e, "R": 80.0, "controller": "updated"}]})
     got = run_scenario(scn, engine=engine).summary()
     # the state at the event, from a plain run that stops there
-    from hybrid_inverter import engines, program
+    from hybrid_inverter.sim import engines, program
 
     head = program.build(Params.create(t_end=t_e))
     at_event = engines.integrate(head, engine=engine)

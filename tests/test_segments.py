@@ -1,16 +1,17 @@
 """Scheduled runs per segment, and the prediction for a controller model that is not the plant
-(hybrid_inverter.theory.mismatch)."""
+(hybrid_inverter.model.theory.mismatch)."""
 
 import json
 
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, plant, simulate, theory
-from hybrid_inverter.certify import fixed_controller_range
-from hybrid_inverter.circuits import circuit_values
-from hybrid_inverter.run import SEGMENT_METRICS
-from hybrid_inverter.scenario import parse_scenario, run_scenario
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.analysis.certify import fixed_controller_range
+from hybrid_inverter.model import plant, theory
+from hybrid_inverter.model.circuits import circuit_values
+from hybrid_inverter.sim.run import SEGMENT_METRICS
+from hybrid_inverter.sim.scenario import parse_scenario, run_scenario
 
 WINDOWED = ("tracking_error", "previous_error", "rms_error", "thd", "fundamental_error")
 STEPS = {"fixed": {"t_end": 0.12},  # (segments of 2.4 reference periods)

@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 
 from hybrid_inverter import Params, simulate
-from hybrid_inverter.spec import load_spec
-from hybrid_inverter.sweep import run_sweep
+from hybrid_inverter.sweeps.spec import load_spec
+from hybrid_inverter.sweeps.sweep import run_sweep
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 
@@ -39,7 +39,7 @@ def test_shipped_droop_maps():
 
     import numpy as np
 
-    from hybrid_inverter.sweep import open_sweep
+    from hybrid_inverter.sweeps.sweep import open_sweep
 
     with tempfile.TemporaryDirectory() as d:
         s = run_sweep(load_spec(SWEEPS / "droop_kp_kq.toml"), Path(d) / "kq")
@@ -58,8 +58,8 @@ def test_reproduce_beyond_quick_every_claim_holds(tmp_path):
     every claim holding; the paper's report is not written."""
     import json
 
-    from hybrid_inverter import beyond
     from hybrid_inverter.cli import main
+    from hybrid_inverter.reports import beyond
 
     assert main(["reproduce", "--beyond", "--quick", "--out-dir", str(tmp_path)]) == 0
     rep = json.loads((tmp_path / "report_beyond.json").read_text())

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from hybrid_inverter.spectrum import read_trace, spectrum
+from hybrid_inverter.analysis.spectrum import read_trace, spectrum
 
 
 def run_cli(*args, cwd=None):
@@ -82,8 +82,8 @@ def window_metrics(f_s, v_of_t, f=60.0, V_m=177.0, k0=123457):
     """The thd, fundamental_error and dc_error metrics of one tracking window (the
     registry's own row update and result) fed v_C = ``v_of_t(t)`` against the reference
     oscillator, from sample ``k0`` on."""
-    from hybrid_inverter import metrics as M
-    from hybrid_inverter.step import NUMPY_OPS
+    from hybrid_inverter.core import metrics as M
+    from hybrid_inverter.core.step import NUMPY_OPS
 
     omega = 2 * np.pi * f
     n, dt = int(np.rint(f_s / f)), 1.0 / f_s
@@ -130,7 +130,7 @@ def test_thd_of_one_percent_third_harmonic(f_s):
 def test_a_window_without_the_first_samples_weight_would_leak():
     """The criterion can fail: the same fit with the window's first sample at weight 1
     (round(f_s / f) samples, not one period) misses the 1e-4 bound at 50 kHz."""
-    from hybrid_inverter import metrics as M
+    from hybrid_inverter.core import metrics as M
 
     assert M.first_weight(833, 5e4 / 60.0) == pytest.approx(1 + 1 / 3)
     w = 2 * np.pi * 60.0

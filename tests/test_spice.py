@@ -2,8 +2,9 @@
 
 import pytest
 
-from hybrid_inverter import Params, spice
+from hybrid_inverter import Params
 from hybrid_inverter.cli import main
+from hybrid_inverter.reports import spice
 
 #: ngspice integrates the continuous plant (max step 50 ns) and switches a fraction of a
 #: nanosecond after each sample; our update is the exact ZOH.  Over 3 ms from the Fig. 3

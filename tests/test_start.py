@@ -5,14 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, simulate, theory
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.model import theory
 
 
 @pytest.mark.parametrize("load, extra", [("R", {}), ("RL", {"r_L": 0.05}),
                                          ("RLC", {"r_L": 0.05})])
 def test_a_reference_start_is_pi_z0_and_tracks_from_the_first_period(load, extra):
-    from hybrid_inverter import plant as plant_mod
-    from hybrid_inverter.circuits import circuit_values
+    from hybrid_inverter.model import plant as plant_mod
+    from hybrid_inverter.model.circuits import circuit_values
 
     p = Params.create(load=load, R=30.0, t_end=0.01, start="reference", **extra)
     r = simulate(p, save_every=1)

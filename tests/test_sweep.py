@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from hybrid_inverter import Params, simulate
-from hybrid_inverter.spec import SpecError, load_spec, parse_spec
-from hybrid_inverter.sweep import (
+from hybrid_inverter.sweeps.spec import SpecError, load_spec, parse_spec
+from hybrid_inverter.sweeps.sweep import (
     SweepError,
     SweepStore,
     agreement,
@@ -334,7 +334,7 @@ def test_axis_order_is_part_of_the_spec(tmp_path):
 
 
 def test_event_values_as_axes_equal_scheduled_runs(tmp_path):
-    from hybrid_inverter.scenario import parse_scenario, run_scenario
+    from hybrid_inverter.sim.scenario import parse_scenario, run_scenario
 
     spec = parse_spec({"fixed": {"t_end": 0.03},
                        "events": [{"t": 0.01, "controller": "fixed"},
@@ -372,8 +372,8 @@ def test_bad_event_sweeps(data, fragment):
 def test_axes_from_the_command_line_equal_the_spec_they_save(tmp_path):
     import tomllib
 
-    from hybrid_inverter import _toml
-    from hybrid_inverter.spec import parse_spec, spec_data
+    from hybrid_inverter.sweeps.spec import parse_spec, spec_data
+    from hybrid_inverter.util import toml as _toml
 
     out, saved = tmp_path / "cli", tmp_path / "cli.toml"
     proc = run_cli("sweep", "--axis", "R=10:200:3", "--axis", "V_m=100:1000:2:log",
@@ -425,8 +425,8 @@ def test_save_spec_never_overwrites_a_file_it_did_not_write(tmp_path):
 
 
 def test_progress_advances_within_a_chunk(tmp_path, monkeypatch):
-    import hybrid_inverter.sweep as sweep_mod
-    from hybrid_inverter.spec import parse_spec
+    import hybrid_inverter.sweeps.sweep as sweep_mod
+    from hybrid_inverter.sweeps.spec import parse_spec
 
     spec = parse_spec({"fixed": {"t_end": 0.02}, "axes": {"R": [20.0, 40.0, 60.0]}})
     seen = []
@@ -564,8 +564,8 @@ def test_plot_any_variable_along_chosen_axes(tmp_path, capsys):
 def test_command_line_values_replace_every_spelling_of_a_per_inverter_value(tmp_path):
     import tomllib
 
-    from hybrid_inverter import _toml
-    from hybrid_inverter.spec import parse_spec, spec_data
+    from hybrid_inverter.sweeps.spec import parse_spec, spec_data
+    from hybrid_inverter.util import toml as _toml
 
     dotted = tomllib.loads('[fixed]\nn_inverters = 2\nL.1 = 5e-4\n[axes]\nR = [20.0, 30.0]\n')
     spec = parse_spec(spec_data(dotted, axes=["L.1=4e-4,6e-4"]))
@@ -584,7 +584,7 @@ def test_command_line_values_replace_every_spelling_of_a_per_inverter_value(tmp_
     saved = tmp_path / "saved.toml"
     proc = run_cli("sweep", str(path), "--set", "L=6e-4", "--save-spec", str(saved))
     assert proc.returncode == 0, proc.stderr
-    from hybrid_inverter.spec import load_spec
+    from hybrid_inverter.sweeps.spec import load_spec
 
     assert (load_spec(saved).canonical_json()
             == load_spec(path, overrides={"L": 6e-4}).canonical_json())
@@ -592,7 +592,7 @@ def test_command_line_values_replace_every_spelling_of_a_per_inverter_value(tmp_
 
 def test_a_reference_start_under_droop_needs_the_nominal_setpoints():
     from hybrid_inverter import Params, simulate
-    from hybrid_inverter.params import ParameterError
+    from hybrid_inverter.model.params import ParameterError
 
     ok = simulate(Params.create(k_p=1e-4, t_end=0.05, start="reference"))
     assert ok.metrics["tracking_error"] < 0.01 * 177.0

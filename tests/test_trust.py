@@ -10,8 +10,8 @@ import pytest
 
 from hybrid_inverter import Params, simulate
 from hybrid_inverter.cli import main
-from hybrid_inverter.params import ParameterError
-from hybrid_inverter.verdict import Verdict, kept_tracking, prediction_words
+from hybrid_inverter.core.verdict import Verdict, kept_tracking, prediction_words
+from hybrid_inverter.model.params import ParameterError
 
 
 def cli(capsys, *args):
@@ -101,7 +101,7 @@ def test_a_value_for_an_inverter_the_system_lacks_is_refused_on_every_path(capsy
     ok = tmp_path / "ok.toml"
     ok.write_text("[fixed]\n\"L.1\" = 500e-6\nt_end = 0.002\n[axes]\n"
                   "n_inverters = [1, 2]\n")
-    from hybrid_inverter.spec import load_spec
+    from hybrid_inverter.sweeps.spec import load_spec
 
     spec_ok = load_spec(ok)  # a chunk of the n = 1 point alone builds without L.1
     assert "L.1" not in spec_ok.params(np.array([0])).as_dict()
@@ -137,7 +137,7 @@ def test_the_current_folder_is_no_sweep_store(capsys, tmp_path, monkeypatch):
 
 
 def test_verdict_thresholds_are_checked_by_the_api_as_by_specs():
-    from hybrid_inverter.verdict import ThresholdError, classify, predict
+    from hybrid_inverter.core.verdict import ThresholdError, classify, predict
 
     r = simulate(Params.create(t_end=0.001), metrics=["tracking_error"])
     with pytest.raises(ThresholdError, match="tracked_below = -0.1 must be a number > 0"):
@@ -173,7 +173,7 @@ def test_the_delays_ring_gives_the_shifted_history_and_is_one_block(engine):
     """The ring of D slots acts on sigma_{k-d} as the former shift register did: a run with
     delays 0 .. D in one batch equals each delay run alone (the slot read depends on the
     system's own d only), and the layout holds one block of D rows."""
-    from hybrid_inverter import program
+    from hybrid_inverter.sim import program
 
     p = Params.create(t_end=2e-3, delay=[0, 1, 3, 7], R=[20.0, 50.0, 70.0, 90.0])
     lay = program.build(p).layout

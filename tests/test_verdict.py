@@ -4,10 +4,11 @@ regulator equations."""
 import numpy as np
 import pytest
 
-from hybrid_inverter import Params, discretize, plant, simulate, theory
-from hybrid_inverter.circuits import circuit_values
-from hybrid_inverter.status import Status
-from hybrid_inverter.verdict import NOT_COMPUTED, Verdict, classify
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.core.verdict import NOT_COMPUTED, Verdict, classify
+from hybrid_inverter.model import discretize, plant, theory
+from hybrid_inverter.model.circuits import circuit_values
+from hybrid_inverter.util.status import Status
 
 
 def test_classify_on_constructed_cases():
@@ -113,8 +114,8 @@ def test_sampled_regulator_is_exact_for_the_zoh_map_and_tends_to_the_continuous_
 
 @pytest.mark.slow  # CI checks the sampling verdicts in reproduce --beyond --quick (.ci/run)
 def test_a_sampling_rate_sweep_reports_verdicts_per_f_s(tmp_path):
-    from hybrid_inverter.spec import parse_spec
-    from hybrid_inverter.sweep import open_sweep, run_sweep
+    from hybrid_inverter.sweeps.spec import parse_spec
+    from hybrid_inverter.sweeps.sweep import open_sweep, run_sweep
 
     spec = parse_spec({"fixed": {"t_end": 1.0, "v_C0": 0.0},
                        "axes": {"f_s": [1e4, 2e4, 2e6], "delay": [0, 3]}})
@@ -137,7 +138,7 @@ def test_a_sampling_rate_sweep_reports_verdicts_per_f_s(tmp_path):
     ({"growth": True}, "metrics.growth = True must be"),
 ])
 def test_bad_verdict_thresholds_are_one_line_errors(metrics, fragment):
-    from hybrid_inverter.spec import SpecError, parse_spec
+    from hybrid_inverter.sweeps.spec import SpecError, parse_spec
 
     with pytest.raises(SpecError, match=fragment):
         parse_spec({"axes": {"f_s": [1e5, 1e6]}, "metrics": metrics})
@@ -159,8 +160,8 @@ def test_predicted_sampling_error_matches_the_simulated_fundamental_without_dela
 
 
 def test_clipping_loss_and_the_prediction_past_the_bridge_limit():
-    from hybrid_inverter.theory import clipping_loss
-    from hybrid_inverter.verdict import predict
+    from hybrid_inverter.core.verdict import predict
+    from hybrid_inverter.model.theory import clipping_loss
 
     loss = clipping_loss(np.array([0.5, 1.0, 2.0, np.nan]))
     assert loss[0] == loss[1] == 0.0 and np.isnan(loss[3])

@@ -14,8 +14,11 @@ import logging
 import os
 import sys
 
-from .._text import printable
-from ..params import ParameterError
+from .._version import __version__
+from ..model.params import ParameterError
+from ..plot.style import figure_style
+from ..sim import cf
+from ..util.text import printable
 from . import certify, info, paper, simulate, spectrum, sweep
 from ._common import FIGURE_COMMANDS, PROG, Parser, UsageError, add_width_flag
 
@@ -27,7 +30,6 @@ GROUPS = (simulate, sweep, certify, paper, spectrum, info)
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every command."""
-    from .. import __version__
 
     parser = Parser(prog=PROG, description="Batch simulator for the hybrid control law of "
                     "the half-bridge inverter (Colón-Reyes et al.).")
@@ -91,7 +93,6 @@ def main(argv: list[str] | None = None) -> int:
     # reported in one line) its sibling reads are dropped at exit, and asyncio would log
     # "Task was destroyed but it is pending!" for each of them
     logging.getLogger("asyncio").setLevel(logging.CRITICAL)
-    from .. import cf
 
     parser = build_parser()
     cf.set_command(list(sys.argv[1:] if argv is None else argv))
@@ -102,7 +103,6 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         stdout = sys.stdout
         _configure_output(args)
-        from ..style import figure_style
 
         try:
             with figure_style(getattr(args, "width", None)):  # only a drawing command's

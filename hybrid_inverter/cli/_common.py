@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .. import outputs
-from ..params import PARAMETERS, parse_value
+from ..model.params import PARAMETERS, parse_value
+from ..plot.style import WIDTHS, parse_width
+from ..util import outputs
 
 __all__ = ["PROG", "UsageError", "Parser", "parse_sets", "param_table", "add_progress_flags",
            "FIGURE_SUFFIXES", "FIGURE_COMMANDS", "add_width_flag", "check_out_dir",
@@ -62,7 +63,6 @@ FIGURE_COMMANDS = ("simulate", "plot", "fig4", "fig6", "reproduce", "spectrum")
 
 
 def _width(text: str) -> float:
-    from ..style import parse_width
 
     try:
         return parse_width(text)
@@ -72,7 +72,6 @@ def _width(text: str) -> float:
 
 def add_width_flag(parser: argparse.ArgumentParser) -> None:
     """--width into ``args.width`` (inches; the presets single and double)."""
-    from ..style import WIDTHS
 
     parser.add_argument("--width", type=_width, default="double", metavar="IN",
                         help=f"figure width in inches (1 to 20), or single "

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from .. import jsonio
+from ..analysis import certify as cert
+from ..model.params import Params, parse_value
+from ..sweeps.certify import certify_sweep
+from ..sweeps.spec import load_spec
+from ..sweeps.sweep import open_sweep
+from ..util import jsonio
 from ._common import PROG, UsageError, parse_range, parse_sets
 
 CERTIFY_HELP = f"""\
@@ -57,8 +62,6 @@ def register(sub) -> None:
 
 
 def _cmd_certify(args) -> int:
-    from .. import certify as cert
-    from ..params import Params, parse_value
 
     values = parse_sets(args.set)
     params = Params.create(values)
@@ -82,18 +85,20 @@ def _cmd_certify(args) -> int:
         raise UsageError("--spec needs --out DIR (the sweep store to add certificates to)")
     try:
         if args.spec is not None:
-            from ..spec import load_spec
 
             spec = load_spec(args.spec, overrides=values)
-            summary = cert.certify_sweep(spec, args.out, solver=args.solver)
+            summary = certify_sweep(spec, args.out, solver=args.solver)
             out = {"spec": args.spec, "out": args.out, **summary}
             print(jsonio.dumps(out, indent=2) if args.json else _format_map_summary(out))
             return 0
+        empirical = None
+        if args.empirical is not None:  # the tracked loads of a 1-D sweep over R
+            empirical = (open_sweep(args.empirical).load(), args.empirical)
         result = cert.report(params, solver=args.solver, robust=robust,
                              largest_range=args.largest_range,
                              min_decay_rate=args.min_decay_rate, fixed_R_hat=fixed_R_hat,
                              plant_range=plant_range[1:] if plant_range else None,
-                             empirical=args.empirical)
+                             empirical=empirical)
     except cert.CertifyError as exc:
         raise UsageError(str(exc)) from None
     if args.json:

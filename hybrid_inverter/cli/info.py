@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from ..sim.info import format_info, info
+from ..util import jsonio
+
 
 def register(sub) -> None:
     p = sub.add_parser("info", help="versions, JAX devices, the engine auto picks and why, "
@@ -13,8 +16,6 @@ def register(sub) -> None:
 
 
 def _cmd_info(args) -> int:
-    from .. import jsonio
-    from ..info import format_info, info
 
     rep = info(lowering=not args.no_lowering)
     print(jsonio.dumps(rep, indent=2) if args.json else format_info(rep))

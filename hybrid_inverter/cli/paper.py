@@ -7,8 +7,14 @@ import sys
 import time
 from pathlib import Path
 
-from .. import jsonio, outputs
-from .._text import printable
+from ..model.params import Params
+from ..plot import plot_droop, plot_fig4_load_step, plot_fig4c, save_figure
+from ..reports import beyond, paper, spice
+from ..reports import reproduce as paper_report
+from ..sim import io
+from ..sim.scenario import load_scenario
+from ..util import jsonio, outputs
+from ..util.text import printable
 from ._common import PROG, UsageError, check_out_dir, parse_sets
 
 FIG4_HELP = f"""\
@@ -119,8 +125,6 @@ def _cmd_fig4(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from .. import paper
-    from ..plot import plot_fig4_load_step, plot_fig4c, save_figure
 
     out_dir = check_out_dir(Path(args.out_dir))
     name = f"fig4{args.panel}"
@@ -162,9 +166,6 @@ def _cmd_fig6(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from .. import io, paper
-    from ..plot import plot_droop, save_figure
-    from ..scenario import load_scenario
 
     values = parse_sets(args.set)
     if args.scenario is not None:
@@ -210,11 +211,11 @@ def _cmd_fig6(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     if args.beyond:
-        from ..beyond import REPORT, check_outputs
-        from ..beyond import reproduce_beyond as reproduce
+        REPORT, check_outputs, reproduce = beyond.REPORT, beyond.check_outputs, \
+            beyond.reproduce_beyond
     else:
-        from ..reproduce import REPORT, check_outputs, reproduce
-
+        REPORT, check_outputs, reproduce = paper_report.REPORT, paper_report.check_outputs, \
+            paper_report.reproduce
     out = check_out_dir(Path(args.out_dir))
     check_outputs(out)  # every file and store it will write, before any work
     rep = reproduce(out, quick=args.quick,
@@ -231,8 +232,6 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_validate(args) -> int:
-    from .. import spice
-    from ..params import Params
 
     values = parse_sets(args.set)
     params = Params.create(values)

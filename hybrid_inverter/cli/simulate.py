@@ -7,9 +7,15 @@ import sys
 import time
 from pathlib import Path
 
-from .. import checks, jsonio, outputs
-from .._text import printable
-from ..verdict import prediction_words
+from ..core.verdict import prediction_words
+from ..model.params import MODEL_NAME, Params
+from ..plot import plot_convergence, plot_droop, plot_schedule, run_title, save_figure
+from ..sim import io
+from ..sim.scenario import load_scenario, run_scenario
+from ..sim.simulate import simulate
+from ..util import checks, jsonio, outputs
+from ..util.status import Status
+from ..util.text import printable
 from ._common import (
     FIGURE_SUFFIXES,
     PROG,
@@ -80,16 +86,13 @@ def register(sub) -> None:
 
 
 def _cmd_simulate(args) -> int:
-    from .. import io
 
     values = parse_sets(args.set)
     if args.save_every is not None and args.save_every < 1:
         raise UsageError(f"--save-every {args.save_every}: must be an integer >= 1")
-    from ..params import Params
 
     scenario = None
     if args.scenario is not None:
-        from ..scenario import load_scenario
 
         scenario = load_scenario(args.scenario, overrides=values)
         params = scenario.params()
@@ -118,7 +121,6 @@ def _cmd_simulate(args) -> int:
     outputs.check_space(trace_path.parent, samples * per_sample
                         + (2**18 if figure_path else 0), "--out")
 
-    from ..simulate import simulate
 
     horizons = None
     if args.horizons is not None:
@@ -130,7 +132,6 @@ def _cmd_simulate(args) -> int:
         # (the times are checked by simulate / run_scenario, before anything runs)
     t0 = time.perf_counter()
     if scenario is not None:
-        from ..scenario import run_scenario
 
         result = run_scenario(scenario, save_every=save_every, progress=args.progress,
                               horizons=horizons)
@@ -146,16 +147,13 @@ def _cmd_simulate(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        from ..plot import plot_convergence, run_title, save_figure
 
         if result.params.droop is not None:
-            from ..plot import plot_droop
 
             times = [e.t for e in scenario.events] if scenario is not None else []
             fig, _ = plot_droop(result.trace, t_event=times[0] if times else None,
                                 omega_ss=summary["omega_ss"], V_m_ss=summary["V_m_ss"])
         elif scenario is not None and scenario.events:
-            from ..plot import plot_schedule
 
             fig, _ = plot_schedule(result.trace, [e.t for e in scenario.events],
                                    segments=summary.get("segments"),
@@ -182,7 +180,6 @@ def _print_segments(segments: list[dict], fh) -> None:
     controller's model of them, the error over the segment's last period and the
     prediction for its plant with its controller (a model that is not the plant shows in
     the predicted offset and stability)."""
-    from ..params import MODEL_NAME
 
     keys = [k for k in segments[0] if k in MODEL_NAME or k in ("V_m", "f")]
     shown = [k for k in keys if len({seg.get(k) for seg in segments}) > 1
@@ -252,7 +249,6 @@ def _print_summary(s: dict, fh) -> None:
         extra.append("law: " + ", ".join(law))
     if extra:
         lines.insert(1, "; ".join(extra))
-    from ..status import Status
 
     for status in Status:
         if status.label == s["status"] and status != Status.OK:

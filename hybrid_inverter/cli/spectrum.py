@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .._text import printable
+from ..analysis.spectrum import read_trace, spectrum
+from ..plot import plot_spectrum, save_figure
+from ..util import jsonio, outputs
+from ..util.text import printable
 from ._common import FIGURE_SUFFIXES, PROG, UsageError
 
 HELP = f"""\
@@ -41,8 +44,6 @@ def register(sub) -> None:
 
 
 def _cmd_spectrum(args) -> int:
-    from .. import jsonio, outputs
-    from ..spectrum import read_trace, spectrum
 
     trace = Path(args.trace)
     out = None
@@ -56,8 +57,6 @@ def _cmd_spectrum(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        from ..plot import save_figure
-        from ..spectrum import plot_spectrum
 
         fig, _ = plot_spectrum(s)
         save_figure(fig, out)

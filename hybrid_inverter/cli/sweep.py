@@ -8,8 +8,13 @@ import sys
 import time
 from pathlib import Path
 
-from .. import jsonio, outputs
-from .._text import printable
+from ..model.params import PARAMETERS
+from ..plot import plot_pareto, plot_sweep, save_figure
+from ..sweeps import spec as spec_mod
+from ..sweeps import sweep as sweep_mod
+from ..util import jsonio, outputs
+from ..util import toml as _toml
+from ..util.text import printable
 from ._common import FIGURE_SUFFIXES, PROG, UsageError, add_progress_flags, parse_sets
 
 SWEEP_HELP = f"""\
@@ -145,7 +150,6 @@ examples:
 
 
 def _cmd_export(args) -> int:
-    from .. import sweep as sweep_mod
 
     fmt = args.format
     if fmt is None:
@@ -161,7 +165,6 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .. import sweep as sweep_mod
 
     built = bool(args.axis or args.fixed or args.name is not None or args.save_spec)
     new_run = args.spec is not None or built
@@ -228,9 +231,8 @@ def _cmd_sweep(args) -> int:
 
 def _new_spec(args, overrides):
     """The spec of a new run and its TOML text: SPEC as written, or the document built
-    from SPEC (if any) and --axis, --fixed, --name (:func:`hybrid_inverter.spec.spec_data`)."""
-    from .. import _toml
-    from .. import spec as spec_mod
+    from SPEC (if any) and --axis, --fixed, --name
+    (:func:`hybrid_inverter.sweeps.spec.spec_data`)."""
 
     if not (args.axis or args.fixed or args.name is not None or args.save_spec):
         spec = spec_mod.load_spec(args.spec, overrides=overrides)
@@ -253,14 +255,12 @@ def _new_spec(args, overrides):
 
 
 def _fixed_text(name: str, value: float):
-    from ..params import PARAMETERS
 
     info = PARAMETERS[name]
     return info.choices[int(value)] if info.choices is not None else value
 
 
 def _verify(path, as_json: bool) -> int:
-    from .. import sweep as sweep_mod
 
     r = sweep_mod.verify_store(path)
     if as_json:
@@ -352,7 +352,6 @@ def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
 def _cmd_plot(args) -> int:
     import numpy as np
 
-    from .. import sweep as sweep_mod
 
     store = Path(args.store)
     out = Path(args.out) if args.out else store / ("pareto.png" if args.pareto else "map.png")
@@ -378,7 +377,6 @@ def _cmd_plot(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from ..plot import plot_sweep, save_figure
 
     boundaries = None
     if "agreement" in ds.attrs and computed == status.size:
@@ -417,7 +415,6 @@ def _plot_pareto(ds, store: Path, out: Path, error: str) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from ..plot import plot_pareto, save_figure
 
     fig, _, fronts = plot_pareto(ds, error=error)
     save_figure(fig, out)

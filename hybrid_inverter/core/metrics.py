@@ -1,0 +1,376 @@
+"""Every per-system output of a run, defined once: name, units, description, and how it is made.
+
+A *loop* metric keeps rows of the loop state (:mod:`hybrid_inverter.core.step`): ``init`` values,
+an ``update`` run at every sample (or only in the tracking window) written in the scalar
+row form every engine executes, and a ``result`` from the rows after the last sample N.
+The last sample joins through the same ``update`` (with u = u_{N-1}, so it counts no
+switching), so nothing about a metric is written twice.  A *derived* metric has only a
+``result``, computed from the other results and the run's context (``ctx``).
+
+The tracking window is the last reference period: samples k in [N - n_T + 1, N] with
+n_T = round(2 pi f_s / omega) (a run, or a segment of a scheduled run, shorter than
+n_T has a shorter window: there ``thd``, ``fundamental_error`` and ``power``, which need a
+whole period, are NaN).  Engines compute the loop metrics a run asks for
+(:data:`LOOP`, by default all); stores, ``--json`` and traces use these names.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..util.status import Status
+from .verdict import classify, predict
+
+__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "loop", "metric", "fit", "first_weight",
+           "FIT_ROWS", "FIT_SUMS", "OUTPUT_METRICS", "share_error"]
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One output. ``update(r, ops)`` returns ``f(X, j, act, v, i, z1, z2, u, up)``.
+
+    ``r`` maps the metric's rows to their index; ``act`` is whether the sample counts (the
+    system is live, and for a window metric the sample is in the window).
+    """
+
+    name: str
+    units: str
+    description: str
+    dtype: str = "f8"  # "f8", "i8", "i1" or "bool"
+    rows: tuple[str, ...] = ()
+    init: tuple[float, ...] = ()
+    #: where ``update`` runs: False every sample, True the tracking window (the last
+    #: reference period), "previous" the reference period before it
+    window: bool | str = False
+    update: Callable[[dict[str, int], Any], Callable] | None = None
+    result: Callable[[dict[str, np.ndarray], dict[str, Any]], np.ndarray] | None = None
+    #: loop metrics whose rows a derived metric's result reads (skipped without them)
+    needs: tuple[str, ...] = ()
+
+
+# -- the running updates, in the scalar row form (X[row, j]; see hybrid_inverter.core.step) ------
+# v, i: v_C and i_L at the sample (the tracking window's metrics: the output current, what
+# the inverter feeds past its capacitor); z1, z2: the reference; u: the decision, up: the
+# previous.
+
+def max_abs_error(row):
+    def make(r, ops):
+        R = r[row]
+        where, absolute = ops.where, ops.abs
+
+        def update(X, j, act, v, i, z1, z2, u, up):
+            ae = absolute(v - z1)
+            X[R, j] = where(act & (ae > X[R, j]), ae, X[R, j])
+
+        return update
+
+    return make
+
+
+def _err_sq(r, ops):
+    R = r["err_sq"]
+    where = ops.where
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        e = v - z1
+        X[R, j] = where(act, X[R, j] + e * e, X[R, j])
+
+    return update
+
+
+def _n_switch(r, ops):
+    R = r["n_switch"]
+    where = ops.where
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        X[R, j] = X[R, j] + where(act & (u != up), 1.0, 0.0)
+
+    return update
+
+
+def _peak(r, ops):
+    R = r["peak_i_L"]
+    where, absolute = ops.where, ops.abs
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        ai = absolute(i)
+        X[R, j] = where(act & (ai > X[R, j]), ai, X[R, j])
+
+    return update
+
+
+def _power(r, ops):
+    R = r["p_sum"]
+    where = ops.where
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        X[R, j] = where(act, X[R, j] + v * i, X[R, j])
+
+    return update
+
+
+#: The least-squares fit's running sums over the tracking window (DESIGN 5.3): the error
+#: e = v_C - z_1 regressed on [1, z_1, z_2], the reference oscillator's own sine and cosine
+#: (exact at the samples; z = V_m [sin, cos], so the span of [1, z / |z|] without droop;
+#: under droop the amplitude V_m(t) of the reference the law tracks).  Sums of the small
+#: error, not of the 177 V signal, so one float64 pass keeps its rounding floor near 1e-8
+#: of the fundamental (z_1 lies in the basis: the residual is v_C's).  With the window's
+#: count, ten sums; no square root or division per sample.  The ``*_0`` rows keep the
+#: window's first sample, which :func:`fit` weighs so that the window spans exactly one
+#: reference period (:func:`first_weight`).
+FIT_SUMS = ("fit_z1", "fit_z2", "fit_z11", "fit_z12", "fit_z22", "fit_e", "fit_ez1",
+            "fit_ez2", "fit_ee")
+FIT_ROWS = FIT_SUMS + ("fit_first", "fit_z1_0", "fit_z2_0", "fit_e_0")
+
+
+def _fit_terms(z1, z2, e):
+    """What one sample adds to each of :data:`FIT_SUMS`, in their order."""
+    return (z1, z2, z1 * z1, z1 * z2, z2 * z2, e, e * z1, e * z2, e * e)
+
+
+def _fit_sums(r, ops):
+    S1, S2, S3, S4, S5, S6, S7, S8, S9 = (r[name] for name in FIT_SUMS)
+    FIRST, Z10, Z20, E0 = (r[name] for name in FIT_ROWS[len(FIT_SUMS):])
+    where = ops.where
+    terms_of = ops.compile(_fit_terms)
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        e = v - z1
+        # straight-line code (a loop over the sums keeps numba's lane loop from vectorizing)
+        t1, t2, t3, t4, t5, t6, t7, t8, t9 = terms_of(z1, z2, e)
+        X[S1, j] = where(act, X[S1, j] + t1, X[S1, j])
+        X[S2, j] = where(act, X[S2, j] + t2, X[S2, j])
+        X[S3, j] = where(act, X[S3, j] + t3, X[S3, j])
+        X[S4, j] = where(act, X[S4, j] + t4, X[S4, j])
+        X[S5, j] = where(act, X[S5, j] + t5, X[S5, j])
+        X[S6, j] = where(act, X[S6, j] + t6, X[S6, j])
+        X[S7, j] = where(act, X[S7, j] + t7, X[S7, j])
+        X[S8, j] = where(act, X[S8, j] + t8, X[S8, j])
+        X[S9, j] = where(act, X[S9, j] + t9, X[S9, j])
+        first = act & (X[FIRST, j] > 0.0)
+        X[Z10, j] = where(first, z1, X[Z10, j])
+        X[Z20, j] = where(first, z2, X[Z20, j])
+        X[E0, j] = where(first, e, X[E0, j])
+        X[FIRST, j] = where(act, 0.0, X[FIRST, j])
+
+    return update
+
+
+def first_weight(n, n_exact):
+    """The weight of a window's first sample so that its ``n`` samples (each standing for
+    the interval dt after it) span ``n_exact`` samples, one reference period 2 pi f_s /
+    omega: 1 + n_exact - n, in [0.5, 1.5] for n = round(n_exact).  Harmonics then leak into
+    the fit's basis only at O(dt^2) (a pure sine with 1 % of third harmonic: 1 % to 4e-6 at
+    50 kHz, 3e-9 at 1 MHz), where a window of round(n_exact) samples has O(dt)."""
+    return 1.0 + np.asarray(n_exact, np.float64) - np.asarray(n, np.float64)
+
+
+def fit(rows, n, n_exact=None):
+    """The window's least-squares fit from :data:`FIT_ROWS` over ``n`` samples, the first
+    weighted by :func:`first_weight` (``n_exact``; None: weight 1).
+
+    Returns ``(dc, a, b, residual, amplitude, weight)``: e ~ dc + a s + b c with s, c the
+    reference's unit sine and cosine (a, b in volts), the residual's weighted energy (sum of
+    squares, >= 0), the reference's RMS amplitude |z| over the window and the sum of the
+    weights (all ``(systems,)``).
+    """
+    n = np.asarray(n, np.float64)
+    w = np.zeros_like(n) if n_exact is None else first_weight(n, n_exact) - 1.0
+    first = rows["fit_z1_0"], rows["fit_z2_0"], rows["fit_e_0"]
+    S = {name: rows[name] + w * term
+         for name, term in zip(FIT_SUMS, _fit_terms(*first), strict=True)}
+    W = n + w
+    G = np.stack([np.stack([W, S["fit_z1"], S["fit_z2"]], -1),
+                  np.stack([S["fit_z1"], S["fit_z11"], S["fit_z12"]], -1),
+                  np.stack([S["fit_z2"], S["fit_z12"], S["fit_z22"]], -1)], -2)
+    r = np.stack([S["fit_e"], S["fit_ez1"], S["fit_ez2"]], -1)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        amplitude = np.sqrt((S["fit_z11"] + S["fit_z22"]) / W)
+        ok = (np.all(np.isfinite(G), axis=(-2, -1)) & np.all(np.isfinite(r), axis=-1)
+              & (n >= 3) & (amplitude > 0))
+        # a window of samples that did not count (a system that never ran) has no fit:
+        # [1, z1, z2] over a period are orthogonal, det G = W^3 |z|^4 / 4 there
+        scale = np.where(ok, W * amplitude ** 2, 1.0)
+        det = np.linalg.det(np.where(ok[..., None, None], G, np.eye(3)))
+        ok &= np.abs(det) > 1e-6 * W * scale ** 2
+        Gs = np.where(ok[..., None, None], G, np.eye(3))
+        theta = np.linalg.solve(Gs, np.where(ok[..., None], r, 0.0)[..., None])[..., 0]
+        theta = np.where(ok[..., None], theta, np.nan)
+        # the residual's energy, sum e^2 - theta . r (>= 0 in exact arithmetic)
+        residual = np.maximum(S["fit_ee"] - np.sum(theta * r, axis=-1), 0.0)
+    return (theta[..., 0], theta[..., 1] * amplitude, theta[..., 2] * amplitude, residual,
+            amplitude, W)
+
+
+def whole_period(ctx, value):
+    """``value`` where the window is a whole reference period, else NaN: a fundamental
+    (THD, power) over part of a period is not one (a segment shorter than a period)."""
+    return np.where(ctx["n_win"] >= ctx["n_period"], value, np.nan)
+
+
+def _thd(rows, ctx):
+    _, a, b, residual, amp, W = fit(rows, ctx["n_win"], ctx["n_exact"])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v1 = np.hypot(amp + a, b)  # v_C's fundamental: the reference's plus the error's
+        out = np.sqrt(residual / W) / (v1 / np.sqrt(2.0))
+    return whole_period(ctx, np.where(np.isfinite(out), out, np.nan))
+
+
+def _previous(rows, ctx):
+    # NaN where the run is shorter than two reference periods (no whole period before)
+    return np.where(ctx["n_prev"] >= ctx["n_win"], rows["err_prev"], np.nan)
+
+
+def _fundamental(rows, ctx):
+    # the error's fundamental over the window (the least-squares fit): v_C's phasor's
+    # distance from the reference's
+    _, a, b, _, _, _ = fit(rows, ctx["n_win"], ctx["n_exact"])
+    return whole_period(ctx, np.hypot(a, b))
+
+
+def share_error(P: np.ndarray, s: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """The largest |P_q / (s_q sum_k P_k) - 1| over the inverters ``present`` (axis 0:
+    the inverters; ``P`` their powers, ``s`` their intended shares of the total, 0 for an
+    inverter a system does not have)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = np.abs(P / (s * P.sum(axis=0)) - 1.0)
+    return np.max(np.where(present, err, 0.0), axis=0)
+
+
+def _dc(rows, ctx):
+    dc, _, _, _, _, _ = fit(rows, ctx["n_win"], ctx["n_exact"])
+    return whole_period(ctx, dc)
+
+
+def _verdict(rows, ctx):
+
+    return classify(ctx["status"], ctx["tracking_error"], ctx["previous_error"],
+                    ctx["fundamental_error"], ctx["V_m"])
+
+
+def _estimated_verdict(rows, ctx):
+
+    return predict(ctx["margin_sampled"], ctx["error_sampled"], ctx["V_m"])
+
+
+def _decay_rate(rows, ctx):
+    """-ln(e_last / e_prev) over one reference period, per second."""
+    period = ctx["n_win"] / ctx["f_s"]
+    return -np.log(ctx["tracking_error"] / ctx["previous_error"]) / period
+
+
+def _rms(rows, ctx):
+    return np.sqrt(rows["err_sq"] / ctx["n_win"])
+
+
+REGISTRY: dict[str, Metric] = {m.name: m for m in (
+    Metric("tracking_error", "V", "max |v_C - v_C_ref| over the last reference period",
+           rows=("err_max",), init=(0.0,), window=True, update=max_abs_error("err_max"),
+           result=lambda rows, ctx: rows["err_max"]),
+    Metric("previous_error", "V", "max |v_C - v_C_ref| over the reference period before the "
+           "last (NaN if the run is shorter than two periods): with tracking_error, whether "
+           "the error still grows", rows=("err_prev",), init=(0.0,), window="previous",
+           update=max_abs_error("err_prev"), result=_previous),
+    Metric("error_decay_rate", "1/s", "decay rate of the per-period error envelope, "
+           "-ln(tracking_error / previous_error) / T over the last two reference periods: "
+           "> 0 the error still shrinks (as exp(-rate t): converging, if slowly), about 0 "
+           "it holds, < 0 it grows; NaN if shorter than two periods",
+           needs=("tracking_error", "previous_error"), result=_decay_rate),
+    Metric("rms_error", "V", "RMS of v_C - v_C_ref over the last reference period",
+           rows=("err_sq",), init=(0.0,), window=True, update=_err_sq, result=_rms),
+    Metric("thd", "1", "THD_F of v_C over the last reference period: the RMS of what a "
+           "least-squares fit of DC and the fundamental leaves (harmonics, switching ripple "
+           "at the samples) over the fundamental's RMS; no leakage floor whatever the "
+           "window's length (DESIGN 5.3)", rows=FIT_ROWS,
+           init=(0.0,) * len(FIT_SUMS) + (1.0, 0.0, 0.0, 0.0),
+           window=True, update=_fit_sums, result=_thd),
+    Metric("fundamental_error", "V", "|V_1 - V_m|: the distance of v_C's fundamental over "
+           "the last reference period (amplitude and phase, as a phasor) from the "
+           "reference's: the fundamental of the error's least-squares fit", needs=("thd",),
+           result=_fundamental),
+    Metric("dc_error", "V", "the DC component of v_C - v_C_ref over the last reference "
+           "period (the least-squares fit's constant; not counted in thd)", needs=("thd",),
+           result=_dc),
+    Metric("switchings", "1", "number of switchings of u over the run (k in [1, N))", "i8",
+           rows=("n_switch",), init=(0.0,), update=_n_switch,
+           result=lambda rows, ctx: rows["n_switch"].astype(np.int64)),
+    Metric("switching_frequency", "Hz", "mean switching frequency, switchings / t_end",
+           needs=("switchings",), result=lambda rows, ctx: ctx["switchings"] / ctx["t_end"]),
+    Metric("peak_i_L", "A", "max |i_L| over the run", rows=("peak_i_L",), init=(0.0,),
+           update=_peak, result=lambda rows, ctx: rows["peak_i_L"]),
+    Metric("power", "W", "mean of v_C i_o over the last reference period: the real power "
+           "the inverter delivers past its filter capacitor (i_o = i_L - C v_C'; of parallel "
+           "inverters: the first's)",
+           rows=("p_sum",), init=(0.0,), window=True, update=_power,
+           result=lambda rows, ctx: whole_period(ctx, rows["p_sum"] / ctx["n_win"])),
+    Metric("v_C_final", "V", "v_C at the end", result=lambda rows, ctx: ctx["v_C"]),
+    Metric("i_L_final", "A", "i_L at the end", result=lambda rows, ctx: ctx["i_L"]),
+    Metric("status", "1", f"run status: {Status.describe()}", "i1",
+           result=lambda rows, ctx: ctx["status"]),
+    Metric("predicted_margin", "1", "Theorem 1's V_m ||Gamma||_2 of the plant (under droop at "
+           "its closed-form operating point, inf if none; NaN where the theorem does not "
+           "apply: see theory_status); with a controller model that is not the plant, the "
+           "amplitude of the input the model's law needs to hold the error on its surface "
+           "(hybrid_inverter.model.theory.mismatch)", result=lambda rows, ctx: ctx["margin"]),
+    Metric("predicted_offset", "V", "the amplitude of v_C - v_C_ref a controller model that "
+           "is not the plant leaves in steady state, the law sliding on its surface "
+           "(hybrid_inverter.model.theory.mismatch; 0 where the model is the plant)",
+           result=lambda rows, ctx: ctx["offset"]),
+    Metric("predicted_stable", "1", "the plant is Hurwitz and the predicted margin < 1 (with a "
+           "controller model that is not the plant also: the motion on the law's surface "
+           "decays, so the error settles at predicted_offset)",
+           "bool", result=lambda rows, ctx: (ctx["theory_status"] == Status.OK) & (
+               np.nan_to_num(ctx["margin"], nan=np.inf) < 1.0) & ctx["sliding"]),
+    Metric("predicted_margin_sampled", "1", "V_m ||Gamma_d||_2 of the sampled-data regulator "
+           "equations with the exact ZOH map (hybrid_inverter.model.theory.regulator_sampled): the "
+           "input the sampled law must average stays in [-1, 1] only if it is < 1 (NaN "
+           "where Theorem 1 does not apply; under droop at the nominal setpoints)",
+           result=lambda rows, ctx: ctx["margin_sampled"]),
+    Metric("estimated_error_sampled", "V", "an estimate, not a bound: the fundamental error "
+           "the phasor estimate of the sampled law gives (hybrid_inverter.model.theory."
+           "sampling_error, tau = (delay + 1) / f_s, plus the fundamental a clipped input "
+           "loses where V_m ||Gamma_d|| > 1; measured: within 1 % at delay 0 from 1 MHz to "
+           "50 kHz, 20-46 % high with a delay, several times low above the cutoff; NaN with "
+           "dwell, hysteresis, droop or a controller model that is not the plant)",
+           result=lambda rows, ctx: ctx["error_sampled"]),
+    Metric("estimated_verdict", "1", "the verdict the sampled-data estimate gives "
+           "(hybrid_inverter.core.verdict.predict, default thresholds): lost where V_m "
+           "||Gamma_d|| > 1 (the bridge cannot give the input the reference needs) or the "
+           "estimated error is above lost_above V_m; 0 converged, 1 bounded, 2 lost, -1 no "
+           "estimate", "i1", result=_estimated_verdict),
+    Metric("theory_status", "1", "whether Theorem 1 applies to the plant: 0 ok, 3 A not "
+           "Hurwitz, 4 regulator equations singular, 5 no theorem covers the law (parallel "
+           "inverters, decentralised)", "i1",
+           result=lambda rows, ctx: ctx["theory_status"]),
+    Metric("verdict", "1", "sampled-data verdict (hybrid_inverter.core.verdict, default "
+           "thresholds): 0 converged, 1 bounded, 2 lost, -1 not computed", "i1",
+           needs=("tracking_error", "previous_error", "thd"), result=_verdict),
+)}
+
+#: The metrics that read the inverter's output current instead of its i_L: ``power`` is
+#: what it delivers past its own capacitor (mean v_C i_o over the last reference period;
+#: v_C i_L would add the capacitor's energy change over a window that is not exactly a
+#: period of the droop's frequency).
+OUTPUT_METRICS = ("power",)
+
+#: The metrics with loop rows (what an engine can be asked to compute).
+LOOP = tuple(name for name, m in REGISTRY.items() if m.update is not None)
+#: What a run computes unless told otherwise.
+DEFAULT = LOOP
+
+
+def loop() -> tuple[str, ...]:
+    """The metrics with loop rows now registered (:data:`LOOP` plus any added since)."""
+    return tuple(name for name, m in REGISTRY.items() if m.update is not None)
+
+
+def metric(name: str) -> Metric:
+    """The registry's entry (KeyError names the known metrics)."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"unknown metric {name!r}: known are {', '.join(REGISTRY)}") from None

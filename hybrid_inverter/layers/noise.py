@@ -1,0 +1,154 @@
+"""Measurement noise on the controller's samples of v_C and i_L: seeded, one definition.
+
+At sample k the controller measures v_C,k + noise_v n1 and i_L,k + noise_i n2, where
+(n1, n2) are two independent standard normals drawn by the Box-Muller transform from two
+uniforms in (0, 1]; the uniforms are the top 53 bits of elements 2k + 1 and 2k + 2 of the
+splitmix64 sequence whose state starts at splitmix64(seed) (a counter-based generator:
+the draw at sample k depends only on seed and k, not on the batch, the chunking, the block
+size or the engine's loop).  The noise enters the switching law (both measurements) and the online
+load estimator (:mod:`hybrid_inverter.layers.estimator`); the plant and the metrics see the
+true state.  Points of a sweep that share a seed share the noise sequence (common random
+numbers: a map over noise levels scales the same draws); make ``seed`` an axis for
+independent draws.
+
+The hash is integer arithmetic (exact and the same everywhere); the transform uses log,
+sqrt, cos and sin, whose last bits may differ between numba's and XLA's math libraries,
+so engines agree on the noise to rounding, not bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.layer import Layer
+from ..core.step import NUMPY_OPS
+from ..model.params import ParameterError
+
+__all__ = ["X_ROWS", "K_ROWS", "make_draw", "make_normals", "splitmix64", "normals", "Noise"]
+
+#: State rows: the noise added to this sample's measurements of v_C and i_L.
+X_ROWS = ("noise_v_k", "noise_i_k")
+#: Coefficient rows: the two standard deviations and the seed (a whole number < 2^53).
+K_ROWS = ("noise_v", "noise_i", "seed")
+
+# splitmix64's odd constants, each as c - 2^63 (GPU compilers take no integer constant
+# >= 2^63: z * c = z * (c - 2^63) + (z << 63), exact in wrapping arithmetic)
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15 - 2**63)
+_M1 = np.uint64(0xBF58476D1CE4E5B9 - 2**63)
+_M2 = np.uint64(0x94D049BB133111EB - 2**63)
+_S30, _S27, _S31, _S11, _S63 = (np.uint64(s) for s in (30, 27, 31, 11, 63))
+_ONE, _TWO = np.uint64(1), np.uint64(2)
+_UNIT = 2.0 ** -53  # 53 bits -> [0, 1)
+_HALF_UNIT = 2.0 ** -54  # centre of a bin: the uniform lies in (0, 1], never 0
+_TWO_PI = 2.0 * math.pi
+
+
+def splitmix64(z):
+    """splitmix64's output function on uint64 (wrapping arithmetic; any array library)."""
+    z = z ^ (z >> _S30)
+    z = z * _M1 + (z << _S63)
+    z = z ^ (z >> _S27)
+    z = z * _M2 + (z << _S63)
+    return z ^ (z >> _S31)
+
+
+def _golden_times(c):
+    """c times splitmix64's increment 0x9E3779B97F4A7C15 (wrapping)."""
+    return c * _GOLDEN + (c << _S63)
+
+
+def make_normals(ops):
+    """``normals(seed, k)``: the two standard normals of sample ``k`` for ``seed``."""
+    mix = ops.compile(splitmix64)
+    golden = ops.compile(_golden_times)
+    u64, f64, sqrt, log, cos, sin = ops.u64, ops.f64, ops.sqrt, ops.log, ops.cos, ops.sin
+
+    def normals(seed, k):
+        key = mix(u64(seed))
+        c = u64(k) * _TWO
+        u1 = f64(mix(key + golden(c + _ONE)) >> _S11) * _UNIT + _HALF_UNIT
+        u2 = f64(mix(key + golden(c + _TWO)) >> _S11) * _UNIT + _HALF_UNIT
+        r = sqrt(-2.0 * log(u1))
+        a = _TWO_PI * u2
+        return r * cos(a), r * sin(a)
+
+    return ops.compile(normals)
+
+
+def normals(seed, k):
+    """The standard normals (n1, n2) of samples ``k`` (NumPy; the engines draw the same)."""
+
+    with np.errstate(over="ignore"):  # wrapping integer arithmetic, on purpose
+        return make_normals(NUMPY_OPS)(np.asarray(seed, np.float64),
+                                       np.asarray(k, np.int64))
+
+
+def make_draw(k: dict[str, int], x: dict[str, int], ops):
+    """``draw(K, X, j, kk)``: this sample's noise into the rows :data:`X_ROWS`."""
+    SV, SI, SEED = (k[r] for r in K_ROWS)
+    NV, NI = (x[r] for r in X_ROWS)
+    pair = make_normals(ops)
+
+    def draw(K, X, j, kk):
+        n1, n2 = pair(K[SEED, j], kk)
+        X[NV, j] = K[SV, j] * n1
+        X[NI, j] = K[SI, j] * n2
+
+    return draw
+
+
+@dataclass(frozen=True)
+class Noise(Layer):
+    """Measurement noise on the law's samples of v_C and i_L (the first inverter's only;
+    several inverters or lines are refused)."""
+
+    name = "noise"
+
+    @classmethod
+    def of(cls, p):
+        on = np.any(np.asarray(p.law.noise_v) > 0) or np.any(np.asarray(p.law.noise_i) > 0)
+        return cls() if on else None
+
+    def excludes_estimate(self, p):
+        return (np.asarray(p.law.noise_v) > 0) | (np.asarray(p.law.noise_i) > 0)
+
+    def k_rows(self, layout):
+        return K_ROWS
+
+    def x_rows(self, layout):
+        return X_ROWS
+
+    def check(self, b):
+        law = b.p.law
+        noisy = (np.asarray(law.noise_v) > 0) | (np.asarray(law.noise_i) > 0)
+        if np.any(b.info["several"] & noisy):
+            raise ParameterError("noise_v, noise_i are out of range with n_inverters >= 2 or "
+                                 "a line: they must be 0")
+
+    def k_values(self, b):
+        return {name: np.asarray(getattr(b.p.law, name), np.float64) for name in K_ROWS}
+
+    def x_values(self, b):
+        return {r: np.zeros(b.n) for r in X_ROWS}
+
+    def make_measure(self, layout, ops):
+        draw = ops.compile(make_draw(layout.k, layout.x, ops))
+
+        def measure(K, X, E, j, kk):
+            draw(K, X, j, kk)
+
+        return measure
+
+    def make_measure_term(self, layout, ops, sfx):
+        if sfx:  # the first inverter's measurement only
+            return None
+        G0, G1 = layout.k["g0"], layout.k["g1"]
+        NV, NI = (layout.x[r] for r in X_ROWS)
+
+        def term(K, X, j):  # the law's g on the measured v_C and i_L
+            return K[G0, j] * X[NV, j] + K[G1, j] * X[NI, j]
+
+        return term

@@ -1,0 +1,583 @@
+"""The circuits of 1 to N half-bridges on one load, and their theory.
+
+N inverters, each with its own filter inductor L_j (resistance r_L,j) and DC supply V_DC,j,
+feed one node: their filter capacitors C_j are in parallel there (no line impedance), and
+the load of any load type (:mod:`hybrid_inverter.model.plant`) sits across the node:
+
+    (sum_j C_j) v' = sum_j i_Lj - i_load          L_j i_Lj' = (V_DC,j / 2) u_j - v - r_L,j i_Lj
+
+State order: v_C, i_L1, the load's own state (RL: i_o; RLC: i_Lo, with C_o joining the
+node's capacitance), then i_L2 .. i_LN (:func:`current_row`): one inverter's state is the
+single half-bridge's.  B is n x N (column j drives inverter j's inductor).
+
+The regulator equations (DESIGN.md 5.5) Pi S = A Pi + B Gamma, with Gamma N x 2, need N - 1
+conditions besides v_C = z1: the intended sharing.  Inverter j feeds its own capacitor and
+the share s_j of the rest (default equal shares, 1 / N each): its output current
+i_oj = i_Lj - C_j v_C' is s_j of the sum,
+
+    Pi[i_oj] = s_j sum_k Pi[i_ok]      (j = 1 .. N - 1; the shares sum to 1)
+
+With P from A^T P + P A = -alpha I and e = x - Pi z, the centralised law u_j = -sign((B^T P
+e)_j) gives V' <= -alpha |e|^2 - 2 sum_j |(B^T P e)_j| (1 - V_m ||Gamma_j||): it tracks when
+V_m ||Gamma_j|| < 1 for every j (:func:`solve`), certified by cvxpy as for one inverter
+(:func:`hybrid_inverter.analysis.certify.certify_centralised`).
+A must be Hurwitz: with N >= 2 bridges whose inductors are all lossless
+(r_L = 0) a current circulating between them is undamped (L_1 i_1' - L_2 i_2' depends on
+the inputs only), A has an eigenvalue at 0 and the theorem does not apply (status "not
+Hurwitz"); any r_L > 0 in all but one inverter damps it.  Each u_j needs the whole error
+e; the decentralised law (each inverter on its own measurements) is not covered by this
+argument.
+
+For a batch: each system's inverter values (:func:`values`, :func:`shares`,
+:func:`counts`, :func:`has_lines`), the plant and both laws' gains (:func:`design`), the
+controller model's values (:func:`circuit_values`, :func:`model_is_plant`) and Theorem 1's
+margin of the plant (:func:`plant_margin`).  Lines (R_line, L_line) give each inverter its
+own node: see :func:`native_rows`.  The per-inverter results of a run are the layer
+:mod:`hybrid_inverter.layers.parallel`'s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..util.status import Status
+from . import plant as plant_mod
+from . import theory
+from .params import MAX_INVERTERS, MODEL_NAME, PER_INVERTER_DROOP, ParameterError, Params
+from .plant import LOADS
+
+__all__ = ["circuit", "regulator", "Centralised", "solve", "Circuit", "native_rows",
+           "equations", "values", "shares", "counts", "has_lines", "check_lines", "Design",
+           "design", "is_parallel", "centralised_model", "output_impedance",
+           "critical_line_inductance", "circuit_values", "model_is_plant", "plant_margin",
+           "present"]
+
+
+def _per_inverter(name: str, value, n: int) -> np.ndarray:
+    v = np.asarray(value, np.float64).reshape(-1)
+    if v.size == 1:
+        v = np.repeat(v, n)
+    if v.size != n:
+        raise ValueError(f"{name}: {v.size} values for {n} inverters (give one, or one per "
+                         "inverter)")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: every value must be a finite number")
+    return v
+
+
+def current_row(n_load: int, q: int) -> int:
+    """The state index of inverter q's inductor current when the load's own circuit has
+    ``n_load`` states (v_C, i_L1, the load's): 1 for the first, after the load's states for
+    the others (so one inverter's state is the single half-bridge's)."""
+    return 1 if q == 0 else n_load + q - 1
+
+
+@dataclass(frozen=True)
+class Circuit:
+    """N half-bridges and their load, batched over ``S``, in the native state order of
+    :func:`native_rows`: the dynamics and the linear outputs the laws and metrics read."""
+
+    A: np.ndarray  # S + (n, n)
+    B: np.ndarray  # S + (n, N)
+    v_load: np.ndarray  # S + (n,): the load's voltage, as a row of the state
+    i_out: np.ndarray  # S + (N, n): each inverter's output current (past its capacitor)
+    load_state: np.ndarray | None  # S + (n,): the load's own state (RL i_o, RLC i_Lo)
+    rows: dict[str, list[int]]  # native_rows
+
+    def __iter__(self):  # A, B = circuit(...)
+        return iter((self.A, self.B))
+
+
+def native_rows(load: str, N: int, lines: bool) -> dict[str, list[int]]:
+    """Where a circuit's states are (``load`` R, RL or RLC).  No line: v_C (the node), i_L1,
+    the load's state (RL i_o, RLC i_Lo), i_L2 .. i_LN.  With lines: v_C1, i_L1, (RLC) i_Lo,
+    i_L2 .. i_LN, v_C2 .. v_CN, i_line1 .. i_lineN, (RLC) the load's voltage v_o (the RL
+    load's current is the lines' sum, no state of its own).  Keys: v (each inverter's
+    capacitor voltage), iL, load, line, vo."""
+    own = [2] if load == "RLC" or (load == "RL" and not lines) else []
+    base = 2 + len(own)
+    iL = [1] + [base + q - 1 for q in range(1, N)]
+    if not lines:
+        return {"v": [0] * N, "iL": iL, "load": own, "line": [], "vo": [0]}
+    off = base + N - 1
+    return {"v": [0] + [off + q - 1 for q in range(1, N)], "iL": iL, "load": own,
+            "line": [off + N - 1 + q for q in range(N)],
+            "vo": [off + 2 * N - 1] if load == "RLC" else []}
+
+
+def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarray],
+              line: dict[str, np.ndarray] | None = None) -> Circuit:
+    """The circuit of a batch: ``per`` maps L, C, V_DC, r_L to arrays ``S + (N,)`` (inverter
+    j's value in column j), ``load_values`` R, L_o, C_o to arrays ``S``; ``line`` R_line,
+    L_line (``S + (N,)``, L_line > 0) gives each inverter its own capacitor node and line
+    to the load, None puts every capacitor on the load's node."""
+    L, C, V_DC, r_L = (np.asarray(per[k], np.float64) for k in ("L", "C", "V_DC", "r_L"))
+    N = L.shape[-1]
+    S = L.shape[:-1]
+    m = kind.n
+    if line is None:
+        # the load's equations with one lumped inverter give the node's and the load's rows
+        one = {"R": load_values["R"], "L": np.ones(S), "C": C.sum(axis=-1),
+               "V_DC": np.full(S, 2.0), "L_o": load_values["L_o"], "C_o": load_values["C_o"],
+               "r_L": np.zeros(S)}
+        A1, _ = plant_mod.circuit(kind, one)
+        rows = native_rows(kind.name, N, False)
+        n = m + N - 1
+        A = np.zeros(S + (n, n))
+        B = np.zeros(S + (n, N))
+        A[..., :m, :m] = A1
+        C_node = 1.0 / A1[..., 0, 1]  # the node's capacitance (with C_o for RLC)
+        for j in range(N):
+            r = rows["iL"][j]
+            A[..., 0, r] = 1.0 / C_node
+            A[..., r, 0] = -1.0 / L[..., j]
+            A[..., r, r] = -r_L[..., j] / L[..., j]
+            B[..., r, j] = V_DC[..., j] / (2.0 * L[..., j])
+        v_load = np.zeros(S + (n,))
+        v_load[..., 0] = 1.0
+        i_out = np.zeros(S + (N, n))
+        for j in range(N):  # i_Lj - C_j v_C'
+            i_out[..., j, :] = -C[..., j, None] * A[..., 0, :]
+            i_out[..., j, rows["iL"][j]] += 1.0
+        state = None
+        if rows["load"]:
+            state = np.zeros(S + (n,))
+            state[..., rows["load"][0]] = 1.0
+        return Circuit(A, B, v_load, i_out, state, rows)
+    return _with_lines(kind, L, C, V_DC, r_L, load_values, line)
+
+
+def _with_lines(kind, L, C, V_DC, r_L, load_values, line) -> Circuit:
+    N = L.shape[-1]
+    S = L.shape[:-1]
+    rlc = kind.name == "RLC"
+    rows = native_rows(kind.name, N, True)
+    n = 1 + max(max(v) for v in rows.values() if v)
+    Rl = np.asarray(line["R_line"], np.float64)
+    Ll = np.asarray(line["L_line"], np.float64)
+    R = np.asarray(load_values["R"], np.float64)
+    A = np.zeros(S + (n, n))
+    B = np.zeros(S + (n, N))
+    vC, iL, il = rows["v"], rows["iL"], rows["line"]
+    for j in range(N):
+        A[..., vC[j], iL[j]] = 1.0 / C[..., j]
+        A[..., vC[j], il[j]] = -1.0 / C[..., j]
+        A[..., iL[j], vC[j]] = -1.0 / L[..., j]
+        A[..., iL[j], iL[j]] = -r_L[..., j] / L[..., j]
+        B[..., iL[j], j] = V_DC[..., j] / (2.0 * L[..., j])
+    # the lines: L_line,j i_j' = v_Cj - R_line,j i_j - v_o, with v_o the load's voltage
+    F = np.zeros(S + (N, n))  # v_Cj - R_line,j i_j as rows of the state
+    for j in range(N):
+        F[..., j, vC[j]] = 1.0
+        F[..., j, il[j]] = -Rl[..., j]
+    v_load = np.zeros(S + (n,))
+    state = None
+    if rlc:  # the load's node: C_o v_o' = sum i - v_o / R - i_Lo, L_o i_Lo' = v_o
+        vo, iLo = rows["vo"][0], rows["load"][0]
+        C_o = np.asarray(load_values["C_o"], np.float64)
+        for j in range(N):
+            A[..., il[j], :] = F[..., j, :] / Ll[..., j, None]
+            A[..., il[j], vo] -= 1.0 / Ll[..., j]
+            A[..., vo, il[j]] = 1.0 / C_o
+        A[..., vo, vo] = -1.0 / (R * C_o)
+        A[..., vo, iLo] = -1.0 / C_o
+        A[..., iLo, vo] = 1.0 / np.asarray(load_values["L_o"], np.float64)
+        v_load[..., vo] = 1.0
+        state = np.zeros(S + (n,))
+        state[..., iLo] = 1.0
+    else:  # v_o = R sum i (+ L_o sum i' for RL): (D + L_o 1 1^T) i' = F x - R 1 sum i
+        Rsum = np.zeros(S + (n,))
+        Rsum[..., il] = R[..., None]
+        G = F - Rsum[..., None, :]
+        M = np.zeros(S + (N, N))
+        M[..., np.arange(N), np.arange(N)] = Ll
+        L_o = (np.asarray(load_values["L_o"], np.float64) if kind.name == "RL"
+               else np.zeros(S))
+        M = M + L_o[..., None, None]
+        di = np.linalg.solve(M, G)  # i' as rows of the state
+        A[..., il, :] = di
+        v_load = Rsum + L_o[..., None] * di.sum(axis=-2)
+        if kind.name == "RL":
+            state = np.zeros(S + (n,))
+            state[..., il] = 1.0
+    i_out = np.zeros(S + (N, n))
+    for j in range(N):
+        i_out[..., j, il[j]] = 1.0
+    return Circuit(A, B, v_load, i_out, state, rows)
+
+
+def circuit(n_inverters: int, *, L=450e-6, C=2.5e-3, V_DC=1200.0, r_L=0.0, load: str = "R",
+            R=50.0, L_o=plant_mod.L_O_DEFAULT, C_o=plant_mod.C_O_DEFAULT, R_line=0.0,
+            L_line=0.0) -> Circuit:
+    """The :class:`Circuit` of ``n_inverters`` half-bridges (``A, B = circuit(...)`` works):
+    ``L``, ``C``, ``V_DC``, ``r_L``, ``R_line``, ``L_line`` are one value for all or one per
+    inverter; any line (R_line or L_line > 0) gives each inverter its own node and line,
+    with L_line > 0 for every one."""
+    N = int(n_inverters)
+    if not 1 <= N <= MAX_INVERTERS:
+        raise ValueError(f"n_inverters = {n_inverters} is out of range: 1 to {MAX_INVERTERS}")
+    per = {k: _per_inverter(k, v, N) for k, v in
+           (("L", L), ("C", C), ("V_DC", V_DC), ("r_L", r_L))}
+    line = {k: _per_inverter(k, v, N) for k, v in (("R_line", R_line), ("L_line", L_line))}
+    lines = bool(np.any(line["R_line"] > 0) or np.any(line["L_line"] > 0))
+    if lines and not np.all(line["L_line"] > 0):
+        raise ValueError("L_line: every inverter's line needs L_line > 0 when any has a line")
+    kind = plant_mod.LOADS[plant_mod.LOAD_NAMES.index(load)]
+    return equations(kind, per, {"R": np.asarray(R, np.float64),
+                                 "L_o": np.asarray(L_o, np.float64),
+                                 "C_o": np.asarray(C_o, np.float64)},
+                     line if lines else None)
+
+
+def regulator(circ: Circuit, omega, shares=None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve Pi S = A Pi + B Gamma with the load's voltage on the reference (v_load Pi =
+    [1, 0]) and the sharing conditions, for a batch (``circ`` over ``S``, omega ``S``,
+    shares ``S + (N,)`` or None: equal): ``(Pi S + (n, 2), Gamma S + (N, 2), solvable S)``.
+
+    Inverter j is to feed its own capacitor and the share s_j of the rest: its output
+    current (``circ.i_out[j]``: i_Lj - C_j v_C' on one node, its line's current with lines)
+    is s_j of the inverters' sum.
+    """
+    A, B = circ.A, circ.B
+    n, N = B.shape[-2:]
+    S = np.broadcast_shapes(A.shape[:-2], B.shape[:-2], np.shape(omega))
+    s = np.full(S + (N,), 1.0 / N) if shares is None else np.broadcast_to(
+        np.asarray(shares, np.float64), S + (N,))
+    if not np.all(s > 0) or np.any(np.abs(s.sum(axis=-1) - 1.0) > 1e-12):
+        raise ValueError(f"shares: {N} positive values summing to 1")
+    w = np.broadcast_to(np.asarray(omega, np.float64), S)[..., None, None]
+    m = 2 * n + 2 * N  # unknowns: Pi's columns p1, p2, then Gamma's columns g1, g2
+    M = np.zeros(S + (m, m))
+    rhs = np.zeros(S + (m,))
+    eye = np.eye(n)
+    # Pi S = A Pi + B Gamma with S = [[0, w], [-w, 0]]: column 1  -w p2 = A p1 + B g1,
+    # column 2  w p1 = A p2 + B g2
+    M[..., :n, :n] = A
+    M[..., :n, n:2 * n] = w * eye
+    M[..., :n, 2 * n:2 * n + N] = B
+    M[..., n:2 * n, :n] = -w * eye
+    M[..., n:2 * n, n:2 * n] = A
+    M[..., n:2 * n, 2 * n + N:] = B
+    r = 2 * n
+    v_load = np.broadcast_to(circ.v_load, S + (n,))
+    M[..., r, :n] = v_load  # the load's voltage = z1
+    rhs[..., r] = 1.0
+    M[..., r + 1, n:2 * n] = v_load
+    r += 2
+    i_out = np.broadcast_to(circ.i_out, S + (N, n))
+    total = i_out.sum(axis=-2)
+    for j in range(N - 1):  # i_oj = s_j sum_k i_ok, both columns
+        row = i_out[..., j, :] - s[..., j, None] * total
+        for c in range(2):
+            M[..., r, c * n:c * n + n] = row
+            r += 1
+    y, ok = theory.solve_linear(M, rhs)
+    Pi = np.stack([y[..., :n], y[..., n:2 * n]], axis=-1)
+    Gamma = np.stack([y[..., 2 * n:2 * n + N], y[..., 2 * n + N:]], axis=-1)
+    return Pi, Gamma, np.asarray(ok)
+
+
+@dataclass(frozen=True)
+class Centralised:
+    """The centralised law's theory for one set of parallel inverters."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Pi: np.ndarray  # (n, 2)
+    Gamma: np.ndarray  # (N, 2)
+    P: np.ndarray  # (n, n)
+    margins: np.ndarray  # (N,): V_m ||Gamma_j||
+    status: int  # Status
+
+    @property
+    def predicted_stable(self) -> bool:
+        """V_m ||Gamma_j|| < 1 for every inverter (False where the theory does not apply)."""
+        return self.status == Status.OK and bool(np.all(self.margins < 1.0))
+
+
+def solve(n_inverters: int, *, V_m=177.0, omega=2 * np.pi * 60.0, alpha=1.0, shares=None,
+          **circuit_values) -> Centralised:
+    """The centralised law's regulator, P and margins (``circuit_values``: :func:`circuit`)."""
+    circ = circuit(n_inverters, **circuit_values)
+    sol = _centralised(circ, omega, alpha, shares)
+    return Centralised(circ.A, circ.B, sol.Pi, sol.Gamma, sol.P,
+                       float(V_m) * np.linalg.norm(sol.Gamma, axis=-1), int(sol.status))
+
+
+# -- a batch's inverters: values, the plant and the laws' gains ------------------------------
+
+def values(p, name: str, N: int) -> np.ndarray:
+    """Inverter values of flat parameters ``p``: ``name`` (L, C, V_DC, r_L, share, R_line,
+    L_line, and the droop's k_p, k_q, P_star, Q_star) of the first ``N`` inverters, shape
+    ``(n_systems, N)``."""
+    first = (p.parallel if name in ("share", "R_line", "L_line")
+             else p.droop if name in PER_INVERTER_DROOP else p.plant)
+    cols = [np.asarray(getattr(first, name), np.float64)]
+    cols += [np.asarray(getattr(p.parallel, f"{name}_{q}"), np.float64) for q in range(1, N)]
+    return np.stack(cols, axis=-1)
+
+
+def present(p, name: str, N: np.ndarray, width: int) -> np.ndarray:
+    """:func:`values` of ``width`` inverters for every system, 0 where a system has fewer
+    (``N`` inverters per system)."""
+    return np.where(np.arange(width) < N[:, None], values(p, name, width), 0.0)
+
+
+def shares(p, N, width: int | None = None) -> np.ndarray:
+    """The intended shares of each system's ``N`` inverters (one count, or one per system):
+    their weights over the sum, shape ``(n_systems, width)`` (default the largest N; 0 for
+    inverters a system does not have)."""
+    N = np.broadcast_to(np.asarray(N, np.int64), (int(np.size(p.run.f_s)),))
+    w = present(p, "share", N, int(N.max()) if width is None else width)
+    return w / w.sum(axis=-1, keepdims=True)
+
+
+def has_lines(p) -> np.ndarray:
+    """Per system of flat parameters ``p``: whether any of its inverters has a line
+    impedance (R_line or L_line > 0)."""
+    if p.parallel is None:
+        return np.zeros(int(np.size(p.run.f_s)), bool)
+    N = counts(p)
+    width = int(N.max())
+    return np.any((present(p, "R_line", N, width) > 0)
+                  | (present(p, "L_line", N, width) > 0), axis=-1)
+
+
+def check_lines(p) -> None:
+    """A line needs inductance: where any inverter of a system has a line, every one of its
+    inverters needs L_line > 0 (ParameterError, one line, otherwise)."""
+
+    lines = has_lines(p)
+    N = counts(p)
+    L_line = values(p, "L_line", int(N.max()))
+    for q in range(L_line.shape[-1]):
+        if np.any(lines & (N > q) & (L_line[:, q] <= 0)):
+            name = "L_line" if q == 0 else f"L_line.{q}"
+            raise ParameterError(f"{name} = 0 is out of range where a line impedance is given: "
+                                 f"every inverter's line needs {name} > 0 H (a line without "
+                                 "inductance is not modelled)")
+    rl0 = lines & (np.asarray(p.plant.load) == 1) & (np.asarray(p.run.i_o0) != 0)
+    if np.any(rl0):
+        raise ParameterError("i_o0 is out of range with lines and the RL load: the load's "
+                             "current is the lines', which start at 0 A (i_o0 must be 0)")
+
+
+def counts(p) -> np.ndarray:
+    """Inverters per system of flat parameters ``p`` (1 without the parallel record)."""
+    n = int(np.size(p.run.f_s))
+    if p.parallel is None:
+        return np.ones(n, np.int64)
+    return np.broadcast_to(np.asarray(p.parallel.n_inverters), (n,)).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Design:
+    """The plant and the controllers of a group of systems with the same load type and N
+    (arrays over the group's systems ``S``, in the state order of :func:`current_row`)."""
+
+    circuit: Circuit  # the plant
+    g: np.ndarray  # S + (N, n): inverter q's sigma_q = g_q x - h_q z
+    h: np.ndarray  # S + (N, 2)
+    pi_iL: np.ndarray  # S + (2,): the first inverter's i_L row of its model's Pi
+    Pi: np.ndarray  # S + (n, 2): the whole circuit's, on the controller's model (shares s)
+    model_status: np.ndarray  # S: whether every controller exists
+    margin: np.ndarray  # S: max_q V_m ||Gamma_q|| of the plant (centralised), else NaN
+    theory_status: np.ndarray  # S
+
+
+def design(p, kind, N: int, lines: bool = False) -> Design:
+    """The plant and the inverters' laws of flat parameters ``p`` (every system of type
+    ``kind`` with ``N`` inverters, all with lines or all without).
+
+    Centralised: one P for the controller's model of the whole circuit (its load from
+    R_hat, L_o_hat, C_o_hat; the lines as they are), g_q = (B^T P)_q and h_q = g_q Pi with
+    the load's voltage on the reference and the intended shares (:func:`regulator`); the
+    margin is Theorem 1's for the plant (:func:`solve`).  Decentralised: inverter q's
+    model is one half-bridge with its own filter and the load scaled to its share s_q (an
+    impedance Z / s_q: R / s_q, L_o / s_q, C_o s_q; it does not know its line), its law
+    that model's B^T P e on its own v_C and i_L and on its share s_q of the load's own state
+    (RL: i_o, RLC: i_Lo; as one half-bridge's law measures it), so N equal inverters on
+    Z / N are each one inverter on Z; no theorem covers it (theory status "not covered").
+    """
+    per = {k: values(p, k, N) for k in ("L", "C", "V_DC", "r_L")}
+    line = {k: values(p, k, N) for k in ("R_line", "L_line")} if lines else None
+    s = shares(p, N)
+    omega = np.asarray(p.reference.omega, np.float64)
+    alpha = np.asarray(p.controller.alpha, np.float64)
+    V_m = np.asarray(p.reference.V_m, np.float64)
+    plant_load = {k: np.asarray(getattr(p.plant, k), np.float64) for k in ("R", "L_o", "C_o")}
+    hat_load = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)
+                for k in ("R", "L_o", "C_o")}
+    circ = equations(kind, per, plant_load, line)
+    A = circ.A
+    S = A.shape[:-2]
+    n = A.shape[-1]
+    rows = circ.rows
+    central = np.asarray(p.parallel.coordination) == 1
+    g = np.zeros(S + (N, n))
+    h = np.zeros(S + (N, 2))
+    pi_iL = np.zeros(S + (2,))
+    model_status = np.zeros(S, np.int8)
+    # the centralised law: the theorem for the whole circuit
+    model = equations(kind, per, hat_load, line)
+    sol_h = _centralised(model, omega, alpha, s)
+    same = np.all(model.A == A, axis=(-2, -1))
+    sol = sol_h if same.all() else _centralised(circ, omega, alpha, s)
+    gc = np.einsum("...nq,...nm->...qm", model.B, sol_h.P)
+    g[central] = gc[central]
+    h[central] = np.einsum("...qn,...nc->...qc", gc, sol_h.Pi)[central]
+    pi_iL[central] = sol_h.Pi[central, 1, :]
+    model_status[central] = sol_h.status[central]
+    margin = np.where(central & (sol.status == Status.OK),
+                      V_m * np.max(np.linalg.norm(sol.Gamma, axis=-1), axis=-1), np.nan)
+    theory_status = np.where(central, sol.status, Status.NOT_COVERED).astype(np.int8)
+    # the decentralised law: each inverter a half-bridge carrying its share
+    dec = ~central
+    if np.any(dec):
+        for q in range(N):
+            sq = s[..., q]
+            model_values = {"R": hat_load["R"] / sq, "L": per["L"][..., q],
+                            "C": per["C"][..., q], "V_DC": per["V_DC"][..., q],
+                            "L_o": hat_load["L_o"] / sq, "C_o": hat_load["C_o"] * sq,
+                            "r_L": per["r_L"][..., q]}
+            Aq, Bq = plant_mod.circuit(kind, model_values)
+            one = theory.solve(Aq, Bq, omega, alpha)
+            gg, hh = one.gains(Bq)
+            g[dec, q, rows["v"][q]] = gg[dec, 0]
+            g[dec, q, rows["iL"][q]] = gg[dec, 1]
+            if circ.load_state is not None:  # its share of the load's own state
+                g[dec, q] += (gg[dec, 2] * sq[dec])[:, None] * circ.load_state[dec]
+            h[dec, q] = hh[dec]
+            if q == 0:
+                pi_iL[dec] = one.Pi[dec, 1, :]
+            model_status[dec] = np.where(model_status[dec] != Status.OK, model_status[dec],
+                                         one.status[dec])
+    # the whole circuit's steady state on the model (a reference start; it needs no P, so
+    # not a Hurwitz model either: NaN only where the regulator equations are singular)
+    Pi_model, _, solvable = regulator(model, omega, s)
+    Pi_model = np.where(solvable[..., None, None], Pi_model, np.nan)
+    return Design(circ, g, h, pi_iL, Pi_model, model_status, margin, theory_status)
+
+
+def is_parallel(p) -> bool:
+    """Whether one system of flat parameters ``p`` is a parallel circuit (n_inverters >= 2
+    or a line)."""
+    return p.parallel is not None and bool(counts(p)[0] > 1 or has_lines(p)[0])
+
+
+def centralised_model(p) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]:
+    """The centralised law's model of one parallel system (flat ``p``, one system): its A
+    (the controller's load, the filters and lines as they are), P where the theorem
+    applies (else None) and what to show of it (the certificate's parameters, with
+    each inverter's margin V_m ||Gamma_j|| of the model)."""
+
+    N = int(counts(p)[0])
+    lines = bool(has_lines(p)[0])
+    kind = LOADS[int(np.asarray(p.plant.load).reshape(-1)[0])]
+    per = {k: values(p, k, N) for k in ("L", "C", "V_DC", "r_L")}
+    line = {k: values(p, k, N) for k in ("R_line", "L_line")} if lines else None
+    hat = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)
+           for k in ("R", "L_o", "C_o")}
+    model = equations(kind, per, hat, line)
+    sol = _centralised(model, np.asarray(p.reference.omega, np.float64),
+                       np.asarray(p.controller.alpha, np.float64), shares(p, N))
+    ok = sol.status[0] == Status.OK
+    V_m = float(np.asarray(p.reference.V_m).reshape(-1)[0])
+    shown: dict[str, Any] = {"load": kind.name, "n_inverters": float(N),
+                             "R_hat": float(hat["R"][0]),
+                             "alpha": float(np.asarray(p.controller.alpha).reshape(-1)[0])}
+    if ok:
+        for q, m in enumerate(V_m * np.linalg.norm(sol.Gamma[0], axis=-1)):
+            shown[f"margin.{q}" if q else "margin"] = float(m)
+    return model.A[0], (sol.P[0] if ok else None), shown
+
+
+def output_impedance(p, N: int) -> np.ndarray:
+    """Each decentralised law's output impedance at the reference frequency, shape
+    ``(n_systems, N)`` (complex ohms; flat parameters ``p``, the R load).
+
+    Sliding on sigma = g_v e_v + g_i e_i = 0, where its model expects the output current
+    i_o,ref (its share of the load's) and e_i = C e_v' + (i_o - i_o,ref): a deviation dI of
+    the output current moves its capacitor voltage by E_v = -Z_o dI with
+
+        Z_o = rho / (1 + j omega C rho),   rho = g_i / g_v,
+
+    which for Table I's values is nearly 1 / (j omega C): capacitive.  So the power two
+    inverters exchange through their output impedances falls as the leading one's phase
+    rises, the opposite of an inductive line: the conventional P-omega droop drives them
+    apart, the reversed one (k_p < 0) synchronises them, and a line makes the coupling
+    inductive where omega L_line > -Im Z_o (:func:`critical_line_inductance`)."""
+
+    d = design(p, plant_mod.LOADS[0], N)
+    rows = d.circuit.rows
+    omega = np.asarray(p.reference.omega, np.float64)[:, None]
+    q = np.arange(N)
+    g_v = d.g[:, q, np.asarray(rows["v"])]
+    g_i = d.g[:, q, np.asarray(rows["iL"])]
+    rho = g_i / g_v
+    return rho / (1.0 + 1j * omega * values(p, "C", N) * rho)
+
+
+def critical_line_inductance(p, N: int) -> np.ndarray:
+    """The line inductance above which each inverter's output is inductive at the reference
+    frequency, -Im(Z_o) / omega (:func:`output_impedance`), shape ``(n_systems, N)``."""
+    omega = np.asarray(p.reference.omega, np.float64)[:, None]
+    return -output_impedance(p, N).imag / omega
+
+
+def _centralised(circ: Circuit, omega, alpha, s) -> theory.Solution:
+    """Theorem 1 for the whole circuit, batched: Pi, Gamma (S + (N, 2)), P, status."""
+    A = circ.A
+    n = A.shape[-1]
+    stable = theory.hurwitz(A)
+    A_ok = np.where(stable[..., None, None], A, -np.eye(n))
+    Pi, Gamma, solvable = regulator(dataclasses.replace(circ, A=A_ok), omega, s)
+    P = theory.lyapunov(A_ok, alpha)
+    status = np.where(~stable, Status.NOT_HURWITZ,
+                      np.where(~solvable, Status.REGULATOR_SINGULAR, Status.OK)).astype(np.int8)
+    bad = status != Status.OK
+    return theory.Solution(Pi=np.where(bad[..., None, None], np.nan, Pi),
+                           Gamma=np.where(bad[..., None, None], np.nan, Gamma),
+                           P=np.where(bad[..., None, None], np.nan, P), status=status)
+
+
+def circuit_values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
+    """The circuit values (:data:`hybrid_inverter.model.plant.VALUES`) of systems ``idx`` of flat
+    parameters: the plant's, or with ``hat`` the controller's model (R_hat for R, ...)."""
+    pl, ctl = p.plant, p.controller
+    out = {}
+    for name in plant_mod.VALUES:
+        src = getattr(ctl, MODEL_NAME[name]) if hat and name in MODEL_NAME else getattr(pl, name)
+        out[name] = np.asarray(src)[idx]
+    return out
+
+
+def model_is_plant(p: Params) -> np.ndarray:
+    """Per system of flat parameters: whether every value of the controller's model is the
+    plant's (R_hat = R, L_hat = L, ...)."""
+    same = np.ones(np.shape(p.run.f_s), bool)
+    for name, hat in MODEL_NAME.items():
+        same &= np.asarray(getattr(p.controller, hat)) == np.asarray(getattr(p.plant, name))
+    return same
+
+
+def plant_margin(p: Params, V_m, omega) -> tuple[np.ndarray, np.ndarray]:
+    """Theorem 1 for the plants of flat ``p`` at amplitude ``V_m`` and frequency ``omega``:
+    the margin and the theory's status (margin inf where V_m or omega is not finite: the
+    droop's settled operating point where there is none)."""
+    margin = np.full(V_m.shape, np.inf)
+    status = np.zeros(V_m.shape, np.int8)
+    there = np.isfinite(V_m) & np.isfinite(omega)
+    for load, idx in plant_mod.groups(p.plant.load):
+        idx = idx[there[idx]]
+        if idx.size:
+            A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
+            sol = theory.solve(A, B, omega[idx])
+            margin[idx] = sol.margin(V_m[idx])
+            status[idx] = sol.status
+    return margin, status

@@ -1,0 +1,265 @@
+"""GPU engine: a Pallas kernel with the whole time span inside, one lane per system.
+
+On GPUs, XLA drives ``while`` loops from the host at a few microseconds per iteration
+whatever the batch, so the reference engine spends seconds per million steps before any
+arithmetic.  Here each program of the Pallas grid loads a block of ``BLOCK`` systems'
+rows into registers, runs the span with the loop compiled into the kernel, and writes the
+rows back once.
+
+The loop inside is :func:`hybrid_inverter.sim.engines.xla.run_rows`, the one step definition
+traced by JAX on vectors of ``BLOCK`` systems, so the update is defined once (layers
+included).  Off GPU the same kernel runs in Pallas' interpret mode (slow; it is how the
+tests exercise this code on CPU).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ...core.step import E_ROWS, Layout, idle_rows, trace_rows
+from ...model.params import register_pytrees
+from .spans import DEFAULT_BLOCK_STEPS
+
+register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
+
+__all__ = ["available", "works", "prepare", "compiler_params", "lower_for_cuda",
+           "lowering_report", "BLOCK", "TRITON_CALL", "KERNEL_NAME"]
+
+#: Systems per program (a power of two, as Triton's blocks must be).
+BLOCK = 128
+
+
+def available() -> bool:
+    """Whether Pallas imports (it ships with JAX)."""
+    try:
+        from jax.experimental import pallas  # noqa: F401
+    except ImportError:  # pragma: no cover
+        return False
+    return True
+
+
+_WORKS: dict[str, bool] = {}
+
+
+def works() -> bool:
+    """Whether the kernel compiles and runs on the default backend (probed once, tiny).
+
+    ``auto`` picks this engine on a GPU only when it does, so a JAX/Triton build that
+    cannot lower it falls back to the reference engine instead of failing the run.
+    """
+    backend = jax.default_backend()
+    if backend not in _WORKS:
+        try:
+            layout = Layout(n=2)  # the paper's plant, no layer
+            r = prepare(layout, 1, *idle_rows(layout), interpret=backend != "gpu")
+            r.span(0, 2, True)
+            out = np.full((1, len(trace_rows(layout)) + 1, 1), np.nan)
+            r.record(2, 4, True, 2, out)  # the traced kernel too
+            _WORKS[backend] = bool(np.isfinite(r.result()[0]).all() and np.isfinite(out).all())
+        except Exception as exc:  # noqa: BLE001 - any lowering or runtime failure
+            import warnings
+
+            warnings.warn(f"the Pallas engine does not run here ({type(exc).__name__}: "
+                          f"{exc}); using the xla engine", RuntimeWarning, stacklevel=2)
+            _WORKS[backend] = False
+    return _WORKS[backend]
+
+
+def _flat_rows(layout) -> tuple[int, ...]:
+    """The state rows the kernel takes one by one (into registers): all but the blocks'
+    (:attr:`~hybrid_inverter.core.step.Layout.blocks`, each one 2-D array kept in memory)."""
+    absorbed = {first + s for first, size in layout.blocks for s in range(size)}
+    return tuple(r for r in range(len(layout.x_rows)) if r not in absorbed)
+
+
+def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
+    from .xla import record_rows, run_rows
+
+    ne = len(E_ROWS)
+    flat = _flat_rows(layout)
+    nf, nb = len(flat), len(layout.blocks)
+
+    def run(kk_ref, *refs):
+        K = tuple(r[...] for r in refs[:nk])
+        X = [None] * len(layout.x_rows)
+        for r, ref in zip(flat, refs[nk:nk + nf], strict=True):
+            X[r] = ref[...]
+        E = tuple(r[...] for r in refs[nk + nf:nk + nf + ne])
+        out = refs[nk + nf + ne + nb:]  # (the blocks' inputs are aliased to their outputs)
+        for (first, _), ref in zip(layout.blocks, out[nf + ne:nf + ne + nb], strict=True):
+            X[first] = ref  # in memory, read and written at run-time indices
+        X = tuple(X)
+        if n_s:  # a trace: slot s of every row into T_ref[s, q, :]
+            T_ref = out[-1]
+
+            def put(T, s, values):
+                for q, value in enumerate(values):
+                    T_ref[s, q, :] = value
+                return T
+
+            X, E, _ = record_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1],
+                                  kk_ref[2], n_s, put, jnp.int64(0))
+        else:
+            X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1])
+        for ref, value in zip(out, tuple(X[r] for r in flat) + tuple(E), strict=False):
+            ref[...] = value
+
+    return run
+
+
+def compiler_params():
+    """Triton's (not Mosaic GPU's, which JAX picks without them and which cannot lower this
+    kernel): one f64 lane per thread, 4 warps = one block of 128 systems."""
+    from jax.experimental.pallas import triton as pl_triton
+
+    return pl_triton.CompilerParams(num_warps=BLOCK // 32, num_stages=1)
+
+
+@partial(jax.jit, static_argnames=("layout", "M", "window", "interpret", "block", "n_s",
+                                   "debug"))
+def _call(kk, K, X, E, B=(), *, layout, M, window: bool, interpret: bool, block: int,
+          n_s: int = 0, debug: bool = False):
+    """The kernel over rows ``K``, ``X`` (:func:`_flat_rows`), ``E`` and the blocks ``B``
+    (``(size, n)`` each).  Returns ``(X, E, B, trace)``."""
+    from jax.experimental import pallas as pl
+
+    n = K[0].shape[0]
+    spec = pl.BlockSpec((block,), lambda i: (i,))
+    bspecs = [pl.BlockSpec((b.shape[0], block), lambda i: (0, i)) for b in B]
+    out_shape = [jax.ShapeDtypeStruct((n,), x.dtype) for x in X + E] + [
+        jax.ShapeDtypeStruct(b.shape, b.dtype) for b in B]
+    out_specs = [spec] * (len(X) + len(E)) + bspecs
+    if n_s:
+        n_t = len(trace_rows(layout)) + 1
+        out_shape.append(jax.ShapeDtypeStruct((n_s, n_t, n), jnp.float64))
+        out_specs.append(pl.BlockSpec((n_s, n_t, block), lambda i: (0, 0, i)))
+    n_in = 1 + len(K) + len(X) + len(E)
+    res = pl.pallas_call(
+        _kernel(layout, M, window, len(K), n_s),
+        out_shape=out_shape,
+        grid=(n // block,),
+        in_specs=[pl.BlockSpec((4,), lambda i: (0,))] + [spec] * (len(K) + len(X) + len(E))
+        + bspecs,
+        out_specs=out_specs,
+        # each block's output starts as its input (the kernel changes it in place)
+        input_output_aliases={n_in + q: len(X) + len(E) + q for q in range(len(B))},
+        interpret=interpret,
+        compiler_params=None if interpret else compiler_params(),
+        name=KERNEL_NAME,
+        debug=debug,
+    )(kk, *K, *X, *E, *B)
+    trace = res[-1] if n_s else None
+    nx, ne = len(X), len(E)
+    return (tuple(res[:nx]), tuple(res[nx:nx + ne]), tuple(res[nx + ne:nx + ne + len(B)]),
+            trace)
+
+
+class _Runner:
+    def __init__(self, layout, M, K, X, E, interpret, block):
+        self.layout, self.M, self.block = layout, M, block
+        self.interpret = jax.default_backend() != "gpu" if interpret is None else interpret
+        self.n = K.shape[1]
+        pad = -self.n % block
+
+        def prep(rows):
+            rows = np.asarray(rows)
+            if pad:  # copies of the last system
+                rows = np.concatenate([rows, np.repeat(rows[:, -1:], pad, axis=1)], axis=1)
+            return rows
+
+        X = prep(X)
+        self.K, self.E = (tuple(jnp.asarray(r) for r in prep(rows)) for rows in (K, E))
+        self.X = tuple(jnp.asarray(X[r]) for r in _flat_rows(layout))
+        self.B = tuple(jnp.asarray(X[first:first + size]) for first, size in layout.blocks)
+
+    def _run(self, a, b, window, every=1, n_s=0):
+        kk = jnp.asarray([a, b, every, 0], jnp.int64)
+        self.X, self.E, self.B, T = _call(kk, self.K, self.X, self.E, self.B,
+                                          layout=self.layout, M=self.M, window=window,
+                                          interpret=self.interpret, block=self.block, n_s=n_s)
+        return T
+
+    def span(self, a: int, b: int, window: bool) -> None:
+        self._run(a, b, window)
+
+    def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
+        from .xla import slots
+
+        T = self._run(a, b, window, every, slots(b - a, every))
+        out[...] = np.asarray(T[:out.shape[0], :, :self.n])  # only the slots used leave
+
+    def result(self):
+        X = np.empty((len(self.layout.x_rows), self.n))
+        for r, row in zip(_flat_rows(self.layout), self.X, strict=True):
+            X[r] = np.asarray(row)[:self.n]
+        for (first, size), block in zip(self.layout.blocks, self.B, strict=True):
+            X[first:first + size] = np.asarray(block)[:, :self.n]
+        return X, np.stack([np.asarray(r)[:self.n] for r in self.E])
+
+
+#: The custom call a Triton kernel lowers to (what XLA:GPU compiles and launches).
+TRITON_CALL = "__gpu$xla.gpu.triton"
+KERNEL_NAME = "hybrid_inverter_span"
+
+
+def lower_for_cuda(prog=None, *, window: bool = True, save_every: int = 0,
+                   triton_ir: bool = False) -> str:
+    """The module this engine exports for CUDA: StableHLO with the span kernel as one
+    Triton custom call (or, with ``triton_ir``, the kernel's Triton IR: the time loop is
+    an ``scf.for`` over one block of systems).  Needs no GPU, only JAX: it is how the
+    tests and ``hybrid-inverter info`` check that the kernel lowers for a GPU.
+
+    Args:
+        prog: the program to lower (:func:`hybrid_inverter.sim.program.build`; default:
+            idle rows of the paper's plant without layers, whose kernel is the paper's).
+        save_every: lower the variant that records a trace (every ``save_every`` samples).
+    """
+    import contextlib
+    import io
+
+    from .xla import slots
+
+    if prog is None:
+        layout, M, rows = Layout(n=2), 1, idle_rows(Layout(n=2))
+    else:
+        layout, M, rows = prog.layout, int(prog.M.max()), (prog.K, prog.X, prog.E)
+    r = _Runner(layout, M, *rows, False, BLOCK)
+    n_s = slots(DEFAULT_BLOCK_STEPS, save_every) if save_every else 0  # a full block's
+    f = partial(_call, layout=layout, M=r.M, window=window, interpret=False,
+                block=BLOCK, n_s=n_s, debug=triton_ir)
+    kk = jnp.asarray([0, 8, max(1, save_every), 0], jnp.int64)
+    checks = [jax.export.DisabledSafetyCheck.custom_call(TRITON_CALL)]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exp = jax.export.export(jax.jit(f), platforms=["cuda"], disabled_checks=checks)(
+            kk, r.K, r.X, r.E, r.B)
+    if triton_ir:
+        text = out.getvalue()
+        return text[text.index("The Triton module"):]
+    return exp.mlir_module()
+
+
+def lowering_report(prog=None) -> dict:
+    """Whether the kernel (plain and with a trace) lowers to Triton for CUDA here."""
+    report: dict = {"target": TRITON_CALL, "kernel": KERNEL_NAME}
+    try:
+        for variant, every in (("span", 0), ("trace", 10)):
+            text = lower_for_cuda(prog, save_every=every)
+            report[variant] = TRITON_CALL in text and KERNEL_NAME in text
+        report["lowers"] = report["span"] and report["trace"]
+        report["error"] = None
+    except Exception as exc:  # noqa: BLE001 - any lowering failure is the answer
+        report.update(lowers=False, error=f"{type(exc).__name__}: {exc}".splitlines()[0])
+    return report
+
+
+def prepare(layout, M, K, X, E, *, interpret: bool | None = None, block: int = BLOCK):
+    """A runner for one group (see :func:`hybrid_inverter.sim.engines.integrate`).
+
+    ``interpret`` defaults to True off GPU (Pallas' interpreter, for testing).
+    """
+    return _Runner(layout, M, K, X, E, interpret, block)
