@@ -145,7 +145,7 @@ def test_a_law_variant_runs_on_every_engine(registered):
     np.testing.assert_allclose(rp.result()[0], ref.X, rtol=1e-12, atol=1e-9)
 
 
-def test_a_metric_added_to_the_registry_is_computed(monkeypatch):
+def test_a_metric_added_to_the_registry_is_computed(request):
     """A metric is one registry entry: rows, their update (in the tracking window), result."""
     def update(r, ops):
         S = r["mean_sum"]
@@ -159,7 +159,8 @@ def test_a_metric_added_to_the_registry_is_computed(monkeypatch):
     mean = metrics.Metric("mean_error", "V", "mean of v_C - v_C_ref over the last period",
                           rows=("mean_sum",), init=(0.0,), window=True, update=update,
                           result=lambda rows, ctx: rows["mean_sum"] / ctx["n_win"])
-    monkeypatch.setitem(metrics.REGISTRY, "mean_error", mean)
+    metrics.register(mean)
+    request.addfinalizer(lambda: metrics.REGISTRY.pop("mean_error"))
     p = Params.create(t_end=0.05)
     m = simulate(p, metrics=list(metrics.LOOP) + ["mean_error"], save_every=1).metrics
     r = simulate(p, save_every=1)
@@ -167,3 +168,55 @@ def test_a_metric_added_to_the_registry_is_computed(monkeypatch):
     e = (r.trace["v_C"].values - r.trace["v_C_ref"].values)[-n_T:]
     assert m["mean_error"] == pytest.approx(e.mean(), rel=1e-9)
     assert m["dc_error"] == pytest.approx(m["mean_error"], abs=0.05)  # the fit's DC: close
+
+
+# -- a load type: one definition (hybrid_inverter.model.plant.Load), registered here ---------
+
+def _r_c_parallel(v):
+    """R and C_o in parallel across C: the R load's circuit with C + C_o."""
+    from hybrid_inverter.model import plant
+
+    return plant.LOADS[0].equations({**v, "C": v["C"] + v["C_o"]})
+
+
+@pytest.fixture
+def rc_load():
+    from hybrid_inverter.model import plant
+
+    load = plant.register(plant.Load("RCp", (), "R and C_o in parallel across C (a test's)",
+                                     _r_c_parallel, values=("C_o",)))
+    try:
+        yield load
+    finally:
+        plant.LOADS.remove(load)
+
+
+@pytest.mark.parametrize("engine", ["numba", "xla"])
+def test_a_load_type_defined_in_one_place_runs_everywhere(rc_load, engine):
+    # 2.5 mF + 0.5 mF is exactly 3 mF: the circuit is the R load's with C = 3 mF, bit for bit
+    new = simulate(Params.create(load="RCp", C_o=0.5e-3, t_end=0.02), engine=engine)
+    ref = simulate(Params.create(load="R", C=3e-3, t_end=0.02), engine=engine)
+    for name in ("tracking_error", "switchings", "thd", "predicted_margin", "verdict"):
+        assert new.metrics[name] == ref.metrics[name], name
+    # its text summary names the values its circuit reads
+    import io
+
+    from hybrid_inverter.cli.simulate import _print_summary
+
+    out = io.StringIO()
+    _print_summary(new.summary(), out)
+    assert "load RCp: C_o = 0.0005 F" in out.getvalue()
+    # the estimator fits it as a conductance (its type gives no fit of its own)
+    est = simulate(Params.create(load="RCp", C_o=0.5e-3, t_end=0.1, estimator="on",
+                                 start="reference"), engine=engine)
+    assert est.metrics["estimator_updates"] >= 1
+    assert est.metrics["R_estimated"] == pytest.approx(50.0, rel=1e-4)
+
+
+def test_a_load_type_without_lines_runs_in_parallel_on_one_node_and_refuses_lines(rc_load):
+    from hybrid_inverter import ParameterError
+
+    two = simulate(Params.create(load="RCp", C_o=0.5e-3, n_inverters=2, t_end=0.02))
+    assert two.metrics["status"] == 0
+    with pytest.raises(ParameterError, match="load = RCp is out of range with a line"):
+        simulate(Params.create(load="RCp", n_inverters=2, L_line=1e-3, t_end=0.02))

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import shutil
+import textwrap
 from pathlib import Path
 
-from ..model.params import PARAMETERS, parse_value
+from ..model.params import MAX_INVERTERS, PARAMETERS, parse_value
 from ..plot.style import WIDTHS, parse_width
 from ..util import outputs
 
@@ -36,16 +38,40 @@ def parse_sets(items: list[str]) -> dict[str, float]:
     return values
 
 
-def param_table() -> str:
-    rows = []
+def param_table(width: int | None = None) -> str:
+    """The parameters of ``--set`` as ``--help`` lists them, from the parameter table: one
+    row each (its description, unit and default), the parallel inverters' own values once
+    as ``NAME.q``, wrapped to the terminal (at most 100 columns)."""
+    if width is None:
+        width = min(shutil.get_terminal_size((100, 24)).columns, 100)
+    rows, per = [], []
     for p in PARAMETERS.values():
+        base, dot, q = p.name.partition(".")
+        unit = f" [{p.unit}]" if p.unit else ""
+        if dot:  # one row for inverters 2 .. N: NAME.q
+            if q != "1":
+                continue
+            default = {"share": "1", "P_star": "its share of V_m^2 / R, or P_star where "
+                       "given"}.get(base, base)
+            text = (f"{base} of inverter q + 1{unit} (default: {default})" if base != "share"
+                    else f"inverter q + 1's intended share of the load, as a weight "
+                         f"(default {default})")
+            per.append((f"{base}.q", text))
+            continue
         if p.choices is not None:
-            default = p.choices[int(p.default)]
-        else:
-            default = "= plant value" if p.default is None else f"{p.default:g}"
-        unit = f" {p.unit}" if p.unit else ""
-        rows.append(f"  {p.name:<10} {p.description}{unit} (default {default})")
-    return "\n".join(rows)
+            default = f" (default {p.choices[int(p.default)]})"
+        elif p.default is not None:
+            default = f" (default {p.default:g})"
+        else:  # the model's values follow the plant's; P_star says its own
+            default = " (default: the plant's)" if p.name.endswith("_hat") else ""
+        rows.append((p.name, p.description + unit + default))
+    out = []
+    for name, text in rows + per:
+        out.append(textwrap.fill(text, width, initial_indent=f"  {name:<12} ",
+                                 subsequent_indent=" " * 15, break_on_hyphens=False))
+    out.append(f"  (NAME.q, q = 1 .. {MAX_INVERTERS - 1}: inverter q + 1's own value, with "
+               "n_inverters >= q + 1)")
+    return "\n".join(out)
 
 
 def add_progress_flags(parser: argparse.ArgumentParser, help_text: str) -> None:

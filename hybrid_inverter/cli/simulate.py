@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ..core.verdict import prediction_words
 from ..model.params import MODEL_NAME, Params
+from ..model.plant import load_named
 from ..plot import plot_convergence, plot_droop, plot_schedule, run_title, save_figure
 from ..sim import io
 from ..sim.scenario import load_scenario, run_scenario
@@ -236,9 +237,11 @@ def _print_summary(s: dict, fh) -> None:
         f"status = {s['status']}",
     ]
     extra = []
-    if s["load"] != "R":
-        extra.append(f"load {s['load']}: L_o = {s['L_o']:g} H"
-                     + (f", C_o = {s['C_o']:g} F" if s["load"] == "RLC" else ""))
+    load = load_named(s["load"])
+    if load.name != "R":  # the load type and the values its circuit reads
+        units = {"L_o": "H", "C_o": "F"}
+        extra.append(f"load {load.name}" + "".join(
+            f"{', ' if i else ': '}{v} = {s[v]:g} {units[v]}" for i, v in enumerate(load.values)))
     if s["r_L"]:
         extra.append(f"r_L = {s['r_L']:g} ohm")
     law = [f"{k} = {s[k]:g}" for k, off in (("delay", 0), ("dwell", 1), ("hysteresis", 0),

@@ -25,8 +25,8 @@ import numpy as np
 from ..util.status import Status
 from .verdict import classify, predict
 
-__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "loop", "metric", "fit", "first_weight",
-           "FIT_ROWS", "FIT_SUMS", "OUTPUT_METRICS", "share_error"]
+__all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "loop", "register", "metric", "fit",
+           "first_weight", "FIT_ROWS", "FIT_SUMS", "OUTPUT_METRICS", "share_error"]
 
 
 @dataclass(frozen=True)
@@ -361,6 +361,15 @@ OUTPUT_METRICS = ("power",)
 LOOP = tuple(name for name, m in REGISTRY.items() if m.update is not None)
 #: What a run computes unless told otherwise.
 DEFAULT = LOOP
+
+
+def register(m: Metric) -> Metric:
+    """Add a metric to :data:`REGISTRY` (ValueError if its name is taken).  A metric with
+    loop rows can then be asked for (``simulate(p, metrics=[..., m.name])``)."""
+    if m.name in REGISTRY:
+        raise ValueError(f"metric {m.name!r} exists already")
+    REGISTRY[m.name] = m
+    return m
 
 
 def loop() -> tuple[str, ...]:

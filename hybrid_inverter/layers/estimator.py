@@ -51,6 +51,7 @@ import numpy as np
 from ..core.layer import Layer
 from ..core.metrics import Metric
 from ..core.step import END
+from ..model import plant
 from ..model.discretize import period_samples
 from ..model.params import ParameterError
 from . import noise as noise_mod
@@ -151,21 +152,9 @@ def residual(sums: dict[str, np.ndarray]) -> np.ndarray:
 
 def fit(load: str, Y: np.ndarray, omega, L_o_hat) -> dict[str, np.ndarray]:
     """The load's values from its admittance ``Y`` (each NaN where it is not physical, the
-    others kept): ``R`` for every type, ``L_o`` for RL, ``C_o`` for RLC (with the model's
-    ``L_o_hat``)."""
-    omega = np.asarray(omega, np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        if load == "RL":
-            Z = 1.0 / Y
-            R, L_o = Z.real, Z.imag / omega
-            return {"R": np.where((R > 0) & np.isfinite(R), R, np.nan),
-                    "L_o": np.where((L_o > 0) & np.isfinite(L_o), L_o, np.nan)}
-        G = Y.real
-        R = np.where((G > 0) & np.isfinite(G), 1.0 / G, np.nan)
-        if load == "RLC":
-            C_o = (Y.imag + 1.0 / (omega * np.asarray(L_o_hat))) / omega
-            return {"R": R, "C_o": np.where((C_o > 0) & np.isfinite(C_o), C_o, np.nan)}
-        return {"R": R}
+    others kept), as its type fits them (:attr:`hybrid_inverter.model.plant.Load.fit`: ``R``
+    for every type, ``L_o`` for RL, ``C_o`` for RLC with the model's ``L_o_hat``)."""
+    return plant.load_named(load).fit(Y, np.asarray(omega, np.float64), {"L_o": L_o_hat})
 
 
 @dataclass(frozen=True)

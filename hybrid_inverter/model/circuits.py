@@ -48,7 +48,6 @@ from ..util.status import Status
 from . import plant as plant_mod
 from . import theory
 from .params import MAX_INVERTERS, MODEL_NAME, PER_INVERTER_DROOP, ParameterError, Params
-from .plant import LOADS
 
 __all__ = ["circuit", "regulator", "Centralised", "solve", "Circuit", "native_rows",
            "equations", "values", "shares", "counts", "has_lines", "check_lines", "Design",
@@ -92,13 +91,17 @@ class Circuit:
         return iter((self.A, self.B))
 
 
-def native_rows(load: str, N: int, lines: bool) -> dict[str, list[int]]:
-    """Where a circuit's states are (``load`` R, RL or RLC).  No line: v_C (the node), i_L1,
-    the load's state (RL i_o, RLC i_Lo), i_L2 .. i_LN.  With lines: v_C1, i_L1, (RLC) i_Lo,
-    i_L2 .. i_LN, v_C2 .. v_CN, i_line1 .. i_lineN, (RLC) the load's voltage v_o (the RL
+def native_rows(load, N: int, lines: bool) -> dict[str, list[int]]:
+    """Where a circuit's states are (``load`` a :class:`~hybrid_inverter.model.plant.Load`
+    or its name).  No line: v_C (the node), i_L1, the load's states (RL i_o, RLC i_Lo),
+    i_L2 .. i_LN.  With lines: v_C1, i_L1, (a node load) its inductor's current, i_L2 ..
+    i_LN, v_C2 .. v_CN, i_line1 .. i_lineN, (a node load) the load's voltage v_o (a series
     load's current is the lines' sum, no state of its own).  Keys: v (each inverter's
     capacitor voltage), iL, load, line, vo."""
-    own = [2] if load == "RLC" or (load == "RL" and not lines) else []
+    if isinstance(load, str):
+        load = plant_mod.load_named(load)
+    node = lines and load.lines == "node"
+    own = list(range(2, load.n)) if (node or not lines) else []
     base = 2 + len(own)
     iL = [1] + [base + q - 1 for q in range(1, N)]
     if not lines:
@@ -106,7 +109,7 @@ def native_rows(load: str, N: int, lines: bool) -> dict[str, list[int]]:
     off = base + N - 1
     return {"v": [0] + [off + q - 1 for q in range(1, N)], "iL": iL, "load": own,
             "line": [off + N - 1 + q for q in range(N)],
-            "vo": [off + 2 * N - 1] if load == "RLC" else []}
+            "vo": [off + 2 * N - 1] if node else []}
 
 
 def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarray],
@@ -125,7 +128,7 @@ def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarra
                "V_DC": np.full(S, 2.0), "L_o": load_values["L_o"], "C_o": load_values["C_o"],
                "r_L": np.zeros(S)}
         A1, _ = plant_mod.circuit(kind, one)
-        rows = native_rows(kind.name, N, False)
+        rows = native_rows(kind, N, False)
         n = m + N - 1
         A = np.zeros(S + (n, n))
         B = np.zeros(S + (n, N))
@@ -154,8 +157,10 @@ def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarra
 def _with_lines(kind, L, C, V_DC, r_L, load_values, line) -> Circuit:
     N = L.shape[-1]
     S = L.shape[:-1]
-    rlc = kind.name == "RLC"
-    rows = native_rows(kind.name, N, True)
+    if kind.lines is None:
+        raise ValueError(f"the {kind.name} load type has no circuit with lines (Load.lines)")
+    rlc = kind.lines == "node"
+    rows = native_rows(kind, N, True)
     n = 1 + max(max(v) for v in rows.values() if v)
     Rl = np.asarray(line["R_line"], np.float64)
     Ll = np.asarray(line["L_line"], np.float64)
@@ -195,13 +200,13 @@ def _with_lines(kind, L, C, V_DC, r_L, load_values, line) -> Circuit:
         G = F - Rsum[..., None, :]
         M = np.zeros(S + (N, N))
         M[..., np.arange(N), np.arange(N)] = Ll
-        L_o = (np.asarray(load_values["L_o"], np.float64) if kind.name == "RL"
+        L_o = (np.asarray(load_values["L_o"], np.float64) if "L_o" in kind.values
                else np.zeros(S))
         M = M + L_o[..., None, None]
         di = np.linalg.solve(M, G)  # i' as rows of the state
         A[..., il, :] = di
         v_load = Rsum + L_o[..., None] * di.sum(axis=-2)
-        if kind.name == "RL":
+        if kind.n > 2:  # (its one state is the lines' sum)
             state = np.zeros(S + (n,))
             state[..., il] = 1.0
     i_out = np.zeros(S + (N, n))
@@ -226,7 +231,7 @@ def circuit(n_inverters: int, *, L=450e-6, C=2.5e-3, V_DC=1200.0, r_L=0.0, load:
     lines = bool(np.any(line["R_line"] > 0) or np.any(line["L_line"] > 0))
     if lines and not np.all(line["L_line"] > 0):
         raise ValueError("L_line: every inverter's line needs L_line > 0 when any has a line")
-    kind = plant_mod.LOADS[plant_mod.LOAD_NAMES.index(load)]
+    kind = plant_mod.load_named(load)
     return equations(kind, per, {"R": np.asarray(R, np.float64),
                                  "L_o": np.asarray(L_o, np.float64),
                                  "C_o": np.asarray(C_o, np.float64)},
@@ -361,10 +366,19 @@ def check_lines(p) -> None:
             raise ParameterError(f"{name} = 0 is out of range where a line impedance is given: "
                                  f"every inverter's line needs {name} > 0 H (a line without "
                                  "inductance is not modelled)")
-    rl0 = lines & (np.asarray(p.plant.load) == 1) & (np.asarray(p.run.i_o0) != 0)
-    if np.any(rl0):
-        raise ParameterError("i_o0 is out of range with lines and the RL load: the load's "
-                             "current is the lines', which start at 0 A (i_o0 must be 0)")
+    for load, idx in plant_mod.groups(p.plant.load):
+        at = lines[idx]
+        if not np.any(at):
+            continue
+        if load.lines is None:
+            raise ParameterError(f"load = {load.name} is out of range with a line impedance: "
+                                 "this load type has no circuit with lines (R_line and "
+                                 "L_line must be 0)")
+        for name in load.initial if load.lines == "series" else ():
+            if np.any(at & (np.asarray(getattr(p.run, name))[idx] != 0)):
+                raise ParameterError(f"{name} is out of range with lines and the {load.name} "
+                                     "load: the load's current is the lines', which start at "
+                                     f"0 A ({name} must be 0)")
 
 
 def counts(p) -> np.ndarray:
@@ -478,7 +492,7 @@ def centralised_model(p) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]
 
     N = int(counts(p)[0])
     lines = bool(has_lines(p)[0])
-    kind = LOADS[int(np.asarray(p.plant.load).reshape(-1)[0])]
+    kind = plant_mod.LOADS[int(np.asarray(p.plant.load).reshape(-1)[0])]
     per = {k: values(p, k, N) for k in ("L", "C", "V_DC", "r_L")}
     line = {k: values(p, k, N) for k in ("R_line", "L_line")} if lines else None
     hat = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)

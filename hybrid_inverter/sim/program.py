@@ -170,8 +170,10 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     X.update({f"x{r}": np.zeros(n) for r in range(ns)})
     X["x0"] = np.array(p.run.v_C0, np.float64)
     X["x1"] = np.array(p.run.i_L0, np.float64)
-    if layout.n_load > 2:  # the load's inductor current, where the load type has one
-        X["x2"] = np.where(np.asarray(p.plant.load) != 0, p.run.i_o0, 0.0)
+    for load, idx in plant_mod.groups(p.plant.load):  # the load's states' initial values
+        for r, name in enumerate(load.initial):
+            value = np.broadcast_to(np.asarray(getattr(p.run, name), np.float64), (n,))
+            X[f"x{2 + r}"][idx] = value[idx]
     for q in range(1, NQ):  # every parallel inverter starts at v_C0, i_L0
         X[f"x{layout.current_row(q)}"] = np.where(counts > q, p.run.i_L0, 0.0)
         if layout.lines:
@@ -490,13 +492,14 @@ def refuse_uncontrolled(prog: Program) -> None:
     p = prog.info["params"]
     why = Status(int(status[0]))
     several = circuits.counts(p) > 1
-    rlc = np.asarray(p.plant.load) == plant_mod.LOAD_NAMES.index("RLC")
+    loop = np.array([plant_mod.LOADS[int(c)].dc_loop for c in np.asarray(p.plant.load)])
     if (why == Status.NOT_HURWITZ and np.all(np.asarray(p.plant.r_L) == 0)
-            and np.all(several | rlc)):
+            and np.all(several | loop)):
+        name = plant_mod.LOADS[int(np.asarray(p.plant.load)[0])].name
         what, which = (("the centralised law of two or more inverters (the bridges' "
                         "inductors form a loop with no resistance)", "r_L and each r_L.q")
                        if np.any(several) else
-                       ("the RLC load (a DC current circulates through the bridge, L and "
+                       (f"the {name} load (a DC current circulates through the bridge, L and "
                         "L_o)", "r_L"))
         raise ParameterError(f"r_L = 0 is out of range for {what}: the controller's model "
                              f"is not Hurwitz, no P exists; {which} must be > 0")

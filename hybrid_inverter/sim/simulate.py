@@ -82,7 +82,8 @@ class SimulationResult:
                 if PARAMETERS[name].choices is not None:
                     v = PARAMETERS[name].choices[int(v)]
                 row[name] = v
-            unused = {"R": ("L_o", "C_o"), "RL": ("C_o",)}.get(row["load"], ())
+            own = plant_mod.load_named(row["load"]).values
+            unused = tuple(v for v in ("L_o", "C_o") if v not in own)
             unused += ("r_L",) if row["r_L"] == row["r_L_hat"] == 0 else ()
             for name in unused:  # values the segment's circuit does not have
                 row.pop(name)
