@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import re
 import sys
+import types
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -34,6 +35,12 @@ import hybrid_inverter  # noqa: E402
 # the modules first makes it the module, whatever order the extensions run in.
 import importlib  # noqa: E402
 import pkgutil  # noqa: E402
+
+# ``hybrid_inverter.__main__`` runs the command line when imported (with Sphinx's own
+# arguments): autosummary, which imports every module it lists, gets a stand-in it skips.
+_main = types.ModuleType("hybrid_inverter.__main__")
+_main.__sphinx_mock__ = True
+sys.modules["hybrid_inverter.__main__"] = _main
 
 for _module in pkgutil.walk_packages(hybrid_inverter.__path__, "hybrid_inverter."):
     if not _module.name.endswith("__main__"):
