@@ -60,6 +60,7 @@ extensions = [
     "sphinxarg.ext",
     "sphinx_gallery.gen_gallery",
     "hi_tables",
+    "hi_gallery",
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
@@ -67,6 +68,7 @@ root_doc = "index"
 exclude_patterns = ["_build", "**/.ipynb_checkpoints", "gallery/*.ipynb",
                     "gallery/*.py", "gallery/*.zip", "gallery/*.json"]
 templates_path = ["_templates"]
+smartquotes = False  # "--json" stays two hyphens, 'the plant's' a straight quote
 
 # ---- Markdown (myst-parser)
 myst_enable_extensions = ["colon_fence", "deflist", "dollarmath"]

@@ -42,3 +42,33 @@ def example_images(block, block_vars, gallery_conf) -> str:
     for png in found:  # each shown once, after the block that wrote it
         png.unlink()
     return figure_rst(names, gallery_conf["src_dir"])
+
+
+def titled(app, docname: str, source: list[str]) -> None:
+    """An example's page with its docstring's first line as the page title.
+
+    The examples' docstrings are written for a reader of the script: a one-line summary, an
+    indented usage line, then prose.  sphinx-gallery wants an underlined title; this makes
+    the summary the title and the usage line a shell block, without touching the scripts.
+    """
+    if not docname.startswith("gallery/") or docname == "gallery/index":
+        return
+    lines = source[0].split("\n")
+    label = next((i for i, line in enumerate(lines) if line.startswith(".. _sphx_glr_")), None)
+    if label is None:
+        return
+    first = next(i for i in range(label + 1, len(lines)) if lines[i].strip())
+    if first + 1 < len(lines) and set(lines[first + 1].strip()) <= {"=", "-"} \
+            and lines[first + 1].strip():
+        return  # already titled
+    title = lines[first].strip()
+    lines[first:first + 1] = [title, "=" * len(title)]
+    usage = first + 3  # the line after the title's blank line
+    if usage < len(lines) and lines[usage].startswith("    ") and not lines[usage - 1].strip():
+        lines[usage:usage] = [".. code-block:: bash", ""]
+    source[0] = "\n".join(lines)
+
+
+def setup(app):
+    app.connect("source-read", titled)
+    return {"version": "1", "parallel_read_safe": True}
