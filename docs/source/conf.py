@@ -13,7 +13,9 @@ parameter table from ``hybrid_inverter.params.PARAMETERS`` (docs/source/_ext/hi_
 
 from __future__ import annotations
 
+import importlib
 import os
+import pkgutil
 import re
 import sys
 import types
@@ -29,19 +31,16 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import hybrid_inverter  # noqa: E402
 
-# Every module imported now, before anything reads a lazily loaded top-level name: the
-# function ``hybrid_inverter.simulate`` shares its name with its module, and whichever is
-# first set as the package's attribute is what autosummary finds under that name.  Importing
-# the modules first makes it the module, whatever order the extensions run in.
-import importlib  # noqa: E402
-import pkgutil  # noqa: E402
-
 # ``hybrid_inverter.__main__`` runs the command line when imported (with Sphinx's own
 # arguments): autosummary, which imports every module it lists, gets a stand-in it skips.
 _main = types.ModuleType("hybrid_inverter.__main__")
 _main.__sphinx_mock__ = True
 sys.modules["hybrid_inverter.__main__"] = _main
 
+# Every module imported now, before anything reads a lazily loaded top-level name: the
+# function ``hybrid_inverter.simulate`` shares its name with its module, and whichever is
+# first set as the package's attribute is what autosummary finds under that name.  Importing
+# the modules first makes it the module, whatever order the extensions run in.
 for _module in pkgutil.walk_packages(hybrid_inverter.__path__, "hybrid_inverter."):
     if not _module.name.endswith("__main__"):
         importlib.import_module(_module.name)
