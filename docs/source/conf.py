@@ -137,6 +137,10 @@ html_theme_options = {
     "footer_end": ["sphinx-version"],
 }
 html_context = {"default_mode": "light"}
+# pages without subpages: no empty section navigation on the left
+html_sidebars = {page: [] for page in (
+    "index", "getting_started", "reproduce", "theory", "performance", "safety", "validation",
+    "developer", "api", "reference/cli", "reference/parameters")}
 
 
 # ---- the docstrings are written to be read as plain text too: |x| is an absolute value,
