@@ -24,7 +24,8 @@ import hi_cli  # noqa: E402  (docs/source/_ext: needs only the package)
 import hi_tables  # noqa: E402
 
 import hybrid_inverter  # noqa: E402
-from hybrid_inverter.params import PARAMETERS  # noqa: E402
+
+PARAMETERS, _ = hi_tables.parameter_table()  # hybrid_inverter.params.PARAMETERS
 
 #: The README's first quick-start block, as it must stay (CI runs exactly these commands).
 QUICK_START = 'python -m pip install -e ".[test]"\nhybrid-inverter reproduce'

@@ -16,6 +16,18 @@ import types
 _PER_INVERTER = re.compile(r"^(?P<base>[A-Za-z_]+)\.(?P<q>[0-9]+)$")
 
 
+def parameter_table():
+    """The code's parameter table and the most inverters (the one place that imports them:
+    if the table moves, change this import).
+
+    Returns:
+        ``(PARAMETERS, MAX_INVERTERS)``.
+    """
+    from hybrid_inverter.params import MAX_INVERTERS, PARAMETERS
+
+    return PARAMETERS, MAX_INVERTERS
+
+
 def _number(value: float) -> str:
     """A default as a reader types it: 12 significant digits, no trailing zeros."""
     if float(value).is_integer() and abs(value) < 1e5:
@@ -45,8 +57,7 @@ def parameter_rows() -> list[dict[str, str]]:
         the row stands for, comma-separated), ``default``, ``unit``, ``record``,
         ``description`` and ``allowed``.
     """
-    from hybrid_inverter.params import MAX_INVERTERS, PARAMETERS
-
+    PARAMETERS, MAX_INVERTERS = parameter_table()
     rows: list[dict[str, str]] = []
     collapsed: dict[str, dict[str, str]] = {}
     for name, info in PARAMETERS.items():
