@@ -6,7 +6,7 @@ After ``python -m sphinx -n -W --keep-going -b html docs/source docs/_build/html
 
 1. the built pages hold what the code defines (no browser needed): every public top-level
    name in the API reference, every command in the CLI reference, every parameter of
-   ``hybrid_inverter.params.PARAMETERS`` with its default in the parameter table;
+   ``hybrid_inverter.model.params.PARAMETERS`` with its default in the parameter table;
 2. Debian's Chromium, headless, opens the index and one tutorial and checks that each
    renders: its title and main heading are there, it has figures, and every ``<img>``
    loaded with a natural width > 0.

@@ -25,7 +25,7 @@ import hi_tables  # noqa: E402
 
 import hybrid_inverter  # noqa: E402
 
-PARAMETERS, _ = hi_tables.parameter_table()  # hybrid_inverter.params.PARAMETERS
+PARAMETERS, _ = hi_tables.parameter_table()  # hybrid_inverter.model.params.PARAMETERS
 
 #: The README's first quick-start block, as it must stay (CI runs exactly these commands).
 QUICK_START = 'python -m pip install -e ".[test]"\nhybrid-inverter reproduce'

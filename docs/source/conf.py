@@ -8,7 +8,7 @@ The sources are Markdown (myst-parser); the API reference is generated from the
 docstrings (autodoc + autosummary, recursive over the package, so it follows the package's
 layout by itself); the CLI reference from the argparse parser (sphinx-argparse); the gallery
 by running examples/ (sphinx-gallery), each example writing into a temporary folder; the
-parameter table from ``hybrid_inverter.params.PARAMETERS`` (docs/source/_ext/hi_tables.py).
+parameter table from ``hybrid_inverter.model.params.PARAMETERS`` (docs/source/_ext/hi_tables.py).
 """
 
 from __future__ import annotations
@@ -37,10 +37,8 @@ _main = types.ModuleType("hybrid_inverter.__main__")
 _main.__sphinx_mock__ = True
 sys.modules["hybrid_inverter.__main__"] = _main
 
-# Every module imported now, before anything reads a lazily loaded top-level name: the
-# function ``hybrid_inverter.simulate`` shares its name with its module, and whichever is
-# first set as the package's attribute is what autosummary finds under that name.  Importing
-# the modules first makes it the module, whatever order the extensions run in.
+# Every module imported now: a module that fails to import fails the build here, with
+# its own traceback, rather than as a missing page of the API reference.
 for _module in pkgutil.walk_packages(hybrid_inverter.__path__, "hybrid_inverter."):
     if not _module.name.endswith("__main__"):
         importlib.import_module(_module.name)
@@ -140,7 +138,7 @@ html_context = {"default_mode": "light"}
 # pages without subpages: no empty section navigation on the left
 html_sidebars = {page: [] for page in (
     "index", "getting_started", "reproduce", "theory", "performance", "safety", "validation",
-    "developer", "api", "reference/cli", "reference/parameters")}
+    "developer", "extend", "api", "reference/cli", "reference/parameters")}
 
 
 # ---- the docstrings are written to be read as plain text too: |x| is an absolute value,

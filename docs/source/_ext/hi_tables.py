@@ -1,6 +1,6 @@
 """Tables of the documentation generated from the code, so that they cannot drift.
 
-``parameter_rows()`` is the parameter table (``hybrid_inverter.params.PARAMETERS``: name,
+``parameter_rows()`` is the parameter table (``hybrid_inverter.model.params.PARAMETERS``: name,
 default, unit, meaning, allowed values), with the per-inverter copies ``L.1`` .. ``L.7``
 collapsed into one row ``L.q``.  The directive ``hi-parameter-table`` renders it in a page;
 tests/test_docs.py reads the same rows, and .ci/docs_check.py the built page.  Importing this
@@ -10,7 +10,6 @@ module needs only the package (Sphinx is imported in ``setup``).
 from __future__ import annotations
 
 import re
-import types
 
 #: A per-inverter copy of a parameter: ``L.1`` .. ``L.7``.
 _PER_INVERTER = re.compile(r"^(?P<base>[A-Za-z_]+)\.(?P<q>[0-9]+)$")
@@ -23,7 +22,7 @@ def parameter_table():
     Returns:
         ``(PARAMETERS, MAX_INVERTERS)``.
     """
-    from hybrid_inverter.params import MAX_INVERTERS, PARAMETERS
+    from hybrid_inverter.model.params import MAX_INVERTERS, PARAMETERS
 
     return PARAMETERS, MAX_INVERTERS
 
@@ -103,10 +102,6 @@ def toplevel_names() -> list[tuple[str, str]]:
         if name.startswith("__"):
             continue
         obj = getattr(package, name)
-        if isinstance(obj, types.ModuleType):
-            # ``import hybrid_inverter.simulate`` (the module) shadows the lazily loaded
-            # function of the same name as an attribute of the package
-            obj = getattr(obj, name)
         found.append((name, f"{obj.__module__}.{getattr(obj, '__qualname__', name)}"))
     return found
 
