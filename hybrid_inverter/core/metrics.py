@@ -267,6 +267,7 @@ def _rms(rows, ctx):
     return np.sqrt(rows["err_sq"] / ctx["n_win"])
 
 
+#: Every metric by name, in the order results list them (:func:`register` adds one).
 REGISTRY: dict[str, Metric] = {m.name: m for m in (
     Metric("tracking_error", "V", "max |v_C - v_C_ref| over the last reference period",
            rows=("err_max",), init=(0.0,), window=True, update=max_abs_error("err_max"),
