@@ -120,6 +120,9 @@ def register(sub) -> None:
     pl.add_argument("--y", default=None, metavar="AXIS",
                     help="the axis along y of a 2-D or 3-D sweep (default: the one before "
                          "the last)")
+    pl.add_argument("--sel", action="append", default=[], metavar="NAME=VALUE",
+                    help="draw the slice at one grid value of an axis (repeatable; a store "
+                         "of more than three dimensions needs it; load by its name)")
     pl.add_argument("--error", default="tracking_error",
                     choices=["tracking_error", "rms_error", "thd", "fundamental_error"],
                     help="the error of the Pareto front (default tracking_error)")
@@ -364,11 +367,25 @@ def _cmd_plot(args) -> int:
     if computed == 0:
         raise UsageError(f"{printable(store)}: no grid point is computed yet: run (or resume) "
                          "the sweep first")
+    picks = {}
+    for item in args.sel:
+        name, eq, value = item.partition("=")
+        if not eq or not name.strip() or not value.strip():
+            raise UsageError(f"--sel {printable(item, 40)}: expected NAME=VALUE")
+        if name.strip() in picks:
+            raise UsageError(f"--sel {printable(name.strip(), 40)}: given twice")
+        picks[name.strip()] = value.strip()
+    try:
+        ds = sweep_mod.select(ds, picks)
+    except sweep_mod.SweepError as exc:
+        raise UsageError(str(exc)) from None
     if args.pareto:
         return _plot_pareto(ds, store, out, args.error)
-    if len(ds["tracking_error"].dims) > 3:
-        raise UsageError(f"{printable(store)}: a {len(ds['tracking_error'].dims)}-D sweep cannot "
-                         "be drawn (3 dimensions at most)")
+    n_dims = len(ds["tracking_error"].dims)
+    if n_dims > 3:
+        raise UsageError(f"{printable(store)}: a {n_dims}-D sweep cannot be drawn (3 "
+                         f"dimensions at most): pick a value of {n_dims - 3} of its axes "
+                         f"with --sel NAME=VALUE (axes: {', '.join(ds['tracking_error'].dims)})")
     if args.var not in ds.data_vars:
         names = ", ".join(sorted(n for n in ds.data_vars if ds[n].dims))
         raise UsageError(f"--var {printable(args.var, 40)}: not a variable of this store; "

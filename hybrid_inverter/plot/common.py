@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from ..model.params import PARAMETERS
+from ..model.plant import LOAD_NAMES, load_named
 from ..util.outputs import write_file
 from . import style
 
@@ -77,6 +78,27 @@ def _plain(value):
 
 
 
+def load_parts(values, skip=()) -> list[str]:
+    """Title parts naming the circuit: the load type, the values its equations read (its
+    :attr:`~hybrid_inverter.model.plant.Load.values`, e.g. ``L_o`` of RL), and the number of
+    inverters where more than one.  ``values``: name -> value (a load as its name or its
+    index); a name missing takes its default; names in ``skip`` (a sweep's axes) are left
+    to the axes."""
+    parts = []
+    load = values.get("load", PARAMETERS["load"].default)
+    if "load" not in skip:
+        word = load if isinstance(load, str) else LOAD_NAMES[int(load)]
+        parts.append(style.quantity("load", word))
+        for name in load_named(word).values:
+            if name not in skip:
+                parts.append(style.quantity(name, _plain(values.get(
+                    name, PARAMETERS[name].default))))
+    n = values.get("n_inverters", 1)
+    if "n_inverters" not in skip and n is not None and float(n) > 1:
+        parts.append(f"{int(float(n))} inverters")
+    return parts
+
+
 def _event_parts(events) -> list[str]:
     """Title parts for scheduled events (their JSON form: t, changes, controller)."""
 
@@ -97,7 +119,8 @@ def _event_parts(events) -> list[str]:
 def run_title(trace, what: str, names=("R", "V_m", "f", "f_s"), *, start=None,
               width_in=None) -> str:
     """The title of a run's figure: ``what``, then the run's values of ``names`` at the
-    start, then each scheduled event (the trace's ``events``):
+    start, then the circuit (:func:`load_parts`: the load type, its values, the inverter
+    count), then each scheduled event (the trace's ``events``):
     ``Fig. 3: $R$ = 50 $\\Omega$, $V_m$ = 177 V, ...``.
 
     The values come from ``start`` (name -> value at t = 0) where given, else from the
@@ -128,6 +151,10 @@ def run_title(trace, what: str, names=("R", "V_m", "f", "f_s"), *, start=None,
             parts.append(style.quantity(n, _plain(attrs[n])))
         elif n in getattr(trace, "data_vars", ()):
             parts.append(style.quantity(n, _plain(trace[n].values)))
+    known = {**{n: attrs[n] for n in ("load", "n_inverters", "L_o", "C_o") if n in attrs},
+             **{n: v for n, v in first.items() if v is not None}}
+    if "load" in known:
+        parts += load_parts(known, skip=changed)
     return style.title(what, *parts, *_event_parts(events), width_in=width_in)
 
 
@@ -135,8 +162,10 @@ def run_title(trace, what: str, names=("R", "V_m", "f", "f_s"), *, start=None,
 def sweep_title(ds, what: str | None = None, names=None, *, width_in=None) -> str:
     """The title of a sweep's figure: ``what`` (default the spec's name), then its key
     parameters: the spec's fixed values (only ``names`` where given; R, V_m, f and f_s at
-    their defaults where neither fixed nor an axis), then each event.  Without a stored
-    spec, ``what`` alone (or '')."""
+    their defaults where neither fixed nor an axis; an axis picked at one value, as
+    ``plot --sel`` does, counts as fixed), then the circuit (:func:`load_parts`: the load
+    type, its values, the inverter count, where not axes), then each event.  Without a
+    stored spec, ``what`` alone (or '')."""
     import json
 
 
@@ -146,26 +175,38 @@ def sweep_title(ds, what: str | None = None, names=None, *, width_in=None) -> st
         return what or ""
     axes = {name for name, _ in spec.get("axes", [])}
     fixed = dict(spec.get("fixed") or {})
+    for name in ds.coords:  # an axis picked at one value (plot --sel): named as if fixed
+        if name in axes and ds[name].ndim == 0:
+            fixed[name] = float(ds[name].values)
+            axes.discard(name)
     for n in ("R", "V_m", "f_s"):
         if n not in axes and n not in fixed:
             fixed[n] = PARAMETERS[n].default
     if not {"omega", "f"} & (axes | set(fixed)):
         fixed["f"] = PARAMETERS["f"].default
     order = list(PARAMETERS)
-    keys = sorted(fixed, key=lambda n: order.index(n) if n in order else len(order))
+    circuit = {"load", "n_inverters", *(v for w in LOAD_NAMES for v in load_named(w).values)}
+    keys = sorted((n for n in fixed if n not in circuit),
+                  key=lambda n: order.index(n) if n in order else len(order))
     parts = [style.quantity(n, fixed[n]) for n in keys if names is None or n in names]
+    parts += load_parts(fixed, skip=axes)
     return style.title(what or spec.get("name") or "sweep", *parts,
                        *_event_parts(spec.get("events") or []), width_in=width_in)
 
 
 
 def _is_log(values) -> bool:
+    """Whether an axis is drawn on a log scale: positive grid values in a geometric
+    progression, or not evenly spaced over two decades or more (1, 3, 10, 30, 100; each
+    value then gets its cell, bounded half-way in log between its neighbours)."""
     v = np.asarray(values, dtype=float)
     if v.size < 3 or np.any(v <= 0):
         return False
     r = v[1:] / v[:-1]
     d = np.diff(v)
-    return bool(np.allclose(r, r[0], rtol=1e-6) and not np.allclose(d, d[0], rtol=1e-6))
+    if np.allclose(d, d[0], rtol=1e-6):
+        return False
+    return bool(np.allclose(r, r[0], rtol=1e-6) or v.max() / v.min() >= 100.0)
 
 
 

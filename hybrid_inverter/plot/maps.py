@@ -99,36 +99,56 @@ def _map_axes(ax, ds, xdim: str, ydim: str, xlog: bool, ylog: bool, title) -> No
 
 
 
+def _shown_error(ds) -> np.ndarray:
+    """The tracking error as a map shows it: NaN where not positive and finite, and where
+    the droop stopped a run early (no error over its final period)."""
+    err = np.asarray(ds["tracking_error"].values, dtype=float)
+    status = np.asarray(ds["status"].values)
+    return np.where((err > 0) & np.isfinite(err) & (status != 2), err, np.nan)
+
+
+def error_norm(ds):
+    """The log colour scale of the tracking error over all of ``ds`` (every panel of
+    small multiples: one scale for them all); None where nothing is shown."""
+    from matplotlib.colors import LogNorm
+
+    z = _shown_error(ds)
+    shown = z[np.isfinite(z)]
+    return LogNorm(vmin=shown.min(), vmax=shown.max()) if shown.size else None
+
+
+def _error_colorbar(fig, mesh, ds, ax):
+    cbar = fig.colorbar(mesh, ax=ax)
+    cbar.set_label(_label(ds, "tracking_error"))
+    style.plain_log_ticks(cbar.ax.yaxis)
+    return cbar
+
+
 #: A map's legend (below the figure): a grey ground, so that the white marks show.
 MAP_LEGEND = {"frameon": True, "facecolor": "0.45", "edgecolor": "none", "framealpha": 1.0,
               "labelcolor": "w"}
 
 
 
-def plot_sweep_2d(ds, *, ax=None, title=None):
+def plot_sweep_2d(ds, *, ax=None, title=None, norm=None, colorbar=True):
     """Heatmap of the tracking error (a log colour scale, in V), the predicted boundary
     V_m ||Gamma|| = 1 over it.  With ``ax`` given the caller places the legend
     (:func:`hybrid_inverter.plot.style.legend_outside` with :data:`MAP_LEGEND`); a new figure
-    gets it below the axes."""
-    from matplotlib.colors import LogNorm
-
+    gets it below the axes.  ``norm``: the colour scale (default :func:`error_norm` of
+    ``ds``; small multiples share one); ``colorbar=False``: the caller draws it."""
     own = ax is None
     if own:
         _, ax = _subplots(figsize=(7.16, 5.6), layout="constrained")
     ydim, xdim = ds["tracking_error"].dims
     x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
     xlog, ylog = _is_log(x), _is_log(y)
-    err = np.asarray(ds["tracking_error"].values, dtype=float)
     status = np.asarray(ds["status"].values)
-    # a run the droop stopped early has no error over the final period: left blank
-    z = np.where((err > 0) & np.isfinite(err) & (status != 2), err, np.nan)
-    shown = z[np.isfinite(z)]
-    norm = LogNorm(vmin=shown.min(), vmax=shown.max()) if shown.size else None
+    z = _shown_error(ds)
     mesh = ax.pcolormesh(_edges(x, xlog), _edges(y, ylog), np.ma.masked_invalid(z),
-                         cmap="viridis", norm=norm, shading="flat")
-    cbar = ax.figure.colorbar(mesh, ax=ax)
-    cbar.set_label(_label(ds, "tracking_error"))
-    style.plain_log_ticks(cbar.ax.yaxis)
+                         cmap="viridis", norm=norm if norm is not None else error_norm(ds),
+                         shading="flat")
+    if colorbar:
+        _error_colorbar(ax.figure, mesh, ds, ax)
     artists = [mesh]
     if np.any(status == 1):
         yy, xx = np.nonzero(status == 1)
@@ -227,14 +247,21 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9, var: str = "tracking
                           .round().astype(int))
         fig, axes = _panels(picks.size, 3, (2.4, 2.3), extra=0.9)
         units = ds[lead].attrs.get("units", "")
+        shown = ds.isel({lead: picks})  # one colour scale over the panels drawn
+        scale = error_norm(shown) if var == "tracking_error" else variable_scale(shown[var])
         for ax, j in zip(axes, picks, strict=True):
             panel, what = ds.isel({lead: j}), style.quantity(lead, float(values[j]), units)
             if var == "tracking_error":
-                plot_sweep_2d(panel, ax=ax, title=what)
+                _, _, artists = plot_sweep_2d(panel, ax=ax, title=what, norm=scale,
+                                              colorbar=False)
             else:
-                plot_variable(panel, var, ax=ax, title=what)
+                _, _, artists = plot_variable(panel, var, ax=ax, title=what, scale=scale,
+                                              colorbar=False)
         if var == "tracking_error":
+            _error_colorbar(fig, artists[0], ds, axes)
             style.legend_outside(fig, **MAP_LEGEND)
+        else:
+            _variable_colorbar(fig, artists[0], ds, var, scale, axes)
         if title:
             fig.suptitle(title)
         return fig, axes
@@ -258,14 +285,57 @@ def _log_scale(z: np.ndarray) -> bool:
 
 
 
-def plot_variable(ds, name: str, *, ax=None, title=None):
+def _coded(da):
+    """A variable as drawn: ``(values as float, categories or None)``; a coded variable's
+    codes not computed (negative) and a boolean's as categories."""
+    cats = _categories(da)
+    z = np.asarray(da.values)
+    if z.dtype == bool:
+        cats, z = [(0, "false"), (1, "true")], z.astype(np.int64)
+    if cats is not None:
+        codes = [c for c, _ in cats if c >= 0]
+        return np.where(np.isin(z, codes), z, np.nan).astype(float), cats
+    return z.astype(float), None
+
+
+def variable_scale(da):
+    """The colour scale of a variable over all of ``da`` (small multiples share one):
+    ``("categories", [(code, word), ...])`` for a coded one (the codes that occur), else
+    ``("norm", norm)``, a log scale over more than two decades."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    z, cats = _coded(da)
+    if cats is not None:
+        return "categories", [(c, w) for c, w in cats if c >= 0 and np.any(z == c)] or cats[1:2]
+    shown = z[np.isfinite(z)]
+    if not shown.size:
+        return "norm", None
+    return "norm", (LogNorm if _log_scale(z) else Normalize)(vmin=shown.min(),
+                                                              vmax=shown.max())
+
+
+def _variable_colorbar(fig, mesh, ds, name, scale, ax):
+    kind, value = scale
+    if kind == "categories":
+        cbar = fig.colorbar(mesh, ax=ax, ticks=np.arange(len(value)))
+        cbar.ax.set_yticklabels([w for _, w in value])
+    else:
+        cbar = fig.colorbar(mesh, ax=ax)
+        style.plain_log_ticks(cbar.ax.yaxis)
+    cbar.set_label(_label(ds, name))
+    return cbar
+
+
+def plot_variable(ds, name: str, *, ax=None, title=None, scale=None, colorbar=True):
     """Any stored variable of a 1-D or 2-D sweep: a line against the axis (1-D), a heatmap
     over ``ds[name].dims`` = (y, x) (2-D; transpose the data set to swap them) with its
     colour scale labelled by the variable and its units.  A coded variable (status,
     verdicts) is drawn as categories with their words, a boolean as two, a positive one
     over more than two decades on a log scale; points not computed (NaN, code -1) stay
-    blank.  Returns ``(figure, axes, artists)``."""
-    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
+    blank.  ``scale``: the colour scale of a map (default :func:`variable_scale` of the
+    variable; small multiples share one); ``colorbar=False``: the caller draws it.
+    Returns ``(figure, axes, artists)``."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
 
     da = ds[name]
     dims = list(da.dims)
@@ -274,15 +344,7 @@ def plot_variable(ds, name: str, *, ax=None, title=None):
     if ax is None:
         _, ax = _subplots(figsize=(7.16, 4.0 if len(dims) == 1 else 5.2),
                           layout="constrained")
-    cats = _categories(da)
-    z = np.asarray(da.values)
-    if z.dtype == bool:
-        cats, z = [(0, "false"), (1, "true")], z.astype(np.int64)
-    if cats is not None:
-        codes = [c for c, _ in cats if c >= 0]
-        z = np.where(np.isin(z, codes), z, np.nan).astype(float)
-    else:
-        z = z.astype(float)
+    z, cats = _coded(da)
     artists = []
     if len(dims) == 1:
         x = np.asarray(ds[dims[0]].values)
@@ -305,25 +367,21 @@ def plot_variable(ds, name: str, *, ax=None, title=None):
         x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
         xlog, ylog = _is_log(x), _is_log(y)
         X, Y = _edges(x, xlog), _edges(y, ylog)
-        if cats is not None:
-            shown = [(c, w) for c, w in cats if c >= 0 and np.any(z == c)] or cats[1:2]
-            cmap = ListedColormap([f"C{i}" for i in range(len(shown))])
+        scale = scale if scale is not None else variable_scale(da)
+        kind, value = scale
+        if kind == "categories":
+            cmap = ListedColormap([f"C{i}" for i in range(len(value))])
             index = np.full(z.shape, np.nan)
-            for i, (c, _) in enumerate(shown):
+            for i, (c, _) in enumerate(value):
                 index[z == c] = i
-            norm = BoundaryNorm(np.arange(len(shown) + 1) - 0.5, len(shown))
+            norm = BoundaryNorm(np.arange(len(value) + 1) - 0.5, len(value))
             mesh = ax.pcolormesh(X, Y, np.ma.masked_invalid(index), cmap=cmap, norm=norm,
                                  shading="flat")
-            cbar = ax.figure.colorbar(mesh, ax=ax, ticks=np.arange(len(shown)))
-            cbar.ax.set_yticklabels([w for _, w in shown])
-            cbar.set_label(_label(ds, name))
         else:
-            norm = LogNorm() if _log_scale(z) else None
-            mesh = ax.pcolormesh(X, Y, np.ma.masked_invalid(z), cmap="viridis", norm=norm,
+            mesh = ax.pcolormesh(X, Y, np.ma.masked_invalid(z), cmap="viridis", norm=value,
                                  shading="flat")
-            cbar = ax.figure.colorbar(mesh, ax=ax)
-            cbar.set_label(_label(ds, name))
-            style.plain_log_ticks(cbar.ax.yaxis)
+        if colorbar:
+            _variable_colorbar(ax.figure, mesh, ds, name, scale, ax)
         artists.append(mesh)
         _map_axes(ax, ds, xdim, ydim, xlog, ylog, None)
     if title:
@@ -401,6 +459,7 @@ def plot_pareto(ds, *, error: str = "tracking_error", by: str = "f_s", ax=None, 
         _, ax = _subplots(figsize=(7.16, 5.2), layout="constrained")
     fr = fronts_of(ds, error=error, by=by)
     dims = [d for d in ds[error].dims if d != by]
+    labels = []
     for k, f in enumerate(fr):
         color = f"C{k % 10}"
         label = ", ".join(style.quantity(n, v) for n, v in f["group"].items()) or "all points"
@@ -410,9 +469,10 @@ def plot_pareto(ds, *, error: str = "tracking_error", by: str = "f_s", ax=None, 
         err = np.array([p["error"] for p in f["front"]])
         ax.plot(rate, err, "o-", color=color, ms=4, lw=1.4, label=f"front, {label}")
         for p, x_, y_ in zip(f["front"], rate, err, strict=True):
-            ax.annotate(", ".join(f"${_SHORT.get(d, d)}$={p[d]:g}" if d in _SHORT
-                                  else f"{d}={p[d]:g}" for d in dims), (x_, y_),
-                        textcoords="offset points", xytext=(3, 3), fontsize=6, color=color)
+            labels.append(ax.annotate(
+                ", ".join(f"${_SHORT.get(d, d)}$={p[d]:g}" if d in _SHORT
+                          else f"{d}={p[d]:g}" for d in dims), (x_, y_),
+                textcoords="offset points", xytext=(3, 3), fontsize=6, color=color))
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("mean switching frequency (kHz)")
@@ -428,7 +488,51 @@ def plot_pareto(ds, *, error: str = "tracking_error", by: str = "f_s", ax=None, 
         names = [f"${_SHORT[d]}$: {d} ({style.units_text(ds[d].attrs.get('units', ''))})"
                  for d in dims if d in _SHORT]
         style.legend_outside(ax.figure, title="; ".join(names) or None)
+    hidden = place_labels(ax, labels)
+    if hidden:
+        ax.text(0.99, 0.01, f"{hidden} front label(s) left out where they would overlap",
+                transform=ax.transAxes, ha="right", va="bottom", fontsize=6, color="0.4")
     return ax.figure, ax, fr
+
+
+#: Where a label may sit beside its point (offset points, then its alignment), in order.
+_LABEL_SPOTS = ((3, 3, "left", "bottom"), (3, -3, "left", "top"),
+                (-3, 3, "right", "bottom"), (-3, -3, "right", "top"),
+                (3, 10, "left", "bottom"), (3, -10, "left", "top"),
+                (-3, 10, "right", "bottom"), (-3, -10, "right", "top"),
+                (12, 0, "left", "center"), (-12, 0, "right", "center"))
+
+
+def place_labels(ax, labels) -> int:
+    """Move each annotation to the first of :data:`_LABEL_SPOTS` around its point where it
+    overlaps no label placed before it and stays inside the axes; one with no such spot is
+    hidden.  Decided on the figure's final layout (drawn once, without rendering).
+
+    Returns:
+        the number of labels hidden.
+    """
+    if not labels:
+        return 0
+    fig = ax.figure
+    fig.draw_without_rendering()
+    renderer = fig._get_renderer()
+    frame = ax.get_window_extent(renderer)
+    placed, hidden = [], 0
+    for label in labels:
+        for dx, dy, ha, va in _LABEL_SPOTS:
+            label.set_position((dx, dy))
+            label.set_ha(ha)
+            label.set_va(va)
+            box = label.get_window_extent(renderer)
+            inside = (box.x0 >= frame.x0 and box.x1 <= frame.x1 and box.y0 >= frame.y0
+                      and box.y1 <= frame.y1)
+            if inside and not any(box.overlaps(other) for other in placed):
+                placed.append(box)
+                break
+        else:
+            label.set_visible(False)
+            hidden += 1
+    return hidden
 
 
 

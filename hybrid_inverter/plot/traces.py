@@ -90,29 +90,72 @@ def _trace_arrays(trace):
 
 
 
+def inverter_powers(trace):
+    """Each inverter's real power over the trace, per reference period: ``(t, [p_1, ...])``
+    with ``t`` the periods' midpoints, or None for one inverter (or a trace without
+    ``omega``).  Through lines the power each line delivers to the load (v_load i_line_j),
+    on one node the power each bridge's inductor feeds the node (v_C i_Lj, whose
+    capacitor part averages out over a period)."""
+    omega = trace.attrs.get("omega")
+    names = sorted((n for n in trace.data_vars if n.startswith("i_L.")),
+                   key=lambda n: int(n.split(".")[1]))
+    if not names or not omega:
+        return None
+    t = np.asarray(trace["t"].values, dtype=float)
+    period = 2 * np.pi / float(omega)
+    edges = np.arange(t[0], t[-1] - period + 1e-12, period)
+    if edges.size < 1:
+        return None
+    lines = "i_line" in trace.data_vars
+    voltage = np.asarray(trace["v_load" if lines else "v_C"].values, dtype=float)
+    powers = []
+    for name in ["i_line" if lines else "i_L"] + [
+            n.replace("i_L", "i_line") if lines else n for n in names]:
+        p = voltage * np.asarray(trace[name].values, dtype=float)
+        energy = np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(t))])
+        powers.append((np.interp(edges + period, t, energy) - np.interp(edges, t, energy))
+                      / period)
+    return edges + period / 2, powers
+
+
+def _power_panel(ax, t, powers):
+    lines = []
+    for j, p in enumerate(powers):
+        lines += ax.plot(t, p, lw=1.0, color=f"C{j}", label=f"inverter {j + 1}")
+    ax.set_xlabel(style.label("t", "s"))
+    ax.set_ylabel("real power (W)")
+    ax.grid(True, alpha=0.3)
+    return lines
+
+
 def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=(), title=None):
     """The paper's Fig. 3 layout from a single-system trace.
 
-    Top: v_C and v_C,ref over [0, t_zoom]; bottom: |v_C - v_C,ref| over the whole run on a
-    log scale; one legend below both.
+    Top: v_C and v_C,ref over [0, t_zoom]; then |v_C - v_C,ref| over the whole run on a
+    log scale; for parallel inverters a third panel, each inverter's real power per
+    reference period (:func:`inverter_powers`); one legend below them.
 
     Args:
         trace: an ``xarray.Dataset`` with ``t``, ``v_C``, ``v_C_ref``.
         t_zoom: end of the top panel's window (s), or its ``(start, end)``.
-        axes: two matplotlib axes to draw into; new ones in a new figure when None.
+        axes: two matplotlib axes to draw into (three for parallel inverters' power);
+            new ones in a new figure when None.
         events: times (s) of scheduled changes, marked in both panels.
         title: the figure's title (e.g. :func:`run_title`); none when None.
 
     Returns:
         ``(figure, axes, lines)``.
     """
+    powers = inverter_powers(trace)
     if axes is None:
-        fig, axes = _subplots(2, 1, figsize=(7.16, 5.5), layout="constrained")
+        n = 2 if powers is None else 3
+        fig, axes = _subplots(n, 1, figsize=(7.16, 5.5 if n == 2 else 7.6),
+                              layout="constrained")
     else:
         fig = axes[0].figure
     t, v, v_ref, period = _trace_arrays(trace)
     z0, z1 = (0.0, t_zoom) if np.isscalar(t_zoom) else t_zoom
-    top, bottom = axes
+    top, bottom = axes[0], axes[1]
     lines = _voltages(top, t, v, v_ref, (t >= z0) & (t <= min(z1, t[-1])))
     top.set_ylabel("voltage (V)")
     top.set_title("(a) capacitor voltage and its reference")
@@ -121,6 +164,9 @@ def plot_convergence(trace, *, t_zoom=0.5, axes=None, events=(), title=None):
             lines.append(top.axvline(te, color="k", ls="--", lw=0.9))
     lines += _error_panel(bottom, t, np.abs(v - v_ref), period, events=events)
     bottom.set_title("(b) absolute voltage tracking error")
+    if powers is not None and len(axes) > 2:
+        lines += _power_panel(axes[2], *powers)
+        axes[2].set_title("(c) real power of each inverter, mean over each reference period")
     if title:
         fig.suptitle(title)
     style.legend_outside(fig)

@@ -450,6 +450,41 @@ def open_sweep(path: str | os.PathLike):
     return store.load_all()
 
 
+def select(ds, picks: dict[str, str]):
+    """The slice of a store's data set at one value of each axis in ``picks`` (axis name ->
+    the value as text, e.g. from ``plot --sel NAME=VALUE``): each picked axis is dropped,
+    its value kept as a scalar coordinate (figure titles name it).  A value must be one of
+    the axis's grid values (to 1e-9 relative; a ``load`` axis by its name).
+
+    Raises:
+        SweepError: naming the axis and its values, for an axis the store does not have
+            or a value not on its grid.
+    """
+    dims = list(ds["status"].dims)
+    out = ds
+    for name, text in picks.items():
+        if name not in dims:
+            raise SweepError(f"--sel {printable(name, 40)}: not an axis of this sweep; its "
+                             f"axes are {', '.join(dims)}")
+        coord = ds[name]
+        values = np.asarray(coord.values)
+        words = coord.attrs.get("choices")  # a load axis: the index of each name
+        words = [str(w) for w in (json.loads(words) if isinstance(words, str) else words)
+                 ] if words is not None else None
+        shown = ", ".join(words[int(v)] for v in values) if words else ", ".join(
+            f"{v:g}" for v in values)
+        try:
+            value = float(words.index(text)) if words and text in words else float(text)
+        except ValueError:
+            value = math.nan
+        hit = np.nonzero(np.isclose(values.astype(float), value, rtol=1e-9, atol=0.0))[0]
+        if hit.size != 1:
+            raise SweepError(f"--sel {printable(name, 40)}={printable(text, 40)}: not a value "
+                             f"of the axis; its values are {shown}")
+        out = out.isel({name: int(hit[0])})
+    return out
+
+
 #: ``export``'s table formats (file suffixes).
 EXPORT_FORMATS = ("csv", "parquet")
 
