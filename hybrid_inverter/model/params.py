@@ -494,52 +494,66 @@ def map_leaves(fn, rec):
     return type(rec)(**changes)
 
 
+def field_name(name: str) -> str:
+    """A parameter's field in its record (``L.1`` -> ``L_1``)."""
+    return name.replace(".", "_")
+
+
+def record_of(record: str, exclude: tuple[str, ...] = ()) -> type:
+    """The base of a parameter record, generated from :data:`PARAMETERS`: one field per
+    parameter of ``record`` (in the table's order, but ``exclude``), and ``validated``,
+    which checks each value and fills the table's defaults.  A parameter is one line of
+    the table; its record, its check and its default follow from it.
+    """
+    names = tuple(n for n, info in PARAMETERS.items()
+                  if info.record == record and "." not in n and n not in exclude)
+
+    def validated(cls, **values):
+        """The record from parameter values (a missing one: the table's default).  Raises
+        ParameterError for a bad value, TypeError for an unknown name or a value without a
+        default left out."""
+        unknown = [n for n in values if n not in names]
+        if unknown:
+            raise TypeError(f"{cls.__name__} has no parameter {unknown[0]!r} (its parameters: "
+                            f"{', '.join(names)})")
+        missing = [n for n in names if values.get(n) is None and PARAMETERS[n].default is None]
+        if missing:
+            raise TypeError(f"{cls.__name__} needs {', '.join(missing)} (no default)")
+        return cls(**{field_name(n): _check(n, values[n] if values.get(n) is not None
+                                            else PARAMETERS[n].default) for n in names})
+
+    base = type(f"_{record.title()}Fields", (), {
+        "__annotations__": {field_name(n): Any for n in names}, "__module__": __name__,
+        "NAMES": names, "validated": classmethod(validated),
+        "create": classmethod(validated)})
+    return dataclass(frozen=True)(base)
+
+
 @_pytree
 @dataclass(frozen=True)
-class Plant:
+class Plant(record_of("plant")):
     """The half-bridge inverter and its load (:mod:`hybrid_inverter.model.plant`).
 
     ``load`` is the index of the load type in :data:`hybrid_inverter.model.plant.LOAD_NAMES`
     (``"R"``, ``"RL"``, ``"RLC"``); R (ohm), L (H), C (F), V_DC (V), the load's L_o (H) and
     C_o (F) where its type has them, and the filter inductor's resistance r_L (ohm).
+    ``Plant.create(**values)``: validated, Table I's defaults (the R load).
     """
-
-    load: Any
-    R: Any
-    L: Any
-    C: Any
-    V_DC: Any
-    L_o: Any
-    C_o: Any
-    r_L: Any
-
-    @classmethod
-    def create(cls, R=50.0, L=450e-6, C=2.5e-3, V_DC=1200.0, load="R", L_o=L_O_DEFAULT,
-               C_o=C_O_DEFAULT, r_L=0.0) -> Plant:
-        """Validated plant (Table I defaults, the R load). Raises ParameterError."""
-        return cls(load=_check("load", load), R=_check("R", R), L=_check("L", L),
-                   C=_check("C", C), V_DC=_check("V_DC", V_DC), L_o=_check("L_o", L_o),
-                   C_o=_check("C_o", C_o), r_L=_check("r_L", r_L))
 
 
 @_pytree
 @dataclass(frozen=True)
-class Reference:
+class Reference(record_of("reference", exclude=("f",))):
     """The reference v_C,ref = V_m sin(omega t): V_m (V), omega (rad/s)."""
 
-    V_m: Any
-    omega: Any
-
     @classmethod
-    def create(cls, V_m=177.0, omega=None, f=None) -> Reference:
+    def create(cls, V_m=None, omega=None, f=None) -> Reference:
         """Validated reference; give ``omega`` or ``f`` (Hz), not both. Raises ParameterError."""
         if omega is not None and f is not None:
             raise ParameterError("give either omega or f, not both (omega = 2 pi f)")
         if f is not None:
             omega = _TWO_PI * _check("f", f)
-        elif omega is None:
-            omega = _TWO_PI * 60.0
-        return cls(V_m=_check("V_m", V_m), omega=_check("omega", omega))
+        return cls.validated(V_m=V_m, omega=omega)
 
     @property
     def f(self):
@@ -549,37 +563,20 @@ class Reference:
 
 @_pytree
 @dataclass(frozen=True)
-class ControllerModel:
-    """What the controller believes: R_hat, L_hat, C_hat and the Lyapunov weight alpha.
+class ControllerModel(record_of("controller")):
+    """What the controller believes: R_hat, L_hat, C_hat (and L_o_hat, C_o_hat, r_L_hat),
+    the Lyapunov weight alpha, and the online load estimator's settings.
 
     The switching law u = -sign(B_hat^T P_hat e) and the reference current
     i_L,ref = (Pi_hat z)_2 are built from these values, not from the plant.
+    ``ControllerModel.create(**values)`` needs the model's values (the table's default is
+    the plant's, which :meth:`Params.create` fills in).
     """
-
-    R_hat: Any
-    L_hat: Any
-    C_hat: Any
-    L_o_hat: Any
-    C_o_hat: Any
-    r_L_hat: Any
-    alpha: Any
-    estimator: Any
-    est_periods: Any
-
-    @classmethod
-    def create(cls, R_hat, L_hat, C_hat, L_o_hat=L_O_DEFAULT, C_o_hat=C_O_DEFAULT,
-               r_L_hat=0.0, alpha=1.0, estimator="off", est_periods=1) -> ControllerModel:
-        """Validated controller model. Raises ParameterError."""
-        return cls(R_hat=_check("R_hat", R_hat), L_hat=_check("L_hat", L_hat),
-                   C_hat=_check("C_hat", C_hat), L_o_hat=_check("L_o_hat", L_o_hat),
-                   C_o_hat=_check("C_o_hat", C_o_hat), r_L_hat=_check("r_L_hat", r_L_hat),
-                   alpha=_check("alpha", alpha), estimator=_check("estimator", estimator),
-                   est_periods=_check("est_periods", est_periods))
 
 
 @_pytree
 @dataclass(frozen=True)
-class Law:
+class Law(record_of("law")):
     """Variants of the sampled switching law (:mod:`hybrid_inverter.core.law`), all off by default.
 
     ``delay`` (samples, >= 0), ``dwell`` (samples, >= 1) and ``hysteresis`` (A, >= 0); the
@@ -587,55 +584,31 @@ class Law:
     ``seed`` (:mod:`hybrid_inverter.layers.noise`).
     """
 
-    delay: Any
-    dwell: Any
-    hysteresis: Any
-    noise_v: Any
-    noise_i: Any
-    seed: Any
-
-    @classmethod
-    def create(cls, delay=0, dwell=1, hysteresis=0.0, noise_v=0.0, noise_i=0.0, seed=0
-               ) -> Law:
-        """Validated law settings. Raises ParameterError."""
-        return cls(delay=_check("delay", delay), dwell=_check("dwell", dwell),
-                   hysteresis=_check("hysteresis", hysteresis),
-                   noise_v=_check("noise_v", noise_v), noise_i=_check("noise_i", noise_i),
-                   seed=_check("seed", seed))
-
 
 @_pytree
 @dataclass(frozen=True)
-class RunSettings:
+class RunSettings(record_of("run")):
     """Sampling rate f_s (Hz), horizon t_end (s), the initial state v_C0 (V), i_L0 (A),
     i_o0 (A), and ``start``: 0 that state, 1 the reference's steady state x(0) = Pi z(0)."""
 
-    f_s: Any
-    t_end: Any
-    v_C0: Any
-    i_L0: Any
-    i_o0: Any
-    start: Any = 0.0
-
     @classmethod
-    def create(cls, f_s=1e6, t_end=4.0, v_C0=70.0, i_L0=0.0, i_o0=0.0,
-               start=0.0) -> RunSettings:
-        """Validated run settings (Fig. 3 defaults). Raises ParameterError."""
-        f_s, t_end = _check("f_s", f_s), _check("t_end", t_end)
-        n = np.rint(np.asarray(t_end) * np.asarray(f_s))
+    def create(cls, **values) -> RunSettings:
+        """Validated run settings (Fig. 3 defaults); the horizon between one sample and
+        2^53 samples. Raises ParameterError."""
+        run = cls.validated(**values)
+        n = np.rint(np.asarray(run.t_end) * np.asarray(run.f_s))
         for bad, tail in ((n < 1, "is shorter than one sample: t_end must be >= 1/f_s"),
                           (n > MAX_STEPS, f"gives more than 2^53 = {MAX_STEPS:.3g} samples: "
                            "t_end * f_s must be at most 2^53")):
             if np.any(bad):
                 idx = _first_bad(bad)
-                te = float(np.broadcast_to(t_end, bad.shape)[idx])
-                fs = float(np.broadcast_to(f_s, bad.shape)[idx])
+                te = float(np.broadcast_to(run.t_end, bad.shape)[idx])
+                fs = float(np.broadcast_to(run.f_s, bad.shape)[idx])
                 msg = f"t_end = {te:g} s at f_s = {fs:g} Hz {tail}"
                 raise ParameterError(msg, index=idx, shape=bad.shape,
                                      located=f"t_end = {te:g} s at f_s = {fs:g} Hz"
                                              f"{_located(idx)} {tail}")
-        return cls(f_s=f_s, t_end=t_end, v_C0=_check("v_C0", v_C0), i_L0=_check("i_L0", i_L0),
-                   i_o0=_check("i_o0", i_o0), start=_check("start", start))
+        return run
 
     @property
     def n_steps(self) -> np.ndarray:
@@ -645,35 +618,14 @@ class RunSettings:
 
 @_pytree
 @dataclass(frozen=True)
-class Droop:
+class Droop(record_of("droop")):
     """Grid-forming droop over the switching law (see :mod:`hybrid_inverter.layers.droop`).
 
     omega = omega* + k_p (P* - P) and V_m = V_m* + k_q (Q* - Q), where omega* and V_m* are
     the reference's omega and V_m, and P, Q the filtered alpha-beta powers measured at the
-    inverter's output; evaluated every f_s / f_droop samples.
+    inverter's output; evaluated every f_s / f_droop samples.  ``Droop.create(**values)``
+    needs ``P_star`` (its default follows from the starting values: :meth:`Params.create`).
     """
-
-    k_p: Any
-    k_q: Any
-    P_star: Any
-    Q_star: Any
-    f_lpf: Any
-    k_sogi: Any
-    f_droop: Any
-
-    @classmethod
-    def create(cls, *, P_star, k_p=0.0, k_q=0.0, Q_star=0.0, f_lpf=10.0,
-               k_sogi=_SQRT2, f_droop=1e4) -> Droop:
-        """Validated droop settings. Raises ParameterError."""
-        return cls(k_p=_check("k_p", k_p), k_q=_check("k_q", k_q),
-                   P_star=_check("P_star", P_star), Q_star=_check("Q_star", Q_star),
-                   f_lpf=_check("f_lpf", f_lpf), k_sogi=_check("k_sogi", k_sogi),
-                   f_droop=_check("f_droop", f_droop))
-
-
-def field_name(name: str) -> str:
-    """A parameter's field in its record (``L.1`` -> ``L_1``)."""
-    return name.replace(".", "_")
 
 
 #: The parallel inverters' parameters (record "parallel"), by name.
