@@ -66,6 +66,10 @@ class Count(Layer):
         out["counted"] = f.rows["count_samples"]
         out["controls"] = f.rows["count_controls"]
 
+    @classmethod
+    def summary(cls, s, g):
+        return [f"count: {g('counted', '.0f')} samples, {g('controls', '.0f')} controls"]
+
 
 @dataclass(frozen=True)
 class Blank(Layer):
@@ -125,6 +129,14 @@ def test_a_layer_runs_on_every_engine_and_changes_nothing_else(registered):
     np.testing.assert_allclose(X, ref.X, rtol=1e-12, atol=1e-9)
     assert "test_extend.py" in " ".join(__import__(
         "hybrid_inverter.sim.engines.numba_cpu", fromlist=["sources"]).sources(prog.layout))
+    # its line in the text summary comes from the layer, not from the command line's code
+    import io
+
+    from hybrid_inverter.cli.simulate import _print_summary
+
+    out = io.StringIO()
+    _print_summary(simulate(Params.create(t_end=1e-3)).summary(), out)
+    assert "count: 1000 samples, 20 controls" in out.getvalue()
 
 
 def test_a_law_variant_runs_on_every_engine(registered):
@@ -168,6 +180,14 @@ def test_a_metric_added_to_the_registry_is_computed(request):
     e = (r.trace["v_C"].values - r.trace["v_C_ref"].values)[-n_T:]
     assert m["mean_error"] == pytest.approx(e.mean(), rel=1e-9)
     assert m["dc_error"] == pytest.approx(m["mean_error"], abs=0.05)  # the fit's DC: close
+    # the text summary lists it with its units, from the registry
+    import io
+
+    from hybrid_inverter.cli.simulate import _print_summary
+
+    out = io.StringIO()
+    _print_summary(simulate(p, metrics=list(metrics.LOOP) + ["mean_error"]).summary(), out)
+    assert f"mean_error = {m['mean_error']:.6g} V" in out.getvalue()
 
 
 # -- a load type: one definition (hybrid_inverter.model.plant.Load), registered here ---------

@@ -7,8 +7,10 @@ import sys
 import time
 from pathlib import Path
 
+from ..core import metrics
 from ..core.verdict import prediction_words
-from ..model.params import MODEL_NAME, Params
+from ..layers import LAYERS
+from ..model.params import MODEL_NAME, PARAMETERS, Params
 from ..model.plant import load_named
 from ..plot import plot_convergence, plot_droop, plot_schedule, run_title, save_figure
 from ..sim import io
@@ -212,12 +214,23 @@ def _print_segments(segments: list[dict], fh) -> None:
               f"{num(seg['predicted_offset'], '.4g')} V", file=fh)
 
 
+#: The metrics the summary's first lines word themselves; every other metric of the
+#: registry (one registered later too) follows in one line, with its units.
+_WORDED = ("tracking_error", "previous_error", "rms_error", "thd", "fundamental_error",
+           "switchings", "switching_frequency", "peak_i_L", "status", "predicted_margin",
+           "predicted_offset", "predicted_stable", "estimated_error_sampled",
+           "estimated_verdict", "theory_status", "verdict")
+
+
 def _print_summary(s: dict, fh) -> None:
+    """A run's text summary: the run's values and the paper's metrics in words, the
+    circuit (its load's line from the load registry), the law's parameters that differ from
+    their defaults (from the parameter table), the other metrics of the registry, and each
+    layer's own lines (:meth:`hybrid_inverter.core.layer.Layer.summary`)."""
     def g(name, fmt):  # summary() gives None for NaN / inf (JSON has neither)
-        return "n/a" if s[name] is None else format(s[name], fmt)
+        return "n/a" if s.get(name) is None else format(s[name], fmt)
 
     verdict = prediction_words(s["theory_status"], s["predicted_stable"])
-    lost = s["verdict"] == "lost"
     lines = [
         f"R = {s['R']:g} ohm, L = {s['L']:g} H, C = {s['C']:g} F, V_DC = {s['V_DC']:g} V, "
         f"V_m = {s['V_m']:g} V, f = {s['f']:g} Hz, f_s = {s['f_s']:g} Hz, t_end = {s['t_end']:g} s",
@@ -239,61 +252,25 @@ def _print_summary(s: dict, fh) -> None:
     extra = []
     load = load_named(s["load"])
     if load.name != "R":  # the load type and the values its circuit reads
-        units = {"L_o": "H", "C_o": "F"}
         extra.append(f"load {load.name}" + "".join(
-            f"{', ' if i else ': '}{v} = {s[v]:g} {units[v]}" for i, v in enumerate(load.values)))
+            f"{', ' if i else ': '}{v} = {s[v]:g} {PARAMETERS[v].unit}"
+            for i, v in enumerate(load.values)))
     if s["r_L"]:
         extra.append(f"r_L = {s['r_L']:g} ohm")
-    law = [f"{k} = {s[k]:g}" for k, off in (("delay", 0), ("dwell", 1), ("hysteresis", 0),
-                                             ("noise_v", 0), ("noise_i", 0)) if s[k] != off]
-    if s["noise_v"] or s["noise_i"]:
-        law.append(f"seed = {s['seed']:g}")
+    law = [f"{name} = {s[name]:g}" for name, info in PARAMETERS.items()
+           if info.record == "law" and s.get(name) is not None and s[name] != info.default]
     if law:
         extra.append("law: " + ", ".join(law))
     if extra:
         lines.insert(1, "; ".join(extra))
-
     for status in Status:
         if status.label == s["status"] and status != Status.OK:
             lines.append(f"  {status.label}: {status.message}")
-    if "estimator_updates" in s and s["estimator_updates"] >= 0:
-        est = [f"{name} = {s[name + '_estimated']:.6g}" for name in ("R", "L_o", "C_o")
-               if s[name + "_estimated"] is not None]
-        lines.append(f"estimator: {s['estimator_updates']} model updates (every "
-                     f"{s['est_periods']:g} period(s)); at the end "
-                     + (", ".join(est) if est else "no estimate yet"))
-    if "sharing_error" in s:  # parallel inverters: each one's rate and power
-        N = int(s["n_inverters"])
-        each = [f"{q + 1}: {g('switching_frequency' + sfx, ',.0f')} Hz, "
-                f"{g('power' + sfx, '.5g')} W" + (f", capacitor error "
-                                                   f"{g('capacitor_error' + sfx, '.4g')} V"
-                                                   if "capacitor_error" in s else "")
-                for q, sfx in enumerate([""] + [f".{q}" for q in range(1, N)])]
-        lines.append(f"{N} inverters ({s['coordination']}): " + "; ".join(each))
-        lines.append(f"sharing error {g('sharing_error', '.3%')}, circulating current "
-                     f"{g('circulating_current', '.4g')} A RMS at the fundamental "
-                     f"({g('circulating_rms', '.4g')} A with the ripple)")
-    if "omega_final" in s:
-        if "sharing_error" not in s:  # (parallel inverters: no theorem's margin)
-            lines[1] = (f"predicted margin at the droop's operating point = "
-                        f"{g('predicted_margin', '.4f')} ({verdict})")
-        lines.append(f"droop: k_p = {s['k_p']:g}, k_q = {s['k_q']:g}, P* = {s['P_star']:g} W, "
-                     f"Q* = {s['Q_star']:g} VAR; at the end omega = {g('omega_final', '.6f')} "
-                     f"rad/s, V_m = {g('V_m_final', '.4f')} V, P = {g('P_final', '.4f')} W "
-                     f"(closed form: {g('omega_ss', '.6f')} rad/s, {g('V_m_ss', '.4f')} V, "
-                     f"{g('P_ss', '.4f')} W" + ("; not reached: the run lost tracking"
-                                                if lost else "")
-                     + f"); settled: {s.get('droop_settled', 'n/a')}"
-                     + ("" if s["t_fault"] is None else
-                        f"; out of range at t = {s['t_fault']:.6g} s"))
-    if "droop_sharing_error" in s:  # each parallel inverter's own droop
-        N = int(s["n_inverters"])
-        each = [f"{q + 1}: k_p = {s['k_p' + sfx]:g}, omega = {g('omega_final' + sfx, '.6f')}, "
-                f"P = {g('P_final' + sfx, '.5g')} W (closed form {g('P_ss' + sfx, '.5g')})"
-                for q, sfx in enumerate([""] + [f".{q}" for q in range(1, N)])]
-        lines.append("droop of each inverter " + "; ".join(each))
-        lines.append(f"shares against the droop's closed form: off by at most "
-                     f"{g('droop_sharing_error', '.3%')}"
-                     + (" (the run lost tracking: no operating point to share)"
-                        if lost else ""))
+    others = [f"{m.name} = {g(m.name, '.6g')}" + (f" {m.units}" if m.units not in ("", "1")
+                                                  else "")
+              for m in metrics.REGISTRY.values() if m.name not in _WORDED and m.name in s]
+    if others:
+        lines.append("also: " + ", ".join(others))
+    for kind in LAYERS:
+        lines += kind.summary(s, g)
     print("\n".join(lines), file=fh)

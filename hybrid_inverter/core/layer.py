@@ -226,6 +226,21 @@ class Layer:
         layer (None: it covers every system)."""
         return None
 
+    # -- what the results show ------------------------------------------------------------
+    @classmethod
+    def stored_metrics(cls, spec) -> tuple:
+        """The :class:`~hybrid_inverter.core.metrics.Metric` entries (name, dtype, units,
+        description) a sweep store holds for this layer, given the sweep's spec (its
+        ``droop``, ``estimator``, ``inverters``, ``lines``, ...); none where it is off."""
+        return ()
+
+    @classmethod
+    def summary(cls, s: dict, g) -> list[str]:
+        """The layer's lines in a run's text summary, from the flat summary ``s`` (names
+        to values, None for a non-finite number; ``g(name, format)`` formats one, "n/a"
+        for None); none where the run does not have the layer."""
+        return []
+
 
 def chain(fns, compile_, signature: str):
     """One function calling each of ``fns`` in turn (numba cannot loop over functions):

@@ -716,6 +716,43 @@ class Droop(Layer):
     def of(cls, p):
         return cls() if p.droop is not None else None
 
+    @classmethod
+    def stored_metrics(cls, spec):
+        if not spec.droop:
+            return ()
+        several = spec.inverters > 1 or spec.lines
+        return tuple(METRICS.values()) + (tuple(result_metrics(spec.inverters))
+                                          if several else ())
+
+    @classmethod
+    def summary(cls, s, g):
+        if "omega_final" not in s:
+            return []
+        lost = s["verdict"] == "lost"
+        lines = [f"droop: k_p = {s['k_p']:g}, k_q = {s['k_q']:g}, P* = {s['P_star']:g} W, "
+                 f"Q* = {s['Q_star']:g} VAR; at the end omega = {g('omega_final', '.6f')} "
+                 f"rad/s, V_m = {g('V_m_final', '.4f')} V, P = {g('P_final', '.4f')} W "
+                 f"(closed form: {g('omega_ss', '.6f')} rad/s, {g('V_m_ss', '.4f')} V, "
+                 f"{g('P_ss', '.4f')} W" + ("; not reached: the run lost tracking"
+                                            if lost else "")
+                 + f"); settled: {s.get('droop_settled', 'n/a')}"
+                 + ("" if s["t_fault"] is None else
+                    f"; out of range at t = {s['t_fault']:.6g} s")
+                 + ("" if "sharing_error" in s else
+                    "; the predicted margin is the one at the droop's operating point")]
+        if "droop_sharing_error" in s:  # each parallel inverter's own droop
+            N = int(s["n_inverters"])
+            each = [f"{q + 1}: k_p = {s['k_p' + sfx]:g}, omega = "
+                    f"{g('omega_final' + sfx, '.6f')}, P = {g('P_final' + sfx, '.5g')} W "
+                    f"(closed form {g('P_ss' + sfx, '.5g')})"
+                    for q, sfx in enumerate([""] + [f".{q}" for q in range(1, N)])]
+            lines.append("droop of each inverter " + "; ".join(each))
+            lines.append(f"shares against the droop's closed form: off by at most "
+                         f"{g('droop_sharing_error', '.3%')}"
+                         + (" (the run lost tracking: no operating point to share)"
+                            if lost else ""))
+        return lines
+
     def jitables(self):
         return tuple(JITABLE_ALL)
 

@@ -168,6 +168,20 @@ class Estimator(Layer):
     def of(cls, p):
         return cls() if np.any(np.asarray(p.controller.estimator) == 1) else None
 
+    @classmethod
+    def stored_metrics(cls, spec):
+        return tuple(METRICS.values()) if spec.estimator else ()
+
+    @classmethod
+    def summary(cls, s, g):
+        if s.get("estimator_updates") is None or s["estimator_updates"] < 0:
+            return []
+        est = [f"{name} = {s[name + '_estimated']:.6g}" for name in ("R", "L_o", "C_o")
+               if s.get(name + "_estimated") is not None]
+        return [f"estimator: {s['estimator_updates']} model updates (every "
+                f"{s['est_periods']:g} period(s)); at the end "
+                + (", ".join(est) if est else "no estimate yet")]
+
     def x_rows(self, layout):
         return X_ROWS
 

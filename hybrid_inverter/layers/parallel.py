@@ -146,6 +146,26 @@ class Parallel(Layer):
         several = (_counts(p) > 1) | has_lines(p)
         return cls() if np.any(several) else None
 
+    @classmethod
+    def stored_metrics(cls, spec):
+        several = spec.inverters > 1 or spec.lines
+        return tuple(result_metrics(spec.inverters, spec.lines)) if several else ()
+
+    @classmethod
+    def summary(cls, s, g):
+        if "sharing_error" not in s:
+            return []
+        N = int(s["n_inverters"])
+        each = [f"{q + 1}: {g('switching_frequency' + sfx, ',.0f')} Hz, "
+                f"{g('power' + sfx, '.5g')} W" + (f", capacitor error "
+                                                   f"{g('capacitor_error' + sfx, '.4g')} V"
+                                                   if "capacitor_error" in s else "")
+                for q, sfx in enumerate([""] + [f".{q}" for q in range(1, N)])]
+        return [f"{N} inverters ({s['coordination']}): " + "; ".join(each),
+                f"sharing error {g('sharing_error', '.3%')}, circulating current "
+                f"{g('circulating_current', '.4g')} A RMS at the fundamental "
+                f"({g('circulating_rms', '.4g')} A with the ripple)"]
+
     def k_rows(self, layout):
         return tuple(f"s{q}" for q in range(layout.inverters))  # the intended shares
 

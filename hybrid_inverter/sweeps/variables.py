@@ -1,5 +1,5 @@
 """What a sweep's store holds: its result variables, from the metrics registry and the
-layers a sweep runs (droop, the estimator, parallel inverters)."""
+layers a sweep runs (each layer says what it stores)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from typing import Any
 import numpy as np
 
 from ..core import metrics as metrics_mod
-from ..layers import droop, estimator, parallel
+from ..layers import LAYERS
 from .spec import SweepSpec
 
-__all__ = ["VARIABLES", "DROOP_VARIABLES", "ESTIMATOR_VARIABLES", "variables_of"]
+__all__ = ["VARIABLES", "variables_of"]
 
 _FILL = {"f8": np.nan, "i8": -1, "i1": -1, "bool": False}
 
@@ -32,23 +32,13 @@ VARIABLES: dict[str, tuple[str, Any, str, str]] = {
     "tracked": ("bool", False, "1", "status ok and tracking error < tracked_below * V_m "
                 "(under droop: the droop's V_m at the end)"),
 }
-#: Added for sweeps with the droop layer (hybrid_inverter.layers.droop).
-DROOP_VARIABLES: dict[str, tuple[str, Any, str, str]] = _variables(droop.METRICS.values())
-
-
-#: Added for sweeps with the online load estimator (hybrid_inverter.layers.estimator).
-ESTIMATOR_VARIABLES: dict[str, tuple[str, Any, str, str]] = _variables(
-    estimator.METRICS.values())
 
 
 def variables_of(spec: SweepSpec) -> dict[str, tuple[str, Any, str, str]]:
-    """The result variables of a sweep (the droop layer's, the estimator's and the parallel
-    inverters' too when they are on)."""
-
-    several = spec.inverters > 1 or spec.lines
-    return {**VARIABLES, **(DROOP_VARIABLES if spec.droop else {}),
-            **(ESTIMATOR_VARIABLES if spec.estimator else {}),
-            **(_variables(parallel.result_metrics(spec.inverters, spec.lines))
-               if several else {}),
-            **(_variables(droop.result_metrics(spec.inverters))
-               if several and spec.droop else {})}
+    """The result variables of a sweep: :data:`VARIABLES`, then what each layer of the
+    registry stores for it (:meth:`hybrid_inverter.core.layer.Layer.stored_metrics`: the
+    droop's, the estimator's, the parallel inverters', where the spec runs them)."""
+    out = dict(VARIABLES)
+    for kind in LAYERS:
+        out.update(_variables(kind.stored_metrics(spec)))
+    return out
