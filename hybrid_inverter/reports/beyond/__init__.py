@@ -6,7 +6,7 @@
 Writes into ``--out-dir`` (default ``reproduce/``, beside the paper's report, whose files it
 leaves alone) one PNG per map, ``report_beyond.md`` and ``report_beyond.json``, and the
 sweeps' stores under ``stores/`` (one per shipped spec, named after it).  Each claim is a
-finding of the README's sections beyond the paper (sampling rate and delay, dwell, Pareto
+finding of the tutorials' findings beyond the paper (sampling rate and delay, dwell, Pareto
 fronts, loads beyond R, fixed controllers, an unknown load, parallel inverters), stated
 with the quantity measured, a criterion and a verdict computed from this run; nothing is
 written by hand.
@@ -159,6 +159,6 @@ def _markdown(claims, ctx: Context, sections, size: str) -> str:
     return render_markdown(
         "Beyond the paper",
         [f"{mode}: {ctx.numbers['elapsed_s']:.0f} s ({timing}). Every claim is a finding of "
-         "the README's sections beyond the paper, checked again by this run: each verdict "
+         "the tutorials' findings beyond the paper, checked again by this run: each verdict "
          f"is computed from it. Horizons: {horizons}."],
         claims, body, columns=("map", "claim"))
