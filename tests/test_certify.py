@@ -170,6 +170,7 @@ def run_cli(*args):
                           timeout=600)
 
 
+@pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)
 def test_cli_certify_json_and_options():
     proc = run_cli("--json", "--set", "R=80", "--robust", "R=30:80",
                    "--fixed-controller", "R_hat=50", "--plant-range", "R=40:55")

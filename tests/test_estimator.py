@@ -169,6 +169,7 @@ def test_the_estimated_controller_follows_an_rl_load_stepping_its_inductance():
     np.testing.assert_allclose(m["L_o_estimated"], L_after, rtol=0.1)
 
 
+@pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)
 def test_the_estimated_controller_tracks_with_measurement_noise():
     m = _step({"estimator": 1.0, "noise_v": 2.0, "noise_i": 0.5, "seed": 1},
               {"R": np.array([20.0, 80.0, 120.0])}).metrics

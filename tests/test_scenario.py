@@ -129,6 +129,7 @@ def test_shipped_scenarios_load():
     assert jnp.isclose(names["reference_steps"].events[1].changes["omega"], 100 * np.pi)
 
 
+@pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)
 def test_cli_fig4c_table_and_files(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "hybrid_inverter", "fig4", "c", "--out-dir",
                            str(tmp_path)], capture_output=True, text=True,

@@ -178,6 +178,7 @@ def test_the_prediction_follows_the_estimated_model():
         assert same(split.metrics[name], value), name
 
 
+@pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)
 def test_parallel_inverters_with_a_model_mismatch_have_no_offset_prediction():
     r = simulate(Params.create(R=80.0, R_hat=50.0, n_inverters=2, t_end=0.01))
     assert np.isnan(r.metrics["predicted_offset"])

@@ -116,6 +116,7 @@ def test_resume_after_a_partial_run_equals_an_uninterrupted_one(tmp_path):
     assert_same_store(full, part)
 
 
+@pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)
 def test_a_sigkilled_sweep_resumes_to_the_same_store(tmp_path):
     spec_path = tmp_path / "spec.toml"
     spec_path.write_text('[fixed]\nt_end = 0.6\n[axes]\nV_m = { start = 100, stop = 900, '
@@ -442,6 +443,7 @@ def test_progress_advances_within_a_chunk(tmp_path, monkeypatch):
     assert len(seen) >= 10 and abs(sum(seen) - 3.0) < 1e-9
 
 
+@pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)
 def test_quiet_verbose_and_a_rerun_that_finds_everything_done(tmp_path):
     out = str(tmp_path / "r")
     args = ("sweep", "--axis", "R=20,40", "--fixed", "t_end=0.002", "--out", out)

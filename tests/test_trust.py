@@ -49,6 +49,7 @@ def test_the_words_of_a_prediction_say_when_no_theorem_applies():
     assert "does not apply" in prediction_words("model not Hurwitz", False)
 
 
+@pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)
 def test_the_decentralised_law_is_said_to_have_no_theorem(capsys, tmp_path):
     code, out, _ = cli(capsys, "simulate", "--set", "n_inverters=2", "--set", "t_end=0.002",
                        "--no-figure", "--out", "x.nc", "--out-dir", str(tmp_path))
@@ -168,7 +169,7 @@ def test_one_line_messages_for_numbers_folders_and_indices(capsys, tmp_path):
 
 # -- a law variant's value does not cost run time --------------------------------------------
 
-@pytest.mark.parametrize("engine", ["numba", "xla"])
+@pytest.mark.parametrize("engine", [pytest.param("numba", marks=pytest.mark.slow), "xla"])
 def test_the_delays_ring_gives_the_shifted_history_and_is_one_block(engine):
     """The ring of D slots acts on sigma_{k-d} as the former shift register did: a run with
     delays 0 .. D in one batch equals each delay run alone (the slot read depends on the
