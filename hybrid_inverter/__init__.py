@@ -17,8 +17,11 @@ in CI keeps it so; see the developer page of the docs):
 ``analysis/`` (certificates, spectra, Pareto fronts, claim criteria) sits beside ``sim/``:
 it reads results, it never runs or opens stores.  Importing the package turns on float64
 in JAX (``jax_enable_x64``); JAX, numba, matplotlib and cvxpy are imported where first used.
+The module paths of earlier releases (``hybrid_inverter.sweep``, ``hybrid_inverter.theory``,
+...) still import, with a DeprecationWarning naming the new path (:mod:`._aliases`).
 """
 
+from . import _aliases
 from ._version import __version__
 from .analysis.certify import certify_P, fixed_controller_range, robust_common_P
 from .analysis.spectrum import spectrum
@@ -32,3 +35,5 @@ from .util import x64 as _x64  # noqa: F401  (first: float64 before any array)
 __all__ = ["Params", "ParameterError", "SimulationResult", "simulate", "Scenario", "Event",
            "load_scenario", "run_scenario", "SweepSpec", "load_spec", "run_sweep", "open_sweep",
            "certify_P", "fixed_controller_range", "robust_common_P", "spectrum", "__version__"]
+
+_aliases.install()  # the module paths of 0.3 (hybrid_inverter.sweep, ...) still import

@@ -92,3 +92,53 @@ def test_the_projects_modules_import_each_other_at_module_level():
                     deferred.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert not deferred, "imports of the project's modules inside functions: " + \
         ", ".join(deferred)
+
+
+def test_the_old_module_paths_import_as_aliases_of_the_new_ones():
+    import importlib
+    import warnings
+
+    from hybrid_inverter._aliases import OLD_PATHS
+
+    for old, new in OLD_PATHS.items():
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            module = importlib.import_module(f"hybrid_inverter.{old}")
+        assert module is importlib.import_module(f"hybrid_inverter.{new}"), old
+        if seen:  # the first import of this path in the process warns, naming the new one
+            assert f"hybrid_inverter.{new}" in str(seen[0].message)
+    # a submodule of an old package is the new package's, never a second copy
+    from hybrid_inverter.engines import numba_cpu
+
+    from hybrid_inverter.sim.engines import numba_cpu as new_numba_cpu
+
+    assert numba_cpu is new_numba_cpu
+    # the package's functions keep their names; an unknown path is still unknown
+    import hybrid_inverter
+
+    assert callable(hybrid_inverter.simulate) and callable(hybrid_inverter.spectrum)
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("hybrid_inverter.no_such_module")
+
+
+def test_nothing_of_the_project_imports_an_old_path():
+    """The aliases are for users' scripts: the package, its tests, benchmarks and examples
+    import the new paths (this test file's alias check aside)."""
+    from hybrid_inverter._aliases import OLD_PATHS
+
+    root = Path(__file__).resolve().parent.parent
+    found = []
+    for folder in ("hybrid_inverter", "tests", "benchmarks", "examples", ".ci"):
+        for path in (root / folder).rglob("*.py"):
+            if path.name == "test_architecture.py":
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [f"{node.module}.{a.name}" for a in node.names]
+                         + [node.module or ""] if isinstance(node, ast.ImportFrom)
+                         and node.level == 0 else [])
+                for name in names:
+                    parts = name.split(".")
+                    if len(parts) > 1 and parts[0] == "hybrid_inverter" and parts[1] in OLD_PATHS:
+                        found.append(f"{path.relative_to(root)}:{node.lineno} {name}")
+    assert not found, found
