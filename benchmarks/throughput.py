@@ -10,7 +10,7 @@ plain ``vmap`` + ``lax.scan``, a blocked numba kernel, a lean one keeping max |e
 one short single run of the same circuit in ngspice where it is installed.
 
     python benchmarks/throughput.py                  # 4096 systems x 400,000 steps
-    python benchmarks/throughput.py --quick          # 512 x 20,000 (CI)
+    python benchmarks/throughput.py --quick          # 512 x 20,000, no variant rows (CI)
     python benchmarks/throughput.py --quick --check  # and fail on a ratio (CI's gate)
     python benchmarks/throughput.py --inverters 2,4,8  # with N parallel inverters (default)
 
@@ -247,7 +247,9 @@ def main(argv=None) -> int:
         rows.append({**measure(name, "engine" + (" (default)" if name == default else ""),
                                params, args.steps, args.repeats, args.block_steps),
                      **agreement(name, args.block_steps)})
-    for label, extra in VARIANTS.items():
+    # the variants' rows (not with --quick: benchmarks/overhead.py gates their cost as
+    # ratios from alternating runs, and each row here compiles a kernel of its own)
+    for label, extra in ({} if args.quick else VARIANTS).items():
         rows.append(measure(f"{default}:{label}", "engine, variant",
                             workload(args.systems, args.steps, **extra), args.steps,
                             args.repeats, args.block_steps))

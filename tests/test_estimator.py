@@ -141,6 +141,7 @@ def _step(values, change, mode="estimated"):
                                  events=(Event(1.0, change, mode),)), engine="numba")
 
 
+@pytest.mark.slow  # over 15 s here; its claim is checked by reproduce --beyond --quick in CI
 def test_the_estimated_controller_tracks_after_unannounced_load_steps():
     # 50 -> 20, 80, 120 ohm at t = 1 s, the estimator on from t = 0: tracked again by
     # t = 4 s (the fixed controller loses 80 and 120 ohm: Fig. 4 (b))

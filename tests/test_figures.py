@@ -46,11 +46,20 @@ SPEC = {"name": "cube", "axes": [["V_m", [100, 400, 700]], ["R", [20, 40, 60]],
         "fixed": {"load": "RL", "L_o": 0.01}, "events": []}
 
 
+def _trace_of(**values):
+    """A trace's attributes as simulate writes them (the run's parameters), no samples."""
+    attrs = {k: v for k, v in Params.create(t_end=1e-3, **values).as_dict().items()}
+    attrs["load"] = ["R", "RL", "RLC"][int(np.asarray(attrs["load"]))]
+    return xr.Dataset(attrs={k: v if isinstance(v, str) else float(np.asarray(v))
+                             for k, v in attrs.items()})
+
+
 def test_titles_name_the_load_type_its_values_and_the_inverter_count():
-    r = simulate(Params.create(t_end=0.01, load="RL", n_inverters=2, r_L=0.1), save_every=100)
-    title = plot.run_title(r.trace, "run")
+    r = simulate(Params.create(t_end=0.01, load="RL"), save_every=100)  # a real trace
+    assert "RL load" in plot.run_title(r.trace, "run")
+    title = plot.run_title(_trace_of(load="RL", n_inverters=2, r_L=0.1), "run")
     assert "RL load" in title and "$L_o$ = 20 mH" in title and "2 inverters" in title
-    plain = plot.run_title(simulate(Params.create(t_end=0.01), save_every=100).trace, "run")
+    plain = plot.run_title(_trace_of(), "run")
     assert "R load" in plain and "L_o" not in plain and "inverters" not in plain
     t = plot.sweep_title(_cube(SPEC))
     assert "RL load" in t and "$L_o$ = 10 mH" in t and "V_m" not in t  # an axis: not fixed

@@ -355,6 +355,7 @@ DROOP_PAIR = {"n_inverters": 2, "R": 25.0, "r_L": 0.1, "L.1": 540e-6, "P_star": 
               "L_line": np.array([0.0, 5e-3]), "R_line": np.array([0.0, 0.05])}
 
 
+@pytest.mark.slow  # over 15 s here; its claim is checked by reproduce --beyond --quick in CI
 def test_droop_shares_the_load_as_its_closed_form_says_with_mismatched_filters():
     m = simulate(Params.create(t_end=1.0, **DROOP_PAIR), engine="xla").metrics
     assert np.all(m["status"] == Status.OK) and np.all(m["droop_settled"])
