@@ -78,6 +78,12 @@ def _plain(value):
 
 
 
+def _circuit_names() -> set[str]:
+    """What :func:`load_parts` names: the load type, the values any registered load type's
+    circuit reads, the inverter count."""
+    return {"load", "n_inverters", *(v for w in LOAD_NAMES for v in load_named(w).values)}
+
+
 def load_parts(values, skip=()) -> list[str]:
     """Title parts naming the circuit: the load type, the values its equations read (its
     :attr:`~hybrid_inverter.model.plant.Load.values`, e.g. ``L_o`` of RL), and the number of
@@ -151,7 +157,7 @@ def run_title(trace, what: str, names=("R", "V_m", "f", "f_s"), *, start=None,
             parts.append(style.quantity(n, _plain(attrs[n])))
         elif n in getattr(trace, "data_vars", ()):
             parts.append(style.quantity(n, _plain(trace[n].values)))
-    known = {**{n: attrs[n] for n in ("load", "n_inverters", "L_o", "C_o") if n in attrs},
+    known = {**{n: attrs[n] for n in _circuit_names() if n in attrs},
              **{n: v for n, v in first.items() if v is not None}}
     if "load" in known:
         parts += load_parts(known, skip=changed)
@@ -185,7 +191,7 @@ def sweep_title(ds, what: str | None = None, names=None, *, width_in=None) -> st
     if not {"omega", "f"} & (axes | set(fixed)):
         fixed["f"] = PARAMETERS["f"].default
     order = list(PARAMETERS)
-    circuit = {"load", "n_inverters", *(v for w in LOAD_NAMES for v in load_named(w).values)}
+    circuit = _circuit_names()
     keys = sorted((n for n in fixed if n not in circuit),
                   key=lambda n: order.index(n) if n in order else len(order))
     parts = [style.quantity(n, fixed[n]) for n in keys if names is None or n in names]

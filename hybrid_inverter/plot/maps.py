@@ -110,9 +110,12 @@ def _shown_error(ds) -> np.ndarray:
 def error_norm(ds):
     """The log colour scale of the tracking error over all of ``ds`` (every panel of
     small multiples: one scale for them all); None where nothing is shown."""
+    return _error_norm_of(_shown_error(ds))
+
+
+def _error_norm_of(z: np.ndarray):
     from matplotlib.colors import LogNorm
 
-    z = _shown_error(ds)
     shown = z[np.isfinite(z)]
     return LogNorm(vmin=shown.min(), vmax=shown.max()) if shown.size else None
 
@@ -145,7 +148,7 @@ def plot_sweep_2d(ds, *, ax=None, title=None, norm=None, colorbar=True):
     status = np.asarray(ds["status"].values)
     z = _shown_error(ds)
     mesh = ax.pcolormesh(_edges(x, xlog), _edges(y, ylog), np.ma.masked_invalid(z),
-                         cmap="viridis", norm=norm if norm is not None else error_norm(ds),
+                         cmap="viridis", norm=norm if norm is not None else _error_norm_of(z),
                          shading="flat")
     if colorbar:
         _error_colorbar(ax.figure, mesh, ds, ax)
@@ -302,9 +305,12 @@ def variable_scale(da):
     """The colour scale of a variable over all of ``da`` (small multiples share one):
     ``("categories", [(code, word), ...])`` for a coded one (the codes that occur), else
     ``("norm", norm)``, a log scale over more than two decades."""
+    return _scale_of(*_coded(da))
+
+
+def _scale_of(z: np.ndarray, cats):
     from matplotlib.colors import LogNorm, Normalize
 
-    z, cats = _coded(da)
     if cats is not None:
         return "categories", [(c, w) for c, w in cats if c >= 0 and np.any(z == c)] or cats[1:2]
     shown = z[np.isfinite(z)]
@@ -367,7 +373,7 @@ def plot_variable(ds, name: str, *, ax=None, title=None, scale=None, colorbar=Tr
         x, y = np.asarray(ds[xdim].values), np.asarray(ds[ydim].values)
         xlog, ylog = _is_log(x), _is_log(y)
         X, Y = _edges(x, xlog), _edges(y, ylog)
-        scale = scale if scale is not None else variable_scale(da)
+        scale = scale if scale is not None else _scale_of(z, cats)
         kind, value = scale
         if kind == "categories":
             cmap = ListedColormap([f"C{i}" for i in range(len(value))])
@@ -545,6 +551,16 @@ _PARALLEL_KEYS = ("R", "r_L", "V_m", "f_s")
 
 
 
+def _parallel_panels(fig, axes, ds, what: str) -> None:
+    """The parallel figures' finish: a grid and a letter on each panel, one legend below
+    them, the title of ``what`` with the sweep's :data:`_PARALLEL_KEYS`."""
+    for ax, tag in zip(axes, "abcdefgh", strict=False):
+        ax.grid(True, which="major", alpha=0.3)
+        ax.set_title(f"({tag})", loc="left")
+    style.legend_outside(fig)
+    fig.suptitle(sweep_title(ds, what, _PARALLEL_KEYS, width_in=fig.get_figwidth()))
+
+
 def plot_parallel(mismatch, lines, *, drop=None):
     """Two inverters in parallel: (a) sharing error and (b) circulating current against the
     second inverter's L (``mismatch``: axes ``L.1`` x ``coordination``); (c) the load
@@ -585,12 +601,7 @@ def plot_parallel(mismatch, lines, *, drop=None):
         ax.set_xlabel(style.label("L_line", "H") + "; 0: one node")
         ax.set_yscale("log")
     c.set_ylabel("fundamental error of\nthe load voltage (V)")
-    for ax, tag in zip(axes, "abcd", strict=True):
-        ax.grid(True, which="major", alpha=0.3)
-        ax.set_title(f"({tag})", loc="left")
-    style.legend_outside(fig)
-    fig.suptitle(sweep_title(mismatch, "Two inverters: filter mismatch (a, b), lines (c, d)",
-                             _PARALLEL_KEYS, width_in=fig.get_figwidth()))
+    _parallel_panels(fig, axes, mismatch, "Two inverters: filter mismatch (a, b), lines (c, d)")
     return fig, axes
 
 
@@ -656,10 +667,5 @@ def plot_parallel_droop(gains, lines, *, critical=None, lost_above=None):
     axes[2].set_yscale("log")
     axes[2].set_xlabel(style.label("L_line", "mH"))
     axes[2].set_ylabel("circulating current,\nfundamental RMS (A)")
-    for ax, tag in zip(axes, "abc", strict=True):
-        ax.grid(True, which="major", alpha=0.3)
-        ax.set_title(f"({tag})", loc="left")
-    style.legend_outside(fig)
-    fig.suptitle(sweep_title(gains, "Two inverters with droop: gain (a, b), lines (c)",
-                             _PARALLEL_KEYS, width_in=fig.get_figwidth()))
+    _parallel_panels(fig, axes, gains, "Two inverters with droop: gain (a, b), lines (c)")
     return fig, axes
