@@ -6,7 +6,9 @@
 Every case integrates the same grid of R x omega (Table I otherwise) over the same steps
 with one thing changed: the droop layer (the boxcar sum of v_C every step and, every
 f_s / f_droop samples, the SOGI, the power filters, the law and the reference update), the
-RL or RLC load (a third state), a law variant (delay, dwell, hysteresis), or a trace
+RL or RLC load (a third state), the rectifier (three modes, each its ZOH, picked by guards
+every sample) or the harmonic source (14 states, 52 nonzero terms), a law variant (delay,
+dwell, hysteresis, the feedforward law's measured output current), or a trace
 recorded at the default decimation (every 100th sample: ``hybrid-inverter simulate``'s
 10 kHz).  Runs alternate after a warm-up (so all see the same machine load); the ratio of
 each case's median to the plain run's is its cost.  Targets: at most 1.30 for the droop
@@ -55,6 +57,10 @@ CASES = {
     "dwell=2000": ({"dwell": 2000}, True, "dwell=5"),
     "hysteresis=50A": ({"hysteresis": 50.0}, True, "hysteresis=0.5A"),
     f"trace every {TRACE_EVERY}": ({}, True, "plain"),  # recorded inside the engine's loop
+    # the nonlinear loads (reported) and the feedforward law (a law variant: the target)
+    "rectifier": ({"load": "rectifier"}, False, "plain"),
+    "harmonic": ({"load": "harmonic"}, False, "plain"),
+    "feedforward": ({"controller": "feedforward"}, True, "plain"),
 }
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from hybrid_inverter.analysis import certify as cert
+from hybrid_inverter.model import plant
 from hybrid_inverter.sweeps.certify import certify_sweep
 from hybrid_inverter.sweeps.spec import parse_spec
 from hybrid_inverter.sweeps.sweep import open_sweep, run_sweep
@@ -160,7 +161,7 @@ def test_certificate_maps_over_load_types(tmp_path):
     ds = open_sweep(tmp_path / "s").load()
     assert ds["certified_stable"].values.all()
     assert list(ds["load"].values) == [0.0, 1.0, 2.0]
-    assert ds["load"].attrs["choices"] == ["R", "RL", "RLC"]
+    assert ds["load"].attrs["choices"] == list(plant.LOAD_NAMES)
     assert (ds["status"].values == 0).all()
 
 

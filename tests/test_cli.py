@@ -48,9 +48,9 @@ def test_json_output_and_csv_trace(tmp_path):
     assert data["R"] == 60.0 and data["R_hat"] == 60.0 and data["status"] == "ok"
     lines = (tmp_path / "out" / "tr.csv").read_text().splitlines()
     header = [ln for ln in lines if not ln.startswith("#")][0]
-    assert header == "t,k,v_C,i_L,v_C_ref,i_L_ref,u"
+    assert header == "t,k,v_C,i_L,v_C_ref,i_L_ref,u,i_out"
     assert "# R = 60.0" in lines and "# Conventions = \"CF-1.10\"" in lines
-    assert "# units: s,1,V,A,V,A,1" in lines
+    assert "# units: s,1,V,A,V,A,1,A" in lines
     rows = [ln for ln in lines if not ln.startswith("#")][1:]
     assert len(rows) == 20_000 // 10 + 1
     assert (tmp_path / "out" / "simulate.png").exists()

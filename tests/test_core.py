@@ -193,7 +193,10 @@ def values(**kw):
     return v
 
 
-@pytest.mark.parametrize("load", plant.LOADS, ids=plant.LOAD_NAMES)
+COVERED = [load for load in plant.LOADS if load.covered]  # the linear passive loads
+
+
+@pytest.mark.parametrize("load", COVERED, ids=[load.name for load in COVERED])
 def test_regulator_and_lyapunov_solve_their_equations(load):
     rng = np.random.default_rng(4)
     n = 200
@@ -265,7 +268,7 @@ def test_singular_regulator_equations_are_a_status():
 
 
 def test_the_hysteresis_band_is_in_amperes_for_every_load():
-    for load in plant.LOADS:
+    for load in COVERED:
         A, B = plant.circuit(load, values(r_L=0.1))
         sol = theory.solve(A, B, OMEGA, 3.0)
         g, _ = sol.gains(B)

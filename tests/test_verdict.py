@@ -179,3 +179,14 @@ def test_clipping_loss_and_the_prediction_past_the_bridge_limit():
     # a controller model that is not the plant: no prediction
     m = simulate(Params.create(t_end=0.01, R=60.0, R_hat=50.0)).metrics
     assert m["estimated_verdict"] == NOT_COMPUTED
+
+
+def test_a_large_offset_of_v_C_is_lost_even_where_its_fundamental_tracks():
+    # the paper's law on a light rectifier with a 50-ohm model drifted onto a 460 V DC
+    # offset with its fundamental 10 V off: that is not "bounded"
+    V_m = 177.0
+    assert classify(Status.OK, 473.0, 472.8, 10.2, V_m, dc_error=459.9) == Verdict.LOST
+    assert classify(Status.OK, 473.0, 472.8, 10.2, V_m, dc_error=-459.9) == Verdict.LOST
+    assert classify(Status.OK, 3.0, 3.0, 1.0, V_m, dc_error=1.0) == Verdict.BOUNDED
+    # DC and fundamental each under the bound, their sum (the fit's peak error) over it
+    assert classify(Status.OK, 95.0, 95.0, 50.0, V_m, dc_error=45.0) == Verdict.LOST

@@ -24,7 +24,7 @@ import numpy as np
 from ..core.metrics import first_weight
 from ..util.text import printable
 
-__all__ = ["Spectrum", "SpectrumError", "read_trace", "spectrum"]
+__all__ = ["Spectrum", "SpectrumError", "read_trace", "spectrum", "value"]
 
 
 class SpectrumError(ValueError):
@@ -52,6 +52,7 @@ class Spectrum:
     fft_amplitude: np.ndarray  # and peak amplitudes (V)
     sample_rate: float  # of the trace (Hz)
     notes: tuple[str, ...] = ()  # what the trace's rate cannot resolve
+    peak: float = float("nan")  # max |signal| over the window (a crest factor's)
 
     def table(self) -> list[dict]:
         """One row per harmonic (JSON-ready)."""
@@ -112,19 +113,33 @@ def _fundamental(ds) -> float:
     """The reference's final frequency (Hz): the droop's last omega_ref, else omega."""
     if "omega_ref" in ds:
         return float(np.asarray(ds["omega_ref"].values)[-1]) / (2 * np.pi)
-    if "omega" in ds.attrs:
-        return float(ds.attrs["omega"]) / (2 * np.pi)
-    raise SpectrumError("the trace has no reference frequency (attribute omega)")
+    omega = value(ds, "omega")
+    if omega is None:
+        raise SpectrumError("the trace has no reference frequency (attribute omega)")
+    return omega / (2 * np.pi)
 
 
-def spectrum(ds, *, periods: int = 4, harmonics: int = 40) -> Spectrum:
-    """The spectrum of v_C over the trace's last ``periods`` reference periods."""
+def value(ds, name: str) -> float | None:
+    """A run's parameter from its trace: an attribute (one run), or a 0-d variable (one
+    system picked from a batch's trace, ``trace.isel(system=i)``); None if absent."""
+    if name in ds.attrs:
+        return float(ds.attrs[name])
+    if name in ds and np.ndim(ds[name].values) == 0:
+        return float(ds[name].values)
+    return None
+
+
+def spectrum(ds, *, periods: int = 4, harmonics: int = 40, signal: str = "v_C") -> Spectrum:
+    """The spectrum of v_C (or another of the trace's ``signal``, the output current
+    ``i_out``) over the trace's last ``periods`` reference periods."""
     if not (isinstance(periods, int) and periods >= 1):
         raise SpectrumError(f"--periods {periods}: must be an integer >= 1")
     if not (isinstance(harmonics, int) and harmonics >= 1):
         raise SpectrumError(f"--harmonics {harmonics}: must be an integer >= 1")
+    if signal not in ds:
+        raise SpectrumError(f"the trace has no {printable(signal, 40)}")
     t = np.asarray(ds["t"].values, np.float64)
-    v = np.asarray(ds["v_C"].values, np.float64)
+    v = np.asarray(ds[signal].values, np.float64)
     f = _fundamental(ds)
     if t.size < 4 or not np.all(np.isfinite(v)):
         raise SpectrumError("the trace is too short or not finite")
@@ -151,7 +166,7 @@ def spectrum(ds, *, periods: int = 4, harmonics: int = 40) -> Spectrum:
         notes.append(f"the trace's rate {1 / dt:g} Hz resolves harmonics up to {H} "
                      f"(below its Nyquist frequency {nyquist:g} Hz), not the {harmonics} "
                      "asked")
-    f_s = float(ds.attrs["f_s"]) if "f_s" in ds.attrs else None
+    f_s = value(ds, "f_s")
     if f_s is not None and dt * f_s > 1.0 + 1e-6:
         notes.append(f"the trace keeps one sample in {dt * f_s:.4g} of the run at "
                      f"{f_s:g} Hz: what lies above {nyquist:g} Hz (the switching ripple) "
@@ -188,4 +203,4 @@ def spectrum(ds, *, periods: int = 4, harmonics: int = 40) -> Spectrum:
     return Spectrum(f=f, periods=periods, t0=float(tw[0]), t1=t1, harmonics=k,
                     amplitude=amp, phase=phase, dc=float(coef[0]), rms=rms, thd=thd,
                     thd_f=thd_f, freq=freq, fft_amplitude=fft_amp, sample_rate=1 / dt,
-                    notes=tuple(notes))
+                    notes=tuple(notes), peak=float(np.max(np.abs(vw))))

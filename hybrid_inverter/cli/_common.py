@@ -85,7 +85,7 @@ def add_progress_flags(parser: argparse.ArgumentParser, help_text: str) -> None:
 FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
 
 #: The commands that draw figures: each takes --width.
-FIGURE_COMMANDS = ("simulate", "plot", "fig4", "fig6", "reproduce", "spectrum")
+FIGURE_COMMANDS = ("simulate", "plot", "fig4", "fig6", "reproduce", "spectrum", "pq")
 
 
 def _width(text: str) -> float:

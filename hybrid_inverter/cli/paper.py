@@ -8,8 +8,9 @@ import time
 from pathlib import Path
 
 from ..model.params import Params
+from ..model.plant import load_named
 from ..plot import plot_droop, plot_fig4_load_step, plot_fig4c, save_figure
-from ..reports import beyond, paper, spice
+from ..reports import beyond, paper, replay, spice
 from ..reports import reproduce as paper_report
 from ..sim import io
 from ..sim.scenario import load_scenario
@@ -65,13 +66,20 @@ examples:
 
 
 VALIDATE_HELP = f"""\
-Run the same circuit in ngspice (bridge as a +/- V_DC/2 source, L, C, R, the sign law
-sampled by an f_s clock through an XSPICE flip-flop) and compare v_C and the tracking
-error with this simulator.  Needs ngspice (apt-get install ngspice).
+Run the same circuit in ngspice (bridge as a +/- V_DC/2 source, L, C, the load as drawn,
+the sign law sampled by an f_s clock through an XSPICE flip-flop) and compare v_C and the
+tracking error with this simulator.  Needs ngspice (apt-get install ngspice).
+
+The rectifier load (--load rectifier) is a diode bridge in the netlist (--diode ideal: a
+sharp junction, the tool's V_f = 0; --diode real: a 1N4007, compare with --set V_f=0.9).
+For it the run also replays its own switch sequence through the circuit with the diodes'
+mode changes located in continuous time (the error of deciding the mode at the samples,
+which ngspice's floors hide), at each rate of --rates.
 
 examples:
   {PROG} validate --spice
   {PROG} validate --spice --t-end 0.005 --set R=60 --json
+  {PROG} validate --spice --load rectifier --rates 1e6,2e5,1e5,5e4
 """
 
 
@@ -117,8 +125,28 @@ def register(sub) -> None:
                     help="override a parameter (repeatable; default the Fig. 3 start)")
     va.add_argument("--t-end", type=float, default=0.02, metavar="S",
                     help="horizon in seconds (default 0.02: ngspice takes about 10 s)")
+    va.add_argument("--load", default=None, metavar="NAME",
+                    help="the load type (as --set load=NAME): R, RL, RLC or rectifier")
+    va.add_argument("--diode", choices=sorted(spice.DIODES), default="ideal",
+                    help="the rectifier's diode model in ngspice (default ideal)")
+    va.add_argument("--rates", default=None, metavar="F_S,...",
+                    help="compare at each of these sampling rates (Hz), with the slope of "
+                         "the difference against f_s")
     va.add_argument("--json", action="store_true", help="print the comparison as JSON")
     va.set_defaults(func=_cmd_validate)
+
+
+def _rates(text: str | None, f_s: float) -> list[float]:
+    if text is None:
+        return [f_s]
+    try:
+        rates = [float(r) for r in text.split(",") if r.strip()]
+    except ValueError:
+        rates = []
+    if not rates or not all(0 < r <= spice.F_S_MAX for r in rates):
+        raise UsageError(f"--rates {printable(text, 60)}: must be sampling rates in Hz, "
+                         f"0 < f_s <= {spice.F_S_MAX:g}, separated by commas")
+    return rates
 
 
 def _cmd_fig4(args) -> int:
@@ -234,21 +262,50 @@ def _cmd_reproduce(args) -> int:
 def _cmd_validate(args) -> int:
 
     values = parse_sets(args.set)
+    if args.load is not None:
+        values["load"] = parse_sets([f"load={args.load}"])["load"]
     params = Params.create(values)
     if params.droop is not None:
         raise UsageError("validate --spice compares plain runs (no droop parameters)")
     if not 0 < args.t_end <= 1.0:
         raise UsageError(f"--t-end {args.t_end:g}: must be in (0, 1] s (ngspice needs about "
                          "0.5 ms of wall time per simulated microsecond step)")
+    rates = _rates(args.rates, float(params.run.f_s))
     try:
-        r = spice.validate(params, t_end=args.t_end)
-    except spice.SpiceError as exc:
+        runs = spice.validate_rates(params, rates, t_end=args.t_end, diode=args.diode)
+    except (spice.SpiceError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    load = runs["runs"][0]["load"]
+    modes = None
+    if not load_named(load).linear:  # the error of the sampled mode decisions, alone
+        modes = replay.mode_error(params, rates, t_end=args.t_end)
     if args.json:
-        print(jsonio.dumps(r, indent=2))
+        out = runs["runs"][0] if len(rates) == 1 and modes is None else {
+            **runs, **({"mode_error": modes} if modes else {})}
+        print(jsonio.dumps(out, indent=2))
         return 0
-    print(f"ngspice against hybrid_inverter, {r['n_steps']:,} samples ({r['t_end']:g} s):")
+    for r in runs["runs"]:
+        _print_validation(r)
+    if len(rates) > 1:
+        print("slope of log max |v_C difference| against log f_s: "
+              f"{runs['slope_max_abs_v_C_difference']:.2f}")
+    if modes is not None:
+        print(f"the mode changes decided at the samples ({load}, the run's own switch "
+              "sequence replayed with the diodes' changes located in continuous time):")
+        for r in modes["runs"]:
+            print(f"  f_s = {r['f_s']:g} Hz: max |v_C difference| "
+                  f"{r['max_abs_v_C_difference']:.3g} V, max |v_dc difference| "
+                  f"{r['max_abs_v_dc_difference']:.3g} V")
+        if "slope_v_C" in modes:
+            print(f"  slope against log f_s: {modes['slope_v_C']:.2f} (-1: 1 / f_s, -2: "
+                  "1 / f_s^2)")
+    return 0
+
+
+def _print_validation(r: dict) -> None:
+    print(f"ngspice against hybrid_inverter, load {r['load']}, f_s = {r['f_s']:g} Hz, "
+          f"{r['n_steps']:,} samples ({r['t_end']:g} s):")
     print(f"  v_C: max |difference| {r['max_abs_v_C_difference']:.4g} V, RMS "
           f"{r['rms_v_C_difference']:.4g} V")
     print(f"  tracking error over the last period: ours {r['tracking_error_ours']:.6g} V, "
@@ -259,4 +316,6 @@ def _cmd_validate(args) -> int:
     print(f"  time: ngspice {r['ngspice_s']:.2f} s ({r['ngspice_ns_per_step'] / 1e3:.0f} us per "
           f"sample); ours {r['ours_trace_s']:.3f} s with a trace of every sample, "
           f"{r['ours_metrics_s']:.4f} s for the metrics alone")
-    return 0
+    if "max_abs_v_dc_difference" in r:
+        print(f"  v_dc: max |difference| {r['max_abs_v_dc_difference']:.4g} V (diode model "
+              f"{r['diode']}, the tool's V_f = {r['V_f']:g} V)")

@@ -206,6 +206,8 @@ def _print_segments(segments: list[dict], fh) -> None:
         values = ", ".join(f"{k} = {seg[k]:g}" + (f" (model {seg[MODEL_NAME[k]]:g})"
                                                   if k in MODEL_NAME else "")
                            for k in shown if k in seg)
+        if len({s["load"] for s in segments}) > 1:  # the load type changes
+            values = f"load {seg['load']}" + (f", {values}" if values else "")
         pred = prediction_words(seg["theory_status"], seg["predicted_stable"])
         print(f"  {i}: {seg['t_start']:g} to {seg['t_end']:g} s, {seg['controller']}: "
               f"{values}; error {num(seg['tracking_error'], '.4g')} V "
@@ -252,9 +254,13 @@ def _print_summary(s: dict, fh) -> None:
     extra = []
     load = load_named(s["load"])
     if load.name != "R":  # the load type and the values its circuit reads
+        sized = s.get("sized", ())
         extra.append(f"load {load.name}" + "".join(
             f"{', ' if i else ': '}{v} = {s[v]:g} {PARAMETERS[v].unit}"
-            for i, v in enumerate(load.values)))
+            + (" (sized)" if v in sized else "") for i, v in enumerate(load.values)))
+        if not load.linear:
+            extra.append(f"the controller's model: {load.model_load.name} with R_hat = "
+                         f"{s['R_hat']:g} ohm")
     if s["r_L"]:
         extra.append(f"r_L = {s['r_L']:g} ohm")
     law = [f"{name} = {s[name]:g}" for name, info in PARAMETERS.items()

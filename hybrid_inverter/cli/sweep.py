@@ -295,7 +295,7 @@ def _print_verdicts(v: dict | None, spec) -> None:
     agrees = ("n/a" if a["estimate_agrees"] is None
               else f"{100 * a['estimate_agrees']:.1f} %")
     print(f"Sampled-data verdicts (converged: error < {spec.tracked_below:g} V_m; lost: "
-          f"fundamental off by > {spec.lost_above:g} V_m or error growing x"
+          f"DC + fundamental off by > {spec.lost_above:g} V_m or error growing x"
           f"{spec.growth:g}): {a['converged']} converged, {a['bounded']} bounded, "
           f"{a['lost']} lost" + (f", {a['not_computed']} not computed"
                                  if a["not_computed"] else "")
@@ -329,8 +329,9 @@ def _print_agreement(summary: dict, spec, out, elapsed: float) -> None:
     print(f"  predicted unstable  {conf['predicted_unstable_but_tracked']:>7}   "
           f"{conf['predicted_unstable_not_tracked']:>11}")
     print(f"  agreement {100 * conf['accuracy']:.1f} % of grid points"
-          + (f" ({conf['not_covered']} points no theorem covers, the decentralised law of "
-             "parallel inverters, left out)" if conf.get("not_covered") else ""))
+          + (f" ({conf['not_covered']} points no theorem covers, left out: the decentralised "
+             "law of parallel inverters, the feedforward law, nonlinear loads)"
+             if conf.get("not_covered") else ""))
     for name, b in summary["agreement"]["boundaries"].items():
         if b["n_with_both_boundaries"] == 0:
             print(f"  along {name}: no line crosses both boundaries "

@@ -249,7 +249,7 @@ def _dc(rows, ctx):
 def _verdict(rows, ctx):
 
     return classify(ctx["status"], ctx["tracking_error"], ctx["previous_error"],
-                    ctx["fundamental_error"], ctx["V_m"])
+                    ctx["fundamental_error"], ctx["V_m"], dc_error=ctx["dc_error"])
 
 
 def _estimated_verdict(rows, ctx):

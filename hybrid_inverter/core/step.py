@@ -70,6 +70,17 @@ class Layout:
     #: current, and the load's voltage a row of its own
     lines: bool = False
     layers: tuple = ()
+    #: the plant's modes (a piecewise-linear load, :attr:`hybrid_inverter.model.plant.Load.modes`):
+    #: mode m >= 1 has its own affine ZOH (rows ``Ad{r}_{c}@m``, ``Bd{r}@m``, ``Fd{r}@m``)
+    #: and guard ``G{m}_{c} . x > Gd{m}``; the first guard that holds at the sample picks
+    #: the mode, none of them mode 0 (rows ``Ad{r}_{c}``, ``Bd{r}``)
+    modes: int = 1
+    #: the A_d entries zero in every system (:attr:`hybrid_inverter.model.plant.Load.pattern`):
+    #: their terms are left out of the update (the rows stay, holding 0)
+    zeros: tuple[tuple[int, int], ...] = ()
+    #: the same for the modes after mode 0: ``(m, r, c)`` zero in mode m's A_d and its
+    #: guard's column c (``(m, -1, c)``) for every system
+    mode_zeros: tuple[tuple[int, int, int], ...] = ()
 
     def union(self, other: Layout) -> Layout:
         """A layout that can run both (scheduled runs: every segment shares one)."""
@@ -85,8 +96,26 @@ class Layout:
                        else mine.get(t, theirs.get(t)) for t in order)
         layers = tuple(sorted(layers, key=lambda layer: layer.rank))  # the registry's order
         n_load = max(self.n_load, other.n_load)
-        return Layout(self.n - self.n_load + n_load, self.metrics, self.inverters,
-                      self.lines, layers)
+        n = self.n - self.n_load + n_load
+        modes = max(self.modes, other.modes)
+        zeros, mode_zeros = (), ()
+        if self.zeros or other.zeros:  # zero in both (a smaller plant's padding is zero)
+            def zero(lay):
+                out = {(r, c) for r in range(n) for c in range(n)
+                       if r >= lay.n_load or c >= lay.n_load} if not lay.parallel else set()
+                return out | set(lay.zeros)
+            zeros = tuple(sorted(zero(self) & zero(other)))
+        if self.mode_zeros or other.mode_zeros:  # (a layout without mode m: all zero)
+            def mode_zero(lay):
+                out = set(lay.mode_zeros)
+                for m in range(1, modes):
+                    for r in range(-1, n):
+                        out |= {(m, r, c) for c in range(n)
+                                if m >= lay.modes or r >= lay.n or c >= lay.n}
+                return out
+            mode_zeros = tuple(sorted(mode_zero(self) & mode_zero(other)))
+        return Layout(n, self.metrics, self.inverters, self.lines, layers, modes, zeros,
+                      mode_zeros)
 
     def layer(self, kind):
         """The layout's layer of class ``kind`` (or a name), None if it has none."""
@@ -154,10 +183,16 @@ class Layout:
                 + tuple(f"Bd{r}" for r in range(n)) + law_mod.k_rows(n))
         for sfx in self.suffixes:
             rows += tuple(f"Bd{r}{sfx}" for r in range(n)) + law_mod.k_rows(n, sfx)
+        for m in range(1, self.modes):  # each further mode's affine ZOH and its guard
+            rows += (tuple(f"Ad{r}_{c}@{m}" for r in range(n) for c in range(n))
+                     + tuple(f"{a}{r}@{m}" for a in ("Bd", "Fd") for r in range(n))
+                     + tuple(f"G{m}_{c}" for c in range(n)) + (f"Gd{m}",))
         if self.output_current:  # each inverter's C, and v_C' (the continuous A's first)
             rows += tuple(f"C{q}" for q in range(self.inverters))
             if not self.lines:
                 rows += tuple(f"dv{r}" for r in range(n))
+                for m in range(1, self.modes):  # (each mode's, and its affine term)
+                    rows += tuple(f"dv{r}@{m}" for r in range(n)) + (f"dvf@{m}",)
         return rows + tuple(r for layer in self.layers for r in layer.k_rows(self))
 
     @cached_property
@@ -192,7 +227,10 @@ class Layout:
     @cached_property
     def key(self) -> str:
         """A short stable name of the layout (part of compiled kernels' names)."""
-        text = repr((self.n, self.metrics, self.inverters, self.lines, self.layers))
+        text = repr((self.n, self.metrics, self.inverters, self.lines, self.layers)
+                    + ((self.modes,) if self.modes > 1 else ())
+                    + ((self.zeros,) if self.zeros else ())
+                    + ((self.mode_zeros,) if self.mode_zeros else ()))
         return hashlib.sha256(text.encode()).hexdigest()[:10]
 
     @cached_property
@@ -397,19 +435,45 @@ def make_plant(layout: Layout, ops: Ops):
     """
     n, x, k, NQ = layout.n, layout.x, layout.k, layout.inverters
     lines = ["def plant(K, X, j, u, act):"]
+    lines += _mode_guards(layout, "K", "X")
+    zero, mode_zero = set(layout.zeros), set(layout.mode_zeros)
     for r in range(n):
-        terms = [f"K[{k[f'Ad{r}_{c}']}, j] * X[{x[f'x{c}']}, j]" for c in range(n)]
+        terms = [f"K[{k[f'Ad{r}_{c}']}, j] * X[{x[f'x{c}']}, j]" for c in range(n)
+                 if (r, c) not in zero]
         terms.append(f"K[{k[f'Bd{r}']}, j] * u")
         terms += [f"K[{k[f'Bd{r}.{q}']}, j] * X[{x[f'u.{q}']}, j]" for q in range(1, NQ)]
         lines.append(f"    y{r} = " + " + ".join(terms))
+        for m in range(1, layout.modes):  # mode m's affine update, where its guard picks it
+            terms = [f"K[{k[f'Ad{r}_{c}@{m}']}, j] * X[{x[f'x{c}']}, j]" for c in range(n)
+                     if (m, r, c) not in mode_zero]
+            terms += [f"K[{k[f'Bd{r}@{m}']}, j] * u", f"K[{k[f'Fd{r}@{m}']}, j]"]
+            lines.append(f"    y{r}_{m} = " + " + ".join(terms))
+        for m in range(layout.modes - 1, 0, -1):
+            lines.append(f"    y{r} = where(mode{m}, y{r}_{m}, y{r})")
     for r in range(n):
         lines.append(f"    X[{x[f'x{r}']}, j] = where(act, y{r}, X[{x[f'x{r}']}, j])")
     for q in range(1, NQ):
         U, UP = x[f"u.{q}"], x[f"u_prev.{q}"]
         lines.append(f"    X[{UP}, j] = where(act, X[{U}, j], X[{UP}, j])")
-    namespace = {"where": ops.where}
+    namespace = {"where": ops.where, "not_": ops.not_}
     exec(compile("\n".join(lines), f"<plant of layout {layout.key}>", "exec"), namespace)
     return ops.compile(namespace["plant"])
+
+
+def _mode_guards(layout: Layout, K: str, X: str) -> list[str]:
+    """Lines setting ``mode1``, ``mode2``, ...: whether the sampled state is in that mode
+    (its guard holds and no earlier one does), for a layout with modes."""
+    n, x, k = layout.n, layout.x, layout.k
+    out, before = [], ""
+    zero = set(layout.mode_zeros)
+    for m in range(1, layout.modes):
+        terms = [f"{K}[{k[f'G{m}_{c}']}, j] * {X}[{x[f'x{c}']}, j]" for c in range(n)
+                 if (m, -1, c) not in zero] or ["0.0"]
+        guard = f"({' + '.join(terms)} > {K}[{k[f'Gd{m}']}, j])"
+        out.append(f"    mode{m} = {guard}" if not before else
+                   f"    mode{m} = {guard} & not_({before})")
+        before = f"mode{m}" if not before else f"{before} | mode{m}"
+    return out
 
 
 def make_vdot(layout: Layout, ops: Ops):
@@ -419,6 +483,21 @@ def make_vdot(layout: Layout, ops: Ops):
     XS = tuple(x[f"x{r}"] for r in range(n))
     DV = tuple(k[f"dv{r}"] for r in range(n))
     VD = x[VDOT]
+    if layout.modes > 1:  # each mode's row and affine term, as the plant picks its mode
+        lines = ["def vdot(K, X, j):"] + _mode_guards(layout, "K", "X")
+        lines.append("    dv = " + " + ".join(f"K[{k[f'dv{r}']}, j] * X[{XS[r]}, j]"
+                                             for r in range(n)))
+        zero = set(layout.mode_zeros)
+        for m in range(1, layout.modes):  # (the first row of mode m's A: its A_d's zeros)
+            lines.append(f"    dv{m} = " + " + ".join(
+                [f"K[{k[f'dv{r}@{m}']}, j] * X[{XS[r]}, j]" for r in range(n)
+                 if (m, 0, r) not in zero] + [f"K[{k[f'dvf@{m}']}, j]"]))
+        for m in range(layout.modes - 1, 0, -1):
+            lines.append(f"    dv = where(mode{m}, dv{m}, dv)")
+        lines.append(f"    X[{VD}, j] = dv")
+        namespace = {"where": ops.where, "not_": ops.not_}
+        exec(compile("\n".join(lines), f"<vdot of layout {layout.key}>", "exec"), namespace)
+        return ops.compile(namespace["vdot"])
 
     def vdot(K, X, j):
         dv = K[DV[0], j] * X[XS[0], j]
@@ -525,13 +604,13 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     def advance(K, X, E, j, kk):
         act = kk < E[END, j]
         up = X[UP, j]
+        if VDOT_ON:  # this sample's v_C' (its output currents), before anything reads it
+            vdot(K, X, j)
         if MEASURE:  # this sample's measurement, before the laws measure
             measure(K, X, E, j, kk)
         u = decide(K, X, j, kk, act)
         if OTHERS:  # the other inverters' decisions (rows u.q), from the state before the step
             others(K, X, E, j, kk)
-        if VDOT_ON:
-            vdot(K, X, j)
         sample(K, X, E, j, kk)
         v = X[VLOAD, j]  # the load's voltage (v_C without lines)
         i = X[XS[1], j]

@@ -6,10 +6,12 @@ of three states, decided from its metrics (one definition, for ``simulate`` and 
 
 * **converged**: the tracking error (max |v_C - v_C_ref| over the last reference period)
   is below ``converged_below`` x V_m;
-* **lost**: the run is non-finite or the droop ran out of range; or v_C's fundamental over
-  the last period is off the reference's by more than ``lost_above`` x V_m (as a phasor:
-  amplitude and phase; the loop is locked into a large error); or the error is still
-  growing: the last period's max error exceeds ``growth`` x the previous period's;
+* **lost**: the run is non-finite or the droop ran out of range; or v_C's fit over the
+  last period (its DC and its fundamental) is off the reference's by more than
+  ``lost_above`` x V_m at its peak, |DC error| + |fundamental error| (the fundamental as a
+  phasor: amplitude and phase; the loop is locked into a large error, or v_C sits on a
+  large offset); or the error is still growing: the last period's max error exceeds
+  ``growth`` x the previous period's;
 * **bounded**: neither: the error stays in a band that does not grow (a sampling ripple;
   a run still converging slowly is bounded too until it gets below the threshold).
 
@@ -88,7 +90,9 @@ def prediction_words(theory_status: str, predicted_stable: bool) -> str:
     (its condition fails) or, where its assumptions fail, why there is no prediction
     (``theory_status`` a :class:`~hybrid_inverter.util.status.Status` label)."""
     if theory_status == Status.NOT_COVERED.label:
-        return "no theorem covers this law (decentralised): no prediction"
+        return "no theorem covers this law (decentralised, feedforward): no prediction"
+    if theory_status == Status.NONLINEAR.label:
+        return "no theorem covers a nonlinear load: no prediction"
     if theory_status in (Status.NOT_HURWITZ.label, Status.REGULATOR_SINGULAR.label):
         return f"no prediction: Theorem 1 does not apply ({theory_status})"
     return "predicted stable" if predicted_stable else "NOT predicted stable"
@@ -106,9 +110,10 @@ def tracked(status, tracking_error, V_m, below: float = CONVERGED_BELOW) -> np.n
 
 def classify(status, tracking_error, previous_error, fundamental_error, V_m, *,
              converged_below: float = CONVERGED_BELOW, lost_above: float = LOST_ABOVE,
-             growth: float = GROWTH) -> np.ndarray:
-    """The verdict (int8) of each run from its metrics (see the module's docstring).
-    Raises ThresholdError for a threshold out of range."""
+             growth: float = GROWTH, dc_error=0.0) -> np.ndarray:
+    """The verdict (int8) of each run from its metrics (see the module's docstring;
+    ``dc_error`` the DC of v_C - v_C_ref over the last period, with the fundamental error
+    the fit's offset).  Raises ThresholdError for a threshold out of range."""
     converged_below = check_threshold("converged_below", converged_below)
     lost_above = check_threshold("lost_above", lost_above)
     growth = check_threshold("growth", growth)
@@ -120,7 +125,8 @@ def classify(status, tracking_error, previous_error, fundamental_error, V_m, *,
         ok = status == Status.OK
         converged = ok & (te < converged_below * V_m)
         growing = np.isfinite(prev) & (te > growth * prev)
-        lost = ~ok | ~np.isfinite(te) | (fe > lost_above * V_m) | growing
+        offset = fe + np.abs(np.asarray(dc_error, np.float64))  # the fit's peak error
+        lost = ~ok | ~np.isfinite(te) | (offset > lost_above * V_m) | growing
     out = np.where(converged, Verdict.CONVERGED, np.where(lost, Verdict.LOST, Verdict.BOUNDED))
     unrun = np.isin(status, (Status.NOT_HURWITZ, Status.REGULATOR_SINGULAR))
     return np.where(unrun, NOT_COMPUTED, out).astype(np.int8)

@@ -1,6 +1,7 @@
 """The registry of layers: every feature on top of the switching law, listed once.
 
-The order is the step's: the measurement noise before the laws measure; the delay's sigma,
+The order is the step's: the measurement noise before the laws measure, the feedforward
+law's measured output current (a term of its sigma); the delay's sigma,
 then hysteresis and the dwell on each law's decision (DESIGN.md 5.2's order); then the
 estimator's sums, the droop's boxcars and the parallel inverters' metrics after the
 decisions.  :func:`hybrid_inverter.sim.program.layout_of` asks each kind for the layer a batch
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 from .droop import Droop
 from .estimator import Estimator
+from .feedforward import Feedforward
 from .noise import Noise
 from .parallel import Parallel
 from .variants import Delay, Dwell, Hysteresis
@@ -33,6 +35,6 @@ def register(kind: type, before: type | None = None) -> type:
     return kind
 
 
-for _kind in (Noise, Delay, Hysteresis, Dwell, Estimator, Droop, Parallel):
+for _kind in (Noise, Feedforward, Delay, Hysteresis, Dwell, Estimator, Droop, Parallel):
     register(_kind)
 del _kind

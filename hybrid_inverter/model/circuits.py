@@ -568,6 +568,11 @@ def circuit_values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
     for name in plant_mod.VALUES:
         src = getattr(ctl, MODEL_NAME[name]) if hat and name in MODEL_NAME else getattr(pl, name)
         out[name] = np.asarray(src)[idx]
+    V_m, omega = np.asarray(p.reference.V_m)[idx], np.asarray(p.reference.omega)[idx]
+    out["omega"] = omega  # (a load with sources at harmonics of the reference reads it)
+    for load in plant_mod.LOADS:  # values left to a load's sizing rule (given as 0)
+        if load.sizing is not None:
+            out = load.sizing(out, V_m, omega)
     return out
 
 
@@ -589,7 +594,9 @@ def plant_margin(p: Params, V_m, omega) -> tuple[np.ndarray, np.ndarray]:
     there = np.isfinite(V_m) & np.isfinite(omega)
     for load, idx in plant_mod.groups(p.plant.load):
         idx = idx[there[idx]]
-        if idx.size:
+        if not load.covered:  # no theorem for a nonlinear load
+            margin[idx], status[idx] = np.nan, Status.NONLINEAR
+        elif idx.size:
             A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
             sol = theory.solve(A, B, omega[idx])
             margin[idx] = sol.margin(V_m[idx])

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..util.text import printable
 from ..util.toml import number
-from .plant import C_O_DEFAULT, L_O_DEFAULT, LOAD_NAMES
+from .plant import C_O_DEFAULT, HARMONICS, L_O_DEFAULT, LOAD_NAMES
 
 __all__ = [
     "ParameterError",
@@ -121,6 +121,10 @@ class ParamInfo:
 
 
 _TWO_PI = 2.0 * math.pi
+#: The harmonic load's default (I_h in A, phi_h in degrees): the default rectifier's
+#: output current (S = 450 VA at 177 V, 60 Hz) analysed over three periods after 0.5 s.
+_HARMONIC_DEFAULTS = {3: (3.4, -162.0), 5: (2.5, 30.0), 7: (1.4, -135.0), 9: (0.5, 69.0),
+                      11: (0.2, 13.0), 13: (0.36, -123.0)}
 _SQRT2 = math.sqrt(2.0)
 
 #: Every parameter the simulator knows, by the paper's symbol.  ``f`` is an alias
@@ -128,7 +132,9 @@ _SQRT2 = math.sqrt(2.0)
 PARAMETERS: dict[str, ParamInfo] = {
     p.name: p
     for p in [
-        ParamInfo("load", "plant", 0.0, "", "load type: R, RL (series) or RLC (parallel)", None,
+        ParamInfo("load", "plant", 0.0, "", "load type: R, RL (series), RLC (parallel), "
+                  "rectifier (a diode bridge, nonlinear) or harmonic (R and a harmonic "
+                  "current source)", None,
                   choices=LOAD_NAMES),
         ParamInfo("R", "plant", 50.0, "ohm", "load resistance", 0.0),
         ParamInfo("L", "plant", 450e-6, "H", "filter inductance", 0.0),
@@ -141,6 +147,26 @@ PARAMETERS: dict[str, ParamInfo] = {
                   "retuned when L_o changes)", 0.0),
         ParamInfo("r_L", "plant", 0.0, "ohm", "resistance of the filter inductor", 0.0,
                   strict=False),
+        # the rectifier load (IEC 62040-3's reference nonlinear load; hybrid_inverter.model.plant)
+        ParamInfo("S", "plant", 450.0, "VA", "rectifier: apparent power the load is sized for "
+                  "(R_s, R_1, C_dc by IEC 62040-3 at U = V_m / sqrt 2; default 450 VA: the real "
+                  "power 0.7 S of R = 50 ohm at 177 V)", 0.0),
+        ParamInfo("R_s", "plant", 0.0, "ohm", "rectifier: series resistance before the bridge "
+                  "(0: sized from S, 0.04 U^2 / S)", 0.0, strict=False),
+        ParamInfo("R_1", "plant", 0.0, "ohm", "rectifier: DC load resistance (0: sized from S, "
+                  "U_c^2 / (0.66 S), U_c = 1.22 U)", 0.0, strict=False),
+        ParamInfo("C_dc", "plant", 0.0, "F", "rectifier: DC capacitor (0: sized from S, "
+                  "7.5 / (f R_1), about 5 % ripple)", 0.0, strict=False),
+        ParamInfo("V_f", "plant", 0.0, "V", "rectifier: forward drop of each diode (two "
+                  "conduct; 0: ideal diodes)", 0.0, strict=False),
+        # the harmonic load's current source (defaults: about the default rectifier's
+        # current, its harmonics as simulated at 1 MHz, rounded)
+        *(ParamInfo(f"I{h}", "plant", _HARMONIC_DEFAULTS[h][0], "A", f"harmonic: amplitude "
+                    f"of the current source's order {h} (peak)", 0.0, strict=False)
+          for h in HARMONICS),
+        *(ParamInfo(f"phi{h}", "plant", _HARMONIC_DEFAULTS[h][1], "deg", f"harmonic: phase "
+                    f"of order {h}, i_{h} = I{h} sin({h} omega t + phi{h})", None)
+          for h in HARMONICS),
         ParamInfo("V_m", "reference", 177.0, "V", "reference amplitude", 0.0, strict=False),
         ParamInfo("omega", "reference", _TWO_PI * 60.0, "rad/s", "reference angular frequency",
                   0.0),
@@ -153,6 +179,13 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("r_L_hat", "controller", None, "ohm", "controller's model of r_L", 0.0,
                   strict=False),
         ParamInfo("alpha", "controller", 1.0, "", "Lyapunov weight (Q = -alpha I)", 0.0),
+        # the law's current reference (hybrid_inverter.layers.feedforward)
+        ParamInfo("controller", "controller", 0.0, "", "the law's current reference: model "
+                  "(the paper: Pi z of the controller's model) or feedforward (omega C z_2 "
+                  "plus the measured output current: no load model, DESIGN 5.6)", None,
+                  choices=("model", "feedforward")),
+        ParamInfo("tau", "controller", 1e-3, "s", "feedforward: time constant of the voltage "
+                  "error on the law's surface (lambda = C / tau)", 0.0),
         # the online load estimator (hybrid_inverter.layers.estimator)
         ParamInfo("estimator", "controller", 0.0, "", "the online load estimator (on: the "
                   "controller's model follows the load it estimates from v_C and i_L)", None,
@@ -167,6 +200,8 @@ PARAMETERS: dict[str, ParamInfo] = {
         ParamInfo("i_L0", "run", 0.0, "A", "initial inductor current", None),
         ParamInfo("i_o0", "run", 0.0, "A", "initial current of the load's inductor L_o "
                   "(RL, RLC)", None),
+        ParamInfo("v_dc0", "run", 0.0, "V", "initial rectified voltage on C_dc (rectifier)",
+                  0.0, strict=False),
         ParamInfo("start", "run", 0.0, "", "initial state: given (v_C0, i_L0, i_o0) or "
                   "reference (x(0) = Pi z(0), the steady state of the ideal law on the "
                   "controller's model: on the reference from the first sample)", None,
@@ -773,10 +808,12 @@ class Params:
         hats = {h: given.get(h, getattr(plant, p)) for h, p in HAT_OF.items()}
         controller = ControllerModel.create(**hats, alpha=pick("alpha"),
                                             estimator=pick("estimator"),
-                                            est_periods=pick("est_periods"))
+                                            est_periods=pick("est_periods"),
+                                            controller=pick("controller"), tau=pick("tau"))
         law = Law.create(**{n: pick(n) for n, p in PARAMETERS.items() if p.record == "law"})
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
-                                 i_L0=pick("i_L0"), i_o0=pick("i_o0"), start=pick("start"))
+                                 i_L0=pick("i_L0"), i_o0=pick("i_o0"), v_dc0=pick("v_dc0"),
+                                 start=pick("start"))
         _check_samples_per_period(run, reference)
         long = np.asarray(law.delay) >= run.n_steps
         _raise_at(long, lambda i: (

@@ -12,6 +12,18 @@ line of the parameter table in :mod:`hybrid_inverter.model.params`).
     R    C v' = i_L - v/R                       L i_L' = (V_DC/2) u - v - r_L i_L
     RL   C v' = i_L - i_o,   L_o i_o' = v - R i_o          (R and L_o in series)
     RLC  (C + C_o) v' = i_L - v/R - i_Lo,  L_o i_Lo' = v    (R, L_o, C_o in parallel)
+    rectifier  C v' = i_L - i_o,  C_dc v_dc' = |i_o| - v_dc / R_1,
+               i_o = sgn(v) max(|v| - v_dc - 2 V_f, 0) / R_s   (a diode bridge, IEC 62040-3)
+    harmonic   C v' = i_L - v/R - sum_h i_h,  i_h = I_h sin(h omega t + phi_h), h = 3, 5, ..., 13
+               (a current source of harmonics beside R; each i_h and its quadrature a state
+               pair turning at h omega, so the ZOH stays exact)
+
+A load may be piecewise linear (:attr:`Load.modes`): besides its linear circuit (mode 0)
+it has modes m >= 1, each an affine circuit x' = A_m x + B_m u + F_m that holds where its
+guard c_m . x > d_m holds (the first that does); the mode is decided from the sampled state,
+like the switch, and each mode has its exact ZOH.  The rectifier's modes are the bridge
+conducting one way or the other; mode 0 is the bridge blocking.  A load that is not linear
+has no theorem of its own: its controller runs on a linear model (:attr:`Load.model`).
 
 ``"RLC"`` is the islanding-test load of IEEE 1547; with the defaults L_o = 20 mH and
 C_o = 1 / ((2 pi 60)^2 L_o) it resonates at 60 Hz (at the reference it looks like R).
@@ -29,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Load", "LOADS", "LOAD_NAMES", "L_O_DEFAULT", "C_O_DEFAULT", "circuit", "groups",
-           "register", "load_named", "fit_conductance"]
+__all__ = ["Load", "LOADS", "LOAD_NAMES", "L_O_DEFAULT", "C_O_DEFAULT", "circuit", "pieces",
+           "groups", "register", "load_named", "fit_conductance", "VALUES", "HARMONICS"]
 
 #: Default load inductance (H) and capacitance (F): tuned to resonate at 60 Hz.
 L_O_DEFAULT = 20e-3
@@ -76,10 +88,54 @@ class Load:
     #: with r_L = 0 the bridge, L and the load's inductor make a loop without resistance (a
     #: DC current circulates, A is not Hurwitz: no controller, refused before any work)
     dc_loop: bool = False
+    #: the names of its modes after mode 0 (a piecewise-linear load); :attr:`pieces` gives
+    #: their circuits
+    modes: tuple[str, ...] = ()
+    #: ``pieces(v)`` -> one ``(A, B, F, c, d)`` per mode of :attr:`modes`: the affine
+    #: circuit x' = A x + B u + F of the mode (shapes ``S + (n, n)``, ``S + (n,)``,
+    #: ``S + (n,)``) and its guard c . x > d (``S + (n,)``, ``S``)
+    pieces: Callable[[dict[str, np.ndarray]], list] | None = None
+    #: the load type the controller models it with (None: itself); a load that is not
+    #: linear needs one (the law's P, Pi and Gamma come from a linear circuit)
+    model: str | None = None
+    #: each state's unit and meaning, in the order of :attr:`states` (traces)
+    units: tuple[tuple[str, str], ...] = ()
+    #: ``sizing(v, V_m, omega)`` -> its values where the parameters leave them to a rule (a
+    #: value given as 0: the rectifier's R_s, R_1, C_dc from S), the others as given
+    sizing: Callable[..., dict[str, np.ndarray]] | None = None
+    #: ``pattern()`` -> the (n, n) bool mask of the A_d entries that can be nonzero (None:
+    #: every one): the step leaves out the others' terms (the build checks they are 0)
+    pattern: Callable[[], np.ndarray] | None = None
+    #: ``start(p, idx, t)`` -> its states' values at time t, ``(len(idx), n - 2)``, for
+    #: systems ``idx`` of flat parameters ``p``: a load whose states are sources set from
+    #: parameters (at t = 0, and where a scheduled run switches to it); None: from
+    #: :attr:`initial`
+    start: Callable[..., np.ndarray] | None = None
 
     @property
     def n(self) -> int:
         return 2 + len(self.states)
+
+    @property
+    def n_modes(self) -> int:
+        """Its circuit's modes: 1 for a linear load."""
+        return 1 + len(self.modes)
+
+    @property
+    def linear(self) -> bool:
+        """Whether it is a linear circuit (no modes)."""
+        return not self.modes
+
+    @property
+    def covered(self) -> bool:
+        """Whether Theorem 1 covers it: a linear passive circuit its own controller models
+        (not a piecewise-linear load, nor one with sources, which run on a model)."""
+        return self.model is None
+
+    @property
+    def model_load(self) -> Load:
+        """The load type of the controller's model (itself where it is linear)."""
+        return self if self.model is None else load_named(self.model)
 
     @property
     def code(self) -> int:
@@ -138,14 +194,108 @@ def _fit_rlc(Y, omega, model):  # C_o with the model's L_o
             "C_o": np.where((C_o > 0) & np.isfinite(C_o), C_o, np.nan)}
 
 
+def _rectifier(v):  # blocking: the bridge carries no current, C_dc discharges into R_1
+    A, B = _empty(v, 3)
+    A[..., 0, 1] = 1.0 / v["C"]
+    A[..., 2, 2] = -1.0 / (v["R_1"] * v["C_dc"])
+    return A, B
+
+
+def size_rectifier(v, V_m, omega):
+    """IEC 62040-3's reference nonlinear load for apparent power S at U = V_m / sqrt 2 (the
+    rules as widely quoted from its Annex E): R_s dissipates 4 % of S (R_s = 0.04 U^2 / S),
+    R_1 66 % at the rectified voltage U_c = 1.22 U (R_1 = U_c^2 / (0.66 S)), and
+    C_dc = 7.5 / (f R_1) keeps the ripple near 5 %.  A value given (> 0) is kept."""
+    U2 = np.asarray(V_m, np.float64) ** 2 / 2.0
+    S = np.asarray(v["S"], np.float64)
+    f = np.asarray(omega, np.float64) / (2.0 * math.pi)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        R_s = np.where(v["R_s"] > 0, v["R_s"], 0.04 * U2 / S)
+        R_1 = np.where(v["R_1"] > 0, v["R_1"], 1.22**2 * U2 / (0.66 * S))
+        C_dc = np.where(v["C_dc"] > 0, v["C_dc"], 7.5 / (f * R_1))
+    return {**v, "R_s": R_s, "R_1": R_1, "C_dc": C_dc}
+
+
+def _rectifier_pieces(v):
+    """The bridge conducting: s = +1 (v_C > v_dc + 2 V_f, i_o = (v_C - v_dc - 2 V_f) / R_s)
+    and s = -1 (v_C < -(v_dc + 2 V_f), i_o = (v_C + v_dc + 2 V_f) / R_s)."""
+    out = []
+    R_s, C, C_dc, drop = v["R_s"], v["C"], v["C_dc"], 2.0 * v["V_f"]
+    for s in (1.0, -1.0):
+        A, B = _rectifier(v)
+        F = np.zeros(B.shape)
+        # i_o = (v_C - s v_dc - s drop) / R_s;  C v_C' = i_L - i_o;  C_dc v_dc' = s i_o - ...
+        A[..., 0, 0] = -1.0 / (R_s * C)
+        A[..., 0, 2] = s / (R_s * C)
+        F[..., 0] = s * drop / (R_s * C)
+        A[..., 2, 0] = s / (R_s * C_dc)
+        A[..., 2, 2] = -1.0 / (R_s * C_dc) - 1.0 / (v["R_1"] * C_dc)
+        F[..., 2] = -drop / (R_s * C_dc)
+        c = np.zeros(B.shape)
+        c[..., 0], c[..., 2] = s, -1.0
+        out.append((A, B, F, c, drop))
+    return out
+
+
+#: The harmonic orders of the ``harmonic`` load's current source.
+HARMONICS = (3, 5, 7, 9, 11, 13)
+
+
+def _harmonic(v):
+    A, B = _r({**v})
+    n = 2 + 2 * len(HARMONICS)
+    A2, B2 = _empty(v, n)
+    A2[..., :2, :2] = A
+    for i, h in enumerate(HARMONICS):  # i_h and its quadrature: a rotation at h omega
+        s, c = 2 + 2 * i, 3 + 2 * i
+        A2[..., 0, s] = -1.0 / v["C"]  # i_h leaves the capacitor
+        A2[..., s, c] = h * v["omega"]
+        A2[..., c, s] = -h * v["omega"]
+    return A2, B2
+
+
+def _harmonic_pattern():
+    n = 2 + 2 * len(HARMONICS)
+    mask = np.zeros((n, n), bool)
+    mask[:2] = True  # v_C and i_L see every state
+    for i in range(len(HARMONICS)):  # a source pair sees only itself
+        mask[2 + 2 * i:4 + 2 * i, 2 + 2 * i:4 + 2 * i] = True
+    return mask
+
+
+def _harmonic_start(p, idx, t):
+    omega = np.asarray(p.reference.omega, np.float64)[idx]
+    out = []
+    for h in HARMONICS:
+        I = np.asarray(getattr(p.plant, f"I{h}"), np.float64)[idx]
+        phase = h * omega * t + np.radians(np.asarray(getattr(p.plant, f"phi{h}"))[idx])
+        out += [I * np.sin(phase), I * np.cos(phase)]
+    return np.stack(out, axis=-1)
+
+
 #: The load types, in the order of their index (the value of the parameter ``load``).
 LOADS: list[Load] = [
     Load("R", (), "a resistor R across C (the paper)", _r, lines="series"),
     Load("RL", ("i_o",), "R in series with L_o across C; i_o is the load current", _rl,
-         values=("L_o",), initial=("i_o0",), fit=_fit_rl, lines="series"),
+         values=("L_o",), initial=("i_o0",), fit=_fit_rl, lines="series",
+         units=(("A", "load current (through R and L_o)"),)),
     Load("RLC", ("i_Lo",), "R, L_o and C_o in parallel across C (IEEE 1547 islanding test); "
          "i_Lo is the current of L_o", _rlc, values=("L_o", "C_o"), initial=("i_o0",),
-         fit=_fit_rlc, lines="node", dc_loop=True),
+         fit=_fit_rlc, lines="node", dc_loop=True, units=(("A", "current of the load's "
+                                                           "inductor L_o"),)),
+    Load("rectifier", ("v_dc",), "the IEC 62040-3 reference nonlinear load: a diode bridge "
+         "through R_s into C_dc parallel R_1 (sized from S, or given); the controller models "
+         "it as R_hat", _rectifier, values=("S", "R_s", "R_1", "C_dc", "V_f"),
+         initial=("v_dc0",), modes=("conducting +", "conducting -"),
+         pieces=_rectifier_pieces, model="R", units=(("V", "rectified voltage on C_dc"),),
+         sizing=size_rectifier),
+    Load("harmonic", tuple(f"{q}{h}" for h in HARMONICS for q in ("i_h", "q_h")),
+         "R beside a current source of the harmonics h = 3, 5, ..., 13 (I_h, phi_h); the "
+         "controller models it as R_hat", _harmonic, model="R", pattern=_harmonic_pattern,
+         start=_harmonic_start,
+         units=tuple(u for h in HARMONICS for u in (
+             ("A", f"harmonic current source, order {h}"),
+             ("A", f"its quadrature (order {h}, a quarter period ahead)")))),
 ]
 
 
@@ -169,10 +319,13 @@ def register(load: Load) -> Load:
     """Add a load type (its index is the next one); ValueError if its name is taken."""
     if load.name in LOAD_NAMES:
         raise ValueError(f"load type {load.name!r} exists already")
-    unknown = set(load.values) - {"L_o", "C_o"}
+    unknown = set(load.values) - set(VALUES[5:])
     if unknown or load.lines not in (None, "series", "node"):
-        raise ValueError(f"load type {load.name!r}: values are among L_o, C_o and lines is "
-                         "'series', 'node' or None")
+        raise ValueError(f"load type {load.name!r}: values are among {', '.join(VALUES[5:])} "
+                         "and lines is 'series', 'node' or None")
+    if bool(load.modes) != (load.pieces is not None) or (load.modes and load.model is None):
+        raise ValueError(f"load type {load.name!r}: a piecewise-linear load has its modes, "
+                         "their pieces and a linear model")
     LOADS.append(load)
     return load
 
@@ -185,14 +338,27 @@ def load_named(name: str) -> Load:
     raise KeyError(f"unknown load type {name!r}: known are {', '.join(LOAD_NAMES)}")
 
 
-#: The circuit values a load's equations read, plant names (the model's add ``_hat``).
-VALUES = ("R", "L", "C", "V_DC", "L_o", "C_o", "r_L")
+#: The circuit values a load's equations read, plant names (the model's add ``_hat``):
+#: the filter's, then the loads' own (a load reads R and those of its :attr:`Load.values`).
+VALUES = ("R", "L", "C", "V_DC", "r_L", "L_o", "C_o", "S", "R_s", "R_1", "C_dc", "V_f")
+
+
+def _broadcast(values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    names = [k for k in VALUES + ("omega",) if k in values]
+    arrays = np.broadcast_arrays(*(np.asarray(values[k], np.float64) for k in names))
+    return dict(zip(names, arrays, strict=True))
 
 
 def circuit(load: Load, values: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, B)`` of ``load`` for circuit values broadcast together (see :class:`Load`)."""
-    arrays = np.broadcast_arrays(*(np.asarray(values[k], np.float64) for k in VALUES))
-    return load.equations(dict(zip(VALUES, arrays, strict=True)))
+    """``(A, B)`` of ``load`` (its mode 0) for circuit values broadcast together (see
+    :class:`Load`; values it does not read may be left out)."""
+    return load.equations(_broadcast(values))
+
+
+def pieces(load: Load, values: dict[str, np.ndarray]) -> list:
+    """The modes after mode 0 of a piecewise-linear ``load``: ``(A, B, F, c, d)`` each
+    (see :attr:`Load.pieces`); ``[]`` for a linear load."""
+    return [] if load.pieces is None else load.pieces(_broadcast(values))
 
 
 def groups(codes) -> list[tuple[Load, np.ndarray]]:

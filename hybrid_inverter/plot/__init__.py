@@ -10,6 +10,7 @@ from . import style
 from .common import run_title, save_figure, sweep_title
 from .maps import (
     plot_fig4c,
+    plot_grouped,
     plot_parallel,
     plot_parallel_droop,
     plot_pareto,
@@ -19,7 +20,7 @@ from .maps import (
     plot_sweeps_1d,
     plot_variable,
 )
-from .spectrum import plot_spectrum
+from .spectrum import plot_pq, plot_spectrum
 from .traces import (
     plot_convergence,
     plot_droop,
@@ -34,4 +35,5 @@ figure_style = style.figure_style
 __all__ = ["style", "figure_style", "run_title", "save_figure", "sweep_title", "plot_convergence",
            "plot_droop", "plot_fig4_load_step", "plot_parallel_step", "plot_schedule",
            "plot_fig4c", "plot_parallel", "plot_parallel_droop", "plot_pareto", "plot_sweep",
-           "plot_sweep_1d", "plot_sweep_2d", "plot_sweeps_1d", "plot_variable", "plot_spectrum"]
+           "plot_sweep_1d", "plot_sweep_2d", "plot_sweeps_1d", "plot_variable", "plot_spectrum",
+           "plot_grouped", "plot_pq"]

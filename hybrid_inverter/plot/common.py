@@ -95,10 +95,13 @@ def load_parts(values, skip=()) -> list[str]:
     if "load" not in skip:
         word = load if isinstance(load, str) else LOAD_NAMES[int(load)]
         parts.append(style.quantity("load", word))
+        sized = load_named(word).sizing is not None
         for name in load_named(word).values:
+            value = values.get(name, PARAMETERS[name].default)
+            if sized and value == 0 and PARAMETERS[name].minimum == 0:
+                continue  # left to the load's sizing rule (the rectifier's R_s from S)
             if name not in skip:
-                parts.append(style.quantity(name, _plain(values.get(
-                    name, PARAMETERS[name].default))))
+                parts.append(style.quantity(name, _plain(value)))
     n = values.get("n_inverters", 1)
     if "n_inverters" not in skip and n is not None and float(n) > 1:
         parts.append(f"{int(float(n))} inverters")
@@ -204,7 +207,8 @@ def sweep_title(ds, what: str | None = None, names=None, *, width_in=None) -> st
 def _is_log(values) -> bool:
     """Whether an axis is drawn on a log scale: positive grid values in a geometric
     progression, or not evenly spaced over two decades or more (1, 3, 10, 30, 100; each
-    value then gets its cell, bounded half-way in log between its neighbours)."""
+    value then gets its cell, bounded half-way in log between its neighbours), or over a
+    decade and nearer geometric than arithmetic (2e4, 5e4, 1e5, 2e5, 5e5, 1e6)."""
     v = np.asarray(values, dtype=float)
     if v.size < 3 or np.any(v <= 0):
         return False
@@ -212,7 +216,11 @@ def _is_log(values) -> bool:
     d = np.diff(v)
     if np.allclose(d, d[0], rtol=1e-6):
         return False
-    return bool(np.allclose(r, r[0], rtol=1e-6) or v.max() / v.min() >= 100.0)
+    # over a decade or more and nearer a geometric progression than an arithmetic one
+    # (5e4, 2e5, 1e6): the cells would be slivers on a linear axis
+    spread = np.std(np.log(r)) / np.mean(np.log(r)) < np.std(d) / np.mean(d)
+    return bool(np.allclose(r, r[0], rtol=1e-6) or v.max() / v.min() >= 100.0
+                or (v.max() / v.min() >= 10.0 and spread))
 
 
 

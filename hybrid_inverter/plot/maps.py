@@ -229,7 +229,8 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9, var: str = "tracking
         ``(figure, axes)``.
     """
     dims = list(ds[var].dims)
-    if title is None:
+    auto = title is None
+    if auto:
         title = sweep_title(ds, width_in=style.width() or style.WIDTHS["double"])
     if var != "tracking_error" and len(dims) in (1, 2):
         fig, ax, _ = plot_variable(ds, var, title=title)
@@ -249,6 +250,8 @@ def plot_sweep(ds, *, boundaries=None, max_panels: int = 9, var: str = "tracking
         picks = np.unique(np.linspace(0, values.size - 1, min(max_panels, values.size))
                           .round().astype(int))
         fig, axes = _panels(picks.size, 3, (2.4, 2.3), extra=0.9)
+        if auto:  # wrapped to the figure's own width (fewer panels: a narrower one)
+            title = sweep_title(ds, width_in=fig.get_figwidth())
         units = ds[lead].attrs.get("units", "")
         shown = ds.isel({lead: picks})  # one colour scale over the panels drawn
         scale = error_norm(shown) if var == "tracking_error" else variable_scale(shown[var])
@@ -669,3 +672,37 @@ def plot_parallel_droop(gains, lines, *, critical=None, lost_above=None):
     axes[2].set_ylabel("circulating current,\nfundamental RMS (A)")
     _parallel_panels(fig, axes, gains, "Two inverters with droop: gain (a, b), lines (c)")
     return fig, axes
+
+
+def plot_grouped(ds, x: str, vars_=("tracking_error", "thd"), *, title=None):
+    """Grouped bars: each variable of ``vars_`` (a panel each, log scale) per value of the
+    dimension ``x``, one bar per combination of the other dimensions' values (their
+    legend from :func:`hybrid_inverter.plot.style.quantity`).  Returns ``(figure, axes)``."""
+    others = [d for d in ds[vars_[0]].dims if d != x]
+    combos = [{}]
+    for d in others:
+        combos = [{**c, d: v} for c in combos for v in np.asarray(ds[d].values)]
+    xs = np.asarray(ds[x].values)
+    fig, axes = _subplots(1, len(vars_), figsize=(7.16, 3.2), layout="constrained",
+                          squeeze=False)
+    width = 0.8 / max(1, len(combos))
+    for ax, var in zip(axes[0], vars_, strict=True):
+        for i, c in enumerate(combos):
+            sel = ds[var].sel(c) if c else ds[var]
+            y = np.asarray(sel.transpose(x).values, np.float64)
+            label = ", ".join(style.quantity(d, v) for d, v in c.items())
+            ax.bar(np.arange(xs.size) + (i - (len(combos) - 1) / 2) * width, y, width,
+                   label=label, color=f"C{i}")
+        ax.set_yscale("log")
+        ax.set_xticks(np.arange(xs.size))
+        ax.set_xticklabels([style.quantity(x, v).replace(" load", "") for v in xs],
+                           rotation=30 if xs.size > 4 else 0, ha="right" if xs.size > 4
+                           else "center")
+        ax.set_ylabel(_label(ds, var))
+        style.plain_log_ticks(ax.yaxis)
+    style.legend_outside(fig, ncols=min(2, len(combos)))
+    if title is None:
+        title = sweep_title(ds, width_in=style.width() or style.WIDTHS["double"])
+    if title:
+        fig.suptitle(title)
+    return fig, list(axes[0])

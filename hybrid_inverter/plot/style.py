@@ -166,6 +166,11 @@ _PARAMS: dict[str, tuple[str, str | None]] = {
     "coordination": ("coordination", None), "share": ("share", None),
     "R_line": ("", r"R_\mathrm{line}"), "L_line": ("", r"L_\mathrm{line}"),
     "t": ("time", "t"),
+    "S": ("", "S"), "R_s": ("", "R_s"), "R_1": ("", "R_1"), "C_dc": ("", r"C_\mathrm{dc}"),
+    "V_f": ("", "V_f"), "v_dc0": ("", r"v_\mathrm{dc}(0)"), "controller": ("law", None),
+    "tau": ("", r"\tau"),
+    **{f"I{h}": ("", f"I_{{{h}}}") for h in (3, 5, 7, 9, 11, 13)},
+    **{f"phi{h}": ("", rf"\varphi_{{{h}}}") for h in (3, 5, 7, 9, 11, 13)},
 }
 
 #: Words (and mathtext) for the stored variables: the metrics and what sweeps add.
@@ -269,6 +274,8 @@ def quantity(name: str, value, units: str | None = None) -> str:
         words, _, _ = _parse(name)
         if name == "load":
             return f"{word} load"
+        if name == "controller":  # the law's current reference
+            return "the paper's law" if word == "model" else f"{word} law"
         return f"{word} law" if name == "coordination" else f"{words} {word}"
     words, sym, suffix = _parse(name)
     what = (f"${sym}$" if sym is not None else words or name) + suffix
@@ -298,8 +305,14 @@ def title(what: str, *parts: str, width_in: float | None = None) -> str:
     w = width_in if width_in is not None else width()
     if w is None:
         return text
-    # about 0.55 em per character (mathtext markup counted half: it is mostly hidden)
+    # about 0.55 em per character (mathtext markup counted half: it is mostly hidden), in
+    # the style's title size, or matplotlib's own outside the style
     size = _rc(w)["figure.titlesize"]
+    if width() is None:
+        import matplotlib
+        from matplotlib.font_manager import FontProperties
+
+        size = FontProperties(size=matplotlib.rcParams["figure.titlesize"]).get_size_in_points()
     per_line = max(20, int(w * 72 / (0.55 * size)))
     lines, line = [], f"{what}: "
     for i, p in enumerate(parts):

@@ -35,7 +35,7 @@ from ..model.discretize import period_exact, period_samples
 from ..model.params import ParameterError, Params, map_leaves
 from ..util.status import Status
 
-__all__ = ["Program", "layout_of", "build", "redesign",
+__all__ = ["Program", "layout_of", "build", "redesign", "output_current",
            "window_start", "finish", "window_rows", "refuse_uncontrolled", "circuit_values",
            "model_is_plant", "plant_margin", "INT64_MAX"]
 
@@ -88,9 +88,44 @@ def layout_of(params: Params, metrics=None) -> Layout:
     inverters = int(circuits.counts(p).max())
     lines = bool(np.any(circuits.has_lines(p)))
     layers = tuple(layer for kind in LAYERS if (layer := kind.of(p)) is not None)
+    modes = max(load.n_modes for load, _ in plant_mod.groups(p.plant.load))
     return Layout(n=n + inverters - 1 + (2 * inverters if lines else 0),
                   metrics=tuple(metrics) if metrics is not None else metrics_mod.DEFAULT,
-                  inverters=inverters, lines=lines, layers=layers)
+                  inverters=inverters, lines=lines, layers=layers, modes=modes,
+                  zeros=_zeros(p, n) if inverters == 1 and not lines else (),
+                  mode_zeros=_mode_zeros(p, n, modes) if inverters == 1 and not lines else ())
+
+
+def _pattern(load) -> np.ndarray:
+    return load.pattern() if load.pattern is not None else np.ones((load.n, load.n), bool)
+
+
+def _mode_zeros(p: Params, n: int, modes: int) -> tuple[tuple[int, int, int], ...]:
+    """The entries of the modes after mode 0 zero for every system: in the A_d of mode m
+    (``(m, r, c)``) and in its guard (``(m, -1, c)``); a load without mode m has none."""
+    out = []
+    loads = [load for load, _ in plant_mod.groups(p.plant.load)]
+    for m in range(1, modes):
+        nonzero = np.zeros((n, n), bool)
+        guard = np.zeros(n, bool)
+        for load in loads:
+            if load.n_modes > m:
+                nonzero[:load.n, :load.n] |= _pattern(load)
+                guard[:load.n] = True
+        out += [(m, int(r), int(c)) for r, c in zip(*np.nonzero(~nonzero), strict=True)]
+        out += [(m, -1, int(c)) for c in np.nonzero(~guard)[0]]
+    return tuple(sorted(out))
+
+
+def _zeros(p: Params, n: int) -> tuple[tuple[int, int], ...]:
+    """The A_d entries zero for every load of the batch (:attr:`Load.pattern`; a smaller
+    load's padding counts as zero): the step leaves out their terms."""
+    nonzero = np.zeros((n, n), bool)
+    for load, _ in plant_mod.groups(p.plant.load):
+        nonzero[:load.n, :load.n] |= _pattern(load)
+    if nonzero.all():
+        return ()
+    return tuple((int(r), int(c)) for r, c in zip(*np.nonzero(~nonzero), strict=True))
 
 
 def _discretize(A, B, f_s, omega):
@@ -131,6 +166,11 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         layer.check(b)
     if layout.parallel:
         _refuse_with_parallel(p, several)
+    modelled = np.array([not plant_mod.LOADS[int(c)].covered for c in p.plant.load], bool)
+    if np.any(modelled & several):
+        name = plant_mod.LOADS[int(p.plant.load[np.argmax(modelled & several)])].name
+        raise ParameterError(f"load = {name} is out of range with n_inverters >= 2 or a line: "
+                             "parallel inverters run on linear passive loads (R, RL, RLC)")
     if layout.lines:
         circuits.check_lines(p)
     V_m = np.asarray(p.reference.V_m)
@@ -150,6 +190,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
                     _build_one(p, load, at, layout, f, uncovered)
     f.apply_mirrors()
     Ad, Bd, g, h, cos, sin = f.Ad, f.Bd, f.g, f.h, f.cos, f.sin
+    for r, c in layout.zeros:  # the terms the step leaves out must be zero (exactly)
+        if np.any(Ad[:, r, c] != 0):
+            raise AssertionError(f"A_d[{r}, {c}] is not zero where the layout leaves it out")
     theory_status, model_status = f.theory_status, f.model_status
     K = b.K
     for r in range(ns):
@@ -165,6 +208,8 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         K.update({f"C{q}": C[:, q] for q in range(NQ)})
         if not layout.lines:
             K.update({f"dv{r}": f.A0[:, r] for r in range(ns)})
+    if layout.modes > 1:
+        K.update(_mode_rows(p, layout))
     K["cos"], K["sin"] = cos, sin  # (not rows: what a layer's values start from)
     X = b.X
     X.update({f"x{r}": np.zeros(n) for r in range(ns)})
@@ -174,6 +219,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         for r, name in enumerate(load.initial):
             value = np.broadcast_to(np.asarray(getattr(p.run, name), np.float64), (n,))
             X[f"x{2 + r}"][idx] = value[idx]
+        if load.start is not None:  # its sources, at t = 0
+            for r, value in enumerate(load.start(p, idx, 0.0).T):
+                X[f"x{2 + r}"][idx] = value
     for q in range(1, NQ):  # every parallel inverter starts at v_C0, i_L0
         X[f"x{layout.current_row(q)}"] = np.where(counts > q, p.run.i_L0, 0.0)
         if layout.lines:
@@ -219,6 +267,11 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             M = np.asarray(period, np.int64)
     Krows = np.stack([np.asarray(K[name], np.float64) for name in layout.k_rows])
     Xrows = np.stack([np.asarray(X[name], np.float64) for name in layout.x_rows])
+    if step_mod.VDOT in layout.x:  # v_C' at sample 0 (a law may measure the output current)
+        rows = Rows(Xrows)
+        with np.errstate(invalid="ignore", over="ignore"):
+            step_mod.make_vdot(layout, NUMPY_OPS)(Rows(Krows), rows, None)
+        Xrows = np.stack(rows.rows)
     for q, sfx in enumerate(layout.all_suffixes):  # each law starts from its sigma_0
         sigma_of, _ = step_mod.make_decide(layout, NUMPY_OPS, sfx)
         with np.errstate(invalid="ignore"):
@@ -317,12 +370,13 @@ def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
     f.A0[idx, :m] = A[:, 0, :]
     f.cos[idx], f.sin[idx] = np.asarray(c), np.asarray(s)
     model, A_h, B_h, gg, hh = _design(p, load, idx)
-    f.g[idx, 0, :m], f.h[idx, 0] = gg, hh
+    mh = load.model_load.n  # the model's states: the plant's first
+    f.g[idx, 0, :mh], f.h[idx, 0] = gg, hh
     f.pi_iL[idx] = model.Pi[:, 1, :]
-    f.pi[idx, :m] = model.Pi
+    f.pi[idx, :mh] = model.Pi
     f.model_status[idx] = model.status
     same, truth, f.margin[idx], f.offset[idx], f.sliding[idx] = _predict(
-        A, B, model, A_h, B_h, gg, omega[idx], V_m[idx])
+        A, B, model, A_h, B_h, gg, omega[idx], V_m[idx], load.covered)
     _, gamma_d, solvable = theory.regulator_sampled(np.asarray(ad), np.asarray(bd), c, s)
     f.margin_sampled[idx] = np.where(solvable & (truth.status == Status.OK),
                                      V_m[idx] * np.linalg.norm(gamma_d, axis=-1), np.nan)
@@ -333,7 +387,7 @@ def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
     # hysteresis, noise, droop, an estimated model) nor a model that is not the plant;
     # where the needed input exceeds the bridge's (V_m ||Gamma_d|| > 1) it is clipped near
     # its peaks, and the fundamental it loses adds
-    f.error_sampled[idx] = np.where(
+    f.error_sampled[idx] = np.nan if not load.covered else np.where(
         covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
         + V_m[idx] * theory.clipping_loss(f.margin_sampled[idx]), np.nan)
     f.theory_status[idx] = truth.status
@@ -341,6 +395,72 @@ def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
         i_out = -np.asarray(p.plant.C)[idx, None, None] * f.A0[idx][:, None, :]
         i_out[:, 0, 1] += 1.0
         f.mirror_node(layout, idx, 1, i_out)
+
+
+def _mode_rows(p: Params, layout: Layout) -> dict[str, np.ndarray]:
+    """The rows of the modes after mode 0 (:attr:`Layout.modes`): each mode's exact ZOH of
+    its affine circuit x' = A x + B u + F (A_d, B_d and F_d, the ZOH of F held), its guard,
+    and with output currents its v_C' row and affine term.  A system whose load has fewer
+    modes never enters the others (guard c = 0 > d = inf)."""
+    n, ns, M = int(np.size(p.run.f_s)), layout.n, layout.modes
+    out = {}
+    for m in range(1, M):
+        out.update({f"Ad{r}_{c}@{m}": np.zeros(n) for r in range(ns) for c in range(ns)})
+        out.update({f"{a}{r}@{m}": np.zeros(n) for a in ("Bd", "Fd") for r in range(ns)})
+        out.update({f"G{m}_{c}": np.zeros(n) for c in range(ns)})
+        out[f"Gd{m}"] = np.full(n, np.inf)
+        if layout.output_current and not layout.lines:
+            out.update({f"dv{r}@{m}": np.zeros(n) for r in range(ns)})
+            out[f"dvf@{m}"] = np.zeros(n)
+    dt = 1.0 / np.asarray(p.run.f_s, np.float64)
+    for load, idx in plant_mod.groups(p.plant.load):
+        k = load.n
+        for m, (A, B, F, c, d) in enumerate(
+                plant_mod.pieces(load, circuit_values(p, idx, hat=False)), start=1):
+            ad, bd = discretize.zoh(A, B, dt[idx])
+            _, fd = discretize.zoh(A, F, dt[idx])
+            for r in range(k):
+                out[f"Bd{r}@{m}"][idx], out[f"Fd{r}@{m}"][idx] = bd[:, r], fd[:, r]
+                out[f"G{m}_{r}"][idx] = c[:, r]
+                for col in range(k):
+                    out[f"Ad{r}_{col}@{m}"][idx] = ad[:, r, col]
+                if f"dv{r}@{m}" in out:
+                    out[f"dv{r}@{m}"][idx] = A[:, 0, r]
+            out[f"Gd{m}"][idx] = d
+            if f"dvf@{m}" in out:
+                out[f"dvf@{m}"][idx] = F[:, 0]
+    for m, r, c in layout.mode_zeros:  # the terms the step leaves out must be zero
+        names = [f"G{m}_{c}"] if r < 0 else [f"Ad{r}_{c}@{m}"] + ([f"dv{c}@{m}"] if r == 0
+                                                                  else [])
+        for name in names:
+            if name in out and np.any(out[name] != 0):
+                raise AssertionError(f"{name} is not zero where the layout leaves it out")
+    return {name: value for name, value in out.items() if name in layout.k}
+
+
+def output_current(prog: Program, x: list[np.ndarray]) -> np.ndarray:
+    """The output current i_L - C v_C' (what the inverter feeds its load) at recorded
+    samples: ``x`` the plant's state rows, each ``(m, n)`` over m samples; v_C' from each
+    load's circuit in the mode its guards pick (exact at the samples).  NaN with parallel
+    inverters (each has its own: the parallel layer's results)."""
+    lay = prog.layout
+    out = np.full(np.shape(x[0]), np.nan)
+    if lay.parallel:
+        return out
+    p = prog.info["params"]
+    C = np.asarray(p.plant.C, np.float64)
+    for load, idx in plant_mod.groups(p.plant.load):
+        values = circuit_values(p, idx, hat=False)
+        A, _ = plant_mod.circuit(load, values)
+        X = np.stack([x[r][:, idx] for r in range(load.n)], axis=-1)  # (m, S, n)
+        vdot = np.einsum("sn,msn->ms", A[:, 0, :], X)
+        taken = np.zeros(vdot.shape, bool)
+        for Am, _, Fm, c, d in plant_mod.pieces(load, values):  # the first guard that holds
+            here = ~taken & (np.einsum("sn,msn->ms", c, X) > d)
+            vdot = np.where(here, np.einsum("sn,msn->ms", Am[:, 0, :], X) + Fm[:, 0], vdot)
+            taken |= here
+        out[:, idx] = X[..., 1] - C[idx] * vdot
+    return out
 
 
 def _native_positions(layout: Layout, rows: dict[str, list[int]], N: int, lines: bool,
@@ -414,13 +534,20 @@ def _refuse_with_parallel(p: Params, several: np.ndarray) -> None:
                                  f"({hat} must equal {plant})")
 
 
-def _predict(A, B, model, A_h, B_h, g, omega, V_m):
+def _predict(A, B, model, A_h, B_h, g, omega, V_m, covered=True):
     """The prediction for plants (A, B) under controllers designed on (A_h, B_h) (``model``,
     their gains ``g``): ``(same, truth, margin, offset, sliding)``: whether the model is
     the plant, the plant's theory, Theorem 1's margin (with a model that is not the plant
     :func:`hybrid_inverter.model.theory.mismatch`'s, NaN where the plant has no theorem), the
     offset it leaves (NaN where the motion on the surface does not decay: no steady state)
-    and whether that motion decays."""
+    and whether that motion decays.  A load Theorem 1 does not ``cover`` (piecewise linear:
+    A, B its mode 0's; or with sources) has no theorem: status nonlinear, no margin, no
+    offset."""
+    if not covered:
+        nan = np.full(np.shape(omega), np.nan)
+        status = np.full(np.shape(omega), Status.NONLINEAR, np.int8)
+        truth = theory.Solution(Pi=None, Gamma=None, P=None, status=status)
+        return np.zeros(status.shape, bool), truth, nan, nan, np.zeros(status.shape, bool)
     same = np.all(A_h == A, axis=(-2, -1)) & np.all(B_h == B, axis=-1)
     truth = model if same.all() else theory.solve(A, B, omega)
     margin, offset, sliding = truth.margin(V_m), np.zeros(same.shape), np.ones(same.shape, bool)
@@ -436,7 +563,7 @@ def _predict(A, B, model, A_h, B_h, g, omega, V_m):
 def _design(p: Params, load, idx):
     """The controller of systems ``idx`` (of one load type) from its model's values: the
     theory's solution, the model's A and B, and the law's g and h."""
-    A_h, B_h = plant_mod.circuit(load, circuit_values(p, idx, hat=True))
+    A_h, B_h = plant_mod.circuit(load.model_load, circuit_values(p, idx, hat=True))
     model = theory.solve(A_h, B_h, np.asarray(p.reference.omega)[idx],
                          np.asarray(p.controller.alpha)[idx])
     gg, hh = model.gains(B_h)
@@ -463,9 +590,9 @@ def redesign(prog: Program, params: Params, cols, k: int) -> Program:
         A, B = plant_mod.circuit(load, circuit_values(sub, idx, hat=False))
         (_, _, pred["margin"][at], pred["offset"][at], pred["sliding"][at]) = _predict(
             A, B, model, A_h, B_h, gg, np.asarray(sub.reference.omega)[idx],
-            np.asarray(sub.reference.V_m)[idx])
+            np.asarray(sub.reference.V_m)[idx], load.covered)
         g = np.zeros((idx.size, lay.n))
-        g[:, :load.n] = gg
+        g[:, :load.model_load.n] = gg
         rows = law_mod.k_values(g, hh)
         part = Build(p=map_leaves(lambda v, idx=idx: np.asarray(v)[idx], sub), n=idx.size,
                      layout=lay, K={}, X={}, info={"g": g[:, None, :], "h": hh[:, None, :]})

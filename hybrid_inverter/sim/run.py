@@ -36,6 +36,7 @@ from ..layers.estimator import (
     residual,
     window_samples,
 )
+from ..model import plant as plant_mod
 from ..model.discretize import period_samples
 from ..model.params import MODEL_NAME, Params
 from ..model.plant import groups
@@ -141,6 +142,7 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
     # the new segment's reference and model (every parallel inverter's)
     for name in ("cos", "sin", "h2") + tuple(f"h2{sfx}" for sfx in lay.suffixes):
         X[lay.x[name]] = new.x(name)
+    _restart_sources(new, old, k0, X)
     E = np.array(old.E)
     E[K_WIN], E[K_PREV] = new.E[K_WIN], new.E[K_PREV]  # the new segment's windows
     stopped = new.info["model_status"] != Status.OK
@@ -163,6 +165,24 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
         out.X[lay.x["z1"]] = np.where(lost, V_new * np.sin(phase), z1 * ratio)
         out.X[lay.x["z2"]] = np.where(lost, V_new * np.cos(phase), z2 * ratio)
     return out
+
+
+def _restart_sources(new: program.Program, old: program.Program, k0: int, X) -> None:
+    """Where a segment's load has sources set from parameters (:attr:`Load.start`) and the
+    load type or those parameters change at ``k0``, its states start there as the
+    parameters give them at t_k0 (they did not run before)."""
+    p_new, p_old = new.info["params"], old.info["params"]
+    for load, idx in plant_mod.groups(p_new.plant.load):
+        if load.start is None:
+            continue
+        t = k0 / np.asarray(p_new.run.f_s, np.float64)[idx]
+        fresh = load.start(p_new, idx, t)
+        before = load.start(p_old, idx, t)
+        changed = ((np.asarray(p_old.plant.load)[idx] != load.code)
+                   | np.any(fresh != before, axis=-1))
+        for r in range(fresh.shape[-1]):
+            row = new.layout.x[f"x{2 + r}"]
+            X[row, idx] = np.where(changed, fresh[:, r], X[row, idx])
 
 
 def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
@@ -235,6 +255,9 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         m = tr["k"].shape[0]
         for r, name in enumerate(("pi21", "pi22")):  # the model's i_L row of Pi
             tr[name] = np.broadcast_to(prog.info["pi_iL"][:, r], (m, prog.n))
+        with np.errstate(invalid="ignore", over="ignore"):  # the segment's circuit's
+            tr["i_out"] = program.output_current(
+                prog, [tr[f"x{r}"] for r in range(prog.layout.n)])
         traces.append(tr)
         return out
 

@@ -83,13 +83,14 @@ class SimulationResult:
                     v = PARAMETERS[name].choices[int(v)]
                 row[name] = v
             own = plant_mod.load_named(row["load"]).values
-            unused = tuple(v for v in ("L_o", "C_o") if v not in own)
+            unused = tuple(dict.fromkeys(v for ld in plant_mod.LOADS for v in ld.values
+                                         if v not in own))
             unused += ("r_L",) if row["r_L"] == row["r_L_hat"] == 0 else ()
             for name in unused:  # values the segment's circuit does not have
                 row.pop(name)
-                row.pop(MODEL_NAME[name])
-            row["model_is_plant"] = all(row[name] == row[hat] for name, hat in
-                                        MODEL_NAME.items() if name in row)
+                row.pop(MODEL_NAME.get(name, ""), None)
+            row["model_is_plant"] = plant_mod.load_named(row["load"]).covered and all(
+                row[name] == row[hat] for name, hat in MODEL_NAME.items() if name in row)
             row.update(_plain(seg.metrics, flat))
             rows.append(row)
         return rows
@@ -190,6 +191,12 @@ class SimulationResult:
             if name in PARAMETERS and PARAMETERS[name].choices is not None:  # by name
                 value = PARAMETERS[name].choices[int(value)]
             out[name] = value
+        load = plant_mod.load_named(out["load"])
+        if load.sizing is not None:  # the values its sizing rule gave (given as 0)
+            raw = {v: np.asarray(out[v], np.float64) for v in plant_mod.VALUES}
+            sized = load.sizing(raw, out["V_m"], 2.0 * np.pi * out["f"])
+            out["sized"] = [v for v in load.values if float(sized[v]) != out[v]]
+            out.update({v: float(sized[v]) for v in out["sized"]})
         if len(self.segments) > 1:
             out["segments"] = self.segment_table(index)
         return out
@@ -426,6 +433,10 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
         "u": (dims, arr(raw["u"]).astype(np.int8),
               {"long_name": "switch input held from this sample (+1 / -1)"}),
     }
+    if not layout.parallel:  # what the inverter feeds its load (each segment's circuit)
+        data["i_out"] = (dims, arr(raw["i_out"]),
+                         {"units": "A", "long_name": "output current i_L - C v_C' (the "
+                                                     "load's current)"})
     for q in range(1, layout.inverters):  # the other parallel inverters' currents
         data[f"i_L.{q}"] = (dims, arr(raw[f"x{layout.current_row(q)}"]),
                             {"units": "A", "long_name": f"inductor current of inverter {q + 1}"})
@@ -440,12 +451,14 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
                 {"units": "A", "long_name": f"line current of inverter {q + 1}"})
         data["v_load"] = (dims, arr(raw[f"x{layout.load_voltage_row}"]),
                           {"units": "V", "long_name": "the load's voltage"})
-    if layout.n_load > 2:  # the load's own state
-        loads = {plant_mod.LOADS[int(c)] for c in np.unique(p.plant.load)}
-        names = {ld.states[0] for ld in loads if ld.states}
-        name = names.pop() if len(names) == 1 else "x_load"
-        data[name] = (dims, arr(raw["x2"]), {"units": "A", "long_name": "current of the "
-                                              "load's inductor L_o (0 for the R load)"})
+    loads = [plant_mod.LOADS[int(c)] for c in np.unique(p.plant.load)]
+    for r in range(2, layout.n_load):  # the loads' own states
+        own = {(ld.states[r - 2], *_state_units(ld, r - 2)) for ld in loads if ld.n > r}
+        name, units, meaning = own.pop() if len(own) == 1 else (f"x_load{r - 2}", "", "")
+        if not meaning:  # several loads' states share the row
+            meaning = ", ".join(f"{ld.name}: {ld.states[r - 2]}" for ld in loads if ld.n > r)
+            meaning = f"the load's state {r - 2} ({meaning}; 0 for a load without it)"
+        data[name] = (dims, arr(raw[f"x{r}"]), {"units": units, "long_name": meaning})
     if droop_run:
         M = np.rint(p.run.f_s / p.droop.f_droop)[None, :]
         G = droop.boxcar_gain(raw["omega"] / p.run.f_s[None, :], M)
@@ -483,3 +496,11 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
         else:
             ds[name] = ("system", np.asarray(value).reshape(-1))
     return ds
+
+
+def _state_units(load, i: int) -> tuple[str, str]:
+    """The unit and meaning of ``load``'s state ``i`` (after v_C, i_L): its own, else a
+    current of its inductor L_o (the RL and RLC loads')."""
+    if i < len(load.units):
+        return load.units[i]
+    return "A", "current of the load's inductor L_o"

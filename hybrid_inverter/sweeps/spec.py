@@ -9,7 +9,7 @@
     omega = [377.0, 754.0]                            # or an explicit list
     [metrics]
     tracked_below = 0.01         # tracked: tracking error below this fraction of V_m
-    lost_above = 0.5             # verdict lost: v_C's fundamental off by this fraction
+    lost_above = 0.5             # verdict lost: v_C's DC + fundamental off by this fraction
     growth = 1.5                 # verdict lost: the per-period error grows by this factor
 
 Any parameter of :data:`hybrid_inverter.model.params.PARAMETERS` may be fixed or an axis.

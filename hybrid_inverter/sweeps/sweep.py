@@ -161,7 +161,8 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     out["verdict"] = classify(out["status"], out["tracking_error"], out["previous_error"],
                               out["fundamental_error"], V_m,
                               converged_below=spec.tracked_below,
-                              lost_above=spec.lost_above, growth=spec.growth)
+                              lost_above=spec.lost_above, growth=spec.growth,
+                              dc_error=out["dc_error"])
     out["estimated_verdict"] = predict(out["predicted_margin_sampled"],
                                        out["estimated_error_sampled"], V_m,
                                        converged_below=spec.tracked_below,
@@ -572,9 +573,10 @@ def agreement(ds) -> dict[str, Any]:
     pred = np.asarray(ds["predicted_stable"].values, bool)
     tracked = np.asarray(ds["tracked"].values, bool)
     ran = np.asarray(ds["status"].values) >= 0
-    # points no theorem covers (the decentralised law of parallel inverters) predict
-    # nothing: left out of the matrix, counted apart
-    uncovered = (np.asarray(ds["theory_status"].values) == Status.NOT_COVERED
+    # points no theorem covers (the decentralised law of parallel inverters, a nonlinear
+    # load) predict nothing: left out of the matrix, counted apart
+    uncovered = (np.isin(np.asarray(ds["theory_status"].values),
+                         (Status.NOT_COVERED, Status.NONLINEAR))
                  if "theory_status" in ds else np.zeros(pred.shape, bool))
     computed = ran & ~uncovered
     conf = {

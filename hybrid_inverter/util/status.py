@@ -21,6 +21,7 @@ class Status(IntEnum):
     NOT_HURWITZ = 3
     REGULATOR_SINGULAR = 4
     NOT_COVERED = 5
+    NONLINEAR = 6
 
     @property
     def label(self) -> str:
@@ -45,6 +46,7 @@ _LABELS = {
     Status.NOT_HURWITZ: "model not Hurwitz",
     Status.REGULATOR_SINGULAR: "regulator singular",
     Status.NOT_COVERED: "not covered",
+    Status.NONLINEAR: "nonlinear load",
 }
 _MESSAGES = {
     Status.OK: "the run finished with finite values",
@@ -57,5 +59,9 @@ _MESSAGES = {
                                "transmission zero at the reference frequency): no reference "
                                "state exists",
     Status.NOT_COVERED: "no theorem covers this law (parallel inverters each on its own "
-                        "measurements, the decentralised law): no prediction",
+                        "measurements, the decentralised law; the feedforward law): no "
+                        "prediction",
+    Status.NONLINEAR: "the load is not linear (a diode bridge): Theorem 1 needs a linear "
+                      "plant, so no margin is predicted; the law runs on its linear model "
+                      "(R_hat) and only the simulation says whether it tracks",
 }

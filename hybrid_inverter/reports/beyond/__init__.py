@@ -19,7 +19,8 @@ own: the physics is slow (A's eigenvalues -4 +/- 943j 1/s), 2 s from rest and 4 
 Fig. 3 start are what the error needs to settle into its band.
 
 The sections are modules of this package (:mod:`.sampling`, :mod:`.pareto`, :mod:`.loads`,
-:mod:`.estimated`, :mod:`.parallel`); what they run through is :mod:`.context`.
+:mod:`.estimated`, :mod:`.parallel`, :mod:`.nonlinear`); what they run through is
+:mod:`.context`.
 
 Adding a section
 ----------------
@@ -54,6 +55,9 @@ from ..reproduce import check_outputs as _check_outputs
 from .context import REPORT, SIZES, TINY_T_END, Context, Section
 from .estimated import FIG4C, _estimated
 from .loads import FIXED_CONTROLLER, LOAD_MAPS, _fixed_controller, _loads
+from .nonlinear import FIGURES as NONLINEAR_FIGURES
+from .nonlinear import STORES as NONLINEAR_STORES
+from .nonlinear import _nonlinear
 from .parallel import _parallel, _parallel_droop
 from .pareto import _pareto
 from .sampling import _sampling_delay, _sampling_dwell
@@ -81,6 +85,8 @@ SECTIONS: list[Section] = [
             ("parallel_mismatch", "parallel_lines")),
     Section("Parallel inverters with droop", _parallel_droop, ("parallel_droop.png",),
             ("parallel_droop", "parallel_droop_lines")),
+    Section("Nonlinear loads and a law that needs no load model", _nonlinear,
+            NONLINEAR_FIGURES, NONLINEAR_STORES),
 ]
 
 

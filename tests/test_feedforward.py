@@ -1,0 +1,71 @@
+"""The feedforward law (DESIGN.md 5.6): the measured output current as the current
+reference, sigma = lambda e_1 + e_2 with lambda = C / tau; no load model."""
+
+import numpy as np
+import pytest
+
+from hybrid_inverter import ParameterError, Params, simulate
+from hybrid_inverter.model import plant as plant_mod
+from hybrid_inverter.sim import program
+from hybrid_inverter.util.status import Status
+
+LOADS = [plant_mod.load_named(n).code for n in ("R", "RL", "rectifier", "harmonic")]
+
+
+def test_it_tracks_every_load_type_without_a_model_of_it():
+    # one batch: the R and RL loads, the diode bridge and the harmonic source, each with a
+    # controller model that is wrong (R_hat = 10 ohm: the paper's law would not track)
+    p = Params.create(load=LOADS, controller="feedforward", R_hat=10.0, t_end=0.1)
+    r = simulate(p)
+    assert np.all(r.metrics["status"] == Status.OK)
+    assert np.all(r.metrics["tracking_error"] < 0.5)  # volts, on 177 V
+    assert np.all(r.metrics["thd"] < 1e-3)
+    s = r.summary(0)
+    assert s["theory_status"] == Status.NOT_COVERED.label  # Theorem 1 is the paper's law's
+    assert s["verdict"] == "converged"
+    paper = simulate(Params.create(load=LOADS[:2], R_hat=10.0, t_end=0.1))
+    assert np.all(paper.metrics["tracking_error"] > 10 * r.metrics["tracking_error"][:2])
+
+
+def test_on_its_surface_the_voltage_error_decays_with_tau():
+    tau = 2e-3
+    tr = simulate(Params.create(controller="feedforward", tau=tau, t_end=0.02),
+                  save_every=100).trace
+    e = np.abs(tr["v_C"].values - tr["v_C_ref"].values)
+    t = tr["t"].values
+    a, b = np.searchsorted(t, 0.002), np.searchsorted(t, 0.008)
+    # from the 70 V start: reached at once, then e_1' = -e_1 / tau (measured 4 % faster
+    # at 1 MHz: the sampled surface's chatter is not centred)
+    rate = np.log(e[a] / e[b]) / (t[b] - t[a])
+    assert rate == pytest.approx(1.0 / tau, rel=0.1)
+
+
+def test_its_criterion_fails_where_the_bridge_cannot_supply_the_reference():
+    # V_m ||Gamma|| > 1: the needed duty exceeds the bridge's, any law loses the reference
+    r = simulate(Params.create(controller="feedforward", V_m=[177.0, 800.0], t_end=0.05))
+    assert r.summary(0)["verdict"] == "converged"
+    assert r.summary(1)["verdict"] != "converged"
+    assert r.metrics["tracking_error"][1] > 0.05 * 800
+
+
+def test_the_law_is_its_rows_and_the_delay_and_noise_act_on_it():
+    p = Params.create(controller=["model", "feedforward"], tau=1e-3, t_end=1e-3)
+    prog = program.build(p)
+    lam = 2.5e-3 / 1e-3
+    assert prog.k("g0")[1] == lam and prog.k("g1")[1] == 1.0 and prog.k("h1")[1] == lam
+    assert prog.x("h2")[1] == pytest.approx(2 * np.pi * 60 * 2.5e-3)
+    assert prog.k("ff").tolist() == [0.0, 1.0]
+    base = simulate(Params.create(controller="feedforward", t_end=0.02))
+    for kw in ({"delay": 3}, {"noise_v": 0.5, "noise_i": 0.5}):
+        other = simulate(Params.create(controller="feedforward", t_end=0.02, **kw))
+        assert other.metrics["switchings"] != base.metrics["switchings"], kw
+        assert other.summary()["verdict"] in ("converged", "bounded"), kw  # it tracks
+
+
+def test_refused_where_it_does_not_run():
+    for kw, match in (({"n_inverters": 2}, "n_inverters"), ({"estimator": "on"}, "estimator"),
+                      ({"k_p": 0.01}, "droop")):
+        with pytest.raises(ParameterError, match=match):
+            program.build(Params.create(controller="feedforward", t_end=1e-3, **kw))
+    with pytest.raises(ParameterError, match="tau"):
+        Params.create(tau=0.0)

@@ -1,0 +1,217 @@
+"""The nonlinear loads: the rectifier (IEC 62040-3's reference nonlinear load), a
+piecewise-linear plant whose mode is decided at the samples, each mode with its exact ZOH;
+and the harmonic current source beside R, whose harmonics are exact rotations."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hybrid_inverter import ParameterError, Params, simulate
+from hybrid_inverter.model import circuits, discretize
+from hybrid_inverter.model import plant as plant_mod
+from hybrid_inverter.model.params import PARAMETERS
+from hybrid_inverter.reports import replay, spice
+from hybrid_inverter.sim import program
+from hybrid_inverter.sim.engines import pallas_gpu
+from hybrid_inverter.util.status import Status
+
+RECT = plant_mod.load_named("rectifier").code
+
+
+def sized(**kw):
+    p = Params.create(load="rectifier", **kw).flat()
+    return {k: float(v[0]) for k, v in circuits.circuit_values(p, [0], hat=False).items()}
+
+
+def test_sized_by_the_standards_rules_from_S_and_kept_where_given():
+    v = sized(S=1000.0, V_m=230 * math.sqrt(2), f=50)
+    U2 = 230.0**2
+    assert v["R_s"] == pytest.approx(0.04 * U2 / 1000)  # 4 % of S in R_s
+    assert v["R_1"] == pytest.approx((1.22 * 230) ** 2 / (0.66 * 1000))  # 66 % in R_1
+    assert v["C_dc"] == pytest.approx(7.5 / (50 * v["R_1"]))
+    given = sized(S=1000.0, R_s=2.0, R_1=100.0, C_dc=1e-3)
+    assert (given["R_s"], given["R_1"], given["C_dc"]) == (2.0, 100.0, 1e-3)
+    # the default S = 450 VA: the real power 0.7 S of the paper's 50 ohm at 177 V
+    assert 0.7 * 450 == pytest.approx(177.0**2 / 2 / 50, rel=0.01)
+
+
+def test_each_mode_is_the_circuit_it_names():
+    v = sized()
+    (A1, _, F1, c1, d1), (A2, _, F2, c2, d2) = plant_mod.pieces(
+        plant_mod.load_named("rectifier"), {**v, "V_f": 0.7})
+    x = np.array([170.0, 3.0, 150.0])
+    R_s, C, C_dc = v["R_s"], v["C"], v["C_dc"]
+    i_o = (170.0 - 150.0 - 1.4) / R_s  # conducting +: through R_s and two diodes
+    np.testing.assert_allclose((A1 @ x + F1)[[0, 2]],
+                               [(3.0 - i_o) / C, (i_o - 150.0 / v["R_1"]) / C_dc], rtol=1e-12)
+    assert c1 @ x > d1 and not c2 @ x > d2
+    x = np.array([-170.0, 3.0, 150.0])
+    i_o = (-170.0 + 150.0 + 1.4) / R_s  # conducting -: the current flows back
+    np.testing.assert_allclose((A2 @ x + F2)[[0, 2]],
+                               [(3.0 - i_o) / C, (-i_o - 150.0 / v["R_1"]) / C_dc], rtol=1e-12)
+    assert c2 @ x > d2 and not c1 @ x > d1
+
+
+def test_a_blocking_bridge_is_the_filter_alone_exactly():
+    # v_dc above the peak: the bridge never conducts, the plant is mode 0 (L, C, C_dc
+    # discharging into R_1), checked against the exact ZOH of that circuit
+    p = Params.create(load="rectifier", v_dc0=400.0, t_end=2e-3, v_C0=10.0)
+    tr = simulate(p, save_every=1).trace
+    v = sized(v_dc0=400.0)
+    A, B = plant_mod.circuit(plant_mod.load_named("rectifier"), v)
+    Ad, Bd = discretize.zoh(A, B, 1e-6)
+    x = np.array([10.0, 0.0, 400.0])
+    for k, u in enumerate(tr["u"].values[:-1]):
+        x = Ad @ x + Bd * u
+        if k % 400 == 0:
+            np.testing.assert_allclose([tr["v_C"][k + 1], tr["i_L"][k + 1], tr["v_dc"][k + 1]],
+                                       x, rtol=1e-10, atol=1e-9)
+    assert tr["v_dc"].attrs["units"] == "V"
+
+
+def test_the_mode_decided_at_the_samples_errs_like_one_over_f_s_squared():
+    # the run's own switch sequence through the circuit with the diodes' changes located
+    # in continuous time: the difference is the sampled mode decision's alone
+    r = replay.mode_error(Params.create(load="rectifier"), rates=(2e5, 1e5), t_end=0.01)
+    fine, coarse = (row["max_abs_v_C_difference"] for row in r["runs"])
+    assert 0 < fine < 1e-3 and coarse / fine > 4  # halving dt: at least 1/f_s^2-like
+    # and the replay is exact where nothing changes mode (the R load)
+    p = Params.create(t_end=2e-3)
+    tr = simulate(p, save_every=1).trace
+    x = np.stack([tr["v_C"].values, tr["i_L"].values], axis=-1)
+    np.testing.assert_allclose(replay.replay(p, tr["u"].values[:-1], x[0]), x, rtol=1e-9,
+                               atol=1e-8)
+
+
+def test_the_engines_agree_and_a_mixed_batch_runs_each_load_as_alone():
+    p = Params.create(load=[0, RECT], t_end=0.02, V_f=[0.0, 0.8])
+    a, b = simulate(p, engine="numba"), simulate(p, engine="xla")
+    for name in ("tracking_error", "rms_error", "thd", "v_C_final", "power"):
+        np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=1e-9, err_msg=name)
+    np.testing.assert_array_equal(a.metrics["switchings"], b.metrics["switchings"])
+    alone = simulate(Params.create(t_end=0.02), engine="numba")
+    for name in ("tracking_error", "switchings", "v_C_final"):  # the R system, bit for bit
+        assert a.metrics[name][0] == alone.metrics[name], name
+
+
+@pytest.mark.skipif(not pallas_gpu.available(), reason="Pallas does not import")
+def test_pallas_runs_the_modes_and_lowers_them_for_cuda():
+    p = Params.create(load="rectifier", t_end=0.002)
+    a, b = simulate(p, engine="xla"), simulate(p, engine="pallas")
+    np.testing.assert_array_equal(a.metrics["switchings"], b.metrics["switchings"])
+    np.testing.assert_array_equal(a.metrics["tracking_error"], b.metrics["tracking_error"])
+    text = pallas_gpu.lower_for_cuda(program.build(Params.create(load="rectifier",
+                                                                 t_end=1e-5)))
+    assert pallas_gpu.TRITON_CALL in text
+
+
+def test_no_theorem_is_claimed_and_the_law_runs_on_its_linear_model():
+    r = simulate(Params.create(load="rectifier", t_end=0.1))
+    s = r.summary()
+    assert s["theory_status"] == Status.NONLINEAR.label and s["status"] == "ok"
+    assert s["predicted_margin"] is None and s["estimated_verdict"] is None
+    assert s["predicted_stable"] is False  # never "predicted stable" without a theorem
+    assert s["sized"] == ["R_s", "R_1", "C_dc"] and s["R_s"] == pytest.approx(1.39, abs=0.01)
+    assert s["verdict"] in ("converged", "bounded")  # the simulation's own verdict
+    assert s["tracking_error"] < 0.05 * 177
+
+
+def test_refused_where_it_cannot_run():
+    with pytest.raises(ParameterError, match="load = rectifier is out of range with "
+                                             "n_inverters"):
+        program.build(Params.create(load="rectifier", n_inverters=2, t_end=1e-3))
+    with pytest.raises(ParameterError, match="V_f"):
+        Params.create(load="rectifier", V_f=-1.0)
+
+
+@pytest.mark.slow
+def test_the_estimator_fits_its_fundamental_conductance():
+    r = simulate(Params.create(load="rectifier", estimator="on", t_end=0.3))
+    s = r.summary()
+    assert s["status"] == "ok"
+    # the bridge draws its real power at about 50 ohm at V_m (S = 450 VA)
+    assert 35 < s["R_estimated"] < 65
+
+
+def test_the_ngspice_netlist_is_the_bridge_as_drawn():
+    text = spice.netlist(Params.create(load="rectifier", f_s=1e5, t_end=1e-3), t_end=1e-3)
+    for element in ("D1 na dcp DB", "D2 0 dcp DB", "D3 dcm na DB", "D4 dcm 0 DB",
+                    "Cdc dcp dcm", "R2 dcp dcm", ".model DB D(IS=1e-12 N=0.01"):
+        assert element in text
+    real = spice.netlist(Params.create(load="rectifier", f_s=1e5, t_end=1e-3), t_end=1e-3,
+                         diode="real")
+    assert f"Rs out na {sized()['R_s'] + 2 * 0.0341512!r}" in real
+
+
+@pytest.mark.skipif(spice.available() is None, reason="ngspice is not installed")
+def test_ngspice_with_a_diode_bridge_agrees():
+    r = spice.validate(Params.create(load="rectifier", f_s=1e5), t_end=0.005)
+    assert r["max_abs_v_C_difference"] < 0.05  # volts, on a 177 V wave
+    assert r["max_abs_v_dc_difference"] < 0.05  # the ideal diodes' 2 x 8 mV drop
+
+
+HARM = plant_mod.load_named("harmonic").code
+W = 2 * math.pi * 60
+
+
+def source(t, h):
+    """The default harmonic source of order h at times t."""
+    return (PARAMETERS[f"I{h}"].default
+            * np.sin(h * W * t + np.radians(PARAMETERS[f"phi{h}"].default)))
+
+
+def test_the_harmonic_sources_are_exact_rotations_and_their_terms_only_where_nonzero():
+    p = Params.create(load="harmonic", t_end=0.05)
+    r = simulate(p, save_every=50)
+    t = r.trace["t"].values
+    for h in plant_mod.HARMONICS:
+        np.testing.assert_allclose(r.trace[f"i_h{h}"].values, source(t, h), rtol=0,
+                                   atol=1e-9, err_msg=str(h))
+    lay = program.layout_of(p)
+    # v_C and i_L see every state, each source pair only itself: 14 x 14 - 2 x 14 - 6 x 4
+    assert len(lay.zeros) == 14 * 14 - 2 * 14 - 6 * 4
+    assert r.summary()["theory_status"] == Status.NONLINEAR.label
+
+
+def test_a_pattern_that_hides_a_nonzero_term_is_refused():
+    import dataclasses
+
+    load = plant_mod.load_named("harmonic")
+    plant_mod.LOADS[load.code] = dataclasses.replace(
+        load, pattern=lambda: np.eye(load.n, dtype=bool))
+    try:
+        with pytest.raises(AssertionError, match="is not zero where the layout leaves it"):
+            program.build(Params.create(load="harmonic", t_end=1e-3))
+    finally:
+        plant_mod.LOADS[load.code] = load
+
+
+def test_a_mixed_batch_runs_each_load_as_alone():
+    p = Params.create(load=[0, HARM], t_end=0.01)
+    a = simulate(p, engine="numba")
+    alone = simulate(Params.create(t_end=0.01), engine="numba")
+    assert a.metrics["tracking_error"][0] == alone.metrics["tracking_error"]
+    harm = simulate(Params.create(load="harmonic", t_end=0.01), engine="numba")
+    assert a.metrics["tracking_error"][1] == harm.metrics["tracking_error"]
+
+
+@pytest.mark.slow  # (XLA compiles the 14-state plant in about 30 s here)
+def test_the_engines_agree_on_the_harmonic_load():
+    p = Params.create(load="harmonic", t_end=0.01)
+    a, b = simulate(p, engine="numba"), simulate(p, engine="xla")
+    for name in ("tracking_error", "thd", "v_C_final"):
+        np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=1e-9, err_msg=name)
+    np.testing.assert_array_equal(a.metrics["switchings"], b.metrics["switchings"])
+
+
+def test_a_scheduled_step_to_the_harmonic_load_starts_its_sources_at_the_event():
+    from hybrid_inverter import Event, Scenario, run_scenario
+
+    sc = Scenario(values={"t_end": 0.04}, events=(Event(t=0.02, changes={"load": HARM}),))
+    r = run_scenario(sc, save_every=100)
+    t = r.trace["t"].values
+    i3 = r.trace["i_h3"].values
+    assert np.all(i3[t < 0.02] == 0)  # the R load has none
+    after = t >= 0.02
+    np.testing.assert_allclose(i3[after], source(t[after], 3), rtol=0, atol=1e-9)
