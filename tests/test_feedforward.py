@@ -12,6 +12,7 @@ from hybrid_inverter.util.status import Status
 LOADS = [plant_mod.load_named(n).code for n in ("R", "RL", "rectifier", "harmonic")]
 
 
+@pytest.mark.slow  # (30 s: one 14-state kernel; reproduce --beyond --quick checks it too)
 def test_it_tracks_every_load_type_without_a_model_of_it():
     # one batch: the R and RL loads, the diode bridge and the harmonic source, each with a
     # controller model that is wrong (R_hat = 10 ohm: the paper's law would not track)

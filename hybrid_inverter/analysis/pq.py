@@ -146,7 +146,7 @@ def transients(t, error, events, V_m: float, *, band: float = BAND) -> list[Tran
 
 
 def report(trace, *, periods: int | None = None, band: float = BAND) -> Report:
-    """The power-quality report of a trace (:func:`hybrid_inverter.simulate` with
+    """The power-quality report of a trace (:func:`hybrid_inverter.sim.simulate.simulate` with
     ``save_every``, or a trace file): one system's ``t``, ``v_C``, ``v_C_ref`` and, where
     recorded, the output current ``i_out``; the frequency, ``V_m`` and the events from
     its attributes.  ``periods``: the window (default 200 ms, or the whole periods the
