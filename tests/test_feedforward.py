@@ -70,3 +70,17 @@ def test_refused_where_it_does_not_run():
             program.build(Params.create(controller="feedforward", t_end=1e-3, **kw))
     with pytest.raises(ParameterError, match="tau"):
         Params.create(tau=0.0)
+
+
+def test_its_trace_shows_its_own_reference_current():
+    p = Params.create(controller=["model", "feedforward"], t_end=0.005)
+    tr = simulate(p, save_every=10).trace
+    ff, paper = tr.isel(system=1), tr.isel(system=0)
+    wC = 2 * np.pi * 60 * 2.5e-3
+    z2 = np.sqrt(177.0**2 - ff["v_C_ref"].values ** 2) * np.sign(
+        np.cos(2 * np.pi * 60 * ff["t"].values))
+    np.testing.assert_allclose(ff["i_L_ref"].values, wC * z2 + ff["i_out"].values,
+                               rtol=0, atol=1e-6)
+    # the paper's law: its model's (Pi z)_2 = v_ref / R + omega C z_2
+    np.testing.assert_allclose(paper["i_L_ref"].values,
+                               paper["v_C_ref"].values / 50.0 + wC * z2, rtol=0, atol=1e-6)

@@ -36,6 +36,8 @@ from ..layers.estimator import (
     residual,
     window_samples,
 )
+from ..layers.feedforward import Feedforward
+from ..layers.feedforward import on as feedforward_on
 from ..model import plant as plant_mod
 from ..model.discretize import period_samples
 from ..model.params import MODEL_NAME, Params
@@ -258,6 +260,14 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         with np.errstate(invalid="ignore", over="ignore"):  # the segment's circuit's
             tr["i_out"] = program.output_current(
                 prog, [tr[f"x{r}"] for r in range(prog.layout.n)])
+        tr["i_ref_measured"] = np.zeros((m, prog.n))
+        if prog.layout.layer(Feedforward) is not None:  # its reference: omega C z_2 + i_o
+            fp = prog.info["params"]
+            ff = feedforward_on(fp)
+            wC = np.asarray(fp.reference.omega) * np.asarray(fp.plant.C)
+            tr["pi21"] = np.where(ff, 0.0, tr["pi21"])
+            tr["pi22"] = np.where(ff, wC, tr["pi22"])
+            tr["i_ref_measured"] = np.where(ff, tr["i_out"], 0.0)
         traces.append(tr)
         return out
 

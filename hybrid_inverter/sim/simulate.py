@@ -416,7 +416,8 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
     pi22 = raw["pi22"]
     if droop_run:
         pi22 = pi22 * raw["omega"] / p.reference.omega[None, :]
-    i_ref = raw["pi21"] * z1 + pi22 * z2
+    # the model's (Pi z)_2; the feedforward law's omega C z_2 plus the measured i_o
+    i_ref = raw["pi21"] * z1 + pi22 * z2 + raw["i_ref_measured"]
     single = params.shape == ()
     dims = ("t",) if single else ("t", "system")
 
@@ -429,7 +430,9 @@ def _trace_dataset(params: Params, raw: dict[str, np.ndarray], layout):
         "i_L": (dims, arr(raw["i_L"]), {"units": "A", "long_name": "inductor current"}),
         "v_C_ref": (dims, arr(z1), {"units": "V", "long_name": "reference voltage"}),
         "i_L_ref": (dims, arr(i_ref),
-                    {"units": "A", "long_name": "reference current of the controller's model"}),
+                    {"units": "A", "long_name": "reference current of the law: the "
+                     "controller's model's (Pi z)_2, or the feedforward law's omega C z_2 + "
+                     "i_o"}),
         "u": (dims, arr(raw["u"]).astype(np.int8),
               {"long_name": "switch input held from this sample (+1 / -1)"}),
     }
