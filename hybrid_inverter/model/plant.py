@@ -42,7 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Load", "LOADS", "LOAD_NAMES", "L_O_DEFAULT", "C_O_DEFAULT", "circuit", "pieces",
-           "groups", "register", "load_named", "fit_conductance", "VALUES", "HARMONICS"]
+           "groups", "register", "load_named", "fit_conductance", "VALUES", "HARMONICS",
+           "mode_of"]
 
 #: Default load inductance (H) and capacitance (F): tuned to resonate at 60 Hz.
 L_O_DEFAULT = 20e-3
@@ -353,6 +354,22 @@ def circuit(load: Load, values: dict[str, np.ndarray]) -> tuple[np.ndarray, np.n
     """``(A, B)`` of ``load`` (its mode 0) for circuit values broadcast together (see
     :class:`Load`; values it does not read may be left out)."""
     return load.equations(_broadcast(values))
+
+
+def mode_of(modes: list, x: np.ndarray) -> np.ndarray:
+    """The mode of states ``x`` (``(..., n)``): the first of ``modes`` (the pieces'
+    ``(A, B, F, c, d)``, as :func:`pieces` gives them) whose guard c . x > d holds, its
+    index from 1; 0 where none does (the step's rule, in its row form in
+    :mod:`hybrid_inverter.core.step`)."""
+    x = np.asarray(x, np.float64)
+    if x.ndim == 1:  # one state (a replay's sub-step: the same rule without array set-up)
+        return next((m for m, p in enumerate(modes, start=1) if p[3] @ x > p[4]), 0)
+    out = np.zeros(x.shape[:-1], np.int64)
+    for m in range(len(modes), 0, -1):  # the first that holds wins
+        c, d = modes[m - 1][3], modes[m - 1][4]
+        out = np.where(np.einsum("...n,...n->...", np.broadcast_to(c, x.shape), x)
+                       > np.asarray(d), m, out)
+    return out
 
 
 def pieces(load: Load, values: dict[str, np.ndarray]) -> list:

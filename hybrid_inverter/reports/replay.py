@@ -58,10 +58,7 @@ def replay(params: Params, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
     h = dt / SUB_STEPS
 
     def mode_of(x):
-        for m in range(1, len(modes)):
-            if modes[m][3] @ x > modes[m][4]:
-                return m
-        return 0
+        return int(plant_mod.mode_of(modes[1:], x))
 
     cache: dict[tuple[int, float], np.ndarray] = {}
 

@@ -454,11 +454,11 @@ def output_current(prog: Program, x: list[np.ndarray]) -> np.ndarray:
         A, _ = plant_mod.circuit(load, values)
         X = np.stack([x[r][:, idx] for r in range(load.n)], axis=-1)  # (m, S, n)
         vdot = np.einsum("sn,msn->ms", A[:, 0, :], X)
-        taken = np.zeros(vdot.shape, bool)
-        for Am, _, Fm, c, d in plant_mod.pieces(load, values):  # the first guard that holds
-            here = ~taken & (np.einsum("sn,msn->ms", c, X) > d)
-            vdot = np.where(here, np.einsum("sn,msn->ms", Am[:, 0, :], X) + Fm[:, 0], vdot)
-            taken |= here
+        modes = plant_mod.pieces(load, values)
+        mode = plant_mod.mode_of(modes, X)
+        for m, (Am, _, Fm, _, _) in enumerate(modes, start=1):
+            vdot = np.where(mode == m, np.einsum("sn,msn->ms", Am[:, 0, :], X) + Fm[:, 0],
+                            vdot)
         out[:, idx] = X[..., 1] - C[idx] * vdot
     return out
 
