@@ -298,7 +298,9 @@ def test_the_droop_layer_refuses_loads_it_cannot_measure():
 
 def test_every_metric_is_in_the_registry_with_units_and_description():
     r = simulate(Params.create(t_end=0.002))
-    assert set(r.metrics) == set(metrics.REGISTRY)
+    # a run computes the default loop metrics and what derives from them (the others,
+    # asked for, in tests/test_pq_metrics.py: the whole registry)
+    assert set(r.metrics) == set(metrics.computed(metrics.DEFAULT))
     for m in metrics.REGISTRY.values():
         assert m.units and m.description and m.dtype in ("f8", "i8", "i1", "bool")
         assert (m.update is None) == (m.name not in metrics.LOOP)

@@ -75,7 +75,7 @@ def test_a_load_steps_peak_deviation_and_recovery():
     assert step.recovery_time == pytest.approx(0.01 * math.log(30 / (0.02 * V_M)), abs=2e-5)
     never = synthetic({}, error=lambda t: np.where(t >= 0.1, 10.0, 0.0),
                       events=[{"t": 0.1, "changes": {}}])
-    assert math.isnan(pq.report(never).transients[0].recovery_time)  # never settles
+    assert math.isinf(pq.report(never).transients[0].recovery_time)  # never settles
 
 
 def test_refused_cleanly():

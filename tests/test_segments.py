@@ -42,7 +42,9 @@ def test_each_segment_reports_its_own_last_period():
     assert sum(counts) == int(r.metrics["switchings"])
     assert counts[0] == int(first.metrics["switchings"])
     assert [s.mode for s in r.segments] == ["start", "fixed", "updated"]
-    assert set(SEGMENT_METRICS) <= set(r.segments[1].metrics)
+    # each segment has the segment metrics the run computes (the transients only asked for)
+    assert {m for m in SEGMENT_METRICS if m in r.metrics} <= set(r.segments[1].metrics)
+    assert "peak_deviation" not in r.segments[1].metrics
     table = r.summary()["segments"]
     assert [(s["t_start"], s["t_end"]) for s in table] == [(0, 0.04), (0.04, 0.08), (0.08, 0.12)]
     assert [s["R"] for s in table] == [50.0, 45.0, 20.0]

@@ -15,8 +15,11 @@ harmonics h3 5 %, h5 6 %, h7 5 %, h9 1.5 %, h11 3.5 %, h13 3 % of the fundamenta
 
 Load steps (a scheduled run's events): the peak deviation max |v_C - v_C,ref| after the
 event, as a percentage of V_m, and the recovery time: from the event until |v_C - v_C,ref|
-last leaves a band (default 2 % of V_m) before the next event or the end (NaN: it never
-settles in the band).
+last leaves a band (default 2 % of V_m) before the next event or the end (inf: it never
+settles in the band).  The levels and the band are :mod:`hybrid_inverter.core.metrics`'s,
+whose loop metrics ``iec_ratio``, ``h3`` .. ``h13``, ``current_thd``,
+``current_crest_factor``, ``peak_deviation`` and ``recovery_time`` measure the same in a
+run (over its last reference period, or each segment) without a trace.
 """
 
 from __future__ import annotations
@@ -28,20 +31,15 @@ from typing import Any
 
 import numpy as np
 
+from ..core.metrics import BAND, LEVELS, THD_LEVEL
 from ..model.params import PARAMETERS
 from .spectrum import Spectrum, SpectrumError, spectrum, value
 
 __all__ = ["LEVELS", "THD_LEVEL", "MAX_ORDER", "BAND", "Transient", "Report", "ratio",
            "crest_factor", "transients", "report", "PQError"]
 
-#: IEC 61000-2-2 compatibility levels of the odd harmonics h3..h13 (fraction of V_1).
-LEVELS = {3: 0.05, 5: 0.06, 7: 0.05, 9: 0.015, 11: 0.035, 13: 0.03}
-#: Its level of the voltage's total harmonic distortion.
-THD_LEVEL = 0.08
 #: The highest harmonic order in THD (IEC 61000-2-2, 61000-4-7).
 MAX_ORDER = 40
-#: The recovery band of a load step's transient (fraction of V_m).
-BAND = 0.02
 
 
 class PQError(ValueError):
@@ -133,7 +131,7 @@ def transients(t, error, events, V_m: float, *, band: float = BAND) -> list[Tran
         if outside.size == 0:
             rec = 0.0
         elif outside[-1] == ee.size - 1:
-            rec = math.nan  # still outside the band at the segment's end
+            rec = math.inf  # still outside the band at the segment's end
         else:
             rec = float(te[outside[-1] + 1] - t0)
         changes = {k: (PARAMETERS[k].choices[int(x)] if k in PARAMETERS

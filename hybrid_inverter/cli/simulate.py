@@ -68,6 +68,11 @@ def register(sub) -> None:
                      help="also report the results at these times (s, increasing, in "
                           "(0, t_end)): the error over the period before each, its decay "
                           "rate, ...; the run is the same")
+    sim.add_argument("--metrics", default=None, metavar="NAME,...",
+                     help="also compute these metrics, which a run leaves out by default: "
+                          + ", ".join(n for n in metrics.loop() if n not in metrics.DEFAULT)
+                          + " (the power quality of v_C against IEC 61000-2-2, the output "
+                          "current's THD and crest factor, each segment's transient)")
     sim.add_argument("--save-every", type=int, default=None, metavar="N",
                      help="keep every N-th sample in the trace (default: a 10 kHz trace, "
                           "N = f_s / 10 kHz)")
@@ -125,6 +130,15 @@ def _cmd_simulate(args) -> int:
                         + (2**18 if figure_path else 0), "--out")
 
 
+    wanted = None
+    if args.metrics is not None:
+        optional = [n for n in metrics.loop() if n not in metrics.DEFAULT]
+        names = [n.strip() for n in args.metrics.split(",") if n.strip()]
+        for name in names:
+            if name not in optional:
+                raise UsageError(f"--metrics {printable(name, 60)}: not a metric computed on "
+                                 f"request: choose from {', '.join(optional)}")
+        wanted = metrics.DEFAULT + tuple(names)
     horizons = None
     if args.horizons is not None:
         try:
@@ -137,10 +151,10 @@ def _cmd_simulate(args) -> int:
     if scenario is not None:
 
         result = run_scenario(scenario, save_every=save_every, progress=args.progress,
-                              horizons=horizons)
+                              horizons=horizons, metrics=wanted)
     else:
         result = simulate(params, save_every=save_every, progress=args.progress,
-                          horizons=horizons)
+                          horizons=horizons, metrics=wanted)
     elapsed = time.perf_counter() - t0
     summary = result.summary()
 
@@ -213,7 +227,19 @@ def _print_segments(segments: list[dict], fh) -> None:
               f"{values}; error {num(seg['tracking_error'], '.4g')} V "
               f"(RMS {num(seg['rms_error'], '.4g')} V, {seg['verdict'] or 'no verdict'}); "
               f"{pred}, margin {num(seg['predicted_margin'], '.4f')}, offset "
-              f"{num(seg['predicted_offset'], '.4g')} V", file=fh)
+              f"{num(seg['predicted_offset'], '.4g')} V" + _transient_words(seg), file=fh)
+
+
+def _transient_words(seg: dict) -> str:
+    """A segment's transient (``--metrics peak_deviation,recovery_time``), in words."""
+    out = ""
+    if seg.get("peak_deviation") is not None:
+        out += f"; peak deviation {seg['peak_deviation']:.3%} of V_m"
+    if "recovery_time" in seg:  # None: inf, still outside the band at the segment's end
+        rec = seg["recovery_time"]
+        out += (f", within {metrics.BAND:.0%} after {rec * 1e3:.4g} ms" if rec is not None
+                else f", not within {metrics.BAND:.0%} by the segment's end")
+    return out
 
 
 #: The metrics the summary's first lines word themselves; every other metric of the

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from ..analysis import pq
@@ -111,7 +112,7 @@ def _cmd_pq(args) -> int:
         print(f"  output current: RMS {i.rms:.4g} A, peak {i.peak:.4g} A, crest factor "
               f"{pq.crest_factor(i):.4g}, THD {100 * i.thd:.4g} %")
     for t in rep.transients:
-        rec = ("not recovered" if t.recovery_time != t.recovery_time
+        rec = ("not recovered" if math.isinf(t.recovery_time)
                else f"recovered in {1e3 * t.recovery_time:.4g} ms")
         what = ", ".join(f"{k} = {x:g}" if isinstance(x, float) else f"{k} = {x}"
                          for k, x in t.changes.items())

@@ -26,7 +26,9 @@ from ..util.status import Status
 from .verdict import classify, predict
 
 __all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "loop", "register", "metric", "fit",
-           "first_weight", "FIT_ROWS", "FIT_SUMS", "OUTPUT_METRICS", "share_error"]
+           "first_weight", "FIT_ROWS", "FIT_SUMS", "OUTPUT_METRICS", "share_error",
+           "LEVELS", "THD_LEVEL", "BAND", "HARMONIC_ORDERS", "harmonic_ratios",
+           "with_needs", "computed", "ERROR_SIGNAL", "CURRENT_SIGNAL"]
 
 
 @dataclass(frozen=True)
@@ -44,12 +46,23 @@ class Metric:
     rows: tuple[str, ...] = ()
     init: tuple[float, ...] = ()
     #: where ``update`` runs: False every sample, True the tracking window (the last
-    #: reference period), "previous" the reference period before it
+    #: reference period), "previous" the reference period before it, "segment" every
+    #: sample since the segment's start (a scheduled run's event: its rows start afresh
+    #: there, as the windows' do, but not at a horizon)
     window: bool | str = False
     update: Callable[[dict[str, int], Any], Callable] | None = None
     result: Callable[[dict[str, np.ndarray], dict[str, Any]], np.ndarray] | None = None
-    #: loop metrics whose rows a derived metric's result reads (skipped without them)
+    #: loop metrics whose rows a derived metric's result reads (skipped without them; a
+    #: loop metric asked for brings the loop metrics it needs)
     needs: tuple[str, ...] = ()
+    #: whether a run computes it unless told otherwise (:data:`DEFAULT`); the power-quality
+    #: metrics are asked for (``metrics=``, a sweep's ``[metrics] extra``, ``--metrics``)
+    default: bool = True
+
+    @property
+    def every_sample(self) -> bool:
+        """Whether ``update`` runs at every sample (of the run, or of the segment)."""
+        return self.window is False or self.window == "segment"
 
 
 # -- the running updates, in the scalar row form (X[row, j]; see hybrid_inverter.core.step) ------
@@ -169,27 +182,36 @@ def first_weight(n, n_exact):
     return 1.0 + np.asarray(n_exact, np.float64) - np.asarray(n, np.float64)
 
 
-def fit(rows, n, n_exact=None):
-    """The window's least-squares fit from :data:`FIT_ROWS` over ``n`` samples, the first
-    weighted by :func:`first_weight` (``n_exact``; None: weight 1).
+#: The rows of the error's sums in :func:`fit`: sum s, s z_1, s z_2, s^2 and the first sample.
+ERROR_SIGNAL = ("fit_e", "fit_ez1", "fit_ez2", "fit_ee", "fit_e_0")
 
-    Returns ``(dc, a, b, residual, amplitude, weight)``: e ~ dc + a s + b c with s, c the
-    reference's unit sine and cosine (a, b in volts), the residual's weighted energy (sum of
-    squares, >= 0), the reference's RMS amplitude |z| over the window and the sum of the
-    weights (all ``(systems,)``).
+
+def fit(rows, n, n_exact=None, signal=ERROR_SIGNAL):
+    """The window's least-squares fit of a signal on [1, z_1 / |z|, z_2 / |z|] from its
+    sums ``signal`` (:data:`ERROR_SIGNAL`: the error's) and the reference's
+    (:data:`FIT_ROWS`) over ``n`` samples, the first weighted by :func:`first_weight`
+    (``n_exact``; None: weight 1).
+
+    Returns ``(dc, a, b, residual, amplitude, weight)``: signal ~ dc + a s + b c with s, c
+    the reference's unit sine and cosine (a, b in the signal's units), the residual's
+    weighted energy (sum of squares, >= 0), the reference's RMS amplitude |z| over the
+    window and the sum of the weights (all ``(systems,)``).
     """
     n = np.asarray(n, np.float64)
     w = np.zeros_like(n) if n_exact is None else first_weight(n, n_exact) - 1.0
-    first = rows["fit_z1_0"], rows["fit_z2_0"], rows["fit_e_0"]
-    S = {name: rows[name] + w * term
-         for name, term in zip(FIT_SUMS, _fit_terms(*first), strict=True)}
+    z1, z2 = rows["fit_z1_0"], rows["fit_z2_0"]
+    s0 = rows[signal[4]]
+    Z = {name: rows[name] + w * term for name, term in
+         zip(FIT_SUMS[:5], _fit_terms(z1, z2, 0.0)[:5], strict=True)}
+    sig = [rows[name] + w * term
+           for name, term in zip(signal[:4], (s0, s0 * z1, s0 * z2, s0 * s0), strict=True)]
     W = n + w
-    G = np.stack([np.stack([W, S["fit_z1"], S["fit_z2"]], -1),
-                  np.stack([S["fit_z1"], S["fit_z11"], S["fit_z12"]], -1),
-                  np.stack([S["fit_z2"], S["fit_z12"], S["fit_z22"]], -1)], -2)
-    r = np.stack([S["fit_e"], S["fit_ez1"], S["fit_ez2"]], -1)
+    G = np.stack([np.stack([W, Z["fit_z1"], Z["fit_z2"]], -1),
+                  np.stack([Z["fit_z1"], Z["fit_z11"], Z["fit_z12"]], -1),
+                  np.stack([Z["fit_z2"], Z["fit_z12"], Z["fit_z22"]], -1)], -2)
+    r = np.stack(sig[:3], -1)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        amplitude = np.sqrt((S["fit_z11"] + S["fit_z22"]) / W)
+        amplitude = np.sqrt((Z["fit_z11"] + Z["fit_z22"]) / W)
         ok = (np.all(np.isfinite(G), axis=(-2, -1)) & np.all(np.isfinite(r), axis=-1)
               & (n >= 3) & (amplitude > 0))
         # a window of samples that did not count (a system that never ran) has no fit:
@@ -200,8 +222,8 @@ def fit(rows, n, n_exact=None):
         Gs = np.where(ok[..., None, None], G, np.eye(3))
         theta = np.linalg.solve(Gs, np.where(ok[..., None], r, 0.0)[..., None])[..., 0]
         theta = np.where(ok[..., None], theta, np.nan)
-        # the residual's energy, sum e^2 - theta . r (>= 0 in exact arithmetic)
-        residual = np.maximum(S["fit_ee"] - np.sum(theta * r, axis=-1), 0.0)
+        # the residual's energy, sum s^2 - theta . r (>= 0 in exact arithmetic)
+        residual = np.maximum(sig[3] - np.sum(theta * r, axis=-1), 0.0)
     return (theta[..., 0], theta[..., 1] * amplitude, theta[..., 2] * amplitude, residual,
             amplitude, W)
 
@@ -267,6 +289,139 @@ def _rms(rows, ctx):
     return np.sqrt(rows["err_sq"] / ctx["n_win"])
 
 
+# -- power quality (IEC 61000-2-2's levels) and a segment's transient ----------------------
+
+#: IEC 61000-2-2 compatibility levels of the odd harmonics h3..h13 (fraction of V_1).
+LEVELS = {3: 0.05, 5: 0.06, 7: 0.05, 9: 0.015, 11: 0.035, 13: 0.03}
+#: Its level of the voltage's total harmonic distortion.
+THD_LEVEL = 0.08
+#: The recovery band of a load step's transient (fraction of V_m).
+BAND = 0.02
+#: The harmonics of v_C the loop measures, and their rows: the sums of e sin(h theta) and
+#: e cos(h theta) over the tracking window, theta the reference's phase.
+HARMONIC_ORDERS = tuple(LEVELS)  # 3, 5, ..., 13: odd, each 2 above the one before
+HARMONIC_ROWS = tuple(f"h{h}_{part}" for h in HARMONIC_ORDERS for part in ("s", "c"))
+#: The output current's sums in :func:`fit` (as :data:`ERROR_SIGNAL`), then its own
+#: first-sample flag and its peak over the window.
+CURRENT_SIGNAL = ("cur_i", "cur_iz1", "cur_iz2", "cur_ii", "cur_i_0")
+CURRENT_ROWS = CURRENT_SIGNAL + ("cur_first", "cur_max")
+
+
+def _harmonic_sums(r, ops):
+    """The harmonics' sums, generated straight-line from :data:`HARMONIC_ORDERS` (odd, from
+    3): the reference's phase (cos + i sin)^h by products (w2 = w1^2, w3 = w1 w2, w5 = w3
+    w2, ...), then e times each, added where ``act`` (a loop over them keeps numba's lane
+    loop from vectorizing)."""
+    lines = ["def update(X, j, act, v, i, z1, z2, u, up):",
+             "    e = v - z1",
+             "    g = 1.0 / sqrt(z1 * z1 + z2 * z2)",
+             "    s1 = z1 * g",  # z = |z| (sin theta, cos theta)
+             "    c1 = z2 * g",
+             "    c2 = c1 * c1 - s1 * s1",
+             "    s2 = 2.0 * s1 * c1"]
+    prev = 1
+    for h in HARMONIC_ORDERS:
+        lines += [f"    c{h} = c{prev} * c2 - s{prev} * s2",
+                  f"    s{h} = s{prev} * c2 + c{prev} * s2"]
+        prev = h
+    for h in HARMONIC_ORDERS:
+        for part in ("s", "c"):
+            R = r[f"h{h}_{part}"]
+            lines.append(f"    X[{R}, j] = where(act, X[{R}, j] + e * {part}{h}, X[{R}, j])")
+    namespace = {"where": ops.where, "sqrt": ops.sqrt}
+    exec("\n".join(lines) + "\n", namespace)
+    return namespace["update"]
+
+
+def harmonic_ratios(rows, ctx) -> dict[int, np.ndarray]:
+    """V_h / V_1 of v_C over the tracking window for h in :data:`HARMONIC_ORDERS` (NaN
+    where the window is not a whole period).  V_h = 2 |sum_w e e^{i h theta}| / W, the
+    window's first sample weighted as in :func:`fit` (the error's harmonics are v_C's:
+    z_1 is the fundamental alone); V_1 the fundamental of :func:`fit`."""
+    _, a, b, _, amp, W = fit(rows, ctx["n_win"], ctx["n_exact"])
+    w = first_weight(ctx["n_win"], ctx["n_exact"]) - 1.0
+    theta0 = np.arctan2(rows["fit_z1_0"], rows["fit_z2_0"])
+    e0 = rows["fit_e_0"]
+    out = {}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v1 = np.hypot(amp + a, b)
+        for h in HARMONIC_ORDERS:
+            S = rows[f"h{h}_s"] + w * e0 * np.sin(h * theta0)
+            C = rows[f"h{h}_c"] + w * e0 * np.cos(h * theta0)
+            out[h] = whole_period(ctx, 2.0 * np.hypot(S, C) / W / v1)
+    return out
+
+
+def _iec_ratio(rows, ctx):
+    worst = _thd(rows, ctx) / THD_LEVEL
+    for h, ratio in harmonic_ratios(rows, ctx).items():
+        worst = np.maximum(worst, ratio / LEVELS[h])  # NaN stays NaN
+    return worst
+
+
+def _current_sums(r, ops):
+    S, SZ1, SZ2, SQ, I0, FIRST, PEAK = (r[name] for name in CURRENT_ROWS)
+    where, absolute = ops.where, ops.abs
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        X[S, j] = where(act, X[S, j] + i, X[S, j])
+        X[SZ1, j] = where(act, X[SZ1, j] + i * z1, X[SZ1, j])
+        X[SZ2, j] = where(act, X[SZ2, j] + i * z2, X[SZ2, j])
+        X[SQ, j] = where(act, X[SQ, j] + i * i, X[SQ, j])
+        ai = absolute(i)
+        X[PEAK, j] = where(act & (ai > X[PEAK, j]), ai, X[PEAK, j])
+        first = act & (X[FIRST, j] > 0.0)
+        X[I0, j] = where(first, i, X[I0, j])
+        X[FIRST, j] = where(act, 0.0, X[FIRST, j])
+
+    return update
+
+
+def _current_thd(rows, ctx):
+    _, a, b, residual, _, W = fit(rows, ctx["n_win"], ctx["n_exact"], CURRENT_SIGNAL)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.sqrt(residual / W) / (np.hypot(a, b) / np.sqrt(2.0))
+    return whole_period(ctx, np.where(np.isfinite(out), out, np.nan))
+
+
+def _crest_factor(rows, ctx):
+    w = first_weight(ctx["n_win"], ctx["n_exact"]) - 1.0
+    i0 = rows["cur_i_0"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rms = np.sqrt((rows["cur_ii"] + w * i0 * i0) / (ctx["n_win"] + w))
+        out = rows["cur_max"] / rms
+    return whole_period(ctx, np.where(np.isfinite(out), out, np.nan))
+
+
+def _recovery_sums(r, ops):
+    N, LAST = r["rec_n"], r["rec_last"]
+    where = ops.where
+    B2 = BAND * BAND
+
+    def update(X, j, act, v, i, z1, z2, u, up):
+        e = v - z1
+        n = X[N, j] + 1.0
+        out = act & (e * e > B2 * (z1 * z1 + z2 * z2))  # |e| > BAND |z|, |z| = V_m
+        X[LAST, j] = where(out, n, X[LAST, j])
+        X[N, j] = where(act, n, X[N, j])
+
+    return update
+
+
+def _recovery(rows, ctx):
+    # the samples since the segment's start up to its last one outside the band, over f_s
+    # (in the band from the next sample on); inf: outside the band at the segment's end
+    done = rows["rec_last"] < rows["rec_n"]
+    return np.where(done, rows["rec_last"] / ctx["f_s"], np.inf)
+
+
+def _harmonic(h):
+    return Metric(f"h{h}", "1", f"V_{h} / V_1 of v_C over the last reference period "
+                  f"(IEC 61000-2-2's level: {LEVELS[h]:.3g}); with iec_ratio",
+                  needs=("iec_ratio",), default=False,
+                  result=lambda rows, ctx: harmonic_ratios(rows, ctx)[h])
+
+
 #: Every metric by name, in the order results list them (:func:`register` adds one).
 REGISTRY: dict[str, Metric] = {m.name: m for m in (
     Metric("tracking_error", "V", "max |v_C - v_C_ref| over the last reference period",
@@ -296,6 +451,30 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
     Metric("dc_error", "V", "the DC component of v_C - v_C_ref over the last reference "
            "period (the least-squares fit's constant; not counted in thd)", needs=("thd",),
            result=_dc),
+    Metric("iec_ratio", "1", "the largest of thd / 8 % and h_n / level_n (n = 3, 5, ..., 13) "
+           "of v_C over the last reference period, against IEC 61000-2-2's compatibility "
+           "levels (DESIGN 5.8): at most 1 meets them all (thd counts the switching ripple "
+           "too: stricter than the standard's THD to the 40th); asked for, not by default",
+           rows=HARMONIC_ROWS, init=(0.0,) * len(HARMONIC_ROWS), window=True,
+           update=_harmonic_sums, result=_iec_ratio, needs=("thd",), default=False),
+    *(_harmonic(h) for h in HARMONIC_ORDERS),
+    Metric("current_thd", "1", "THD_F of the output current i_o = i_L - C v_C' over the last "
+           "reference period (the RMS of what a fit of DC and the fundamental leaves over the "
+           "fundamental's RMS; of parallel inverters: the first's); asked for, not by default",
+           rows=CURRENT_ROWS, init=(0.0,) * 5 + (1.0, 0.0), window=True,
+           update=_current_sums, result=_current_thd, needs=("thd",), default=False),
+    Metric("current_crest_factor", "1", "peak |i_o| over its RMS over the last reference "
+           "period (sqrt 2 for a sine; with current_thd)", needs=("current_thd",),
+           default=False, result=_crest_factor),
+    Metric("peak_deviation", "1", "max |v_C - v_C_ref| / V_m since the segment's start (a "
+           "scheduled run's event; a run without events: since t = 0); asked for, not by "
+           "default", rows=("dev_max",), init=(0.0,), window="segment",
+           update=max_abs_error("dev_max"), default=False,
+           result=lambda rows, ctx: rows["dev_max"] / ctx["V_m"]),
+    Metric("recovery_time", "s", f"from the segment's start until |v_C - v_C_ref| stays "
+           f"within {BAND:.0%} of V_m to the segment's end (inf: outside the band at its "
+           f"end); asked for, not by default", rows=("rec_n", "rec_last"), init=(0.0, 0.0),
+           window="segment", update=_recovery_sums, result=_recovery, default=False),
     Metric("switchings", "1", "number of switchings of u over the run (k in [1, N))", "i8",
            rows=("n_switch",), init=(0.0,), update=_n_switch,
            result=lambda rows, ctx: rows["n_switch"].astype(np.int64)),
@@ -356,12 +535,12 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
 #: what it delivers past its own capacitor (mean v_C i_o over the last reference period;
 #: v_C i_L would add the capacitor's energy change over a window that is not exactly a
 #: period of the droop's frequency).
-OUTPUT_METRICS = ("power",)
+OUTPUT_METRICS = ("power", "current_thd")
 
 #: The metrics with loop rows (what an engine can be asked to compute).
 LOOP = tuple(name for name, m in REGISTRY.items() if m.update is not None)
 #: What a run computes unless told otherwise.
-DEFAULT = LOOP
+DEFAULT = tuple(name for name in LOOP if REGISTRY[name].default)
 
 
 def register(m: Metric) -> Metric:
@@ -376,6 +555,22 @@ def register(m: Metric) -> Metric:
 def loop() -> tuple[str, ...]:
     """The metrics with loop rows now registered (:data:`LOOP` plus any added since)."""
     return tuple(name for name, m in REGISTRY.items() if m.update is not None)
+
+
+def with_needs(names) -> tuple[str, ...]:
+    """``names`` (loop metrics) and the loop metrics they need, in registry order."""
+    want = set(names)
+    for name in names:
+        want.update(n for n in REGISTRY[name].needs if REGISTRY[n].update is not None)
+    return tuple(n for n in REGISTRY if n in want)
+
+
+def computed(names) -> tuple[str, ...]:
+    """Every metric a run of the loop metrics ``names`` has: those, and each derived one
+    whose needs are among them."""
+    have = set(names)
+    return tuple(n for n, m in REGISTRY.items()
+                 if (n in have if m.update is not None else all(x in have for x in m.needs)))
 
 
 def metric(name: str) -> Metric:

@@ -411,14 +411,16 @@ def _chain(fns, compile_):
 
 def metric_updates(layout: Layout, ops: Ops, window):
     """The loop metrics' updates of ``layout`` whose ``window`` is this one (False: every
-    sample, True: the tracking window, "previous": the period before it), as one function
+    sample, the segment's metrics too; True: the tracking window, "previous": the period
+    before it), as one function
     (the metrics a layer computes itself, :attr:`Layout.owned_metrics`, left out)."""
     fns = []
     for name in layout.metrics:
         if name in layout.owned_metrics:
             continue
         m = metrics_mod.REGISTRY[name]
-        if m.update is not None and m.window == window:
+        if m.update is not None and (m.every_sample if window is False
+                                     else m.window == window):
             fns.append(ops.compile(m.update({r: layout.x[r] for r in m.rows}, ops)))
     return _chain(fns, ops.compile)
 

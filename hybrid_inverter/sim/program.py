@@ -646,11 +646,13 @@ def window_start(p: Params, previous: bool = False):
     return k_win
 
 
-def window_rows(layout: Layout) -> dict[str, float]:
+def window_rows(layout: Layout, segment: bool = True) -> dict[str, float]:
     """The state rows the windows' metrics keep (the tracking window's and the period's
     before it; the layers' too) and their initial values: what starts afresh with each
-    segment's windows."""
-    rows = {r: v for name in layout.metrics if metrics_mod.REGISTRY[name].window
+    segment's windows (``segment``: the segment's metrics' rows too; False at a horizon,
+    which is no new segment)."""
+    kinds = (True, "previous", "segment") if segment else (True, "previous")
+    rows = {r: v for name in layout.metrics if metrics_mod.REGISTRY[name].window in kinds
             for r, v in zip(metrics_mod.REGISTRY[name].rows, metrics_mod.REGISTRY[name].init,
                             strict=True)}
     for layer in layout.layers:
@@ -693,7 +695,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
             if name in lay.owned_metrics:  # a layer's (each parallel inverter's)
                 continue
             met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(
-                X, None, live, v, io if met.window else i, z1, z2, up, up)
+                X, None, live, v, io if met.window is True else i, z1, z2, up, up)
         for layer in lay.layers:
             layer.join_last(lay, Rows(prog.K), X, live)
     rows = {name: X[x[name], None] for name in lay.x_rows}

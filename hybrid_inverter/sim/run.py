@@ -57,7 +57,8 @@ KEPT = "kept"
 #: What each segment of a scheduled run reports (of :func:`program.finish`'s metrics;
 #: ``switchings`` and ``switching_frequency`` counted within the segment).
 SEGMENT_METRICS = ("tracking_error", "previous_error", "rms_error", "fundamental_error", "thd",
-                   "dc_error",
+                   "dc_error", "iec_ratio", "current_thd", "current_crest_factor",
+                   "peak_deviation", "recovery_time",
                    "error_decay_rate", "switchings", "switching_frequency", "status",
                    "verdict", "predicted_margin", "predicted_offset", "predicted_stable",
                    "theory_status")
@@ -124,12 +125,14 @@ def split_at(segments: list, modes, samples) -> tuple[list, list]:
     return segs, ms
 
 
-def _restart_windows(prog: program.Program, k_win, k_prev) -> program.Program:
+def _restart_windows(prog: program.Program, k_win, k_prev, segment: bool = True
+                     ) -> program.Program:
     """``prog`` with new windows from ``k_win`` (and ``k_prev``) on, their rows as they
-    start: all that changes at a horizon."""
+    start (``segment``: the segment's metrics' too; a horizon restarts only the windows:
+    all that changes there)."""
     lay = prog.layout
     X, E = np.array(prog.X), np.array(prog.E)
-    for name, value in program.window_rows(lay).items():
+    for name, value in program.window_rows(lay, segment).items():
         X[lay.x[name]] = value
     E[K_WIN], E[K_PREV] = k_win, k_prev
     return prog.replace(X=X, E=E)
@@ -276,7 +279,7 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
         if est is not None:
             fp, prog = est.enter(fp, modes[j] if j else None, k0, prog)
         if j and modes[j] == HORIZON:  # nothing changes but the windows
-            seg = _restart_windows(prog, *windows(fp, j))
+            seg = _restart_windows(prog, *windows(fp, j), segment=False)
         else:
             seg = build(fp, j)
             if j == 0:

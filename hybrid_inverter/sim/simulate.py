@@ -381,7 +381,7 @@ def check_metrics(metrics) -> tuple[str, ...] | None:
             raise ArgumentError(f"metrics: {name!r} is not a loop metric: choose from "
                                 f"{', '.join(known)}")
         out.append(name)
-    return tuple(n for n in known if n in out)
+    return metrics_mod.with_needs(out)
 
 
 def check_run_arguments(params, save_every, block_steps) -> tuple[int | None, int]:

@@ -11,6 +11,8 @@
     tracked_below = 0.01         # tracked: tracking error below this fraction of V_m
     lost_above = 0.5             # verdict lost: v_C's DC + fundamental off by this fraction
     growth = 1.5                 # verdict lost: the per-period error grows by this factor
+    extra = ["iec_ratio"]        # metrics not computed by default (the power-quality ones:
+                                 # iec_ratio, current_thd, peak_deviation, recovery_time)
 
 Any parameter of :data:`hybrid_inverter.model.params.PARAMETERS` may be fixed or an axis.
 Every value is validated when the spec is loaded (:class:`SpecError`, one line).
@@ -27,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core import metrics as metrics_mod
 from ..core.verdict import GROWTH, LOST_ABOVE, ThresholdError, check_threshold
 from ..model.params import (
     DROOP_TRIGGERS,
@@ -81,6 +84,14 @@ class SweepSpec:
     #: scheduled changes (as in a scenario); an axis named "events.I.FIELD" sweeps FIELD
     #: of event I (e.g. the load after a step)
     events: tuple = ()
+    #: the loop metrics it computes beyond :data:`hybrid_inverter.core.metrics.DEFAULT`
+    #: (``[metrics] extra``; with the loop metrics they need)
+    extra: tuple[str, ...] = ()
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        """The loop metrics its runs compute."""
+        return metrics_mod.with_needs(metrics_mod.DEFAULT + tuple(self.extra))
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -160,7 +171,8 @@ class SweepSpec:
                    growth=float(d["metrics"]["growth"]), name=d["name"],
                    description=d["description"], source=source,
                    events=tuple(Event(t=float(e["t"]), changes=dict(e["changes"]),
-                                      controller=e["controller"]) for e in d["events"]))
+                                      controller=e["controller"]) for e in d["events"]),
+                   extra=tuple(d["metrics"].get("extra", ())))
 
     def canonical(self) -> dict[str, Any]:
         """A JSON-ready description that identifies the grid (stored with the results)."""
@@ -171,7 +183,9 @@ class SweepSpec:
             # a list, not a table: the order of the axes is the order of the dimensions
             "axes": [[k, [float(x) for x in v]] for k, v in self.axes.items()],
             "metrics": {"tracked_below": float(self.tracked_below),
-                        "lost_above": float(self.lost_above), "growth": float(self.growth)},
+                        "lost_above": float(self.lost_above), "growth": float(self.growth),
+                        # only where given: a store made before it had none
+                        **({"extra": list(self.extra)} if self.extra else {})},
             "events": [{"t": e.t, "controller": e.controller,
                         "changes": {k: float(v) for k, v in e.changes.items()}}
                        for e in self.events],
@@ -244,12 +258,14 @@ def _axis_values(name: str, raw: Any) -> np.ndarray:
         if len(raw) > MAX_AXIS_VALUES:
             raise SpecError(f"{where}: {len(raw):,} values, more than the limit of "
                             f"{MAX_AXIS_VALUES:,} per axis")
-        choice = name in PARAMETERS and PARAMETERS[name].choices is not None
+        param = axis_parameter(name)  # an event axis's values are its field's
+        choice = param in PARAMETERS and PARAMETERS[param].choices is not None
         for i, x in enumerate(raw):
             if not choice and (isinstance(x, bool) or not isinstance(x, (int, float))):
                 raise SpecError(f"{where}[{i}] = {printable(repr(x), 60)} must be a number "
                                 "(every value of an axis is a number)")
-        return np.asarray([parameter_value(name, x, f"{where}[{i}]", SpecError)
+        return np.asarray([parameter_value(param if choice else name, x, f"{where}[{i}]",
+                                           SpecError)
                            for i, x in enumerate(raw)], dtype=np.float64)
     if not isinstance(raw, Mapping):
         raise SpecError(f"{where}: expected a list of values or "
@@ -311,7 +327,8 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
         raise SpecError(str(exc)) from None
     metrics = require_table(data.get("metrics", {}), "[metrics]", SpecError)
     reject_unknown(meta, ("name", "description"), "[sweep]", SpecError)
-    reject_unknown(metrics, ("tracked_below", "lost_above", "growth"), "[metrics]", SpecError)
+    reject_unknown(metrics, ("tracked_below", "lost_above", "growth", "extra"), "[metrics]",
+                   SpecError)
     if not axes_raw:
         raise SpecError("[axes] is empty: a sweep needs at least one axis")
     raw_events = data.get("events", [])
@@ -319,7 +336,7 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
         raise SpecError("events must be an array of tables ([[events]])")
     event_axes = [n for n in axes_raw if n.startswith("events.")]
 
-    fields = tuple(f for f in PLANT_FIELDS if f != "load") + REFERENCE_FIELDS + DROOP_FIELDS
+    fields = PLANT_FIELDS + REFERENCE_FIELDS + DROOP_FIELDS
     for name in event_axes:
         parts = name.split(".")
         if (len(parts) != 3 or not parts[1].isdigit() or int(parts[1]) >= len(raw_events)
@@ -384,9 +401,22 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
     spec = SweepSpec(fixed=fixed, axes=axes, **thresholds,
                      name=_text_field(meta, "name", "sweep"),
                      description=_text_field(meta, "description", "sweep"),
-                     source=source, events=events)
+                     source=source, events=events, extra=_extra(metrics.get("extra", [])))
     spec.validate_points()
     return spec
+
+
+def _extra(raw) -> tuple[str, ...]:
+    """``[metrics] extra``: names of loop metrics a run does not compute by default."""
+    optional = [n for n in metrics_mod.loop() if n not in metrics_mod.DEFAULT]
+    if not isinstance(raw, list) or not all(isinstance(x, str) for x in raw):
+        raise SpecError(f"metrics.extra must be a list of metric names: choose from "
+                        f"{', '.join(optional)}")
+    for name in raw:
+        if name not in optional:
+            raise SpecError(f"metrics.extra: {printable(repr(name), 60)} is not a metric "
+                            f"computed on request: choose from {', '.join(optional)}")
+    return tuple(n for n in optional if n in raw)
 
 
 def _events(raw_events, axes, fixed):
@@ -406,7 +436,9 @@ def _events(raw_events, axes, fixed):
         probe = dict(raw)
         for name, values in axes.items():  # axis-driven fields count as changes
             if name.startswith(f"events.{i}."):
-                probe[name.split(".")[2]] = float(values[0])
+                fld = name.split(".")[2]
+                choices = PARAMETERS[fld].choices if fld in PARAMETERS else None
+                probe[fld] = choices[int(values[0])] if choices else float(values[0])
         try:
             ev = _event(i, probe, t_end, droop_on)
         except ScenarioError as exc:

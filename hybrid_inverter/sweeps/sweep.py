@@ -142,10 +142,11 @@ def _chunk_metrics(spec: SweepSpec, flat: np.ndarray, pad_to: int, engine: str,
     if spec.events:  # a scheduled run per point; the metrics refer to the final segment
 
         r = run_scenario(spec.scenario(padded), engine=engine, block_steps=block_steps,
-                         progress=progress)
+                         progress=progress, metrics=spec.metrics)
     else:
 
-        r = simulate(params, engine=engine, block_steps=block_steps, progress=progress)
+        r = simulate(params, engine=engine, block_steps=block_steps, progress=progress,
+                     metrics=spec.metrics)
     p, metrics = r.params.flat(), r.metrics
     out = {name: np.asarray(metrics[name]).reshape(-1)[:n] for name in variables_of(spec)
            if name in metrics}
