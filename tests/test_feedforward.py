@@ -84,3 +84,37 @@ def test_its_trace_shows_its_own_reference_current():
     # the paper's law: its model's (Pi z)_2 = v_ref / R + omega C z_2
     np.testing.assert_allclose(paper["i_L_ref"].values,
                                paper["v_C_ref"].values / 50.0 + wC * z2, rtol=0, atol=1e-6)
+
+
+def test_its_output_current_sensor_noise_is_seeded_and_leaves_the_other_draws_alone():
+    from hybrid_inverter.layers import noise
+    from hybrid_inverter.sim.engines import pallas_gpu
+
+    # noise_o: the sensor reads i_o + noise_o n3, n3 from the counter k + 2^62 (the draws
+    # of v_C and i_L are those of a run without it)
+    p = Params.create(controller="feedforward", t_end=0.02, noise_v=0.2, seed=7,
+                      noise_o=[0.0, 0.5, 2.0])
+    a, b = simulate(p, engine="numba"), simulate(p, engine="xla")
+    np.testing.assert_array_equal(a.metrics["switchings"], b.metrics["switchings"])
+    np.testing.assert_allclose(a.metrics["tracking_error"], b.metrics["tracking_error"],
+                               rtol=1e-9)
+    alone = simulate(Params.create(controller="feedforward", t_end=0.02, noise_v=0.2, seed=7),
+                     engine="numba")
+    for name in ("switchings", "tracking_error", "thd"):  # noise_o = 0: the same run
+        assert a.metrics[name][0] == alone.metrics[name], name
+    assert a.metrics["switchings"][1] != a.metrics["switchings"][0]
+    n1, _ = noise.normals(7.0, np.arange(5) + noise.OUTPUT_OFFSET)
+    m1, _ = noise.normals(7.0, np.arange(5))
+    assert not np.any(n1 == m1)
+    prog = program.build(p)
+    assert "noise_o_k" in prog.layout.x and "noise_o_k" not in program.build(
+        Params.create(controller="feedforward", noise_v=0.2, t_end=1e-3)).layout.x
+    if pallas_gpu.available():  # the same draw on the Pallas engine (interpreted on CPU)
+        c = simulate(Params.create(controller="feedforward", t_end=0.002, noise_o=1.0,
+                                   seed=7), engine="pallas")
+        d = simulate(Params.create(controller="feedforward", t_end=0.002, noise_o=1.0,
+                                   seed=7), engine="xla")
+        np.testing.assert_array_equal(c.metrics["switchings"], d.metrics["switchings"])
+    with pytest.raises(ParameterError, match="noise_o is out of range with a law that "
+                                             "measures no output current"):
+        program.build(Params.create(noise_o=1.0, t_end=1e-3))

@@ -145,6 +145,12 @@ class Layer:
         ``"window"`` in the tracking window only, False not at all."""
         return False
 
+    def measures_output_current(self, p) -> np.ndarray | bool:
+        """Per system of flat parameters ``p``: whether the layer's law measures the output
+        current (it then reads the sensor's noise, row :data:`~hybrid_inverter.core.step.
+        IO_NOISE`, where a layer writes it)."""
+        return False
+
     def join_last(self, layout, K, X, live) -> None:
         """The last sample N joins the layer's metrics (NumPy rows, before
         :meth:`finish_state`)."""

@@ -39,7 +39,7 @@ from . import law as law_mod
 from . import metrics as metrics_mod
 from .layer import chain, compose
 
-__all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END",
+__all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END", "IO_NOISE",
            "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER", "stack_blocks",
            "unstack_blocks", "make_decide", "make_output_current", "make_vdot", "VDOT",
            "CORE_SOURCES"]
@@ -244,6 +244,9 @@ class Layout:
 
 #: On one node, the row holding this sample's v_C' (the output currents need it).
 VDOT = "vdot"
+#: The row holding this sample's noise on a measured output current: a layer that adds
+#: sensor noise writes it, a law that measures the output current reads it where present.
+IO_NOISE = "noise_o_k"
 
 #: The files of the core's code the step compiles (a layer adds its own,
 #: :meth:`hybrid_inverter.core.layer.Layer.sources`; an engine its own file).

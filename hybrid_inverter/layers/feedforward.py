@@ -16,8 +16,9 @@ In the step's row form it is the law's sigma = g x - h z + term with g = [lambda
 h = [lambda, omega C] and the term -i_o (the output current the step computes at the
 sample, i_L - C v_C', exact for every load type and mode): the measurement noise on v_C
 and i_L (:mod:`hybrid_inverter.layers.noise`) enters through g as for the paper's law
-(lambda n_v + n_i; the output current's own sensor is taken without noise), and a delay
-acts on the sampled sigma, output current included.  What the law leaves of the paper's
+(lambda n_v + n_i), the output current's sensor's noise (``noise_o``) through the term
+(the sensor reads i_o + noise_o n_o), and a delay acts on the sampled sigma, output current
+included.  What the law leaves of the paper's
 controller: nothing; its model (R_hat, ...) is not used.
 """
 
@@ -28,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.layer import Build, Layer
-from ..core.step import VDOT
+from ..core.step import IO_NOISE, VDOT
 from ..model.params import ParameterError
 from ..util.status import Status
 
@@ -87,16 +88,26 @@ class Feedforward(Layer):
         wC = np.asarray(b.p.reference.omega, np.float64) * np.asarray(b.p.plant.C)
         return {"h2": np.where(ff, wC, b.X["h2"])}
 
+    def measures_output_current(self, p):
+        return on(p)
+
     def make_measure_term(self, layout, ops, sfx):
         if sfx:
             return None
         FF, C0 = layout.k["ff"], layout.k["C0"]
         X1, VD = layout.x["x1"], layout.x[VDOT]
+        if IO_NOISE not in layout.x:  # a noise-free sensor
 
-        def term(K, X, j):  # -i_o = C v_C' - i_L, the sampled output current
-            return K[FF, j] * (K[C0, j] * X[VD, j] - X[X1, j])
+            def term(K, X, j):  # -i_o = C v_C' - i_L, the sampled output current
+                return K[FF, j] * (K[C0, j] * X[VD, j] - X[X1, j])
 
-        return term
+            return term
+        NO = layout.x[IO_NOISE]
+
+        def noisy(K, X, j):  # the sensor's reading: i_o + its noise
+            return K[FF, j] * (K[C0, j] * X[VD, j] - X[X1, j] - X[NO, j])
+
+        return noisy
 
     def excludes_estimate(self, p):
         return on(p)  # the phasor estimate is the paper's law's

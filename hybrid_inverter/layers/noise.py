@@ -1,12 +1,17 @@
-"""Measurement noise on the controller's samples of v_C and i_L: seeded, one definition.
+"""Measurement noise on the controller's samples of v_C and i_L (and of the output current
+a law measures): seeded, one definition.
 
 At sample k the controller measures v_C,k + noise_v n1 and i_L,k + noise_i n2, where
 (n1, n2) are two independent standard normals drawn by the Box-Muller transform from two
 uniforms in (0, 1]; the uniforms are the top 53 bits of elements 2k + 1 and 2k + 2 of the
 splitmix64 sequence whose state starts at splitmix64(seed) (a counter-based generator:
 the draw at sample k depends only on seed and k, not on the batch, the chunking, the block
-size or the engine's loop).  The noise enters the switching law (both measurements) and the online
-load estimator (:mod:`hybrid_inverter.layers.estimator`); the plant and the metrics see the
+size or the engine's loop).  A law that measures the output current (the feedforward law,
+:mod:`hybrid_inverter.layers.feedforward`) measures i_o,k + noise_o n3, n3 the first normal
+of counter k + 2^62 (:data:`OUTPUT_OFFSET`: a stretch of the sequence no run reaches, k
+< 2^53, so n3 is independent of n1, n2, and v_C's and i_L's draws are the same with it or
+without).  The noise enters the switching law (every measurement) and the online load
+estimator (:mod:`hybrid_inverter.layers.estimator`); the plant and the metrics see the
 true state.  Points of a sweep that share a seed share the noise sequence (common random
 numbers: a map over noise levels scales the same draws); make ``seed`` an axis for
 independent draws.
@@ -24,15 +29,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.layer import Layer
-from ..core.step import NUMPY_OPS
+from ..core.step import IO_NOISE, NUMPY_OPS
 from ..model.params import ParameterError
 
 __all__ = ["X_ROWS", "K_ROWS", "make_draw", "make_normals", "splitmix64", "normals", "Noise"]
 
-#: State rows: the noise added to this sample's measurements of v_C and i_L.
-X_ROWS = ("noise_v_k", "noise_i_k")
-#: Coefficient rows: the two standard deviations and the seed (a whole number < 2^53).
-K_ROWS = ("noise_v", "noise_i", "seed")
+#: State rows: the noise added to this sample's measurements of v_C and i_L (and, where a
+#: system's noise_o > 0, of the output current: the core's row a law that measures it reads).
+X_ROWS = ("noise_v_k", "noise_i_k", IO_NOISE)
+#: Coefficient rows: the three standard deviations and the seed (a whole number < 2^53).
+K_ROWS = ("noise_v", "noise_i", "noise_o", "seed")
+#: The counter offset of the output current's draws.
+OUTPUT_OFFSET = 2**62
 
 # splitmix64's odd constants, each as c - 2^63 (GPU compilers take no integer constant
 # >= 2^63: z * c = z * (c - 2^63) + (z << 63), exact in wrapping arithmetic)
@@ -87,52 +95,82 @@ def normals(seed, k):
 
 
 def make_draw(k: dict[str, int], x: dict[str, int], ops):
-    """``draw(K, X, j, kk)``: this sample's noise into the rows :data:`X_ROWS`."""
-    SV, SI, SEED = (k[r] for r in K_ROWS)
-    NV, NI = (x[r] for r in X_ROWS)
+    """``draw(K, X, j, kk)``: this sample's noise into the rows :data:`X_ROWS` (the output
+    current's where ``x`` has its row)."""
+    SV, SI, SO, SEED = (k[r] for r in K_ROWS)
+    NV, NI = (x[r] for r in X_ROWS[:2])
     pair = make_normals(ops)
+    if IO_NOISE not in x:
 
-    def draw(K, X, j, kk):
+        def draw(K, X, j, kk):
+            n1, n2 = pair(K[SEED, j], kk)
+            X[NV, j] = K[SV, j] * n1
+            X[NI, j] = K[SI, j] * n2
+
+        return draw
+    NO = x[IO_NOISE]
+
+    def draw_output(K, X, j, kk):
         n1, n2 = pair(K[SEED, j], kk)
         X[NV, j] = K[SV, j] * n1
         X[NI, j] = K[SI, j] * n2
+        n3, _ = pair(K[SEED, j], kk + OUTPUT_OFFSET)
+        X[NO, j] = K[SO, j] * n3
+
+    return draw_output
 
     return draw
 
 
+def _noisy(p) -> np.ndarray:
+    """Per system: whether any of its measurements is noisy."""
+    law = p.law
+    return ((np.asarray(law.noise_v) > 0) | (np.asarray(law.noise_i) > 0)
+            | (np.asarray(law.noise_o) > 0))
+
+
 @dataclass(frozen=True)
 class Noise(Layer):
-    """Measurement noise on the law's samples of v_C and i_L (the first inverter's only;
-    several inverters or lines are refused)."""
+    """Measurement noise on the law's samples of v_C and i_L, and of the output current
+    where the law measures it (the first inverter's only; several inverters or lines are
+    refused)."""
 
     name = "noise"
+    #: whether a system's output-current sensor is noisy (its row and draw)
+    output: bool = False
 
     @classmethod
     def of(cls, p):
-        on = np.any(np.asarray(p.law.noise_v) > 0) or np.any(np.asarray(p.law.noise_i) > 0)
-        return cls() if on else None
+        if not np.any(_noisy(p)):
+            return None
+        return cls(output=bool(np.any(np.asarray(p.law.noise_o) > 0)))
 
     def excludes_estimate(self, p):
-        return (np.asarray(p.law.noise_v) > 0) | (np.asarray(p.law.noise_i) > 0)
+        return _noisy(p)
 
     def k_rows(self, layout):
         return K_ROWS
 
     def x_rows(self, layout):
-        return X_ROWS
+        return X_ROWS if self.output else X_ROWS[:2]
 
     def check(self, b):
-        law = b.p.law
-        noisy = (np.asarray(law.noise_v) > 0) | (np.asarray(law.noise_i) > 0)
-        if np.any(b.info["several"] & noisy):
-            raise ParameterError("noise_v, noise_i are out of range with n_inverters >= 2 or "
-                                 "a line: they must be 0")
+        if np.any(b.info["several"] & _noisy(b.p)):
+            raise ParameterError("noise_v, noise_i, noise_o are out of range with "
+                                 "n_inverters >= 2 or a line: they must be 0")
+        measures = np.zeros(b.n, bool)
+        for layer in b.layout.layers:
+            measures |= np.asarray(layer.measures_output_current(b.p), bool)
+        if np.any((np.asarray(b.p.law.noise_o) > 0) & ~measures):
+            raise ParameterError("noise_o is out of range with a law that measures no output "
+                                 "current (the paper's law): it must be 0, or controller = "
+                                 "feedforward")
 
     def k_values(self, b):
         return {name: np.asarray(getattr(b.p.law, name), np.float64) for name in K_ROWS}
 
     def x_values(self, b):
-        return {r: np.zeros(b.n) for r in X_ROWS}
+        return {r: np.zeros(b.n) for r in self.x_rows(b.layout)}
 
     def make_measure(self, layout, ops):
         draw = ops.compile(make_draw(layout.k, layout.x, ops))
@@ -146,7 +184,7 @@ class Noise(Layer):
         if sfx:  # the first inverter's measurement only
             return None
         G0, G1 = layout.k["g0"], layout.k["g1"]
-        NV, NI = (layout.x[r] for r in X_ROWS)
+        NV, NI = (layout.x[r] for r in X_ROWS[:2])
 
         def term(K, X, j):  # the law's g on the measured v_C and i_L
             return K[G0, j] * X[NV, j] + K[G1, j] * X[NI, j]

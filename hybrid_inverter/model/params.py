@@ -221,6 +221,9 @@ PARAMETERS: dict[str, ParamInfo] = {
                   "each sample of v_C (0: off)", 0.0, strict=False),
         ParamInfo("noise_i", "law", 0.0, "A", "standard deviation of the Gaussian noise on "
                   "each sample of i_L (0: off)", 0.0, strict=False),
+        ParamInfo("noise_o", "law", 0.0, "A", "standard deviation of the Gaussian noise on "
+                  "each sample of the output current the feedforward law measures (0: off; "
+                  "only with controller = feedforward)", 0.0, strict=False),
         ParamInfo("seed", "law", 0.0, "", "seed of the measurement noise (the same seed, the "
                   "same noise)", 0.0, strict=False, integer=True),
         # grid-forming droop on top of the switching law (any of these turns it on)
@@ -615,8 +618,9 @@ class Law(record_of("law")):
     """Variants of the sampled switching law (:mod:`hybrid_inverter.core.law`), all off by default.
 
     ``delay`` (samples, >= 0), ``dwell`` (samples, >= 1) and ``hysteresis`` (A, >= 0); the
-    noise on the law's measurements of v_C and i_L: ``noise_v`` (V), ``noise_i`` (A) and its
-    ``seed`` (:mod:`hybrid_inverter.layers.noise`).
+    noise on the law's measurements of v_C and i_L: ``noise_v`` (V), ``noise_i`` (A), of the
+    output current the feedforward law measures ``noise_o`` (A), and its ``seed``
+    (:mod:`hybrid_inverter.layers.noise`).
     """
 
 
