@@ -7,15 +7,16 @@ Every case integrates the same grid of R x omega (Table I otherwise) over the sa
 with one thing changed: the droop layer (the boxcar sum of v_C every step and, every
 f_s / f_droop samples, the SOGI, the power filters, the law and the reference update), the
 RL or RLC load (a third state), the rectifier (three modes, each its ZOH, picked by guards
-every sample) or the harmonic source (14 states, 52 nonzero terms), a law variant (delay,
-dwell, hysteresis, the feedforward law's measured output current), or a trace
-recorded at the default decimation (every 100th sample: ``hybrid-inverter simulate``'s
-10 kHz).  Runs alternate after a warm-up (so all see the same machine load); the ratio of
+every sample), the rectifier behind a line inductance (four modes of four states) or the
+harmonic source (14 states, 52 nonzero terms), a law variant (delay, dwell, hysteresis,
+the feedforward law's measured output current), the power-quality metrics (``iec_ratio``:
+twelve harmonic sums a sample; ``current_thd``), or a trace recorded at the default
+decimation (every 100th sample: ``hybrid-inverter simulate``'s 10 kHz).  Runs alternate after a warm-up (so all see the same machine load); the ratio of
 each case's median to the plain run's is its cost.  Targets: at most 1.30 for the droop
 layer, each law variant and the trace (the issues' "at most 30 %"); the loads' ratios are
 reported.  A law variant's cost does not grow with its value (the delay's ring of sigma:
 O(1) work per sample): delay = 2000, dwell = 2000 and hysteresis = 50 A are timed against
-delay = 1, dwell = 5 and hysteresis = 0.5 A, with the same 1.30 target.
+delay = 1, dwell = 5 and hysteresis = 0.5 A, with the same 1.30 target; the power-quality metrics are reported.
 Prints JSON.
 """
 
@@ -31,6 +32,7 @@ import jax
 import numpy as np
 
 from hybrid_inverter import Params
+from hybrid_inverter.core import metrics
 from hybrid_inverter.sim import engines, program
 
 # time what a large run does (windows' bookkeeping only from the earliest window on): a
@@ -43,6 +45,8 @@ from _timing import alternating_times  # noqa: E402
 TARGET = 1.30
 #: The trace's default decimation at 1 MHz (``hybrid-inverter simulate``: 10 kHz).
 TRACE_EVERY = 100
+#: the metrics the power-quality case asks for beyond the default
+PQ_METRICS = ("iec_ratio", "current_thd")
 #: case -> (what it changes, whether it has the target, the case it is timed against)
 CASES = {
     "plain": ({}, False, "plain"),
@@ -60,6 +64,8 @@ CASES = {
     # the nonlinear loads (reported) and the feedforward law (a law variant: the target)
     "rectifier": ({"load": "rectifier"}, False, "plain"),
     "harmonic": ({"load": "harmonic"}, False, "plain"),
+    "rectifier_ls": ({"load": "rectifier_ls"}, False, "plain"),
+    "power quality": ({}, False, "plain"),  # PQ_METRICS too
     "feedforward": ({"controller": "feedforward"}, True, "plain"),
 }
 
@@ -87,7 +93,9 @@ def main(argv=None) -> int:
     engine = engines.resolve(args.engine)
     runs = {}
     for name, (extra, _, _) in CASES.items():
-        prog = program.build(batch(args.systems, args.steps, extra, args.f_droop))
+        prog = program.build(batch(args.systems, args.steps, extra, args.f_droop),
+                             metrics=metrics.DEFAULT + PQ_METRICS if name == "power quality"
+                             else None)
         runs[name] = prog
         engines.integrate(prog, engine=engine, k_stop=200)  # compile and warm up
         engines.record(prog, save_every=TRACE_EVERY, engine=engine, k_stop=200)

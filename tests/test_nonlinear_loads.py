@@ -215,3 +215,78 @@ def test_a_scheduled_step_to_the_harmonic_load_starts_its_sources_at_the_event()
     assert np.all(i3[t < 0.02] == 0)  # the R load has none
     after = t >= 0.02
     np.testing.assert_allclose(i3[after], source(t[after], 3), rtol=0, atol=1e-9)
+
+
+LS = plant_mod.load_named("rectifier_ls").code
+
+
+def test_the_line_inductance_is_sized_as_a_three_percent_reactance_or_kept():
+    p = Params.create(load="rectifier_ls").flat()
+    v = circuits.circuit_values(p, [0], hat=False)
+    U2 = 177.0**2 / 2
+    assert float(v["L_s"][0]) == pytest.approx(0.03 * U2 / (2 * math.pi * 60 * 450.0))
+    kept = circuits.circuit_values(Params.create(load="rectifier_ls", L_s=1e-4).flat(), [0],
+                                   hat=False)
+    assert float(kept["L_s"][0]) == 1e-4 and float(kept["R_s"][0]) == pytest.approx(
+        0.04 * U2 / 450)
+
+
+def test_behind_L_s_the_bridge_conducts_one_way_at_a_time_and_turns_off_at_zero_current():
+    # the guards: the line current one step ahead flows the mode's way; both never hold
+    v = circuits.circuit_values(Params.create(load="rectifier_ls", L_s=1e-4, V_f=0.7).flat(),
+                                [0], hat=False)
+    plus, minus, blocking = plant_mod.pieces(plant_mod.load_named("rectifier_ls"), v)
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(20000, 4)) * [200, 50, 200, 30]
+    X[:, 2] = np.abs(X[:, 2])  # v_dc >= 0
+    assert not np.any((X @ plus[3][0] > plus[4][0]) & (X @ minus[3][0] > minus[4][0]))
+    assert blocking[4][0] == -np.inf  # blocking where neither holds
+    # a run: i_s flows one way per half period, 0 while the bridge blocks (its reset), and
+    # the sampled decision never chatters (two current pulses a period)
+    r = simulate(Params.create(load="rectifier_ls", L_s=1e-4, t_end=0.1), save_every=1)
+    i_s = np.asarray(r.trace["i_s"].values).ravel()[-16667:]  # the last period
+    on = np.abs(i_s) > 0
+    starts = np.count_nonzero(on[1:] & ~on[:-1])
+    assert starts == 2 and np.count_nonzero(i_s == 0) > 1000
+    pulses = np.split(i_s, np.nonzero(np.diff(on.astype(int)))[0] + 1)
+    for pulse in pulses:  # each pulse one sign, but for its last sample at most
+        nz = pulse[pulse != 0]
+        assert nz.size == 0 or np.all(np.sign(nz[:-1]) == np.sign(nz[0]))
+
+
+def test_as_L_s_goes_to_zero_it_becomes_the_rectifier():
+    base = simulate(Params.create(load="rectifier", t_end=0.05), save_every=1).trace
+    diff = []
+    for L_s in (1e-4, 1e-5):
+        tr = simulate(Params.create(load="rectifier_ls", L_s=L_s, t_end=0.05),
+                      save_every=1).trace
+        diff.append(float(np.max(np.abs(tr["v_C"].values - base["v_C"].values))))
+    assert diff[1] < 0.2 and diff[0] / diff[1] > 5  # about linear in L_s
+
+
+def test_the_engines_agree_on_the_line_inductance():
+    p = Params.create(load=[0, LS], t_end=0.01)
+    a, b = simulate(p, engine="numba"), simulate(p, engine="xla")
+    np.testing.assert_array_equal(a.metrics["switchings"], b.metrics["switchings"])
+    for name in ("tracking_error", "v_C_final", "power"):
+        np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=1e-9, err_msg=name)
+    if pallas_gpu.available():
+        c = simulate(Params.create(load="rectifier_ls", t_end=0.002), engine="pallas")
+        d = simulate(Params.create(load="rectifier_ls", t_end=0.002), engine="xla")
+        np.testing.assert_array_equal(c.metrics["switchings"], d.metrics["switchings"])
+    with pytest.raises(ParameterError, match="rectifier_ls is out of range with n_inverters"):
+        program.build(Params.create(load="rectifier_ls", n_inverters=2, t_end=1e-3))
+
+
+@pytest.mark.slow
+def test_behind_L_s_the_sampled_mode_errs_less_than_a_sample_and_ngspice_agrees():
+    # the replay locates the turn-off (i_s reaching 0) and the turn-on in continuous time
+    r = replay.mode_error(Params.create(load="rectifier_ls", L_s=1e-4), rates=(2e5, 1e5),
+                          t_end=0.01)
+    fine, coarse = (row["max_abs_v_C_difference"] for row in r["runs"])
+    assert 0 < fine < coarse < 0.05
+    text = spice.netlist(Params.create(load="rectifier_ls", f_s=1e5, t_end=1e-3), t_end=1e-3)
+    assert "Ls nl na" in text and "Rs out nl" in text
+    if spice.available() is not None:
+        v = spice.validate(Params.create(load="rectifier_ls", f_s=1e5), t_end=0.005)
+        assert v["max_abs_v_C_difference"] < 0.1 and v["max_abs_v_dc_difference"] < 0.1

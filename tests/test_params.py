@@ -87,8 +87,8 @@ def test_records_are_pytrees_that_pass_through_jit():
     plant = Plant.create(R=np.array([10.0, 20.0]))
     leaves = jax.tree_util.tree_leaves(plant)
     # one leaf per plant parameter: load, R, L, C, V_DC, L_o, C_o, r_L, the rectifier's
-    # S, R_s, R_1, C_dc, V_f and the harmonic source's I_h, phi_h
-    assert len(leaves) == len(Plant.NAMES) == 25
+    # S, R_s, R_1, C_dc, V_f, L_s and the harmonic source's I_h, phi_h
+    assert len(leaves) == len(Plant.NAMES) == 26
     doubled = jax.jit(lambda p: jax.tree_util.tree_map(lambda x: 2 * x, p))(plant)
     assert isinstance(doubled, Plant)
     np.testing.assert_allclose(np.asarray(doubled.R), [20.0, 40.0])

@@ -126,7 +126,8 @@ def register(sub) -> None:
     va.add_argument("--t-end", type=float, default=0.02, metavar="S",
                     help="horizon in seconds (default 0.02: ngspice takes about 10 s)")
     va.add_argument("--load", default=None, metavar="NAME",
-                    help="the load type (as --set load=NAME): R, RL, RLC or rectifier")
+                    help="the load type (as --set load=NAME): R, RL, RLC, rectifier or "
+                         "rectifier_ls")
     va.add_argument("--diode", choices=sorted(spice.DIODES), default="ideal",
                     help="the rectifier's diode model in ngspice (default ideal)")
     va.add_argument("--rates", default=None, metavar="F_S,...",

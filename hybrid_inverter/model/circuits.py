@@ -570,6 +570,7 @@ def circuit_values(p: Params, idx, hat: bool) -> dict[str, np.ndarray]:
         out[name] = np.asarray(src)[idx]
     V_m, omega = np.asarray(p.reference.V_m)[idx], np.asarray(p.reference.omega)[idx]
     out["omega"] = omega  # (a load with sources at harmonics of the reference reads it)
+    out["dt"] = 1.0 / np.asarray(p.run.f_s, np.float64)[idx]  # (a guard may look ahead)
     for load in plant_mod.LOADS:  # values left to a load's sizing rule (given as 0)
         if load.sizing is not None:
             out = load.sizing(out, V_m, omega)

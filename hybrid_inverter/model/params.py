@@ -133,8 +133,9 @@ PARAMETERS: dict[str, ParamInfo] = {
     p.name: p
     for p in [
         ParamInfo("load", "plant", 0.0, "", "load type: R, RL (series), RLC (parallel), "
-                  "rectifier (a diode bridge, nonlinear) or harmonic (R and a harmonic "
-                  "current source)", None,
+                  "rectifier (a diode bridge, nonlinear), harmonic (R and a harmonic "
+                  "current source) or rectifier_ls (the bridge behind a line inductance)",
+                  None,
                   choices=LOAD_NAMES),
         ParamInfo("R", "plant", 50.0, "ohm", "load resistance", 0.0),
         ParamInfo("L", "plant", 450e-6, "H", "filter inductance", 0.0),
@@ -159,6 +160,9 @@ PARAMETERS: dict[str, ParamInfo] = {
                   "7.5 / (f R_1), about 5 % ripple)", 0.0, strict=False),
         ParamInfo("V_f", "plant", 0.0, "V", "rectifier: forward drop of each diode (two "
                   "conduct; 0: ideal diodes)", 0.0, strict=False),
+        ParamInfo("L_s", "plant", 0.0, "H", "rectifier_ls: line inductance in series with R_s "
+                  "(0: sized from S, a 3 % line reactance, omega L_s = 0.03 U^2 / S)", 0.0,
+                  strict=False),
         # the harmonic load's current source (defaults: about the default rectifier's
         # current, its harmonics as simulated at 1 MHz, rounded)
         *(ParamInfo(f"I{h}", "plant", _HARMONIC_DEFAULTS[h][0], "A", f"harmonic: amplitude "

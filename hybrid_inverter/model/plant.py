@@ -14,6 +14,9 @@ line of the parameter table in :mod:`hybrid_inverter.model.params`).
     RLC  (C + C_o) v' = i_L - v/R - i_Lo,  L_o i_Lo' = v    (R, L_o, C_o in parallel)
     rectifier  C v' = i_L - i_o,  C_dc v_dc' = |i_o| - v_dc / R_1,
                i_o = sgn(v) max(|v| - v_dc - 2 V_f, 0) / R_s   (a diode bridge, IEC 62040-3)
+    rectifier_ls  the same bridge behind a line inductance L_s in series with R_s:
+               C v' = i_L - i_s,  L_s i_s' = v - R_s i_s - sgn(i_s) (v_dc + 2 V_f),
+               C_dc v_dc' = |i_s| - v_dc / R_1; a diode turns off where i_s reaches 0
     harmonic   C v' = i_L - v/R - sum_h i_h,  i_h = I_h sin(h omega t + phi_h), h = 3, 5, ..., 13
                (a current source of harmonics beside R; each i_h and its quadrature a state
                pair turning at h omega, so the ZOH stays exact)
@@ -94,8 +97,12 @@ class Load:
     modes: tuple[str, ...] = ()
     #: ``pieces(v)`` -> one ``(A, B, F, c, d)`` per mode of :attr:`modes`: the affine
     #: circuit x' = A x + B u + F of the mode (shapes ``S + (n, n)``, ``S + (n,)``,
-    #: ``S + (n,)``) and its guard c . x > d (``S + (n,)``, ``S``)
+    #: ``S + (n,)``) and its guard c . x > d (``S + (n,)``, ``S``); ``v`` holds the
+    #: sampling period ``dt`` too (a guard may look one step ahead)
     pieces: Callable[[dict[str, np.ndarray]], list] | None = None
+    #: per mode of :attr:`modes`, the states it sets to 0 at the sample before its step (a
+    #: diode's current where it has turned off): its A_d's columns of them are zero
+    resets: tuple[tuple[int, ...], ...] = ()
     #: the load type the controller models it with (None: itself); a load that is not
     #: linear needs one (the law's P, Pi and Gamma come from a linear circuit)
     model: str | None = None
@@ -238,6 +245,57 @@ def _rectifier_pieces(v):
     return out
 
 
+def _rectifier_ls(v):  # blocking: no line current, C_dc discharges into R_1
+    A, B = _empty(v, 4)
+    A[..., 0, 1] = 1.0 / v["C"]
+    A[..., 2, 2] = -1.0 / (v["R_1"] * v["C_dc"])
+    return A, B
+
+
+def size_rectifier_ls(v, V_m, omega):
+    """:func:`size_rectifier`, and L_s where given as 0: a 3 % line reactance at S,
+    omega L_s = 0.03 U^2 / S (the tool's own rule: IEC 62040-3 leaves the line to the test
+    set-up)."""
+    v = size_rectifier(v, V_m, omega)
+    U2 = np.asarray(V_m, np.float64) ** 2 / 2.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        L_s = np.where(v["L_s"] > 0, v["L_s"],
+                       0.03 * U2 / (np.asarray(omega, np.float64) * np.asarray(v["S"])))
+    return {**v, "L_s": L_s}
+
+
+def _rectifier_ls_pieces(v):
+    """The bridge conducting s = +1 and s = -1 behind L_s, then blocking.
+
+    Conducting s: L_s i_s' = v_C - R_s i_s - s (v_dc + 2 V_f), C_dc v_dc' = s i_s - v_dc / R_1.
+    Its guard: the line current one step ahead (Euler) flows its way,
+    s (i_s + dt (v_C - R_s i_s - s (v_dc + 2 V_f)) / L_s) > 0: from i_s = 0 that is the
+    diodes' turn-on (|v_C| > v_dc + 2 V_f, the right sign), while conducting it holds until
+    the current would reach 0 within the step.  Both cannot hold (their sum is
+    -2 dt (v_dc + 2 V_f) / L_s < 0).  Blocking (no guard held): i_s is set to 0 at the
+    sample (:attr:`Load.resets`: a current the step's exact flow carried a little past 0
+    does not linger) and stays there.
+    """
+    out = []
+    L_s, R_s, C, C_dc, drop = v["L_s"], v["R_s"], v["C"], v["C_dc"], 2.0 * v["V_f"]
+    k = v["dt"] / L_s
+    for s in (1.0, -1.0):
+        A, B = _rectifier_ls(v)
+        F = np.zeros(B.shape)
+        A[..., 0, 3] = -1.0 / C
+        A[..., 3, 0] = 1.0 / L_s
+        A[..., 3, 2] = -s / L_s
+        A[..., 3, 3] = -R_s / L_s
+        F[..., 3] = -s * drop / L_s
+        A[..., 2, 3] = s / C_dc
+        c = np.zeros(B.shape)
+        c[..., 0], c[..., 2], c[..., 3] = s * k, -k, s * (1.0 - k * R_s)
+        out.append((A, B, F, c, k * drop))
+    A, B = _rectifier_ls(v)
+    out.append((A, B, np.zeros(B.shape), np.zeros(B.shape), np.full(np.shape(L_s), -np.inf)))
+    return out
+
+
 #: The harmonic orders of the ``harmonic`` load's current source.
 HARMONICS = (3, 5, 7, 9, 11, 13)
 
@@ -297,6 +355,14 @@ LOADS: list[Load] = [
          units=tuple(u for h in HARMONICS for u in (
              ("A", f"harmonic current source, order {h}"),
              ("A", f"its quadrature (order {h}, a quarter period ahead)")))),
+    Load("rectifier_ls", ("v_dc", "i_s"), "the IEC 62040-3 diode bridge of rectifier behind "
+         "a line inductance L_s in series with R_s (L_s sized as a 3 % line reactance, or "
+         "given); a diode turns off where the line current reaches 0; the controller models "
+         "it as R_hat", _rectifier_ls, values=("S", "R_s", "R_1", "C_dc", "V_f", "L_s"),
+         initial=("v_dc0",), modes=("conducting +", "conducting -", "blocking"),
+         pieces=_rectifier_ls_pieces, resets=((), (), (3,)), model="R",
+         units=(("V", "rectified voltage on C_dc"), ("A", "line current into the bridge")),
+         sizing=size_rectifier_ls),
 ]
 
 
@@ -341,11 +407,12 @@ def load_named(name: str) -> Load:
 
 #: The circuit values a load's equations read, plant names (the model's add ``_hat``):
 #: the filter's, then the loads' own (a load reads R and those of its :attr:`Load.values`).
-VALUES = ("R", "L", "C", "V_DC", "r_L", "L_o", "C_o", "S", "R_s", "R_1", "C_dc", "V_f")
+VALUES = ("R", "L", "C", "V_DC", "r_L", "L_o", "C_o", "S", "R_s", "R_1", "C_dc", "V_f",
+          "L_s")
 
 
 def _broadcast(values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    names = [k for k in VALUES + ("omega",) if k in values]
+    names = [k for k in VALUES + ("omega", "dt") if k in values]
     arrays = np.broadcast_arrays(*(np.asarray(values[k], np.float64) for k in names))
     return dict(zip(names, arrays, strict=True))
 

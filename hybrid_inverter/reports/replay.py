@@ -49,13 +49,22 @@ def replay(params: Params, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
     in continuous time.  Returns ``(len(u) + 1, n)``."""
     p = params.flat()
     load = plant_mod.LOADS[int(p.plant.load[0])]
-    values = circuits.circuit_values(p, np.arange(1), hat=False)
+    dt = 1.0 / float(p.run.f_s[0])
+    h = dt / SUB_STEPS
+    # a guard that looks one step ahead (the line current of rectifier_ls) looks one
+    # sub-step ahead here
+    values = {**circuits.circuit_values(p, np.arange(1), hat=False), "dt": np.array([h])}
     A0, B0 = plant_mod.circuit(load, values)
     modes = [(A0[0], B0[0], np.zeros(load.n), None, None)]
     modes += [(A[0], B[0], F[0], c[0], float(np.ravel(d)[0]))
               for A, B, F, c, d in plant_mod.pieces(load, values)]
-    dt = 1.0 / float(p.run.f_s[0])
-    h = dt / SUB_STEPS
+    resets = ((),) + (tuple(load.resets) or ((),) * (len(modes) - 1))
+
+    def enter(x, m):  # a mode that sets states to 0 (a diode's current where it turned off)
+        if resets[m]:
+            x = x.copy()
+            x[list(resets[m])] = 0.0
+        return x
 
     def mode_of(x):
         return int(plant_mod.mode_of(modes[1:], x))
@@ -86,7 +95,10 @@ def replay(params: Params, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
                 if new == m:
                     x, left = y, 0.0
                     continue
-                guard = modes[new if new else m]  # the guard that crossed
+                # the guard that crossed: the old mode's where it no longer holds, else
+                # the new mode's (one before it in the order began to hold)
+                leaving = m and not modes[m][3] @ y > modes[m][4]
+                guard = modes[m] if leaving or not new else modes[new]
 
                 def g(tau, x=x, m=m, uk=uk, guard=guard):
                     return guard[3] @ step(x, m, uk, tau) - guard[4]
@@ -99,9 +111,11 @@ def replay(params: Params, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
                 x = step(x, m, uk, tau) if tau > 0 else x
                 left -= tau
                 m = new
+                x = enter(x, m)
                 if tau == 0.0:  # take the sub-step in the new mode
                     x, left = step(x, m, uk, left), 0.0
                     m = mode_of(x)
+                    x = enter(x, m)
         out[k + 1] = x
     return out
 

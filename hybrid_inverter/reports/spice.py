@@ -112,9 +112,16 @@ def _load_rectifier(v, run, diode="ideal"):
             f"R2 dcp dcm {v['R_1']!r}", "Rref dcm 0 1e9"]
 
 
+def _load_rectifier_ls(v, run, diode="ideal"):
+    # the same bridge behind the line inductance L_s (in series with R_s)
+    lines = _load_rectifier(v, run, diode)
+    return [lines[0].replace(" out na ", " out nl "), f"Ls nl na {v['L_s']!r} ic=0"] + lines[1:]
+
+
 #: Each load type's elements between the node ``out`` (v_C) and ground: the circuit as
 #: drawn, from its values, not from our equations.
-LOAD_NETLISTS = {"R": _load_r, "RL": _load_rl, "RLC": _load_rlc, "rectifier": _load_rectifier}
+LOAD_NETLISTS = {"R": _load_r, "RL": _load_rl, "RLC": _load_rlc, "rectifier": _load_rectifier,
+                 "rectifier_ls": _load_rectifier_ls}
 
 
 def netlist(params: Params, *, t_end: float, max_step: float | None = None,
@@ -156,7 +163,7 @@ def netlist(params: Params, *, t_end: float, max_step: float | None = None,
     values = circuits.circuit_values(p.flat(), np.arange(1), hat=False)
     lines = LOAD_NETLISTS[load.name]({k: float(a[0]) for k, a in values.items()}, run,
                                      diode=diode)
-    rectifier = load.name == "rectifier"
+    rectifier = "v_dc" in load.states  # a bridge: its DC side too
     elements = "\n".join([f"* the load: {load.name}"] + lines)
     return f"""* hybrid_inverter: half-bridge inverter under the sampled sign law
 .options noacct interp

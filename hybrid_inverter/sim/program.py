@@ -419,6 +419,8 @@ def _mode_rows(p: Params, layout: Layout) -> dict[str, np.ndarray]:
                 plant_mod.pieces(load, circuit_values(p, idx, hat=False)), start=1):
             ad, bd = discretize.zoh(A, B, dt[idx])
             _, fd = discretize.zoh(A, F, dt[idx])
+            for r in (load.resets[m - 1] if load.resets else ()):  # x_r := 0, then the step
+                ad[..., :, r] = 0.0
             for r in range(k):
                 out[f"Bd{r}@{m}"][idx], out[f"Fd{r}@{m}"][idx] = bd[:, r], fd[:, r]
                 out[f"G{m}_{r}"][idx] = c[:, r]
