@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from ..analysis.pareto import fronts as fronts_of
-from ..model.params import PARAMETERS
+from ..model.params import PARAMETERS, axis_parameter
 from . import style
 from .common import _edges, _is_log, _label, _panels, _subplots, sweep_title
 
@@ -674,10 +674,13 @@ def plot_parallel_droop(gains, lines, *, critical=None, lost_above=None):
     return fig, axes
 
 
-def plot_grouped(ds, x: str, vars_=("tracking_error", "thd"), *, title=None):
-    """Grouped bars: each variable of ``vars_`` (a panel each, log scale) per value of the
-    dimension ``x``, one bar per combination of the other dimensions' values (their
-    legend from :func:`hybrid_inverter.plot.style.quantity`).  Returns ``(figure, axes)``."""
+def plot_grouped(ds, x: str, vars_=("tracking_error", "thd"), *, title=None, linear=()):
+    """Grouped bars: each variable of ``vars_`` (a panel each, log scale; those in
+    ``linear`` linear) per value of the dimension ``x``, one bar per combination of the
+    other dimensions' values (their legend from :func:`hybrid_inverter.plot.style.quantity`;
+    a dimension of words names its groups itself).  An infinite value (a recovery time
+    that never came) is a hatched bar to the panel's top, said in the legend.  Returns
+    ``(figure, axes)``."""
     others = [d for d in ds[vars_[0]].dims if d != x]
     combos = [{}]
     for d in others:
@@ -686,20 +689,34 @@ def plot_grouped(ds, x: str, vars_=("tracking_error", "thd"), *, title=None):
     fig, axes = _subplots(1, len(vars_), figsize=(7.16, 3.2), layout="constrained",
                           squeeze=False)
     width = 0.8 / max(1, len(combos))
+    crowded = xs.size * len(vars_) > 8  # the tick labels slanted
     for ax, var in zip(axes[0], vars_, strict=True):
+        infinite = []
         for i, c in enumerate(combos):
             sel = ds[var].sel(c) if c else ds[var]
             y = np.asarray(sel.transpose(x).values, np.float64)
-            label = ", ".join(style.quantity(d, v) for d, v in c.items())
-            ax.bar(np.arange(xs.size) + (i - (len(combos) - 1) / 2) * width, y, width,
-                   label=label, color=f"C{i}")
-        ax.set_yscale("log")
+            label = ", ".join(style.quantity(d, str(v) if isinstance(v, np.str_) else v)
+                              for d, v in c.items())
+            pos = np.arange(xs.size) + (i - (len(combos) - 1) / 2) * width
+            ax.bar(pos, np.where(np.isposinf(y), np.nan, y), width, label=label,
+                   color=f"C{i}")
+            infinite += [(p, f"C{i}") for p in pos[np.isposinf(y)]]
+        ax.set_yscale("linear" if var in linear else "log")
+        if infinite:  # to the top of what the finite bars span
+            top = ax.get_ylim()[1]
+            for k, (p, color) in enumerate(infinite):
+                ax.bar(p, top, width, color="none", edgecolor=color, hatch="//",
+                       label="never within the band (inf)" if k == 0 else None)
+            ax.set_ylim(top=top)
         ax.set_xticks(np.arange(xs.size))
-        ax.set_xticklabels([style.quantity(x, v).replace(" load", "") for v in xs],
-                           rotation=30 if xs.size > 4 else 0, ha="right" if xs.size > 4
+        info = PARAMETERS.get(axis_parameter(x))  # a choice (a load type): its word alone
+        ax.set_xticklabels([info.choices[int(v)] if info is not None and info.choices
+                            else style.quantity(x, v) for v in xs],
+                           rotation=30 if crowded else 0, ha="right" if crowded
                            else "center")
         ax.set_ylabel(_label(ds, var))
-        style.plain_log_ticks(ax.yaxis)
+        if var not in linear:
+            style.plain_log_ticks(ax.yaxis)
     style.legend_outside(fig, ncols=min(2, len(combos)))
     if title is None:
         title = sweep_title(ds, width_in=style.width() or style.WIDTHS["double"])

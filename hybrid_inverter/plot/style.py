@@ -186,6 +186,10 @@ _VARIABLES = {
     "circulating_rms": "circulating current (RMS)",
     "R_estimated": r"estimated $R$", "L_o_estimated": r"estimated $L_o$",
     "C_o_estimated": r"estimated $C_o$",
+    "iec_ratio": "worst ratio to IEC 61000-2-2's levels", "current_thd": r"THD of $i_o$",
+    "current_crest_factor": r"crest factor of $i_o$", "peak_deviation": r"peak deviation / $V_m$",
+    "recovery_time": "recovery time", "dc_error": "DC error",
+    **{f"h{h}": f"$V_{{{h}}} / V_1$" for h in (3, 5, 7, 9, 11, 13)},
 }
 
 #: Units in mathtext (others as they are written).
@@ -267,6 +271,8 @@ def quantity(name: str, value, units: str | None = None) -> str:
     ``RL load``.  ``units`` default to the parameter's own (:data:`PARAMETERS`)."""
 
     info = PARAMETERS.get(name.split(".", 2)[-1] if name.startswith("events.") else name)
+    if info is None and isinstance(value, str):  # a group's own words (a comparison's)
+        return value
     if units is None and info is not None:
         units = info.unit
     if info is not None and info.choices is not None:

@@ -4,21 +4,32 @@ a law that needs no load model (the feedforward law, DESIGN.md 5.6)."""
 from __future__ import annotations
 
 import numpy as np
+import xarray as xr
 
 from ... import plot
+from ...core.metrics import BAND, HARMONIC_ORDERS, LEVELS, THD_LEVEL
 from ...model.params import PARAMETERS
 from ..reproduce import Claim
 from .context import TRACKED, Context, _hz, _V_m
 
-#: The IEC 61000-2-2 compatibility level of the voltage's THD (low voltage).
-THD_LEVEL = 0.08
 #: The rate from which the sampled law resolves the bridge's harmonics below its own ripple.
 RESOLVED_RATE = 5e4
 
-#: The laws' sweeps: which law tracks which load, and the rectifier over S x f_s.
-STORES = ("nonlinear_laws", "rectifier_map", "feedforward_tau")
-FIGURES = ("nonlinear_laws.png", "rectifier_map.png", "rectifier_thd.png",
-           "feedforward_tau.png")
+#: The laws' sweeps: which law tracks which load (the estimator's column apart: it cannot
+#: share a grid with the feedforward law), the same after a load step, the rectifier over
+#: S x f_s, and the feedforward law's tau.
+STORES = ("nonlinear_laws", "nonlinear_estimated", "law_steps", "law_steps_estimated",
+          "rectifier_map", "feedforward_tau")
+FIGURES = ("nonlinear_laws.png", "law_steps.png", "rectifier_map.png", "rectifier_thd.png",
+           "rectifier_iec.png", "feedforward_tau.png")
+#: The four laws compared: the paper's with the true model (R_hat = the R load's 50 ohm),
+#: with a wrong one, with the online estimator (from the wrong one), and the feedforward law.
+LAWS = ("paper's law, true model", "paper's law, R_hat = 80 ohm",
+        "paper's law + estimator", "feedforward law")
+TRUE_R_HAT, WRONG_R_HAT = 50.0, 80.0
+#: How close the estimator brings the paper's law to its error with the true model.
+ESTIMATOR_WITHIN = 1.25
+_LAW_WORDS = {"model": "the paper's law", "feedforward": "the feedforward law"}
 #: The feedforward law's tau, in samples, from which the comparison of taus starts (the
 #: surface's time constant a few samples long), and the default tau it ends at (s).
 FEW_SAMPLES = 3.0
@@ -29,10 +40,48 @@ def _word(name: str, code) -> str:
     return PARAMETERS[name].choices[int(code)]
 
 
+def _four_laws(main, estimated, x: str, vars_) -> xr.Dataset:
+    """The four :data:`LAWS` as one data set, dimensions (law, ``x``): from a store over
+    controller x R_hat x ``x`` and the estimator's over ``x``."""
+    code = PARAMETERS["controller"].choices.index
+    paper = main.sel(controller=code("model"))
+    parts = [paper.sel(R_hat=TRUE_R_HAT), paper.sel(R_hat=WRONG_R_HAT), estimated,
+             main.sel(controller=code("feedforward"), R_hat=TRUE_R_HAT)]
+    out = xr.concat([p[list(vars_)].reset_coords(drop=True) for p in parts], dim="law")
+    return out.assign_coords(law=list(LAWS)).transpose("law", x)
+
+
+def _estimator_claims(ctx: Context, four: xr.Dataset, loads) -> list[Claim]:
+    """The estimator's column against the true and the wrong model."""
+    err = {law: np.asarray(four["tracking_error"].sel(law=law).values) for law in LAWS}
+    ratio = err[LAWS[2]] / err[LAWS[0]]
+    wrong = err[LAWS[1]] / err[LAWS[0]]
+    ctx.note("The paper's law with the online estimator (from R_hat = 80 ohm), 2 s: "
+             + ", ".join(f"{w} {e:.3g} V ({r:.2f} x the true model's)"
+                         for w, e, r in zip(loads, err[LAWS[2]], ratio, strict=True))
+             + "; the wrong model errs " + ", ".join(f"{r:.2f}" for r in wrong)
+             + " x the true model's.  A nonlinear load is fitted as the R that draws its "
+             "fundamental's real power.")
+    return [Claim("nonlinear_estimated", "from a wrong model (R_hat = 80 ohm) the online "
+                  "estimator brings the paper's law to the error of its true model on every "
+                  "load type, the nonlinear ones included",
+                  "estimator / true model " + ", ".join(
+                      f"{w} {r:.3g}" for w, r in zip(loads, ratio, strict=True))
+                  + "; wrong / true model " + ", ".join(f"{r:.3g}" for r in wrong),
+                  f"every ratio estimator / true model <= {ESTIMATOR_WITHIN:g}, and below "
+                  f"the wrong model's on every load", bool(np.all(np.isfinite(ratio))
+                                                          and np.all(ratio <= ESTIMATOR_WITHIN)
+                                                          and np.all(ratio < wrong)),
+                  "nonlinear_laws.png")]
+
+
 def _nonlinear(ctx: Context) -> list[Claim]:
     laws = ctx.sweep("nonlinear_laws")
     ds = laws.ds
-    fig, _ = plot.plot_grouped(ds, "load")
+    est = ctx.sweep("nonlinear_estimated")
+    four = _four_laws(ds, est.ds, "load", ("tracking_error", "thd", "iec_ratio"))
+    fig, _ = plot.plot_grouped(four.transpose("load", "law"), "load",
+                               ("tracking_error", "thd"))
     ctx.figure(fig, "nonlinear_laws.png")
     limit = TRACKED * _V_m(laws.spec)
     loads = [_word("load", c) for c in ds["load"].values]
@@ -60,12 +109,22 @@ def _nonlinear(ctx: Context) -> list[Claim]:
             + f", THD {100 * r['thd_paper_law']:.3g} %; feedforward {r['feedforward']:.3g} V, "
             f"THD {100 * r['thd_feedforward']:.3g} %.")
 
+    meet = {law: np.asarray(four["iec_ratio"].sel(law=law).values) for law in LAWS}
+    ctx.note("IEC 61000-2-2 on every load type at 1 MHz (the worst ratio to a level: THD "
+             "and h3..h13): " + "; ".join(law + " " + ", ".join(
+                 f"{w} {r:.3g}" for w, r in zip(loads, meet[law], strict=True))
+                 for law in LAWS) + ".")
+    claims_est = _estimator_claims(ctx, four, loads)
+    claims_steps = _steps(ctx)
+
     rmap = ctx.sweep("rectifier_map", quick={"S": 4, "f_s": [5e4, 2e5, 1e6]})
     rd = rmap.ds.transpose("controller", "f_s", "S")
     fig, _ = plot.plot_sweep(rd)
     ctx.figure(fig, "rectifier_map.png")
     fig, _ = plot.plot_sweep(rd, var="thd")
     ctx.figure(fig, "rectifier_thd.png")
+    fig, _ = plot.plot_sweep(rd, var="iec_ratio")
+    ctx.figure(fig, "rectifier_iec.png")
     code = {w: PARAMETERS["controller"].choices.index(w) for w in ("model", "feedforward")}
     thd = {w: np.asarray(rd["thd"].sel(controller=c).values) for w, c in code.items()}
     err = {w: np.asarray(rd["tracking_error"].sel(controller=c).values)
@@ -84,7 +143,16 @@ def _nonlinear(ctx: Context) -> list[Claim]:
                 "load, and v_C drifts.")
     ran = {w: np.isfinite(thd[w]) & (np.asarray(rd["status"].sel(controller=c).values) == 0)
            for w, c in code.items()}
-    meets = {w: bool(ran[w].all() and np.all(thd[w] < THD_LEVEL)) for w in thd}
+    iec = {w: np.asarray(rd["iec_ratio"].sel(controller=c).values) for w, c in code.items()}
+    meets = {w: bool(ran[w].all() and np.all(iec[w] <= 1.0)) for w in iec}
+    tight = {}  # each law's closest level: where, which quantity, how close
+    for w, c in code.items():
+        i, j = np.unravel_index(int(np.nanargmax(iec[w])), iec[w].shape)
+        ratios = {"THD": float(thd[w][i, j]) / THD_LEVEL}
+        ratios.update({f"h{h}": float(rd[f"h{h}"].sel(controller=c).values[i, j]) / LEVELS[h]
+                       for h in HARMONIC_ORDERS})
+        which = max(ratios, key=ratios.get)
+        tight[w] = (which, float(f_s[i]), float(S[j]), ratios[which])
     # where the samples resolve the load's harmonics (50 kHz and up: at 20 kHz the law's own
     # ripple, about 1 % THD whatever S, is what the fit leaves)
     fast = f_s >= RESOLVED_RATE
@@ -101,6 +169,7 @@ def _nonlinear(ctx: Context) -> list[Claim]:
     ctx.numbers["rectifier_map"] = {
         "S": np.asarray(rd["S"].values).tolist(), "f_s": f_s.tolist(),
         "max_thd": {w: float(np.nanmax(v)) for w, v in thd.items()},
+        "max_iec_ratio": {w: float(np.nanmax(v)) for w, v in iec.items()},
         "error_at_top_rate": {w: err[w][top].tolist() for w in err},
         "feedforward_error_slope": slopes}
     ctx.note(f"Rectifier map: THD at most {100 * np.nanmax(thd['model']):.3g} % (the paper's "
@@ -109,8 +178,12 @@ def _nonlinear(ctx: Context) -> list[Claim]:
              f"{np.nanmax(err['model'][top]):.3g} V over S, feedforward "
              f"{np.nanmin(err['feedforward'][top]):.3g} to "
              f"{np.nanmax(err['feedforward'][top]):.3g} V.")
+    for w, (which, f, x, r) in tight.items():
+        ctx.note(f"IEC 61000-2-2 on the rectifier map, {_LAW_WORDS[w]}: closest to a level "
+                 f"is {which} at S = {x:.4g} VA, "
+                 f"{_hz(f)}, at {100 * r:.3g} % of it.")
     claims = _tau(ctx)
-    return [
+    return claims_est + claims_steps + [
         Claim("nonlinear_laws", "the feedforward law tracks every load type, the diode "
               "bridge and the harmonic source included, with no model of the load",
               "worst error " + f"{worst:.3g} V over " + ", ".join(loads),
@@ -128,12 +201,14 @@ def _nonlinear(ctx: Context) -> list[Claim]:
               "THD ratio paper / feedforward >= 10 on each nonlinear load",
               bool(thd_ratio) and min(thd_ratio) >= 10, "nonlinear_laws.png"),
         Claim("rectifier_map", f"on IEC 62040-3's reference load, from {S.min():.4g} to "
-              f"{S.max():.4g} VA and {_hz(f_s.min())} to {_hz(f_s.max())}, both laws keep "
-              "v_C's THD below IEC 61000-2-2's 8 %",
-              f"max THD {100 * np.nanmax(thd['model']):.3g} % (paper's law), "
-              f"{100 * np.nanmax(thd['feedforward']):.3g} % (feedforward)",
-              "every point ran and THD < 8 % for each law",
-              meets["model"] and meets["feedforward"], "rectifier_thd.png"),
+              f"{S.max():.4g} VA and {_hz(f_s.min())} to {_hz(f_s.max())}, both laws meet "
+              "every IEC 61000-2-2 level of v_C: THD 8 % and each of h3..h13",
+              "the worst ratio to a level " + ", ".join(
+                  f"{float(np.nanmax(iec[w])):.3g} ({_LAW_WORDS[w]}: {tight[w][0]} at "
+                  f"{tight[w][2]:.4g} VA, {_hz(tight[w][1])})"
+                  for w in iec),
+              "every point ran and every ratio to a level (iec_ratio) <= 1 for each law",
+              meets["model"] and meets["feedforward"], "rectifier_iec.png"),
         Claim("rectifier_map", f"from {_hz(RESOLVED_RATE)} up the feedforward law's THD is "
               "lower than the paper's law's at every S",
               f"lower at {int(np.sum(thd['feedforward'][fast] < thd['model'][fast]))} of "
@@ -146,6 +221,53 @@ def _nonlinear(ctx: Context) -> list[Claim]:
               "every slope within -1.3 to -0.7", bool(slopes) and all(
                   -1.3 < s < -0.7 for s in slopes), "rectifier_map.png"),
     ] + claims
+
+
+def _steps(ctx: Context) -> list[Claim]:
+    """The four laws after a load step from R to each other load type (the last segment:
+    its transient, and its error 0.5 s after the step)."""
+    x = "events.0.load"
+    vars_ = ("peak_deviation", "recovery_time", "tracking_error", "thd")
+    steps = ctx.sweep("law_steps")
+    est = ctx.sweep("law_steps_estimated")
+    four = _four_laws(steps.ds, est.ds, x, vars_)
+    fig, _ = plot.plot_grouped(four.transpose(x, "law"), x, vars_[:3],
+                               linear=("recovery_time",))
+    ctx.figure(fig, "law_steps.png")
+    loads = [_word("load", c) for c in four[x].values]
+    val = {v: {law: np.asarray(four[v].sel(law=law).values) for law in LAWS} for v in vars_}
+    ctx.numbers["law_steps"] = {
+        law: {w: {v: float(val[v][law][i]) for v in vars_} for i, w in enumerate(loads)}
+        for law in LAWS}
+    for law in LAWS:
+        ctx.note(f"After the step from R, {law}: " + "; ".join(
+            f"to {w} peak {100 * val['peak_deviation'][law][i]:.3g} % of V_m, "
+            + (f"in the {BAND:.0%} band after {1e3 * val['recovery_time'][law][i]:.3g} ms"
+               if np.isfinite(val["recovery_time"][law][i]) else
+               f"not back in the {BAND:.0%} band by 0.5 s")
+            + f", error {val['tracking_error'][law][i]:.3g} V at 0.5 s"
+            for i, w in enumerate(loads)) + ".")
+    ff, true = LAWS[3], LAWS[0]
+    ff_peak = float(np.nanmax(val["peak_deviation"][ff]))
+    paper_peak = float(np.nanmax(val["peak_deviation"][true]))
+    rec = val["recovery_time"][true]
+    return [
+        Claim("law_steps", f"after a step from R to each other load type the feedforward "
+              f"law holds v_C within {BAND:.0%} of V_m throughout, where the paper's law "
+              f"(its true model) leaves that band",
+              f"peak deviation at most {100 * ff_peak:.3g} % of V_m (feedforward), "
+              f"{100 * paper_peak:.3g} % (the paper's law)",
+              f"feedforward peak deviation < {BAND:.0%} after every step, and the paper's "
+              f"law's above it after one at least",
+              bool(np.all(val["peak_deviation"][ff] < BAND) and paper_peak > BAND),
+              "law_steps.png"),
+        Claim("law_steps", "with its true model the paper's law recovers into the band "
+              "within the 0.5 s after every step",
+              "recovery " + ", ".join(f"{w} {1e3 * r:.3g} ms" for w, r in zip(
+                  loads, rec, strict=True)),
+              "every recovery time finite (inf: still outside the band at the end)",
+              bool(np.all(np.isfinite(rec))), "law_steps.png"),
+    ]
 
 
 def _tau(ctx: Context) -> list[Claim]:
