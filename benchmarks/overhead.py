@@ -11,12 +11,13 @@ every sample), the rectifier behind a line inductance (four modes of four states
 harmonic source (14 states, 52 nonzero terms), a law variant (delay, dwell, hysteresis,
 the feedforward law's measured output current), the power-quality metrics (``iec_ratio``:
 twelve harmonic sums a sample; ``current_thd``), or a trace recorded at the default
-decimation (every 100th sample: ``hybrid-inverter simulate``'s 10 kHz).  Runs alternate after a warm-up (so all see the same machine load); the ratio of
-each case's median to the plain run's is its cost.  Targets: at most 1.30 for the droop
-layer, each law variant and the trace (the issues' "at most 30 %"); the loads' ratios are
-reported.  A law variant's cost does not grow with its value (the delay's ring of sigma:
-O(1) work per sample): delay = 2000, dwell = 2000 and hysteresis = 50 A are timed against
-delay = 1, dwell = 5 and hysteresis = 0.5 A, with the same 1.30 target; the power-quality metrics are reported.
+decimation (every 100th sample: ``hybrid-inverter simulate``'s 10 kHz).  Runs alternate
+after a warm-up (so all see the same machine load); the ratio of each case's median to
+the plain run's is its cost.  Targets: at most 1.30 for the droop layer, each law variant
+and the trace (the issues' "at most 30 %"); the loads' and the power-quality metrics'
+ratios are reported.  A law variant's cost does not grow with its value (the delay's ring
+of sigma: O(1) work per sample): delay = 2000, dwell = 2000 and hysteresis = 50 A are
+timed against delay = 1, dwell = 5 and hysteresis = 0.5 A, with the same 1.30 target.
 Prints JSON.
 """
 
