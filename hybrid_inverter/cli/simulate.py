@@ -70,7 +70,7 @@ def register(sub) -> None:
                           "rate, ...; the run is the same")
     sim.add_argument("--metrics", default=None, metavar="NAME,...",
                      help="also compute these metrics, which a run leaves out by default: "
-                          + ", ".join(n for n in metrics.loop() if n not in metrics.DEFAULT)
+                          + ", ".join(metrics.optional())
                           + " (the power quality of v_C against IEC 61000-2-2, the output "
                           "current's THD and crest factor, each segment's transient)")
     sim.add_argument("--save-every", type=int, default=None, metavar="N",
@@ -132,7 +132,7 @@ def _cmd_simulate(args) -> int:
 
     wanted = None
     if args.metrics is not None:
-        optional = [n for n in metrics.loop() if n not in metrics.DEFAULT]
+        optional = metrics.optional()
         names = [n.strip() for n in args.metrics.split(",") if n.strip()]
         for name in names:
             if name not in optional:

@@ -28,7 +28,7 @@ from .verdict import classify, predict
 __all__ = ["Metric", "REGISTRY", "LOOP", "DEFAULT", "loop", "register", "metric", "fit",
            "first_weight", "FIT_ROWS", "FIT_SUMS", "OUTPUT_METRICS", "share_error",
            "LEVELS", "THD_LEVEL", "BAND", "HARMONIC_ORDERS", "harmonic_ratios",
-           "with_needs", "computed", "ERROR_SIGNAL", "CURRENT_SIGNAL"]
+           "with_needs", "computed", "optional", "ERROR_SIGNAL", "CURRENT_SIGNAL"]
 
 
 @dataclass(frozen=True)
@@ -337,7 +337,10 @@ def harmonic_ratios(rows, ctx) -> dict[int, np.ndarray]:
     """V_h / V_1 of v_C over the tracking window for h in :data:`HARMONIC_ORDERS` (NaN
     where the window is not a whole period).  V_h = 2 |sum_w e e^{i h theta}| / W, the
     window's first sample weighted as in :func:`fit` (the error's harmonics are v_C's:
-    z_1 is the fundamental alone); V_1 the fundamental of :func:`fit`."""
+    z_1 is the fundamental alone); V_1 the fundamental of :func:`fit`.  Made once per
+    ``ctx`` (a run's finish): ``iec_ratio`` and each ``h_n`` read the same."""
+    if "harmonic_ratios" in ctx:
+        return ctx["harmonic_ratios"]
     _, a, b, _, amp, W = fit(rows, ctx["n_win"], ctx["n_exact"])
     w = first_weight(ctx["n_win"], ctx["n_exact"]) - 1.0
     theta0 = np.arctan2(rows["fit_z1_0"], rows["fit_z2_0"])
@@ -349,6 +352,7 @@ def harmonic_ratios(rows, ctx) -> dict[int, np.ndarray]:
             S = rows[f"h{h}_s"] + w * e0 * np.sin(h * theta0)
             C = rows[f"h{h}_c"] + w * e0 * np.cos(h * theta0)
             out[h] = whole_period(ctx, 2.0 * np.hypot(S, C) / W / v1)
+    ctx["harmonic_ratios"] = out
     return out
 
 
@@ -555,6 +559,11 @@ def register(m: Metric) -> Metric:
 def loop() -> tuple[str, ...]:
     """The metrics with loop rows now registered (:data:`LOOP` plus any added since)."""
     return tuple(name for name, m in REGISTRY.items() if m.update is not None)
+
+
+def optional() -> tuple[str, ...]:
+    """The loop metrics now registered that a run computes only when asked for."""
+    return tuple(n for n in loop() if n not in DEFAULT)
 
 
 def with_needs(names) -> tuple[str, ...]:

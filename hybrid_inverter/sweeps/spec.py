@@ -408,7 +408,7 @@ def parse_spec(data: Mapping[str, Any], *, overrides: Mapping[str, float] | None
 
 def _extra(raw) -> tuple[str, ...]:
     """``[metrics] extra``: names of loop metrics a run does not compute by default."""
-    optional = [n for n in metrics_mod.loop() if n not in metrics_mod.DEFAULT]
+    optional = metrics_mod.optional()
     if not isinstance(raw, list) or not all(isinstance(x, str) for x in raw):
         raise SpecError(f"metrics.extra must be a list of metric names: choose from "
                         f"{', '.join(optional)}")
