@@ -8,7 +8,8 @@ with one thing changed: the droop layer (the boxcar sum of v_C every step and, e
 f_s / f_droop samples, the SOGI, the power filters, the law and the reference update), the
 RL or RLC load (a third state), the rectifier (three modes, each its ZOH, picked by guards
 every sample), the rectifier behind a line inductance (four modes of four states) or the
-harmonic source (14 states, 52 nonzero terms), a law variant (delay, dwell, hysteresis,
+harmonic source (14 states, 52 nonzero terms), two parallel inverters and the rectifier
+shared by them (timed against the two on R), a law variant (delay, dwell, hysteresis,
 the feedforward law's measured output current), the power-quality metrics (``iec_ratio``:
 twelve harmonic sums a sample; ``current_thd``), or a trace recorded at the default
 decimation (every 100th sample: ``hybrid-inverter simulate``'s 10 kHz).  Runs alternate
@@ -67,6 +68,11 @@ CASES = {
     "harmonic": ({"load": "harmonic"}, False, "plain"),
     "rectifier_ls": ({"load": "rectifier_ls"}, False, "plain"),
     "power quality": ({}, False, "plain"),  # PQ_METRICS too
+    # parallel inverters (the centralised law, r_L > 0) and the bridge they share
+    "2 inverters": ({"n_inverters": 2, "coordination": "centralised", "r_L": 0.1}, False,
+                    "plain"),
+    "2 inverters, rectifier": ({"n_inverters": 2, "coordination": "centralised", "r_L": 0.1,
+                                "load": "rectifier"}, False, "2 inverters"),
     "feedforward": ({"controller": "feedforward"}, True, "plain"),
 }
 

@@ -118,9 +118,13 @@ def test_no_theorem_is_claimed_and_the_law_runs_on_its_linear_model():
 
 
 def test_refused_where_it_cannot_run():
-    with pytest.raises(ParameterError, match="load = rectifier is out of range with "
-                                             "n_inverters"):
-        program.build(Params.create(load="rectifier", n_inverters=2, t_end=1e-3))
+    # a diode bridge behind lines has no circuit here (each inverter's own node), nor droop
+    # (it measures the R load's power)
+    with pytest.raises(ParameterError, match="load = rectifier is out of range with a line"):
+        program.build(Params.create(load="rectifier", n_inverters=2, L_line=1e-4,
+                                    t_end=1e-3))
+    with pytest.raises(ParameterError, match="droop layer measures the power of the R load"):
+        program.build(Params.create(load="rectifier", n_inverters=2, k_p=1e-4, t_end=1e-3))
     with pytest.raises(ParameterError, match="V_f"):
         Params.create(load="rectifier", V_f=-1.0)
 
@@ -274,8 +278,6 @@ def test_the_engines_agree_on_the_line_inductance():
         c = simulate(Params.create(load="rectifier_ls", t_end=0.002), engine="pallas")
         d = simulate(Params.create(load="rectifier_ls", t_end=0.002), engine="xla")
         np.testing.assert_array_equal(c.metrics["switchings"], d.metrics["switchings"])
-    with pytest.raises(ParameterError, match="rectifier_ls is out of range with n_inverters"):
-        program.build(Params.create(load="rectifier_ls", n_inverters=2, t_end=1e-3))
 
 
 @pytest.mark.slow
@@ -290,3 +292,130 @@ def test_behind_L_s_the_sampled_mode_errs_less_than_a_sample_and_ngspice_agrees(
     if spice.available() is not None:
         v = spice.validate(Params.create(load="rectifier_ls", f_s=1e5), t_end=0.005)
         assert v["max_abs_v_C_difference"] < 0.1 and v["max_abs_v_dc_difference"] < 0.1
+
+
+# -- parallel inverters on one node with a nonlinear load ------------------------------------
+
+#: the harmonic source's currents, scaled with the load below
+HARMONIC_CURRENTS = tuple(f"I{h}" for h in plant_mod.HARMONICS)
+
+
+@pytest.mark.parametrize("load,N", [("rectifier", 2), ("rectifier_ls", 3), ("harmonic", 2)])
+def test_n_identical_inverters_on_an_n_times_larger_load_are_one_inverter_to_rounding(load, N):
+    # the load sized N times (a rectifier for N S: R_s / N, R_1 / N, C_dc N, L_s / N; the
+    # source's currents N times): each decentralised inverter, whose model is one
+    # half-bridge on its share (R_hat N / N), carries what one carries on the load, so the
+    # node, the bridge's modes and every inverter are the single inverter's
+    base = {"load": load, "t_end": 0.02, "r_L": 0.05, "i_L0": 3.0}
+    one = simulate(Params.create(R=40.0, R_hat=40.0, **base), engine="xla").metrics
+    scaled = {name: N * PARAMETERS[name].default for name in HARMONIC_CURRENTS}
+    many = simulate(Params.create(R=40.0 / N, R_hat=40.0 / N, S=450.0 * N, n_inverters=N,
+                                  **scaled, **base), engine="xla").metrics
+    assert float(one["tracking_error"]) > 1.0  # (the loads' own distortion, not a tracking run)
+    for name in ("tracking_error", "rms_error", "thd", "switchings", "power", "v_C_final",
+                 "i_L_final"):
+        np.testing.assert_allclose(many[name], one[name], rtol=1e-10, err_msg=name)
+    for q in range(1, N):
+        assert int(many[f"switchings.{q}"]) == int(one["switchings"])
+    assert float(many["sharing_error"]) < 1e-9
+    assert int(many["theory_status"]) == Status.NONLINEAR  # no theorem: a status
+    assert np.isnan(many["predicted_margin"])
+
+
+def _two_on_the_bridge(v, L2, r2):
+    """The circuit of two half-bridges (filters L, r_L and L2, r2, capacitors C each) on the
+    rectifier, written out here: states v_C, i_L1, v_dc, i_L2; per mode (blocking, s = +1,
+    s = -1) A, B (4 x 2) and F, and the conducting guards s v_C - v_dc > 2 V_f."""
+    C, L, r1, V = 2 * v["C"], v["L"], v["r_L"], v["V_DC"]
+    R_s, C_dc, R_1, drop = v["R_s"], v["C_dc"], v["R_1"], 2 * v["V_f"]
+    out = []
+    for s in (0.0, 1.0, -1.0):
+        A, B, F = np.zeros((4, 4)), np.zeros((4, 2)), np.zeros(4)
+        A[0, 1] = A[0, 3] = 1 / C  # C v' = i_1 + i_2 - i_o
+        A[1, 0], A[1, 1], B[1, 0] = -1 / L, -r1 / L, V / (2 * L)
+        A[3, 0], A[3, 3], B[3, 1] = -1 / L2, -r2 / L2, V / (2 * L2)
+        A[2, 2] = -1 / (R_1 * C_dc)
+        if s:  # i_o = (v_C - s v_dc - s drop) / R_s, into C_dc as s i_o
+            A[0, 0], A[0, 2], F[0] = -1 / (R_s * C), s / (R_s * C), s * drop / (R_s * C)
+            A[2, 0], A[2, 2] = s / (R_s * C_dc), A[2, 2] - 1 / (R_s * C_dc)
+            F[2] = -drop / (R_s * C_dc)
+        out.append((A, B, F))
+    return out
+
+
+def test_two_inverters_on_the_bridge_follow_its_circuits_exact_hold_at_every_sample():
+    # the centralised law on mismatched filters: every sample's step is the exact ZOH
+    # (scipy's expm, not the tool's) of the mode the sampled state is in, with the first
+    # inverter's recorded u and the second's one of +-1 (the only one that fits)
+    from scipy.linalg import expm
+
+    L2, r2 = 1.2 * 450e-6, 0.08
+    p = Params.create(load="rectifier", n_inverters=2, coordination="centralised",
+                      r_L=0.05, **{"L.1": L2, "r_L.1": r2}, V_f=0.7, t_end=0.025, f_s=2e5)
+    tr = simulate(p, save_every=1).trace
+    v = sized(V_f=0.7, r_L=0.05)
+    dt = 1 / 2e5
+    hold = []
+    for A, B, F in _two_on_the_bridge(v, L2, r2):
+        M = np.zeros((8, 8))
+        M[:4, :4], M[:4, 4:6], M[:4, 6] = A, B, F
+        E = expm(M * dt)
+        hold.append((E[:4, :4], E[:4, 4:6], E[:4, 6]))
+    X = np.stack([tr[k].values for k in ("v_C", "i_L", "v_dc", "i_L.1")], axis=-1)
+    drop = 2 * 0.7
+    seen = set()
+    for k in range(X.shape[0] - 1):
+        x = X[k]
+        mode = 1 if x[0] - x[2] > drop else 2 if -x[0] - x[2] > drop else 0
+        seen.add(mode)
+        Ad, Bd, Fd = hold[mode]
+        fits = [Ad @ x + Bd @ [tr["u"].values[k], u2] + Fd for u2 in (-1.0, 1.0)]
+        err = min(np.max(np.abs(y - X[k + 1]) / (1 + np.abs(X[k + 1]))) for y in fits)
+        assert err < 1e-9, (k, mode, err)
+    assert seen == {0, 1, 2}  # the bridge blocked and conducted both ways
+    assert float(tr["i_L.1"].std()) > 1.0
+
+
+#: two mismatched inverters on each nonlinear load, under either law
+PARALLEL_NONLINEAR = {"load": ["rectifier", "rectifier_ls", "harmonic"], "n_inverters": 2,
+                      "coordination": ["centralised", "decentralised", "centralised"],
+                      "r_L": 0.05, "L.1": 540e-6, "r_L.1": 0.08}
+
+
+def test_the_engines_agree_on_parallel_inverters_with_a_nonlinear_load():
+    p = Params.create(**PARALLEL_NONLINEAR, t_end=0.004)
+    a, b = simulate(p, engine="numba").metrics, simulate(p, engine="xla").metrics
+    for name in ("switchings", "switchings.1"):
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert np.all(a["switchings.1"] > 100)
+    for name in ("tracking_error", "v_C_final", "power", "power.1", "circulating_current"):
+        np.testing.assert_allclose(a[name], b[name], rtol=1e-9, err_msg=name)
+
+
+@pytest.mark.slow  # the interpreter takes about 20 s for these 100 steps
+@pytest.mark.skipif(not pallas_gpu.available(), reason="Pallas does not import")
+def test_pallas_runs_parallel_inverters_with_a_nonlinear_load_and_lowers_them_for_cuda():
+    p = Params.create(**PARALLEL_NONLINEAR, start="reference", t_end=1e-4)
+    b, c = simulate(p, engine="xla").metrics, simulate(p, engine="pallas").metrics
+    assert np.all(b["switchings.1"] > 0)
+    for name in ("switchings", "switchings.1", "tracking_error", "v_C_final", "i_L_final"):
+        np.testing.assert_array_equal(c[name], b[name], err_msg=name)
+    text = pallas_gpu.lower_for_cuda(program.build(Params.create(
+        load="rectifier_ls", n_inverters=3, r_L=0.1, t_end=1e-5)))
+    assert pallas_gpu.TRITON_CALL in text
+
+
+def test_certify_gives_the_p_of_the_laws_linear_model_and_refuses_ranges_over_the_bridge():
+    from hybrid_inverter.analysis import certify
+
+    one = certify.report(Params.create(load="rectifier"))
+    assert one["certified"]  # the R_hat = 50 ohm model's P (the bridge's mode 0 has none)
+    np.testing.assert_allclose(one["P_closed_form"],
+                               certify.report(Params.create(load="R"))["P_closed_form"],
+                               rtol=1e-9)
+    two = certify.report(Params.create(load="rectifier_ls", n_inverters=2, r_L=0.1))
+    assert two["certified"] and np.shape(two["P_certified"]) == (3, 3)  # v_C, i_L1, i_L2 of R_hat
+    for kw in ({"largest_range": True}, {"robust": [("R", 30.0, 80.0)]},
+               {"fixed_R_hat": 50.0}):
+        with pytest.raises(certify.CertifyError, match="not with load = rectifier"):
+            certify.report(Params.create(load="rectifier"), **kw)

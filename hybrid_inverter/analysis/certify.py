@@ -105,11 +105,14 @@ def paper_circuit(params) -> bool:
 
 
 def plant_A(params, *, model: bool = False):
-    """``R -> A(R)`` of the plant (or with ``model`` the controller's model) of one system,
-    its other values fixed."""
+    """``R -> A(R)`` of the plant (or with ``model`` the controller's model: a load Theorem 1
+    does not cover is modelled by its linear model's type, R for the bridge) of one
+    system, its other values fixed."""
 
     d = _one(params)
     load = plant.LOADS[int(d["load"])]
+    if model:
+        load = load.model_load
     vals = {k: float(v[0]) for k, v in
             circuit_values(params.flat(), slice(None), hat=model).items()}
 
@@ -536,6 +539,11 @@ def report(params, *, solver: str = DEFAULT_SOLVER, robust=(), largest_range: bo
         raise CertifyError("--robust, --largest-range and --fixed-controller certify one "
                            "inverter's P: not with n_inverters >= 2 or a line (without "
                            "them: the centralised law's P of the whole circuit)")
+    load = plant.LOADS[int(d["load"])]
+    if not load.covered and (robust or largest_range or fixed_R_hat is not None):
+        raise CertifyError(f"--robust, --largest-range and --fixed-controller certify a "
+                           f"common P over linear plants A(R): not with load = {load.name} "
+                           "(no theorem covers it; without them: its controller's model)")
     result: dict[str, Any] = certify_P(solver=solver, params=params).to_dict()
     if robust:
         ranges = {"R": (d["R"], d["R"]), "L": (d["L"], d["L"]), "C": (d["C"], d["C"])}

@@ -71,7 +71,8 @@ class Layout:
     lines: bool = False
     layers: tuple = ()
     #: the plant's modes (a piecewise-linear load, :attr:`hybrid_inverter.model.plant.Load.modes`):
-    #: mode m >= 1 has its own affine ZOH (rows ``Ad{r}_{c}@m``, ``Bd{r}@m``, ``Fd{r}@m``)
+    #: mode m >= 1 has its own affine ZOH (rows ``Ad{r}_{c}@m``, ``Bd{r}@m``, ``Fd{r}@m``;
+    #: inverter q >= 1's input column ``Bd{r}.{q}@m``)
     #: and guard ``G{m}_{c} . x > Gd{m}``; the first guard that holds at the sample picks
     #: the mode, none of them mode 0 (rows ``Ad{r}_{c}``, ``Bd{r}``)
     modes: int = 1
@@ -186,6 +187,7 @@ class Layout:
         for m in range(1, self.modes):  # each further mode's affine ZOH and its guard
             rows += (tuple(f"Ad{r}_{c}@{m}" for r in range(n) for c in range(n))
                      + tuple(f"{a}{r}@{m}" for a in ("Bd", "Fd") for r in range(n))
+                     + tuple(f"Bd{r}{sfx}@{m}" for sfx in self.suffixes for r in range(n))
                      + tuple(f"G{m}_{c}" for c in range(n)) + (f"Gd{m}",))
         if self.output_current:  # each inverter's C, and v_C' (the continuous A's first)
             rows += tuple(f"C{q}" for q in range(self.inverters))
@@ -451,7 +453,10 @@ def make_plant(layout: Layout, ops: Ops):
         for m in range(1, layout.modes):  # mode m's affine update, where its guard picks it
             terms = [f"K[{k[f'Ad{r}_{c}@{m}']}, j] * X[{x[f'x{c}']}, j]" for c in range(n)
                      if (m, r, c) not in mode_zero]
-            terms += [f"K[{k[f'Bd{r}@{m}']}, j] * u", f"K[{k[f'Fd{r}@{m}']}, j]"]
+            terms.append(f"K[{k[f'Bd{r}@{m}']}, j] * u")
+            terms += [f"K[{k[f'Bd{r}.{q}@{m}']}, j] * X[{x[f'u.{q}']}, j]"
+                      for q in range(1, NQ)]
+            terms.append(f"K[{k[f'Fd{r}@{m}']}, j]")
             lines.append(f"    y{r}_{m} = " + " + ".join(terms))
         for m in range(layout.modes - 1, 0, -1):
             lines.append(f"    y{r} = where(mode{m}, y{r}_{m}, y{r})")

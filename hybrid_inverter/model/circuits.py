@@ -50,8 +50,8 @@ from . import theory
 from .params import MAX_INVERTERS, MODEL_NAME, PER_INVERTER_DROOP, ParameterError, Params
 
 __all__ = ["circuit", "regulator", "Centralised", "solve", "Circuit", "native_rows",
-           "equations", "values", "shares", "counts", "has_lines", "check_lines", "Design",
-           "design", "is_parallel", "centralised_model", "output_impedance",
+           "equations", "pieces", "values", "shares", "counts", "has_lines", "check_lines",
+           "Design", "design", "is_parallel", "centralised_model", "output_impedance",
            "critical_line_inductance", "circuit_values", "model_is_plant", "plant_margin",
            "present"]
 
@@ -115,43 +115,86 @@ def native_rows(load, N: int, lines: bool) -> dict[str, list[int]]:
 def equations(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarray],
               line: dict[str, np.ndarray] | None = None) -> Circuit:
     """The circuit of a batch: ``per`` maps L, C, V_DC, r_L to arrays ``S + (N,)`` (inverter
-    j's value in column j), ``load_values`` R, L_o, C_o to arrays ``S``; ``line`` R_line,
-    L_line (``S + (N,)``, L_line > 0) gives each inverter its own capacitor node and line
-    to the load, None puts every capacitor on the load's node."""
+    j's value in column j), ``load_values`` the load's values to arrays ``S`` (R, L_o, C_o,
+    and a load with its own values or a guard those too: :func:`circuit_values`); ``line``
+    R_line, L_line (``S + (N,)``, L_line > 0) gives each inverter its own capacitor node and
+    line to the load, None puts every capacitor on the load's node.  A piecewise-linear load
+    gives its mode 0 here, its other modes :func:`pieces`."""
+    if line is not None:
+        return _with_lines(kind, *(np.asarray(per[k], np.float64)
+                                   for k in ("L", "C", "V_DC", "r_L")), load_values, line)
+    # the load's equations with one lumped inverter give the node's and the load's rows
+    A1, _ = plant_mod.circuit(kind, _lumped(per, load_values))
+    return _on_node(kind, A1, per)
+
+
+def _lumped(per, load_values) -> dict[str, np.ndarray]:
+    """The circuit values of one lumped inverter on the node: every capacitor (their sum),
+    an inductor of 1 H driven by 1 V per unit of u (its rows are replaced by each
+    inverter's own, :func:`_on_node`)."""
+    C = np.asarray(per["C"], np.float64)
+    S = C.shape[:-1]
+    return {**load_values, "L": np.ones(S), "C": C.sum(axis=-1), "V_DC": np.full(S, 2.0),
+            "r_L": np.zeros(S)}
+
+
+def _on_node(kind, A1, per) -> Circuit:
+    """N inverters on one node from the lumped circuit ``A1`` (``S + (m, m)``, the load
+    type's single-inverter state order): its rows and columns stay, its inductor current
+    (column 1) is the inverters' sum, and each inverter has its own inductor's row."""
     L, C, V_DC, r_L = (np.asarray(per[k], np.float64) for k in ("L", "C", "V_DC", "r_L"))
     N = L.shape[-1]
     S = L.shape[:-1]
     m = kind.n
-    if line is None:
-        # the load's equations with one lumped inverter give the node's and the load's rows
-        one = {"R": load_values["R"], "L": np.ones(S), "C": C.sum(axis=-1),
-               "V_DC": np.full(S, 2.0), "L_o": load_values["L_o"], "C_o": load_values["C_o"],
-               "r_L": np.zeros(S)}
-        A1, _ = plant_mod.circuit(kind, one)
-        rows = native_rows(kind, N, False)
-        n = m + N - 1
-        A = np.zeros(S + (n, n))
-        B = np.zeros(S + (n, N))
-        A[..., :m, :m] = A1
-        C_node = 1.0 / A1[..., 0, 1]  # the node's capacitance (with C_o for RLC)
-        for j in range(N):
-            r = rows["iL"][j]
-            A[..., 0, r] = 1.0 / C_node
-            A[..., r, 0] = -1.0 / L[..., j]
-            A[..., r, r] = -r_L[..., j] / L[..., j]
-            B[..., r, j] = V_DC[..., j] / (2.0 * L[..., j])
-        v_load = np.zeros(S + (n,))
-        v_load[..., 0] = 1.0
-        i_out = np.zeros(S + (N, n))
-        for j in range(N):  # i_Lj - C_j v_C'
-            i_out[..., j, :] = -C[..., j, None] * A[..., 0, :]
-            i_out[..., j, rows["iL"][j]] += 1.0
-        state = None
-        if rows["load"]:
-            state = np.zeros(S + (n,))
-            state[..., rows["load"][0]] = 1.0
-        return Circuit(A, B, v_load, i_out, state, rows)
-    return _with_lines(kind, L, C, V_DC, r_L, load_values, line)
+    rows = native_rows(kind, N, False)
+    n = m + N - 1
+    A = np.zeros(S + (n, n))
+    B = np.zeros(S + (n, N))
+    A[..., :m, :m] = A1
+    C_node = 1.0 / A1[..., 0, 1]  # the node's capacitance (with C_o for RLC)
+    for j in range(N):
+        r = rows["iL"][j]
+        A[..., 2:m, r] = A1[..., 2:m, 1]  # (a load's rows reading the inverters' current)
+        A[..., 0, r] = 1.0 / C_node
+        A[..., r, :] = 0.0
+        A[..., r, 0] = -1.0 / L[..., j]
+        A[..., r, r] = -r_L[..., j] / L[..., j]
+        B[..., r, j] = V_DC[..., j] / (2.0 * L[..., j])
+    v_load = np.zeros(S + (n,))
+    v_load[..., 0] = 1.0
+    i_out = np.zeros(S + (N, n))
+    for j in range(N):  # i_Lj - C_j v_C'
+        i_out[..., j, :] = -C[..., j, None] * A[..., 0, :]
+        i_out[..., j, rows["iL"][j]] += 1.0
+    state = None
+    if rows["load"]:
+        state = np.zeros(S + (n,))
+        state[..., rows["load"][0]] = 1.0
+    return Circuit(A, B, v_load, i_out, state, rows)
+
+
+def pieces(kind, per: dict[str, np.ndarray], load_values: dict[str, np.ndarray]) -> list:
+    """The modes after mode 0 of N inverters on one node with a piecewise-linear load
+    (``per``, ``load_values``: :func:`equations`): ``(A, B, F, c, d)`` each in the circuit's
+    state order, B ``S + (n, N)`` (one column per inverter), built from the load's pieces
+    (:func:`hybrid_inverter.model.plant.pieces`) of one lumped inverter as
+    :func:`equations` builds mode 0: its affine term and its guard on the load's states,
+    the inverters' current their sum; ``[]`` for a linear load."""
+    out = []
+    m = kind.n
+    for A1, _, F1, c1, d in plant_mod.pieces(kind, _lumped(per, load_values)):
+        if np.any(F1[..., 1] != 0):
+            raise ValueError(f"the {kind.name} load's mode drives the inverter's inductor "
+                             "(F[1] != 0): not a load across the node")
+        circ = _on_node(kind, A1, per)
+        n = circ.A.shape[-1]
+        F = np.zeros(circ.A.shape[:-1])
+        c = np.zeros(np.shape(c1)[:-1] + (n,))
+        F[..., :m], c[..., :m] = F1, c1
+        for r in circ.rows["iL"][1:]:  # (a guard reading the inverters' current: their sum)
+            c[..., r] = c1[..., 1]
+        out.append((circ.A, circ.B, F, c, d))
+    return out
 
 
 def _with_lines(kind, L, C, V_DC, r_L, load_values, line) -> Circuit:
@@ -402,6 +445,8 @@ class Design:
     model_status: np.ndarray  # S: whether every controller exists
     margin: np.ndarray  # S: max_q V_m ||Gamma_q|| of the plant (centralised), else NaN
     theory_status: np.ndarray  # S
+    #: a piecewise-linear load's modes after mode 0 (:func:`pieces`; [] for a linear load)
+    pieces: list = dataclasses.field(default_factory=list)
 
 
 def design(p, kind, N: int, lines: bool = False) -> Design:
@@ -424,9 +469,8 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
     omega = np.asarray(p.reference.omega, np.float64)
     alpha = np.asarray(p.controller.alpha, np.float64)
     V_m = np.asarray(p.reference.V_m, np.float64)
-    plant_load = {k: np.asarray(getattr(p.plant, k), np.float64) for k in ("R", "L_o", "C_o")}
-    hat_load = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)
-                for k in ("R", "L_o", "C_o")}
+    plant_load = circuit_values(p, slice(None), hat=False)
+    hat_load = circuit_values(p, slice(None), hat=True)
     circ = equations(kind, per, plant_load, line)
     A = circ.A
     S = A.shape[:-2]
@@ -437,19 +481,25 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
     h = np.zeros(S + (N, 2))
     pi_iL = np.zeros(S + (2,))
     model_status = np.zeros(S, np.int8)
-    # the centralised law: the theorem for the whole circuit
-    model = equations(kind, per, hat_load, line)
+    # the centralised law: the theorem for the whole circuit of the controller's model
+    # (a load Theorem 1 does not cover: its linear model's, whose states are the plant's
+    # v_C and inverter currents)
+    mk = kind.model_load
+    model = equations(mk, per, hat_load, line)
+    at = _model_rows(model.rows, rows, kind.covered)
     sol_h = _centralised(model, omega, alpha, s)
-    same = np.all(model.A == A, axis=(-2, -1))
-    sol = sol_h if same.all() else _centralised(circ, omega, alpha, s)
+    same = not kind.covered or np.all(model.A == A)
+    sol = sol_h if same else _centralised(circ, omega, alpha, s)
     gc = np.einsum("...nq,...nm->...qm", model.B, sol_h.P)
-    g[central] = gc[central]
+    g[..., at] = np.where(central[..., None, None], gc, 0.0)
     h[central] = np.einsum("...qn,...nc->...qc", gc, sol_h.Pi)[central]
     pi_iL[central] = sol_h.Pi[central, 1, :]
     model_status[central] = sol_h.status[central]
-    margin = np.where(central & (sol.status == Status.OK),
+    margin = np.where(central & (sol.status == Status.OK) & kind.covered,
                       V_m * np.max(np.linalg.norm(sol.Gamma, axis=-1), axis=-1), np.nan)
     theory_status = np.where(central, sol.status, Status.NOT_COVERED).astype(np.int8)
+    if not kind.covered:  # (no theorem for a nonlinear load, nor one with sources)
+        theory_status[:] = Status.NONLINEAR
     # the decentralised law: each inverter a half-bridge carrying its share
     dec = ~central
     if np.any(dec):
@@ -459,12 +509,12 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
                             "C": per["C"][..., q], "V_DC": per["V_DC"][..., q],
                             "L_o": hat_load["L_o"] / sq, "C_o": hat_load["C_o"] * sq,
                             "r_L": per["r_L"][..., q]}
-            Aq, Bq = plant_mod.circuit(kind, model_values)
+            Aq, Bq = plant_mod.circuit(mk, model_values)
             one = theory.solve(Aq, Bq, omega, alpha)
             gg, hh = one.gains(Bq)
             g[dec, q, rows["v"][q]] = gg[dec, 0]
             g[dec, q, rows["iL"][q]] = gg[dec, 1]
-            if circ.load_state is not None:  # its share of the load's own state
+            if model.load_state is not None:  # its share of the load's own state
                 g[dec, q] += (gg[dec, 2] * sq[dec])[:, None] * circ.load_state[dec]
             h[dec, q] = hh[dec]
             if q == 0:
@@ -473,9 +523,27 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
                                          one.status[dec])
     # the whole circuit's steady state on the model (a reference start; it needs no P, so
     # not a Hurwitz model either: NaN only where the regulator equations are singular)
-    Pi_model, _, solvable = regulator(model, omega, s)
+    Pi_m, _, solvable = regulator(model, omega, s)
+    Pi_model = np.zeros(S + (n, 2))  # (a load's states its model lacks start at 0)
+    Pi_model[..., at, :] = Pi_m
     Pi_model = np.where(solvable[..., None, None], Pi_model, np.nan)
-    return Design(circ, g, h, pi_iL, Pi_model, model_status, margin, theory_status)
+    modes = pieces(kind, per, plant_load) if line is None else []
+    return Design(circ, g, h, pi_iL, Pi_model, model_status, margin, theory_status, modes)
+
+
+def _model_rows(model: dict[str, list[int]], plant: dict[str, list[int]],
+                same_type: bool) -> np.ndarray:
+    """Where each state of the controller's model's circuit (its :func:`native_rows`) is in
+    the plant's: the same rows for the same load type; for a load run on a model (of a
+    type without states of its own, R) its capacitor voltages and inverter currents."""
+    if same_type:
+        return np.arange(1 + max(max(v) for v in plant.values() if v))
+    if model["load"] or model["vo"] != [0] or model["line"]:
+        raise ValueError("a load's model has states the plant does not share")
+    at = np.zeros(1 + max(max(v) for v in model.values() if v), np.int64)
+    for key in ("v", "iL"):
+        at[model[key]] = plant[key]
+    return at
 
 
 def is_parallel(p) -> bool:
@@ -497,7 +565,7 @@ def centralised_model(p) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]
     line = {k: values(p, k, N) for k in ("R_line", "L_line")} if lines else None
     hat = {k: np.asarray(getattr(p.controller, f"{k}_hat"), np.float64)
            for k in ("R", "L_o", "C_o")}
-    model = equations(kind, per, hat, line)
+    model = equations(kind.model_load, per, hat, line)  # (a nonlinear load's: its model's)
     sol = _centralised(model, np.asarray(p.reference.omega, np.float64),
                        np.asarray(p.controller.alpha, np.float64), shares(p, N))
     ok = sol.status[0] == Status.OK

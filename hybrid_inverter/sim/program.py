@@ -166,11 +166,6 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         layer.check(b)
     if layout.parallel:
         _refuse_with_parallel(p, several)
-    modelled = np.array([not plant_mod.LOADS[int(c)].covered for c in p.plant.load], bool)
-    if np.any(modelled & several):
-        name = plant_mod.LOADS[int(p.plant.load[np.argmax(modelled & several)])].name
-        raise ParameterError(f"load = {name} is out of range with n_inverters >= 2 or a line: "
-                             "parallel inverters run on linear passive loads (R, RL, RLC)")
     if layout.lines:
         circuits.check_lines(p)
     V_m = np.asarray(p.reference.V_m)
@@ -209,7 +204,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         if not layout.lines:
             K.update({f"dv{r}": f.A0[:, r] for r in range(ns)})
     if layout.modes > 1:
-        K.update(_mode_rows(p, layout))
+        K.update(_mode_rows(p, layout, f.pieces))
     K["cos"], K["sin"] = cos, sin  # (not rows: what a layer's values start from)
     X = b.X
     X.update({f"x{r}": np.zeros(n) for r in range(ns)})
@@ -319,6 +314,8 @@ class _Fill:
     offset: np.ndarray  # the error a controller model that is not the plant leaves
     sliding: np.ndarray  # whether the law's motion on its surface decays (bool)
     mirrors: list = field(default_factory=list)  # (systems, row, c (systems, n))
+    #: parallel inverters' modes after mode 0: (systems, their layout rows, pieces, load)
+    pieces: list = field(default_factory=list)
 
     @classmethod
     def empty(cls, n: int, layout: Layout) -> _Fill:
@@ -397,37 +394,51 @@ def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
         f.mirror_node(layout, idx, 1, i_out)
 
 
-def _mode_rows(p: Params, layout: Layout) -> dict[str, np.ndarray]:
+def _mode_rows(p: Params, layout: Layout, parallel: list) -> dict[str, np.ndarray]:
     """The rows of the modes after mode 0 (:attr:`Layout.modes`): each mode's exact ZOH of
-    its affine circuit x' = A x + B u + F (A_d, B_d and F_d, the ZOH of F held), its guard,
-    and with output currents its v_C' row and affine term.  A system whose load has fewer
-    modes never enters the others (guard c = 0 > d = inf)."""
+    its affine circuit x' = A x + B u + F (A_d, each inverter's B_d and F_d, the ZOH of F
+    held), its guard, and with output currents its v_C' row and affine term.  A system
+    whose load has fewer modes never enters the others (guard c = 0 > d = inf).  One
+    inverter's from its load's pieces; parallel inverters' from ``parallel`` (``(idx,
+    pos, pieces, load)`` of each group :func:`_build_parallel` filled)."""
     n, ns, M = int(np.size(p.run.f_s)), layout.n, layout.modes
     out = {}
     for m in range(1, M):
         out.update({f"Ad{r}_{c}@{m}": np.zeros(n) for r in range(ns) for c in range(ns)})
         out.update({f"{a}{r}@{m}": np.zeros(n) for a in ("Bd", "Fd") for r in range(ns)})
+        out.update({f"Bd{r}{sfx}@{m}": np.zeros(n) for sfx in layout.suffixes
+                    for r in range(ns)})
         out.update({f"G{m}_{c}": np.zeros(n) for c in range(ns)})
         out[f"Gd{m}"] = np.full(n, np.inf)
         if layout.output_current and not layout.lines:
             out.update({f"dv{r}@{m}": np.zeros(n) for r in range(ns)})
             out[f"dvf@{m}"] = np.zeros(n)
     dt = 1.0 / np.asarray(p.run.f_s, np.float64)
+    one = (circuits.counts(p) == 1) & ~circuits.has_lines(p)
+    groups = []
     for load, idx in plant_mod.groups(p.plant.load):
-        k = load.n
-        for m, (A, B, F, c, d) in enumerate(
-                plant_mod.pieces(load, circuit_values(p, idx, hat=False)), start=1):
-            ad, bd = discretize.zoh(A, B, dt[idx])
+        idx = idx[one[idx]]
+        if idx.size:
+            groups.append((idx, np.arange(load.n), [
+                (A, B[..., None], F, c, d) for A, B, F, c, d in
+                plant_mod.pieces(load, circuit_values(p, idx, hat=False))], load))
+    for idx, pos, modes, load in groups + list(parallel):
+        for m, (A, B, F, c, d) in enumerate(modes, start=1):
+            ad, _ = discretize.zoh(A, B[..., 0], dt[idx])
             _, fd = discretize.zoh(A, F, dt[idx])
             for r in (load.resets[m - 1] if load.resets else ()):  # x_r := 0, then the step
                 ad[..., :, r] = 0.0
-            for r in range(k):
-                out[f"Bd{r}@{m}"][idx], out[f"Fd{r}@{m}"][idx] = bd[:, r], fd[:, r]
-                out[f"G{m}_{r}"][idx] = c[:, r]
-                for col in range(k):
-                    out[f"Ad{r}_{col}@{m}"][idx] = ad[:, r, col]
-                if f"dv{r}@{m}" in out:
-                    out[f"dv{r}@{m}"][idx] = A[:, 0, r]
+            for q, sfx in enumerate(layout.all_suffixes[:B.shape[-1]]):
+                _, bd = discretize.zoh(A, B[..., q], dt[idx])
+                for r, at in enumerate(pos):
+                    out[f"Bd{at}{sfx}@{m}"][idx] = bd[:, r]
+            for r, at in enumerate(pos):
+                out[f"Fd{at}@{m}"][idx] = fd[:, r]
+                out[f"G{m}_{at}"][idx] = c[:, r]
+                for col, at_c in enumerate(pos):
+                    out[f"Ad{at}_{at_c}@{m}"][idx] = ad[:, r, col]
+                if f"dv{at}@{m}" in out:
+                    out[f"dv{at}@{m}"][idx] = A[:, 0, r]
             out[f"Gd{m}"][idx] = d
             if f"dvf@{m}" in out:
                 out[f"dvf@{m}"][idx] = F[:, 0]
@@ -472,8 +483,8 @@ def _native_positions(layout: Layout, rows: dict[str, list[int]], N: int, lines:
     pos[0] = 0
     for q in range(N):
         pos[rows["iL"][q]] = layout.current_row(q)
-    for r in rows["load"]:
-        pos[r] = 2
+    for i, r in enumerate(rows["load"]):
+        pos[r] = 2 + i
     if lines:
         for q in range(1, N):
             pos[rows["v"][q]] = layout.voltage_row(q)
@@ -506,6 +517,8 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
     f.cos[idx], f.sin[idx] = c, s
     f.pi_iL[idx] = d.pi_iL
     f.pi[ii, pos[None, :, None], np.arange(2)[None, None, :]] = d.Pi
+    if d.pieces:
+        f.pieces.append((idx, pos, d.pieces, load))
     f.model_status[idx] = d.model_status
     f.margin[idx] = d.margin
     f.theory_status[idx] = d.theory_status
