@@ -122,10 +122,12 @@ def test_help_has_examples():
                                   ["simulate", "--set", "R=-1"], ["simulate", "--set", "Rx=1"],
                                   ["sweep", "no_such_spec.toml", "--out", "never"]])
 def test_help_version_and_a_rejected_input_answer_without_loading_jax(args):
-    """JAX costs about a second to import, numba a third: none of these may wait for them."""
+    """JAX costs about a second to import, numba a third, xarray (with pandas) and scipy's
+    optimize half a second each: none of these may wait for them."""
+    heavy = {"jax", "numba", "xarray", "pandas", "scipy", "matplotlib", "cvxpy", "zarr"}
     code = (f"import sys\nfrom hybrid_inverter.cli import main\ntry:\n    main({args!r})\n"
-            "except SystemExit:\n    pass\nprint('heavy loaded' if {'jax', 'numba'} & "
-            "set(sys.modules) else 'heavy not loaded', file=sys.stderr)\n")
+            f"except SystemExit:\n    pass\nprint(sorted({heavy!r} & set(sys.modules)) or "
+            "'heavy not loaded', file=sys.stderr)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert proc.stderr.strip().endswith("heavy not loaded"), proc.stderr

@@ -20,8 +20,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.optimize import brentq
 
 from ..model import circuits
 from ..model import plant as plant_mod
@@ -36,6 +34,8 @@ SUB_STEPS = 8
 
 def _flow(A, b, tau):
     """x -> e^{A tau} x + (int_0^tau e^{A s} ds) b, as one (n + 1) x (n + 1) matrix."""
+    from scipy.linalg import expm  # (heavy: not at import, the CLI's --help imports this)
+
     n = A.shape[0]
     M = np.zeros((n + 1, n + 1))
     M[:n, :n] = A
@@ -107,6 +107,8 @@ def replay(params: Params, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
                 if np.sign(g0) == np.sign(g1):  # (at the start already: no bracket)
                     tau = 0.0
                 else:
+                    from scipy.optimize import brentq  # (heavy: see _flow)
+
                     tau = brentq(g, 0.0, left, xtol=1e-14 * dt, rtol=1e-15)
                 x = step(x, m, uk, tau) if tau > 0 else x
                 left -= tau

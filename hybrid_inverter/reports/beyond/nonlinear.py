@@ -4,7 +4,6 @@ a law that needs no load model (the feedforward law, DESIGN.md 5.6)."""
 from __future__ import annotations
 
 import numpy as np
-import xarray as xr
 
 from ... import plot
 from ...core.metrics import BAND, HARMONIC_ORDERS, LEVELS, THD_LEVEL
@@ -40,9 +39,11 @@ def _word(name: str, code) -> str:
     return PARAMETERS[name].choices[int(code)]
 
 
-def _four_laws(main, estimated, x: str, vars_) -> xr.Dataset:
-    """The four :data:`LAWS` as one data set, dimensions (law, ``x``): from a store over
-    controller x R_hat x ``x`` and the estimator's over ``x``."""
+def _four_laws(main, estimated, x: str, vars_):
+    """The four :data:`LAWS` as one data set (xarray), dimensions (law, ``x``): from a store
+    over controller x R_hat x ``x`` and the estimator's over ``x``."""
+    import xarray as xr  # (heavy: not at import, the CLI's --help imports this module)
+
     code = PARAMETERS["controller"].choices.index
     paper = main.sel(controller=code("model"))
     parts = [paper.sel(R_hat=TRUE_R_HAT), paper.sel(R_hat=WRONG_R_HAT), estimated,
@@ -51,7 +52,7 @@ def _four_laws(main, estimated, x: str, vars_) -> xr.Dataset:
     return out.assign_coords(law=list(LAWS)).transpose("law", x)
 
 
-def _estimator_claims(ctx: Context, four: xr.Dataset, loads) -> list[Claim]:
+def _estimator_claims(ctx: Context, four, loads) -> list[Claim]:
     """The estimator's column against the true and the wrong model."""
     err = {law: np.asarray(four["tracking_error"].sel(law=law).values) for law in LAWS}
     ratio = err[LAWS[2]] / err[LAWS[0]]

@@ -200,7 +200,9 @@ def _make_kernel(layout, window: bool, trace: bool):
             X = W[nk:nk + nx]
             E = W[nk + nx:].view(np.int64)
             for j in range(LN):
-                # padding lanes repeat the block's last system; they are never written back
+                # padding lanes repeat the block's last system; they are never stepped
+                # (the loops over lanes run over the block's m systems: one system costs
+                # one lane, not a block) nor written back
                 q = lo + min(j, m - 1)
                 for r in range(nk):
                     K[r, j] = C[r, q]
@@ -216,9 +218,9 @@ def _make_kernel(layout, window: bool, trace: bool):
                         for j in range(m):
                             T[s, q, lo + j] = X[ROWS[q], j]
                 if CONTROL and k % M == 0:
-                    for j in range(LN):
+                    for j in range(m):
                         control(K, X, E, j, k)
-                for j in range(LN):
+                for j in range(m):
                     advance(K, X, E, j, k)
                 if TRACE and k == nxt:
                     for j in range(m):
