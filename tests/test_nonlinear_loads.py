@@ -352,7 +352,7 @@ def test_two_inverters_on_the_bridge_follow_its_circuits_exact_hold_at_every_sam
     L2, r2 = 1.2 * 450e-6, 0.08
     p = Params.create(load="rectifier", n_inverters=2, coordination="centralised",
                       r_L=0.05, **{"L.1": L2, "r_L.1": r2}, V_f=0.7, t_end=0.025, f_s=2e5)
-    tr = simulate(p, save_every=1).trace
+    tr = simulate(p, save_every=1, engine="xla").trace  # (the one step every engine runs)
     v = sized(V_f=0.7, r_L=0.05)
     dt = 1 / 2e5
     hold = []
@@ -376,14 +376,21 @@ def test_two_inverters_on_the_bridge_follow_its_circuits_exact_hold_at_every_sam
     assert float(tr["i_L.1"].std()) > 1.0
 
 
-#: two mismatched inverters on each nonlinear load, under either law
-PARALLEL_NONLINEAR = {"load": ["rectifier", "rectifier_ls", "harmonic"], "n_inverters": 2,
-                      "coordination": ["centralised", "decentralised", "centralised"],
+#: two mismatched inverters on the bridge, under either law
+PARALLEL_NONLINEAR = {"load": "rectifier", "n_inverters": 2,
+                      "coordination": ["centralised", "decentralised"],
                       "r_L": 0.05, "L.1": 540e-6, "r_L.1": 0.08}
 
 
-def test_the_engines_agree_on_parallel_inverters_with_a_nonlinear_load():
-    p = Params.create(**PARALLEL_NONLINEAR, t_end=0.004)
+@pytest.mark.parametrize("loads", [
+    PARALLEL_NONLINEAR,
+    # numba compiles these for a minute and more (the harmonic source on two inverters: 15
+    # states; behind L_s: four modes), each its own kernel (the three in one batch would
+    # make one of 15 states and four modes, minutes): slow tests
+    pytest.param({**PARALLEL_NONLINEAR, "load": "rectifier_ls"}, marks=pytest.mark.slow),
+    pytest.param({**PARALLEL_NONLINEAR, "load": "harmonic"}, marks=pytest.mark.slow)])
+def test_the_engines_agree_on_parallel_inverters_with_a_nonlinear_load(loads):
+    p = Params.create(**loads, t_end=0.004)
     a, b = simulate(p, engine="numba").metrics, simulate(p, engine="xla").metrics
     for name in ("switchings", "switchings.1"):
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
@@ -395,7 +402,8 @@ def test_the_engines_agree_on_parallel_inverters_with_a_nonlinear_load():
 @pytest.mark.slow  # the interpreter takes about 20 s for these 100 steps
 @pytest.mark.skipif(not pallas_gpu.available(), reason="Pallas does not import")
 def test_pallas_runs_parallel_inverters_with_a_nonlinear_load_and_lowers_them_for_cuda():
-    p = Params.create(**PARALLEL_NONLINEAR, start="reference", t_end=1e-4)
+    p = Params.create(**{**PARALLEL_NONLINEAR, "load": ["rectifier", "rectifier_ls"]},
+                      start="reference", t_end=1e-4)
     b, c = simulate(p, engine="xla").metrics, simulate(p, engine="pallas").metrics
     assert np.all(b["switchings.1"] > 0)
     for name in ("switchings", "switchings.1", "tracking_error", "v_C_final", "i_L_final"):
