@@ -152,6 +152,27 @@ def test_numba_cache_is_keyed_on_every_compiled_source():
     assert numba_cpu.source_key(lay) != numba_cpu.source_key(layout)
 
 
+def test_the_numba_keys_hash_the_code_as_imported_not_a_later_edit(monkeypatch, tmp_path):
+    # the package's files are read at import: a file edited before the first kernel is
+    # compiled must not key the imported (old) code on its new text
+    from hybrid_inverter.core import step
+    from hybrid_inverter.sim.engines import numba_cpu
+
+    layout = step.Layout(n=2)
+    before = numba_cpu.source_key(layout)
+    real = Path.read_bytes
+    monkeypatch.setattr(Path, "read_bytes", lambda self: b"# edited\n" + real(self))
+    monkeypatch.setattr(numba_cpu, "_KEYS", {})
+    assert numba_cpu.source_key(layout) == before
+    # a file outside the package (a layer registered from elsewhere) is read when keyed
+    other = tmp_path / "my_layer.py"
+    other.write_text("X = 1\n")
+    key = numba_cpu._hash((str(other),), 8)
+    other.write_text("X = 2\n")
+    monkeypatch.setattr(numba_cpu, "_KEYS", {})
+    assert numba_cpu._hash((str(other),), 8) != key
+
+
 def test_a_second_process_loads_the_numba_kernels_instead_of_compiling_them():
     # numba keys a closure's cache entries on its pickle, which differs in every process:
     # the kernels' own key replaces it, so a new process finds what an earlier one compiled

@@ -61,6 +61,24 @@ def sources(layout) -> tuple[str, ...]:
 _KEYS: dict[tuple[str, ...], str] = {}
 
 
+def _snapshot() -> dict[str, bytes]:
+    """The package's files a kernel compiles from (the core's, the layers', the engines'),
+    as they are now: at import, beside the code Python has just imported from them."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    return {str(path): path.read_bytes() for folder in ("core", "layers", "sim/engines")
+            for path in sorted((root / folder).glob("*.py"))}
+
+
+#: What the kernels' keys hash for the package's own files: their text when the package
+#: was imported, not when a kernel is first compiled (a file edited in between would key
+#: the old code, which this process compiles, on the new text: a later process would load
+#: the stale kernel).  Files outside the package (a layer registered from elsewhere) are
+#: read at their first kernel.
+_SOURCES = _snapshot()
+
+
 def _hash(files: tuple[str, ...], length: int) -> str:
     import hashlib
     from pathlib import Path
@@ -68,7 +86,8 @@ def _hash(files: tuple[str, ...], length: int) -> str:
     if (files, length) not in _KEYS:
         h = hashlib.sha256()
         for path in files:
-            h.update(Path(path).read_bytes())
+            text = _SOURCES.get(str(Path(path).resolve()))
+            h.update(text if text is not None else Path(path).read_bytes())
         _KEYS[files, length] = h.hexdigest()[:length]
     return _KEYS[files, length]
 
