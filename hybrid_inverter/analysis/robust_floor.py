@@ -28,7 +28,8 @@ import numpy as np
 from ..model import discretize, theory
 from ..model import plant as plant_mod
 from ..model.circuits import circuit_values, model_is_plant
-from ..model.params import ParameterError
+from ..model.params import PARAMETERS, ParameterError
+from ..util.status import Status
 
 __all__ = ["Floor", "robust_floor", "LEVEL"]
 
@@ -103,11 +104,11 @@ def robust_floor(params, t_end: float = 2.0, level: float = LEVEL) -> Floor:
     if not bool(model_is_plant(p)[0]):
         raise ParameterError("R_hat (and the model's other values) must be the plant's for "
                              "the witness: its K is the law's on the plant")
-    plain = {"delay": 0, "dwell": 1, "hysteresis": 0, "noise_v": 0, "noise_i": 0,
-             "noise_o": 0, "controller": 0, "estimator": 0}  # (the paper's law, its model)
-    for name, value in plain.items():
+    plain = ("delay", "dwell", "hysteresis", "noise_v", "noise_i", "noise_o", "controller",
+             "estimator")  # (at their defaults: the paper's law on its model)
+    for name in plain:
         record = p.law if hasattr(p.law, name) else p.controller
-        if float(np.asarray(getattr(record, name)).reshape(-1)[0]) != value:
+        if float(np.asarray(getattr(record, name)).reshape(-1)[0]) != PARAMETERS[name].default:
             raise ParameterError(f"{name} is out of range for the witness: the plain sampled "
                                  f"law of the paper only ({name} at its default)")
     if p.droop is not None:
@@ -119,12 +120,12 @@ def robust_floor(params, t_end: float = 2.0, level: float = LEVEL) -> Floor:
     omega = float(p.reference.omega[0])
     V_m = float(p.reference.V_m[0])
     sol = theory.solve(A, B, omega, float(p.controller.alpha[0]))
-    if int(sol.status) != 0:
+    if int(sol.status) != Status.OK:
         raise ParameterError("the plant has no controller (not Hurwitz, or the regulator "
                              "equations are singular): no witness")
     f_s = float(p.run.f_s[0])
     Ad, Bd = (np.asarray(m, np.float64) for m in discretize.zoh(A, B, 1.0 / f_s))
-    K = np.asarray(sol.P, np.float64) @ B
+    K, _ = sol.gains(B)  # the law's sigma = K e
     g = float(K @ Bd)
     u_bar = float(V_m * np.linalg.norm(sol.Gamma))
     period = max(1, int(round(f_s * 2 * np.pi / omega)))

@@ -314,7 +314,9 @@ class _Fill:
     offset: np.ndarray  # the error a controller model that is not the plant leaves
     sliding: np.ndarray  # whether the law's motion on its surface decays (bool)
     mirrors: list = field(default_factory=list)  # (systems, row, c (systems, n))
-    #: parallel inverters' modes after mode 0: (systems, their layout rows, pieces, load)
+    #: a piecewise-linear load's modes after mode 0, per group: (systems, the layout rows
+    #: of their circuit's states, the modes' (A, B (an input column per inverter), F, c,
+    #: d), the load)
     pieces: list = field(default_factory=list)
 
     @classmethod
@@ -361,7 +363,11 @@ def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
     m = load.n
     omega = np.asarray(p.reference.omega)
     V_m = np.asarray(p.reference.V_m)
-    A, B = plant_mod.circuit(load, circuit_values(p, idx, hat=False))
+    values = circuit_values(p, idx, hat=False)
+    A, B = plant_mod.circuit(load, values)
+    if load.modes:
+        f.pieces.append((idx, np.arange(m), [(Am, Bm[..., None], F, c, d) for Am, Bm, F, c, d
+                                             in plant_mod.pieces(load, values)], load))
     (ad, bd), (c, s) = _discretize(A, B, np.asarray(p.run.f_s)[idx], omega[idx])
     f.Ad[idx, :m, :m], f.Bd[idx, :m, 0] = np.asarray(ad), np.asarray(bd)
     f.A0[idx, :m] = A[:, 0, :]
@@ -394,13 +400,12 @@ def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
         f.mirror_node(layout, idx, 1, i_out)
 
 
-def _mode_rows(p: Params, layout: Layout, parallel: list) -> dict[str, np.ndarray]:
+def _mode_rows(p: Params, layout: Layout, pieces: list) -> dict[str, np.ndarray]:
     """The rows of the modes after mode 0 (:attr:`Layout.modes`): each mode's exact ZOH of
     its affine circuit x' = A x + B u + F (A_d, each inverter's B_d and F_d, the ZOH of F
     held), its guard, and with output currents its v_C' row and affine term.  A system
-    whose load has fewer modes never enters the others (guard c = 0 > d = inf).  One
-    inverter's from its load's pieces; parallel inverters' from ``parallel`` (``(idx,
-    pos, pieces, load)`` of each group :func:`_build_parallel` filled)."""
+    whose load has fewer modes never enters the others (guard c = 0 > d = inf); ``pieces``:
+    ``(idx, pos, modes, load)`` of each group of systems (:attr:`_Fill.pieces`)."""
     n, ns, M = int(np.size(p.run.f_s)), layout.n, layout.modes
     out = {}
     for m in range(1, M):
@@ -414,22 +419,14 @@ def _mode_rows(p: Params, layout: Layout, parallel: list) -> dict[str, np.ndarra
             out.update({f"dv{r}@{m}": np.zeros(n) for r in range(ns)})
             out[f"dvf@{m}"] = np.zeros(n)
     dt = 1.0 / np.asarray(p.run.f_s, np.float64)
-    one = (circuits.counts(p) == 1) & ~circuits.has_lines(p)
-    groups = []
-    for load, idx in plant_mod.groups(p.plant.load):
-        idx = idx[one[idx]]
-        if idx.size:
-            groups.append((idx, np.arange(load.n), [
-                (A, B[..., None], F, c, d) for A, B, F, c, d in
-                plant_mod.pieces(load, circuit_values(p, idx, hat=False))], load))
-    for idx, pos, modes, load in groups + list(parallel):
+    for idx, pos, modes, load in pieces:
         for m, (A, B, F, c, d) in enumerate(modes, start=1):
-            ad, _ = discretize.zoh(A, B[..., 0], dt[idx])
+            ad, bd0 = discretize.zoh(A, B[..., 0], dt[idx])
             _, fd = discretize.zoh(A, F, dt[idx])
             for r in (load.resets[m - 1] if load.resets else ()):  # x_r := 0, then the step
                 ad[..., :, r] = 0.0
             for q, sfx in enumerate(layout.all_suffixes[:B.shape[-1]]):
-                _, bd = discretize.zoh(A, B[..., q], dt[idx])
+                bd = bd0 if q == 0 else discretize.zoh(A, B[..., q], dt[idx])[1]
                 for r, at in enumerate(pos):
                     out[f"Bd{at}{sfx}@{m}"][idx] = bd[:, r]
             for r, at in enumerate(pos):
