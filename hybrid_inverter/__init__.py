@@ -28,12 +28,14 @@ from .analysis.spectrum import spectrum
 from .model.params import ParameterError, Params
 from .sim.scenario import Event, Scenario, load_scenario, run_scenario
 from .sim.simulate import SimulationResult, simulate
+from .sweeps.certify import certify_sampled
 from .sweeps.spec import SweepSpec, load_spec
 from .sweeps.sweep import open_sweep, run_sweep
 from .util import x64 as _x64  # noqa: F401  (first: float64 before any array)
 
 __all__ = ["Params", "ParameterError", "SimulationResult", "simulate", "Scenario", "Event",
            "load_scenario", "run_scenario", "SweepSpec", "load_spec", "run_sweep", "open_sweep",
-           "certify_P", "fixed_controller_range", "robust_common_P", "spectrum", "__version__"]
+           "certify_P", "fixed_controller_range", "robust_common_P", "certify_sampled",
+           "spectrum", "__version__"]
 
 _aliases.install()  # the module paths of 0.3 (hybrid_inverter.sweep, ...) still import

@@ -50,10 +50,12 @@ class Constructed(Context):
         assert name in self.section.figures
 
 
-def sampling_delay_ds(fundamental, predicted_off=0):
+def sampling_delay_ds(fundamental, predicted_off=0, bound=None):
     """An f_s x delay data set: every point bounded, the prediction wrong at
-    ``predicted_off`` points; ``fundamental`` (n_f_s, n_delay) the fundamental error."""
+    ``predicted_off`` points; ``fundamental`` (n_f_s, n_delay) the fundamental error, the
+    certified bound ``bound`` (default 100 times it)."""
     fundamental = np.asarray(fundamental, float)
+    bound = 100 * fundamental if bound is None else np.asarray(bound, float)
     f_s = np.geomspace(1e4, 1e6, fundamental.shape[0])
     delay = np.arange(fundamental.shape[1], dtype=float)
     shape = fundamental.shape
@@ -68,7 +70,8 @@ def sampling_delay_ds(fundamental, predicted_off=0):
          "status": (dims, np.zeros(shape, np.int8)), "tracked": (dims, np.zeros(shape, bool)),
          "predicted_stable": (dims, np.ones(shape, bool)),
          "predicted_margin": (dims, np.full(shape, 0.25)),
-         "predicted_margin_sampled": (dims, np.full(shape, 0.25))},
+         "predicted_margin_sampled": (dims, np.full(shape, 0.25)),
+         "certified_error_sampled": (dims, bound), "certified_error_window": (dims, bound)},
         coords={"f_s": f_s, "delay": delay})
 
 
@@ -91,13 +94,32 @@ def test_sampling_delay_claims_follow_their_criteria(tmp_path):
     good = 3e5 / f_s[:, None] * np.array([1.0, 1.6, 2.2, 3.5])[None, :]  # 1/f_s, grows
     claims = run_section(Constructed(tmp_path, {"sampling_delay": sampling_delay_ds(good)}),
                          "Sampling rate and delay")
-    assert [c.holds for c in claims] == [True, True, True]
-    assert all(isinstance(c, Claim) and c.image == "sampling_delay.png" for c in claims)
+    assert [c.holds for c in claims] == [True] * 5
+    assert [c.image for c in claims] == ["sampling_delay.png"] * 2 + [
+        "certified_sampling.png"] * 2 + ["sampling_delay.png"]
+    assert all(isinstance(c, Claim) for c in claims)
+
+    # the simulated error above its certified bound at one point: the check fails, only it
+    below = 100 * good
+    below[3, 1] = 2 * good[3, 1] * (1 - 1e-9)  # (the tracking error is 2 x fundamental)
+    claims = run_section(Constructed(tmp_path, {"sampling_delay": sampling_delay_ds(
+        good, bound=below)}), "Sampling rate and delay")
+    assert [c.holds for c in claims] == [True, True, False, True, True]
+    assert "1 violations" in claims[2].measured
+    # no certificate (inf) at 31.6 kHz: the existence claim fails; at 10 kHz it may be
+    none = 100 * good
+    none[0, 3] = np.inf
+    assert run_section(Constructed(tmp_path, {"sampling_delay": sampling_delay_ds(
+        good, bound=none)}), "Sampling rate and delay")[3].holds
+    none[1, 3] = np.inf
+    claims = run_section(Constructed(tmp_path, {"sampling_delay": sampling_delay_ds(
+        good, bound=none)}), "Sampling rate and delay")
+    assert [c.holds for c in claims] == [True, True, True, False, True]
 
     # the prediction wrong at 3 of 20 points (85 %): the agreement claim fails, only it
     ctx = Constructed(tmp_path, {"sampling_delay": sampling_delay_ds(good, predicted_off=3)})
     claims = run_section(ctx, "Sampling rate and delay")
-    assert [c.holds for c in claims] == [False, True, True]
+    assert [c.holds for c in claims] == [False, True, True, True, True]
     assert "85.0 %" in claims[0].measured
     assert ctx.numbers["sampling_delay"]["verdicts"]["all"]["estimate_agrees"] == 0.85
 
@@ -106,7 +128,7 @@ def test_sampling_delay_claims_follow_their_criteria(tmp_path):
     bad[2, 3] = bad[2, 0] / 2
     claims = run_section(Constructed(tmp_path, {"sampling_delay": sampling_delay_ds(bad)}),
                          "Sampling rate and delay")
-    assert [c.holds for c in claims] == [True, False, True]
+    assert [c.holds for c in claims] == [True, False, True, True, True]
     assert "grows with the delay at every f_s: no" in claims[1].measured
 
     # 1/sqrt(f_s) instead of 1/f_s: monotone, but the slope is off
@@ -114,6 +136,66 @@ def test_sampling_delay_claims_follow_their_criteria(tmp_path):
     claims = run_section(Constructed(tmp_path, {"sampling_delay": sampling_delay_ds(half)}),
                          "Sampling rate and delay")
     assert not claims[1].holds and "-0.500" in claims[1].measured
+
+
+def certified_ds(error, bound, margin=0.25):
+    """A V_m x R data set at 1 MHz: the tracking error, the certified bound (the window's
+    too) and Theorem 1's margin."""
+    error = np.asarray(error, float)
+    dims, shape = ("V_m", "R"), error.shape
+    V_m, R = np.geomspace(20, 400, shape[0]), np.geomspace(2, 200, shape[1])
+    return xr.Dataset(
+        {"tracking_error": (dims, error), "certified_error_sampled": (dims, bound),
+         "certified_error_window": (dims, bound),
+         "predicted_margin": (dims, np.broadcast_to(margin, shape).astype(float)),
+         "status": (dims, np.zeros(shape, np.int8)), "tracked": (dims, np.ones(shape, bool)),
+         "verdict": (dims, np.zeros(shape, np.int8)),
+         "estimated_verdict": (dims, np.zeros(shape, np.int8)),
+         "predicted_stable": (dims, np.ones(shape, bool))},
+        coords={"V_m": V_m, "R": R})
+
+
+def test_certified_claims_follow_their_criteria(tmp_path, monkeypatch):
+    from hybrid_inverter.reports.beyond import certified as section
+
+    class Run:  # Table I: simulated and certified, without running
+        def __init__(self, simulated, certified):
+            self.metrics = {"tracking_error": simulated, "certified_error_sampled": certified}
+
+    class Floor:
+        floor = 148.7
+
+    monkeypatch.setattr(section, "simulate", lambda params: Run(0.68, 968.5))
+    monkeypatch.setattr(section, "robust_floor", lambda params: Floor())
+    title = "A certified bound at finite f_s"
+    err = np.full((3, 4), 0.5)
+    bound = np.full((3, 4), 900.0)
+    bound[2, 0] = 100.0  # below V_m (400 V) at one point
+    ctx = Constructed(tmp_path, {"certified_r_vm": certified_ds(err, bound)})
+    claims = run_section(ctx, title)
+    assert [c.holds for c in claims] == [True, True, True]
+    assert ctx.numbers["certified"]["below_V_m"] == 1
+    # a violation: the check fails
+    bad = bound.copy()
+    bad[1, 1] = 0.4
+    claims = run_section(Constructed(tmp_path, {"certified_r_vm": certified_ds(err, bad)}),
+                         title)
+    assert [c.holds for c in claims] == [False, True, True]
+    # no bound where the margin is below 1: existence fails; where it is above, none is due
+    none = bound.copy()
+    none[0, 0] = np.inf
+    margin = np.full((3, 4), 0.25)
+    margin[0, 0] = 1.2
+    assert run_section(Constructed(tmp_path, {"certified_r_vm": certified_ds(
+        err, none, margin)}), title)[1].holds
+    claims = run_section(Constructed(tmp_path, {"certified_r_vm": certified_ds(err, none)}),
+                         title)
+    assert [c.holds for c in claims] == [True, False, True]
+    # the witness within 10 times the simulated error, or a bound below the witness: fails
+    monkeypatch.setattr(section, "simulate", lambda params: Run(20.0, 968.5))
+    assert not run_section(ctx, title)[2].holds
+    monkeypatch.setattr(section, "simulate", lambda params: Run(0.68, 100.0))
+    assert not run_section(ctx, title)[2].holds
 
 
 def pareto_ds(rates, errors):

@@ -223,3 +223,34 @@ def test_cli_fixed_controller_beside_an_empirical_sweep(tmp_path):
     assert (e["certified_and_tracked"] + e["certified_not_tracked"]
             + e["tracked_not_certified"] + e["neither"]) == 5
     assert e["certified_and_tracked"] + e["certified_not_tracked"] == 3  # 40, 50, 58 < 59
+
+
+def test_certify_sampled_says_what_it_certifies_and_exits_by_it():
+    out = run_cli("--sampled")
+    assert out.returncode == 1, out.stderr  # Table I: a bound, but not below V_m
+    assert "status: vacuous" in out.stdout and "968.4 V" in out.stdout
+    assert "148.7 V" in out.stdout  # the witness: no bound of its kind below it
+    ok = run_cli("--sampled", "--set", "R=2", "--json")
+    assert ok.returncode == 0, ok.stderr
+    r = json.loads(ok.stdout)
+    assert r["status"] == "certified" and r["error"] < r["V_m"]
+    assert r["error"] <= r["law_error"] and r["sdp"]["solves"] > 0
+    assert r["ingredients"]["T"] == pytest.approx(1e-6)
+    both = run_cli("--sampled", "--robust", "R=30:80")
+    assert both.returncode == 2 and "Traceback" not in both.stderr
+    assert len(both.stderr.strip().splitlines()) == 1
+
+
+def test_certify_sampled_names_why_there_is_no_bound():
+    from hybrid_inverter import Params
+    from hybrid_inverter.sweeps.certify import certify_sampled
+
+    for kw, status, why in (({"V_m": 900.0}, "not certified", "V_m ||Gamma|| = 1.26"),
+                            ({"noise_v": 0.1}, "not covered", "noise"),
+                            ({"R_hat": 60.0}, "not covered", "model is not the plant"),
+                            ({"load": "harmonic"}, "not covered", "no theorem covers it"),
+                            ({"n_inverters": 2}, "not covered", "parallel inverters")):
+        r = certify_sampled(Params.create(**kw), floor=False)
+        assert r["status"] == status and why in r["reason"] and r["error"] is None, r
+    with pytest.raises(cert.CertifyError, match="one system"):
+        certify_sampled(Params.create(R=[10.0, 20.0]))

@@ -159,3 +159,15 @@ def test_shares_as_predicted_and_smaller_everywhere():
     assert not criteria.shares_as_predicted(err, circ, lost, [False] * 3, 0.01, 0.05)
     assert criteria.smaller_everywhere([0.009, 0.007], [0.015, 0.012])
     assert not criteria.smaller_everywhere([0.009, 0.013], [0.015, 0.012])
+
+
+def test_bound_holds_passes_a_bound_above_and_fails_one_below_or_unchecked():
+    measured = np.array([1.0, 2.0, 3.0, np.nan])
+    bound = np.array([2.0, 2.0, np.inf, np.nan])  # equal counts; inf, NaN are not checked
+    r = criteria.bound_holds(measured, bound)
+    assert r["holds"] and r["n_bounded"] == 2 and r["n_no_certificate"] == 1
+    assert r["n_not_covered"] == 1 and r["worst_ratio"] == 1.0
+    assert not criteria.bound_holds([2.0 + 1e-9, 1.0], [2.0, 2.0])["holds"]  # past rounding
+    assert criteria.bound_holds([2.0 * (1 + 1e-13)], [2.0])["holds"]  # within rounding
+    assert not criteria.bound_holds([np.nan, 1.0], [2.0, 2.0])["holds"]  # not run: no check
+    assert not criteria.bound_holds([1.0], [np.inf])["holds"]  # nothing certified at all

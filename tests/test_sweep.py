@@ -60,7 +60,8 @@ def test_shipped_specs_load_and_have_the_promised_grids():
                       "parallel_droop_lines": (2, 10), "nonlinear_laws": (5, 2, 2),
                       "rectifier_map": (8, 6, 2), "feedforward_tau": (11, 6),
                       "nonlinear_estimated": (5,), "law_steps": (4, 2, 2),
-                      "law_steps_estimated": (4,), "parallel_nonlinear": (3, 2, 2)}
+                      "law_steps_estimated": (4,), "parallel_nonlinear": (3, 2, 2),
+                      "certified_r_vm": (40, 40)}
     r = load_spec(SWEEPS / "map_r_omega.toml").axes["R"]
     np.testing.assert_allclose(r[1] / r[0], r[-1] / r[-2])  # log scale
 

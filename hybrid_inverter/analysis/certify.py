@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model import circuits, plant, theory
+from ..model import certificate, circuits, plant, theory
 from ..model.circuits import circuit_values
 from ..model.params import HAT_OF, Params
 from ..model.plant import LOAD_NAMES
@@ -53,6 +53,8 @@ __all__ = [
     "largest_robust_range",
     "report",
     "empirical_range",
+    "SampledP",
+    "sampled_P",
     "DEFAULT_SOLVER",
 ]
 
@@ -622,3 +624,94 @@ def certify_centralised(sol, alpha=1.0, **kw) -> CertificateResult:
     P0 = sol.P if sol.status == Status.OK else None
     return LyapunovSDP(**kw).solve_matrix(sol.A, alpha, P0,
                                           {"n_inverters": int(sol.B.shape[1])})
+
+
+# -- the certified bound of the sampled law with a P chosen by an SDP -------------------------
+
+@dataclass(frozen=True)
+class SampledP:
+    """The certified bound of the sampled law with an analysis matrix P_a chosen by an SDP
+    (:func:`sampled_P`), verified by :func:`hybrid_inverter.model.certificate.sampled_bound`."""
+
+    error: float  # the ultimate bound on |v_C - v_C_ref| (V) with P_a (inf: none)
+    law_error: float  # the same with the law's own P
+    P: np.ndarray | None  # P_a (None: the SDP found none better than the law's P)
+    mu: float
+    gamma: float
+    solves: int  # SDPs solved
+    improved: bool  # P_a's verified bound is below the law's
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"error": self.error, "law_error": self.law_error,
+                "P": None if self.P is None else self.P.tolist(), "mu": self.mu,
+                "gamma": self.gamma, "solves": self.solves, "improved": self.improved}
+
+
+def sampled_P(A, B, P, K, u_bar, T, band=0.0, *, solver: str = DEFAULT_SOLVER) -> SampledP:
+    """Route (3) of DESIGN.md 5.7: a better P for the certified bound of one system.
+
+    The bound of :mod:`hybrid_inverter.model.certificate` holds for any W = e^T P_a e with
+    P_a B = P B (the law's sigma = K e is then the cross term's): for the law's lambdas and
+    rate mu scaled over a small grid, cvxpy minimises (P_a^-1)_11 subject to
+    Q_a - T lambda_1 N - E lambda_2 I >= mu P_a and P_a B = K^T (N = sum_j (1 + u_bar_j)
+    (K_j A)^T K_j A and E = sum_j (1 + u_bar_j) eps_j, the certificate's; one term per
+    bridge of parallel inverters; the bound^2 is c (P_a^-1)_11 / mu).  The best P_a is then
+    certified afresh by ``sampled_bound`` in float64 (which also charges the solver's
+    residual in P_a B = K^T to the bound), so the SDP's accuracy never enters the result.
+    For the two-state R load P_a B = P B leaves one entry free within a narrow range, and
+    the law's P is already close to the best; with the RL and RLC loads (three states)
+    there are three (for Table I's RL load at 1 MHz it cuts the bound from 7,272 V to
+    1,079 V)."""
+    cp = _cvxpy()
+    solver = _check_solver(cp, solver)
+    A, B, P, K = (np.asarray(v, np.float64) for v in (A, B, P, K))
+    n = A.shape[0]
+    B = B.reshape(n, -1)  # (n, N): one column per bridge
+    K = K.reshape(B.shape[1], n)
+    u_bar = np.broadcast_to(np.asarray(u_bar, np.float64), (B.shape[1],))[None]
+    band = np.broadcast_to(np.asarray(band, np.float64), (B.shape[1],))[None]
+    one = certificate.sampled_bound(A[None], B[None], P[None], u_bar, T, band, K=K[None])
+    law_error = float(one.error[0])
+    if not np.isfinite(law_error):
+        return SampledP(law_error, law_error, None, float("nan"), float("inf"), 0, False)
+    l1, l2 = one.lam[0]
+    mu0 = float(one.mu[0])
+    wide = 1.0 + u_bar[0]
+    KA = K @ A
+    N = np.einsum("j,jn,jm->nm", wide, KA, KA)
+    E = float(wide @ one.eps[0])
+    Pa = cp.Variable((n, n), symmetric=True)
+    rho = cp.Variable((1, 1))
+    mu, a1, a2 = cp.Parameter(nonneg=True), cp.Parameter(nonneg=True), cp.Parameter(nonneg=True)
+    e1 = np.zeros((n, 1))
+    e1[0, 0] = 1.0
+    Qa = -(A.T @ Pa + Pa @ A)
+    M = Qa - T * a1 * N - E * a2 * np.eye(n) - mu * Pa
+    prob = cp.Problem(cp.Minimize(rho[0, 0]), [0.5 * (M + M.T) >> 0, Pa @ B == K.T,
+                                               cp.bmat([[Pa, e1], [e1.T, rho]]) >> 0])
+    best, solves = None, 0
+    for fm in (0.5, 0.75, 0.9, 1.0, 1.1, 1.3):
+        for f1 in (0.3, 1.0, 3.0):
+            for f2 in (0.3, 1.0, 3.0):
+                mu.value, a1.value, a2.value = fm * mu0, f1 * l1, f2 * l2
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    try:
+                        prob.solve(solver=solver)
+                    except Exception:  # a failed solve is no candidate  # noqa: BLE001
+                        continue
+                solves += 1
+                if prob.status not in ("optimal", "optimal_inaccurate") or Pa.value is None:
+                    continue
+                cand = 0.5 * (Pa.value + Pa.value.T)
+                if np.linalg.eigvalsh(cand)[0] <= 0:
+                    continue
+                got = certificate.sampled_bound(A[None], B[None], cand[None], u_bar, T, band,
+                                                K=K[None])
+                if best is None or got.error[0] < best[1].error[0]:
+                    best = (cand, got)
+    if best is None or not best[1].error[0] < law_error:
+        return SampledP(law_error, law_error, None, mu0, float(one.gamma[0]), solves, False)
+    cand, got = best
+    return SampledP(float(got.error[0]), law_error, cand, float(got.mu[0]),
+                    float(got.gamma[0]), solves, True)

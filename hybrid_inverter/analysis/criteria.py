@@ -13,7 +13,7 @@ import numpy as np
 
 __all__ = ["within_one_cell", "monotone", "loglog_slope", "divides_rate", "ratio_within",
            "sufficient", "settles_at_offset", "matches_drop", "sign_switch", "fewer_switchings",
-           "dominated", "all_below", "shares_as_predicted", "smaller_everywhere"]
+           "dominated", "all_below", "shares_as_predicted", "smaller_everywhere", "bound_holds"]
 
 
 def _near(a, b) -> np.ndarray:
@@ -207,3 +207,26 @@ def smaller_everywhere(a, b) -> bool:
     """Whether ``a`` is below ``b`` at every point (both finite; some point at all)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     return bool(a.size and np.all(np.isfinite(a) & np.isfinite(b) & (a < b)))
+
+
+#: Rounding allowed between a certified bound and a measured value (relative): the bound is
+#: computed in float64 and the simulation is exact for the sampled system, so nothing else.
+ROUNDING = 1e-12
+
+
+def bound_holds(measured, bound) -> dict:
+    """Whether a certified bound holds at every point where it exists (finite): ``measured
+    <= bound`` there, with no tolerance beyond :data:`ROUNDING`.  A point without a bound
+    (inf: no certificate, NaN: the argument does not apply) is counted, never checked; a
+    point with a bound but no measured value (NaN: not run) fails, since the check cannot
+    be made there.  Returns ``holds``, the counts and the largest measured / bound."""
+    m = np.asarray(measured, np.float64).reshape(-1)
+    b = np.asarray(bound, np.float64).reshape(-1)
+    bounded = np.isfinite(b)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(bounded, m / b, np.nan)
+    bad = bounded & ~(m <= b * (1.0 + ROUNDING))
+    return {"holds": bool(bounded.any() and not bad.any()), "n": int(m.size),
+            "n_bounded": int(bounded.sum()), "n_no_certificate": int(np.sum(np.isinf(b))),
+            "n_not_covered": int(np.sum(np.isnan(b))), "violations": int(bad.sum()),
+            "worst_ratio": float(np.nanmax(ratio)) if bounded.any() else float("nan")}

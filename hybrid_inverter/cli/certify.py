@@ -6,7 +6,7 @@ import argparse
 
 from ..analysis import certify as cert
 from ..model.params import Params, parse_value
-from ..sweeps.certify import certify_sweep
+from ..sweeps.certify import certify_sampled, certify_sweep
 from ..sweeps.spec import load_spec
 from ..sweeps.sweep import open_sweep
 from ..util import jsonio
@@ -19,6 +19,13 @@ go where the paper stops: one P for a whole range of loads (--robust), the wides
 range around the nominal R (--largest-range), and the plant loads for which a controller
 built for R_hat stays certified (--fixed-controller).
 
+--sampled: the certified ultimate bound on |v_C - v_C_ref| of the sampled law at f_s, with
+its delay, dwell and hysteresis (a theorem: hybrid_inverter.model.certificate), the law's P
+and a P chosen by an SDP, the time to reach it from the run's start, and the witness below
+which no bound that knows the reference only by V_m ||Gamma|| can go.  Its exit status is
+0 when a bound below V_m is certified, 1 when the bound is vacuous (not below V_m), there
+is none, or the argument does not apply.
+
 exit status: 0 when every certificate asked for holds (P, and the common P of --robust,
 the range of --largest-range, the fixed controller's range and --plant-range where
 given); 1 when any does not (the output says which); 2 for bad input.
@@ -29,6 +36,7 @@ examples:
   {PROG} certify --robust R=30:80 --largest-range
   {PROG} certify --fixed-controller R_hat=50 --plant-range R=10:90
   {PROG} certify --spec sweeps/map_r_omega.toml --out runs/r_omega
+  {PROG} certify --sampled --set R=2
 """
 
 
@@ -56,6 +64,9 @@ def register(sub) -> None:
                     help="certify every grid point of a sweep spec into --out")
     ce.add_argument("--out", default=None, metavar="DIR",
                     help="with --spec: the sweep store to add certificates to")
+    ce.add_argument("--sampled", action="store_true",
+                    help="the certified ultimate bound of the sampled law at f_s (DESIGN.md "
+                         "5.7)")
     ce.add_argument("--solver", default="CLARABEL", help="cvxpy solver (default CLARABEL)")
     ce.add_argument("--json", action="store_true", help="print the results as JSON")
     ce.set_defaults(func=_cmd_certify)
@@ -83,7 +94,15 @@ def _cmd_certify(args) -> int:
         raise UsageError("--empirical needs --fixed-controller R_hat=VALUE")
     if args.spec is not None and args.out is None:
         raise UsageError("--spec needs --out DIR (the sweep store to add certificates to)")
+    if args.sampled and (robust or args.largest_range or fixed_R_hat is not None
+                         or args.spec is not None or args.empirical is not None):
+        raise UsageError("--sampled certifies one system's sampled law: not with --robust, "
+                         "--largest-range, --fixed-controller, --empirical or --spec")
     try:
+        if args.sampled:
+            result = certify_sampled(params, solver=args.solver)
+            print(jsonio.dumps(result, indent=2) if args.json else _format_sampled(result))
+            return 0 if result["status"] == "certified" else 1
         if args.spec is not None:
 
             spec = load_spec(args.spec, overrides=values)
@@ -163,6 +182,41 @@ def _format_certificate(r: dict) -> str:
             lo, hi2 = f["plant_range"]
             lines.append(f"  plant range [{lo:g}, {hi2:g}]: "
                          + ("certified" if f["plant_range_certified"] else "NOT certified"))
+    return "\n".join(lines)
+
+
+def _each(values, fmt: str) -> str:
+    """One value per inverter: the one of a single bridge, else the list."""
+    text = [format(v, fmt) for v in values]
+    return text[0] if len(text) == 1 else "(" + ", ".join(text) + ")"
+
+
+def _format_sampled(r: dict) -> str:
+    shown = ", ".join(f"{k} = {v}" if isinstance(v, str) else f"{k} = {v:g}"
+                      for k, v in r["parameters"].items())
+    lines = [f"Certified bound of the sampled law for {shown}", f"  status: {r['status']}"
+             + (f" ({r['reason']})" if r.get("reason") else "")]
+    if r["error"] is None:
+        return "\n".join(lines)
+    g, s = r["ingredients"], r["sdp"]
+    lines += [f"  |v_C - v_C_ref| <= {r['error']:.4g} V once entered, whatever the start "
+              f"(V_m = {r['V_m']:g} V)",
+              f"    with the law's P {r['law_error']:.4g} V; with a P chosen by an SDP "
+              f"{s['error']:.4g} V ({s['solves']} SDPs"
+              + ("" if s["improved"] else ", none better") + ")",
+              f"  from this run's start (W(0) = {g['W0']:.4g}): within "
+              f"{100 * ((1 + r['eta']) ** 0.5 - 1):.2g} % of the law's P bound after "
+              f"{r['entry_time']:.4g} s",
+              f"  ingredients: u_bar = V_m ||Gamma|| = {_each(g['u_bar'], '.4g')}, decision "
+              f"age T = {g['T']:.4g} s, band = {_each(g['band'], '.4g')}, mu = "
+              f"{g['mu']:.4g} 1/s, gamma = {g['gamma']:.4g}, eps = {_each(g['eps'], '.3g')}, "
+              f"c0 = {_each(g['c0'], '.3g')}"]
+    f = r.get("floor")
+    if f is not None:
+        lines.append(f"  no bound that knows the reference only by u_bar can be below "
+                     f"{f['floor']:.4g} V: a disturbance within it holds the error there "
+                     f"(hybrid_inverter.analysis.robust_floor, {f['t_end']:g} s)"
+                     if f["floor"] is not None else f"  (no witness: {f['reason']})")
     return "\n".join(lines)
 
 

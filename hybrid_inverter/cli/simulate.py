@@ -247,7 +247,21 @@ def _transient_words(seg: dict) -> str:
 _WORDED = ("tracking_error", "previous_error", "rms_error", "thd", "fundamental_error",
            "switchings", "switching_frequency", "peak_i_L", "status", "predicted_margin",
            "predicted_offset", "predicted_stable", "estimated_error_sampled",
-           "estimated_verdict", "theory_status", "verdict")
+           "estimated_verdict", "theory_status", "verdict", "certified_error_sampled",
+           "certified_error_window")
+
+
+def _certified_line(s: dict, g) -> str:
+    """The certified bound's line (hybrid_inverter.model.certificate): a theorem's number,
+    vacuous where it is not below V_m, none where it does not apply or gives nothing."""
+    if s.get("certified_error_sampled") is None:
+        return ("certified bound: none for this run (the argument does not apply or gives "
+                "none: certify --sampled says why)")
+    vacuous = s["certified_error_sampled"] >= s["V_m"]
+    return (f"certified bound (proved) |v_C - v_C_ref| <= {g('certified_error_sampled', '.4g')}"
+            f" V once entered; over the last period from this start <= "
+            f"{g('certified_error_window', '.4g')} V"
+            + (" (vacuous: not below V_m)" if vacuous else ""))
 
 
 def _print_summary(s: dict, fh) -> None:
@@ -273,6 +287,7 @@ def _print_summary(s: dict, fh) -> None:
         + (f"the sampled-data estimate (not a bound) {g('estimated_error_sampled', '.4g')} V: "
            f"{s['estimated_verdict']})" if s["estimated_verdict"] else
            "no sampled-data estimate for this run)"),
+        _certified_line(s, g),
         f"switchings = {s['switchings']:,} (mean {g('switching_frequency', ',.0f')} Hz), "
         f"peak |i_L| = {g('peak_i_L', '.4g')} A, THD of v_C = {g('thd', '.3%')}, "
         f"status = {s['status']}",

@@ -15,7 +15,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["k_rows", "x_rows", "k_values", "x_values", "make_decide", "reference_rows"]
+__all__ = ["k_rows", "x_rows", "k_values", "x_values", "make_decide", "reference_rows", "band"]
+
+
+def band(h, g_iL):
+    """The hysteresis band in sigma of a band of ``h`` amperes: h g_iL, g_iL = (B^T P)_{i_L}
+    (the error measured as the inductor current that gives the same sigma)."""
+    return np.asarray(h, np.float64) * g_iL
 
 
 def k_rows(n: int, suffix: str = "") -> tuple[str, ...]:

@@ -232,6 +232,15 @@ class Layer:
         layer (None: it covers every system)."""
         return None
 
+    def certified(self, p) -> tuple[np.ndarray | None, Any, Any]:
+        """Per system of flat ``p``: ``(excluded, age, band)`` for the certified bound of
+        the sampled law (:mod:`hybrid_inverter.model.certificate`): where it does not cover
+        the layer (None: nowhere), the samples the layer adds to the age of the decision u
+        acts on, and the band (amperes of i_L, as the hysteresis band) within which it may
+        keep u whatever sigma's sign.  By default the certificate covers what the estimate
+        covers, and the layer adds nothing."""
+        return self.excludes_estimate(p), 0, 0
+
     # -- what the results show ------------------------------------------------------------
     @classmethod
     def stored_metrics(cls, spec) -> tuple:

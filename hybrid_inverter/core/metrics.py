@@ -521,6 +521,19 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "50 kHz, 20-46 % high with a delay, several times low above the cutoff; NaN with "
            "dwell, hysteresis, droop or a controller model that is not the plant)",
            result=lambda rows, ctx: ctx["error_sampled"]),
+    Metric("certified_error_sampled", "V", "a bound, proved: every trajectory's |v_C - "
+           "v_C_ref| enters and stays below it, whatever the start (hybrid_inverter.model."
+           "certificate: the sampled law with its delay, dwell and hysteresis, one bridge or "
+           "parallel ones on one node under the centralised law, for every disturbance "
+           "|Gamma z| <= V_m ||Gamma||; inf where V_m ||Gamma|| >= 1; NaN where it does not "
+           "apply: a load no theorem covers, the decentralised law, lines, a controller model "
+           "that is not the plant, noise, an estimator, droop, the feedforward law)",
+           result=lambda rows, ctx: ctx["certified"]),
+    Metric("certified_error_window", "V", "the certified bound on |v_C - v_C_ref| over the "
+           "tracking window from this run's initial error (hybrid_inverter.model.certificate."
+           "bound_at at the window's first sample): tracking_error can never exceed it (NaN "
+           "where certified_error_sampled is, and in a run with events or horizons)",
+           result=lambda rows, ctx: ctx["certified_window"]),
     Metric("estimated_verdict", "1", "the verdict the sampled-data estimate gives "
            "(hybrid_inverter.core.verdict.predict, default thresholds): lost where V_m "
            "||Gamma_d|| > 1 (the bridge cannot give the input the reference needs) or the "

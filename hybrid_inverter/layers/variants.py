@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core import law
 from ..core.layer import Build, Layer
 
 __all__ = ["Delay", "Hysteresis", "Dwell"]
@@ -62,6 +63,9 @@ class Delay(Layer):
     def start(self, b: Build, q, sfx, sigma0):
         return {f"ring{s}{sfx}": sigma0 for s in range(self.D)}
 
+    def certified(self, p):
+        return None, np.asarray(p.law.delay, np.float64), 0  # sigma_{k-d}: d samples older
+
     def make_sigma(self, layout, ops, sfx):
         where, ring_get, ring_set = ops.where, ops.ring_get, ops.ring_set
         i64, rem = ops.i64, ops.rem
@@ -94,13 +98,16 @@ class Hysteresis(Layer):
     def excludes_estimate(self, p):
         return np.asarray(p.law.hysteresis) > 0
 
+    def certified(self, p):
+        return None, 0, np.asarray(p.law.hysteresis, np.float64)  # u kept inside the band
+
     def k_rows(self, layout):
         return tuple(f"band{sfx}" for sfx in layout.all_suffixes)
 
     def law_k_values(self, b: Build):
         g, lay = b.info["g"], b.layout
         h = np.asarray(b.p.law.hysteresis, np.float64)
-        return {f"band{sfx}": h * g[:, q, lay.current_row(q)]
+        return {f"band{sfx}": law.band(h, g[:, q, lay.current_row(q)])
                 for q, sfx in enumerate(lay.all_suffixes[:g.shape[1]])}
 
     def make_switch(self, layout, ops, sfx):
@@ -125,6 +132,10 @@ class Dwell(Layer):
 
     def excludes_estimate(self, p):
         return np.asarray(p.law.dwell) > 1
+
+    def certified(self, p):
+        # a blocked switching keeps the u decided at k_last, at most m - 1 samples before
+        return None, np.asarray(p.law.dwell, np.float64) - 1.0, 0
 
     def k_rows(self, layout):
         return ("dwell",)

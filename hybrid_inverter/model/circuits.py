@@ -447,6 +447,10 @@ class Design:
     theory_status: np.ndarray  # S
     #: a piecewise-linear load's modes after mode 0 (:func:`pieces`; [] for a linear load)
     pieces: list = dataclasses.field(default_factory=list)
+    #: the centralised law's P of the model's whole circuit S + (n, n) and its Gamma
+    #: S + (N, 2) (NaN under the decentralised law; the model's rows)
+    P: np.ndarray | None = None
+    Gamma: np.ndarray | None = None
 
 
 def design(p, kind, N: int, lines: bool = False) -> Design:
@@ -528,7 +532,10 @@ def design(p, kind, N: int, lines: bool = False) -> Design:
     Pi_model[..., at, :] = Pi_m
     Pi_model = np.where(solvable[..., None, None], Pi_model, np.nan)
     modes = pieces(kind, per, plant_load) if line is None else []
-    return Design(circ, g, h, pi_iL, Pi_model, model_status, margin, theory_status, modes)
+    P = np.where(central[..., None, None], sol_h.P, np.nan)
+    Gamma = np.where(central[..., None, None], sol_h.Gamma, np.nan)
+    return Design(circ, g, h, pi_iL, Pi_model, model_status, margin, theory_status, modes,
+                  P, Gamma)
 
 
 def _model_rows(model: dict[str, list[int]], plant: dict[str, list[int]],

@@ -7,6 +7,7 @@ functions are importable from here.
 """
 
 from . import style
+from .certified import plot_certified_map, plot_certified_rate
 from .common import run_title, save_figure, sweep_title
 from .maps import (
     plot_fig4c,
@@ -36,4 +37,4 @@ __all__ = ["style", "figure_style", "run_title", "save_figure", "sweep_title", "
            "plot_droop", "plot_fig4_load_step", "plot_parallel_step", "plot_schedule",
            "plot_fig4c", "plot_parallel", "plot_parallel_droop", "plot_pareto", "plot_sweep",
            "plot_sweep_1d", "plot_sweep_2d", "plot_sweeps_1d", "plot_variable", "plot_spectrum",
-           "plot_grouped", "plot_pq"]
+           "plot_grouped", "plot_pq", "plot_certified_rate", "plot_certified_map"]

@@ -182,6 +182,9 @@ _VARIABLES = {
     "power": "power", "v_C_final": r"final $v_C$", "i_L_final": r"final $i_L$",
     "predicted_margin": r"$V_m\|\Gamma\|$", "predicted_margin_sampled": r"$V_m\|\Gamma_d\|$",
     "estimated_error_sampled": "estimated fundamental error",
+    "certified_error_sampled": "certified bound", "certified_error_window":
+    "certified bound over the window", "conservatism": "certified bound / tracking error",
+    "certified_region": "certificate",
     "sharing_error": "sharing error", "circulating_current": "circulating current",
     "circulating_rms": "circulating current (RMS)",
     "R_estimated": r"estimated $R$", "L_o_estimated": r"estimated $L_o$",

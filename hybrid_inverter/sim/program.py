@@ -28,7 +28,7 @@ from ..core import step as step_mod
 from ..core.layer import Build, Finish
 from ..core.step import E_ROWS, END, K_PREV, K_WIN, NUMPY_OPS, Layout, Rows
 from ..layers import LAYERS
-from ..model import circuits, discretize, theory
+from ..model import certificate, circuits, discretize, theory
 from ..model import plant as plant_mod
 from ..model.circuits import circuit_values, model_is_plant, plant_margin
 from ..model.discretize import period_exact, period_samples
@@ -174,15 +174,16 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         ex = layer.excludes_estimate(p)
         if ex is not None:
             uncovered |= np.broadcast_to(ex, (n,))
+    cert = _certified(p, layout, n)
     f = _Fill.empty(n, layout)
     for load, idx in plant_mod.groups(p.plant.load):
         for N in np.unique(counts[idx]):
             for line in (False, True):
                 at = idx[(counts[idx] == N) & (lines[idx] == line)]
                 if at.size and (N > 1 or line):
-                    _build_parallel(p, load, int(N), line, at, layout, f)
+                    _build_parallel(p, load, int(N), line, at, layout, f, cert)
                 elif at.size:
-                    _build_one(p, load, at, layout, f, uncovered)
+                    _build_one(p, load, at, layout, f, uncovered, cert)
     f.apply_mirrors()
     Ad, Bd, g, h, cos, sin = f.Ad, f.Bd, f.g, f.h, f.cos, f.sin
     for r, c in layout.zeros:  # the terms the step leaves out must be zero (exactly)
@@ -235,6 +236,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     if layout.lines:
         f.mirror_initial(X)
     X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin})
+    certified_window = _certified_window(p, f, X, ns)
     for q, sfx in enumerate(layout.all_suffixes):  # (u_prev set from sigma_0 below)
         X.update({f"h2{sfx}": h[:, q, 1], f"u_prev{sfx}": np.zeros(n)})
     X.update({f"u.{q}": np.zeros(n) for q in range(1, NQ)})
@@ -284,7 +286,10 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     info = {"params": p, "theory_status": theory_status, "model_status": model_status,
             "margin": f.margin, "offset": f.offset, "sliding": f.sliding,
             "margin_sampled": f.margin_sampled,
-            "error_sampled": f.error_sampled, "pi_iL": f.pi_iL, "n_inverters": counts}
+            "error_sampled": f.error_sampled, "pi_iL": f.pi_iL, "n_inverters": counts,
+            "certified": np.sqrt(f.cert_pinv11 * f.cert_gamma),
+            "certified_window": certified_window, "certificates": f.certificates,
+            "certified_W0": _certified_W0(f, X, ns)}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
 
 
@@ -313,6 +318,14 @@ class _Fill:
     A0: np.ndarray  # the continuous A's first row (v_C'), in the layout's order
     offset: np.ndarray  # the error a controller model that is not the plant leaves
     sliding: np.ndarray  # whether the law's motion on its surface decays (bool)
+    # the certified bound (hybrid_inverter.model.certificate; NaN where it does not apply):
+    # W's ultimate level, its rate, (P^-1)_11 and the P of W = e^T P e (circuit rows)
+    cert_gamma: np.ndarray = None
+    cert_mu: np.ndarray = None
+    cert_pinv11: np.ndarray = None
+    cert_P: np.ndarray = None
+    #: each group's certificate: (systems, A, B, the law's P and K, its Bound)
+    certificates: list = field(default_factory=list)
     mirrors: list = field(default_factory=list)  # (systems, row, c (systems, n))
     #: a piecewise-linear load's modes after mode 0, per group: (systems, the layout rows
     #: of their circuit's states, the modes' (A, B (an input column per inverter), F, c,
@@ -325,7 +338,8 @@ class _Fill:
         z = np.zeros
         return cls(z((n, ns, ns)), z((n, ns, NQ)), z((n, NQ, ns)), z((n, NQ, 2)), z((n, 2)),
                    z((n, ns, 2)), z(n), z(n), z(n), z(n, np.int8), z(n, np.int8), z(n), z(n),
-                   z((n, ns)), z(n), np.ones(n, bool))
+                   z((n, ns)), z(n), np.ones(n, bool), *(np.full(n, np.nan) for _ in range(3)),
+                   np.full((n, ns, ns), np.nan))
 
     def mirror(self, idx, row: int, c: np.ndarray) -> None:
         self.mirrors.append((idx, row, c))
@@ -358,7 +372,42 @@ class _Fill:
             self.mirror(idx, layout.line_row(q), i_out[:, q])
 
 
-def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
+def _certified(p, layout: Layout, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per system: where the certified bound does not cover a layer of the law, the age in
+    samples of the decision u acts on (1 without a layer: sigma_k decides u over
+    [t_k, t_k+1)) and the hysteresis band (amperes) it may keep u within
+    (:meth:`hybrid_inverter.core.layer.Layer.certified`)."""
+    excluded, age, band = np.zeros(n, bool), np.ones(n), np.zeros(n)
+    for layer in layout.layers:
+        ex, more, b = layer.certified(p)
+        if ex is not None:
+            excluded |= np.broadcast_to(ex, (n,))
+        age = age + np.broadcast_to(np.asarray(more, np.float64), (n,))
+        band = band + np.broadcast_to(np.asarray(b, np.float64), (n,))
+    return excluded, age, band
+
+
+def _certified_window(p, f: _Fill, X: dict[str, np.ndarray], ns: int) -> np.ndarray:
+    """The certified bound on |v_C - v_C_ref| over the tracking window, from the run's
+    initial error e(0) = x(0) - Pi z(0): the bound at the window's first sample, which
+    holds at every later one (:func:`hybrid_inverter.model.certificate.bound_at`)."""
+    W0 = _certified_W0(f, X, ns)
+    t_win = window_start(p) / np.asarray(p.run.f_s, np.float64)
+    return np.where(np.isnan(f.cert_gamma), np.nan,
+                    certificate.bound_at(f.cert_gamma, f.cert_mu, f.cert_pinv11, W0, t_win))
+
+
+def _certified_W0(f: _Fill, X: dict[str, np.ndarray], ns: int) -> np.ndarray:
+    """W(0) = e(0)^T P e(0), e(0) = x(0) - Pi z(0), of the certified bound's P (NaN where
+    there is none)."""
+    x0 = np.stack([np.asarray(X[f"x{r}"], np.float64) for r in range(ns)], axis=-1)
+    z0 = np.stack([X["z1"], X["z2"]], axis=-1)
+    e0 = x0 - np.einsum("snk,sk->sn", np.nan_to_num(f.pi), z0)
+    P = np.nan_to_num(f.cert_P)  # zero outside each system's circuit rows
+    return np.where(np.isnan(f.cert_gamma), np.nan, np.einsum("sn,snm,sm->s", e0, P, e0))
+
+
+def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray, cert=None) -> None:
     """Fill the rows of systems ``idx`` (one half-bridge, load type ``load``)."""
     m = load.n
     omega = np.asarray(p.reference.omega)
@@ -394,10 +443,34 @@ def _build_one(p, load, idx, layout, f: _Fill, uncovered: np.ndarray) -> None:
         covered, theory.sampling_error(A, B, gg, truth.Gamma, omega[idx], V_m[idx], tau)
         + V_m[idx] * theory.clipping_loss(f.margin_sampled[idx]), np.nan)
     f.theory_status[idx] = truth.status
+    if cert is not None and load.covered:
+        _certify(p, idx, ~cert[0][idx] & same & (model.status == Status.OK), A, B[..., None],
+                 model.P, gg[:, None, :], model.Gamma[:, None, :], np.arange(m), [1], cert, f)
     if layout.lines:  # its output current i_L - C v_C'
         i_out = -np.asarray(p.plant.C)[idx, None, None] * f.A0[idx][:, None, :]
         i_out[:, 0, 1] += 1.0
         f.mirror_node(layout, idx, 1, i_out)
+
+
+def _certify(p, idx, ok, A, B, P, K, Gamma, pos, current, cert, f: _Fill) -> None:
+    """The certified bound of systems ``idx`` where ``ok`` (the model the plant, a load
+    Theorem 1 covers, every layer covered): W = e^T P e with the law's P (S, n, n) and
+    gains K (S, N, n), the plant (A, B (S, n, N)) and Gamma (S, N, 2) in the circuit's
+    order; ``pos``: the layout's row of each circuit state, ``current``: each inverter's
+    i_L among them (where its hysteresis band is measured)."""
+    at = idx[ok]
+    if not at.size:
+        return
+    _, age, band = cert
+    V_m = np.asarray(p.reference.V_m, np.float64)[at]
+    u_bar = V_m[:, None] * np.linalg.norm(Gamma[ok], axis=-1)
+    T = age[at] / np.asarray(p.run.f_s, np.float64)[at]
+    K = K[ok]
+    bands = np.stack([law_mod.band(band[at], K[:, q, r]) for q, r in enumerate(current)], -1)
+    b = certificate.sampled_bound(A[ok], B[ok], P[ok], u_bar, T, bands, K=K)
+    f.cert_gamma[at], f.cert_mu[at], f.cert_pinv11[at] = b.gamma, b.mu, b.pinv11
+    f.cert_P[at[:, None, None], pos[None, :, None], pos[None, None, :]] = P[ok]
+    f.certificates.append((at, A[ok], B[ok], P[ok], K, b))
 
 
 def _mode_rows(p: Params, layout: Layout, pieces: list) -> dict[str, np.ndarray]:
@@ -493,7 +566,8 @@ def _native_positions(layout: Layout, rows: dict[str, list[int]], N: int, lines:
     return pos
 
 
-def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill) -> None:
+def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill,
+                    cert=None) -> None:
     """Fill the rows of systems ``idx`` (``N`` half-bridges, load type ``load``, with lines
     or on one node): the circuit's states go to the layout's rows."""
 
@@ -520,6 +594,11 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill)
     f.margin[idx] = d.margin
     f.theory_status[idx] = d.theory_status
     f.margin_sampled[idx] = f.error_sampled[idx] = np.nan
+    if cert is not None and load.covered and not lines:  # the centralised law on one node
+        ok = ((np.asarray(sub.parallel.coordination) == 1) & model_is_plant(sub)
+              & (d.model_status == Status.OK) & ~cert[0][idx])
+        _certify(p, idx, ok, circ.A, circ.B, d.P, np.einsum("snq,snm->sqm", circ.B, d.P),
+                 d.Gamma, pos, circ.rows["iL"], cert, f)
     # (no prediction of a mismatch's offset here)
     f.offset[idx] = np.where(model_is_plant(sub), 0.0, np.nan)
     if layout.lines:
@@ -675,6 +754,7 @@ def window_rows(layout: Layout, segment: bool = True) -> dict[str, float]:
 #: Results that say what did not run: kept as they are where a system did not run.
 _STATUS_RESULTS = ("status", "theory_status", "predicted_margin", "predicted_stable",
                    "predicted_offset", "predicted_margin_sampled", "estimated_error_sampled",
+                   "certified_error_sampled", "certified_error_window",
                    "estimated_verdict", "verdict")
 
 
@@ -728,6 +808,8 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
                            "margin": prog.info["margin"],
                            "margin_sampled": prog.info["margin_sampled"],
                            "error_sampled": prog.info["error_sampled"],
+                           "certified": prog.info["certified"],
+                           "certified_window": prog.info["certified_window"],
                            "theory_status": prog.info["theory_status"],
                            "offset": prog.info["offset"], "sliding": prog.info["sliding"]}
     f = Finish(p=p, layout=lay, prog=prog, rows=rows, status=status, ctx=ctx)

@@ -11,14 +11,15 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.certify import DEFAULT_SOLVER, RESIDUAL_TOL, CertifyError, LyapunovSDP
-from ..model import plant, theory
+from ..analysis.certify import DEFAULT_SOLVER, RESIDUAL_TOL, CertifyError, LyapunovSDP, sampled_P
+from ..analysis.robust_floor import robust_floor
+from ..model import circuits, plant, theory
 from ..model.circuits import circuit_values, model_is_plant, plant_margin
-from ..model.params import HAT_OF, Params
-from ..sim import engines
+from ..model.params import HAT_OF, ParameterError, Params
+from ..sim import engines, program
 from ..sweeps.sweep import DEFAULT_CHUNK_POINTS, SweepError, SweepStore, chunk_shape_for
 
-__all__ = ["CERTIFICATE_VARIABLES", "certify_sweep"]
+__all__ = ["CERTIFICATE_VARIABLES", "certify_sweep", "certify_sampled"]
 
 #: Variables added to a sweep store by :func:`certify_sweep`.
 CERTIFICATE_VARIABLES = {
@@ -116,3 +117,87 @@ def _certify_into(store, spec, solver: str) -> dict[str, Any]:
             "max_relative_difference": float(np.nanmax(diff_u)) if len(diff_u) else math.nan}
 
 
+
+
+# -- the certified bound of the sampled law, one system (certify --sampled) -----------------
+
+def _not_covered(p, layout) -> str:
+    """Why the certified bound does not apply to one system (flat ``p``)."""
+    if bool(circuits.has_lines(p)[0]):
+        return "lines to the load: the argument is for inverters on one node"
+    if circuits.is_parallel(p) and int(np.asarray(p.parallel.coordination).reshape(-1)[0]) != 1:
+        return ("the decentralised law: each bridge decides on its own model, which the "
+                "argument (one W for the whole circuit) does not cover")
+    load = plant.LOADS[int(p.plant.load[0])]
+    if not load.covered:
+        return f"load = {load.name}: no theorem covers it (R, RL, RLC)"
+    if not bool(model_is_plant(p)[0]):
+        return "the controller's model is not the plant (R_hat and the model's values)"
+    for layer in layout.layers:
+        ex = layer.certified(p)[0]
+        if ex is not None and bool(np.any(ex)):
+            return f"{layer.name}: the argument does not cover it"
+    return "the plant has no controller (not Hurwitz, or the regulator equations singular)"
+
+
+def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
+                    eta: float = 0.01) -> dict[str, Any]:
+    """The certified ultimate bound of the sampled law for one system (``certify
+    --sampled``): the theorem of :mod:`hybrid_inverter.model.certificate` with the law's P
+    (what the ``certified_error_sampled`` metric is), sharpened by a P chosen by an SDP
+    (:func:`hybrid_inverter.analysis.certify.sampled_P`), the time to come within
+    sqrt(1 + ``eta``) of it from the run's initial error, its ingredients, and with
+    ``floor`` the witness below which no bound of this kind can go
+    (:func:`hybrid_inverter.analysis.robust_floor.robust_floor`, the plain law only).
+
+    ``status``: "certified" (a finite bound below V_m), "vacuous" (a finite bound, at or
+    above V_m: it bounds the error, it says nothing of tracking), "not certified" (the
+    argument gives no bound; ``reason`` says why) or "not covered" (it does not apply)."""
+    p = params.flat()
+    if int(np.size(p.run.f_s)) != 1:
+        raise CertifyError("--sampled certifies one system: give scalar parameters")
+    prog = program.build(params)
+    V_m = float(p.reference.V_m[0])
+    load = plant.LOADS[int(p.plant.load[0])]
+    shown: dict[str, Any] = {"load": load.name}
+    values = circuit_values(p, [0], hat=False)
+    shown.update({k: float(np.asarray(values[k]).reshape(-1)[0])
+                  for k in ("R", "L", "C", "V_DC", "r_L", *load.values)})
+    shown.update({"V_m": V_m, "f": float(p.reference.omega[0]) / (2 * math.pi),
+                  "f_s": float(p.run.f_s[0])})
+    shown.update({k: float(np.asarray(getattr(p.law, k)).reshape(-1)[0])
+                  for k in ("delay", "dwell", "hysteresis")})
+    out: dict[str, Any] = {"parameters": shown, "V_m": V_m}
+    if not prog.info["certificates"]:
+        return {**out, "status": "not covered", "reason": _not_covered(p, prog.layout),
+                "error": None}
+    _, A, B, P, K, b = prog.info["certificates"][0]
+    W0 = float(prog.info["certified_W0"][0])
+    ingredients = {"u_bar": b.u_bar[0].tolist(), "T": float(b.T[0]),
+                   "band": b.band[0].tolist(), "eps": b.eps[0].tolist(),
+                   "c0": b.c0[0].tolist(), "lambda": b.lam[0].tolist(),
+                   "mu": float(b.mu[0]), "c": float(b.c[0]), "gamma": float(b.gamma[0]),
+                   "P": P[0].tolist(), "W0": W0}
+    out["ingredients"] = ingredients
+    error = float(b.error[0])
+    if not np.isfinite(error):
+        worst = float(b.u_bar[0].max())
+        reason = (f"V_m ||Gamma|| = {worst:.4g} >= 1: the bridge cannot give the input "
+                  "the reference needs" if not worst < 1 else
+                  f"no finite bound in float64 (decision age T = {b.T[0]:.3g} s)")
+        return {**out, "status": "not certified", "reason": reason, "error": None}
+    sharp = sampled_P(A[0], B[0], P[0], K[0], b.u_bar[0], float(b.T[0]), b.band[0],
+                      solver=solver)
+    best = min(error, sharp.error)
+    out.update(status="certified" if best < V_m else "vacuous",
+               reason=None if best < V_m else
+               f"the bound {best:.4g} V is not below V_m = {V_m:.4g} V",
+               error=best, law_error=error, sdp=sharp.to_dict(),
+               entry_time=float(b.entry(W0, eta)[0]), eta=eta)
+    if floor:
+        try:
+            fl = robust_floor(params)
+            out["floor"] = {"floor": fl.floor, "t_end": fl.t_end, "w_max": fl.w_max}
+        except ParameterError as exc:
+            out["floor"] = {"floor": None, "reason": str(exc)}
+    return out

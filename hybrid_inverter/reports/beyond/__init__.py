@@ -52,6 +52,7 @@ from typing import Any
 from ...util.checks import one_of
 from ..reproduce import Claim, render_markdown, write_report
 from ..reproduce import check_outputs as _check_outputs
+from .certified import _certified
 from .context import REPORT, SIZES, TINY_T_END, Context, Section
 from .estimated import FIG4C, _estimated
 from .loads import FIXED_CONTROLLER, LOAD_MAPS, _fixed_controller, _loads
@@ -68,9 +69,11 @@ __all__ = ["SECTIONS", "REPORT", "SIZES", "output_files", "stores", "check_outpu
 #: The report's sections, in order: one function and one entry each (see the module's
 #: docstring).
 SECTIONS: list[Section] = [
-    Section("Sampling rate and delay", _sampling_delay, ("sampling_delay.png",),
-            ("sampling_delay",)),
+    Section("Sampling rate and delay", _sampling_delay,
+            ("sampling_delay.png", "certified_sampling.png"), ("sampling_delay",)),
     Section("A minimum dwell", _sampling_dwell, ("sampling_dwell.png",), ("sampling_dwell",)),
+    Section("A certified bound at finite f_s", _certified, ("certified_r_vm.png",),
+            ("certified_r_vm",)),
     Section("Fewer switchings for a little error: Pareto fronts", _pareto, ("pareto_law.png",),
             ("pareto_law",)),
     Section("Loads beyond R: the generalised predictions", _loads,

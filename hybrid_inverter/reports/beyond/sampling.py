@@ -11,7 +11,10 @@ from ... import plot
 from ...analysis import criteria
 from ...core.verdict import Verdict
 from ..reproduce import Claim
-from .context import Context, _along, _hz, _monotone, _nearest, _pct
+from .context import Context, _along, _hz, _monotone, _nearest, _pct, _V_m
+
+#: The lowest f_s at which the certified bound must exist (the issue's 20 kHz).
+CERTIFIED_FROM = 2e4
 
 
 def _sampling_delay(ctx: Context) -> list[Claim]:
@@ -35,6 +38,14 @@ def _sampling_delay(ctx: Context) -> list[Claim]:
         "fundamental_error_grows_with_delay": grows, "slope_against_f_s": slope,
         "fundamental_error": fe.tolist(), "switching_frequency": fsw.tolist(),
         "f_s": f_s.tolist(), "delay": delay.tolist()}
+    ctx.figure(plot.plot_certified_rate(ds, V_m=_V_m(run.spec))[0], "certified_sampling.png")
+    bound = _along(ds, "certified_error_sampled", dims)
+    check = criteria.bound_holds(_along(ds, "tracking_error", dims),
+                                 _along(ds, "certified_error_window", dims))
+    rate = f_s[:, None] >= CERTIFIED_FROM
+    exists = bool(np.all(np.isfinite(bound[np.broadcast_to(rate, bound.shape)])))
+    ctx.numbers["sampling_delay"].update(certified=bound.tolist(), certified_check=check,
+                                         certified_from_20_kHz=exists)
     below = [f"{_hz(f)} ({_pct(a)})" for f, a in per if a is not None and a < 1]
     ctx.note("The sampled-data estimate's verdict against the simulated one, per f_s: "
              + ", ".join(f"{_hz(f)} {_pct(a)}" for f, a in per) + ".")
@@ -51,6 +62,20 @@ def _sampling_delay(ctx: Context) -> list[Claim]:
               "0.1 tells that law from its neighbours, 1 / sqrt(f_s) at -0.5 or 1 / f_s^2 at "
               "-2, and allows the curvature at the grid's lowest f_s)",
               bool(falls and grows and abs(slope + 1) <= 0.1), "sampling_delay.png"),
+        Claim("sampling_delay", "the certified bound holds at every f_s and delay: the "
+              "simulated error over the tracking window never exceeds the bound certified "
+              "for it (hybrid_inverter.model.certificate)",
+              f"{check['n_bounded']} points with a bound, {check['violations']} violations; "
+              f"largest simulated / certified {check['worst_ratio']:.3g}",
+              f"no point above its bound, with no tolerance beyond float64 rounding "
+              f"({criteria.ROUNDING:g} relative)", check["holds"], "certified_sampling.png"),
+        Claim("sampling_delay", f"a certificate exists at every f_s >= {_hz(CERTIFIED_FROM)} "
+              "and every delay of the map",
+              f"a finite bound at {int(np.isfinite(bound).sum())} of {bound.size} points; at "
+              f"{_hz(f_s[j])} without delay {bound[j, d0]:.4g} V (simulated "
+              f"{_along(ds, 'tracking_error', dims)[j, d0]:.3g} V)",
+              f"finite at every point with f_s >= {_hz(CERTIFIED_FROM)}", exists,
+              "certified_sampling.png"),
         Claim("sampling_delay", "a delay also cuts the switching rate",
               f"at {_hz(f_s[j])}: " + ", ".join(f"{fsw[j, k] / 1e3:.4g} kHz (d = {d:g})"
                                                for k, d in enumerate(delay)),
