@@ -249,7 +249,9 @@ def test_certify_sampled_names_why_there_is_no_bound():
                             ({"noise_v": 0.1}, "not covered", "noise"),
                             ({"R_hat": 60.0}, "not covered", "model is not the plant"),
                             ({"load": "harmonic"}, "not covered", "no theorem covers it"),
-                            ({"n_inverters": 2}, "not covered", "parallel inverters")):
+                            ({"n_inverters": 2}, "not covered", "the decentralised law"),
+                            ({"n_inverters": 2, "r_L": 0.1, "L_line": 1e-3}, "not covered",
+                             "lines to the load")):
         r = certify_sampled(Params.create(**kw), floor=False)
         assert r["status"] == status and why in r["reason"] and r["error"] is None, r
     with pytest.raises(cert.CertifyError, match="one system"):
