@@ -14,6 +14,9 @@ scratch here, so the benchmark compares the project's engines with code a user c
 * ``lean_numba``: the same kernel keeping one running max of |e| over the window and
   nothing else (no switch count, no peak, no RMS): the floor for a run that asks only for
   the tracking error.
+* ``lean_numba_fast``: the lean kernel compiled with fast-math (the flags of the engine's
+  ``precision = fast``: FMA contraction, reassociation, reciprocals, no signed zeros): the
+  floor for a fast run.
 
 Every peer returns the final tracking error and switch counts (the lean kernel: None), which
 the benchmark checks against the reference engine.
@@ -222,14 +225,26 @@ def _lean_kernel(K, n_end, k_win, X0, n_steps, err_out):  # pragma: no cover
             err_out[lo + j] = max(x[4, j], abs(x[0, j] - x[2, j]))
 
 
-def lean_numba(c, s, n_steps):
+def lean_numba(c, s, n_steps, kernel=_lean_kernel):
     """Returns the tracking error (and no switch counts: None)."""
     K, n_end, k_win = coefficient_rows(c)
     X0 = np.ascontiguousarray(np.stack(_initial(s)))
     err = np.empty(K.shape[1])
-    _lean_kernel(np.ascontiguousarray(K), n_end, k_win, X0, n_steps, err)
+    kernel(np.ascontiguousarray(K), n_end, k_win, X0, n_steps, err)
     return err, None
 
 
+#: The lean kernel with fast-math: the fast arithmetic's flags (written here as a user
+#: would, not imported: numba's fastmath=True would also assume no NaN and no inf)
+_lean_fast_kernel = nb.njit(parallel=True, cache=True,
+                            fastmath={"contract", "reassoc", "arcp", "nsz"})(
+    _lean_kernel.py_func)
+
+
+def lean_numba_fast(c, s, n_steps):
+    """:func:`lean_numba` with fast-math."""
+    return lean_numba(c, s, n_steps, _lean_fast_kernel)
+
+
 PEERS = {"numpy_loop": numpy_loop, "vmap_scan": vmap_scan, "blocked_numba": blocked_numba,
-         "lean_numba": lean_numba}
+         "lean_numba": lean_numba, "lean_numba_fast": lean_numba_fast}

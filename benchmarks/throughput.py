@@ -66,6 +66,10 @@ MAX_SLOWDOWN_VS_BLOCKED = 1.5
 #: the default engine computing only the tracking error vs the lean kernel, from
 #: alternating runs (``ratios.tracking_error_only_vs_lean_time``).
 MAX_VS_LEAN = 1.2
+#: Target (reported, not gated, as MAX_VS_LEAN): the default engine with ``precision =
+#: fast`` computing only the tracking error vs the lean kernel with fast-math
+#: (``ratios.fast_tracking_error_only_vs_lean_fast_time``).
+MAX_FAST_VS_LEAN_FAST = 1.0
 
 
 #: The same workload with another load type or a law variant (rows "ENGINE:LABEL", timed in
@@ -154,11 +158,12 @@ def measure(name, kind, params, n_steps, repeats, block_steps, metrics=PEER_METR
             "peak_rss_added_mib": mem.added}
 
 
-def agreement(name, block_steps) -> dict:
-    """The row's tracking error and switchings against the reference on a small batch."""
-    p = workload(64, 5000)
+def agreement(name, block_steps, **extra) -> dict:
+    """The row's tracking error and switchings against the reference on a small batch
+    (``extra``: the row's parameters beyond the workload's; the reference runs exact)."""
+    p = workload(64, 5000, **extra)
     c = s = program.build(p)
-    ref = program.finish(engines.integrate(c, engine="xla"))
+    ref = program.finish(engines.integrate(program.build(workload(64, 5000)), engine="xla"))
     if name in PEERS:
         err, nsw = PEERS[name](c, s, 5000)
         if nsw is None:  # the lean kernel counts no switchings
@@ -172,12 +177,13 @@ def agreement(name, block_steps) -> dict:
             "agrees": bool(rel <= 1e-6 and dsw <= 4)}
 
 
-def lean_ratio(default, params, n_steps, repeats, block_steps) -> float:
-    """The default engine computing the tracking error only over the lean kernel: the
-    median ratio of runs that alternate (each pair sees the same machine load)."""
+def lean_ratio(default, params, n_steps, repeats, block_steps, lean="lean_numba") -> float:
+    """The default engine computing the tracking error only over the lean kernel (or
+    another peer ``lean``): the median ratio of runs that alternate (each pair sees the
+    same machine load)."""
     prog = program.build(params, metrics=("tracking_error",))
     runs = {"engine": _runner(default, prog, prog, n_steps, block_steps),
-            "lean": _runner("lean_numba", prog, prog, n_steps, block_steps)}
+            "lean": _runner(lean, prog, prog, n_steps, block_steps)}
     times = alternating_times(runs, repeats)
     return statistics.median(a / b for a, b in zip(times["engine"], times["lean"],
                                                     strict=True))
@@ -262,9 +268,15 @@ def main(argv=None) -> int:
     rows.append(measure(f"{default}:tracking_error", "engine, one metric", params,
                         args.steps, args.repeats, args.block_steps,
                         metrics=("tracking_error",)))
+    # and with the fast arithmetic (precision = fast: numba's alone)
+    fast = workload(args.systems, args.steps, precision="fast")
+    if default == "numba":
+        rows.append({**measure(f"{default}:fast", "engine, precision = fast", fast,
+                               args.steps, args.repeats, args.block_steps),
+                     **agreement(default, args.block_steps, precision="fast")})
     peer_steps = {"numpy_loop": min(args.steps, args.numpy_steps),
                   "vmap_scan": min(args.steps, args.scan_steps), "blocked_numba": args.steps,
-                  "lean_numba": args.steps}
+                  "lean_numba": args.steps, "lean_numba_fast": args.steps}
     for name in PEERS:
         rows.append({**measure(name, "peer", params, peer_steps[name], args.repeats,
                                args.block_steps), **agreement(name, args.block_steps)})
@@ -282,6 +294,11 @@ def main(argv=None) -> int:
               "tracking_error_only_vs_lean_time": lean_ratio(  # both numba kernels on a CPU
                   default, params, args.steps, max(5, args.repeats), args.block_steps)
               if default == "numba" else None,
+              "fast_tracking_error_only_vs_lean_fast_time": lean_ratio(
+                  default, fast, args.steps, max(5, args.repeats), args.block_steps,
+                  "lean_numba_fast") if default == "numba" else None,
+              "fast_vs_exact_time": by[f"{default}:fast"]["ns_per_system_step"] / d
+              if default == "numba" else None,
               # cost per system-step of N parallel inverters over one inverter's
               "inverters_time_vs_one": {str(N): by[f"{default}:N={N}"]["ns_per_system_step"] / d
                                         for N in inverters}}
@@ -290,12 +307,16 @@ def main(argv=None) -> int:
           and all(r.get("agrees", True) for r in rows))
     lean = ratios["tracking_error_only_vs_lean_time"]
     lean_ok = None if lean is None else lean <= MAX_VS_LEAN
+    lean_fast = ratios["fast_tracking_error_only_vs_lean_fast_time"]
+    lean_fast_ok = None if lean_fast is None else lean_fast <= MAX_FAST_VS_LEAN_FAST
     result = {"benchmark": "throughput", "n_systems": args.systems, "n_steps": args.steps,
               "default_engine": default, "rows": rows, "ratios": ratios,
               "gate": {"min_speedup_vs_numpy_loop": args.min_vs_numpy,
                        "max_time_vs_blocked_numba": args.max_vs_blocked, "passed": ok},
               "targets": {"max_tracking_error_only_vs_lean": MAX_VS_LEAN,
-                          "met": lean_ok},
+                          "met": lean_ok,
+                          "max_fast_tracking_error_only_vs_lean_fast": MAX_FAST_VS_LEAN_FAST,
+                          "fast_met": lean_fast_ok},
               "device": jax.devices()[0].device_kind, "platform": jax.default_backend(),
               "cpu_count": os.cpu_count(), "jax": jax.__version__,
               "hybrid_inverter": __version__, "python": platform.python_version(),
@@ -308,7 +329,10 @@ def main(argv=None) -> int:
           f"NumPy loop, {ratios['default_vs_vmap_scan_speedup']:.1f}x vmap + scan, "
           f"{ratios['default_vs_blocked_numba_time']:.2f}x the blocked kernel's time; "
           + ("" if lean is None else f"the tracking error alone {lean:.2f}x the lean "
-             f"kernel's time (target <= {MAX_VS_LEAN}); ") + f"JSON in {args.out}")
+             f"kernel's time (target <= {MAX_VS_LEAN}); ")
+          + ("" if lean_fast is None else f"precision = fast {ratios['fast_vs_exact_time']:.2f}"
+             f"x exact's time, its tracking error alone {lean_fast:.2f}x the lean fast-math "
+             f"kernel's (target <= {MAX_FAST_VS_LEAN_FAST}); ") + f"JSON in {args.out}")
     if inverters:
         print("parallel inverters, time per system-step over one inverter's: "
               + ", ".join(f"N = {N}: {v:.2f}x ({v / float(N):.2f}x per inverter)"

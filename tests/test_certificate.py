@@ -167,9 +167,18 @@ def test_parallel_inverters_under_the_centralised_law_stay_below_theirs():
         assert np.isnan(info["certified"][0]), kw
 
 
-def test_after_an_event_or_at_a_horizon_the_window_bound_is_not_claimed():
+def test_after_an_event_the_window_bound_is_not_claimed():
     # the window's bound is from the run's start under one set of parameters: a scheduled
-    # run (or one with horizons) has no such bound; the ultimate one is the last segment's
+    # run has no such bound (the ultimate one is its last segment's); horizons change
+    # nothing (the last window is the run's own)
+    from hybrid_inverter import Event, Scenario, run_scenario
+
     r = simulate(Params.create(f_s=1e5, t_end=0.2), horizons=[0.1])
-    assert np.isnan(float(r.metrics["certified_error_window"]))
-    assert np.isfinite(float(r.metrics["certified_error_sampled"]))
+    assert float(r.metrics["certified_error_window"]) == float(simulate(Params.create(
+        f_s=1e5, t_end=0.2)).metrics["certified_error_window"])
+    step = run_scenario(Scenario({"f_s": 1e5, "t_end": 0.2},
+                                 (Event(t=0.1, changes={"R": 25.0}, controller="updated"),)))
+    assert np.isnan(float(step.metrics["certified_error_window"]))
+    after = simulate(Params.create(f_s=1e5, t_end=0.2, R=25.0)).metrics
+    assert float(step.metrics["certified_error_sampled"]) == float(
+        after["certified_error_sampled"])

@@ -532,7 +532,7 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
     Metric("certified_error_window", "V", "the certified bound on |v_C - v_C_ref| over the "
            "tracking window from this run's initial error (hybrid_inverter.model.certificate."
            "bound_at at the window's first sample): tracking_error can never exceed it (NaN "
-           "where certified_error_sampled is, and in a run with events or horizons)",
+           "where certified_error_sampled is, and after an event of a scheduled run)",
            result=lambda rows, ctx: ctx["certified_window"]),
     Metric("estimated_verdict", "1", "the verdict the sampled-data estimate gives "
            "(hybrid_inverter.core.verdict.predict, default thresholds): lost where V_m "

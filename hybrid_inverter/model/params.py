@@ -210,6 +210,11 @@ PARAMETERS: dict[str, ParamInfo] = {
                   "reference (x(0) = Pi z(0), the steady state of the ideal law on the "
                   "controller's model: on the reference from the first sample)", None,
                   choices=("given", "reference")),
+        ParamInfo("precision", "run", 0.0, "", "the arithmetic: exact (every operation "
+                  "rounded as written: the same numbers on every engine's compiled step) or "
+                  "fast (numba may contract multiply-adds into FMAs and reassociate: faster, "
+                  "and within the tolerance tests/test_precision.py states; numba only)",
+                  None, choices=("exact", "fast")),
         # sampled law variants (hybrid_inverter.core.law), all off by default
         ParamInfo("delay", "law", 0.0, "samples", "control delay: u acts on the measurement "
                   "of this many samples ago (a ring of that many slots per system; fewer "
@@ -821,7 +826,7 @@ class Params:
         law = Law.create(**{n: pick(n) for n, p in PARAMETERS.items() if p.record == "law"})
         run = RunSettings.create(f_s=pick("f_s"), t_end=pick("t_end"), v_C0=pick("v_C0"),
                                  i_L0=pick("i_L0"), i_o0=pick("i_o0"), v_dc0=pick("v_dc0"),
-                                 start=pick("start"))
+                                 start=pick("start"), precision=pick("precision"))
         _check_samples_per_period(run, reference)
         long = np.asarray(law.delay) >= run.n_steps
         _raise_at(long, lambda i: (

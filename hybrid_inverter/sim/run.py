@@ -307,9 +307,11 @@ def run(segments: list[tuple[int, Params]], *, engine: str = "auto",
     if traces:
         raw = {k: np.concatenate([t[k] for t in traces]) for k in traces[0]}
     out = program.finish(prog)
-    if len(segments) > 1 and "certified_error_window" in out:
+    if any(j and modes[j] != HORIZON for j in range(len(segments))) \
+            and "certified_error_window" in out:
         # the bound over the window is from the run's start under one set of parameters:
-        # after an event (or at a horizon: another window) it is not this run's
+        # after an event it is not this run's (horizons change nothing but the windows,
+        # and the last window is the run's own)
         out["certified_error_window"] = np.full_like(out["certified_error_window"], np.nan)
     if est is not None:
         out.update(est.metrics())

@@ -143,20 +143,35 @@ def window_split(a: int, b: int, first_win: int) -> list[tuple[int, int, bool]]:
     return [(a, first_win, False), (first_win, b, True)]
 
 
-def groups_of(prog) -> list[tuple[slice | np.ndarray, int]]:
-    """Systems by control period M: ``(columns, M)`` per group (one group: every column)."""
-    Ms = np.unique(prog.M)
-    if Ms.size == 1:
-        return [(slice(None), int(Ms[0]))]
-    return [(np.nonzero(prog.M == m)[0], int(m)) for m in Ms]
+def precision_of(prog) -> np.ndarray:
+    """Per system: whether its run asks for the fast arithmetic (``precision = fast``)."""
+    p = prog.info.get("params") if isinstance(prog.info, dict) else None
+    if p is None:
+        return np.zeros(prog.n, bool)
+    return np.broadcast_to(np.asarray(p.run.precision) == 1, (prog.n,))
+
+
+def groups_of(prog) -> list[tuple[slice | np.ndarray, int, bool]]:
+    """Systems by control period M and precision: ``(columns, M, fast)`` per group (one
+    group: every column)."""
+    fast = precision_of(prog)
+    keys = sorted({(int(m), bool(f)) for m, f in zip(prog.M, fast, strict=True)})
+    if len(keys) == 1:
+        return [(slice(None), *keys[0])]
+    return [(np.nonzero((prog.M == m) & (fast == f))[0], m, f) for m, f in keys]
 
 
 def _drive(prog, name: str, k_start: int, k_stop: int, block_steps: int, progress, span):
     """The blocked loop every run goes through: ``span(runner, cols, a, b, window)`` for
     each group, span of the window split and block; returns the runners' final rows."""
     mod = _module(name)
+    groups = groups_of(prog)
+    if name != "numba" and any(fast for _, _, fast in groups):
+        raise EngineError(f"precision = fast is out of range for engine {name}: only the "
+                          "numba engine has the fast arithmetic (precision must be exact)")
     parts = [(cols, mod.prepare(prog.layout, M, prog.K[:, cols], prog.X[:, cols],
-                                prog.E[:, cols])) for cols, M in groups_of(prog)]
+                                prog.E[:, cols], **({"fast": True} if fast else {})))
+             for cols, M, fast in groups]
     first_win = int(prog.E[K_PREV].min())  # the earliest window (the previous period's)
     if prog.n * (k_stop - k_start) <= SPLIT_ABOVE:  # small: the window kernel throughout
         first_win = k_start

@@ -119,8 +119,13 @@ def available() -> bool:
     return True
 
 
-_OPS = None
+_OPS: dict[bool, Ops] = {}
 _SELECT = None
+
+#: The fast arithmetic's LLVM flags (``precision = fast``): contract a * b + c into an FMA,
+#: reassociate, reciprocals, no signed zeros.  Not the flags that assume no NaN or inf
+#: (numba's fastmath=True has them): an overflow must stay visible in the state.
+FAST = frozenset({"contract", "reassoc", "arcp", "nsz"})
 
 
 def select():
@@ -154,25 +159,26 @@ def select():
     return _SELECT
 
 
-def ops():
-    """The step's scalar operations, compiled for numba."""
-    global _OPS
-    if _OPS is None:
+def ops(fast: bool = False):
+    """The step's scalar operations, compiled for numba (with ``fast`` the fast
+    arithmetic's flags, :data:`FAST`)."""
+    if fast not in _OPS:
         import numba as nb
         from numba.core.registry import CPUDispatcher
 
+        math = set(FAST) if fast else False
 
         def inline(f):  # (idempotent: a piece compiled already stays as it is)
             if isinstance(f, CPUDispatcher):
                 return f
-            return nb.njit(inline="always", fastmath=False, error_model="numpy")(f)
+            return nb.njit(inline="always", fastmath=math, error_model="numpy")(f)
 
         sel = select()
 
         def ring_set(X, first, size, pos, j, value):
             X[first + pos, j] = value
 
-        _OPS = Ops(where=inline(lambda c, a, b: sel(c, a, b)), abs=inline(lambda a: abs(a)),
+        _OPS[fast] = Ops(where=inline(lambda c, a, b: sel(c, a, b)), abs=inline(lambda a: abs(a)),
                    sqrt=inline(lambda a: np.sqrt(a)), minimum=inline(lambda a, b: min(a, b)),
                    maximum=inline(lambda a, b: max(a, b)), not_=inline(lambda a: not a),
                    log=inline(lambda a: np.log(a)), cos=inline(lambda a: np.cos(a)),
@@ -181,18 +187,18 @@ def ops():
                    rem=inline(lambda a, b: a % b),
                    ring_get=inline(lambda X, first, size, pos, j: X[first + pos, j]),
                    ring_set=inline(ring_set), compile=inline, kind="numba")
-    return _OPS
+    return _OPS[fast]
 
 
 _KERNELS: dict[tuple, object] = {}
 
 
-def _make_kernel(layout, window: bool, trace: bool):
+def _make_kernel(layout, window: bool, trace: bool, fast: bool = False):
     import numba as nb
 
 
     _register(layout)
-    advance, control = make_step(layout, ops(), window)
+    advance, control = make_step(layout, ops(fast), window)
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
     CONTROL, TRACE = control is not None, trace
     if not CONTROL:
@@ -256,8 +262,9 @@ def _make_kernel(layout, window: bool, trace: bool):
     # hash, the layout and the block size in it, a kernel compiled from other sources (or
     # for other blocks) is never found
     run.__qualname__ = (f"run_{layout.key}_w{int(window)}_t{int(trace)}_l{LN}_"
-                        f"{source_key(layout)}")
-    options = dict(parallel=True, fastmath=False, boundscheck=False, error_model="numpy")
+                        f"{'f_' if fast else ''}{source_key(layout)}")
+    options = dict(parallel=True, fastmath=set(FAST) if fast else False, boundscheck=False,
+                   error_model="numpy")
     try:
         disp = nb.njit(cache=True, **options)(run)
     except RuntimeError:  # no writable cache location anywhere: compile in this process
@@ -309,12 +316,12 @@ def _keyed_cache(py_func, key: str):
     return KeyedCache(py_func)
 
 
-def kernel(layout, window: bool, trace: bool = False):
+def kernel(layout, window: bool, trace: bool = False, fast: bool = False):
     """The compiled span kernel of ``layout`` (with or without the window's bookkeeping,
-    with or without recording a trace)."""
-    key = (layout, window, trace)
+    with or without recording a trace, with the exact or the fast arithmetic)."""
+    key = (layout, window, trace, fast)
     if key not in _KERNELS:
-        _KERNELS[key] = _make_kernel(layout, window, trace)
+        _KERNELS[key] = _make_kernel(layout, window, trace, fast)
     return _KERNELS[key]
 
 
@@ -322,24 +329,27 @@ _NO_TRACE = np.zeros((1, 1, 1))
 
 
 class _Runner:
-    def __init__(self, layout, M, K, X, E):
-        self.layout, self.M = layout, M
+    def __init__(self, layout, M, K, X, E, fast=False):
+        self.layout, self.M, self.fast = layout, M, fast
         self.K = np.ascontiguousarray(K, np.float64)
         self.X = np.array(X, np.float64, order="C")
         self.E = np.array(E, np.int64, order="C")
 
     def span(self, a: int, b: int, window: bool) -> None:
-        kernel(self.layout, window)(self.K, self.X, self.E, a, b, self.M, _NO_TRACE, -1, 1)
+        kernel(self.layout, window, False, self.fast)(self.K, self.X, self.E, a, b, self.M,
+                                                      _NO_TRACE, -1, 1)
 
     def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
 
         f = multiples(a, b, every)[0]
-        kernel(self.layout, window, True)(self.K, self.X, self.E, a, b, self.M, out, f, every)
+        kernel(self.layout, window, True, self.fast)(self.K, self.X, self.E, a, b, self.M,
+                                                     out, f, every)
 
     def result(self):
         return self.X, self.E
 
 
-def prepare(layout, M, K, X, E) -> _Runner:
-    """A runner for one group (see :func:`hybrid_inverter.sim.engines.integrate`)."""
-    return _Runner(layout, M, K, X, E)
+def prepare(layout, M, K, X, E, fast: bool = False) -> _Runner:
+    """A runner for one group (see :func:`hybrid_inverter.sim.engines.integrate`); ``fast``:
+    the fast arithmetic (``precision = fast``, :data:`FAST`)."""
+    return _Runner(layout, M, K, X, E, fast)
