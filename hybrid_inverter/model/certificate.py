@@ -47,8 +47,8 @@ certificate: the search only sharpens it).
 Small enough lambdas always give mu > 0 (a Hurwitz plant under a bounded input stays
 bounded, however old the decision): the bound exists wherever u_bar < 1 and Q > 0, and its
 size is what it says.  Where u_bar >= 1 there is none: the bound is inf.  Rounding: mu is
-the least eigenvalue of P^-1/2 M P^-1/2 computed in float64, less 1e-9 of its largest
-(:data:`MARGIN`).
+the least eigenvalue of L^T M L (P^-1 = L L^T) computed in float64 (in closed form for two
+states), less 1e-9 of the largest's size (:data:`MARGIN`).
 
 Parallel bridges on one node under the centralised law (DESIGN.md 5.5): B has a column
 B_j per bridge, sigma = K e a row K_j = B_j^T P per bridge, each deciding from its own
@@ -134,14 +134,21 @@ def _terms(A, B, K, u_bar, T):
     return KA, eps, c0
 
 
-def _rate(L, Q, N, eye, T, E, l1, l2):
-    """mu (least eigenvalue of L^T M L, less the rounding margin) for lambdas (s, k):
-    M = Q - T lambda_1 N - E lambda_2 I."""
-    M = (Q[:, None] - T[:, None, None, None] * l1[..., None, None] * N[:, None]
-         - E[:, None, None, None] * l2[..., None, None] * eye)
-    Lt = np.swapaxes(L, -1, -2)[:, None]
-    w = np.linalg.eigvalsh(Lt @ M @ L[:, None])
-    return w[..., 0] - MARGIN * np.abs(w).max(axis=-1)
+def _least(S) -> np.ndarray:
+    """The least eigenvalue of symmetric ``S`` (s, n, n), less the rounding margin (of the
+    largest eigenvalue's size); closed form for n = 2, LAPACK otherwise."""
+    if S.shape[-1] == 2:
+        a, b, d = S[:, 0, 0], 0.5 * (S[:, 0, 1] + S[:, 1, 0]), S[:, 1, 1]
+        mid, half = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+        return (mid - half) - MARGIN * np.maximum(np.abs(mid - half), np.abs(mid + half))
+    w = np.linalg.eigvalsh(S)
+    return w[:, 0] - MARGIN * np.abs(w).max(axis=-1)
+
+
+def _rate(Qt, Nt, It, T, E, l1, l2):
+    """mu, the least eigenvalue of L^T M L (M = Q - T lambda_1 N - E lambda_2 I; ``Qt``,
+    ``Nt``, ``It``: L^T Q L, L^T N L, L^T L), less the rounding margin, for lambdas (s,)."""
+    return _least(Qt - (T * l1)[:, None, None] * Nt - (E * l2)[:, None, None] * It)
 
 
 def sampled_bound(A, B, P, u_bar, T, band=0.0, K=None) -> Bound:
@@ -174,34 +181,35 @@ def sampled_bound(A, B, P, u_bar, T, band=0.0, K=None) -> Bound:
     E = np.einsum("sj,sj->s", wide, eps)
     C0 = np.einsum("sj,sj->s", wide, c0 + band)
     W1 = wide.sum(axis=1)
-    eye = np.eye(n)
     Lt = np.swapaxes(L, -1, -2)
-    mu0 = np.linalg.eigvalsh(Lt @ Q @ L)[:, 0]  # Q's own decay relative to P
-    nN = np.linalg.eigvalsh(Lt @ N @ L)[:, -1]
-    nI = np.linalg.eigvalsh(Lt @ L)[:, -1]
+    Qt, Nt, It = Lt @ Q @ L, Lt @ N @ L, Lt @ L  # relative to P: W = |L^-1 e|^2
+    mu0 = np.linalg.eigvalsh(Qt)[:, 0]  # Q's own decay relative to P
+    nN = np.linalg.eigvalsh(Nt)[:, -1]
+    nI = np.linalg.eigvalsh(It)[:, -1]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         s1 = mu0 / (T * nN)  # lambda_1 that alone would use up Q's decay
         s2 = np.where(E > 0, mu0 / (E * nI), 1.0)
 
-        def best(l1, l2):
-            mu = _rate(L, Q, N, eye, T, E, l1, l2)
-            c = (T * W1)[:, None] / l1 + np.where(E[:, None] > 0, E[:, None] / l2, 0.0) \
-                + 2.0 * C0[:, None]
-            gamma = np.where(mu > 0, c / mu, np.inf)
-            k = np.argmin(gamma, axis=-1)
-            pick = (np.arange(s), k)
-            return gamma[pick], mu[pick], c[pick], l1[pick], l2[pick]
+        def best(l1, l2, start=None):
+            # the grid point of least gamma per system, streamed (no (s, k) arrays)
+            g_best, mu_best, c_best, b1, b2 = start or (np.full(s, np.inf),) + tuple(
+                np.full(s, np.nan) for _ in range(4))
+            for k in range(l1.shape[1]):
+                mu = _rate(Qt, Nt, It, T, E, l1[:, k], l2[:, k])
+                c = T * W1 / l1[:, k] + np.where(E > 0, E / l2[:, k], 0.0) + 2.0 * C0
+                gamma = np.where(mu > 0, c / mu, np.inf)
+                take = gamma < g_best
+                g_best, mu_best, c_best, b1, b2 = (
+                    np.where(take, x, y) for x, y in ((gamma, g_best), (mu, mu_best),
+                                                      (c, c_best), (l1[:, k], b1),
+                                                      (l2[:, k], b2)))
+            return g_best, mu_best, c_best, b1, b2
 
         g1, g2 = np.meshgrid(*_COARSE, indexing="ij")
-        l1 = s1[:, None] * g1.reshape(-1)[None]
-        l2 = s2[:, None] * g2.reshape(-1)[None]
-        gamma, mu, c, b1, b2 = best(l1, l2)
+        coarse = best(s1[:, None] * g1.reshape(-1)[None], s2[:, None] * g2.reshape(-1)[None])
         f1, f2 = np.meshgrid(_FINE, _FINE, indexing="ij")
-        gf, muf, cf, bf1, bf2 = best(b1[:, None] * f1.reshape(-1)[None],
-                                     b2[:, None] * f2.reshape(-1)[None])
-        take = gf < gamma
-        gamma, mu, c = (np.where(take, x, y) for x, y in ((gf, gamma), (muf, mu), (cf, c)))
-        b1, b2 = np.where(take, bf1, b1), np.where(take, bf2, b2)
+        gamma, mu, c, b1, b2 = best(coarse[3][:, None] * f1.reshape(-1)[None],
+                                    coarse[4][:, None] * f2.reshape(-1)[None], coarse)
     none = ~np.all(u_bar < 1.0, axis=1) | ~np.isfinite(gamma) | ~(mu0 > 0)
     gamma = np.where(none, np.inf, gamma)
     mu = np.where(none, np.nan, mu)
