@@ -676,10 +676,7 @@ def sampled_P(A, B, P, K, u_bar, T, band=0.0, *, solver: str = DEFAULT_SOLVER) -
         return SampledP(law_error, law_error, None, float("nan"), float("inf"), 0, False)
     l1, l2 = one.lam[0]
     mu0 = float(one.mu[0])
-    wide = 1.0 + u_bar[0]
-    KA = K @ A
-    N = np.einsum("j,jn,jm->nm", wide, KA, KA)
-    E = float(wide @ one.eps[0])
+    N, E = (v[0] for v in certificate.weighted((K @ A)[None], one.eps, u_bar))  # its own
     Pa = cp.Variable((n, n), symmetric=True)
     rho = cp.Variable((1, 1))
     mu, a1, a2 = cp.Parameter(nonneg=True), cp.Parameter(nonneg=True), cp.Parameter(nonneg=True)

@@ -67,7 +67,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Bound", "sampled_bound", "bound_at", "entry_time", "MARGIN"]
+__all__ = ["Bound", "sampled_bound", "bound_at", "entry_time", "weighted", "MARGIN"]
 
 #: The share of the largest eigenvalue taken off mu for rounding.
 MARGIN = 1e-9
@@ -145,6 +145,14 @@ def _least(S) -> np.ndarray:
     return w[:, 0] - MARGIN * np.abs(w).max(axis=-1)
 
 
+def weighted(KA, eps, u_bar) -> tuple[np.ndarray, np.ndarray]:
+    """The bridges' terms summed with their weights 1 + u_bar_j: N = sum_j (1 + u_bar_j)
+    (K_j A)^T K_j A (s, n, n) and E = sum_j (1 + u_bar_j) eps_j (s,), from K_j A (s, N, n),
+    eps (s, N) and u_bar (s, N): what M takes off Q (M = Q - T lambda_1 N - E lambda_2 I)."""
+    wide = 1.0 + u_bar
+    return (np.einsum("sj,sjn,sjm->snm", wide, KA, KA), np.einsum("sj,sj->s", wide, eps))
+
+
 def _rate(Qt, Nt, It, T, E, l1, l2):
     """mu, the least eigenvalue of L^T M L (M = Q - T lambda_1 N - E lambda_2 I; ``Qt``,
     ``Nt``, ``It``: L^T Q L, L^T N L, L^T L), less the rounding margin, for lambdas (s,)."""
@@ -177,8 +185,7 @@ def sampled_bound(A, B, P, u_bar, T, band=0.0, K=None) -> Bound:
     KA, eps, c0 = _terms(A, B, K, u_bar, T)
     eps = eps + r
     wide = 1.0 + u_bar
-    N = np.einsum("sj,sjn,sjm->snm", wide, KA, KA)  # sum_j (1 + u_bar_j) (K_j A)^T K_j A
-    E = np.einsum("sj,sj->s", wide, eps)
+    N, E = weighted(KA, eps, u_bar)
     C0 = np.einsum("sj,sj->s", wide, c0 + band)
     W1 = wide.sum(axis=1)
     Lt = np.swapaxes(L, -1, -2)

@@ -236,7 +236,8 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
     if layout.lines:
         f.mirror_initial(X)
     X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin})
-    certified_window = _certified_window(p, f, X, ns)
+    certified_W0 = _certified_W0(f, X, ns)
+    certified_window = _certified_window(p, f, certified_W0)
     for q, sfx in enumerate(layout.all_suffixes):  # (u_prev set from sigma_0 below)
         X.update({f"h2{sfx}": h[:, q, 1], f"u_prev{sfx}": np.zeros(n)})
     X.update({f"u.{q}": np.zeros(n) for q in range(1, NQ)})
@@ -289,7 +290,7 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             "error_sampled": f.error_sampled, "pi_iL": f.pi_iL, "n_inverters": counts,
             "certified": np.sqrt(f.cert_pinv11 * f.cert_gamma),
             "certified_window": certified_window, "certificates": f.certificates,
-            "certified_W0": _certified_W0(f, X, ns)}
+            "certified_W0": certified_W0}
     return Program(layout=layout, K=Krows, X=Xrows, E=E, n_end=n_end, M=M, info=info)
 
 
@@ -387,11 +388,10 @@ def _certified(p, layout: Layout, n: int) -> tuple[np.ndarray, np.ndarray, np.nd
     return excluded, age, band
 
 
-def _certified_window(p, f: _Fill, X: dict[str, np.ndarray], ns: int) -> np.ndarray:
+def _certified_window(p, f: _Fill, W0: np.ndarray) -> np.ndarray:
     """The certified bound on |v_C - v_C_ref| over the tracking window, from the run's
-    initial error e(0) = x(0) - Pi z(0): the bound at the window's first sample, which
-    holds at every later one (:func:`hybrid_inverter.model.certificate.bound_at`)."""
-    W0 = _certified_W0(f, X, ns)
+    initial W(0) = ``W0`` (:func:`_certified_W0`): the bound at the window's first sample,
+    which holds at every later one (:func:`hybrid_inverter.model.certificate.bound_at`)."""
     t_win = window_start(p) / np.asarray(p.run.f_s, np.float64)
     return np.where(np.isnan(f.cert_gamma), np.nan,
                     certificate.bound_at(f.cert_gamma, f.cert_mu, f.cert_pinv11, W0, t_win))
@@ -597,8 +597,8 @@ def _build_parallel(p, load, N: int, lines: bool, idx, layout: Layout, f: _Fill,
     if cert is not None and load.covered and not lines:  # the centralised law on one node
         ok = ((np.asarray(sub.parallel.coordination) == 1) & model_is_plant(sub)
               & (d.model_status == Status.OK) & ~cert[0][idx])
-        _certify(p, idx, ok, circ.A, circ.B, d.P, np.einsum("snq,snm->sqm", circ.B, d.P),
-                 d.Gamma, pos, circ.rows["iL"], cert, f)
+        _certify(p, idx, ok, circ.A, circ.B, d.P, d.g, d.Gamma, pos, circ.rows["iL"], cert,
+                 f)  # (d.g: the centralised law's gains B^T P, the law's own)
     # (no prediction of a mismatch's offset here)
     f.offset[idx] = np.where(model_is_plant(sub), 0.0, np.nan)
     if layout.lines:
