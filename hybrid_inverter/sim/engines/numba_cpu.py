@@ -4,9 +4,12 @@ XLA:CPU runs the vectorized step as one pass over memory per fused output, sever
 nanoseconds per system-step on a 2-vCPU machine; this kernel loads a block of ``LANES``
 systems into local arrays, runs the whole span over them (the inner loop over lanes calls
 the one step definition, compiled with scalar ops, and vectorizes), and writes them back
-once.  Blocks run in parallel (``prange``); each system's arithmetic is independent of its
-block mates, so results do not depend on the thread count, the batch or the block size.
-A trace is recorded inside the same loop (a compile-time variant of the kernel).
+once.  Blocks run in parallel: the kernel runs a range of blocks and releases the GIL, and
+:func:`_blocks` splits a batch's blocks between threads (numba's ``prange`` would do the
+same, but its parfor passes double the compilation).  Each system's arithmetic is
+independent of its block mates, so results do not depend on the thread count, the batch or
+the block size.  A trace is recorded inside the same loop (where the span asks for one: a
+runtime argument, so the kernel that records is the kernel that does not).
 
 The compiled kernels are cached on disk (``cache=True``).  numba checks only the stamp of
 the file that calls it, so the kernels' names carry a hash of every file whose code they
@@ -24,7 +27,8 @@ import numpy as np
 from ...core.step import CORE_SOURCES, E_ROWS, TRACE_AFTER, Layout, Ops, make_step, trace_rows
 from .spans import multiples
 
-__all__ = ["available", "prepare", "cache_dir", "LANES", "lanes", "source_key", "sources"]
+__all__ = ["available", "prepare", "cache_dir", "LANES", "lanes", "source_key", "sources",
+           "threads"]
 
 #: Systems per register block (four AVX-512 vectors of float64 per state field), at most.
 LANES = 32
@@ -161,8 +165,17 @@ def select():
 
 def ops(fast: bool = False):
     """The step's scalar operations, compiled for numba (with ``fast`` the fast
-    arithmetic's flags, :data:`FAST`)."""
+    arithmetic's flags, :data:`FAST`).
+
+    The primitives are numba's own (``abs``, ``min``, ``np.sqrt``, ...; ``where`` the
+    :func:`select` intrinsic), called directly: no wrapper for numba to inline at each of
+    their hundreds of call sites (its IR inlining re-types the callee at every one; the
+    wrappers cost a sixth of a kernel's compilation).  The step's pieces (the law, the
+    plant, the metrics, the layers' hooks) are inlined (``compile``).
+    """
     if fast not in _OPS:
+        import operator
+
         import numba as nb
         from numba.core.registry import CPUDispatcher
 
@@ -173,38 +186,35 @@ def ops(fast: bool = False):
                 return f
             return nb.njit(inline="always", fastmath=math, error_model="numpy")(f)
 
-        sel = select()
+        def ring_get(X, first, size, pos, j):
+            return X[first + pos, j]
 
         def ring_set(X, first, size, pos, j, value):
             X[first + pos, j] = value
 
-        _OPS[fast] = Ops(where=inline(lambda c, a, b: sel(c, a, b)), abs=inline(lambda a: abs(a)),
-                   sqrt=inline(lambda a: np.sqrt(a)), minimum=inline(lambda a, b: min(a, b)),
-                   maximum=inline(lambda a, b: max(a, b)), not_=inline(lambda a: not a),
-                   log=inline(lambda a: np.log(a)), cos=inline(lambda a: np.cos(a)),
-                   sin=inline(lambda a: np.sin(a)), u64=inline(lambda a: np.uint64(a)),
-                   f64=inline(lambda a: np.float64(a)), i64=inline(lambda a: np.int64(a)),
-                   rem=inline(lambda a, b: a % b),
-                   ring_get=inline(lambda X, first, size, pos, j: X[first + pos, j]),
-                   ring_set=inline(ring_set), compile=inline, kind="numba")
+        _OPS[fast] = Ops(where=select(), abs=abs, sqrt=np.sqrt, minimum=min, maximum=max,
+                         not_=operator.not_, log=np.log, cos=np.cos, sin=np.sin,
+                         u64=np.uint64, f64=np.float64, i64=np.int64, rem=operator.mod,
+                         ring_get=inline(ring_get), ring_set=inline(ring_set),
+                         compile=inline, kind="numba")
     return _OPS[fast]
 
 
 _KERNELS: dict[tuple, object] = {}
 
 
-def _make_kernel(layout, window: bool, trace: bool, fast: bool = False):
+def _make_kernel(layout, window: bool, fast: bool = False):
     import numba as nb
-
 
     _register(layout)
     advance, control = make_step(layout, ops(fast), window)
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
-    CONTROL, TRACE = control is not None, trace
+    CONTROL = control is not None
     if not CONTROL:
         control = advance  # never called
-    ROWS = tuple(layout.x[r] for r in trace_rows(layout))
+    ROWS = np.array([layout.x[r] for r in trace_rows(layout)], np.int64)
     NR, UP = len(ROWS), layout.x[TRACE_AFTER]
+    before, after = _recorders()
     LN = lanes(layout)
 
     # All lane state lives in one local 2-D array W (K, X and E its slices, E viewed as
@@ -212,18 +222,20 @@ def _make_kernel(layout, window: bool, trace: bool, fast: bool = False):
     # base pointer: LLVM then proves the rows independent and vectorizes the loop without
     # runtime alias checks (three separate arrays needed more checks than it allows from
     # four inverters on: the loop stayed scalar).
-    # With TRACE (a compile-time constant: the metrics-only kernel has no trace code) the
-    # multiples f, f + every, ... of the span are recorded into T[s, :, system].
-    def run(C, S, N, k0, k1, M, T, f, every):  # pragma: no cover - compiled
+    # The kernel runs blocks b0 .. b1 - 1 of LN systems (the caller's threads split the
+    # blocks between them).  The multiples f, f + every, ... of the span are recorded into
+    # T[s, :, system] (f = -1: no trace; a runtime value, so one kernel does both) by
+    # functions of their own (:func:`_recorders`: inlined, the recording took a fifth of
+    # the kernel's compilation).
+    def run(C, S, N, k0, k1, M, T, f, every, b0, b1):  # pragma: no cover - compiled
         n = C.shape[1]
-        n_blocks = (n + LN - 1) // LN
-        for blk in nb.prange(n_blocks):
+        W = np.empty((nk + nx + ne, LN))
+        K = W[:nk]
+        X = W[nk:nk + nx]
+        E = W[nk + nx:].view(np.int64)
+        for blk in range(b0, b1):
             lo = blk * LN
             m = min(LN, n - lo)
-            W = np.empty((nk + nx + ne, LN))
-            K = W[:nk]
-            X = W[nk:nk + nx]
-            E = W[nk + nx:].view(np.int64)
             for j in range(LN):
                 # padding lanes repeat the block's last system; they are never stepped
                 # (the loops over lanes run over the block's m systems: one system costs
@@ -238,18 +250,15 @@ def _make_kernel(layout, window: bool, trace: bool, fast: bool = False):
             nxt = f
             s = 0
             for k in range(k0, k1):
-                if TRACE and k == nxt:
-                    for q in range(NR):
-                        for j in range(m):
-                            T[s, q, lo + j] = X[ROWS[q], j]
+                if k == nxt:
+                    before(T, X, ROWS, s, lo, m)
                 if CONTROL and k % M == 0:
                     for j in range(m):
                         control(K, X, E, j, k)
                 for j in range(m):
                     advance(K, X, E, j, k)
-                if TRACE and k == nxt:
-                    for j in range(m):
-                        T[s, NR, lo + j] = X[UP, j]
+                if k == nxt:
+                    after(T, X, UP, NR, s, lo, m)
                     nxt += every
                     s += 1
             for j in range(m):
@@ -261,9 +270,11 @@ def _make_kernel(layout, window: bool, trace: bool, fast: bool = False):
     # numba names its cache files after the function's qualified name: with the sources'
     # hash, the layout and the block size in it, a kernel compiled from other sources (or
     # for other blocks) is never found
-    run.__qualname__ = (f"run_{layout.key}_w{int(window)}_t{int(trace)}_l{LN}_"
+    run.__qualname__ = (f"run_{layout.key}_w{int(window)}_l{LN}_"
                         f"{'f_' if fast else ''}{source_key(layout)}")
-    options = dict(parallel=True, fastmath=set(FAST) if fast else False, boundscheck=False,
+    # no parallel=True: numba's parfor passes doubled the compilation; the blocks are
+    # split between threads by the caller (:func:`_blocks`), the kernel releasing the GIL
+    options = dict(nogil=True, fastmath=set(FAST) if fast else False, boundscheck=False,
                    error_model="numpy")
     try:
         disp = nb.njit(cache=True, **options)(run)
@@ -271,6 +282,46 @@ def _make_kernel(layout, window: bool, trace: bool, fast: bool = False):
         return nb.njit(**options)(run)
     disp._cache = _keyed_cache(run, run.__qualname__)
     return disp
+
+
+_RECORDERS: list = []
+
+
+def _recorders():
+    """The trace's two recorders, called by every kernel at a recorded sample: the rows
+    ``rows`` of the block's lanes before the sample's step into ``T[s, :len(rows)]``, and
+    row ``up`` after it into ``T[s, q]``.  Compiled once (cached, keyed on this file)."""
+    if not _RECORDERS:
+        import numba as nb
+
+        def before(T, X, rows, s, lo, m):  # pragma: no cover - compiled
+            for q in range(rows.shape[0]):
+                for j in range(m):
+                    T[s, q, lo + j] = X[rows[q], j]
+
+        def after(T, X, up, q, s, lo, m):  # pragma: no cover - compiled
+            for j in range(m):
+                T[s, q, lo + j] = X[up, j]
+
+        from numba.core import types
+
+        # typed up front: one compilation each, whatever literals a kernel passes
+        f8, i8 = types.float64, types.int64
+        T, X = types.Array(f8, 3, "C"), types.Array(f8, 2, "C")
+        rows = types.Array(i8, 1, "C", readonly=True)  # a kernel's constant
+        sigs = {before: types.void(T, X, rows, i8, i8, i8),
+                after: types.void(T, X, i8, i8, i8, i8, i8)}
+        for fn, sig in sigs.items():
+            fn.__qualname__ = f"record_{fn.__name__}_{_hash((__file__,), 12)}"
+            try:
+                disp = nb.njit(cache=True, nogil=True, boundscheck=False)(fn)
+                disp._cache = _keyed_cache(fn, fn.__qualname__)
+            except RuntimeError:  # nowhere writable: compiled in this process
+                disp = nb.njit(nogil=True, boundscheck=False)(fn)
+            disp.compile(sig)
+            disp.disable_compile()
+            _RECORDERS.append(disp)
+    return tuple(_RECORDERS)
 
 
 def cache_dir() -> str | None:
@@ -316,16 +367,48 @@ def _keyed_cache(py_func, key: str):
     return KeyedCache(py_func)
 
 
-def kernel(layout, window: bool, trace: bool = False, fast: bool = False):
+def kernel(layout, window: bool, fast: bool = False):
     """The compiled span kernel of ``layout`` (with or without the window's bookkeeping,
-    with or without recording a trace, with the exact or the fast arithmetic)."""
-    key = (layout, window, trace, fast)
+    with the exact or the fast arithmetic; it records a trace where asked)."""
+    key = (layout, window, fast)
     if key not in _KERNELS:
-        _KERNELS[key] = _make_kernel(layout, window, trace, fast)
+        _KERNELS[key] = _make_kernel(layout, window, fast)
     return _KERNELS[key]
 
 
 _NO_TRACE = np.zeros((1, 1, 1))
+_POOL: list = []
+
+
+def threads() -> int:
+    """The threads a batch's blocks are split between: numba's thread count
+    (``NUMBA_NUM_THREADS``, :func:`numba.set_num_threads`)."""
+    import numba as nb
+
+    return nb.get_num_threads()
+
+
+def _blocks(run, n: int, LN: int, args: tuple) -> None:
+    """``run(*args, b0, b1)`` over the blocks of ``n`` systems, split between
+    :func:`threads` threads (the kernel releases the GIL); each block's arithmetic is its
+    own, so the numbers do not depend on the split."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    n_blocks = (n + LN - 1) // LN
+    workers = min(threads(), n_blocks)
+    if workers <= 1:
+        run(*args, 0, n_blocks)
+        return
+    if not _POOL or _POOL[0]._max_workers < workers:
+        if _POOL:
+            _POOL.pop().shutdown()
+        _POOL.append(ThreadPoolExecutor(workers, thread_name_prefix="hybrid-inverter"))
+    parts = min(n_blocks, 4 * workers)  # a few parts per thread: systems that end early
+    edges = [n_blocks * i // parts for i in range(parts + 1)]
+    futures = [_POOL[0].submit(run, *args, b0, b1)
+               for b0, b1 in zip(edges[:-1], edges[1:], strict=True) if b1 > b0]
+    for future in futures:
+        future.result()
 
 
 class _Runner:
@@ -335,15 +418,15 @@ class _Runner:
         self.X = np.array(X, np.float64, order="C")
         self.E = np.array(E, np.int64, order="C")
 
+    def _run(self, a, b, window, T, f, every):
+        _blocks(kernel(self.layout, window, self.fast), self.K.shape[1], lanes(self.layout),
+                (self.K, self.X, self.E, a, b, self.M, T, f, every))
+
     def span(self, a: int, b: int, window: bool) -> None:
-        kernel(self.layout, window, False, self.fast)(self.K, self.X, self.E, a, b, self.M,
-                                                      _NO_TRACE, -1, 1)
+        self._run(a, b, window, _NO_TRACE, -1, 1)
 
     def record(self, a: int, b: int, window: bool, every: int, out: np.ndarray) -> None:
-
-        f = multiples(a, b, every)[0]
-        kernel(self.layout, window, True, self.fast)(self.K, self.X, self.E, a, b, self.M,
-                                                     out, f, every)
+        self._run(a, b, window, out, multiples(a, b, every)[0], every)
 
     def result(self):
         return self.X, self.E
