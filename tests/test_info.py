@@ -22,7 +22,8 @@ def test_info_json_has_the_documented_keys():
     assert set(rep) == {"hybrid_inverter", "python", "platform", "cpus", "packages", "jax",
                         "engine", "numba_cache", "pallas_cuda"}
     assert set(rep["packages"]) == set(PACKAGES) and rep["packages"]["jax"]
-    assert set(rep["jax"]) == {"backend", "devices", "float64", "plugins"}
+    assert set(rep["jax"]) == {"backend", "devices", "float64", "plugins", "local_devices"}
+    assert rep["jax"]["local_devices"] == 1 and rep["engine"]["threads"] >= 1
     assert rep["jax"]["float64"] is True and rep["jax"]["backend"] == "cpu"
     assert rep["engine"]["auto"] == engines.resolve("auto") and rep["engine"]["why"]
     nc = rep["numba_cache"]
@@ -33,6 +34,7 @@ def test_info_json_has_the_documented_keys():
 def test_info_text_names_the_engine_and_the_lowering():
     text = format_info(info(lowering=False))
     assert "engine auto -> numba" in text and "Pallas" not in text
+    assert "shard a batch over 1 local device;" in text
     proc = run("info")
     assert proc.returncode == 0 and "lowers to one Triton kernel" in proc.stdout
 

@@ -138,3 +138,50 @@ def test_status_does_not_rest_on_nan_propagating_through_max(monkeypatch):
     for name in ("tracking_error", "rms_error", "peak_i_L", "thd"):
         assert np.isnan(got.metrics[name][3]), name
     assert got.metrics["switchings"][3] == -1
+
+
+SHARDED = """
+import json, numpy as np, jax
+from hybrid_inverter import Params, simulate
+from hybrid_inverter.sim.engines import pallas_gpu
+call, meshes = pallas_gpu._call, set()
+def spy(*args, **kw):  # the devices each of the run's kernel calls is sharded over
+    meshes.add(1 if kw["mesh"] is None else kw["mesh"].size)
+    return call(*args, **kw)
+pallas_gpu._call = spy
+n = 130
+rng = np.random.default_rng(3)
+p = Params.create(R=rng.uniform(10, 120, n), V_m=rng.uniform(50, 400, n), t_end=0.0003,
+                  delay=rng.integers(0, 3, n))
+r = simulate(p, engine="pallas", save_every=50)
+print(json.dumps({"devices": len(jax.local_devices()), "mesh": sorted(meshes),
+                  "tracking_error": np.asarray(r.metrics["tracking_error"]).tolist(),
+                  "switchings": np.asarray(r.metrics["switchings"]).tolist(),
+                  "v_C": np.asarray(r.trace["v_C"].values).tolist()}))
+"""
+
+
+def test_pallas_shards_a_batch_over_every_local_device_with_the_same_numbers():
+    # two host devices stand for two GPUs: a batch of two blocks runs one on each (the
+    # kernel under jax.shard_map), and every number equals one device's
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    proc = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    two = json.loads(proc.stdout.splitlines()[-1])
+    assert two["devices"] == 2 and two["mesh"] == [2]  # every call on both devices
+    assert pallas_gpu.mesh_for(130, devices=["a"]) is None  # one device: not sharded
+    assert pallas_gpu.mesh_for(100, devices=["a", "b"]) is None  # one block: not sharded
+    n = 130
+    rng = np.random.default_rng(3)
+    p = Params.create(R=rng.uniform(10, 120, n), V_m=rng.uniform(50, 400, n), t_end=0.0003,
+                      delay=rng.integers(0, 3, n))
+    one = simulate(p, engine="pallas", save_every=50)
+    for name in ("tracking_error", "switchings"):
+        np.testing.assert_array_equal(np.asarray(two[name]), one.metrics[name], err_msg=name)
+    np.testing.assert_array_equal(np.asarray(two["v_C"]), one.trace["v_C"].values)

@@ -68,9 +68,12 @@ def info(*, lowering: bool = True) -> dict[str, Any]:
         "packages": {name: _version(name) for name in PACKAGES},
         "jax": {"backend": jax.default_backend(),
                 "devices": [f"{d.platform}:{d.id} {d.device_kind}" for d in jax.devices()],
+                # the xla and pallas engines shard a batch over these (every local device)
+                "local_devices": jax.local_device_count(),
                 "float64": bool(jax.config.read("jax_enable_x64")),
                 "plugins": engines.gpu_plugins()},
-        "engine": {"auto": engine, "why": why},
+        "engine": {"auto": engine, "why": why,
+                   "threads": numba_cpu.threads() if numba_cpu.available() else 1},
         "numba_cache": _numba_cache(),
     }
     if lowering:
@@ -91,7 +94,10 @@ def format_info(rep: dict[str, Any]) -> str:
              f"JAX: backend {j['backend']}, devices {', '.join(j['devices'])}, float64 "
              f"{'on' if j['float64'] else 'OFF'}"
              + (f", plugins {', '.join(j['plugins'])}" if j["plugins"] else ""),
-             f"engine auto -> {e['auto']}: {e['why']}"]
+             f"engine auto -> {e['auto']}: {e['why']}",
+             f"the xla and pallas engines shard a batch over {j['local_devices']} local "
+             f"device{'s' if j['local_devices'] != 1 else ''}; numba runs "
+             f"{e['threads']} thread{'s' if e['threads'] != 1 else ''}"]
     if nc["available"]:
         if nc["writable"]:
             lines.append(f"numba cache: {nc['dir']} ({nc['kernels']} kernels of these "

@@ -4,7 +4,9 @@ On GPUs, XLA drives ``while`` loops from the host at a few microseconds per iter
 whatever the batch, so the reference engine spends seconds per million steps before any
 arithmetic.  Here each program of the Pallas grid loads a block of ``BLOCK`` systems'
 rows into registers, runs the span with the loop compiled into the kernel, and writes the
-rows back once.
+rows back once.  A batch that fills several blocks is sharded over the local devices (every
+GPU of the machine, as the xla engine does: :func:`mesh_for`), each running the kernel on
+its own systems.
 
 The loop inside is :func:`hybrid_inverter.sim.engines.xla.run_rows`, the one step definition
 traced by JAX on vectors of ``BLOCK`` systems, so the update is defined once (layers
@@ -27,7 +29,7 @@ from .spans import DEFAULT_BLOCK_STEPS
 register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
 __all__ = ["available", "works", "prepare", "compiler_params", "lower_for_cuda",
-           "lowering_report", "BLOCK", "TRITON_CALL", "KERNEL_NAME"]
+           "lowering_report", "mesh_for", "BLOCK", "TRITON_CALL", "KERNEL_NAME"]
 
 #: Systems per program (a power of two, as Triton's blocks must be).
 BLOCK = 128
@@ -120,11 +122,35 @@ def compiler_params():
 
 
 @partial(jax.jit, static_argnames=("layout", "M", "window", "interpret", "block", "n_s",
-                                   "debug"))
+                                   "debug", "mesh"))
 def _call(kk, K, X, E, B=(), *, layout, M, window: bool, interpret: bool, block: int,
-          n_s: int = 0, debug: bool = False):
+          n_s: int = 0, debug: bool = False, mesh=None):
     """The kernel over rows ``K``, ``X`` (:func:`_flat_rows`), ``E`` and the blocks ``B``
-    (``(size, n)`` each).  Returns ``(X, E, B, trace)``."""
+    (``(size, n)`` each).  Returns ``(X, E, B, trace)``.
+
+    With a ``mesh`` (of local devices, axis ``systems``) the rows are sharded over it and
+    each device runs the kernel on its own systems (``jax.shard_map``: a Pallas kernel is
+    not partitioned by XLA); each system's arithmetic is its own, so the numbers are those
+    of one device."""
+    kernel = partial(_local_call, layout=layout, M=M, window=window, interpret=interpret,
+                     block=block, n_s=n_s, debug=debug)
+    if mesh is None:
+        return kernel(kk, K, X, E, B)
+    P = jax.sharding.PartitionSpec
+    row, rows = P("systems"), P(None, "systems")
+    specs = (tuple(row for _ in X), tuple(row for _ in E), tuple(rows for _ in B))
+    if n_s:  # the trace (slot, row, system) too
+        body, out_specs = kernel, specs + (P(None, None, "systems"),)
+    else:
+        body, out_specs = (lambda *args: kernel(*args)[:3]), specs
+    out = jax.shard_map(body, mesh=mesh, in_specs=(P(), tuple(row for _ in K)) + specs,
+                        out_specs=out_specs, check_vma=False)(kk, K, X, E, B)
+    return out if n_s else out + (None,)
+
+
+def _local_call(kk, K, X, E, B, *, layout, M, window: bool, interpret: bool, block: int,
+                n_s: int, debug: bool):
+    """:func:`_call` on one device's rows."""
     from jax.experimental import pallas as pl
 
     n = K[0].shape[0]
@@ -158,12 +184,25 @@ def _call(kk, K, X, E, B=(), *, layout, M, window: bool, interpret: bool, block:
             trace)
 
 
+def mesh_for(n: int, block: int = BLOCK, devices=None):
+    """The mesh (axis ``systems``) of local devices a batch of ``n`` systems is sharded
+    over: as many devices as it fills blocks of ``block``, at most every local one (None:
+    one device, no sharding)."""
+    devices = jax.local_devices() if devices is None else devices
+    used = min(len(devices), -(-n // block))
+    if used <= 1:
+        return None
+    return jax.sharding.Mesh(np.array(devices[:used]), ("systems",))
+
+
 class _Runner:
-    def __init__(self, layout, M, K, X, E, interpret, block):
+    def __init__(self, layout, M, K, X, E, interpret, block, shard=True):
         self.layout, self.M, self.block = layout, M, block
         self.interpret = jax.default_backend() != "gpu" if interpret is None else interpret
         self.n = K.shape[1]
-        pad = -self.n % block
+        self.mesh = mesh_for(self.n, block) if shard else None
+        parts = 1 if self.mesh is None else self.mesh.size
+        pad = -self.n % (block * parts)  # whole blocks on every device
 
         def prep(rows):
             rows = np.asarray(rows)
@@ -171,16 +210,27 @@ class _Runner:
                 rows = np.concatenate([rows, np.repeat(rows[:, -1:], pad, axis=1)], axis=1)
             return rows
 
+        if self.mesh is None:
+            def place(x):
+                return jnp.asarray(x)
+        else:
+            P = jax.sharding.PartitionSpec
+
+            def place(x):
+                spec = P("systems") if x.ndim == 1 else P(None, "systems")
+                return jax.device_put(x, jax.sharding.NamedSharding(self.mesh, spec))
+
         X = prep(X)
-        self.K, self.E = (tuple(jnp.asarray(r) for r in prep(rows)) for rows in (K, E))
-        self.X = tuple(jnp.asarray(X[r]) for r in _flat_rows(layout))
-        self.B = tuple(jnp.asarray(X[first:first + size]) for first, size in layout.blocks)
+        self.K, self.E = (tuple(place(r) for r in prep(rows)) for rows in (K, E))
+        self.X = tuple(place(X[r]) for r in _flat_rows(layout))
+        self.B = tuple(place(X[first:first + size]) for first, size in layout.blocks)
 
     def _run(self, a, b, window, every=1, n_s=0):
         kk = jnp.asarray([a, b, every, 0], jnp.int64)
         self.X, self.E, self.B, T = _call(kk, self.K, self.X, self.E, self.B,
                                           layout=self.layout, M=self.M, window=window,
-                                          interpret=self.interpret, block=self.block, n_s=n_s)
+                                          interpret=self.interpret, block=self.block, n_s=n_s,
+                                          mesh=self.mesh)
         return T
 
     def span(self, a: int, b: int, window: bool) -> None:
@@ -227,7 +277,7 @@ def lower_for_cuda(prog=None, *, window: bool = True, save_every: int = 0,
         layout, M, rows = Layout(n=2), 1, idle_rows(Layout(n=2))
     else:
         layout, M, rows = prog.layout, int(prog.M.max()), (prog.K, prog.X, prog.E)
-    r = _Runner(layout, M, *rows, False, BLOCK)
+    r = _Runner(layout, M, *rows, False, BLOCK, shard=False)  # one device's program
     n_s = slots(DEFAULT_BLOCK_STEPS, save_every) if save_every else 0  # a full block's
     f = partial(_call, layout=layout, M=r.M, window=window, interpret=False,
                 block=BLOCK, n_s=n_s, debug=triton_ir)
