@@ -12,8 +12,9 @@ the real parser answers again).  Anything else, and every miss, runs
 :func:`hybrid_inverter.cli.main` itself.
 
 The cache lives in ``$HYBRID_INVERTER_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/
-hybrid_inverter`` (``~/.cache/hybrid_inverter``), in ``help/``; it holds only what this
-module wrote there.  Where it cannot be written, every call runs the real command line.
+hybrid_inverter`` (``~/.cache/hybrid_inverter``), in ``help/`` (an absolute path only:
+never the current folder); it holds only what this module wrote there.  Where there is no
+such place, or it cannot be written, every call runs the real command line.
 """
 
 from __future__ import annotations
@@ -65,13 +66,20 @@ def help_key(argv: list[str], package: Path) -> str:
     return h.hexdigest()
 
 
-def cache_dir() -> Path:
-    """Where the help's answers are kept (see the module's docstring)."""
+def cache_dir() -> Path | None:
+    """Where the help's answers are kept (see the module's docstring); None where there is
+    no such place (no home folder: nothing is written into the current one)."""
     base = os.environ.get("HYBRID_INVERTER_CACHE_DIR")
     if not base:
-        xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"),
-                                                               ".cache")
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        if not xdg:
+            home = os.path.expanduser("~")
+            if home.startswith("~"):
+                return None
+            xdg = os.path.join(home, ".cache")
         base = os.path.join(xdg, "hybrid_inverter")
+    if not os.path.isabs(base):
+        return None
     return Path(base) / "help"
 
 
@@ -113,11 +121,12 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     package = package_dir() if asks_help(argv) else None
-    if package is None:
+    folder = cache_dir() if package is not None else None
+    if folder is None:
         from hybrid_inverter.cli import main as cli_main
 
         return cli_main(argv)
-    path = cache_dir() / f"{help_key(argv, package)}.json"
+    path = folder / f"{help_key(argv, package)}.json"
     entry = _cached(path)
     if entry is None:
         entry = _run(argv)

@@ -81,3 +81,14 @@ def test_an_unwritable_cache_still_answers(tmp_path):
     proc = cli(["--help"], blocker)
     assert proc.returncode == 0 and "usage: hybrid-inverter" in proc.stdout
     assert blocker.read_text() == "mine"
+
+
+def test_no_cache_folder_without_a_home_or_with_a_relative_one(tmp_path, monkeypatch):
+    monkeypatch.delenv("HYBRID_INVERTER_CACHE_DIR", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setattr(os.path, "expanduser", lambda path: path)  # no home folder
+    assert launch.cache_dir() is None
+    monkeypatch.setenv("HYBRID_INVERTER_CACHE_DIR", "relative")
+    assert launch.cache_dir() is None
+    monkeypatch.setenv("HYBRID_INVERTER_CACHE_DIR", str(tmp_path))
+    assert launch.cache_dir() == tmp_path / "help"

@@ -399,13 +399,14 @@ def _blocks(run, n: int, LN: int, args: tuple) -> None:
     if workers <= 1:
         run(*args, 0, n_blocks)
         return
-    if not _POOL or _POOL[0]._max_workers < workers:
+    if not _POOL or _POOL[0][1] < workers:  # (pool, its threads)
         if _POOL:
-            _POOL.pop().shutdown()
-        _POOL.append(ThreadPoolExecutor(workers, thread_name_prefix="hybrid-inverter"))
+            _POOL.pop()[0].shutdown()
+        _POOL.append((ThreadPoolExecutor(workers, thread_name_prefix="hybrid-inverter"),
+                      workers))
     parts = min(n_blocks, 4 * workers)  # a few parts per thread: systems that end early
     edges = [n_blocks * i // parts for i in range(parts + 1)]
-    futures = [_POOL[0].submit(run, *args, b0, b1)
+    futures = [_POOL[0][0].submit(run, *args, b0, b1)
                for b0, b1 in zip(edges[:-1], edges[1:], strict=True) if b1 > b0]
     for future in futures:
         future.result()
