@@ -204,8 +204,6 @@ _KERNELS: dict[tuple, object] = {}
 
 
 def _make_kernel(layout, window: bool, fast: bool = False):
-    import numba as nb
-
     _register(layout)
     advance, control = make_step(layout, ops(fast), window)
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
@@ -274,13 +272,21 @@ def _make_kernel(layout, window: bool, fast: bool = False):
                         f"{'f_' if fast else ''}{source_key(layout)}")
     # no parallel=True: numba's parfor passes doubled the compilation; the blocks are
     # split between threads by the caller (:func:`_blocks`), the kernel releasing the GIL
-    options = dict(nogil=True, fastmath=set(FAST) if fast else False, boundscheck=False,
-                   error_model="numpy")
+    return _compiled(run, nogil=True, fastmath=set(FAST) if fast else False,
+                     boundscheck=False, error_model="numpy")
+
+
+def _compiled(fn, **options):
+    """``fn`` compiled by numba with ``options``, cached on disk with its entries keyed on
+    its qualified name (:func:`_keyed_cache`: the name carries the hash of its sources);
+    where no cache location is writable anywhere, compiled in this process only."""
+    import numba as nb
+
     try:
-        disp = nb.njit(cache=True, **options)(run)
+        disp = nb.njit(cache=True, **options)(fn)
     except RuntimeError:  # no writable cache location anywhere: compile in this process
-        return nb.njit(**options)(run)
-    disp._cache = _keyed_cache(run, run.__qualname__)
+        return nb.njit(**options)(fn)
+    disp._cache = _keyed_cache(fn, fn.__qualname__)
     return disp
 
 
@@ -292,8 +298,6 @@ def _recorders():
     ``rows`` of the block's lanes before the sample's step into ``T[s, :len(rows)]``, and
     row ``up`` after it into ``T[s, q]``.  Compiled once (cached, keyed on this file)."""
     if not _RECORDERS:
-        import numba as nb
-
         def before(T, X, rows, s, lo, m):  # pragma: no cover - compiled
             for q in range(rows.shape[0]):
                 for j in range(m):
@@ -313,11 +317,7 @@ def _recorders():
                 after: types.void(T, X, i8, i8, i8, i8, i8)}
         for fn, sig in sigs.items():
             fn.__qualname__ = f"record_{fn.__name__}_{_hash((__file__,), 12)}"
-            try:
-                disp = nb.njit(cache=True, nogil=True, boundscheck=False)(fn)
-                disp._cache = _keyed_cache(fn, fn.__qualname__)
-            except RuntimeError:  # nowhere writable: compiled in this process
-                disp = nb.njit(nogil=True, boundscheck=False)(fn)
+            disp = _compiled(fn, nogil=True, boundscheck=False)
             disp.compile(sig)
             disp.disable_compile()
             _RECORDERS.append(disp)
