@@ -25,6 +25,7 @@ import numpy as np
 from ...core.step import E_ROWS, Layout, idle_rows, trace_rows
 from ...model.params import register_pytrees
 from .spans import DEFAULT_BLOCK_STEPS
+from .xla import sharded
 
 register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
@@ -210,15 +211,8 @@ class _Runner:
                 rows = np.concatenate([rows, np.repeat(rows[:, -1:], pad, axis=1)], axis=1)
             return rows
 
-        if self.mesh is None:
-            def place(x):
-                return jnp.asarray(x)
-        else:
-            P = jax.sharding.PartitionSpec
-
-            def place(x):
-                spec = P("systems") if x.ndim == 1 else P(None, "systems")
-                return jax.device_put(x, jax.sharding.NamedSharding(self.mesh, spec))
+        def place(x):
+            return jnp.asarray(x) if self.mesh is None else sharded(x, self.mesh)
 
         X = prep(X)
         self.K, self.E = (tuple(place(r) for r in prep(rows)) for rows in (K, E))

@@ -33,7 +33,7 @@ from ...core.step import (
 from ...model.params import register_pytrees
 from ...util import x64 as _x64  # noqa: F401
 
-__all__ = ["run_rows", "record_rows", "prepare"]
+__all__ = ["run_rows", "record_rows", "prepare", "sharded"]
 
 register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
@@ -101,6 +101,15 @@ def _span(K, X, E, k0, k1, *, layout, M, window):
     return run_rows(layout, M, window, K, X, E, k0, k1)
 
 
+def sharded(x, mesh):
+    """``x`` (a row ``(n,)`` or a block of rows ``(size, n)``) on the devices of ``mesh``,
+    its systems (the last axis) split over the mesh's axis ``systems``: how the xla and
+    the Pallas engines place a batch on several devices."""
+    P = jax.sharding.PartitionSpec
+    spec = P("systems") if np.ndim(x) == 1 else P(None, "systems")
+    return jax.device_put(x, jax.sharding.NamedSharding(mesh, spec))
+
+
 class _Runner:
     """One group of systems (one control period M) on the device(s) between spans."""
 
@@ -114,7 +123,6 @@ class _Runner:
             # the partitioned program computes exactly what one device would)
             pad = -n % len(devices)
             mesh = jax.sharding.Mesh(np.array(devices), ("systems",))
-            P = jax.sharding.PartitionSpec
 
             def place(x):
                 if x is None:
@@ -122,8 +130,7 @@ class _Runner:
                 x = np.asarray(x)
                 if pad:
                     x = np.concatenate([x, np.repeat(x[..., -1:], pad, axis=-1)], axis=-1)
-                spec = P("systems") if x.ndim == 1 else P(None, "systems")
-                return jax.device_put(x, jax.sharding.NamedSharding(mesh, spec))
+                return sharded(x, mesh)
         else:
             def place(x):
                 return None if x is None else jnp.asarray(x)
