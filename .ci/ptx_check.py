@@ -1,10 +1,14 @@
 """Optional CI step: the Pallas engine's kernels compiled for an H100 (sm_90a), no GPU needed.
 
-Needs JAX's CUDA plugin (``pip install "jax[cuda12]==<the installed jax>"``): it lowers each
-kernel variant (plain span; recording a trace; droop; RL load with delay and dwell) to Triton
-for CUDA, compiles the Triton module to PTX with the plugin's compiler, and, where ptxas is
-installed (the plugin's nvidia-cuda-nvcc wheel has it), assembles it and reports registers
-and spills.  Fails if a variant does not lower or compile, or spills registers.
+Needs JAX's CUDA plugin (``pip install jax-cuda12-plugin==V jax-cuda12-pjrt==V
+nvidia-cuda-nvcc-cu12``, V the installed jax's version; ``jax[cuda12]`` has them).  It
+lowers each kernel variant (a span in and before the tracking window, recording a trace,
+every load family, every layer, parallel inverters) to Triton for CUDA, compiles the
+Triton module to PTX with the plugin's compiler, and, where ptxas is installed (the
+nvidia-cuda-nvcc wheel has it), assembles it and reports registers and spills.  Fails if
+a variant does not lower or compile, spills registers or uses more than 128 registers a
+thread (``--max-registers``): then 65,536 systems do not fit one wave
+of an H100's 132 SMs (65,536 registers each).
 
     JAX_SKIP_CUDA_CONSTRAINTS_CHECK=1 python .ci/ptx_check.py [--out ptx.json]
 
@@ -38,6 +42,9 @@ def ptxas_path() -> str | None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", help="write the report as JSON here")
+    ap.add_argument("--ptx-dir", help="also write each variant's PTX into this folder")
+    ap.add_argument("--max-registers", type=int, default=128,
+                    help="fail above this many registers a thread (default 128)")
     ap.add_argument("--arch", default="9.0", help="compute capability (default 9.0: H100)")
     args = ap.parse_args()
 
@@ -47,7 +54,8 @@ def main() -> int:
 
     jax.devices()  # initialises the CUDA plugin, which registers the Triton compiler
     if not triton.has_compilation_handler("CUDA"):
-        print("no Triton compiler for CUDA: install jax[cuda12] (same version as jax)")
+        print("no Triton compiler for CUDA: install jax-cuda12-plugin and jax-cuda12-pjrt "
+              "(the installed jax's version)")
         return 2
 
     from hybrid_inverter import Params
@@ -62,25 +70,40 @@ def main() -> int:
         return captured["module"]
 
     registration.lowering.lower_jaxpr_to_triton_module = spy
-    variants = {
-        "span": (None, 0),
-        "trace": (None, 100),
-        "droop": (Params.create(t_end=1e-5, k_p=0.01), 0),
-        "RL, delay 2, dwell 3": (Params.create(t_end=1e-5, load="RL", delay=2, dwell=3), 0),
+    P = Params.create
+    variants = {  # name: (program, trace every, the tracking window's kernel)
+        "span": (None, 0, True),
+        "span, before the window": (None, 0, False),
+        "trace": (None, 100, True),
+        "droop": (P(t_end=1e-5, k_p=0.01), 0, True),
+        "RL, delay 2, dwell 3": (P(t_end=1e-5, load="RL", delay=2, dwell=3), 0, True),
+        "RLC, hysteresis, noise": (P(t_end=1e-5, load="RLC", hysteresis=0.5, noise_v=0.1),
+                                   0, True),
+        "rectifier_ls, feedforward": (P(t_end=1e-5, load="rectifier_ls",
+                                        controller="feedforward"), 0, True),
+        "estimator": (P(t_end=1e-5, estimator="on"), 0, True),
+        "3 inverters, centralised": (P(t_end=1e-5, n_inverters=3, r_L=0.1,
+                                       coordination="centralised"), 0, True),
+        "2 inverters, lines, droop": (P(t_end=1e-5, n_inverters=2, R_line=0.1, L_line=1e-4,
+                                        k_p=0.01), 0, True),
     }
     ptxas = ptxas_path()
     report, ok = {"jax": jax.__version__, "arch": args.arch, "variants": {}}, True
-    for name, (params, every) in variants.items():
+    for name, (params, every, window) in variants.items():
         row: dict = {}
         try:
             prog = None if params is None else program.build(params)
-            text = pallas_gpu.lower_for_cuda(prog, save_every=every)
+            text = pallas_gpu.lower_for_cuda(prog, window=window, save_every=every)
             row["lowers"] = pallas_gpu.TRITON_CALL in text
             buf = io.BytesIO()
             captured["module"].module.operation.write_bytecode(buf)
             res = triton.compile("CUDA", buf.getvalue(), args.arch,
                                  num_warps=pallas_gpu.BLOCK // 32, num_ctas=1, num_stages=1)
             row["ptx_bytes"] = len(res.asm)
+            if args.ptx_dir:
+                Path(args.ptx_dir).mkdir(parents=True, exist_ok=True)
+                stem = re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
+                (Path(args.ptx_dir) / f"{stem}.ptx").write_text(res.asm)
             row["ptx_head"] = [ln for ln in res.asm.splitlines()
                                if ln.startswith((".version", ".target", ".visible"))]
             if ptxas:
@@ -95,7 +118,8 @@ def main() -> int:
                 row["spill_bytes"] = sum(int(x) for x in re.findall(r"(\d+) bytes spill", out))
         except Exception as exc:  # noqa: BLE001 - reported, then the step fails
             row["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
-        good = row.get("lowers") and "error" not in row and not row.get("spill_bytes")
+        good = (row.get("lowers") and "error" not in row and not row.get("spill_bytes")
+                and row.get("registers", 0) <= args.max_registers)
         ok &= bool(good)
         report["variants"][name] = row
         regs = (f", {row['registers']} registers, {row['spill_bytes']} bytes spilled"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hybrid_inverter import Params, simulate
-from hybrid_inverter.core.step import K_PREV
+from hybrid_inverter.core.step import E_ROWS, K_PREV
 from hybrid_inverter.sim import engines, program
 from hybrid_inverter.sim.engines import pallas_gpu
 
@@ -185,3 +185,36 @@ def test_pallas_shards_a_batch_over_every_local_device_with_the_same_numbers():
     for name in ("tracking_error", "switchings"):
         np.testing.assert_array_equal(np.asarray(two[name]), one.metrics[name], err_msg=name)
     np.testing.assert_array_equal(np.asarray(two["v_C"]), one.trace["v_C"].values)
+
+
+def test_the_rows_the_step_never_writes_are_found_and_kept_in_memory():
+    # advance_writes: every row the sample's step changes is in it (a row outside it keeps
+    # its value through advance, whatever the values); the kernel keeps the others in
+    # memory, changed in place, and its numbers stay the reference engine's
+    from hybrid_inverter.core.step import NUMPY_OPS, Rows, advance_writes, make_step
+
+    params = Params.create(t_end=0.002, n_inverters=2, R_line=0.1, L_line=1e-4, k_p=0.01)
+    prog = program.build(params)
+    layout = prog.layout
+    for window in (True, False):
+        written = advance_writes(layout, window)
+        assert {layout.x["x0"], layout.x["z1"], layout.x["u_prev"]} <= written
+        assert layout.x["P_f"] not in written  # droop's filter: its control hook's alone
+        advance, _ = make_step(layout, NUMPY_OPS, window)
+        rng = np.random.default_rng(0)
+        X0 = rng.uniform(-1, 1, prog.X.shape)
+        X = Rows([r.copy() for r in X0])
+        E = prog.E.copy()
+        E[E_ROWS.index("k_win")] = 0
+        with np.errstate(all="ignore"):
+            advance(Rows(prog.K), X, Rows(E), None, np.ones(prog.n, np.int64))
+        for r in range(len(layout.x_rows)):
+            if r not in written:
+                np.testing.assert_array_equal(X.rows[r], X0[r], err_msg=layout.x_rows[r])
+        pairs = pallas_gpu._in_place(layout, window, len(layout.k_rows), len(E_ROWS), 0)
+        flat = pallas_gpu._flat_rows(layout)
+        assert {flat[q] for q in pairs.values()} == set(range(len(layout.x_rows))) - written
+    a, b = simulate(params, engine="pallas"), simulate(params, engine="xla")
+    for name, value in a.metrics.items():
+        np.testing.assert_array_equal(np.asarray(value), np.asarray(b.metrics[name]),
+                                      err_msg=name)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 from typing import Any
 
 import numpy as np
@@ -42,7 +42,7 @@ from .layer import chain, compose
 __all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END", "IO_NOISE",
            "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER", "stack_blocks",
            "unstack_blocks", "make_decide", "make_output_current", "make_vdot", "VDOT",
-           "CORE_SOURCES"]
+           "CORE_SOURCES", "advance_writes"]
 
 #: The int64 rows of ``E``: the system's end (its last sample N, or where a layer stopped
 #: it), the tracking window's first sample, a layer's stop sample (else max), and
@@ -659,6 +659,31 @@ def _no_vdot(K, X, j):
 
 def _no_current(K, X, j, q):
     return 0.0
+
+
+class _Writes(Rows):
+    __slots__ = ("written",)
+
+    def __init__(self, rows):
+        super().__init__(rows)
+        self.written = set()
+
+    def __setitem__(self, index, value):
+        self.written.add(index[0])
+        super().__setitem__(index, value)
+
+
+@cache
+def advance_writes(layout: Layout, window: bool) -> frozenset[int]:
+    """The rows of ``X`` the sample's step (``advance`` of :func:`make_step`) writes: found
+    by running it once on idle NumPy rows.  The others change only in a control hook, if
+    at all (an engine may keep them in memory instead of in its loop's carry)."""
+    advance, _ = make_step(layout, NUMPY_OPS, window)
+    K, X, E = idle_rows(layout)
+    K, X, E = Rows(K), _Writes([np.array(r) for r in X]), Rows(E)
+    with np.errstate(all="ignore"):
+        advance(K, X, E, None, np.zeros(1, np.int64))
+    return frozenset(X.written)
 
 
 def decide_at(layout: Layout, K, X, E, k: int) -> np.ndarray:

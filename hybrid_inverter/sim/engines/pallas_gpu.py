@@ -22,10 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ...core.step import E_ROWS, Layout, idle_rows, trace_rows
+from ...core.step import E_ROWS, Layout, advance_writes, idle_rows, trace_rows
 from ...model.params import register_pytrees
 from .spans import DEFAULT_BLOCK_STEPS
-from .xla import sharded
+from .xla import Cell, sharded
 
 register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
@@ -79,20 +79,57 @@ def _flat_rows(layout) -> tuple[int, ...]:
     return tuple(r for r in range(len(layout.x_rows)) if r not in absorbed)
 
 
+class _InMemory(Cell):
+    """A row of the kernel's that stays in memory (cached), not in registers: read and
+    written where the step at sample k uses it, at an address that depends on k
+    (``min(k, 0)``, which is 0: a sample index is never negative), so that the compiler
+    cannot hoist the access out of the time loop.  The coefficients and the state rows the
+    sample's step never writes are kept so (a thread's registers then hold the state the
+    step changes: every variant fits 128 of them)."""
+
+    __slots__ = ("ref",)
+
+    def __init__(self, ref):
+        self.ref = ref
+
+    def _at(self, k):
+        from jax.experimental import pallas as pl
+
+        return slice(None) if k is None else pl.ds(jnp.minimum(k, 0), self.ref.shape[0])
+
+    def load(self, k):
+        return self.ref[self._at(k)]
+
+    def store(self, k, value):
+        self.ref[self._at(k)] = value
+
+
+def _in_place(layout, window: bool, nk: int, ne: int, nb: int) -> dict[int, int]:
+    """The kernel's inputs (index among its operands) aliased to its outputs: the flat rows
+    kept in memory (:class:`_InMemory`) and the blocks."""
+    flat = _flat_rows(layout)
+    held, nf = advance_writes(layout, window), len(flat)
+    pairs = {1 + nk + q: q for q, r in enumerate(flat) if r not in held}
+    return pairs | {1 + nk + nf + ne + q: nf + ne + q for q in range(nb)}
+
+
 def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
     from .xla import record_rows, run_rows
 
     ne = len(E_ROWS)
     flat = _flat_rows(layout)
     nf, nb = len(flat), len(layout.blocks)
+    held = advance_writes(layout, window)
 
     def run(kk_ref, *refs):
-        K = tuple(r[...] for r in refs[:nk])
+        # a row in memory and a block are changed in place (its input aliased to its
+        # output); the others are read from their inputs and written to their outputs
+        out = refs[nk + nf + ne + nb:]
+        K = tuple(_InMemory(r) for r in refs[:nk])
         X = [None] * len(layout.x_rows)
-        for r, ref in zip(flat, refs[nk:nk + nf], strict=True):
-            X[r] = ref[...]
+        for r, ref, new in zip(flat, refs[nk:nk + nf], out[:nf], strict=True):
+            X[r] = ref[...] if r in held else _InMemory(new)
         E = tuple(r[...] for r in refs[nk + nf:nk + nf + ne])
-        out = refs[nk + nf + ne + nb:]  # (the blocks' inputs are aliased to their outputs)
         for (first, _), ref in zip(layout.blocks, out[nf + ne:nf + ne + nb], strict=True):
             X[first] = ref  # in memory, read and written at run-time indices
         X = tuple(X)
@@ -108,7 +145,10 @@ def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
                                   kk_ref[2], n_s, put, jnp.int64(0))
         else:
             X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1])
-        for ref, value in zip(out, tuple(X[r] for r in flat) + tuple(E), strict=False):
+        for r, ref in zip(flat, out[:nf], strict=True):
+            if r in held:
+                ref[...] = X[r]
+        for ref, value in zip(out[nf:nf + ne], E, strict=True):
             ref[...] = value
 
     return run
@@ -164,7 +204,6 @@ def _local_call(kk, K, X, E, B, *, layout, M, window: bool, interpret: bool, blo
         n_t = len(trace_rows(layout)) + 1
         out_shape.append(jax.ShapeDtypeStruct((n_s, n_t, n), jnp.float64))
         out_specs.append(pl.BlockSpec((n_s, n_t, block), lambda i: (0, 0, i)))
-    n_in = 1 + len(K) + len(X) + len(E)
     res = pl.pallas_call(
         _kernel(layout, M, window, len(K), n_s),
         out_shape=out_shape,
@@ -172,8 +211,9 @@ def _local_call(kk, K, X, E, B, *, layout, M, window: bool, interpret: bool, blo
         in_specs=[pl.BlockSpec((4,), lambda i: (0,))] + [spec] * (len(K) + len(X) + len(E))
         + bspecs,
         out_specs=out_specs,
-        # each block's output starts as its input (the kernel changes it in place)
-        input_output_aliases={n_in + q: len(X) + len(E) + q for q in range(len(B))},
+        # the rows in memory and the blocks are changed in place: each output starts as
+        # its input
+        input_output_aliases=_in_place(layout, window, len(K), len(E), len(B)),
         interpret=interpret,
         compiler_params=None if interpret else compiler_params(),
         name=KERNEL_NAME,

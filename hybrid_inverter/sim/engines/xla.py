@@ -33,7 +33,7 @@ from ...core.step import (
 from ...model.params import register_pytrees
 from ...util import x64 as _x64  # noqa: F401
 
-__all__ = ["run_rows", "record_rows", "prepare", "sharded"]
+__all__ = ["run_rows", "record_rows", "prepare", "sharded", "Cell"]
 
 register_pytrees()  # JAX is loaded: Params records are PyTrees from here on
 
@@ -43,12 +43,56 @@ def _steps(layout: Layout, window: bool):
     return make_step(layout, JAX_OPS, window)
 
 
+class Cell:
+    """A row an engine keeps in memory instead of in the loop's carry (the Pallas kernel's
+    coefficients, and the state rows the sample's step never writes:
+    :func:`~hybrid_inverter.core.step.advance_writes`): read and written where the step at
+    sample k uses it."""
+
+    __slots__ = ()
+
+    def load(self, k):  # pragma: no cover - an engine's own kind says how
+        raise NotImplementedError
+
+    def store(self, k, value):  # pragma: no cover
+        raise NotImplementedError
+
+
+class _Rows(Rows):
+    """:class:`~hybrid_inverter.core.step.Rows` as the step at sample ``k`` sees them: a
+    :class:`Cell` is read and written there, any other row is a value."""
+
+    __slots__ = ("k",)
+
+    def __init__(self, rows, k=None):
+        super().__init__(rows)
+        self.k = k
+
+    def at(self, k):
+        """The same rows (one list: what the step writes stays in them) at sample k."""
+        view = object.__new__(_Rows)
+        view.rows, view.k = self.rows, k
+        return view
+
+    def __getitem__(self, index):
+        row = self.rows[index[0]]
+        return row.load(self.k) if isinstance(row, Cell) else row
+
+    def __setitem__(self, index, value):
+        row = self.rows[index[0]]
+        if isinstance(row, Cell):
+            row.store(self.k, value)
+        else:
+            self.rows[index[0]] = value
+
+
 def _carried(X) -> tuple[int, ...]:
     """The rows of ``X`` a loop carries: every row (the step has no scratch rows), a block
     as one array (:func:`~hybrid_inverter.core.step.stack_blocks`), but not the rows a block
-    absorbed (None) nor a block the Pallas kernel keeps in memory (a reference, changed in
-    place)."""
-    return tuple(i for i, row in enumerate(X) if row is not None and not is_ref(row))
+    absorbed (None), a block the Pallas kernel keeps in memory (a reference, changed in
+    place) nor a :class:`Cell`."""
+    return tuple(i for i, row in enumerate(X)
+                 if row is not None and not is_ref(row) and not isinstance(row, Cell))
 
 
 def _join(X_all, kept, values) -> list:
@@ -63,8 +107,8 @@ def _wrap(fn, layout, K, X_all):
     kept = _carried(X_all)
 
     def body(kk, carry):
-        X, E = Rows(_join(X_all, kept, carry[0])), Rows(carry[1])
-        fn(K, X, E, None, kk)
+        X, E = _Rows(_join(X_all, kept, carry[0])).at(kk), Rows(carry[1])
+        fn(K.at(kk), X, E, None, kk)
         return tuple(X.rows[i] for i in kept), tuple(E.rows)
 
     return body, kept
@@ -72,8 +116,9 @@ def _wrap(fn, layout, K, X_all):
 
 def run_rows(layout: Layout, M: int, window: bool, K, X, E, k0, k1):
     """Samples k0 .. k1 - 1 of rows ``X``, ``E`` (tuples of vectors, the blocks of ``X``
-    stacked: :func:`~hybrid_inverter.core.step.stack_blocks`); ``K`` a tuple too."""
-    Kr = Rows(K)
+    stacked: :func:`~hybrid_inverter.core.step.stack_blocks`); ``K`` a tuple too.  A row
+    of either may be a :class:`Cell` (the Pallas kernel's)."""
+    Kr = _Rows(K)
     advance, control = _steps(layout, window)
     adv, kept = _wrap(advance, layout, Kr, X)
     carry = (tuple(X[i] for i in kept), tuple(E))
@@ -180,9 +225,9 @@ def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s:
         Xc, E, T = carry
         X = tuple(_join(X0, kept, Xc))
         k = f + s * every
-        sample = tuple(X[r] for r in idx)
+        sample = tuple(_Rows(X).at(k)[r, None] for r in idx)
         X, E = run_rows(layout, M, window, K, X, E, k, jnp.minimum(k + 1, b))
-        T = put(T, s, sample + (X[UP],))
+        T = put(T, s, sample + (_Rows(X).at(k)[UP, None],))
         X, E = run_rows(layout, M, window, K, X, E, k + 1, jnp.minimum(k + every, b))
         return tuple(X[i] for i in kept), E, T
 
