@@ -7,13 +7,11 @@ test_slow.py.
 """
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import cli
 
 from hybrid_inverter.reports import beyond
 from hybrid_inverter.reports.beyond.context import Context, Section, SweepRun, _monotone
@@ -23,9 +21,7 @@ from hybrid_inverter.sweeps.sweep import agreement, verdicts
 
 
 def run(*args, timeout=300):
-    env = dict(os.environ, CI="1")
-    return subprocess.run([sys.executable, "-m", "hybrid_inverter", *args],
-                          capture_output=True, text=True, env=env, timeout=timeout)
+    return cli(*args)  # the command line's main, in this process
 
 
 def one_line_error(proc, fragment):

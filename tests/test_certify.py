@@ -1,12 +1,11 @@
 """cvxpy certificates: the closed form, both sides of every margin, robust P, failures."""
 
 import json
-import os
-import subprocess
 import sys
 
 import numpy as np
 import pytest
+from conftest import cli
 
 from hybrid_inverter.analysis import certify as cert
 from hybrid_inverter.model import plant
@@ -166,9 +165,7 @@ def test_certificate_maps_over_load_types(tmp_path):
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "hybrid_inverter", "certify", *args],
-                          capture_output=True, text=True, env=dict(os.environ, CI="1"),
-                          timeout=600)
+    return cli("certify", *args)  # the command line's main, in this process
 
 
 @pytest.mark.slow  # over 15 s here: the slow suite (python -m pytest -m slow)

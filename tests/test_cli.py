@@ -9,15 +9,20 @@ import sys
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import cli
 
 SCRIPT = shutil.which("hybrid-inverter") or os.path.join(os.path.dirname(sys.executable),
                                                          "hybrid-inverter")
 
 
 def run(*args, cwd=None, script=False):
-    cmd = [SCRIPT, *args] if script else [sys.executable, "-m", "hybrid_inverter", *args]
+    """The installed console script in a process of its own, or (``script`` False) the
+    command line's main in this process (:func:`conftest.cli`)."""
+    if not script:
+        return cli(*args, cwd=cwd)
     env = dict(os.environ, CI="1")
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env, timeout=600)
+    return subprocess.run([SCRIPT, *args], cwd=cwd, capture_output=True, text=True, env=env,
+                          timeout=600)
 
 
 def test_default_run_is_fig3_and_writes_figure_and_trace(tmp_path):

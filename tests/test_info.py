@@ -5,14 +5,14 @@ import subprocess
 import sys
 
 import pytest
+from conftest import cli
 
 from hybrid_inverter.sim import engines
 from hybrid_inverter.sim.info import PACKAGES, format_info, info
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "hybrid_inverter", *args],
-                          capture_output=True, text=True, timeout=300)
+    return cli(*args)  # the command line's main, in this process
 
 
 def test_info_json_has_the_documented_keys():

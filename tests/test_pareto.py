@@ -1,10 +1,9 @@
 """Pareto fronts of switchings against error (issue: fewer switchings for a little error)."""
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import cli
 
 from hybrid_inverter.analysis.pareto import front, fronts
 from hybrid_inverter.sweeps.spec import parse_spec
@@ -36,8 +35,7 @@ def test_a_law_sweep_has_a_front_per_f_s_and_the_plot_says_its_ends(tmp_path):
         assert rates == sorted(rates) and errs == sorted(errs, reverse=True)
         assert all(set(p) == {"rate", "error", "f_s", "hysteresis", "dwell"}
                    for p in f["front"])
-    proc = subprocess.run([sys.executable, "-m", "hybrid_inverter", "plot", str(tmp_path / "s"),
-                           "--pareto", "--error", "thd"], capture_output=True, text=True)
+    proc = cli("plot", tmp_path / "s", "--pareto", "--error", "thd")
     assert proc.returncode == 0, proc.stderr
     assert "f_s = 100000:" in proc.stdout and "points on the front" in proc.stdout
     assert (tmp_path / "s" / "pareto.png").stat().st_size > 10_000

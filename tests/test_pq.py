@@ -2,12 +2,11 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import cli
 
 from hybrid_inverter import Event, Params, Scenario, run_scenario, simulate
 from hybrid_inverter.analysis import pq
@@ -104,14 +103,11 @@ def test_the_command(tmp_path):
     tr = synthetic({5: (0.07, 0.0)})
     path = tmp_path / "t.nc"
     tr.to_netcdf(path, engine="h5netcdf")
-    run = subprocess.run([sys.executable, "-m", "hybrid_inverter", "pq", str(path), "--json",
-                          "--no-figure"], capture_output=True, text=True)
+    run = cli("pq", path, "--json", "--no-figure")
     assert run.returncode == 1, run.stderr  # h5 over its level: exit status 1
     d = json.loads(run.stdout)
     assert not d["meets_iec_61000_2_2"] and d["voltage"]["harmonics"]["h5"] == pytest.approx(0.07)
-    run = subprocess.run([sys.executable, "-m", "hybrid_inverter", "pq", str(path), "--band",
-                          "2"], capture_output=True, text=True)
+    run = cli("pq", path, "--band", "2")
     assert run.returncode == 2 and run.stderr.count("\n") == 1 and "--band" in run.stderr
-    run = subprocess.run([sys.executable, "-m", "hybrid_inverter", "pq", str(path)],
-                         capture_output=True, text=True)
+    run = cli("pq", path)
     assert (tmp_path / "t.pq.png").exists() and "h5" in run.stdout and "EXCEEDED" in run.stdout

@@ -3,11 +3,10 @@ current_crest_factor, peak_deviation, recovery_time): exact on known signals, ea
 failing alone, the same numbers as the trace's report, asked for in sweeps and the CLI."""
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import cli
 
 from hybrid_inverter import Event, Params, Scenario, run_scenario, simulate
 from hybrid_inverter.analysis import pq
@@ -181,7 +180,6 @@ def test_an_event_axis_may_sweep_the_load_type():
 
 
 def test_the_command_line_asks_for_them(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "hybrid_inverter", "simulate", "--metrics",
-                          "nope", "--out-dir", str(tmp_path)], capture_output=True, text=True)
+    run = cli("simulate", "--metrics", "nope", "--out-dir", tmp_path)
     assert run.returncode == 2 and run.stderr.count("\n") == 1 and "--metrics" in run.stderr
     assert "iec_ratio" in run.stderr and not list(tmp_path.iterdir())

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli
 
 from hybrid_inverter import Params, simulate
 from hybrid_inverter.model.params import ParameterError
@@ -30,9 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(*args, cwd=None, timeout=600):
-    env = dict(os.environ, CI="1")
-    return subprocess.run([sys.executable, "-m", "hybrid_inverter", *args], cwd=cwd,
-                          capture_output=True, text=True, env=env, timeout=timeout)
+    return cli(*args, cwd=cwd)  # the command line's main, in this process
 
 
 def one_line_error(proc, fragment, code=2):

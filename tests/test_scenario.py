@@ -7,6 +7,7 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import cli
 
 from hybrid_inverter import Params, simulate
 from hybrid_inverter.sim.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
@@ -105,15 +106,13 @@ def test_cli_scenario_and_bad_file(tmp_path):
     scn = tmp_path / "s.toml"
     scn.write_text("[fixed]\nt_end = 0.05\n[[events]]\nt = 0.02\nR = 80.0\n"
                    "controller = \"updated\"\n")
-    env = dict(os.environ, CI="1")
-    cmd = [sys.executable, "-m", "hybrid_inverter", "simulate", "--scenario", str(scn),
-           "--out-dir", str(tmp_path), "--json"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    cmd = ["simulate", "--scenario", scn, "--out-dir", tmp_path, "--json"]
+    proc = cli(*cmd)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "s.nc").exists() and (tmp_path / "s.png").exists()
     scn.write_text("[fixed]\nt_end = 0.05\n[[events]]\nt = 0.2\nR = 80.0\n"
                    "controller = \"updated\"\n")
-    bad = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    bad = cli(*cmd)
     assert bad.returncode == 2 and "out of range" in bad.stderr
     assert "Traceback" not in bad.stderr
 

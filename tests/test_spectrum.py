@@ -3,21 +3,17 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import cli
 
 from hybrid_inverter.analysis.spectrum import read_trace, spectrum
 
 
 def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "hybrid_inverter", *args], cwd=cwd,
-                          capture_output=True, text=True, env=dict(os.environ, CI="1"),
-                          timeout=600)
+    return cli(*args, cwd=cwd)  # the command line's main, in this process
 
 
 def synthetic(path, f=50.0, rate=20_000.0, periods=6.3):

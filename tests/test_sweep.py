@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli
 
 from hybrid_inverter import Params, simulate
 from hybrid_inverter.sweeps.spec import SpecError, load_spec, parse_spec
@@ -250,9 +251,7 @@ def test_bad_specs_get_one_line_messages(tmp_path, text, fragment):
 
 
 def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "hybrid_inverter", *args], cwd=cwd,
-                          capture_output=True, text=True, env=dict(os.environ, CI="1"),
-                          timeout=600)
+    return cli(*args, cwd=cwd)  # the command line's main, in this process
 
 
 def test_cli_sweep_and_plot(tmp_path):
