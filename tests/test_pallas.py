@@ -214,7 +214,14 @@ def test_the_rows_the_step_never_writes_are_found_and_kept_in_memory():
         pairs = pallas_gpu._in_place(layout, window, len(layout.k_rows), len(E_ROWS), 0)
         flat = pallas_gpu._flat_rows(layout)
         assert {flat[q] for q in pairs.values()} == set(range(len(layout.x_rows))) - written
+    # to the last bit, not bit for bit: XLA's CPU compiler always lets LLVM fuse a multiply
+    # and an add into an FMA, and where it finds one depends on the program (the
+    # interpreter's differs from the xla engine's) and on the CPU (an AVX-512 Zen 4 fused
+    # the window's sum of squares in one and not the other: 1 ulp of rms_error)
     a, b = simulate(params, engine="pallas"), simulate(params, engine="xla")
     for name, value in a.metrics.items():
-        np.testing.assert_array_equal(np.asarray(value), np.asarray(b.metrics[name]),
-                                      err_msg=name)
+        x, y = np.asarray(value), np.asarray(b.metrics[name])
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=1e-13, atol=0, err_msg=name)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=name)

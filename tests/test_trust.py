@@ -189,9 +189,11 @@ def test_the_delays_ring_gives_the_shifted_history_and_is_one_block(engine):
 
 def test_the_delays_ring_gives_what_the_shift_register_gave():
     """Against numbers recorded from the former implementation (a shift register of D
-    rows, commit 760cc39, xla: ``tests/golden/delay_shift_register.json``): bit for bit on
-    xla, the switch counts exactly and the rest to 1e-12 on numba (engines agree to
-    rounding)."""
+    rows, commit 760cc39, xla: ``tests/golden/delay_shift_register.json``): the switch
+    counts exactly, the rest to 1e-12 on both engines (the numbers were recorded on another
+    CPU: XLA's CPU compiler fuses multiply-adds into FMAs where LLVM finds them, which
+    depends on the CPU, so xla's last bits do not carry over from one machine to
+    another; on the machine that recorded them, xla gave them bit for bit)."""
     from pathlib import Path
 
     golden = json.loads((Path(__file__).parent / "golden" / "delay_shift_register.json")
@@ -201,7 +203,7 @@ def test_the_delays_ring_gives_what_the_shift_register_gave():
     for engine in ("xla", "numba"):
         m = simulate(p, engine=engine).metrics
         for name, want in golden.items():
-            if engine == "xla" or name == "switchings":
+            if name == "switchings":
                 np.testing.assert_array_equal(np.asarray(m[name]), want, err_msg=(engine, name))
             else:
                 np.testing.assert_allclose(np.asarray(m[name]), want, rtol=1e-12,
