@@ -46,6 +46,8 @@ def main() -> int:
     ap.add_argument("--max-registers", type=int, default=128,
                     help="fail above this many registers a thread (default 128)")
     ap.add_argument("--arch", default="9.0", help="compute capability (default 9.0: H100)")
+    ap.add_argument("--only", default=None, metavar="TEXT",
+                    help="check only the variants whose name contains TEXT")
     args = ap.parse_args()
 
     import jax
@@ -90,6 +92,8 @@ def main() -> int:
     ptxas = ptxas_path()
     report, ok = {"jax": jax.__version__, "arch": args.arch, "variants": {}}, True
     for name, (params, every, window) in variants.items():
+        if args.only is not None and args.only not in name:
+            continue
         row: dict = {}
         try:
             prog = None if params is None else program.build(params)
