@@ -115,7 +115,7 @@ def test_numba_cache_is_keyed_on_every_compiled_source():
     from hybrid_inverter.core import law, layer, metrics, step
     from hybrid_inverter.layers import LAYERS
     from hybrid_inverter.sim import program
-    from hybrid_inverter.sim.engines import numba_cpu
+    from hybrid_inverter.sim.engines import flat, numba_cpu
 
     # a layout with every layer: its kernels' names hash the core's files and every
     # layer's (what each layer class says it compiles, derived, not a hand list)
@@ -126,7 +126,8 @@ def test_numba_cache_is_keyed_on_every_compiled_source():
                                              ("noise", "delay", "hysteresis", "dwell",
                                               "estimator")}
     files = {Path(f).name for f in numba_cpu.sources(lay)}
-    assert {Path(m.__file__).name for m in (numba_cpu, step, law, metrics, layer)} <= files
+    assert ({Path(m.__file__).name for m in (numba_cpu, flat, step, law, metrics, layer)}
+            <= files)
     assert {"noise.py", "variants.py", "estimator.py"} <= files
     droop_lay = program.build(Params.create(t_end=1e-5, k_p=0.01)).layout
     assert "droop.py" in {Path(f).name for f in numba_cpu.sources(droop_lay)}
@@ -135,12 +136,13 @@ def test_numba_cache_is_keyed_on_every_compiled_source():
     package = Path(step.__file__).parent
     row_form = {p.name for p in package.rglob("*.py")
                 if "ops.where" in p.read_text() or "ops.compile" in p.read_text()}
-    known = {Path(f).name for f in step.CORE_SOURCES} | {Path(numba_cpu.__file__).name}
+    known = {Path(f).name for f in step.CORE_SOURCES} | {Path(numba_cpu.__file__).name,
+                                                          Path(flat.__file__).name}
     for kind in LAYERS:
         known |= {Path(s).name for s in kind.sources(kind.__new__(kind))}
     assert row_form <= known, row_form - known
     h = hashlib.sha256()
-    for path in (numba_cpu.__file__,) + tuple(step.CORE_SOURCES):
+    for path in (numba_cpu.__file__, flat.__file__) + tuple(step.CORE_SOURCES):
         h.update(Path(path).read_bytes())
     assert numba_cpu.core_key() == h.hexdigest()[:12]
     layout = program.build(Params.create(t_end=1e-5)).layout

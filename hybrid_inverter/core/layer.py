@@ -30,7 +30,7 @@ What a layer can do, each with a default that does nothing:
 * finish: :meth:`Layer.finish_state` before the metrics' results (a layer's status or
   operating point), :meth:`Layer.finish` after them (its results);
 * :meth:`Layer.sources` (the files whose code it compiles: numba's cache key follows from
-  them) and :meth:`Layer.jitables` (helpers numba must be told about).
+  them; the helpers its row-form code calls are traced with it, nothing to register).
 
 Row-form functions follow :mod:`hybrid_inverter.core.step`: ``K``, ``X``, ``E`` the rows, ``j``
 the column, ``kk`` the sample.
@@ -116,10 +116,6 @@ class Layer:
     def sources(self) -> tuple[str, ...]:
         """The files whose code this layer compiles into the step."""
         return (inspect.getfile(type(self)),)
-
-    def jitables(self) -> tuple:
-        """Plain functions the layer's row-form code calls (numba must register them)."""
-        return ()
 
     # -- rows -----------------------------------------------------------------------------
     def k_rows(self, layout) -> tuple[str, ...]:
@@ -258,8 +254,8 @@ class Layer:
 
 
 def chain(fns, compile_, signature: str):
-    """One function calling each of ``fns`` in turn (numba cannot loop over functions):
-    ``signature`` names their arguments (``"K, X, E, j, kk"``); none: nothing."""
+    """One function calling each of ``fns`` in turn: ``signature`` names their arguments
+    (``"K, X, E, j, kk"``); none: nothing."""
     names = signature
     if not fns:
         namespace: dict[str, Any] = {}

@@ -291,9 +291,9 @@ class Ops:
     #: a Pallas reference), so the work is O(1) in ``size``.
     ring_get: Any = None
     ring_set: Any = None
-    #: who executes: "numpy", "jax" or "numba" (a layer's helpers may need registering)
+    #: who executes: "numpy", "jax" or "numba"
     kind: str = "numpy"
-    compile: Any = staticmethod(lambda f: f)  # numba: njit each piece
+    compile: Any = staticmethod(lambda f: f)  # how the step's pieces are made callable
 
 
 class Rows:
@@ -410,7 +410,7 @@ def unstack_blocks(layout: Layout, rows):
 
 
 def _chain(fns, compile_):
-    """One metric update calling each of ``fns`` in turn (numba cannot loop over functions)."""
+    """One metric update calling each of ``fns`` in turn."""
     return chain(fns, compile_, "X, j, act, v, i, z1, z2, u, up")
 
 

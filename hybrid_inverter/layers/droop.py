@@ -170,24 +170,12 @@ def views(layout, sfx: str = "") -> tuple[dict[str, int], dict[str, int]]:
 
 # -- the formulas, written once: plain arithmetic, for JAX arrays and the numba kernel ------
 
-#: The helpers the numba kernel calls from compiled code: registered with numba when the
-#: numba engine makes its operations (``numba.extending.register_jitable``), so that importing this
-#: module does not import numba (a rejected input answers without it).
-JITABLE_ALL: list = []
-
-
-def _jitable(fn):
-    JITABLE_ALL.append(fn)
-    return fn
-
-
 # series coefficients as products (a multiply is cheaper than a divide, and at 0 still exact)
 _C2, _C4, _C6, _C8 = 0.5, 1.0 / 12.0, 1.0 / 30.0, 1.0 / 56.0
 _S3, _S5, _S7, _S9 = 1.0 / 6.0, 1.0 / 20.0, 1.0 / 42.0, 1.0 / 72.0
 _S11 = 1.0 / 110.0
 
 
-@_jitable
 def delta_rotation(d):
     """cos d, sin d by their series, exact to rounding for |d| <= DELTA_MAX (and 1, 0 at 0)."""
     d2 = d * d
@@ -196,33 +184,28 @@ def delta_rotation(d):
     return cd, sd
 
 
-@_jitable
 def observe(x1, x2, y, l, c, s):
     """One update of the SOGI observer: correct with the innovation, then rotate."""
     x1 = x1 + l * (y - x1)
     return c * x1 + s * x2, c * x2 - s * x1
 
 
-@_jitable
 def powers(xv1, xv2, xi1, xi2):
     """alpha-beta powers from SOGI states (v_alpha = x1, v_beta = -x2): (P, Q)."""
     return xv1 * xi1 + xv2 * xi2, xv1 * xi2 - xv2 * xi1
 
 
-@_jitable
 def law(omega_star, V_star, P_star, Q_star, k_p, k_q, P_f, Q_f):
     """The droop law: (omega, V_m) from the filtered powers."""
     return omega_star + k_p * (P_star - P_f), V_star + k_q * (Q_star - Q_f)
 
 
-@_jitable
 def rotate_by(c0, s0, d):
     """cos, sin of (a + d) from cos a, sin a and the series of a small d."""
     cd, sd = delta_rotation(d)
     return c0 * cd - s0 * sd, s0 * cd + c0 * sd
 
 
-@_jitable
 def sinc_series(x):
     """sin(x) / x, exact to rounding for |x| <= 0.25."""
     x2 = x * x
@@ -230,13 +213,11 @@ def sinc_series(x):
         1.0 - x2 * _S11))))
 
 
-@_jitable
 def boxcar_gain(delta, M):
     """Gain of the mean of M samples of a sinusoid advancing by delta per sample."""
     return sinc_series(0.5 * M * delta) / sinc_series(0.5 * delta)
 
 
-@_jitable
 def rotation_at(omega, omega_star, cos0, sin0, h2_0, dt):
     """Per-sample rotation (cos, sin of omega dt) and h2 at ``omega``, from omega*'s."""
     d = (omega - omega_star) * dt
@@ -752,9 +733,6 @@ class Droop(Layer):
                          + (" (the run lost tracking: no operating point to share)"
                             if lost else ""))
         return lines
-
-    def jitables(self):
-        return tuple(JITABLE_ALL)
 
     def k_rows(self, layout):
         return k_rows(layout)

@@ -2,29 +2,32 @@
 
 XLA:CPU runs the vectorized step as one pass over memory per fused output, several
 nanoseconds per system-step on a 2-vCPU machine; this kernel loads a block of ``LANES``
-systems into local arrays, runs the whole span over them (the inner loop over lanes calls
-the one step definition, compiled with scalar ops, and vectorizes), and writes them back
-once.  Blocks run in parallel: the kernel runs a range of blocks and releases the GIL, and
-:func:`_blocks` splits a batch's blocks between threads (numba's ``prange`` would do the
-same, but its parfor passes double the compilation).  Each system's arithmetic is
-independent of its block mates, so results do not depend on the thread count, the batch or
-the block size.  A trace is recorded inside the same loop (where the span asks for one: a
-runtime argument, so the kernel that records is the kernel that does not).
+systems into local arrays, runs the whole span over them (the inner loop over lanes runs
+the one step definition, traced into straight-line code by :mod:`.flat` and inlined, and
+vectorizes), and writes them back once.  Blocks run in parallel: the kernel runs a range
+of blocks and releases the GIL, and :func:`_blocks` splits a batch's blocks between
+threads (numba's ``prange`` would do the same, but its parfor passes double the
+compilation).  Each system's arithmetic is independent of its block mates, so results do
+not depend on the thread count, the batch or the block size.  A trace is recorded inside
+the same loop (where the span asks for one: a runtime argument, so the kernel that records
+is the kernel that does not).
 
 The compiled kernels are cached on disk (``cache=True``).  numba checks only the stamp of
 the file that calls it, so the kernels' names carry a hash of every file whose code they
-compile (:func:`source_key`: this file, the core's modules and those the layout's layers
-name, :attr:`hybrid_inverter.core.step.Layout.sources`) and of the layout: an edit of any of
-them compiles afresh instead of serving a stale kernel.  The cache entries are
-keyed on that name (not on numba's pickle of the closure, which differs in every process),
-so a second process loads the kernels instead of compiling them.
+compile (:func:`source_key`: this file, the tracer's, the core's modules and those the
+layout's layers name, :attr:`hybrid_inverter.core.step.Layout.sources`) and of the
+layout: an edit of any of them compiles afresh instead of serving a stale kernel.  The
+cache entries are keyed on that name (not on numba's pickle of the closure, which differs
+in every process), so a second process loads the kernels instead of compiling them.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ...core.step import CORE_SOURCES, E_ROWS, TRACE_AFTER, Layout, Ops, make_step, trace_rows
+from ...core.step import CORE_SOURCES, E_ROWS, TRACE_AFTER, Layout, trace_rows
+from . import flat
+from .flat import trace_step
 from .spans import multiples
 
 __all__ = ["available", "prepare", "cache_dir", "LANES", "lanes", "source_key", "sources",
@@ -56,10 +59,10 @@ def lanes(layout) -> int:
 
 
 def sources(layout) -> tuple[str, ...]:
-    """Every file whose code the kernels of ``layout`` compile: this engine's, the core's
-    and its layers' (:attr:`hybrid_inverter.core.step.Layout.sources`: derived from what the
-    layout holds, not a hand list)."""
-    return (__file__,) + tuple(layout.sources)
+    """Every file whose code the kernels of ``layout`` compile: this engine's and its
+    tracer's (:mod:`.flat`), the core's and its layers' (:attr:`hybrid_inverter.core.step.
+    Layout.sources`: derived from what the layout holds, not a hand list)."""
+    return (__file__, flat.__file__) + tuple(layout.sources)
 
 
 _KEYS: dict[tuple[str, ...], str] = {}
@@ -98,7 +101,7 @@ def _hash(files: tuple[str, ...], length: int) -> str:
 
 def _core() -> tuple[str, ...]:
 
-    return (__file__,) + tuple(CORE_SOURCES)
+    return (__file__, flat.__file__) + tuple(CORE_SOURCES)
 
 
 def core_key() -> str:
@@ -123,7 +126,6 @@ def available() -> bool:
     return True
 
 
-_OPS: dict[bool, Ops] = {}
 _SELECT = None
 
 #: The fast arithmetic's LLVM flags (``precision = fast``): contract a * b + c into an FMA,
@@ -163,49 +165,21 @@ def select():
     return _SELECT
 
 
-def ops(fast: bool = False):
-    """The step's scalar operations, compiled for numba (with ``fast`` the fast
-    arithmetic's flags, :data:`FAST`).
+def _inline(fn, fast: bool):
+    """``fn`` (a traced step function, :func:`.flat.trace_step`) for numba to inline into
+    the kernel, with the kernel's arithmetic (``fast``: :data:`FAST`)."""
+    import numba as nb
 
-    The primitives are numba's own (``abs``, ``min``, ``np.sqrt``, ...; ``where`` the
-    :func:`select` intrinsic), called directly: no wrapper for numba to inline at each of
-    their hundreds of call sites (its IR inlining re-types the callee at every one; the
-    wrappers cost a sixth of a kernel's compilation).  The step's pieces (the law, the
-    plant, the metrics, the layers' hooks) are inlined (``compile``).
-    """
-    if fast not in _OPS:
-        import operator
-
-        import numba as nb
-        from numba.core.registry import CPUDispatcher
-
-        math = set(FAST) if fast else False
-
-        def inline(f):  # (idempotent: a piece compiled already stays as it is)
-            if isinstance(f, CPUDispatcher):
-                return f
-            return nb.njit(inline="always", fastmath=math, error_model="numpy")(f)
-
-        def ring_get(X, first, size, pos, j):
-            return X[first + pos, j]
-
-        def ring_set(X, first, size, pos, j, value):
-            X[first + pos, j] = value
-
-        _OPS[fast] = Ops(where=select(), abs=abs, sqrt=np.sqrt, minimum=min, maximum=max,
-                         not_=operator.not_, log=np.log, cos=np.cos, sin=np.sin,
-                         u64=np.uint64, f64=np.float64, i64=np.int64, rem=operator.mod,
-                         ring_get=inline(ring_get), ring_set=inline(ring_set),
-                         compile=inline, kind="numba")
-    return _OPS[fast]
+    return nb.njit(inline="always", fastmath=set(FAST) if fast else False,
+                   error_model="numpy")(fn)
 
 
 _KERNELS: dict[tuple, object] = {}
 
 
 def _make_kernel(layout, window: bool, fast: bool = False):
-    _register(layout)
-    advance, control = make_step(layout, ops(fast), window)
+    advance, control = (None if fn is None else _inline(fn, fast)
+                        for fn in trace_step(layout, window, select()))
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
     CONTROL = control is not None
     if not CONTROL:
@@ -330,21 +304,6 @@ def cache_dir() -> str | None:
     disp = kernel(Layout(n=2), True)  # the paper's kernel: a name, no compilation
     cache = getattr(disp, "_cache", None)
     return getattr(cache, "_cache_path", None)
-
-
-_REGISTERED: set = set()
-
-
-def _register(layout) -> None:
-    """Make the plain helpers the layout's layers call from the step callable from numba-
-    compiled code (:meth:`hybrid_inverter.core.layer.Layer.jitables`; once each)."""
-    from numba.extending import register_jitable
-
-    for layer in layout.layers:
-        for fn in layer.jitables():
-            if fn not in _REGISTERED:
-                register_jitable(fn)
-                _REGISTERED.add(fn)
 
 
 def _keyed_cache(py_func, key: str):

@@ -1,0 +1,218 @@
+"""The step of :mod:`hybrid_inverter.core.step` as straight-line code, for the numba engine.
+
+numba compiles the step's pieces (the law, the plant, the metrics, the layers' hooks) as
+functions it inlines at their call sites, and its inlining types each callee again at
+every one: most of a kernel's compilation.  Here the one step definition is run once on
+symbols instead of numbers (:class:`Sym`: each operation it does on them is written down
+as one line of Python) and the result, every read of a row, every operation and every
+write in the order the step does them, is one function of a few hundred lines with no call
+in it but numba's own primitives, which numba types once.
+
+The function computes what the step computes, operation for operation: the step's control
+flow depends only on the layout (never on a value: the JAX engines trace it the same way),
+and every operation on a value is kept, with its operands' types (a constant keeps its
+Python or NumPy type: numba types it as it would the step's own constant).  What the step
+cannot be traced through (an operation on a value the tracer does not know) raises
+:class:`TraceError`; ``tests/test_kernel.py`` checks that the traced kernels give the
+inlined kernels' numbers bit for bit on every layer and load.
+"""
+
+from __future__ import annotations
+
+import operator
+
+import numpy as np
+
+from ...core.step import Ops, make_step
+
+__all__ = ["TraceError", "Sym", "trace_step"]
+
+
+class TraceError(TypeError):
+    """The step did something with a value that straight-line code cannot record (a branch
+    on it, a conversion to a Python number, a call the tracer does not know)."""
+
+
+class _Tape:
+    """The lines of one function being written, and the constants it refers to."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self.names: dict[str, object] = {}
+        self.n = 0
+
+    def value(self, expr: str) -> Sym:
+        name = f"t{self.n}"
+        self.n += 1
+        self.lines.append(f"    {name} = {expr}")
+        return Sym(self, name)
+
+    def line(self, text: str) -> None:
+        self.lines.append(f"    {text}")
+
+    def operand(self, v) -> str:
+        """``v`` as an operand in the code: a symbol's name, a Python int or bool as a
+        literal, anything else a constant of the function's (its type kept)."""
+        if isinstance(v, Sym):
+            if v.tape is not self:
+                raise TraceError("a value of another trace")
+            return v.name
+        if isinstance(v, bool):
+            return "True" if v else "False"
+        if type(v) is int:
+            return f"({v})" if v < 0 else str(v)
+        if isinstance(v, (float, np.generic)):
+            return self.constant(v)
+        raise TraceError(f"the step used a {type(v).__name__} as a value")
+
+    def constant(self, v) -> str:
+        name = f"c{len(self.names)}"
+        self.names[name] = v
+        return name
+
+    def call(self, fn: str, *args) -> Sym:
+        return self.value(f"{fn}({', '.join(self.operand(a) for a in args)})")
+
+
+def _binary(op: str):
+    def forward(a, b):
+        return a.tape.value(f"{a.tape.operand(a)} {op} {a.tape.operand(b)}")
+
+    def backward(a, b):
+        return a.tape.value(f"{a.tape.operand(b)} {op} {a.tape.operand(a)}")
+
+    return forward, backward
+
+
+def _unary(op: str):
+    def apply(a):
+        return a.tape.value(f"{op}{a.tape.operand(a)}")
+
+    return apply
+
+
+class Sym:
+    """A value of the step being traced: every operation on it is a line of the function
+    (:class:`_Tape`), and its result another symbol."""
+
+    __slots__ = ("tape", "name")
+    __array_priority__ = 1000  # NumPy defers to it: np.float64(2.0) * sym is sym's
+
+    def __init__(self, tape: _Tape, name: str):
+        self.tape, self.name = tape, name
+
+    __add__, __radd__ = _binary("+")
+    __sub__, __rsub__ = _binary("-")
+    __mul__, __rmul__ = _binary("*")
+    __truediv__, __rtruediv__ = _binary("/")
+    __floordiv__, __rfloordiv__ = _binary("//")
+    __mod__, __rmod__ = _binary("%")
+    __pow__, __rpow__ = _binary("**")
+    __and__, __rand__ = _binary("&")
+    __or__, __ror__ = _binary("|")
+    __xor__, __rxor__ = _binary("^")
+    __lshift__, __rlshift__ = _binary("<<")
+    __rshift__, __rrshift__ = _binary(">>")
+    __lt__ = _binary("<")[0]
+    __le__ = _binary("<=")[0]
+    __gt__ = _binary(">")[0]
+    __ge__ = _binary(">=")[0]
+    __eq__ = _binary("==")[0]
+    __ne__ = _binary("!=")[0]
+    __neg__ = _unary("-")
+    __pos__ = _unary("+")
+    __invert__ = _unary("~")
+    __hash__ = object.__hash__
+
+    def __abs__(self):
+        return self.tape.call("abs", self)
+
+    def __bool__(self):
+        raise TraceError("the step branched on a value (only its layout may decide)")
+
+    def __index__(self):
+        raise TraceError("the step used a value as a Python index")
+
+    __int__ = __float__ = __index__
+
+    def __array_ufunc__(self, ufunc, method, *args, **kwargs):
+        if method != "__call__" or kwargs or ufunc.nout != 1:
+            return NotImplemented
+        tape = next(a.tape for a in args if isinstance(a, Sym))
+        return tape.call(f"np.{ufunc.__name__}", *args)
+
+
+class _SymRows:
+    """``K``, ``X`` or ``E`` of the traced step: ``rows[r, j]`` reads (a line ``t =
+    X[r, j]``), ``rows[r, j] = v`` writes, in the order the step does."""
+
+    __slots__ = ("tape", "name")
+
+    def __init__(self, tape: _Tape, name: str):
+        self.tape, self.name = tape, name
+
+    def _index(self, index) -> str:
+        r, j = index
+        return f"{self.name}[{self.tape.operand(r)}, {self.tape.operand(j)}]"
+
+    def __getitem__(self, index):
+        return self.tape.value(self._index(index))
+
+    def __setitem__(self, index, value):
+        self.tape.line(f"{self._index(index)} = {self.tape.operand(value)}")
+
+
+def _ops(tape: _Tape, select) -> Ops:
+    def f(name):
+        return lambda *args: tape.call(name, *args)
+
+    def ring_get(X, first, size, pos, j):
+        return tape.value(f"{X.name}[{tape.operand(first)} + {tape.operand(pos)}, "
+                          f"{tape.operand(j)}]")
+
+    def ring_set(X, first, size, pos, j, value):
+        tape.line(f"{X.name}[{tape.operand(first)} + {tape.operand(pos)}, "
+                  f"{tape.operand(j)}] = {tape.operand(value)}")
+
+    tape.names.update(select=select, np=np, not_=operator.not_)
+    return Ops(where=f("select"), abs=f("abs"), sqrt=f("np.sqrt"), minimum=f("min"),
+               maximum=f("max"), not_=f("not_"), log=f("np.log"), cos=f("np.cos"),
+               sin=f("np.sin"), u64=f("np.uint64"), f64=f("np.float64"), i64=f("np.int64"),
+               rem=lambda a, b: tape.value(f"{tape.operand(a)} % {tape.operand(b)}"),
+               ring_get=ring_get, ring_set=ring_set, kind="numba")
+
+
+def _function(name: str, layout, fn, select, window: bool):
+    """``fn`` (``advance`` or ``control`` of :func:`make_step` on the tracer's ops, picked
+    by ``fn(step)``) written out as the source of one function ``name(K, X, E, j, kk)``,
+    with its namespace; None where the step has no such function."""
+    tape = _Tape()
+    step = make_step(layout, _ops(tape, select), window)
+    body = fn(step)
+    if body is None:
+        return None
+    body(_SymRows(tape, "K"), _SymRows(tape, "X"), _SymRows(tape, "E"), Sym(tape, "j"),
+         Sym(tape, "kk"))
+    lines = [f"def {name}(K, X, E, j, kk):"] + (tape.lines or ["    pass"])
+    return "\n".join(lines) + "\n", tape.names
+
+
+def trace_step(layout, window: bool, select):
+    """``(advance, control)`` of :func:`hybrid_inverter.core.step.make_step` for ``layout``
+    as two plain Python functions of straight-line code (``control`` None where the layout
+    has no control hook), ``select`` the ``where`` they call (numba's select intrinsic).
+    Their source is in ``fn.source``."""
+    out = []
+    for name, pick in (("advance", operator.itemgetter(0)), ("control", operator.itemgetter(1))):
+        made = _function(name, layout, pick, select, window)
+        if made is None:
+            out.append(None)
+            continue
+        source, namespace = made
+        code = compile(source, f"<{name} of layout {layout.key}, window {int(window)}>",
+                       "exec")
+        exec(code, namespace)
+        fn = namespace[name]
+        fn.source = source
+        out.append(fn)
+    return tuple(out)

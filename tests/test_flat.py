@@ -1,0 +1,99 @@
+"""The numba engine's straight-line step (sim.engines.flat): the one step definition traced
+into plain code computes what the step computes, operation for operation, on every load,
+law variant and layer; what cannot be traced is an error, not a different program."""
+
+import numpy as np
+import pytest
+
+from hybrid_inverter import Params
+from hybrid_inverter.core.step import NUMPY_OPS, Rows, make_step
+from hybrid_inverter.sim import program
+from hybrid_inverter.sim.engines import flat
+
+P = dict(t_end=2e-3)
+CASES = {
+    "paper": {},
+    "RL, delay 2, dwell 3": dict(load="RL", L_o=0.02, delay=2, dwell=3),
+    "RLC, hysteresis, noise": dict(load="RLC", hysteresis=0.5, noise_v=0.1),
+    "rectifier_ls, feedforward": dict(load="rectifier_ls", controller="feedforward"),
+    "estimator, noise": dict(estimator="on", noise_v=0.2, noise_i=0.1),
+    "droop": dict(k_p=0.01, k_q=0.02),
+    "3 inverters, centralised": dict(n_inverters=3, r_L=0.1, coordination="centralised"),
+    "2 inverters, lines, droop": dict(n_inverters=2, R_line=0.1, L_line=1e-4, k_p=0.01),
+    "harmonic sources": dict(load="rectifier", delay=1),
+}
+
+
+def _run_reference(layout, prog, window, steps):
+    """The step on NumPy rows (one system per column), sample by sample."""
+    advance, control = make_step(layout, NUMPY_OPS, window)
+    K, X, E = Rows(prog.K), Rows([r.copy() for r in prog.X]), Rows(prog.E.copy())
+    M = int(prog.M.max())
+    for k in range(steps):
+        if control is not None and k % M == 0 and k > 0:
+            control(K, X, E, None, np.full(prog.n, k))
+        advance(K, X, E, None, np.full(prog.n, k))
+    return np.array(X.rows), np.array(E.rows)
+
+
+def _run_traced(layout, prog, window, steps):
+    """The traced functions run by Python on scalars, column by column (np.where for the
+    select the kernel's code calls)."""
+    advance, control = flat.trace_step(layout, window, np.where)
+    K, X, E = prog.K, prog.X.copy(), prog.E.copy()
+    M = int(prog.M.max())
+    for j in range(prog.n):
+        for k in range(steps):
+            if control is not None and k % M == 0 and k > 0:
+                control(K, X, E, j, k)
+            advance(K, X, E, j, k)
+    return X, E
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_the_traced_step_computes_what_the_step_computes_bit_for_bit(name):
+    params = Params.create(**P, **CASES[name], R=[20.0, 60.0])
+    prog = program.build(params)
+    for window in (True, False):
+        with np.errstate(all="ignore"):
+            want = _run_reference(prog.layout, prog, window, 120)
+            got = _run_traced(prog.layout, prog, window, 120)
+        for a, b, what in zip(got, want, ("X", "E"), strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"{name}, window {window}: {what}")
+
+
+def test_the_traced_step_is_straight_line_code():
+    prog = program.build(Params.create(**P, n_inverters=2, k_p=0.01))
+    advance, control = flat.trace_step(prog.layout, True, np.where)
+    for fn in (advance, control):
+        body = fn.source.splitlines()[1:]
+        assert body and all(line.startswith("    ") and " = " in line for line in body)
+        assert not any(word in fn.source for word in ("if ", "for ", "while ", "return"))
+
+
+def test_a_step_that_branches_on_a_value_or_uses_an_unknown_one_is_refused():
+    tape = flat._Tape()
+    x = flat.Sym(tape, "x")
+    with pytest.raises(flat.TraceError, match="branched on a value"):
+        if x > 0.0:
+            pass
+    with pytest.raises(flat.TraceError, match="as a Python index"):
+        [1.0, 2.0][x]
+    with pytest.raises(flat.TraceError, match="used a str as a value"):
+        x + "1"
+    with pytest.raises(flat.TraceError, match="another trace"):
+        x + flat.Sym(flat._Tape(), "y")
+
+
+def test_constants_keep_their_types_and_non_finite_values():
+    tape = flat._Tape()
+    x = flat.Sym(tape, "x")
+    y = (x * np.uint64(3)) + float("inf") - (-2) + np.float64(0.5)
+    assert isinstance(y, flat.Sym)
+    code = "\n".join(tape.lines)
+    assert "(-2)" in code
+    consts = {v for v in tape.names.values()}
+    assert any(type(v) is np.uint64 for v in consts)
+    assert any(isinstance(v, float) and np.isinf(v) for v in consts)
+    z = np.sqrt(x)  # a NumPy ufunc on a value is its operation in the code
+    assert tape.lines[-1].endswith("= np.sqrt(x)") and isinstance(z, flat.Sym)
