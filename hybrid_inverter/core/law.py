@@ -83,7 +83,7 @@ def make_decide(k: dict[str, int], x: dict[str, int], n: int, ops, suffix: str =
             s = s + term(K, X, j)
             return s - (K[H1, j] * X[Z1, j] + X[H2, j] * X[Z2, j])
 
-    sigma_of = ops.compile(_sigma)
+    sigma_of = _sigma
 
     def _sign(K, X, j, kk, act):  # u = -sign(sigma), sign(0) = +1
         return where(sigma_of(K, X, j) >= 0.0, -1.0, 1.0)

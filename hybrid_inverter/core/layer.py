@@ -253,23 +253,23 @@ class Layer:
         return []
 
 
-def chain(fns, compile_, signature: str):
+def chain(fns, signature: str):
     """One function calling each of ``fns`` in turn: ``signature`` names their arguments
     (``"K, X, E, j, kk"``); none: nothing."""
     names = signature
     if not fns:
         namespace: dict[str, Any] = {}
         exec(f"def nothing({names}):\n    return None\n", namespace)
-        return compile_(namespace["nothing"])
+        return namespace["nothing"]
     if len(fns) == 1:
         return fns[0]
     namespace = {f"f{i}": fn for i, fn in enumerate(fns)}
     body = "".join(f"    f{i}({names})\n" for i in range(len(fns)))
     exec(f"def chained({names}):\n{body}", namespace)
-    return compile_(namespace["chained"])
+    return namespace["chained"]
 
 
-def compose(fns, compile_, signature: str, carried: str):
+def compose(fns, signature: str, carried: str):
     """One function applying each of ``fns`` to the value ``carried`` in turn: each takes
     ``signature`` with ``carried`` among it and returns its new value (None: identity)."""
     if not fns:
@@ -279,4 +279,4 @@ def compose(fns, compile_, signature: str, carried: str):
     namespace = {f"f{i}": fn for i, fn in enumerate(fns)}
     body = "".join(f"    {carried} = f{i}({signature})\n" for i in range(len(fns)))
     exec(f"def composed({signature}):\n{body}    return {carried}\n", namespace)
-    return compile_(namespace["composed"])
+    return namespace["composed"]

@@ -149,7 +149,7 @@ def _fit_sums(r, ops):
     S1, S2, S3, S4, S5, S6, S7, S8, S9 = (r[name] for name in FIT_SUMS)
     FIRST, Z10, Z20, E0 = (r[name] for name in FIT_ROWS[len(FIT_SUMS):])
     where = ops.where
-    terms_of = ops.compile(_fit_terms)
+    terms_of = _fit_terms
 
     def update(X, j, act, v, i, z1, z2, u, up):
         e = v - z1

@@ -293,7 +293,6 @@ class Ops:
     ring_set: Any = None
     #: who executes: "numpy", "jax" or "numba"
     kind: str = "numpy"
-    compile: Any = staticmethod(lambda f: f)  # how the step's pieces are made callable
 
 
 class Rows:
@@ -409,9 +408,9 @@ def unstack_blocks(layout: Layout, rows):
     return out
 
 
-def _chain(fns, compile_):
+def _chain(fns):
     """One metric update calling each of ``fns`` in turn."""
-    return chain(fns, compile_, "X, j, act, v, i, z1, z2, u, up")
+    return chain(fns, "X, j, act, v, i, z1, z2, u, up")
 
 
 def metric_updates(layout: Layout, ops: Ops, window):
@@ -426,8 +425,8 @@ def metric_updates(layout: Layout, ops: Ops, window):
         m = metrics_mod.REGISTRY[name]
         if m.update is not None and (m.every_sample if window is False
                                      else m.window == window):
-            fns.append(ops.compile(m.update({r: layout.x[r] for r in m.rows}, ops)))
-    return _chain(fns, ops.compile)
+            fns.append(m.update({r: layout.x[r] for r in m.rows}, ops))
+    return _chain(fns)
 
 
 def make_plant(layout: Layout, ops: Ops):
@@ -467,7 +466,7 @@ def make_plant(layout: Layout, ops: Ops):
         lines.append(f"    X[{UP}, j] = where(act, X[{U}, j], X[{UP}, j])")
     namespace = {"where": ops.where, "not_": ops.not_}
     exec(compile("\n".join(lines), f"<plant of layout {layout.key}>", "exec"), namespace)
-    return ops.compile(namespace["plant"])
+    return namespace["plant"]
 
 
 def _mode_guards(layout: Layout, K: str, X: str) -> list[str]:
@@ -507,7 +506,7 @@ def make_vdot(layout: Layout, ops: Ops):
         lines.append(f"    X[{VD}, j] = dv")
         namespace = {"where": ops.where, "not_": ops.not_}
         exec(compile("\n".join(lines), f"<vdot of layout {layout.key}>", "exec"), namespace)
-        return ops.compile(namespace["vdot"])
+        return namespace["vdot"]
 
     def vdot(K, X, j):
         dv = K[DV[0], j] * X[XS[0], j]
@@ -515,7 +514,7 @@ def make_vdot(layout: Layout, ops: Ops):
             dv = dv + K[DV[r], j] * X[XS[r], j]
         X[VD, j] = dv
 
-    return ops.compile(vdot)
+    return vdot
 
 
 def make_output_current(layout: Layout, ops: Ops):
@@ -537,14 +536,13 @@ def make_output_current(layout: Layout, ops: Ops):
         def out_current(K, X, j, q):
             return X[IL[q], j] - K[CQ[q], j] * X[VD, j]
 
-    return ops.compile(out_current)
+    return out_current
 
 
 def make_decide(layout: Layout, ops: Ops, sfx: str = ""):
     """``decide(K, X, j, kk, act) -> u``: inverter ``sfx``'s law at sample kk with every
     layer's measurement term, sigma filter and decision filter (:mod:`hybrid_inverter.core.law`)."""
-    c = ops.compile
-    terms = [c(f) for layer in layout.layers
+    terms = [f for layer in layout.layers
              if (f := layer.make_measure_term(layout, ops, sfx)) is not None]
     sigmas = [f for layer in layout.layers
               if (f := layer.make_sigma(layout, ops, sfx)) is not None]
@@ -552,11 +550,11 @@ def make_decide(layout: Layout, ops: Ops, sfx: str = ""):
                 if (f := layer.make_switch(layout, ops, sfx)) is not None]
     term = None
     if terms:
-        term = terms[0] if len(terms) == 1 else c(_sum_terms(terms))
+        term = terms[0] if len(terms) == 1 else _sum_terms(terms)
     return law_mod.make_decide(layout.k, layout.x, layout.n, ops, sfx, term=term,
-                               sigma=compose([c(f) for f in sigmas], c,
+                               sigma=compose(sigmas,
                                              "K, X, j, kk, act, sigma, s", "s"),
-                               switch=compose([c(f) for f in switches], c,
+                               switch=compose(switches,
                                               "K, X, j, kk, act, s, u, up", "u"))
 
 
@@ -577,38 +575,37 @@ def make_step(layout: Layout, ops: Ops, window: bool):
     spans before the earliest window, the previous period's).
     """
     n, x = layout.n, layout.x
-    c = ops.compile
     where = ops.where
     XS = tuple(x[f"x{r}"] for r in range(n))
     Z1, Z2, COS, SIN, UP = x["z1"], x["z2"], x["cos"], x["sin"], x["u_prev"]
-    decide = c(make_decide(layout, ops)[1])
+    decide = make_decide(layout, ops)[1]
     NQ = layout.inverters
     OTHERS = NQ > 1
     # the other inverters' decisions into rows u.q (before the plant's update)
-    others = chain([c(_decision(c(make_decide(layout, ops, sfx)[1]), x[f"u{sfx}"]))
-                    for sfx in layout.suffixes], c, "K, X, E, j, kk")
+    others = chain([_decision(make_decide(layout, ops, sfx)[1], x[f"u{sfx}"])
+                    for sfx in layout.suffixes], "K, X, E, j, kk")
     always = metric_updates(layout, ops, window=False)
-    nothing = _chain([], c)
+    nothing = _chain([])
     in_window = metric_updates(layout, ops, window=True) if window else nothing
     in_prev = metric_updates(layout, ops, window="previous") if window else nothing
     hooks = [(f, layer) for layer in layout.layers
              if (f := layer.make_measure(layout, ops)) is not None]
-    measure = chain([c(f) for f, _ in hooks], c, "K, X, E, j, kk")
-    sample = chain([c(f) for layer in layout.layers
+    measure = chain([f for f, _ in hooks], "K, X, E, j, kk")
+    sample = chain([f for layer in layout.layers
                     if (f := layer.make_sample(layout, ops, window)) is not None],
-                   c, "K, X, E, j, kk")
-    after = chain([c(f) for layer in layout.layers
-                   if (f := layer.make_after(layout, ops)) is not None], c, "K, X, E, j, kk")
+                   "K, X, E, j, kk")
+    after = chain([f for layer in layout.layers
+                   if (f := layer.make_after(layout, ops)) is not None], "K, X, E, j, kk")
     MEASURE = bool(hooks)
     VLOAD = XS[layout.load_voltage_row]
     # the output currents (v_C' once per sample, on one node): every sample where a layer
     # reads them, else in the window for the window's output metrics
     EVERY = any(layer.needs_output_current(layout) is True for layer in layout.layers)
     VDOT_ON = layout.output_current and not layout.lines and (window or EVERY)
-    vdot = make_vdot(layout, ops) if VDOT_ON else c(_no_vdot)
+    vdot = make_vdot(layout, ops) if VDOT_ON else _no_vdot
     # the window's metrics see the first inverter's output current (past its capacitor)
     IO = window and layout.output_current
-    out_current = make_output_current(layout, ops) if IO else c(_no_current)
+    out_current = make_output_current(layout, ops) if IO else _no_current
     plant = make_plant(layout, ops)
 
     def advance(K, X, E, j, kk):
@@ -640,10 +637,10 @@ def make_step(layout: Layout, ops: Ops, window: bool):
         X[UP, j] = where(act, u, up)
         after(K, X, E, j, kk)
 
-    controls = [c(f) for layer in layout.layers
+    controls = [f for layer in layout.layers
                 if (f := layer.make_control(layout, ops, window)) is not None]
-    control = chain(controls, c, "K, X, E, j, kk") if controls else None
-    return c(advance), control
+    control = chain(controls, "K, X, E, j, kk") if controls else None
+    return advance, control
 
 
 def _decision(dec, U):

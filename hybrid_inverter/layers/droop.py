@@ -287,15 +287,15 @@ def make_control(layout, ops, window: bool):
     turn (its v_C and its measured output current).
     """
     channel = layout.parallel
-    return chain([ops.compile(_make_control(*views(layout, sfx), ops, window, channel))
-                  for sfx in layout.all_suffixes], ops.compile, "K, X, E, j, kk")
+    return chain([_make_control(*views(layout, sfx), ops, window, channel)
+                  for sfx in layout.all_suffixes], "K, X, E, j, kk")
 
 
 def _make_control(k: dict[str, int], x: dict[str, int], ops, window: bool, channel: bool):
     """One inverter's droop update (:func:`make_control`); ``channel``: its current is
     measured (rows :data:`CURRENT_X`), else it is v_C / R (one inverter on the R load)."""
     where = ops.where
-    apply_law = ops.compile(_make_apply_law(k, x, ops, window))
+    apply_law = _make_apply_law(k, x, ops, window)
     W, DT, M, CM0, SM0, INVM, LM, INVR, A = (k[n] for n in (
         "omega_star", "dt", "M", "cosM0", "sinM0", "inv_M", "lM", "inv_R", "a_lpf"))
     OM, XV1, XV2, ACC, PF, QF = (x[n] for n in ("omega", "xv1", "xv2", "acc", "P_f", "Q_f"))
@@ -803,7 +803,7 @@ class Droop(Layer):
 
     def make_sample(self, layout, ops, window):
         if not layout.parallel:  # the boxcar of v_C (its current is v_C / R)
-            acc = ops.compile(make_accumulate(layout.x, ops))
+            acc = make_accumulate(layout.x, ops)
             V = layout.x[f"x{layout.load_voltage_row}"]
 
             def boxcar(K, X, E, j, kk):

@@ -205,7 +205,7 @@ class Estimator(Layer):
 
         x = layout.x
         noise = all(r in x for r in noise_mod.X_ROWS)  # the law's measurement, if noisy
-        accumulate = ops.compile(make_accumulate(x, ops, noise))
+        accumulate = make_accumulate(x, ops, noise)
         V, I, Z1, Z2 = (x[f"x{layout.load_voltage_row}"], x["x1"], x["z1"], x["z2"])
 
         def sums(K, X, E, j, kk):

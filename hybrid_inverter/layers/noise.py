@@ -70,8 +70,8 @@ def _golden_times(c):
 
 def make_normals(ops):
     """``normals(seed, k)``: the two standard normals of sample ``k`` for ``seed``."""
-    mix = ops.compile(splitmix64)
-    golden = ops.compile(_golden_times)
+    mix = splitmix64
+    golden = _golden_times
     u64, f64, sqrt, log, cos, sin = ops.u64, ops.f64, ops.sqrt, ops.log, ops.cos, ops.sin
 
     def normals(seed, k):
@@ -83,7 +83,7 @@ def make_normals(ops):
         a = _TWO_PI * u2
         return r * cos(a), r * sin(a)
 
-    return ops.compile(normals)
+    return normals
 
 
 def normals(seed, k):
@@ -173,7 +173,7 @@ class Noise(Layer):
         return {r: np.zeros(b.n) for r in self.x_rows(b.layout)}
 
     def make_measure(self, layout, ops):
-        draw = ops.compile(make_draw(layout.k, layout.x, ops))
+        draw = make_draw(layout.k, layout.x, ops)
 
         def measure(K, X, E, j, kk):
             draw(K, X, j, kk)

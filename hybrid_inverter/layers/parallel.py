@@ -112,12 +112,12 @@ def _make_circulating(layout, ops):
     return circ
 
 
-def _metric(upd, in_window, V, IQ, UQ, UPQ, Z1, Z2, q, out_current, ops_compile):
+def _metric(upd, in_window, V, IQ, UQ, UPQ, Z1, Z2, q, out_current):
     """One inverter's metric update: on its v_C and i_L, or (``out_current`` given: the
     :data:`OUTPUT_METRICS`) on its output current."""
     OUT = out_current is not None
     if not OUT:
-        out_current = ops_compile(_no_current)
+        out_current = _no_current
 
     def update(K, X, E, j, kk):
         act = kk < E[END, j]
@@ -203,19 +203,19 @@ class Parallel(Layer):
                 continue
             if q == 0 and met.update is not None and not met.window:
                 raise AssertionError("the first inverter's every-sample metrics are the step's")
-            upd = ops.compile(met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops))
-            fns.append(ops.compile(_metric(upd, bool(met.window), *_rows_of(layout, q, sfx),
+            upd = met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops)
+            fns.append(_metric(upd, bool(met.window), *_rows_of(layout, q, sfx),
                                            *law_mod.reference_rows(x, sfx), q,
                                            out_current if met.name in OUTPUT_METRICS
-                                           else None, ops.compile)))
+                                           else None))
         if window:
-            circ = ops.compile(_make_circulating(layout, ops))
+            circ = _make_circulating(layout, ops)
 
             def circulating(K, X, E, j, kk):
                 circ(K, X, j, (kk < E[END, j]) & (kk >= E[K_WIN, j]))
 
-            fns.append(ops.compile(circulating))
-        return chain(fns, ops.compile, "K, X, E, j, kk") if fns else None
+            fns.append(circulating)
+        return chain(fns, "K, X, E, j, kk") if fns else None
 
     def join_last(self, layout, K, X, live) -> None:
         """The last sample N joins the per-inverter metrics and the circulating currents'
