@@ -2,6 +2,8 @@
 into plain code computes what the step computes, operation for operation, on every load,
 law variant and layer; what cannot be traced is an error, not a different program."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -95,5 +97,17 @@ def test_constants_keep_their_types_and_non_finite_values():
     consts = {v for v in tape.names.values()}
     assert any(type(v) is np.uint64 for v in consts)
     assert any(isinstance(v, float) and np.isinf(v) for v in consts)
-    z = np.sqrt(x)  # a NumPy ufunc on a value is its operation in the code
-    assert tape.lines[-1].endswith("= np.sqrt(x)") and isinstance(z, flat.Sym)
+    # a NumPy scalar on the left is the operator numba compiles, not a NumPy function
+    # (np.power and np.subtract type and round differently from ** and -)
+    n = len(tape.lines)
+    w = np.float64(1.1) ** x
+    v = np.uint64(7) - x
+    c = np.float64(1.0) < x  # reflected: x > c
+    assert all(isinstance(t, flat.Sym) for t in (w, v, c))
+    exprs = [line.split(" = ", 1)[1] for line in tape.lines[n:]]
+    for expr, pattern in zip(exprs, (r"c\d+ \*\* x", r"c\d+ - x", r"x > c\d+"), strict=True):
+        assert re.fullmatch(pattern, expr), expr
+    with pytest.raises(TypeError):
+        np.sqrt(x)  # a NumPy function on a value: the step uses ops.sqrt
+    with pytest.raises(flat.TraceError, match="as a Python number"):
+        float(x)

@@ -11,10 +11,19 @@ in it but numba's own primitives, which numba types once.
 The function computes what the step computes, operation for operation: the step's control
 flow depends only on the layout (never on a value: the JAX engines trace it the same way),
 and every operation on a value is kept, with its operands' types (a constant keeps its
-Python or NumPy type: numba types it as it would the step's own constant).  What the step
-cannot be traced through (an operation on a value the tracer does not know) raises
-:class:`TraceError`; ``tests/test_kernel.py`` checks that the traced kernels give the
-inlined kernels' numbers bit for bit on every layer and load.
+Python or NumPy type: numba types it as it would the step's own constant; a NumPy scalar
+on the left of an operator defers to the symbol's reflected operator, so ``np.float64(2)
+* x`` is written ``c0 * x``).  What the step cannot be traced through (a branch on a value,
+a value used as a Python number or index, a call the tracer does not know, a NumPy
+function applied to a value: the step uses ``ops``) raises :class:`TraceError` or
+TypeError.  One thing the tracer cannot see: an operation between two constants is
+Python's, at trace time (as in the code that builds the step), not numba's: float
+arithmetic is the same IEEE arithmetic, but integers do not wrap at 64 bits and NumPy 2
+keeps unsigned types where numba would promote them, so the step computes with values,
+not with constants alone (no step code does today).  ``tests/test_flat.py`` runs the
+traced function on every load, law variant and layer against the step on NumPy rows, bit
+for bit; ``tests/test_golden.py`` holds the compiled kernel to numbers recorded before the
+tracer, bit for bit.
 """
 
 from __future__ import annotations
@@ -96,7 +105,9 @@ class Sym:
     (:class:`_Tape`), and its result another symbol."""
 
     __slots__ = ("tape", "name")
-    __array_priority__ = 1000  # NumPy defers to it: np.float64(2.0) * sym is sym's
+    #: NumPy defers to it: ``np.float64(2.0) * sym`` is ``sym.__rmul__`` (written as the
+    #: operator numba would compile), and a ufunc applied to it is a TypeError
+    __array_ufunc__ = None
 
     def __init__(self, tape: _Tape, name: str):
         self.tape, self.name = tape, name
@@ -133,13 +144,10 @@ class Sym:
     def __index__(self):
         raise TraceError("the step used a value as a Python index")
 
-    __int__ = __float__ = __index__
+    def __float__(self):
+        raise TraceError("the step used a value as a Python number")
 
-    def __array_ufunc__(self, ufunc, method, *args, **kwargs):
-        if method != "__call__" or kwargs or ufunc.nout != 1:
-            return NotImplemented
-        tape = next(a.tape for a in args if isinstance(a, Sym))
-        return tape.call(f"np.{ufunc.__name__}", *args)
+    __int__ = __complex__ = __float__
 
 
 class _SymRows:
