@@ -71,3 +71,22 @@ def test_exact_is_the_default_and_other_engines_refuse_fast():
         simulate(Params.create(t_end=0.001, precision="fast"), engine="xla")
     with pytest.raises(ParameterError, match="precision"):
         Params.create(precision="quick")
+
+
+def test_xla_on_the_cpu_fuses_a_multiply_add_and_the_exact_numba_kernel_does_not():
+    # what the precision section says of the engines' arithmetic: XLA's CPU compiler
+    # always lets LLVM contract a * b + c into one FMA (one rounding); numba's exact
+    # arithmetic rounds the product and the sum each (two); with fast it may contract
+    import jax
+    import numba as nb
+
+    a, c = 1.0 + 2.0**-30, -(1.0 + 2.0**-29)  # a * a = 1 + 2^-29 + 2^-60: the FMA keeps 2^-60
+    fused, rounded = 2.0**-60, 0.0
+    assert a * a + c == rounded  # Python: two roundings
+    out = jax.jit(lambda a, b, c: a * b + c)(a, a, c)  # (the package turned x64 on)
+    assert out.dtype == np.float64 and float(out) == fused
+
+    def madd(a, b, c):
+        return a * b + c
+
+    assert nb.njit(fastmath=False)(madd)(a, a, c) == rounded
