@@ -174,13 +174,11 @@ def _ops(tape: _Tape, select) -> Ops:
     def f(name):
         return lambda *args: tape.call(name, *args)
 
-    def ring_get(X, first, size, pos, j):
-        return tape.value(f"{X.name}[{tape.operand(first)} + {tape.operand(pos)}, "
-                          f"{tape.operand(j)}]")
+    def ring_get(X, first, size, pos, j):  # row first + pos of the block, as numba's was
+        return X[first + pos, j]
 
     def ring_set(X, first, size, pos, j, value):
-        tape.line(f"{X.name}[{tape.operand(first)} + {tape.operand(pos)}, "
-                  f"{tape.operand(j)}] = {tape.operand(value)}")
+        X[first + pos, j] = value
 
     tape.names.update(select=select, np=np, not_=operator.not_)
     return Ops(where=f("select"), abs=f("abs"), sqrt=f("np.sqrt"), minimum=f("min"),

@@ -27,7 +27,6 @@ import numpy as np
 
 from ...core.step import CORE_SOURCES, E_ROWS, TRACE_AFTER, Layout, trace_rows
 from . import flat
-from .flat import trace_step
 from .spans import multiples
 
 __all__ = ["available", "prepare", "cache_dir", "LANES", "lanes", "source_key", "sources",
@@ -170,8 +169,12 @@ def _inline(fn, fast: bool):
     the kernel, with the kernel's arithmetic (``fast``: :data:`FAST`)."""
     import numba as nb
 
-    return nb.njit(inline="always", fastmath=set(FAST) if fast else False,
-                   error_model="numpy")(fn)
+    return nb.njit(inline="always", fastmath=_fastmath(fast), error_model="numpy")(fn)
+
+
+def _fastmath(fast: bool):
+    """numba's ``fastmath`` option for the exact (False) or the fast arithmetic."""
+    return set(FAST) if fast else False
 
 
 _KERNELS: dict[tuple, object] = {}
@@ -179,7 +182,7 @@ _KERNELS: dict[tuple, object] = {}
 
 def _make_kernel(layout, window: bool, fast: bool = False):
     advance, control = (None if fn is None else _inline(fn, fast)
-                        for fn in trace_step(layout, window, select()))
+                        for fn in flat.trace_step(layout, window, select()))
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
     CONTROL = control is not None
     if not CONTROL:
@@ -246,8 +249,8 @@ def _make_kernel(layout, window: bool, fast: bool = False):
                         f"{'f_' if fast else ''}{source_key(layout)}")
     # no parallel=True: numba's parfor passes doubled the compilation; the blocks are
     # split between threads by the caller (:func:`_blocks`), the kernel releasing the GIL
-    return _compiled(run, nogil=True, fastmath=set(FAST) if fast else False,
-                     boundscheck=False, error_model="numpy")
+    return _compiled(run, nogil=True, fastmath=_fastmath(fast), boundscheck=False,
+                     error_model="numpy")
 
 
 def _compiled(fn, **options):
