@@ -20,11 +20,22 @@ scratch here, so the benchmark compares the project's engines with code a user c
 
 Every peer returns the final tracking error and switch counts (the lean kernel: None), which
 the benchmark checks against the reference engine.
+
+The numba peers run on numba's OpenMP threads, which by default spin for a while after each
+call (libgomp's active wait).  Timed in turns with an engine, the spinning threads took the
+engine's CPU on a 2-vCPU machine: the engine computing only the tracking error measured 1.5
+to 2.0x the lean kernel alternating with it, 1.0 to 1.1x with passive waiting.  So the
+peers wait passively (``OMP_WAIT_POLICY=passive``, read when libgomp starts, unless the
+caller has set it), as the engines' own threads do.
 """
 
 from __future__ import annotations
 
-import numba as nb
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")  # before numba starts OpenMP
+
+import numba as nb  # noqa: E402
 import numpy as np
 
 from hybrid_inverter.core.step import K_WIN

@@ -180,11 +180,15 @@ def agreement(name, block_steps, **extra) -> dict:
 def lean_ratio(default, params, n_steps, repeats, block_steps, lean="lean_numba") -> float:
     """The default engine computing the tracking error only over the lean kernel (or
     another peer ``lean``): the median ratio of runs that alternate (each pair sees the
-    same machine load)."""
+    same machine load): at least ``repeats`` pairs, more where a pair is short (as many as
+    fill about two seconds, at most 41: a pair of 512 x 20,000 runs takes 15 ms, and five of
+    them gave ratios from 1.0 to 1.5 under the same load)."""
     prog = program.build(params, metrics=("tracking_error",))
     runs = {"engine": _runner(default, prog, prog, n_steps, block_steps),
             "lean": _runner(lean, prog, prog, n_steps, block_steps)}
-    times = alternating_times(runs, repeats)
+    first = alternating_times(runs, 1)
+    pair = first["engine"][0] + first["lean"][0]
+    times = alternating_times(runs, max(repeats, min(41, int(2.0 / pair))), warm_up=False)
     return statistics.median(a / b for a, b in zip(times["engine"], times["lean"],
                                                     strict=True))
 

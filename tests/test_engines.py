@@ -1,5 +1,7 @@
 """Every engine against the reference engine (xla), and engine selection."""
 
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -53,23 +55,63 @@ def test_numba_engine_single_system_and_non_finite_point():
     assert_metrics_agree(simulate(one, engine="xla"), simulate(one, engine="numba"))
 
 
-def test_numba_results_do_not_depend_on_blocking_threads_or_batch_mates():
+@contextlib.contextmanager
+def numba_threads(n: int):
+    """numba's thread count set to ``n`` for the block, then put back."""
     import numba
+
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(n)
+        yield
+    finally:
+        numba.set_num_threads(threads)
+
+
+def test_numba_results_do_not_depend_on_blocking_threads_or_batch_mates():
 
     p = varied_batch(70)
     ref = simulate(p, engine="numba")
     blocked = simulate(p, engine="numba", block_steps=1234)
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
+    with numba_threads(1):
         serial = simulate(p, engine="numba")
-    finally:
-        numba.set_num_threads(threads)
     sub = simulate(p.flat()[np.arange(5, 12)], engine="numba")
     for name in ref.metrics:
         np.testing.assert_array_equal(ref.metrics[name], blocked.metrics[name])
         np.testing.assert_array_equal(ref.metrics[name], serial.metrics[name])
         np.testing.assert_array_equal(ref.metrics[name][5:12], sub.metrics[name])
+
+
+def test_numba_threads_take_parts_until_none_is_left(monkeypatch):
+    """A long span is split in several parts per thread, which the threads (the calling one
+    among them) take in turn: every block is run once, whoever runs it."""
+
+    p = varied_batch(200)
+    ref = simulate(p, engine="numba")
+    calls = []
+    real = numba_cpu._blocks
+
+    def spy(run, n, LN, args, steps):
+        parts = []
+        calls.append(((n + LN - 1) // LN, parts))
+
+        def counted(*a):
+            parts.append(a[-2:])
+            return run(*a)
+        return real(counted, n, LN, args, steps)
+
+    monkeypatch.setattr(numba_cpu, "_SMALL_SPAN", 0)  # every span split 4 x threads
+    monkeypatch.setattr(numba_cpu, "_blocks", spy)
+    with numba_threads(2):
+        many = simulate(p, engine="numba")
+    for name in ref.metrics:
+        np.testing.assert_array_equal(ref.metrics[name], many.metrics[name])
+    assert calls
+    for n_blocks, parts in calls:
+        assert len(parts) == min(n_blocks, 8)
+        edges = sorted(parts)
+        assert edges[0][0] == 0 and edges[-1][1] == n_blocks
+        assert all(a[1] == b[0] for a, b in zip(edges, edges[1:], strict=False))
 
 
 def test_engine_selection(monkeypatch):

@@ -155,10 +155,14 @@ def groups_of(prog) -> list[tuple[slice | np.ndarray, int, bool]]:
     """Systems by control period M and precision: ``(columns, M, fast)`` per group (one
     group: every column)."""
     fast = precision_of(prog)
-    keys = sorted({(int(m), bool(f)) for m, f in zip(prog.M, fast, strict=True)})
+    M = np.asarray(prog.M, np.int64)
+    # (M, fast) in order as one integer each, found by NumPy: a set of Python tuples took
+    # 2 ms at 4,096 systems, on every call
+    keys = np.unique(2 * M + fast)
     if len(keys) == 1:
-        return [(slice(None), *keys[0])]
-    return [(np.nonzero((prog.M == m) & (fast == f))[0], m, f) for m, f in keys]
+        return [(slice(None), int(keys[0]) // 2, bool(keys[0] % 2))]
+    return [(np.nonzero((M == m) & (fast == f))[0], m, f)
+            for m, f in ((int(k) // 2, bool(k % 2)) for k in keys)]
 
 
 def _drive(prog, name: str, k_start: int, k_stop: int, block_steps: int, progress, span):

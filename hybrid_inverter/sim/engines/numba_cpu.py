@@ -23,6 +23,8 @@ in every process), so a second process loads the kernels instead of compiling th
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from ...core.step import CORE_SOURCES, E_ROWS, TRACE_AFTER, Layout, trace_rows
@@ -350,10 +352,16 @@ def threads() -> int:
     return nb.get_num_threads()
 
 
-def _blocks(run, n: int, LN: int, args: tuple) -> None:
+#: Below this many system-steps a span is split in one part per thread (each part a
+#: thread's wake-up, about 0.1 ms here), above it in a few per thread (load balance when
+#: systems end early).
+_SMALL_SPAN = 1 << 24
+
+
+def _blocks(run, n: int, LN: int, args: tuple, steps: int) -> None:
     """``run(*args, b0, b1)`` over the blocks of ``n`` systems, split between
-    :func:`threads` threads (the kernel releases the GIL); each block's arithmetic is its
-    own, so the numbers do not depend on the split."""
+    :func:`threads` threads, the calling one among them (the kernel releases the GIL); each
+    block's arithmetic is its own, so the numbers do not depend on the split."""
     from concurrent.futures import ThreadPoolExecutor
 
     n_blocks = (n + LN - 1) // LN
@@ -361,17 +369,30 @@ def _blocks(run, n: int, LN: int, args: tuple) -> None:
     if workers <= 1:
         run(*args, 0, n_blocks)
         return
-    if not _POOL or _POOL[0][1] < workers:  # (pool, its threads)
+    if not _POOL or _POOL[0][1] < workers - 1:  # (pool, its threads)
         if _POOL:
             _POOL.pop()[0].shutdown()
-        _POOL.append((ThreadPoolExecutor(workers, thread_name_prefix="hybrid-inverter"),
-                      workers))
-    parts = min(n_blocks, 4 * workers)  # a few parts per thread: systems that end early
+        _POOL.append((ThreadPoolExecutor(workers - 1, thread_name_prefix="hybrid-inverter"),
+                      workers - 1))
+    parts = min(n_blocks, workers if n * steps <= _SMALL_SPAN else 4 * workers)
     edges = [n_blocks * i // parts for i in range(parts + 1)]
-    futures = [_POOL[0][0].submit(run, *args, b0, b1)
-               for b0, b1 in zip(edges[:-1], edges[1:], strict=True) if b1 > b0]
-    for future in futures:
-        future.result()
+    todo = iter([(b0, b1) for b0, b1 in zip(edges[:-1], edges[1:], strict=True) if b1 > b0])
+    lock = threading.Lock()
+
+    def work():  # take the next part until none is left
+        while True:
+            with lock:
+                part = next(todo, None)
+            if part is None:
+                return
+            run(*args, *part)
+
+    futures = [_POOL[0][0].submit(work) for _ in range(workers - 1)]
+    try:
+        work()
+    finally:
+        for future in futures:
+            future.result()
 
 
 class _Runner:
@@ -383,7 +404,7 @@ class _Runner:
 
     def _run(self, a, b, window, T, f, every):
         _blocks(kernel(self.layout, window, self.fast), self.K.shape[1], lanes(self.layout),
-                (self.K, self.X, self.E, a, b, self.M, T, f, every))
+                (self.K, self.X, self.E, a, b, self.M, T, f, every), b - a)
 
     def span(self, a: int, b: int, window: bool) -> None:
         self._run(a, b, window, _NO_TRACE, -1, 1)
