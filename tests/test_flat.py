@@ -111,3 +111,46 @@ def test_constants_keep_their_types_and_non_finite_values():
         np.sqrt(x)  # a NumPy function on a value: the step uses ops.sqrt
     with pytest.raises(flat.TraceError, match="as a Python number"):
         float(x)
+
+
+def _traced(body):
+    """``body(X, E, j)`` traced into a function ``f(X, E, j)`` (the tracer's tape, by hand):
+    the function and its lines."""
+    tape = flat._Tape()
+    body(flat._SymRows(tape, "X"), flat._SymRows(tape, "E"), flat.Sym(tape, "j"))
+    source = "def f(X, E, j):\n" + "\n".join(tape.lines) + "\n"
+    namespace = dict(tape.names)
+    exec(compile(source, "<test>", "exec"), namespace)
+    return namespace["f"], tape.lines
+
+
+def test_a_value_is_computed_once_and_a_read_is_kept_only_until_a_write_may_change_it():
+    def body(X, E, j):
+        a = X[0, j] * X[1, j]
+        X[2, j] = a + X[0, j] * X[1, j]       # the same product: computed once
+        X[3, j] = X[2, j] + 1.0               # X[2] read again after the write
+        X[E[0, j], j] = X[0, j] - 0.0         # a computed row: every read of X forgotten
+        X[5, j] = X[0, j] + X[1, j] + (-0.0)  # so X[0] and X[1] are read again
+        X[6, j] = X[1, j] * X[1, j]
+        X[7, j] = X[4, j] + (-0.0)            # -0.0 and 0.0: two constants (-0 + -0 = -0)
+        E[1, j] = E[0, j] + 1                 # E[0] kept: the writes were to X
+
+    f, lines = _traced(body)
+    assert sum(" = X[0, j]" in ln for ln in lines) == 2
+    assert sum(" = X[1, j]" in ln for ln in lines) == 2
+    assert sum(" = X[2, j]" in ln for ln in lines) == 1
+    assert sum(" = E[0, j]" in ln for ln in lines) == 1
+    assert sum(" * " in ln for ln in lines) == 2  # X[0] * X[1] once, X[1] * X[1] once
+    for row in (0, 1, 2, 8):  # the computed row: each row read before it, and none
+        X = np.array([[3.0], [5.0], [0.0], [0.0], [-0.0], [0.0], [0.0], [0.0], [0.0]])
+        E = np.array([[row], [0]])
+        want = X.copy()
+        want[2] = want[0] * want[1] + want[0] * want[1]
+        want[3] = want[2] + 1.0
+        want[row] = want[0] - 0.0
+        want[5] = want[0] + want[1] + (-0.0)
+        want[6] = want[1] * want[1]
+        want[7] = want[4] + (-0.0)
+        f(X, E, 0)
+        assert X.tobytes() == want.tobytes(), (row, X.ravel(), want.ravel())  # signs too
+        assert E[1, 0] == row + 1

@@ -6,7 +6,12 @@ every one: most of a kernel's compilation.  Here the one step definition is run 
 symbols instead of numbers (:class:`Sym`: each operation it does on them is written down
 as one line of Python) and the result, every read of a row, every operation and every
 write in the order the step does them, is one function of a few hundred lines with no call
-in it but numba's own primitives, which numba types once.
+in it but numba's own primitives, which numba types once.  An expression the step computes
+again on the same symbols and constants (a symbol is assigned once) is the symbol already
+computed, and a read of a row is reused until a write to its array may change it (a write
+to the same row, or any write at a computed row, such as the delay's ring): the same
+numbers, a third fewer lines for three inverters, a fifth less compilation, and a fifth
+less run time there (LLVM did not merge those reads itself).
 
 The function computes what the step computes, operation for operation: the step's control
 flow depends only on the layout (never on a value: the JAX engines trace it the same way),
@@ -49,12 +54,35 @@ class _Tape:
         self.lines: list[str] = []
         self.names: dict[str, object] = {}
         self.n = 0
+        # what is already computed: an expression's text (its operands are symbols, each
+        # assigned once, and constants) -> its symbol; a read of a row is kept until a
+        # write to its array might change it (:meth:`store`)
+        self.known: dict[str, Sym] = {}
+        self.reads: dict[str, dict[str, int | None]] = {}  # array -> read -> its row
+        self.consts: dict[tuple, str] = {}
 
-    def value(self, expr: str) -> Sym:
+    def value(self, expr: str, array: str | None = None, row: int | None = None) -> Sym:
+        """The symbol of ``expr``: the one already computed where the same text was, else
+        a new line (``array``: the expression reads that array, at the literal ``row``, or
+        None: a computed one)."""
+        if expr in self.known:
+            return self.known[expr]
         name = f"t{self.n}"
         self.n += 1
         self.lines.append(f"    {name} = {expr}")
-        return Sym(self, name)
+        sym = self.known[expr] = Sym(self, name)
+        if array is not None:
+            self.reads.setdefault(array, {})[expr] = row
+        return sym
+
+    def store(self, array: str, target: str, row: int | None, value: str) -> None:
+        """``target = value``, a write to ``array`` at the literal ``row`` (None: a computed
+        one).  Forgets the reads of ``array`` it may change: those of the same row, and
+        those at a computed row (a write at a computed row: every read of the array)."""
+        reads = self.reads.get(array, {})
+        for expr in [e for e, r in reads.items() if row is None or r is None or r == row]:
+            del reads[expr], self.known[expr]
+        self.line(f"{target} = {value}")
 
     def line(self, text: str) -> None:
         self.lines.append(f"    {text}")
@@ -75,9 +103,12 @@ class _Tape:
         raise TraceError(f"the step used a {type(v).__name__} as a value")
 
     def constant(self, v) -> str:
-        name = f"c{len(self.names)}"
-        self.names[name] = v
-        return name
+        """A name for the constant ``v``: one per type and bit pattern."""
+        key = (type(v), np.asarray(v).tobytes())
+        if key not in self.consts:
+            name = self.consts[key] = f"c{len(self.names)}"
+            self.names[name] = v
+        return self.consts[key]
 
     def call(self, fn: str, *args) -> Sym:
         return self.value(f"{fn}({', '.join(self.operand(a) for a in args)})")
@@ -159,15 +190,19 @@ class _SymRows:
     def __init__(self, tape: _Tape, name: str):
         self.tape, self.name = tape, name
 
-    def _index(self, index) -> str:
+    def _index(self, index) -> tuple[str, int | None]:
+        """The text of ``rows[r, j]`` and its row: ``r`` where it is a literal, else None."""
         r, j = index
-        return f"{self.name}[{self.tape.operand(r)}, {self.tape.operand(j)}]"
+        text = f"{self.name}[{self.tape.operand(r)}, {self.tape.operand(j)}]"
+        return text, (int(r) if isinstance(r, (int, np.integer)) else None)
 
     def __getitem__(self, index):
-        return self.tape.value(self._index(index))
+        text, row = self._index(index)
+        return self.tape.value(text, self.name, row)
 
     def __setitem__(self, index, value):
-        self.tape.line(f"{self._index(index)} = {self.tape.operand(value)}")
+        target, row = self._index(index)
+        self.tape.store(self.name, target, row, self.tape.operand(value))
 
 
 def _ops(tape: _Tape, select) -> Ops:
