@@ -191,7 +191,7 @@ def test_the_rows_the_step_never_writes_are_found_and_kept_in_memory():
     # advance_writes: every row the sample's step changes is in it (a row outside it keeps
     # its value through advance, whatever the values); the kernel keeps the others in
     # memory, changed in place, and its numbers stay the reference engine's
-    from hybrid_inverter.core.step import NUMPY_OPS, Rows, advance_writes, make_step
+    from hybrid_inverter.core.step import NUMPY_OPS, Rows, advance_writes, event_writes, make_step
 
     params = Params.create(t_end=0.002, n_inverters=2, R_line=0.1, L_line=1e-4, k_p=0.01)
     prog = program.build(params)
@@ -213,7 +213,13 @@ def test_the_rows_the_step_never_writes_are_found_and_kept_in_memory():
                 np.testing.assert_array_equal(X.rows[r], X0[r], err_msg=layout.x_rows[r])
         pairs = pallas_gpu._in_place(layout, window, len(layout.k_rows), len(E_ROWS), 0)
         flat = pallas_gpu._flat_rows(layout)
-        assert {flat[q] for q in pairs.values()} == set(range(len(layout.x_rows))) - written
+        nf = len(flat)
+        assert ({flat[q] for q in pairs.values() if q < nf}
+                == set(range(len(layout.x_rows))) - written)
+        # the event rows: the droop's stop writes end and n_stop, the windows stay in place
+        events = event_writes(layout, window)
+        assert events == {E_ROWS.index("end"), E_ROWS.index("n_stop")}
+        assert {q - nf for q in pairs.values() if q >= nf} == set(range(len(E_ROWS))) - events
     # to the last bit, not bit for bit: XLA's CPU compiler always lets LLVM fuse a multiply
     # and an add into an FMA, and where it finds one depends on the program (the
     # interpreter's differs from the xla engine's) and on the CPU (an AVX-512 Zen 4 fused
@@ -225,3 +231,20 @@ def test_the_rows_the_step_never_writes_are_found_and_kept_in_memory():
             np.testing.assert_allclose(x, y, rtol=1e-13, atol=0, err_msg=name)
         else:
             np.testing.assert_array_equal(x, y, err_msg=name)
+
+
+def test_the_event_rows_the_step_writes_come_back_and_the_others_stay():
+    """A droop that goes out of range stops its system (end and n_stop written in the
+    kernel); the windows, never written, are not written back (the kernel aliases them in
+    place): every event row as the reference engine leaves it."""
+    p = Params.create(t_end=0.004, k_p=[0.01, 20.0, 50.0], f_droop=5e4)
+    prog = program.build(p)
+    E = prog.E.copy()
+    E[E_ROWS.index("k_win")] = [3000, 3100, 3200]
+    E[E_ROWS.index("k_prev")] = [1000, 1100, 1200]
+    prog = prog.replace(E=E)
+    ref = engines.integrate(prog, engine="xla")
+    got = engines.integrate(prog, engine="pallas")
+    assert (ref.E[E_ROWS.index("n_stop")][1:] < 4000).all()  # two of them stopped
+    np.testing.assert_array_equal(got.E, ref.E)
+

@@ -42,7 +42,7 @@ from .layer import chain, compose
 __all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END", "IO_NOISE",
            "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER", "stack_blocks",
            "unstack_blocks", "make_decide", "make_output_current", "make_vdot", "VDOT",
-           "CORE_SOURCES", "advance_writes"]
+           "CORE_SOURCES", "advance_writes", "event_writes"]
 
 #: The int64 rows of ``E``: the system's end (its last sample N, or where a layer stopped
 #: it), the tracking window's first sample, a layer's stop sample (else max), and
@@ -671,16 +671,32 @@ class _Writes(Rows):
 
 
 @cache
+def _step_writes(layout: Layout, window: bool) -> tuple[frozenset[int], frozenset[int]]:
+    """The rows of ``X`` that ``advance`` writes and the rows of ``E`` that ``advance`` or
+    ``control`` writes, run once on idle NumPy rows."""
+    advance, control = make_step(layout, NUMPY_OPS, window)
+    K, X, E = idle_rows(layout)
+    K, X, E = Rows(K), _Writes([np.array(r) for r in X]), _Writes(np.array(E))
+    with np.errstate(all="ignore"):
+        advance(K, X, E, None, np.zeros(1, np.int64))
+        x_written = frozenset(X.written)
+        if control is not None:
+            control(K, X, E, None, np.ones(1, np.int64))
+    return x_written, frozenset(E.written)
+
+
 def advance_writes(layout: Layout, window: bool) -> frozenset[int]:
     """The rows of ``X`` the sample's step (``advance`` of :func:`make_step`) writes: found
     by running it once on idle NumPy rows.  The others change only in a control hook, if
     at all (an engine may keep them in memory instead of in its loop's carry)."""
-    advance, _ = make_step(layout, NUMPY_OPS, window)
-    K, X, E = idle_rows(layout)
-    K, X, E = Rows(K), _Writes([np.array(r) for r in X]), Rows(E)
-    with np.errstate(all="ignore"):
-        advance(K, X, E, None, np.zeros(1, np.int64))
-    return frozenset(X.written)
+    return _step_writes(layout, window)[0]
+
+
+def event_writes(layout: Layout, window: bool) -> frozenset[int]:
+    """The rows of ``E`` (:data:`E_ROWS`) the step writes, in ``advance`` or ``control``
+    (the droop's stop: ``end`` and ``n_stop``); the others stay as the program set them
+    (an engine may read them once and not write them back)."""
+    return _step_writes(layout, window)[1]
 
 
 def decide_at(layout: Layout, K, X, E, k: int) -> np.ndarray:

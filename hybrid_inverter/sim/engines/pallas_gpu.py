@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ...core.step import E_ROWS, Layout, advance_writes, idle_rows, trace_rows
+from ...core.step import E_ROWS, Layout, advance_writes, event_writes, idle_rows, trace_rows
 from ...model.params import register_pytrees
 from .spans import DEFAULT_BLOCK_STEPS
 from .xla import Cell, sharded
@@ -106,10 +106,14 @@ class _InMemory(Cell):
 
 def _in_place(layout, window: bool, nk: int, ne: int, nb: int) -> dict[int, int]:
     """The kernel's inputs (index among its operands) aliased to its outputs: the flat rows
-    kept in memory (:class:`_InMemory`) and the blocks."""
+    kept in memory (:class:`_InMemory`), the event rows the step never writes (read once,
+    not written back: a row held over the loop only to be stored unchanged cost a thread a
+    register pair, which ptxas spilled) and the blocks."""
     flat = _flat_rows(layout)
     held, nf = advance_writes(layout, window), len(flat)
+    events = event_writes(layout, window)
     pairs = {1 + nk + q: q for q, r in enumerate(flat) if r not in held}
+    pairs |= {1 + nk + nf + q: nf + q for q in range(ne) if q not in events}
     return pairs | {1 + nk + nf + ne + q: nf + ne + q for q in range(nb)}
 
 
@@ -120,6 +124,7 @@ def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
     flat = _flat_rows(layout)
     nf, nb = len(flat), len(layout.blocks)
     held = advance_writes(layout, window)
+    events = event_writes(layout, window)
 
     def run(kk_ref, *refs):
         # a row in memory and a block are changed in place (its input aliased to its
@@ -148,8 +153,9 @@ def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
         for r, ref in zip(flat, out[:nf], strict=True):
             if r in held:
                 ref[...] = X[r]
-        for ref, value in zip(out[nf:nf + ne], E, strict=True):
-            ref[...] = value
+        for q, (ref, value) in enumerate(zip(out[nf:nf + ne], E, strict=True)):
+            if q in events:
+                ref[...] = value
 
     return run
 
