@@ -88,6 +88,10 @@ def main() -> int:
                                        coordination="centralised"), 0, True),
         "2 inverters, lines, droop": (P(t_end=1e-5, n_inverters=2, R_line=0.1, L_line=1e-4,
                                         k_p=0.01), 0, True),
+        "3 inverters, centralised, before the window": (
+            P(t_end=1e-5, n_inverters=3, r_L=0.1, coordination="centralised"), 0, False),
+        "2 inverters, lines, droop, before the window": (
+            P(t_end=1e-5, n_inverters=2, R_line=0.1, L_line=1e-4, k_p=0.01), 0, False),
     }
     ptxas = ptxas_path()
     report, ok = {"jax": jax.__version__, "arch": args.arch, "variants": {}}, True
