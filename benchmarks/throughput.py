@@ -13,6 +13,7 @@ one short single run of the same circuit in ngspice where it is installed.
     python benchmarks/throughput.py --quick          # 512 x 20,000, no variant rows (CI)
     python benchmarks/throughput.py --quick --check  # and fail on a ratio (CI's gate)
     python benchmarks/throughput.py --inverters 2,4,8  # with N parallel inverters (default)
+    python benchmarks/throughput.py --systems 4096 --steps 50000 --ratios  # ratios alone
 
 Prints a Markdown table and writes the JSON (``--out``, default ``throughput.json``).
 Per row: ns per system-step (best of the repeats), system-steps per second, compile time
@@ -26,7 +27,9 @@ switchings to 4).
 
 ``--check`` fails (exit 1) only on ratios measured in this same run, never on a time: the
 default engine must be at least ``--min-vs-numpy`` times faster than the NumPy loop and at
-most ``--max-vs-blocked`` times slower than the blocked numba kernel.
+most ``--max-vs-blocked`` times slower than the blocked numba kernel.  The ratios of the
+fast and exact arithmetic and of the lean kernels (``ratios`` in the JSON; ``--ratios``
+computes them alone) come from alternating calls, not from the rows' best times.
 """
 
 from __future__ import annotations
@@ -177,20 +180,57 @@ def agreement(name, block_steps, **extra) -> dict:
             "agrees": bool(rel <= 1e-6 and dsw <= 4)}
 
 
+def alternating_ratio(first, second, repeats) -> float:
+    """The median of ``first``'s time over ``second``'s, from calls that alternate (each
+    pair sees the same machine load): at least ``repeats`` pairs, more where a pair is
+    short (as many as fill about two seconds, at most 41: a pair of 512 x 20,000 runs takes
+    15 ms, and five of them gave ratios from 1.0 to 1.5 under the same load)."""
+    runs = {"first": first, "second": second}
+    once = alternating_times(runs, 1)
+    pair = once["first"][0] + once["second"][0]
+    times = alternating_times(runs, max(repeats, min(41, int(2.0 / pair))), warm_up=False)
+    return statistics.median(a / b for a, b in zip(times["first"], times["second"],
+                                                    strict=True))
+
+
 def lean_ratio(default, params, n_steps, repeats, block_steps, lean="lean_numba") -> float:
     """The default engine computing the tracking error only over the lean kernel (or
-    another peer ``lean``): the median ratio of runs that alternate (each pair sees the
-    same machine load): at least ``repeats`` pairs, more where a pair is short (as many as
-    fill about two seconds, at most 41: a pair of 512 x 20,000 runs takes 15 ms, and five of
-    them gave ratios from 1.0 to 1.5 under the same load)."""
+    another peer ``lean``), from alternating runs (:func:`alternating_ratio`)."""
     prog = program.build(params, metrics=("tracking_error",))
-    runs = {"engine": _runner(default, prog, prog, n_steps, block_steps),
-            "lean": _runner(lean, prog, prog, n_steps, block_steps)}
-    first = alternating_times(runs, 1)
-    pair = first["engine"][0] + first["lean"][0]
-    times = alternating_times(runs, max(repeats, min(41, int(2.0 / pair))), warm_up=False)
-    return statistics.median(a / b for a, b in zip(times["engine"], times["lean"],
-                                                    strict=True))
+    return alternating_ratio(_runner(default, prog, prog, n_steps, block_steps),
+                             _runner(lean, prog, prog, n_steps, block_steps), repeats)
+
+
+def fast_vs_exact(default, n_systems, n_steps, repeats, block_steps) -> float:
+    """The engine's time with ``precision = fast`` over its exact time, on the peers'
+    metrics, from alternating runs."""
+    run = {}
+    for precision in ("fast", "exact"):
+        prog = program.build(workload(n_systems, n_steps, precision=precision),
+                             metrics=PEER_METRICS)
+        run[precision] = _runner(default, prog, prog, n_steps, block_steps)
+    return alternating_ratio(run["fast"], run["exact"], repeats)
+
+
+def ratios_only(args) -> int:
+    """``--ratios``: the three alternating ratios of the numba engine alone (no table)."""
+    params = workload(args.systems, args.steps)
+    fast = workload(args.systems, args.steps, precision="fast")
+    reps = max(5, args.repeats)
+    out = {"n_systems": args.systems, "n_steps": args.steps,
+           "tracking_error_only_vs_lean_time": lean_ratio(
+               "numba", params, args.steps, reps, args.block_steps),
+           "fast_tracking_error_only_vs_lean_fast_time": lean_ratio(
+               "numba", fast, args.steps, reps, args.block_steps, "lean_numba_fast"),
+           "fast_vs_exact_time": fast_vs_exact("numba", args.systems, args.steps, reps,
+                                               args.block_steps)}
+    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    print(f"{args.systems} x {args.steps:,}: the tracking error alone "
+          f"{out['tracking_error_only_vs_lean_time']:.2f}x the lean kernel's time (target "
+          f"<= {MAX_VS_LEAN}), fast {out['fast_tracking_error_only_vs_lean_fast_time']:.2f}"
+          f"x the lean fast-math kernel's (target <= {MAX_FAST_VS_LEAN_FAST}); fast "
+          f"{out['fast_vs_exact_time']:.2f}x exact's time; JSON in {args.out}")
+    return 0
 
 
 def ngspice_row(n_steps: int = 2000) -> dict:
@@ -237,10 +277,15 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="fail on the ratios (CI)")
     ap.add_argument("--min-vs-numpy", type=float, default=MIN_SPEEDUP_VS_NUMPY)
     ap.add_argument("--max-vs-blocked", type=float, default=MAX_SLOWDOWN_VS_BLOCKED)
+    ap.add_argument("--ratios", action="store_true",
+                    help="only the numba engine's alternating ratios: the tracking error "
+                         "alone vs the lean kernel, exact and fast, and fast vs exact")
     args = ap.parse_args(argv)
     if args.quick:
         args.systems, args.steps, args.repeats = 512, 20_000, 3
         args.numpy_steps, args.scan_steps = 500, 5_000
+    if args.ratios:
+        return ratios_only(args)
     inverters = ([int(x) for x in args.inverters.split(",") if x.strip()]
                  if args.inverters is not None else [] if args.quick else [2, 4, 8])
     params = workload(args.systems, args.steps)
@@ -301,7 +346,8 @@ def main(argv=None) -> int:
               "fast_tracking_error_only_vs_lean_fast_time": lean_ratio(
                   default, fast, args.steps, max(5, args.repeats), args.block_steps,
                   "lean_numba_fast") if default == "numba" else None,
-              "fast_vs_exact_time": by[f"{default}:fast"]["ns_per_system_step"] / d
+              "fast_vs_exact_time": fast_vs_exact(default, args.systems, args.steps,
+                                                  max(5, args.repeats), args.block_steps)
               if default == "numba" else None,
               # cost per system-step of N parallel inverters over one inverter's
               "inverters_time_vs_one": {str(N): by[f"{default}:N={N}"]["ns_per_system_step"] / d

@@ -53,3 +53,25 @@ def test_throughput_gate_passes_on_ratios(tmp_path):
     names = {r["name"] for r in result["rows"]}
     assert {"numba", "xla", "numpy_loop", "vmap_scan", "blocked_numba", "ngspice"} <= names
     assert all(r["agrees"] for r in result["rows"] if "agrees" in r)
+
+
+@pytest.mark.slow
+def test_the_alternating_ratios_alone(tmp_path):
+    import json
+
+    tp = load("throughput")
+    out = tmp_path / "r.json"
+    assert tp.main(["--systems", "64", "--steps", "2000", "--ratios", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    for key in ("tracking_error_only_vs_lean_time",
+                "fast_tracking_error_only_vs_lean_fast_time", "fast_vs_exact_time"):
+        assert 0.05 < result[key] < 20.0, (key, result[key])
+
+
+def test_the_peers_threads_wait_passively():
+    """The numba peers' OpenMP threads must not spin after a call: timed in turns with an
+    engine, spinning threads took the engine's CPU (its ratio read 1.5 to 2x)."""
+    import os
+
+    load("peers")
+    assert os.environ.get("OMP_WAIT_POLICY", "").lower() == "passive"
