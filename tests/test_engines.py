@@ -180,3 +180,27 @@ def test_results_do_not_depend_on_the_window_split(engine, monkeypatch):
     split = simulate(p, engine=engine)
     for name in whole.metrics:
         np.testing.assert_array_equal(whole.metrics[name], split.metrics[name], err_msg=name)
+
+
+def test_a_failing_part_is_raised_once_every_thread_is_done(monkeypatch):
+    """An error in one part (or Ctrl-C) reaches the caller only after every thread has let
+    go of the caller's arrays, and no thread starts a part after it."""
+    import threading
+    import time
+
+    monkeypatch.setattr(numba_cpu, "threads", lambda: 4)
+    lock, started, done = threading.Lock(), [], []
+
+    def run(_, b0, b1):
+        with lock:
+            started.append(b0)
+        if b0 == 0:
+            raise ValueError("part 0")
+        time.sleep(0.2)
+        with lock:
+            done.append(b0)
+
+    with pytest.raises(ValueError, match="part 0"):
+        numba_cpu._blocks(run, 8 * 32, 32, (None,), 1 << 30)  # 8 blocks, 16 parts: 8
+    assert sorted(done) == sorted(b for b in started if b != 0)
+    assert len(started) < 8  # the others were never started

@@ -127,30 +127,44 @@ def _traced(body):
 def test_a_value_is_computed_once_and_a_read_is_kept_only_until_a_write_may_change_it():
     def body(X, E, j):
         a = X[0, j] * X[1, j]
-        X[2, j] = a + X[0, j] * X[1, j]       # the same product: computed once
-        X[3, j] = X[2, j] + 1.0               # X[2] read again after the write
-        X[E[0, j], j] = X[0, j] - 0.0         # a computed row: every read of X forgotten
-        X[5, j] = X[0, j] + X[1, j] + (-0.0)  # so X[0] and X[1] are read again
+        b = X[2, j]                            # row 2 read ...
+        X[2, j] = a + X[0, j] * X[1, j] + b    # (the same product: computed once) ... written
+        X[3, j] = X[2, j] + 1.0                # ... so read again
+        c = X[E[0, j], j]                      # a read at a computed row
+        X[8, j] = c + 2.0                      # a write at a literal row, maybe that one:
+        X[9, j] = X[E[0, j], j] + X[0, j]      # read again (row 0, never written, is kept)
+        X[E[0, j], j] = X[0, j] - 0.0          # a write at a computed row: all forgotten
+        X[5, j] = X[0, j] + X[1, j] + (-0.0)   # so rows 0 and 1 are read again
         X[6, j] = X[1, j] * X[1, j]
-        X[7, j] = X[4, j] + (-0.0)            # -0.0 and 0.0: two constants (-0 + -0 = -0)
-        E[1, j] = E[0, j] + 1                 # E[0] kept: the writes were to X
+        X[7, j] = X[4, j] + (-0.0)             # -0.0 and 0.0: two constants (-0 + -0 = -0)
+        X[10, j] = X[4, j] + np.int64(0)       # np.int64(0) and 0.0: two constants (the
+        X[11, j] = X[4, j] + 0.0               # same bytes, not the same type)
+        E[1, j] = E[0, j] + 1                  # E[0] kept: the writes were to X
 
     f, lines = _traced(body)
-    assert sum(" = X[0, j]" in ln for ln in lines) == 2
-    assert sum(" = X[1, j]" in ln for ln in lines) == 2
-    assert sum(" = X[2, j]" in ln for ln in lines) == 1
-    assert sum(" = E[0, j]" in ln for ln in lines) == 1
+    count = {text: sum(f" = {text}" in ln for ln in lines)
+             for text in ("X[0, j]", "X[1, j]", "X[2, j]", "E[0, j]")}
+    assert count == {"X[0, j]": 2, "X[1, j]": 2, "X[2, j]": 2, "E[0, j]": 1}
+    assert sum(bool(re.search(r" = X\[t\d+, j\]$", ln)) for ln in lines) == 2
     assert sum(" * " in ln for ln in lines) == 2  # X[0] * X[1] once, X[1] * X[1] once
-    for row in (0, 1, 2, 8):  # the computed row: each row read before it, and none
-        X = np.array([[3.0], [5.0], [0.0], [0.0], [-0.0], [0.0], [0.0], [0.0], [0.0]])
+    defined = dict(ln.strip().split(" = ", 1) for ln in lines)  # name or target -> expr
+    c10, c11 = (defined[defined[f"X[{r}, j]"]].split(" + ")[1] for r in (10, 11))
+    assert {type(f.__globals__[c10]), type(f.__globals__[c11])} == {np.int64, float}
+    for row in (0, 1, 2, 3, 8, 12):  # the computed row: each row read before it, and none
+        X = np.array([[3.0], [5.0], [0.5], [0.0], [-0.0], [0.0], [0.0], [0.0], [7.0],
+                      [0.0], [0.0], [0.0], [0.0]])
         E = np.array([[row], [0]])
         want = X.copy()
-        want[2] = want[0] * want[1] + want[0] * want[1]
+        want[2] = want[0] * want[1] + want[0] * want[1] + want[2]
         want[3] = want[2] + 1.0
+        want[8] = want[row] + 2.0
+        want[9] = want[row] + want[0]
         want[row] = want[0] - 0.0
         want[5] = want[0] + want[1] + (-0.0)
         want[6] = want[1] * want[1]
         want[7] = want[4] + (-0.0)
+        want[10] = want[4] + np.int64(0)
+        want[11] = want[4] + 0.0
         f(X, E, 0)
         assert X.tobytes() == want.tobytes(), (row, X.ravel(), want.ravel())  # signs too
         assert E[1, 0] == row + 1

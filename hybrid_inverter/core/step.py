@@ -695,7 +695,9 @@ def advance_writes(layout: Layout, window: bool) -> frozenset[int]:
 def event_writes(layout: Layout, window: bool) -> frozenset[int]:
     """The rows of ``E`` (:data:`E_ROWS`) the step writes, in ``advance`` or ``control``
     (the droop's stop: ``end`` and ``n_stop``); the others stay as the program set them
-    (an engine may read them once and not write them back)."""
+    (an engine may read them once and not write them back).  Found on idle rows, so a
+    layer writes an event row unconditionally (``ops.where``: the step's control flow
+    depends on its layout alone, never on a value or on the engine's ops)."""
     return _step_writes(layout, window)[1]
 
 

@@ -361,38 +361,64 @@ _SMALL_SPAN = 1 << 24
 def _blocks(run, n: int, LN: int, args: tuple, steps: int) -> None:
     """``run(*args, b0, b1)`` over the blocks of ``n`` systems, split between
     :func:`threads` threads, the calling one among them (the kernel releases the GIL); each
-    block's arithmetic is its own, so the numbers do not depend on the split."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    block's arithmetic is its own, so the numbers do not depend on the split.  It returns
+    (or raises the first error, after which no thread takes another part) only once every
+    thread is done with the caller's arrays."""
     n_blocks = (n + LN - 1) // LN
     workers = min(threads(), n_blocks)
     if workers <= 1:
         run(*args, 0, n_blocks)
         return
-    if not _POOL or _POOL[0][1] < workers - 1:  # (pool, its threads)
-        if _POOL:
-            _POOL.pop()[0].shutdown()
-        _POOL.append((ThreadPoolExecutor(workers - 1, thread_name_prefix="hybrid-inverter"),
-                      workers - 1))
     parts = min(n_blocks, workers if n * steps <= _SMALL_SPAN else 4 * workers)
     edges = [n_blocks * i // parts for i in range(parts + 1)]
     todo = iter([(b0, b1) for b0, b1 in zip(edges[:-1], edges[1:], strict=True) if b1 > b0])
-    lock = threading.Lock()
+    lock, failed = threading.Lock(), threading.Event()
 
-    def work():  # take the next part until none is left
-        while True:
+    def work():  # take the next part until none is left or a part failed
+        while not failed.is_set():
             with lock:
                 part = next(todo, None)
             if part is None:
                 return
-            run(*args, *part)
+            try:
+                run(*args, *part)
+            except BaseException:
+                failed.set()
+                raise
 
-    futures = [_POOL[0][0].submit(work) for _ in range(workers - 1)]
+    futures = _submit(work, workers - 1)
+    error = None
     try:
         work()
-    finally:
-        for future in futures:
+    except BaseException as exc:  # noqa: BLE001 - raised below, once every thread is done
+        error = exc
+    for future in futures:
+        try:
             future.result()
+        except BaseException as exc:  # noqa: BLE001
+            if error is None:
+                error = exc
+    if error is not None:
+        raise error
+
+
+_POOL_LOCK = threading.Lock()
+
+
+def _submit(fn, count: int) -> list:
+    """``fn`` submitted ``count`` times to the engine's thread pool, grown to ``count``
+    threads where it has fewer (under a lock: callers in several threads share it; a
+    replaced pool finishes what it was given)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with _POOL_LOCK:
+        if not _POOL or _POOL[0][1] < count:  # (pool, its threads)
+            old = _POOL.pop()[0] if _POOL else None
+            _POOL.append((ThreadPoolExecutor(count, thread_name_prefix="hybrid-inverter"),
+                          count))
+            if old is not None:
+                old.shutdown(wait=False)
+        return [_POOL[0][0].submit(fn) for _ in range(count)]
 
 
 class _Runner:
