@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hybrid_inverter import Params
-from hybrid_inverter.core.step import NUMPY_OPS, Rows, make_step
+from hybrid_inverter.core.step import E_ROWS, NUMPY_OPS, Rows, make_step
 from hybrid_inverter.sim import program
 from hybrid_inverter.sim.engines import flat
 
@@ -62,6 +62,21 @@ def test_the_traced_step_computes_what_the_step_computes_bit_for_bit(name):
             got = _run_traced(prog.layout, prog, window, 120)
         for a, b, what in zip(got, want, ("X", "E"), strict=True):
             np.testing.assert_array_equal(a, b, err_msg=f"{name}, window {window}: {what}")
+
+
+def test_the_traced_step_stops_a_droop_that_leaves_its_range_as_the_step_does():
+    """Two inverters with lines under a droop gain that drives the second system out of
+    range at sample 880: the stop writes E[end] in the first inverter's control and the
+    second's reads it again (a read the tracer must not reuse across that write)."""
+    params = Params.create(t_end=2e-3, n_inverters=2, R_line=0.1, L_line=1e-4,
+                           k_p=[0.01, 1000.0], f_droop=5e4)
+    prog = program.build(params)
+    with np.errstate(all="ignore"):
+        want = _run_reference(prog.layout, prog, True, 1000)
+        got = _run_traced(prog.layout, prog, True, 1000)
+    assert want[1][E_ROWS.index("n_stop")][1] < 1000  # it stopped
+    for a, b, what in zip(got, want, ("X", "E"), strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=what)
 
 
 def test_the_traced_step_is_straight_line_code():
