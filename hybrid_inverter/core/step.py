@@ -291,8 +291,9 @@ class Ops:
     #: a Pallas reference), so the work is O(1) in ``size``.
     ring_get: Any = None
     ring_set: Any = None
-    #: who executes: "numpy", "jax" or "numba"
-    kind: str = "numpy"
+    # no field says which engine executes: the step's control flow depends on its layout
+    # alone (:func:`advance_writes` and :func:`event_writes` find the rows it writes by
+    # running it once with NumPy's operations, for every engine)
 
 
 class Rows:
@@ -376,7 +377,7 @@ def _jax_ops() -> Ops:
                f64=lambda a: jnp.asarray(a).astype(jnp.float64),
                i64=lambda a: jnp.asarray(a).astype(jnp.int64),
                rem=lambda a, b: lax.rem(jnp.asarray(a, jnp.int64), jnp.int64(b)),
-               ring_get=ring_get, ring_set=ring_set, kind="jax")
+               ring_get=ring_get, ring_set=ring_set)
 
 
 def __getattr__(name: str):

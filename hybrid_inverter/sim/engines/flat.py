@@ -220,7 +220,7 @@ def _ops(tape: _Tape, select) -> Ops:
                maximum=f("max"), not_=f("not_"), log=f("np.log"), cos=f("np.cos"),
                sin=f("np.sin"), u64=f("np.uint64"), f64=f("np.float64"), i64=f("np.int64"),
                rem=lambda a, b: tape.value(f"{tape.operand(a)} % {tape.operand(b)}"),
-               ring_get=ring_get, ring_set=ring_set, kind="numba")
+               ring_get=ring_get, ring_set=ring_set)
 
 
 def _function(name: str, layout, fn, select, window: bool):
