@@ -1,14 +1,16 @@
 """A documented command's first run against its second: the cost of compiling its kernels.
 
-    python benchmarks/cold_start.py [--commands simulate,quick] [--out FILE] [--check]
+    python benchmarks/cold_start.py [--commands simulate,quick] [--pairs N] [--out FILE] [--check]
 
 Each command runs twice, as a user would run it, in a process of its own and an empty
 folder of its own: first with an empty numba cache (a fresh ``NUMBA_CACHE_DIR``: every
 kernel the command uses compiles), then again with the cache the first run filled (the
 kernels load).  The ratio of the two wall-clock times is the cold start's cost; the issue's
 target is at most 1.5.  Both runs are in this job, one after the other, so they see the
-same machine.  Also reported: the kernels the first run compiled (numba's index files in
-the cache) and how long each run took.
+same machine; with ``--pairs N`` the command runs N cold/warm pairs in turns (each cold run
+with a fresh cache) and the median ratio is reported (a single pair's ratio moved from 1.66
+to 2.09 between pairs minutes apart on this 2-vCPU machine).  Also reported: the kernels
+the first run compiled (numba's index files in the cache) and how long each run took.
 
 The commands (``--commands``, comma-separated):
 
@@ -76,7 +78,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="write the results as JSON here")
     ap.add_argument("--check", action="store_true", help="exit 1 where a ratio is too high")
     ap.add_argument("--max-ratio", type=float, default=TARGET)
+    ap.add_argument("--pairs", type=int, default=1,
+                    help="cold and warm runs in turns, each cold one with a fresh cache: "
+                         "the median ratio of the pairs (default 1)")
     args = ap.parse_args(argv)
+    if args.pairs < 1:
+        ap.error(f"--pairs {args.pairs}: must be an integer >= 1")
     names = [c.strip() for c in args.commands.split(",") if c.strip()]
     unknown = [c for c in names if c not in COMMANDS]
     if unknown or not names:
@@ -85,27 +92,40 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory(prefix="cold-start-") as tmp:
         for name in names:
-            cache = Path(tmp) / name / "numba-cache"
-            cache.mkdir(parents=True)
-            cold = timed_run(COMMANDS[name], Path(tmp) / name / "cold", cache)
-            compiled = kernels(cache)
-            repeats = 5 if name == "help" else 1
-            warm = statistics.median(timed_run(COMMANDS[name], Path(tmp) / name / f"warm{i}",
-                                               cache) for i in range(repeats))
+            pairs = []
+            for p in range(args.pairs):
+                cache = Path(tmp) / name / f"numba-cache{p}"
+                cache.mkdir(parents=True)
+                cold = timed_run(COMMANDS[name], Path(tmp) / name / f"cold{p}", cache)
+                compiled = kernels(cache)
+                repeats = 5 if name == "help" else 1
+                warm = statistics.median(
+                    timed_run(COMMANDS[name], Path(tmp) / name / f"warm{p}.{i}", cache)
+                    for i in range(repeats))
+                pairs.append((cold, warm))
+            ratio = statistics.median(c / w for c, w in pairs)
+            cold = statistics.median(c for c, _ in pairs)
+            warm = statistics.median(w for _, w in pairs)
             row = {"command": "hybrid-inverter " + " ".join(COMMANDS[name]), "cold_s": cold,
-                   "warm_s": warm, "ratio": cold / warm, "kernels_compiled": compiled}
+                   "warm_s": warm, "ratio": ratio, "kernels_compiled": compiled,
+                   "pairs": [{"cold_s": c, "warm_s": w} for c, w in pairs]}
             if name == "help":  # a time, not a ratio: the launcher's cache is the point
                 row.update(target_warm_s=HELP_TARGET_S, meets_target=warm < HELP_TARGET_S)
             else:
-                row.update(target_ratio=TARGET, meets_target=cold / warm <= TARGET)
+                row.update(target_ratio=TARGET, meets_target=ratio <= TARGET)
             rows.append(row)
-            print(f"{row['command']}: cold {cold:.2f} s, warm {warm:.2f} s, "
-                  f"ratio {cold / warm:.2f}, {compiled} kernels compiled", flush=True)
+            print(f"{row['command']}: cold {cold:.2f} s, warm {warm:.2f} s, ratio "
+                  f"{ratio:.2f}" + (f" (median of {len(pairs)} pairs: "
+                                    + ", ".join(f"{c / w:.2f}" for c, w in pairs) + ")"
+                                    if len(pairs) > 1 else "")
+                  + f", {compiled} kernels compiled", flush=True)
     result = {"benchmark": "cold_start", "rows": rows, "machine": platform.machine(),
               "processor": platform.processor(), "cpu_count": os.cpu_count(),
               "python": platform.python_version()}
     if args.out:
         args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if args.pairs > 1:
+        print(f"medians of {args.pairs} cold/warm pairs:")
     print("| command | cold (s) | warm (s) | cold / warm | kernels compiled |")
     print("|---|---|---|---|---|")
     for r in rows:

@@ -75,3 +75,17 @@ def test_the_peers_threads_wait_passively():
 
     load("peers")
     assert os.environ.get("OMP_WAIT_POLICY", "").lower() == "passive"
+
+
+def test_the_cold_start_benchmark_reports_the_median_of_its_pairs(tmp_path):
+    import json
+
+    cs = load("cold_start")
+    out = tmp_path / "c.json"
+    assert cs.main(["--commands", "help", "--pairs", "2", "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert len(row["pairs"]) == 2
+    ratios = [p["cold_s"] / p["warm_s"] for p in row["pairs"]]
+    assert row["ratio"] == pytest.approx(sum(ratios) / 2, rel=1e-12)  # the median of two
+    with pytest.raises(SystemExit):
+        cs.main(["--commands", "help", "--pairs", "0"])
