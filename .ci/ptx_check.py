@@ -73,6 +73,8 @@ def main() -> int:
 
     registration.lowering.lower_jaxpr_to_triton_module = spy
     P = Params.create
+    three = P(t_end=1e-5, n_inverters=3, r_L=0.1, coordination="centralised")
+    lines = P(t_end=1e-5, n_inverters=2, R_line=0.1, L_line=1e-4, k_p=0.01)
     variants = {  # name: (program, trace every, the tracking window's kernel)
         "span": (None, 0, True),
         "span, before the window": (None, 0, False),
@@ -84,14 +86,10 @@ def main() -> int:
         "rectifier_ls, feedforward": (P(t_end=1e-5, load="rectifier_ls",
                                         controller="feedforward"), 0, True),
         "estimator": (P(t_end=1e-5, estimator="on"), 0, True),
-        "3 inverters, centralised": (P(t_end=1e-5, n_inverters=3, r_L=0.1,
-                                       coordination="centralised"), 0, True),
-        "2 inverters, lines, droop": (P(t_end=1e-5, n_inverters=2, R_line=0.1, L_line=1e-4,
-                                        k_p=0.01), 0, True),
-        "3 inverters, centralised, before the window": (
-            P(t_end=1e-5, n_inverters=3, r_L=0.1, coordination="centralised"), 0, False),
-        "2 inverters, lines, droop, before the window": (
-            P(t_end=1e-5, n_inverters=2, R_line=0.1, L_line=1e-4, k_p=0.01), 0, False),
+        "3 inverters, centralised": (three, 0, True),
+        "2 inverters, lines, droop": (lines, 0, True),
+        "3 inverters, centralised, before the window": (three, 0, False),
+        "2 inverters, lines, droop, before the window": (lines, 0, False),
     }
     ptxas = ptxas_path()
     report, ok = {"jax": jax.__version__, "arch": args.arch, "variants": {}}, True

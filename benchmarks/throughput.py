@@ -212,18 +212,28 @@ def fast_vs_exact(default, n_systems, n_steps, repeats, block_steps) -> float:
     return alternating_ratio(run["fast"], run["exact"], repeats)
 
 
+def alternating_ratios(default, args) -> dict:
+    """The three ratios from alternating calls (None unless ``default`` is numba: the lean
+    kernels and the fast arithmetic are numba's): the tracking error alone against the
+    lean kernel, exact and fast, and fast against exact."""
+    keys = ("tracking_error_only_vs_lean_time", "fast_tracking_error_only_vs_lean_fast_time",
+            "fast_vs_exact_time")
+    if default != "numba":
+        return dict.fromkeys(keys)
+    reps = max(5, args.repeats)
+    fast = workload(args.systems, args.steps, precision="fast")
+    return dict(zip(keys, (
+        lean_ratio(default, workload(args.systems, args.steps), args.steps, reps,
+                   args.block_steps),
+        lean_ratio(default, fast, args.steps, reps, args.block_steps, "lean_numba_fast"),
+        fast_vs_exact(default, args.systems, args.steps, reps, args.block_steps)),
+        strict=True))
+
+
 def ratios_only(args) -> int:
     """``--ratios``: the three alternating ratios of the numba engine alone (no table)."""
-    params = workload(args.systems, args.steps)
-    fast = workload(args.systems, args.steps, precision="fast")
-    reps = max(5, args.repeats)
     out = {"n_systems": args.systems, "n_steps": args.steps,
-           "tracking_error_only_vs_lean_time": lean_ratio(
-               "numba", params, args.steps, reps, args.block_steps),
-           "fast_tracking_error_only_vs_lean_fast_time": lean_ratio(
-               "numba", fast, args.steps, reps, args.block_steps, "lean_numba_fast"),
-           "fast_vs_exact_time": fast_vs_exact("numba", args.systems, args.steps, reps,
-                                               args.block_steps)}
+           **alternating_ratios("numba", args)}
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"{args.systems} x {args.steps:,}: the tracking error alone "
           f"{out['tracking_error_only_vs_lean_time']:.2f}x the lean kernel's time (target "
@@ -340,15 +350,7 @@ def main(argv=None) -> int:
     ratios = {"default_vs_numpy_loop_speedup": by["numpy_loop"]["ns_per_system_step"] / d,
               "default_vs_blocked_numba_time": d / by["blocked_numba"]["ns_per_system_step"],
               "default_vs_vmap_scan_speedup": by["vmap_scan"]["ns_per_system_step"] / d,
-              "tracking_error_only_vs_lean_time": lean_ratio(  # both numba kernels on a CPU
-                  default, params, args.steps, max(5, args.repeats), args.block_steps)
-              if default == "numba" else None,
-              "fast_tracking_error_only_vs_lean_fast_time": lean_ratio(
-                  default, fast, args.steps, max(5, args.repeats), args.block_steps,
-                  "lean_numba_fast") if default == "numba" else None,
-              "fast_vs_exact_time": fast_vs_exact(default, args.systems, args.steps,
-                                                  max(5, args.repeats), args.block_steps)
-              if default == "numba" else None,
+              **alternating_ratios(default, args),  # both numba kernels on a CPU
               # cost per system-step of N parallel inverters over one inverter's
               "inverters_time_vs_one": {str(N): by[f"{default}:N={N}"]["ns_per_system_step"] / d
                                         for N in inverters}}
