@@ -204,3 +204,35 @@ def test_a_failing_part_is_raised_once_every_thread_is_done(monkeypatch):
         numba_cpu._blocks(run, 8 * 32, 32, (None,), 1 << 30)  # 8 blocks, 16 parts: 8
     assert sorted(done) == sorted(b for b in started if b != 0)
     assert len(started) < 8  # the others were never started
+
+
+def test_numba_kernel_rows_are_views_of_the_aligned_scratch():
+    # the kernel's K, X and E are rows of one cache-line-aligned vector (numba_cpu._rows):
+    # the same memory, E its bytes read as int64, and the shape a constant of the kernel
+    import numba as nb
+
+    W = numba_cpu._aligned(5 * 4)
+    assert W.ctypes.data % 64 == 0 and W.shape == (20,) and W.flags.c_contiguous
+    X_rows, E_rows = numba_cpu._rows(0, 3, 4, False), numba_cpu._rows(3, 2, 4, True)
+
+    @nb.njit
+    def touch(W):
+        X, E = X_rows(W), E_rows(W)
+        X[2, 3] = 1.5
+        E[1, 0] = -7
+        return X.shape[0], X.shape[1], E.shape[0], E[1, 0] + 1
+
+    W[:] = 0.0
+    assert touch(W) == (3, 4, 2, -6)
+    assert W[11] == 1.5 and W[3 * 4 + 4:3 * 4 + 5].view(np.int64)[0] == -7
+    assert np.count_nonzero(W) == 2
+
+
+def test_the_numba_kernel_calls_nothing_compiled_on_its_own():
+    # each call in the kernel (numba's np.empty, view, min, a recorder function) was a
+    # function numba typed and compiled with it: a fifth of Fig. 3's compilation
+    from hybrid_inverter.core.step import Layout
+
+    code = numba_cpu.kernel(Layout(n=2), True).py_func.__code__
+    assert not set(code.co_names) & {"np", "min", "max", "empty", "view"}, code.co_names
+    assert set(code.co_freevars) >= {"K_rows", "X_rows", "E_rows", "advance", "control"}

@@ -179,6 +179,50 @@ def _fastmath(fast: bool):
     return set(FAST) if fast else False
 
 
+_ROWS: dict[tuple, object] = {}
+
+
+def _rows(first: int, count: int, LN: int, integer: bool):
+    """``rows(W)``: rows ``first .. first + count - 1`` of a block's local state ``W`` (one
+    float64 vector of ``rows x LN``) as a C-contiguous ``count x LN`` array of float64 or
+    (``integer``) int64, with its shape and strides constants of the kernel.
+
+    An intrinsic of numba's (a view built in LLVM, nothing typed or compiled for it): the
+    kernel's array calls (``np.empty``, ``view``, ``min``) were each a function numba
+    compiled with it, a fifth of Fig. 3's compilation, and the shape stays a constant for
+    LLVM as it was with ``np.empty``.  int64 and float64 have the same size: the same bytes,
+    read as the other type (``E`` keeps its integers exactly)."""
+    key = (first, count, LN, integer)
+    if key not in _ROWS:
+        from numba.core import types
+        from numba.core.imputils import impl_ret_borrowed
+        from numba.extending import intrinsic
+
+        item = types.int64 if integer else types.float64
+        out = types.Array(item, 2, "C")
+
+        def rows(typingctx, W):
+            if W != types.Array(types.float64, 1, "C"):
+                return None
+
+            def codegen(context, builder, signature, args):
+                src = context.make_array(W)(context, builder, args[0])
+                view = context.make_array(out)(context, builder)
+                intp = context.get_value_type(types.intp)
+                data = builder.bitcast(builder.gep(src.data, [intp(first * LN)]),
+                                       context.get_data_type(item).as_pointer())
+                context.populate_array(view, data=data, shape=(intp(count), intp(LN)),
+                                       strides=(intp(8 * LN), intp(8)), itemsize=8,
+                                       meminfo=src.meminfo, parent=src.parent)
+                return impl_ret_borrowed(context, builder, out, view._getvalue())
+
+            return out(W), codegen
+
+        rows.__name__ = f"rows_{first}_{count}_{LN}_{'i' if integer else 'f'}"
+        _ROWS[key] = intrinsic(rows)
+    return _ROWS[key]
+
+
 _KERNELS: dict[tuple, object] = {}
 
 
@@ -191,33 +235,34 @@ def _make_kernel(layout, window: bool, fast: bool = False):
         control = advance  # never called
     ROWS = np.array([layout.x[r] for r in trace_rows(layout)], np.int64)
     NR, UP = len(ROWS), layout.x[TRACE_AFTER]
-    before, after = _recorders()
     LN = lanes(layout)
+    K_rows, X_rows = _rows(0, nk, LN, False), _rows(nk, nx, LN, False)
+    E_rows = _rows(nk + nx, ne, LN, True)
 
-    # All lane state lives in one local 2-D array W (K, X and E its slices, E viewed as
-    # int64) so that every row of the loop over lanes is at a constant offset from one
-    # base pointer: LLVM then proves the rows independent and vectorizes the loop without
-    # runtime alias checks (three separate arrays needed more checks than it allows from
-    # four inverters on: the loop stayed scalar).
+    # All lane state lives in one array W (K, X and E its rows, E read as int64), the
+    # caller's (one per thread: :func:`_scratch`), with a constant shape (:func:`_rows`), so
+    # that every row of the loop over lanes is at a constant offset from one base pointer:
+    # LLVM then proves the rows independent and vectorizes the loop without runtime alias
+    # checks (three separate arrays needed more checks than it allows from four inverters
+    # on: the loop stayed scalar).
     # The kernel runs blocks b0 .. b1 - 1 of LN systems (the caller's threads split the
     # blocks between them).  The multiples f, f + every, ... of the span are recorded into
-    # T[s, :, system] (f = -1: no trace; a runtime value, so one kernel does both) by
-    # functions of their own (:func:`_recorders`: inlined, the recording took a fifth of
-    # the kernel's compilation).
-    def run(C, S, N, k0, k1, M, T, f, every, b0, b1):  # pragma: no cover - compiled
+    # T[s, :, system] (f = -1: no trace; a runtime value, so one kernel does both).  No
+    # call in it but the step's own primitives: each call (a recorder of its own, numba's
+    # np.empty, view or min) was a function numba compiled with the kernel.
+    def run(W, C, S, N, k0, k1, M, T, f, every, b0, b1):  # pragma: no cover - compiled
         n = C.shape[1]
-        W = np.empty((nk + nx + ne, LN))
-        K = W[:nk]
-        X = W[nk:nk + nx]
-        E = W[nk + nx:].view(np.int64)
+        K = K_rows(W)
+        X = X_rows(W)
+        E = E_rows(W)
         for blk in range(b0, b1):
             lo = blk * LN
-            m = min(LN, n - lo)
+            m = n - lo if n - lo < LN else LN
             for j in range(LN):
                 # padding lanes repeat the block's last system; they are never stepped
                 # (the loops over lanes run over the block's m systems: one system costs
                 # one lane, not a block) nor written back
-                q = lo + min(j, m - 1)
+                q = lo + (j if j < m else m - 1)
                 for r in range(nk):
                     K[r, j] = C[r, q]
                 for r in range(nx):
@@ -227,15 +272,18 @@ def _make_kernel(layout, window: bool, fast: bool = False):
             nxt = f
             s = 0
             for k in range(k0, k1):
-                if k == nxt:
-                    before(T, X, ROWS, s, lo, m)
+                if k == nxt:  # the sample's rows before its step
+                    for r in range(NR):
+                        for j in range(m):
+                            T[s, r, lo + j] = X[ROWS[r], j]
                 if CONTROL and k % M == 0:
                     for j in range(m):
                         control(K, X, E, j, k)
                 for j in range(m):
                     advance(K, X, E, j, k)
-                if k == nxt:
-                    after(T, X, UP, NR, s, lo, m)
+                if k == nxt:  # and the row recorded after it
+                    for j in range(m):
+                        T[s, NR, lo + j] = X[UP, j]
                     nxt += every
                     s += 1
             for j in range(m):
@@ -267,40 +315,6 @@ def _compiled(fn, **options):
         return nb.njit(**options)(fn)
     disp._cache = _keyed_cache(fn, fn.__qualname__)
     return disp
-
-
-_RECORDERS: list = []
-
-
-def _recorders():
-    """The trace's two recorders, called by every kernel at a recorded sample: the rows
-    ``rows`` of the block's lanes before the sample's step into ``T[s, :len(rows)]``, and
-    row ``up`` after it into ``T[s, q]``.  Compiled once (cached, keyed on this file)."""
-    if not _RECORDERS:
-        def before(T, X, rows, s, lo, m):  # pragma: no cover - compiled
-            for q in range(rows.shape[0]):
-                for j in range(m):
-                    T[s, q, lo + j] = X[rows[q], j]
-
-        def after(T, X, up, q, s, lo, m):  # pragma: no cover - compiled
-            for j in range(m):
-                T[s, q, lo + j] = X[up, j]
-
-        from numba.core import types
-
-        # typed up front: one compilation each, whatever literals a kernel passes
-        f8, i8 = types.float64, types.int64
-        T, X = types.Array(f8, 3, "C"), types.Array(f8, 2, "C")
-        rows = types.Array(i8, 1, "C", readonly=True)  # a kernel's constant
-        sigs = {before: types.void(T, X, rows, i8, i8, i8),
-                after: types.void(T, X, i8, i8, i8, i8, i8)}
-        for fn, sig in sigs.items():
-            fn.__qualname__ = f"record_{fn.__name__}_{_hash((__file__,), 12)}"
-            disp = _compiled(fn, nogil=True, boundscheck=False)
-            disp.compile(sig)
-            disp.disable_compile()
-            _RECORDERS.append(disp)
-    return tuple(_RECORDERS)
 
 
 def cache_dir() -> str | None:
@@ -429,7 +443,8 @@ class _Runner:
         self.E = np.array(E, np.int64, order="C")
 
     def _run(self, a, b, window, T, f, every):
-        _blocks(kernel(self.layout, window, self.fast), self.K.shape[1], lanes(self.layout),
+        _blocks(_scratch(kernel(self.layout, window, self.fast), self.layout),
+                self.K.shape[1], lanes(self.layout),
                 (self.K, self.X, self.E, a, b, self.M, T, f, every), b - a)
 
     def span(self, a: int, b: int, window: bool) -> None:
@@ -440,6 +455,23 @@ class _Runner:
 
     def result(self):
         return self.X, self.E
+
+
+def _scratch(run, layout):
+    """``run`` called with a block's local state of its own (:func:`_rows`) ahead of its
+    arguments: each call, so each of the threads running parts of a span, gets its own,
+    aligned to a cache line (as numba's ``np.empty`` in the kernel was: from NumPy's
+    allocator, with 16 bytes, the kernel's time moved by up to half from call to call)."""
+    size = (len(layout.k_rows) + len(layout.x_rows) + len(E_ROWS)) * lanes(layout)
+    return lambda *args: run(_aligned(size), *args)
+
+
+def _aligned(size: int, align: int = 64) -> np.ndarray:
+    """An uninitialized float64 vector of ``size`` whose data starts at a multiple of
+    ``align`` bytes."""
+    raw = np.empty(size + align // 8)
+    skip = (-raw.ctypes.data % align) // 8
+    return raw[skip:skip + size]
 
 
 def prepare(layout, M, K, X, E, fast: bool = False) -> _Runner:
