@@ -31,7 +31,7 @@ from ..model.circuits import circuit_values, model_is_plant
 from ..model.params import PARAMETERS, ParameterError
 from ..util.status import Status
 
-__all__ = ["Floor", "robust_floor", "LEVEL"]
+__all__ = ["Floor", "robust_floor", "LEVEL", "Sampled", "sampled_system"]
 
 #: Where the witness sends sigma, as a fraction of the switching step g: to LEVEL g (from
 #: below 0, rising) and (LEVEL - 1) g (from above, falling); its mean is (LEVEL - 1/2) g.
@@ -86,35 +86,50 @@ def _drive(Ad, Bd, K, g, u_bar, level, n_steps, period):  # pragma: no cover - c
     return peak, w_max
 
 
-def robust_floor(params, t_end: float = 2.0, level: float = LEVEL) -> Floor:
-    """The witness of one system of ``params`` (a load Theorem 1 covers, the controller's
-    model the plant, the plain sampled law: no delay, dwell, hysteresis or noise) over
-    ``t_end`` seconds from e = 0.  Raises ParameterError (one line) otherwise."""
-    import numba as nb  # (heavy: only here)
+@dataclass(frozen=True)
+class Sampled:
+    """The plain sampled law on one plant, exactly: e_{k+1} = A_d e_k + B_d u_k - (the
+    reference's input over the sample), u_k = -sgn(K e_k)."""
 
+    A: np.ndarray
+    B: np.ndarray
+    sol: object  # theory.Solution: Pi, Gamma, P
+    K: np.ndarray  # the law's sigma = K e
+    Ad: np.ndarray
+    Bd: np.ndarray
+    g: float  # K B_d
+    u_bar: float  # V_m ||Gamma||
+    f_s: float
+    omega: float
+    V_m: float
+    period: int  # samples per reference period (rounded)
+
+
+def sampled_system(params, what: str) -> Sampled:
+    """The plain sampled law of one system of ``params`` (a load Theorem 1 covers, the
+    controller's model the plant, no delay, dwell, hysteresis, noise or droop), for
+    ``what`` (named in the errors).  Raises ParameterError (one line) otherwise."""
     p = params.flat()
     if int(np.size(p.run.f_s)) != 1:
-        raise ParameterError("the witness is for one system: give scalar parameters")
+        raise ParameterError(f"{what} is for one system: give scalar parameters")
     load = plant_mod.LOADS[int(p.plant.load[0])]
     if not load.covered:
-        raise ParameterError(f"load = {load.name} is out of range for the witness: no "
+        raise ParameterError(f"load = {load.name} is out of range for {what}: no "
                              "theorem covers it (R, RL, RLC)")
     if p.parallel is not None and int(np.asarray(p.parallel.n_inverters).reshape(-1)[0]) > 1:
-        raise ParameterError("n_inverters is out of range for the witness: one inverter")
+        raise ParameterError(f"n_inverters is out of range for {what}: one inverter")
     if not bool(model_is_plant(p)[0]):
         raise ParameterError("R_hat (and the model's other values) must be the plant's for "
-                             "the witness: its K is the law's on the plant")
+                             f"{what}: its K is the law's on the plant")
     plain = ("delay", "dwell", "hysteresis", "noise_v", "noise_i", "noise_o", "controller",
              "estimator")  # (at their defaults: the paper's law on its model)
     for name in plain:
         record = p.law if hasattr(p.law, name) else p.controller
         if float(np.asarray(getattr(record, name)).reshape(-1)[0]) != PARAMETERS[name].default:
-            raise ParameterError(f"{name} is out of range for the witness: the plain sampled "
+            raise ParameterError(f"{name} is out of range for {what}: the plain sampled "
                                  f"law of the paper only ({name} at its default)")
     if p.droop is not None:
-        raise ParameterError("droop is out of range for the witness: a fixed reference only")
-    if not 0.0 < level < 1.0 or not 0.0 < t_end:
-        raise ParameterError("level must be in (0, 1) and t_end > 0")
+        raise ParameterError(f"droop is out of range for {what}: a fixed reference only")
     A, B = plant_mod.circuit(load, circuit_values(p, [0], hat=False))
     A, B = A[0], B[0]
     omega = float(p.reference.omega[0])
@@ -122,13 +137,25 @@ def robust_floor(params, t_end: float = 2.0, level: float = LEVEL) -> Floor:
     sol = theory.solve(A, B, omega, float(p.controller.alpha[0]))
     if int(sol.status) != Status.OK:
         raise ParameterError("the plant has no controller (not Hurwitz, or the regulator "
-                             "equations are singular): no witness")
+                             f"equations are singular): no {what}")
     f_s = float(p.run.f_s[0])
     Ad, Bd = (np.asarray(m, np.float64) for m in discretize.zoh(A, B, 1.0 / f_s))
     K, _ = sol.gains(B)  # the law's sigma = K e
-    g = float(K @ Bd)
-    u_bar = float(V_m * np.linalg.norm(sol.Gamma))
-    period = max(1, int(round(f_s * 2 * np.pi / omega)))
+    return Sampled(A, B, sol, K, Ad, Bd, float(K @ Bd),
+                   float(V_m * np.linalg.norm(sol.Gamma)), f_s, omega, V_m,
+                   max(1, int(round(f_s * 2 * np.pi / omega))))
+
+
+def robust_floor(params, t_end: float = 2.0, level: float = LEVEL) -> Floor:
+    """The witness of one system of ``params`` (a load Theorem 1 covers, the controller's
+    model the plant, the plain sampled law: no delay, dwell, hysteresis or noise) over
+    ``t_end`` seconds from e = 0.  Raises ParameterError (one line) otherwise."""
+    import numba as nb  # (heavy: only here)
+
+    m = sampled_system(params, "the witness")
+    if not 0.0 < level < 1.0 or not 0.0 < t_end:
+        raise ParameterError("level must be in (0, 1) and t_end > 0")
+    Ad, Bd, K, g, u_bar, f_s, period = m.Ad, m.Bd, m.K, m.g, m.u_bar, m.f_s, m.period
     n_steps = int(round(t_end * f_s))
     peak, w_max = nb.njit(_drive)(Ad, Bd, K, g, u_bar, level, n_steps, period)
     peak = peak[:max(1, n_steps // period)]

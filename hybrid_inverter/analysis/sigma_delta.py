@@ -1,0 +1,211 @@
+"""The sampled law's switching function is a first-order sigma-delta modulator: an exact
+reduction of a sharp certificate to one bound on a rotation sequence (DESIGN.md 5.7).
+
+For the plain sampled law on a load Theorem 1 covers (the controller's model the plant),
+the error e = x - Pi z sampled at t_k = k dt obeys exactly
+
+    e_{k+1} = A_d e_k + B_d u_k - D z_k,   u_k = -sgn(sigma_k),  sigma_k = K e_k  (sgn 0 = +1),
+
+with D = int_0^dt e^{A (dt - s)} B Gamma e^{S s} ds (the reference's input over one sample:
+the top-right block of expm([[A, B Gamma], [0, S]] dt)).  With g = K B_d, h = K (A_d - I)
+and the modulator's input v_k = (K D z_k - h e_k) / g, sigma is a first-order sigma-delta
+modulator's accumulator:
+
+    sigma_{k+1} = sigma_k - g sgn(sigma_k) - g v_k.
+
+**Identity.** For x in [-2g, 2g), x - g sgn(x) = M(x + g), M(y) = y - 2g floor((y + g) / 2g)
+(y reduced into [-g, g)).  So once sigma_k is in [-2g, 2g), rho = sigma + g v_{k-1} lies in
+[-g, g) from the next sample on and turns as a rotation of the circle [-g, g):
+
+    rho_{k+1} = M(rho_k + g (1 - v_{k-1})),     sigma_k = -g v_{k-1} + rho_k,
+
+for as long as |v| < 1 (then sigma_k = rho_k - g v_{k-1} stays in (-2g, 2g)).  Proof: the
+first line, case by case (x >= 0: x - g = M(x + g); x < 0: x + g = M(x + g)).
+
+**Reduction.** Putting sigma_k = rho_k - K D z_{k-1} + h e_{k-1} into g u_k = sigma_{k+1} -
+sigma_k - h e_k + K D z_k gives g u_k = (rho_{k+1} - rho_k) + K D z_{k-1} - h e_{k-1}, so
+
+    e_{k+1} = A_d e_k - (B_d / g) h e_{k-1} - D z_k + (B_d / g) K D z_{k-1}
+              + (B_d / g)(rho_{k+1} - rho_k):
+
+a linear recursion driven by the reference and by rho.  Its periodic response to the
+reference, e = Pi_s z (``Pi_s`` solves Pi_s S_d = A_d Pi_s + (B_d / g)(K D - h Pi_s) S_d^-1 - D,
+S_d = e^{S dt}), is the "mean" part, sigma's mean -g v: the sampled-data estimate of
+DESIGN.md 5.4 made exact (about 0.35 V of the 0.38 V at Table I, 1 MHz).  The rest,
+r = e - Pi_s z, is a fixed linear filter G of rho alone (plus a transient).  Every bound
+on the error therefore reduces to one on |(G * rho)_1| for a rotation sequence rho whose
+angle is g (1 - v_k), v_k = w_k - (h r_k + ...) / g nearly the sinusoid itself.  The bound
+that uses only |rho| < g, ``worst`` = g sum_k |G_1[k]|, is what any certificate ignoring
+the rotation can give: it is vacuous (G integrates rho through the surface's slow mode).
+A sharp certificate needs the rotation's discrepancy: how far the weighted sums of a
+sawtooth of a slowly swept rotation can stray from 0.  :func:`sigma_delta` runs the loop,
+checks the identity at every sample, and measures the two parts beside that worst case.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ..model.params import ParameterError
+from .robust_floor import sampled_system
+
+__all__ = ["SigmaDelta", "sigma_delta", "reference_response"]
+
+
+@dataclass(frozen=True)
+class SigmaDelta:
+    """The identity checked along one run and the error's two parts (volts)."""
+
+    g: float  # K B_d: sigma's step per unit of u - v
+    entry: int  # the first sample with sigma in [-2g, 2g) (-1: never)
+    exits: int  # samples after entry with sigma outside [-2g, 2g) (0 while |v| < 1)
+    v_max: float  # max |v_k| after entry (the identity needs < 1)
+    residual: float  # max |rho_{k+1} - M(sigma_k + g)| / g after entry (rounding)
+    rho_range: tuple[float, float]  # min and max of rho / g after entry (in [-1, 1))
+    error: float  # max |e_1| over the last reference period (simulate's tracking_error)
+    periodic: float  # amplitude of (Pi_s z)_1: the mean part, exact
+    sawtooth: float  # max |e_1 - (Pi_s z)_1| over the last period: G * rho (+ transient)
+    worst: float  # g sum |G_1|: the bound from |rho| < g alone
+    f_s: float
+    t_end: float
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pz):  # pragma: no cover
+    n = Ad.shape[0]
+    e = e0.copy()
+    y = np.zeros(n)
+    entry, exits = -1, 0
+    v_max, resid, r_lo, r_hi = 0.0, 0.0, np.inf, -np.inf
+    err = np.zeros(n_steps // period + 1)
+    saw = np.zeros(n_steps // period + 1)
+    pending = False  # M(sigma_k + g) of the last sample, to compare with rho_{k+1}
+    want = v_prev = 0.0
+    for k in range(n_steps):
+        z0, z1 = V_m * np.sin(omega * k * dt), V_m * np.cos(omega * k * dt)
+        s = 0.0
+        he = 0.0
+        for r in range(n):
+            s += K[r] * e[r]
+            he += h[r] * e[r]
+        kdz = 0.0
+        for r in range(n):
+            kdz += K[r] * (D[r, 0] * z0 + D[r, 1] * z1)
+        v = (kdz - he) / g
+        if pending:  # rho_k = sigma_k + g v_{k-1} against M(sigma_{k-1} + g)
+            rho = s + g * v_prev
+            resid = max(resid, abs(rho - want))
+            r_lo, r_hi = min(r_lo, rho), max(r_hi, rho)
+        inside = -2.0 * g <= s < 2.0 * g
+        if entry < 0 and inside:
+            entry = k
+        if entry >= 0:
+            if not inside:
+                exits += 1
+            v_max = max(v_max, abs(v))
+        pending = entry >= 0 and inside
+        want = s + g - 2.0 * g * np.floor((s + 2.0 * g) / (2.0 * g))  # M(s + g)
+        v_prev = v
+        j = (n_steps - 1 - k) // period  # periods counted back from the end: 0 the last
+        err[j] = max(err[j], abs(e[0]))
+        saw[j] = max(saw[j], abs(e[0] - (Pz[0] * z0 + Pz[1] * z1)))
+        u = -1.0 if s >= 0.0 else 1.0
+        for r in range(n):
+            acc = Bd[r] * u - (D[r, 0] * z0 + D[r, 1] * z1)
+            for c in range(n):
+                acc += Ad[r, c] * e[c]
+            y[r] = acc
+        for r in range(n):
+            e[r] = y[r]
+    return entry, exits, v_max, resid, r_lo, r_hi, err, saw
+
+
+def _impulse_l1(Ad, Bd, h, g, n_steps):  # pragma: no cover - compiled
+    # r_{k+1} = A_d r_k - (B_d / g) h r_{k-1} + (B_d / g)(rho_{k+1} - rho_k), rho = delta_0:
+    # sum_k |r_k[0]|
+    n = Ad.shape[0]
+    r = Bd / g
+    prev = np.zeros(n)
+    total = abs(r[0])
+    nxt = np.zeros(n)
+    for k in range(n_steps):
+        hr = 0.0
+        for c in range(n):
+            hr += h[c] * prev[c]
+        for i in range(n):
+            acc = -Bd[i] / g * hr - (Bd[i] / g if k == 0 else 0.0)
+            for c in range(n):
+                acc += Ad[i, c] * r[c]
+            nxt[i] = acc
+        for i in range(n):
+            prev[i] = r[i]
+            r[i] = nxt[i]
+        total += abs(r[0])
+    return total
+
+
+def _exact_input(A, B, Gamma, omega, dt):
+    """D = int_0^dt e^{A (dt - s)} B Gamma e^{S s} ds and S_d = e^{S dt}."""
+    n = A.shape[0]
+    S = np.array([[0.0, omega], [-omega, 0.0]])
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n], M[:n, n:], M[n:, n:] = A, np.outer(B, Gamma), S
+    E = scipy.linalg.expm(M * dt)
+    return E[:n, n:], E[n:, n:]
+
+
+def reference_response(Ad, Bd, D, Sd, K, h, g):
+    """Pi_s: the periodic response e_k = Pi_s z_k of the reduced recursion to the reference
+    (rho constant), solving Pi_s S_d = A_d Pi_s + (B_d / g)(K D - h Pi_s) S_d^-1 - D."""
+    n = Ad.shape[0]
+    Si = np.linalg.inv(Sd)
+    Bg = np.outer(Bd, h) / g
+    # column-major vec: vec(A X B) = (B^T kron A) vec(X)
+    lhs = np.kron(Sd.T, np.eye(n)) - np.kron(np.eye(2), Ad) + np.kron(Si.T, Bg)
+    rhs = (np.outer(Bd, K @ D) / g) @ Si - D
+    return np.linalg.solve(lhs, rhs.reshape(-1, order="F")).reshape((n, 2), order="F")
+
+
+def sigma_delta(params, t_end: float | None = None) -> SigmaDelta:
+    """Run one system of ``params`` (a load Theorem 1 covers, the model the plant, the plain
+    sampled law) over ``t_end`` (default: the parameters' own) from its initial state, check
+    the identity at every sample and split its error (the module's docstring)."""
+    import numba as nb  # (heavy: only here)
+
+    m = sampled_system(params, "the sigma-delta reduction")
+    p = params.flat()
+    t_end = float(p.run.t_end[0]) if t_end is None else float(t_end)
+    if not 0.0 < t_end:
+        raise ParameterError("t_end must be > 0 for the sigma-delta reduction")
+    dt = 1.0 / m.f_s
+    n = m.A.shape[0]
+    D, Sd = _exact_input(m.A, m.B, m.sol.Gamma, m.omega, dt)
+    h = m.K @ (m.Ad - np.eye(n))
+    Pi_s = reference_response(m.Ad, m.Bd, D, Sd, m.K, h, m.g)
+    z0 = np.array([0.0, m.V_m])
+    if int(np.asarray(p.run.start).reshape(-1)[0]) == 1:  # on the reference
+        e0 = np.zeros(n)
+    else:
+        x0 = np.array([float(p.run.v_C0[0]), float(p.run.i_L0[0]),
+                       float(p.run.i_o0[0])][:n])
+        e0 = x0 - m.sol.Pi @ z0
+    n_steps = int(round(t_end * m.f_s))
+    entry, exits, v_max, resid, r_lo, r_hi, err, saw = nb.njit(_orbit)(
+        m.Ad, m.Bd, D, m.K, h, m.g, e0, m.omega, dt, m.V_m, n_steps, m.period, Pi_s[0])
+    # the filter's tail: ten of its slowest time constants (the reduced recursion's
+    # eigenvalue 1 is the conserved sigma - h e_{k-1}, which rho's increments never excite)
+    comp = np.block([[m.Ad, -np.outer(m.Bd, h) / m.g],
+                     [np.eye(n), np.zeros((n, n))]])
+    lam = np.abs(np.linalg.eigvals(comp))
+    slow = lam[np.abs(lam - 1.0) > 1e-13].max()
+    tail = int(min(2e8, 10.0 / max(1e-300, -np.log(slow))))
+    worst = m.g * nb.njit(_impulse_l1)(m.Ad, m.Bd, h, m.g, tail)
+    return SigmaDelta(m.g, int(entry), int(exits), float(v_max), float(resid / m.g),
+                      (float(r_lo / m.g), float(r_hi / m.g)), float(err[0]),
+                      float(m.V_m * np.linalg.norm(Pi_s[0])), float(saw[0]),
+                      float(worst), m.f_s, t_end)
