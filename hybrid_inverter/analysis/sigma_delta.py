@@ -28,17 +28,20 @@ sigma_k - h e_k + K D z_k gives g u_k = (rho_{k+1} - rho_k) + K D z_{k-1} - h e_
     e_{k+1} = A_d e_k - (B_d / g) h e_{k-1} - D z_k + (B_d / g) K D z_{k-1}
               + (B_d / g)(rho_{k+1} - rho_k):
 
-a linear recursion driven by the reference and by rho.  Its periodic response to the
-reference, e = Pi_s z (``Pi_s`` solves Pi_s S_d = A_d Pi_s + (B_d / g)(K D - h Pi_s) S_d^-1 - D,
-S_d = e^{S dt}), is the "mean" part, sigma's mean -g v: the sampled-data estimate of
-DESIGN.md 5.4 made exact (about 0.35 V of the 0.38 V at Table I, 1 MHz).  The rest,
-r = e - Pi_s z, is a fixed linear filter G of rho alone (plus a transient).  Every bound
-on the error therefore reduces to one on |(G * rho)_1| for a rotation sequence rho whose
-angle is g (1 - v_k), v_k = w_k - (h r_k + ...) / g nearly the sinusoid itself.  The bound
-that uses only |rho| < g, ``worst`` = g sum_k |G_1[k]|, is what any certificate ignoring
-the rotation can give: it is vacuous (G integrates rho through the surface's slow mode).
-A sharp certificate needs the rotation's discrepancy: how far the weighted sums of a
-sawtooth of a slowly swept rotation can stray from 0.  :func:`sigma_delta` runs the loop,
+a linear recursion driven by the reference and by rho.  Its zero-mean periodic response
+to the reference with rho = 0, e = Pi_s z (``Pi_s`` solves Pi_s S_d = A_d Pi_s + (B_d / g)
+(K D - h Pi_s) S_d^-1 - D, S_d = e^{S dt}), is the part the term -g v_{k-1} of sigma causes:
+the sampled-data estimate of DESIGN.md 5.4 made exact (0.35 V of the 0.38 V at Table I,
+1 MHz).  The rest is e - Pi_s z = G * rho + T: a fixed linear filter G of rho alone and a
+transient T that decays with the slow mode (K Pi_s S_d - h Pi_s + K D = 0, so T has no part
+on the recursion's eigenvalue 1).  A bound on the error is therefore the periodic part's
+amplitude plus a bound on |(G * rho)_1| (and T) for a rotation sequence rho whose angle is
+g (1 - v_k), v_k nearly the sinusoid itself.  The bound that uses only |rho| < g, ``worst``
+= g sum_k |G_1[k]|, is what any argument ignoring the rotation can give: it is vacuous.
+G_1 is nearly of one sign (the slow mode), so (G * rho)_1 is about G(1) times rho's
+exponentially weighted mean over the slow mode's time, and ``worst`` is G(1) g: a sharp
+certificate needs that weighted mean of a sawtooth of a slowly swept rotation (its
+discrepancy) to be small, not only rho to be bounded.  :func:`sigma_delta` runs the loop,
 checks the identity at every sample, and measures the two parts beside that worst case.
 """
 
@@ -160,8 +163,8 @@ def _exact_input(A, B, Gamma, omega, dt):
 
 
 def reference_response(Ad, Bd, D, Sd, K, h, g):
-    """Pi_s: the periodic response e_k = Pi_s z_k of the reduced recursion to the reference
-    (rho constant), solving Pi_s S_d = A_d Pi_s + (B_d / g)(K D - h Pi_s) S_d^-1 - D."""
+    """Pi_s: the zero-mean periodic response e_k = Pi_s z_k of the reduced recursion to the
+    reference (rho = 0), solving Pi_s S_d = A_d Pi_s + (B_d / g)(K D - h Pi_s) S_d^-1 - D."""
     n = Ad.shape[0]
     Si = np.linalg.inv(Sd)
     Bg = np.outer(Bd, h) / g
@@ -197,8 +200,10 @@ def sigma_delta(params, t_end: float | None = None) -> SigmaDelta:
     n_steps = int(round(t_end * m.f_s))
     entry, exits, v_max, resid, r_lo, r_hi, err, saw = nb.njit(_orbit)(
         m.Ad, m.Bd, D, m.K, h, m.g, e0, m.omega, dt, m.V_m, n_steps, m.period, Pi_s[0])
-    # the filter's tail: ten of its slowest time constants (the reduced recursion's
-    # eigenvalue 1 is the conserved sigma - h e_{k-1}, which rho's increments never excite)
+    # the filter's tail: ten of its slowest time constants (cut there, the sum misses
+    # e^-10 of itself: 252.796 V of 252.807 V at Table I, 1 MHz).  The reduced recursion's
+    # eigenvalue 1 is the mode sigma_k - h e_{k-1} = rho_k - K D z_{k-1}: for rho = delta_0
+    # it is delta_k, so its only trace in G is at k = 0 and G is summable
     comp = np.block([[m.Ad, -np.outer(m.Bd, h) / m.g],
                      [np.eye(n), np.zeros((n, n))]])
     lam = np.abs(np.linalg.eigvals(comp))
