@@ -38,17 +38,26 @@ def _run_reference(layout, prog, window, steps):
     return np.array(X.rows), np.array(E.rows)
 
 
+def _call(fn, K, X, E, G, k):
+    """A traced function as the kernel calls it: its ``pre`` over every lane, then itself,
+    then its ``post`` (the ring's hoisted reads and deferred writes)."""
+    for part in (fn.pre, fn, fn.post):
+        if part is not None:
+            for j in range(X.shape[1]):
+                part(K, X, E, G, j, k)
+
+
 def _run_traced(layout, prog, window, steps):
-    """The traced functions run by Python on scalars, column by column (np.where for the
-    select the kernel's code calls)."""
+    """The traced functions run by Python on scalars, lane by lane as the kernel runs them
+    (np.where for the select the kernel's code calls)."""
     advance, control = flat.trace_step(layout, window, np.where)
     K, X, E = prog.K, prog.X.copy(), prog.E.copy()
+    G = np.full((max(1, advance.g_rows, control.g_rows if control else 0), prog.n), np.nan)
     M = int(prog.M.max())
-    for j in range(prog.n):
-        for k in range(steps):
-            if control is not None and k % M == 0 and k > 0:
-                control(K, X, E, j, k)
-            advance(K, X, E, j, k)
+    for k in range(steps):
+        if control is not None and k % M == 0 and k > 0:
+            _call(control, K, X, E, G, k)
+        _call(advance, K, X, E, G, k)
     return X, E
 
 
@@ -183,3 +192,93 @@ def test_a_value_is_computed_once_and_a_read_is_kept_only_until_a_write_may_chan
         f(X, E, 0)
         assert X.tobytes() == want.tobytes(), (row, X.ravel(), want.ravel())  # signs too
         assert E[1, 0] == row + 1
+
+
+def _traced_ring(body):
+    """``body(K, X, E, j, kk)`` traced (with the tape's ring operations) and rendered as
+    the kernel runs it: ``(run, sources)``, ``run(K, X, E, kk)`` calling pre, the function
+    and post over every lane."""
+    tape = flat._Tape()
+    tape.names["np"] = np
+    body(flat._SymRows(tape, "K"), flat._SymRows(tape, "X"), flat._SymRows(tape, "E"),
+         flat.Sym(tape, "j"), flat.Sym(tape, "kk"), tape)
+    sources, g_rows = flat._render(tape, "f")
+    fns = []
+    for part, source in zip(("f", "f_pre", "f_post"), sources, strict=True):
+        namespace = dict(tape.names)
+        if source is not None:
+            exec(compile(source, "<test>", "exec"), namespace)
+        fns.append(namespace.get(part))
+
+    def run(K, X, E, kk):
+        G = np.full((max(1, g_rows), X.shape[1]), np.nan)
+        for fn in (fns[1], fns[0], fns[2]):
+            if fn is not None:
+                for j in range(X.shape[1]):
+                    fn(K, X, E, G, j, kk)
+
+    return run, dict(zip(("main", "pre", "post"), sources, strict=True))
+
+
+def _ring_case(before_read, after_write, pos_from_x=False, write_pos_from_x=False):
+    """A ring of 3 rows (X rows 2..4): sigma = X[0] * 2 goes to slot kk % 3, the slot
+    (kk - d) % 3 is read into X[1] (d from K, or with ``pos_from_x`` from X[5] written just
+    before); with ``before_read`` a write to ring row 3 comes first, with ``after_write``
+    row 4 is read after the ring's write, with ``write_pos_from_x`` the write's slot is
+    (kk + X[5]) % 3."""
+    def body(K, X, E, j, kk, tape):
+        if before_read:
+            X[3, j] = X[0, j] + 1.0
+        if pos_from_x:
+            X[5, j] = X[5, j] * 1.0
+        d = X[5, j] if pos_from_x else K[0, j]
+        got = tape.ring_get(X, 2, 3, (kk - tape.call("np.int64", d) + 3) % 3, j)
+        X[1, j] = got
+        at = (kk + tape.call("np.int64", X[5, j])) % 3 if write_pos_from_x else kk % 3
+        tape.ring_set(X, 2, 3, at, j, X[0, j] * 2.0)
+        if after_write:
+            X[6, j] = X[4, j] + 0.0
+
+    def reference(K, X, kk):
+        for j in range(X.shape[1]):
+            if before_read:
+                X[3, j] = X[0, j] + 1.0
+            if pos_from_x:
+                X[5, j] = X[5, j] * 1.0
+            d = X[5, j] if pos_from_x else K[0, j]
+            X[1, j] = X[2 + (kk - int(d) + 3) % 3, j]
+            at = (kk + int(X[5, j])) % 3 if write_pos_from_x else kk % 3
+            X[2 + at, j] = X[0, j] * 2.0
+            if after_write:
+                X[6, j] = X[4, j] + 0.0
+
+    return body, reference
+
+
+@pytest.mark.parametrize("before_read, after_write, pos_from_x, write_pos_from_x", [
+    (False, False, False, False), (True, False, False, False), (False, True, False, False),
+    (False, False, True, False), (False, False, False, True)])
+def test_ring_reads_are_hoisted_and_writes_deferred_only_where_nothing_sees_it(
+        before_read, after_write, pos_from_x, write_pos_from_x):
+    # a read of the ring at a row that differs between lanes keeps LLVM from vectorizing
+    # the loop over lanes: it is read into G before that loop where nothing in the
+    # function wrote the ring before it and its row is known at the start; the ring's
+    # write goes to G and after the loop where nothing after it reads or writes the ring
+    # and its row depends on K and kk alone.  Either way, the same numbers.
+    body, reference = _ring_case(before_read, after_write, pos_from_x, write_pos_from_x)
+    run, src = _traced_ring(body)
+    hoisted = not before_read and not pos_from_x
+    deferred = not after_write and not write_pos_from_x
+    assert (src["pre"] is not None and "G[0, j] = X[" in src["pre"]) == hoisted
+    assert bool(re.search(r"= X\[t\d+, j\]", src["main"])) == (not hoisted)
+    assert (src["post"] is not None) == deferred
+    assert bool(re.search(r"X\[t\d+, j\] = ", src["main"])) == (not deferred)
+    rng = np.random.default_rng(3)
+    K = np.array([[0.0, 1.0, 2.0, 3.0]])
+    X = rng.normal(size=(7, 4))
+    X[5] = [0.0, 1.0, 2.0, 3.0] if not write_pos_from_x else [1.0, 0.0, 2.0, 1.0]
+    want = X.copy()
+    for kk in range(7):
+        run(K, X, None, kk)
+        reference(K, want, kk)
+        assert X.tobytes() == want.tobytes(), kk

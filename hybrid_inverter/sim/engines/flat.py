@@ -34,6 +34,7 @@ tracer, bit for bit.
 from __future__ import annotations
 
 import operator
+import re
 
 import numpy as np
 
@@ -60,6 +61,18 @@ class _Tape:
         self.known: dict[str, Sym] = {}
         self.reads: dict[str, dict[str, int | None]] = {}  # array -> read -> its row
         self.consts: dict[tuple, str] = {}
+        # for the rings (:meth:`ring_get`, :meth:`ring_set`): each symbol's line, the
+        # symbols it uses and whether it is known at the function's start (computed from
+        # K, j, kk, constants and rows not written before it); the rows written so far
+        # (None: a computed one); every memory access in order; the hoisted ring reads
+        # and the ring writes that may be deferred
+        self.defs: dict[str, tuple[int, tuple[str, ...]]] = {}
+        self.early: dict[str, bool] = {"j": True, "kk": True}
+        self.only_k: dict[str, bool] = {"j": True, "kk": True}
+        self.written: dict[str, set] = {}
+        self.accesses: list[tuple[str, str, int | None]] = []
+        self.gathers: list[tuple[str, str]] = []  # (index symbol, G row text)
+        self.scatters: list[dict] = []
 
     def value(self, expr: str, array: str | None = None, row: int | None = None) -> Sym:
         """The symbol of ``expr``: the one already computed where the same text was, else
@@ -71,18 +84,75 @@ class _Tape:
         self.n += 1
         self.lines.append(f"    {name} = {expr}")
         sym = self.known[expr] = Sym(self, name)
+        uses = tuple(_SYMBOL.findall(expr))
+        self.defs[name] = (len(self.lines) - 1, uses)
+        early = all(self.early[u] for u in uses)
+        only_k = all(self.only_k[u] for u in uses)
         if array is not None:
             self.reads.setdefault(array, {})[expr] = row
+            self.accesses.append(("read", array, row))
+            done = self.written.get(array, set())
+            early = early and row is not None and row not in done and None not in done
+            only_k = only_k and array == "K"
+        self.early[name], self.only_k[name] = early, only_k
         return sym
 
     def store(self, array: str, target: str, row: int | None, value: str) -> None:
         """``target = value``, a write to ``array`` at the literal ``row`` (None: a computed
         one).  Forgets the reads of ``array`` it may change: those of the same row, and
         those at a computed row (a write at a computed row: every read of the array)."""
+        self._forget(array, row)
+        self.accesses.append(("store", array, row))
+        self.line(f"{target} = {value}")
+
+    def _forget(self, array: str, row: int | None) -> None:
         reads = self.reads.get(array, {})
         for expr in [e for e, r in reads.items() if row is None or r is None or r == row]:
             del reads[expr], self.known[expr]
-        self.line(f"{target} = {value}")
+        self.written.setdefault(array, set()).add(row)
+
+    def cone(self, names) -> list[str]:
+        """The lines that compute the symbols ``names`` (and what they use), in order."""
+        todo, seen = [n for n in names if n in self.defs], set()
+        while todo:
+            name = todo.pop()
+            if name not in seen:
+                seen.add(name)
+                todo.extend(u for u in self.defs[name][1] if u in self.defs)
+        return [self.lines[self.defs[n][0]] for n in sorted(seen, key=lambda n: self.defs[n][0])]
+
+    def ring_get(self, X, first: int, size: int, pos, j):
+        """Row ``first + pos`` of the ring ``first .. first + size - 1`` of ``X``.  Where
+        ``pos`` is known at the function's start and nothing wrote the ring (or a computed
+        row) before, the read is hoisted: :func:`_function`'s ``pre`` function reads it
+        into a row of ``G`` before the lane loop, and this line reads that row (a read at
+        a row that differs between lanes keeps LLVM from vectorizing the lane loop)."""
+        index = first + pos
+        name = index.name if isinstance(index, Sym) else None
+        done = self.written.get(X.name, set())
+        if (name is None or not self.early[name] or None in done
+                or any(first <= r < first + size for r in done)):
+            return X[index, j]
+        row = f"G[{len(self.gathers)}, j]"
+        self.gathers.append((name, row))
+        got = self.value(row)
+        self.only_k[got.name] = False  # (a row of X, read into G before the lane loop)
+        return got
+
+    def ring_set(self, X, first: int, size: int, pos, j, value) -> None:
+        """``X[first + pos, j] = value`` (``pos`` one for all lanes), or, where nothing
+        after it in the function reads or writes the ring (or a computed row of ``X``) and
+        ``pos`` depends on K and kk alone, ``value`` into a row of ``G`` that ``post``
+        writes into the ring after the lane loop (:func:`_function` decides at the end)."""
+        index = first + pos
+        name = index.name if isinstance(index, Sym) else str(index)
+        self._forget(X.name, None)  # as if written here (the reads it may change)
+        self.scatters.append({"line": len(self.lines), "index": name, "first": first,
+                              "size": size, "array": X.name, "value": self.operand(value),
+                              "access": len(self.accesses),
+                              "fixed": isinstance(index, Sym) and not self.only_k[name]})
+        self.accesses.append(("ring", X.name, None))
+        self.lines.append(None)  # filled in by :func:`_function`
 
     def line(self, text: str) -> None:
         self.lines.append(f"    {text}")
@@ -181,6 +251,9 @@ class Sym:
     __int__ = __complex__ = __float__
 
 
+_SYMBOL = re.compile(r"\bt\d+\b")
+
+
 class _SymRows:
     """``K``, ``X`` or ``E`` of the traced step: ``rows[r, j]`` reads (a line ``t =
     X[r, j]``), ``rows[r, j] = v`` writes, in the order the step does."""
@@ -210,10 +283,10 @@ def _ops(tape: _Tape, select) -> Ops:
         return lambda *args: tape.call(name, *args)
 
     def ring_get(X, first, size, pos, j):  # row first + pos of the block, as numba's was
-        return X[first + pos, j]
+        return tape.ring_get(X, first, size, pos, j)
 
     def ring_set(X, first, size, pos, j, value):
-        X[first + pos, j] = value
+        tape.ring_set(X, first, size, pos, j, value)
 
     tape.names.update(select=select, np=np, not_=operator.not_)
     return Ops(where=f("select"), abs=f("abs"), sqrt=f("np.sqrt"), minimum=f("min"),
@@ -223,10 +296,33 @@ def _ops(tape: _Tape, select) -> Ops:
                ring_get=ring_get, ring_set=ring_set)
 
 
+def _ring_writes(tape: _Tape) -> None:
+    """Fill in the ring writes' lines: each deferred to ``post`` (its value into a row of
+    ``G`` here) where nothing after it reads or writes its ring or a computed row of its
+    array (a deferred write after it does not count: ``post`` keeps their order) and its
+    row depends on K and kk alone; else written in place."""
+    later_ok = True  # every ring write after this one was deferred
+    for w in reversed(tape.scatters):
+        lo, hi = w["first"], w["first"] + w["size"]
+        after = tape.accesses[w["access"] + 1:]  # (a later ring write: deferred too)
+        clash = any(kind != "ring" and a == w["array"] and (r is None or lo <= r < hi)
+                    for kind, a, r in after)
+        w["deferred"] = later_ok and not clash and not w["fixed"]
+        later_ok = later_ok and w["deferred"]
+    n = len(tape.gathers)
+    for i, w in enumerate(w for w in tape.scatters if w["deferred"]):
+        w["row"] = f"G[{n + i}, j]"
+    for w in tape.scatters:
+        target = w["row"] if w["deferred"] else f"{w['array']}[{w['index']}, j]"
+        tape.lines[w["line"]] = f"    {target} = {w['value']}"
+
+
 def _function(name: str, layout, fn, select, window: bool):
     """``fn`` (``advance`` or ``control`` of :func:`make_step` on the tracer's ops, picked
-    by ``fn(step)``) written out as the source of one function ``name(K, X, E, j, kk)``,
-    with its namespace; None where the step has no such function."""
+    by ``fn(step)``) written out as the source of one function ``name(K, X, E, G, j, kk)``,
+    with ``pre`` and ``post`` (the hoisted ring reads and the deferred ring writes, each
+    its own loop over the lanes: :meth:`_Tape.ring_get`; None where there are none), the
+    rows of ``G`` they use and the namespace; None where the step has no such function."""
     tape = _Tape()
     step = make_step(layout, _ops(tape, select), window)
     body = fn(step)
@@ -234,26 +330,55 @@ def _function(name: str, layout, fn, select, window: bool):
         return None
     body(_SymRows(tape, "K"), _SymRows(tape, "X"), _SymRows(tape, "E"), Sym(tape, "j"),
          Sym(tape, "kk"))
-    lines = [f"def {name}(K, X, E, j, kk):"] + (tape.lines or ["    pass"])
-    return "\n".join(lines) + "\n", tape.names
+    return _render(tape, name) + (tape.names,)
+
+
+def _render(tape: _Tape, name: str):
+    """The sources of ``name``, ``name_pre`` and ``name_post`` (None where empty) written
+    on ``tape``, and the rows of ``G`` they use."""
+    _ring_writes(tape)
+    head = "(K, X, E, G, j, kk):"
+    main = [f"def {name}{head}"] + (tape.lines or ["    pass"])
+    pre = post = None
+    if tape.gathers:
+        pre = ([f"def {name}_pre{head}"] + tape.cone([i for i, _ in tape.gathers])
+               + [f"    {row} = X[{i}, j]" for i, row in tape.gathers])
+    deferred = [w for w in tape.scatters if w["deferred"]]
+    if deferred:
+        post = ([f"def {name}_post{head}"]
+                + tape.cone([w["index"] for w in deferred])
+                + [f"    {w['array']}[{w['index']}, j] = {w['row']}" for w in deferred])
+    sources = tuple(None if lines is None else "\n".join(lines) + "\n"
+                    for lines in (main, pre, post))
+    return sources, len(tape.gathers) + len(deferred)
 
 
 def trace_step(layout, window: bool, select):
     """``(advance, control)`` of :func:`hybrid_inverter.core.step.make_step` for ``layout``
-    as two plain Python functions of straight-line code (``control`` None where the layout
-    has no control hook), ``select`` the ``where`` they call (numba's select intrinsic).
-    Their source is in ``fn.source``."""
+    as plain Python functions of straight-line code ``fn(K, X, E, G, j, kk)`` (``control``
+    None where the layout has no control hook), ``select`` the ``where`` they call (numba's
+    select intrinsic).  Each has its source in ``fn.source``, and ``fn.pre`` and ``fn.post``
+    (None, or functions of the same arguments) to run over every lane before and after it,
+    with ``fn.g_rows`` rows of scratch ``G`` between them (the ring's hoisted reads and
+    deferred writes: :meth:`_Tape.ring_get`)."""
     out = []
     for name, pick in (("advance", operator.itemgetter(0)), ("control", operator.itemgetter(1))):
         made = _function(name, layout, pick, select, window)
         if made is None:
             out.append(None)
             continue
-        source, namespace = made
-        code = compile(source, f"<{name} of layout {layout.key}, window {int(window)}>",
-                       "exec")
-        exec(code, namespace)
-        fn = namespace[name]
-        fn.source = source
+        sources, g_rows, namespace = made
+        fns = []
+        for part, source in zip((name, f"{name}_pre", f"{name}_post"), sources, strict=True):
+            if source is None:
+                fns.append(None)
+                continue
+            code = compile(source, f"<{part} of layout {layout.key}, window {int(window)}>",
+                           "exec")
+            exec(code, namespace)
+            fns.append(namespace[part])
+            fns[-1].source = source
+        fn, fn.pre, fn.post = fns
+        fn.g_rows = g_rows
         out.append(fn)
     return tuple(out)

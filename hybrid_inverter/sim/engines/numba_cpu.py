@@ -227,17 +227,24 @@ _KERNELS: dict[tuple, object] = {}
 
 
 def _make_kernel(layout, window: bool, fast: bool = False):
-    advance, control = (None if fn is None else _inline(fn, fast)
-                        for fn in flat.trace_step(layout, window, select()))
+    traced = flat.trace_step(layout, window, select())
+    # each traced function, with the loops over lanes before and after it (the ring's
+    # hoisted reads and deferred writes; None: none), and the rows of G between them
+    (advance, advance_pre, advance_post), (control, control_pre, control_post) = (
+        (None, None, None) if fn is None else
+        tuple(None if f is None else _inline(f, fast) for f in (fn, fn.pre, fn.post))
+        for fn in traced)
+    ng = max([1] + [fn.g_rows for fn in traced if fn is not None])
     nk, nx, ne = len(layout.k_rows), len(layout.x_rows), len(E_ROWS)
     CONTROL = control is not None
-    if not CONTROL:
-        control = advance  # never called
+    A_PRE, A_POST = advance_pre is not None, advance_post is not None
+    C_PRE, C_POST = control_pre is not None, control_post is not None
     ROWS = np.array([layout.x[r] for r in trace_rows(layout)], np.int64)
     NR, UP = len(ROWS), layout.x[TRACE_AFTER]
     LN = lanes(layout)
     K_rows, X_rows = _rows(0, nk, LN, False), _rows(nk, nx, LN, False)
     E_rows = _rows(nk + nx, ne, LN, True)
+    G_rows = _rows(nk + nx + ne, ng, LN, False)
 
     # All lane state lives in one array W (K, X and E its rows, E read as int64), the
     # caller's (one per thread: :func:`_scratch`), with a constant shape (:func:`_rows`), so
@@ -255,20 +262,24 @@ def _make_kernel(layout, window: bool, fast: bool = False):
         K = K_rows(W)
         X = X_rows(W)
         E = E_rows(W)
+        G = G_rows(W)
         for blk in range(b0, b1):
             lo = blk * LN
             m = n - lo if n - lo < LN else LN
-            for j in range(LN):
-                # padding lanes repeat the block's last system; they are never stepped
-                # (the loops over lanes run over the block's m systems: one system costs
-                # one lane, not a block) nor written back
-                q = lo + (j if j < m else m - 1)
-                for r in range(nk):
-                    K[r, j] = C[r, q]
-                for r in range(nx):
-                    X[r, j] = S[r, q]
-                for r in range(ne):
-                    E[r, j] = N[r, q]
+            # row by row: each row's lanes are contiguous in C, S and N (lane by lane, a
+            # layout of many rows, a ring of 2000, read each lane's rows n * 8 bytes apart)
+            for r in range(nk):
+                for j in range(LN):
+                    # padding lanes repeat the block's last system; they are never stepped
+                    # (the loops over lanes run over the block's m systems: one system
+                    # costs one lane, not a block) nor written back
+                    K[r, j] = C[r, lo + (j if j < m else m - 1)]
+            for r in range(nx):
+                for j in range(LN):
+                    X[r, j] = S[r, lo + (j if j < m else m - 1)]
+            for r in range(ne):
+                for j in range(LN):
+                    E[r, j] = N[r, lo + (j if j < m else m - 1)]
             nxt = f
             s = 0
             for k in range(k0, k1):
@@ -277,19 +288,32 @@ def _make_kernel(layout, window: bool, fast: bool = False):
                         for j in range(m):
                             T[s, r, lo + j] = X[ROWS[r], j]
                 if CONTROL and k % M == 0:
+                    if C_PRE:
+                        for j in range(m):
+                            control_pre(K, X, E, G, j, k)
                     for j in range(m):
-                        control(K, X, E, j, k)
+                        control(K, X, E, G, j, k)
+                    if C_POST:
+                        for j in range(m):
+                            control_post(K, X, E, G, j, k)
+                if A_PRE:
+                    for j in range(m):
+                        advance_pre(K, X, E, G, j, k)
                 for j in range(m):
-                    advance(K, X, E, j, k)
+                    advance(K, X, E, G, j, k)
+                if A_POST:
+                    for j in range(m):
+                        advance_post(K, X, E, G, j, k)
                 if k == nxt:  # and the row recorded after it
                     for j in range(m):
                         T[s, NR, lo + j] = X[UP, j]
                     nxt += every
                     s += 1
-            for j in range(m):
-                for r in range(nx):
+            for r in range(nx):
+                for j in range(m):
                     S[r, lo + j] = X[r, j]
-                for r in range(ne):
+            for r in range(ne):
+                for j in range(m):
                     N[r, lo + j] = E[r, j]
 
     # numba names its cache files after the function's qualified name: with the sources'
@@ -299,8 +323,10 @@ def _make_kernel(layout, window: bool, fast: bool = False):
                         f"{'f_' if fast else ''}{source_key(layout)}")
     # no parallel=True: numba's parfor passes doubled the compilation; the blocks are
     # split between threads by the caller (:func:`_blocks`), the kernel releasing the GIL
-    return _compiled(run, nogil=True, fastmath=_fastmath(fast), boundscheck=False,
+    disp = _compiled(run, nogil=True, fastmath=_fastmath(fast), boundscheck=False,
                      error_model="numpy")
+    disp.scratch_rows = nk + nx + ne + ng  # W's rows (:func:`_scratch`)
+    return disp
 
 
 def _compiled(fn, **options):
@@ -462,7 +488,7 @@ def _scratch(run, layout):
     arguments: each call, so each of the threads running parts of a span, gets its own,
     aligned to a cache line (as numba's ``np.empty`` in the kernel was: from NumPy's
     allocator, with 16 bytes, the kernel's time moved by up to half from call to call)."""
-    size = (len(layout.k_rows) + len(layout.x_rows) + len(E_ROWS)) * lanes(layout)
+    size = run.scratch_rows * lanes(layout)
     return lambda *args: run(_aligned(size), *args)
 
 
