@@ -282,3 +282,25 @@ def test_ring_reads_are_hoisted_and_writes_deferred_only_where_nothing_sees_it(
         run(K, X, None, kk)
         reference(K, want, kk)
         assert X.tobytes() == want.tobytes(), kk
+
+
+def test_a_ring_row_that_depends_on_a_hoisted_read_is_read_in_place():
+    # pre computes the rows of all its reads first: a read whose row is another hoisted
+    # read's value would see G before pre filled it (a reviewer's case); and a ring of E
+    # (int64) is not read through G (float64)
+    def body(K, X, E, j, kk, tape):
+        a = tape.ring_get(X, 2, 3, kk % 3, j)
+        X[1, j] = tape.ring_get(X, 5, 3, tape.call("np.int64", a) % 3, j)
+        X[0, j] = tape.call("np.float64", tape.ring_get(E, 0, 2, kk % 2, j))
+
+    run, src = _traced_ring(body)
+    assert src["pre"].count("G[") == 1  # the first read only
+    X = np.array([[0.0, 0.0], [0.0, 0.0], [4.0, 1.0], [0.0, 2.0], [5.0, 0.0],
+                  [11.0, 21.0], [12.0, 22.0], [13.0, 23.0]])
+    E = np.array([[7, 8], [9, 10]])
+    want = X.copy()
+    for j in range(2):
+        want[1, j] = want[5 + int(want[2 + 0, j]) % 3, j]
+        want[0, j] = float(E[0, j])
+    run(None, X, E, 0)
+    assert X.tobytes() == want.tobytes()

@@ -11,7 +11,12 @@ again on the same symbols and constants (a symbol is assigned once) is the symbo
 computed, and a read of a row is reused until a write to its array may change it (a write
 to the same row, or any write at a computed row, such as the delay's ring): the same
 numbers, a third fewer lines for three inverters, a fifth less compilation, and a fifth
-less run time there (LLVM did not merge those reads itself).
+less run time there (LLVM did not merge those reads itself).  A ring's read at a row that
+differs between lanes (the delay's sigma_{k-d}) kept LLVM from vectorizing the loop over
+lanes; where nothing before it in the function wrote the ring, it is read in a short loop
+of its own before that loop (``fn.pre``), and the ring's write, where nothing after it
+reads or writes the ring, in one after it (``fn.post``), through scratch rows ``G``
+(:meth:`_Tape.ring_get`, :meth:`_Tape.ring_set`).
 
 The function computes what the step computes, operation for operation: the step's control
 flow depends only on the layout (never on a value: the JAX engines trace it the same way),
@@ -130,13 +135,15 @@ class _Tape:
         index = first + pos
         name = index.name if isinstance(index, Sym) else None
         done = self.written.get(X.name, set())
-        if (name is None or not self.early[name] or None in done
+        if (X.name != "X" or name is None or not self.early[name] or None in done
                 or any(first <= r < first + size for r in done)):
-            return X[index, j]
+            return X[index, j]  # (G holds float64 rows of X only)
         row = f"G[{len(self.gathers)}, j]"
         self.gathers.append((name, row))
         got = self.value(row)
-        self.only_k[got.name] = False  # (a row of X, read into G before the lane loop)
+        # a row of X read into G by pre: not itself known at the start (pre computes every
+        # hoisted read's row before it reads any, so a row may not depend on one)
+        self.early[got.name] = self.only_k[got.name] = False
         return got
 
     def ring_set(self, X, first: int, size: int, pos, j, value) -> None:
