@@ -266,20 +266,17 @@ def _make_kernel(layout, window: bool, fast: bool = False):
         for blk in range(b0, b1):
             lo = blk * LN
             m = n - lo if n - lo < LN else LN
-            # row by row: each row's lanes are contiguous in C, S and N (lane by lane, a
-            # layout of many rows, a ring of 2000, read each lane's rows n * 8 bytes apart)
-            for r in range(nk):
-                for j in range(LN):
-                    # padding lanes repeat the block's last system; they are never stepped
-                    # (the loops over lanes run over the block's m systems: one system
-                    # costs one lane, not a block) nor written back
-                    K[r, j] = C[r, lo + (j if j < m else m - 1)]
-            for r in range(nx):
-                for j in range(LN):
-                    X[r, j] = S[r, lo + (j if j < m else m - 1)]
-            for r in range(ne):
-                for j in range(LN):
-                    E[r, j] = N[r, lo + (j if j < m else m - 1)]
+            for j in range(LN):
+                # padding lanes repeat the block's last system; they are never stepped
+                # (the loops over lanes run over the block's m systems: one system costs
+                # one lane, not a block) nor written back
+                q = lo + (j if j < m else m - 1)
+                for r in range(nk):
+                    K[r, j] = C[r, q]
+                for r in range(nx):
+                    X[r, j] = S[r, q]
+                for r in range(ne):
+                    E[r, j] = N[r, q]
             nxt = f
             s = 0
             for k in range(k0, k1):
@@ -309,11 +306,10 @@ def _make_kernel(layout, window: bool, fast: bool = False):
                         T[s, NR, lo + j] = X[UP, j]
                     nxt += every
                     s += 1
-            for r in range(nx):
-                for j in range(m):
+            for j in range(m):
+                for r in range(nx):
                     S[r, lo + j] = X[r, j]
-            for r in range(ne):
-                for j in range(m):
+                for r in range(ne):
                     N[r, lo + j] = E[r, j]
 
     # numba names its cache files after the function's qualified name: with the sources'
