@@ -83,6 +83,7 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pz):  # prag
     n = Ad.shape[0]
     e = e0.copy()
     y = np.zeros(n)
+    dz = np.zeros(n)
     entry, exits = -1, 0
     v_max, resid, r_lo, r_hi = 0.0, 0.0, np.inf, -np.inf
     err = np.zeros(n_steps // period + 1)
@@ -98,7 +99,8 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pz):  # prag
             he += h[r] * e[r]
         kdz = 0.0
         for r in range(n):
-            kdz += K[r] * (D[r, 0] * z0 + D[r, 1] * z1)
+            dz[r] = D[r, 0] * z0 + D[r, 1] * z1  # the reference's input over the sample
+            kdz += K[r] * dz[r]
         v = (kdz - he) / g
         if pending:  # rho_k = sigma_k + g v_{k-1} against M(sigma_{k-1} + g)
             rho = s + g * v_prev
@@ -119,7 +121,7 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pz):  # prag
         saw[j] = max(saw[j], abs(e[0] - (Pz[0] * z0 + Pz[1] * z1)))
         u = -1.0 if s >= 0.0 else 1.0
         for r in range(n):
-            acc = Bd[r] * u - (D[r, 0] * z0 + D[r, 1] * z1)
+            acc = Bd[r] * u - dz[r]
             for c in range(n):
                 acc += Ad[r, c] * e[c]
             y[r] = acc

@@ -129,7 +129,7 @@ class _Tape:
     def ring_get(self, X, first: int, size: int, pos, j):
         """Row ``first + pos`` of the ring ``first .. first + size - 1`` of ``X``.  Where
         ``pos`` is known at the function's start and nothing wrote the ring (or a computed
-        row) before, the read is hoisted: :func:`_function`'s ``pre`` function reads it
+        row) before, the read is hoisted: :func:`_render`'s ``pre`` function reads it
         into a row of ``G`` before the lane loop, and this line reads that row (a read at
         a row that differs between lanes keeps LLVM from vectorizing the lane loop)."""
         index = first + pos
@@ -150,7 +150,7 @@ class _Tape:
         """``X[first + pos, j] = value`` (``pos`` one for all lanes), or, where nothing
         after it in the function reads or writes the ring (or a computed row of ``X``) and
         ``pos`` depends on K and kk alone, ``value`` into a row of ``G`` that ``post``
-        writes into the ring after the lane loop (:func:`_function` decides at the end)."""
+        writes into the ring after the lane loop (:func:`_ring_writes` decides at the end)."""
         index = first + pos
         name = index.name if isinstance(index, Sym) else str(index)
         self._forget(X.name, None)  # as if written here (the reads it may change)
@@ -159,7 +159,7 @@ class _Tape:
                               "access": len(self.accesses),
                               "fixed": isinstance(index, Sym) and not self.only_k[name]})
         self.accesses.append(("ring", X.name, None))
-        self.lines.append(None)  # filled in by :func:`_function`
+        self.lines.append(None)  # filled in by :func:`_ring_writes`
 
     def line(self, text: str) -> None:
         self.lines.append(f"    {text}")
