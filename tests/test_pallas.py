@@ -82,6 +82,45 @@ def test_pallas_records_traces_in_its_kernel():
                                    atol=1e-9, err_msg=name)
 
 
+def _spills(monkeypatch) -> list:
+    """A list that grows where a kernel traced from here on stores a row over a hook."""
+    import jax
+
+    jax.clear_caches()  # a kernel compiled by an earlier test would not be traced again
+    stored = []
+    original = pallas_gpu._Spill.store
+    monkeypatch.setattr(pallas_gpu._Spill, "store",
+                        lambda self, k, value: stored.append(1) or original(self, k, value))
+    return stored
+
+
+def test_over_a_control_hook_the_state_waits_in_memory_and_comes_back_the_same(monkeypatch):
+    # the droop's update (once a period) with the carried rows stored before it and loaded
+    # after it (pallas_gpu._Spill): the droop kernel's registers 122 -> 80 (.ci/ptx_check.py);
+    # the numbers are the reference engine's
+    stored = _spills(monkeypatch)
+    p = Params.create(t_end=5e-4, k_p=[0.01, 0.02], V_m=[177.0, 150.0])
+    a, b = simulate(p, engine="xla"), simulate(p, engine="pallas")
+    assert stored  # the kernel took the path
+    for name in ("tracking_error", "switchings", "omega_final", "V_m_final", "thd"):
+        np.testing.assert_array_equal(b.metrics[name], a.metrics[name], err_msg=name)
+    stored.clear()
+    simulate(Params.create(t_end=5e-4), engine="pallas")
+    assert not stored  # no control hook, nothing to wait over
+
+
+@pytest.mark.slow
+def test_two_inverters_with_lines_and_droop_wait_over_the_hook_with_a_trace(monkeypatch):
+    stored = _spills(monkeypatch)
+    p = Params.create(t_end=5e-4, n_inverters=2, R_line=0.1, L_line=1e-4, k_p=0.01)
+    a, b = simulate(p, engine="xla", save_every=7), simulate(p, engine="pallas", save_every=7)
+    assert stored
+    for name in ("tracking_error", "switchings", "omega_final", "omega_final.1", "power.1"):
+        np.testing.assert_array_equal(b.metrics[name], a.metrics[name], err_msg=name)
+    np.testing.assert_array_equal(b.trace["u"].values, a.trace["u"].values)
+    np.testing.assert_allclose(b.trace["v_C"].values, a.trace["v_C"].values, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("kw", [{}, {"k_p": 0.01}, {"load": "RLC", "delay": 2, "dwell": 3}])
 @pytest.mark.parametrize("every", [0, 10])
 def test_pallas_kernel_lowers_to_triton_for_cuda_on_a_machine_without_a_gpu(kw, every):
@@ -108,6 +147,26 @@ def test_the_time_loop_is_inside_the_triton_kernel():
     assert ir.count("scf.for") == 1  # the span's samples, over one block of 128 systems
     assert "tensor<128xf64>" in ir
     assert pallas_gpu.lowering_report()["lowers"]
+
+
+@pytest.mark.parametrize("kw", [
+    {"n_inverters": 3, "r_L": 0.1, "coordination": "centralised"},  # the circulating current
+    {"n_inverters": 2, "R_line": 0.1, "L_line": 1e-4},
+    {"load": "rectifier_ls", "metrics": "all"},  # every loop metric: the harmonics' sums
+])
+def test_the_kernel_neither_divides_nor_takes_a_square_root_per_sample(kw):
+    # on a GPU an f64 division or square root is a call to a slow path: it kept the
+    # three-inverter window kernel at 162 registers, above the 128 of one wave on an H100
+    # (.ci/ptx_check.py: 128 without); only the droop's update divides, once a period
+    from hybrid_inverter.core import metrics
+
+    kw = dict(kw)
+    loop = metrics.loop() if kw.pop("metrics", None) else None
+    ir = pallas_gpu.lower_for_cuda(program.build(Params.create(t_end=1e-5, **kw),
+                                                 metrics=loop), triton_ir=True)
+    assert ir.count("scf.for") == 1
+    for op in ("arith.divf", "math.sqrt", "math.rsqrt"):
+        assert op not in ir, op
 
 
 def test_status_does_not_rest_on_nan_propagating_through_max(monkeypatch):

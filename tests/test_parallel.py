@@ -230,6 +230,30 @@ MISMATCHED = {"n_inverters": 2, "R": 25.0, "r_L": 0.1, "L.1": 540e-6, "C.1": 2e-
 LINES = {"L_line": 1e-4, "R_line": 0.05, "L_line.1": 3e-4}
 
 
+def test_the_circulating_current_is_the_fundamental_of_each_bridges_excess_from_its_trace():
+    # d_q = i_oq - s_q sum_k i_ok over the last reference period (n_T = 16,667 samples up to
+    # sample N), i_oq = i_Lq - C_q v_C' on one node (v_C' = (sum i_L - v_C / R) / sum C);
+    # its fundamental on the reference's phase, RMS, the largest over the bridges; the run
+    # sums d z over |z|^2 (no division per sample), this projects on sin, cos of omega t
+    p = Params.create(coordination="centralised", t_end=0.02, **MISMATCHED)
+    r = simulate(p, save_every=1)
+    T = r.trace
+    v, i0, i1 = T.v_C.values, T.i_L.values, T["i_L.1"].values
+    R, C0, C1 = MISMATCHED["R"], float(p.plant.C), MISMATCHED["C.1"]
+    vdot = (i0 + i1 - v / R) / (C0 + C1)
+    theta = W * T.t.values
+    w = slice(len(v) - 16_667, None)
+    fundamental, rms = [], []
+    for d in (i0 - C0 * vdot - 0.5 * v / R, i1 - C1 * vdot - 0.5 * v / R):
+        a, b = (2.0 / 16_667 * np.sum(d[w] * f(theta[w])) for f in (np.sin, np.cos))
+        fundamental.append(np.sqrt(0.5 * (a * a + b * b)))
+        rms.append(np.sqrt(np.mean(d[w] ** 2)))
+    assert max(fundamental) > 1e-3  # mismatched bridges: a current circulates
+    np.testing.assert_allclose(float(r.metrics["circulating_current"]), max(fundamental),
+                               rtol=1e-9)
+    np.testing.assert_allclose(float(r.metrics["circulating_rms"]), max(rms), rtol=1e-9)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("lines", [{}, LINES])
 def test_numba_and_xla_agree_on_parallel_inverters(lines):

@@ -104,6 +104,33 @@ class _InMemory(Cell):
         self.ref[self._at(k)] = value
 
 
+class _Spill(Cell):
+    """Where a state row the loop carries in a register waits over a control hook (once a
+    control period: :func:`~hybrid_inverter.sim.engines.xla.run_rows`' ``spill``): its
+    output (written again at the end).  Stored at ``min(k, zero)`` and loaded at
+    ``min(k + 1, zero)``, ``zero`` a 0 the kernel reads from its input: the same place, by
+    two expressions the compiler cannot prove equal, so it can neither forward the stored
+    value past the hook (which would keep its register) nor move the load above the store.
+    Over the hook a thread then holds the hook's work only: with the droop's update, two
+    inverters with lines in the tracking window needed 254 registers, 128 without it."""
+
+    __slots__ = ("ref", "zero")
+
+    def __init__(self, ref, zero):
+        self.ref, self.zero = ref, zero
+
+    def _at(self, index):
+        from jax.experimental import pallas as pl
+
+        return pl.ds(jnp.minimum(index, self.zero), self.ref.shape[0])
+
+    def load(self, k):
+        return self.ref[self._at(k + 1)]
+
+    def store(self, k, value):
+        self.ref[self._at(k)] = value
+
+
 def _in_place(layout, window: bool, nk: int, ne: int, nb: int) -> dict[int, int]:
     """The kernel's inputs (index among its operands) aliased to its outputs: the flat rows
     kept in memory (:class:`_InMemory`), the event rows the step never writes (read once,
@@ -132,8 +159,11 @@ def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
         out = refs[nk + nf + ne + nb:]
         K = tuple(_InMemory(r) for r in refs[:nk])
         X = [None] * len(layout.x_rows)
+        spill = [None] * len(layout.x_rows)  # over a control hook, the carried rows wait
         for r, ref, new in zip(flat, refs[nk:nk + nf], out[:nf], strict=True):
             X[r] = ref[...] if r in held else _InMemory(new)
+            if r in held:
+                spill[r] = _Spill(new, kk_ref[3])
         E = tuple(r[...] for r in refs[nk + nf:nk + nf + ne])
         for (first, _), ref in zip(layout.blocks, out[nf + ne:nf + ne + nb], strict=True):
             X[first] = ref  # in memory, read and written at run-time indices
@@ -147,9 +177,9 @@ def _kernel(layout, M: int, window: bool, nk: int, n_s: int):
                 return T
 
             X, E, _ = record_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1],
-                                  kk_ref[2], n_s, put, jnp.int64(0))
+                                  kk_ref[2], n_s, put, jnp.int64(0), spill)
         else:
-            X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1])
+            X, E = run_rows(layout, M, window, K, X, E, kk_ref[0], kk_ref[1], spill)
         for r, ref in zip(flat, out[:nf], strict=True):
             if r in held:
                 ref[...] = X[r]

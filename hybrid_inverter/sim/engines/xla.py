@@ -114,22 +114,50 @@ def _wrap(fn, layout, K, X_all):
     return body, kept
 
 
-def run_rows(layout: Layout, M: int, window: bool, K, X, E, k0, k1):
+def run_rows(layout: Layout, M: int, window: bool, K, X, E, k0, k1, spill=None):
     """Samples k0 .. k1 - 1 of rows ``X``, ``E`` (tuples of vectors, the blocks of ``X``
     stacked: :func:`~hybrid_inverter.core.step.stack_blocks`); ``K`` a tuple too.  A row
-    of either may be a :class:`Cell` (the Pallas kernel's)."""
+    of either may be a :class:`Cell` (the Pallas kernel's).
+
+    ``spill`` (the Pallas kernel's: a :class:`Cell` or None per row of ``X``): the carried
+    rows with a cell wait in it over each control hook, stored before it and loaded after
+    it (the hook sees them there), so that the hook's work, once a control period, does
+    not add its registers to those the samples' state holds (the same numbers).
+    """
     Kr = _Rows(K)
     advance, control = _steps(layout, window)
     adv, kept = _wrap(advance, layout, Kr, X)
     carry = (tuple(X[i] for i in kept), tuple(E))
-    out = _loop(layout, M, adv, control, Kr, X, carry, k0, k1)
+    out = _loop(layout, M, adv, control, Kr, X, carry, k0, k1, spill)
     return tuple(_join(X, kept, out[0])), out[1]
 
 
-def _loop(layout, M, adv, control, Kr, X, carry, k0, k1):
+def _spilled(control, layout, K, X_all, spill):
+    """The control hook as a step of the loop's carry (:func:`_wrap`), the carried rows
+    with a cell in ``spill`` moved into it over the hook (:func:`run_rows`)."""
+    kept = _carried(X_all)
+    cells = {i: spill[i] for i in kept if spill is not None and spill[i] is not None}
+    if not cells:
+        return _wrap(control, layout, K, X_all)[0]
+    inner, inside = _wrap(control, layout, K, [cells.get(i, r) for i, r in enumerate(X_all)])
+
+    def body(kk, carry):
+        values = dict(zip(kept, carry[0], strict=True))
+        for i, cell in cells.items():
+            cell.store(kk, values[i])
+        X, E = inner(kk, (tuple(values[i] for i in inside), carry[1]))
+        values.update(zip(inside, X, strict=True))
+        for i, cell in cells.items():
+            values[i] = cell.load(kk)
+        return tuple(values[i] for i in kept), E
+
+    return body
+
+
+def _loop(layout, M, adv, control, Kr, X, carry, k0, k1, spill=None):
     if control is None:  # no layer with a control hook
         return lax.fori_loop(k0, k1, adv, carry)
-    ctl, _ = _wrap(control, layout, Kr, X)
+    ctl = _spilled(control, layout, Kr, X, spill)
     first = jnp.minimum((k0 + M - 1) // M * M, k1)
     carry = lax.fori_loop(k0, first, adv, carry)
 
@@ -207,7 +235,8 @@ def prepare(layout, M, K, X, E) -> _Runner:
 
 # -- traces -----------------------------------------------------------------------------------
 
-def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s: int, put, T):
+def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s: int, put, T,
+                spill=None):
     """:func:`run_rows` over samples a .. b - 1, recording at the multiples of ``every``.
 
     The s-th multiple k in [a, b) gets ``T = put(T, s, values)``: the rows of
@@ -218,7 +247,7 @@ def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s:
     idx = tuple(layout.x[r] for r in trace_rows(layout))
     UP = layout.x[TRACE_AFTER]
     f = (a + every - 1) // every * every
-    X, E = run_rows(layout, M, window, K, X, E, a, jnp.minimum(f, b))
+    X, E = run_rows(layout, M, window, K, X, E, a, jnp.minimum(f, b), spill)
     kept = _carried(X)
 
     def slot(s, carry):
@@ -226,9 +255,9 @@ def record_rows(layout: Layout, M: int, window: bool, K, X, E, a, b, every, n_s:
         X = tuple(_join(X0, kept, Xc))
         k = f + s * every
         sample = tuple(_Rows(X).at(k)[r, None] for r in idx)
-        X, E = run_rows(layout, M, window, K, X, E, k, jnp.minimum(k + 1, b))
+        X, E = run_rows(layout, M, window, K, X, E, k, jnp.minimum(k + 1, b), spill)
         T = put(T, s, sample + (_Rows(X).at(k)[UP, None],))
-        X, E = run_rows(layout, M, window, K, X, E, k + 1, jnp.minimum(k + every, b))
+        X, E = run_rows(layout, M, window, K, X, E, k + 1, jnp.minimum(k + every, b), spill)
         return tuple(X[i] for i in kept), E, T
 
     X0 = X
