@@ -296,7 +296,7 @@ class _Runner:
         self.B = tuple(place(X[first:first + size]) for first, size in layout.blocks)
 
     def _run(self, a, b, window, every=1, n_s=0):
-        kk = jnp.asarray([a, b, every, 0], jnp.int64)
+        kk = jnp.asarray([a, b, every, 0], jnp.int64)  # the span, the trace's step, _Spill's 0
         self.X, self.E, self.B, T = _call(kk, self.K, self.X, self.E, self.B,
                                           layout=self.layout, M=self.M, window=window,
                                           interpret=self.interpret, block=self.block, n_s=n_s,
