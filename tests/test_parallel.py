@@ -233,8 +233,8 @@ LINES = {"L_line": 1e-4, "R_line": 0.05, "L_line.1": 3e-4}
 def test_the_circulating_current_is_the_fundamental_of_each_bridges_excess_from_its_trace():
     # d_q = i_oq - s_q sum_k i_ok over the last reference period (n_T = 16,667 samples up to
     # sample N), i_oq = i_Lq - C_q v_C' on one node (v_C' = (sum i_L - v_C / R) / sum C);
-    # its fundamental on the reference's phase, RMS, the largest over the bridges; the run
-    # sums d z over |z|^2 (no division per sample), this projects on sin, cos of omega t
+    # its fundamental on the reference's phase, RMS, the largest over the bridges (the run
+    # projects on z / |z| at each sample, this on sin, cos of omega t)
     p = Params.create(coordination="centralised", t_end=0.02, **MISMATCHED)
     r = simulate(p, save_every=1)
     T = r.trace

@@ -309,15 +309,14 @@ CURRENT_ROWS = CURRENT_SIGNAL + ("cur_first", "cur_max")
 
 def _harmonic_sums(r, ops):
     """The harmonics' sums, generated straight-line from :data:`HARMONIC_ORDERS` (odd, from
-    3): the reference's z^h = |z|^h (cos + i sin)^h of its phase by products (w2 = w1^2,
-    w3 = w1 w2, w5 = w3 w2, ...), then e times each, added where ``act`` (a loop over them
-    keeps numba's lane loop from vectorizing).  No division or square root per sample (on
-    a GPU either is a call that costs registers): :func:`harmonic_ratios` divides the sums
-    by |z|^h once, |z| the fit's amplitude (V_m; under droop its RMS over the window)."""
+    3): the reference's phase (cos + i sin)^h by products (w2 = w1^2, w3 = w1 w2, w5 = w3
+    w2, ...), then e times each, added where ``act`` (a loop over them keeps numba's lane
+    loop from vectorizing)."""
     lines = ["def update(X, j, act, v, i, z1, z2, u, up):",
              "    e = v - z1",
-             "    s1 = z1",  # z = |z| (sin theta, cos theta)
-             "    c1 = z2",
+             "    g = 1.0 / sqrt(z1 * z1 + z2 * z2)",
+             "    s1 = z1 * g",  # z = |z| (sin theta, cos theta)
+             "    c1 = z2 * g",
              "    c2 = c1 * c1 - s1 * s1",
              "    s2 = 2.0 * s1 * c1"]
     prev = 1
@@ -329,7 +328,7 @@ def _harmonic_sums(r, ops):
         for part in ("s", "c"):
             R = r[f"h{h}_{part}"]
             lines.append(f"    X[{R}, j] = where(act, X[{R}, j] + e * {part}{h}, X[{R}, j])")
-    namespace = {"where": ops.where}
+    namespace = {"where": ops.where, "sqrt": ops.sqrt}
     exec("\n".join(lines) + "\n", namespace)
     return namespace["update"]
 
@@ -350,9 +349,8 @@ def harmonic_ratios(rows, ctx) -> dict[int, np.ndarray]:
     with np.errstate(invalid="ignore", divide="ignore"):
         v1 = np.hypot(amp + a, b)
         for h in HARMONIC_ORDERS:
-            scale = amp ** -h  # the sums are on z^h = |z|^h e^{i h theta}
-            S = scale * rows[f"h{h}_s"] + w * e0 * np.sin(h * theta0)
-            C = scale * rows[f"h{h}_c"] + w * e0 * np.cos(h * theta0)
+            S = rows[f"h{h}_s"] + w * e0 * np.sin(h * theta0)
+            C = rows[f"h{h}_c"] + w * e0 * np.cos(h * theta0)
             out[h] = whole_period(ctx, 2.0 * np.hypot(S, C) / W / v1)
     ctx["harmonic_ratios"] = out
     return out

@@ -69,11 +69,9 @@ def _own_rows(layout) -> list[tuple[str, float]]:
 
 
 def _circ_rows(layout) -> tuple[str, ...]:
-    """Per inverter: the sums of d^2, d z1, d z2 over the tracking window, d its output
-    current minus its share (z the reference: d's fundamental), and the sum of |z|^2 (the
-    reference's mean square over the window, which scales z to its phase)."""
-    return tuple(f"{r}{q}" for q in range(layout.inverters)
-                 for r in ("circ", "circa", "circb")) + ("circz",)
+    """Per inverter: the sums of d^2, d q1, d q2 over the tracking window, d its output
+    current minus its share (q = z / |z|, the reference's phase: d's fundamental)."""
+    return tuple(f"{r}{q}" for q in range(layout.inverters) for r in ("circ", "circa", "circb"))
 
 
 def _rows_of(layout, q: int, sfx: str):
@@ -85,23 +83,22 @@ def _rows_of(layout, q: int, sfx: str):
 
 
 def _make_circulating(layout, ops):
-    """``circ(K, X, j, act)``: add this sample's d^2, d z1, d z2 and |z|^2 terms
-    (:func:`_circ_rows`) where ``act``, d from the output currents
-    (:func:`make_output_current`)."""
+    """``circ(K, X, j, act)``: add this sample's d, d q1, d q2 terms (:func:`_circ_rows`)
+    where ``act``, d from the output currents (:func:`make_output_current`)."""
     x, k = layout.x, layout.k
-    where = ops.where
+    where, sqrt = ops.where, ops.sqrt
     NQ = layout.inverters
     SH = tuple(k[f"s{q}"] for q in range(NQ))
     ROWS = tuple(tuple(x[f"{r}{q}"] for r in ("circ", "circa", "circb")) for q in range(NQ))
-    Z1, Z2, ZZ = x["z1"], x["z2"], x["circz"]
+    Z1, Z2 = x["z1"], x["z2"]
     out_current = make_output_current(layout, ops)
 
     def circ(K, X, j, act):
-        # no division or square root per sample (on a GPU either is a call whose registers
-        # kept the kernel above 128 a thread): d's sums on z itself, scaled once at the end
         z1 = X[Z1, j]
         z2 = X[Z2, j]
-        X[ZZ, j] = where(act, X[ZZ, j] + (z1 * z1 + z2 * z2), X[ZZ, j])
+        amp = sqrt(z1 * z1 + z2 * z2)
+        q1 = z1 / amp
+        q2 = z2 / amp
         total = out_current(K, X, j, 0)
         for q in range(1, NQ):
             total = total + out_current(K, X, j, q)
@@ -109,8 +106,8 @@ def _make_circulating(layout, ops):
             d = out_current(K, X, j, q) - K[SH[q], j] * total
             S2, SA, SB = ROWS[q]
             X[S2, j] = where(act, X[S2, j] + d * d, X[S2, j])
-            X[SA, j] = where(act, X[SA, j] + d * z1, X[SA, j])
-            X[SB, j] = where(act, X[SB, j] + d * z2, X[SB, j])
+            X[SA, j] = where(act, X[SA, j] + d * q1, X[SA, j])
+            X[SB, j] = where(act, X[SB, j] + d * q2, X[SB, j])
 
     return circ
 
@@ -272,14 +269,10 @@ def results(rows: dict[str, np.ndarray], K: np.ndarray, layout, ctx, counts: np.
             out[f"{name}{sfx}"] = np.where(there, value, -1 if value.dtype.kind == "i" else np.nan)
         if q and "power" in names:
             power.append(np.where(there, out[f"power{sfx}"], 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore"):
         rms = np.stack([np.sqrt(rows[f"circ{q}"] / n_win) for q in range(NQ)])
-        # d's sums on z, over the window's sum of |z|^2: its fundamental's sine and cosine
-        # parts (z / |z| the reference's phase: |z| is V_m, under droop its RMS over the
-        # window, the scale the fit of the tracking error uses too)
-        scale = 2.0 / np.sqrt(n_win * rows["circz"])
-        a = np.stack([scale * rows[f"circa{q}"] for q in range(NQ)])
-        b = np.stack([scale * rows[f"circb{q}"] for q in range(NQ)])
+        a = np.stack([2.0 * rows[f"circa{q}"] / n_win for q in range(NQ)])
+        b = np.stack([2.0 * rows[f"circb{q}"] / n_win for q in range(NQ)])
     out["circulating_current"] = metrics_mod.whole_period(
         ctx, np.max(np.sqrt(0.5 * (a * a + b * b)), axis=0))
     out["circulating_rms"] = np.max(rms, axis=0)

@@ -111,8 +111,9 @@ class _Spill(Cell):
     ``min(k + 1, zero)``, ``zero`` a 0 the kernel reads from its input: the same place, by
     two expressions the compiler cannot prove equal, so it can neither forward the stored
     value past the hook (which would keep its register) nor move the load above the store.
-    Over the hook a thread then holds the hook's work only: with the droop's update, two
-    inverters with lines in the tracking window needed 254 registers, 128 without it."""
+    Over the hook a thread then holds the hook's work only (``.ci/ptx_check.py``, sm_90a:
+    droop 122 -> 80 registers; two inverters with lines and droop 254 -> 166 in the
+    tracking window, 128 -> 96 before it)."""
 
     __slots__ = ("ref", "zero")
 
