@@ -149,6 +149,27 @@ def test_the_time_loop_is_inside_the_triton_kernel():
     assert pallas_gpu.lowering_report()["lowers"]
 
 
+@pytest.mark.parametrize("kw", [
+    {"n_inverters": 3, "r_L": 0.1, "coordination": "centralised"},  # the circulating current
+    {"n_inverters": 2, "R_line": 0.1, "L_line": 1e-4},
+    {"load": "rectifier_ls", "metrics": "all"},  # every loop metric: the harmonics' sums
+])
+def test_the_kernel_neither_divides_nor_takes_a_square_root_per_sample(kw):
+    # on a GPU an f64 division or square root is a call to a slow path: it kept the
+    # three-inverter window kernel at 162 registers, above the 128 of one wave on an H100
+    # (.ci/ptx_check.py: 128 without); the phase z / |z| multiplies by the row z_inv, which
+    # only the droop's update (once a period) and the host's events divide for
+    from hybrid_inverter.core import metrics
+
+    kw = dict(kw)
+    loop = metrics.loop() if kw.pop("metrics", None) else None
+    ir = pallas_gpu.lower_for_cuda(program.build(Params.create(t_end=1e-5, **kw),
+                                                 metrics=loop), triton_ir=True)
+    assert ir.count("scf.for") == 1
+    for op in ("arith.divf", "math.sqrt", "math.rsqrt"):
+        assert op not in ir, op
+
+
 def test_status_does_not_rest_on_nan_propagating_through_max(monkeypatch):
     # Triton lowers max/min to maxnumf/minnumf, which drop NaN: with those semantics the
     # overflowing system is still non-finite, and none of its metrics is a number

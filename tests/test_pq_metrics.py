@@ -27,7 +27,9 @@ def loop_results(names, t, v, i=None, *, window_from=0):
     mets = [M.REGISTRY[n] for n in names]
     layout = {r: k for k, r in enumerate(r for m in mets for r in m.rows)}
     X = Rows([np.array([x]) for m in mets for x in m.init])
-    updates = [(m, m.update({r: layout[r] for r in m.rows}, NUMPY_OPS)) for m in mets]
+    layout["z_inv"] = len(X.rows)  # the reference's 1 / |z| (what the harmonics read)
+    X.rows.append(np.array([1.0 / V_M]))
+    updates = [(m, m.update(m.row_map(layout), NUMPY_OPS)) for m in mets]
     z1, z2 = V_M * np.sin(W * t), V_M * np.cos(W * t)
     i = np.zeros_like(v) if i is None else i
     for k in range(t.size):

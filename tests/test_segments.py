@@ -197,3 +197,21 @@ def test_one_loop_metric_alone_and_choice_attributes_by_name():
         "tracking_error"]
     assert (r.trace.attrs["load"], r.trace.attrs["estimator"], r.trace.attrs["start"]) == (
         "R", "off", "given")
+
+
+@pytest.mark.parametrize("droop", [{}, {"k_p": 0.01, "k_q": 0.05, "Q_star": 200.0}])
+def test_the_references_inverse_amplitude_follows_every_rescale(droop):
+    # z_inv = 1 / |z| is what the phase z / |z| of the circulating current and the
+    # harmonics multiplies by (no division per sample): the host sets it at the start and
+    # where an event changes V_m (from 0 too: the phase rebuilt), the droop at each update
+    # (with Q* = 200 its amplitude moves every period: without the droop's update this
+    # fails)
+    from hybrid_inverter.sim import run as run_mod
+
+    first = [177.0, 60.0 if droop else 0.0, 120.0]
+    a = Params.create(t_end=0.02, V_m=first, **droop)
+    b = Params.create(t_end=0.02, V_m=[120.0, 150.0, 120.0], **droop)
+    out = run_mod.run([(0, a), (10_000, b)], engine="numba")
+    X, x = out.program.X, out.program.layout.x
+    np.testing.assert_allclose(X[x["z_inv"]] * np.hypot(X[x["z1"]], X[x["z2"]]), 1.0,
+                               rtol=0, atol=1e-11)

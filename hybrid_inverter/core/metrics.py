@@ -58,6 +58,13 @@ class Metric:
     #: whether a run computes it unless told otherwise (:data:`DEFAULT`); the power-quality
     #: metrics are asked for (``metrics=``, a sweep's ``[metrics] extra``, ``--metrics``)
     default: bool = True
+    #: rows of the core's the update reads besides its own (in ``r`` too): ``z_inv``, the
+    #: reference's 1 / |z|
+    reads: tuple[str, ...] = ()
+
+    def row_map(self, x: dict[str, int], suffix: str = "") -> dict[str, int]:
+        """``r`` for :attr:`update`: its rows (with ``suffix``) and the rows it reads."""
+        return {r: x[f"{r}{suffix}"] for r in self.rows} | {r: x[r] for r in self.reads}
 
     @property
     def every_sample(self) -> bool:
@@ -314,7 +321,7 @@ def _harmonic_sums(r, ops):
     loop from vectorizing)."""
     lines = ["def update(X, j, act, v, i, z1, z2, u, up):",
              "    e = v - z1",
-             "    g = 1.0 / sqrt(z1 * z1 + z2 * z2)",
+             f"    g = X[{r['z_inv']}, j]",  # 1 / |z|: no division per sample
              "    s1 = z1 * g",  # z = |z| (sin theta, cos theta)
              "    c1 = z2 * g",
              "    c2 = c1 * c1 - s1 * s1",
@@ -328,7 +335,7 @@ def _harmonic_sums(r, ops):
         for part in ("s", "c"):
             R = r[f"h{h}_{part}"]
             lines.append(f"    X[{R}, j] = where(act, X[{R}, j] + e * {part}{h}, X[{R}, j])")
-    namespace = {"where": ops.where, "sqrt": ops.sqrt}
+    namespace = {"where": ops.where}
     exec("\n".join(lines) + "\n", namespace)
     return namespace["update"]
 
@@ -460,7 +467,8 @@ REGISTRY: dict[str, Metric] = {m.name: m for m in (
            "levels (DESIGN 5.8): at most 1 meets them all (thd counts the switching ripple "
            "too: stricter than the standard's THD to the 40th); asked for, not by default",
            rows=HARMONIC_ROWS, init=(0.0,) * len(HARMONIC_ROWS), window=True,
-           update=_harmonic_sums, result=_iec_ratio, needs=("thd",), default=False),
+           update=_harmonic_sums, result=_iec_ratio, needs=("thd",), default=False,
+           reads=("z_inv",)),
     *(_harmonic(h) for h in HARMONIC_ORDERS),
     Metric("current_thd", "1", "THD_F of the output current i_o = i_L - C v_C' over the last "
            "reference period (the RMS of what a fit of DC and the fundamental leaves over the "

@@ -200,7 +200,9 @@ class Layout:
     @cached_property
     def x_rows(self) -> tuple[str, ...]:
         n = self.n
-        rows = tuple(f"x{r}" for r in range(n)) + ("z1", "z2", "cos", "sin")
+        # z_inv: 1 / |z|, kept by whatever rescales the reference (a scheduled amplitude, the
+        # droop), so that a sample's phase z / |z| costs two products, no division
+        rows = tuple(f"x{r}" for r in range(n)) + ("z1", "z2", "cos", "sin", "z_inv")
         for sfx in self.all_suffixes:
             rows += law_mod.x_rows(sfx)
         rows += tuple(f"u.{q}" for q in range(1, self.inverters))
@@ -426,7 +428,7 @@ def metric_updates(layout: Layout, ops: Ops, window):
         m = metrics_mod.REGISTRY[name]
         if m.update is not None and (m.every_sample if window is False
                                      else m.window == window):
-            fns.append(m.update({r: layout.x[r] for r in m.rows}, ops))
+            fns.append(m.update(m.row_map(layout.x), ops))
     return _chain(fns)
 
 

@@ -165,6 +165,8 @@ def views(layout, sfx: str = "") -> tuple[dict[str, int], dict[str, int]]:
     the shared ones, its reference (``z1`` .. ``sin``) and its law's ``h2``."""
     k = {n: layout.k[f"{n}{sfx}" if n in OWN_K else n] for n in K_ROWS}
     x = {n: layout.x[f"{n}{sfx}"] for n in _own_x(layout) + REFERENCE_X + ("h2",)}
+    if not sfx:  # the first inverter's reference is the core's, with its 1 / |z|
+        x["z_inv"] = layout.x["z_inv"]
     return k, x
 
 
@@ -246,6 +248,7 @@ def _make_apply_law(k: dict[str, int], x: dict[str, int], ops, window: bool):
                                                "k_p", "k_q"))
     COS0, SIN0, H2_0, DT, M = (k[n] for n in ("cos0", "sin0", "h2_0", "dt", "M"))
     Z1, Z2, COS, SIN, H2 = (x[n] for n in ("z1", "z2", "cos", "sin", "h2"))
+    ZI = x.get("z_inv")
     PF, QF, OM, VM = (x[n] for n in ("P_f", "Q_f", "omega", "V_m"))
     WMIN, WMAX, VMIN, VMAX = (x[n] for n in ("omega_min", "omega_max", "V_min", "V_max"))
 
@@ -261,6 +264,8 @@ def _make_apply_law(k: dict[str, int], x: dict[str, int], ops, window: bool):
         ratio = where(go, V / X[VM, j], 1.0)
         X[Z1, j] = X[Z1, j] * ratio
         X[Z2, j] = X[Z2, j] * ratio
+        if ZI is not None:  # the reference's 1 / |z|: once a period, not per sample
+            X[ZI, j] = where(go, 1.0 / V, X[ZI, j])
         X[COS, j] = where(go, cw, X[COS, j])
         X[SIN, j] = where(go, sw, X[SIN, j])
         X[H2, j] = where(go, h2, X[H2, j])
@@ -419,6 +424,8 @@ def x_values_all(K: dict[str, np.ndarray], layout) -> dict[str, np.ndarray]:
             own.update(acc_i=np.zeros_like(inv_R), xi1=own["xv1"] * inv_R,
                        xi2=own["xv2"] * inv_R)
         out.update({f"{n}{sfx}": v for n, v in own.items()})
+    with np.errstate(divide="ignore"):  # the first's reference starts at V_m(0)
+        out["z_inv"] = 1.0 / out["V_m"]
     return out
 
 

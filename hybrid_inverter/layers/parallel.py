@@ -86,19 +86,19 @@ def _make_circulating(layout, ops):
     """``circ(K, X, j, act)``: add this sample's d, d q1, d q2 terms (:func:`_circ_rows`)
     where ``act``, d from the output currents (:func:`make_output_current`)."""
     x, k = layout.x, layout.k
-    where, sqrt = ops.where, ops.sqrt
+    where = ops.where
     NQ = layout.inverters
     SH = tuple(k[f"s{q}"] for q in range(NQ))
     ROWS = tuple(tuple(x[f"{r}{q}"] for r in ("circ", "circa", "circb")) for q in range(NQ))
-    Z1, Z2 = x["z1"], x["z2"]
+    Z1, Z2, ZI = x["z1"], x["z2"], x["z_inv"]
     out_current = make_output_current(layout, ops)
 
     def circ(K, X, j, act):
-        z1 = X[Z1, j]
-        z2 = X[Z2, j]
-        amp = sqrt(z1 * z1 + z2 * z2)
-        q1 = z1 / amp
-        q2 = z2 / amp
+        # q = z / |z| by the reference's 1 / |z| (a row: no division per sample, which on a
+        # GPU is a call whose registers kept the three-inverter kernel at 162)
+        g = X[ZI, j]
+        q1 = X[Z1, j] * g
+        q2 = X[Z2, j] * g
         total = out_current(K, X, j, 0)
         for q in range(1, NQ):
             total = total + out_current(K, X, j, q)
@@ -203,7 +203,7 @@ class Parallel(Layer):
                 continue
             if q == 0 and met.update is not None and not met.window:
                 raise AssertionError("the first inverter's every-sample metrics are the step's")
-            upd = met.update({r: x[f"{r}{sfx}"] for r in met.rows}, ops)
+            upd = met.update(met.row_map(x, sfx), ops)
             fns.append(_metric(upd, bool(met.window), *_rows_of(layout, q, sfx),
                                            *law_mod.reference_rows(x, sfx), q,
                                            out_current if met.name in OUTPUT_METRICS
@@ -230,7 +230,7 @@ class Parallel(Layer):
             z1, z2 = (X[r, None] for r in law_mod.reference_rows(x, sfx))
             up = X[UPQ, None]
             i = out_current(K, X, None, q) if met.name in OUTPUT_METRICS else X[IQ, None]
-            met.update({r: x[f"{r}{sfx}"] for r in met.rows}, NUMPY_OPS)(
+            met.update(met.row_map(x, sfx), NUMPY_OPS)(
                 X, None, live, X[V, None], i, z1, z2, up, up)
         with np.errstate(invalid="ignore", divide="ignore"):  # sample N is in the window
             _make_circulating(layout, NUMPY_OPS)(K, X, None, live)

@@ -235,7 +235,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             X[f"x{r}"] = np.where(on_ref, f.pi[:, r, 1] * V_m, X[f"x{r}"])
     if layout.lines:
         f.mirror_initial(X)
-    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin})
+    with np.errstate(divide="ignore"):  # V_m = 0: no phase (its metrics are NaN)
+        z_inv = 1.0 / V_m
+    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "z_inv": z_inv})
     certified_W0 = _certified_W0(f, X, ns)
     certified_window = _certified_window(p, f, certified_W0)
     for q, sfx in enumerate(layout.all_suffixes):  # (u_prev set from sigma_0 below)
@@ -786,7 +788,7 @@ def finish(prog: Program) -> dict[str, np.ndarray]:
                 continue
             if name in lay.owned_metrics:  # a layer's (each parallel inverter's)
                 continue
-            met.update({r: x[r] for r in met.rows}, NUMPY_OPS)(
+            met.update(met.row_map(x), NUMPY_OPS)(
                 X, None, live, v, io if met.window is True else i, z1, z2, up, up)
         for layer in lay.layers:
             layer.join_last(lay, Rows(prog.K), X, live)
