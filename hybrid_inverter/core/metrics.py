@@ -59,7 +59,8 @@ class Metric:
     #: metrics are asked for (``metrics=``, a sweep's ``[metrics] extra``, ``--metrics``)
     default: bool = True
     #: rows of the core's the update reads besides its own (in ``r`` too): ``z_inv``, the
-    #: reference's 1 / |z|
+    #: first inverter's reference's 1 / |z| (a per-inverter instance under droop, which has
+    #: its own reference, would need its own: none reads it)
     reads: tuple[str, ...] = ()
 
     def row_map(self, x: dict[str, int], suffix: str = "") -> dict[str, int]:

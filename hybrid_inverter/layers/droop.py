@@ -424,8 +424,8 @@ def x_values_all(K: dict[str, np.ndarray], layout) -> dict[str, np.ndarray]:
             own.update(acc_i=np.zeros_like(inv_R), xi1=own["xv1"] * inv_R,
                        xi2=own["xv2"] * inv_R)
         out.update({f"{n}{sfx}": v for n, v in own.items()})
-    with np.errstate(divide="ignore"):  # the first's reference starts at V_m(0)
-        out["z_inv"] = 1.0 / out["V_m"]
+    with np.errstate(divide="ignore"):  # the first's reference starts at V_m(0) (< 0:
+        out["z_inv"] = 1.0 / np.abs(out["V_m"])  # stopped at once, out of range)
     return out
 
 
