@@ -10,6 +10,7 @@ from hybrid_inverter import Params, simulate
 from hybrid_inverter.analysis.certify import fixed_controller_range
 from hybrid_inverter.model import plant, theory
 from hybrid_inverter.model.circuits import circuit_values
+from hybrid_inverter.sim import program
 from hybrid_inverter.sim.run import SEGMENT_METRICS
 from hybrid_inverter.sim.scenario import parse_scenario, run_scenario
 
@@ -206,12 +207,15 @@ def test_the_references_inverse_amplitude_follows_every_rescale(droop):
     # where an event changes V_m (from 0 too: the phase rebuilt), the droop at each update
     # (with Q* = 200 its amplitude moves every period: without the droop's update this
     # fails)
+    from hybrid_inverter.core import metrics
     from hybrid_inverter.sim import run as run_mod
 
     first = [177.0, 60.0 if droop else 0.0, 120.0]
     a = Params.create(t_end=0.02, V_m=first, **droop)
     b = Params.create(t_end=0.02, V_m=[120.0, 150.0, 120.0], **droop)
-    out = run_mod.run([(0, a), (10_000, b)], engine="numba")
+    # (a layout holds the row where something reads it: the harmonics do)
+    assert "z_inv" not in program.build(a).layout.x
+    out = run_mod.run([(0, a), (10_000, b)], engine="numba", metrics=metrics.loop())
     X, x = out.program.X, out.program.layout.x
     np.testing.assert_allclose(X[x["z_inv"]] * np.hypot(X[x["z1"]], X[x["z2"]]), 1.0,
                                rtol=0, atol=1e-11)

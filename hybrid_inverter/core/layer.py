@@ -124,6 +124,11 @@ class Layer:
     def x_rows(self, layout) -> tuple[str, ...]:
         return ()
 
+    def reads(self, layout) -> tuple[str, ...]:
+        """Core rows its hooks read that a layout holds only where something reads them
+        (``z_inv``, the reference's 1 / |z|: :attr:`Layout.x_rows`)."""
+        return ()
+
     def blocks(self, layout) -> tuple[tuple[str, int], ...]:
         """``(first row, size)`` of each block of state rows indexed at run time."""
         return ()

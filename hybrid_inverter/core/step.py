@@ -201,8 +201,12 @@ class Layout:
     def x_rows(self) -> tuple[str, ...]:
         n = self.n
         # z_inv: 1 / |z|, kept by whatever rescales the reference (a scheduled amplitude, the
-        # droop), so that a sample's phase z / |z| costs two products, no division
-        rows = tuple(f"x{r}" for r in range(n)) + ("z1", "z2", "cos", "sin", "z_inv")
+        # droop), so that a sample's phase z / |z| costs two products, no division; only
+        # where a metric or a layer reads it (a row no one reads costs a kernel its copy)
+        wanted = {r for name in self.metrics for r in metrics_mod.REGISTRY[name].reads}
+        wanted.update(r for layer in self.layers for r in layer.reads(self))
+        rows = tuple(f"x{r}" for r in range(n)) + ("z1", "z2", "cos", "sin")
+        rows += ("z_inv",) if "z_inv" in wanted else ()
         for sfx in self.all_suffixes:
             rows += law_mod.x_rows(sfx)
         rows += tuple(f"u.{q}" for q in range(1, self.inverters))

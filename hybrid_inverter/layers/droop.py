@@ -165,7 +165,7 @@ def views(layout, sfx: str = "") -> tuple[dict[str, int], dict[str, int]]:
     the shared ones, its reference (``z1`` .. ``sin``) and its law's ``h2``."""
     k = {n: layout.k[f"{n}{sfx}" if n in OWN_K else n] for n in K_ROWS}
     x = {n: layout.x[f"{n}{sfx}"] for n in _own_x(layout) + REFERENCE_X + ("h2",)}
-    if not sfx:  # the first inverter's reference is the core's, with its 1 / |z|
+    if not sfx and "z_inv" in layout.x:  # the first's reference is the core's: its 1 / |z|
         x["z_inv"] = layout.x["z_inv"]
     return k, x
 
@@ -424,8 +424,9 @@ def x_values_all(K: dict[str, np.ndarray], layout) -> dict[str, np.ndarray]:
             own.update(acc_i=np.zeros_like(inv_R), xi1=own["xv1"] * inv_R,
                        xi2=own["xv2"] * inv_R)
         out.update({f"{n}{sfx}": v for n, v in own.items()})
-    with np.errstate(divide="ignore"):  # the first's reference starts at V_m(0) (< 0:
-        out["z_inv"] = 1.0 / np.abs(out["V_m"])  # stopped at once, out of range)
+    if "z_inv" in layout.x:  # the first's reference starts at V_m(0) (< 0: stopped at once)
+        with np.errstate(divide="ignore"):
+            out["z_inv"] = 1.0 / np.abs(out["V_m"])
     return out
 
 

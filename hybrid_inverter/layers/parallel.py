@@ -172,6 +172,9 @@ class Parallel(Layer):
     def x_rows(self, layout):
         return tuple(r for r, _ in _own_rows(layout)) + _circ_rows(layout)
 
+    def reads(self, layout):
+        return ("z_inv",)  # the circulating current's phase z / |z|
+
     def window_rows(self, layout):
         rows = {f"{r}{sfx}": v for _, sfx, met in instances(layout) if met.window
                 for r, v in zip(met.rows, met.init, strict=True)}

@@ -237,7 +237,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
         f.mirror_initial(X)
     with np.errstate(divide="ignore"):  # V_m = 0: no phase (its metrics are NaN)
         z_inv = 1.0 / V_m
-    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin, "z_inv": z_inv})
+    X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin})
+    if "z_inv" in layout.x:
+        X["z_inv"] = z_inv
     certified_W0 = _certified_W0(f, X, ns)
     certified_window = _certified_window(p, f, certified_W0)
     for q, sfx in enumerate(layout.all_suffixes):  # (u_prev set from sigma_0 below)

@@ -169,8 +169,9 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
         lost = V_old == 0  # the amplitude was 0: rebuild the phase from the segments
         out.X[lay.x["z1"]] = np.where(lost, V_new * np.sin(phase), z1 * ratio)
         out.X[lay.x["z2"]] = np.where(lost, V_new * np.cos(phase), z2 * ratio)
-        with np.errstate(divide="ignore"):
-            out.X[lay.x["z_inv"]] = 1.0 / V_new
+        if "z_inv" in lay.x:
+            with np.errstate(divide="ignore"):
+                out.X[lay.x["z_inv"]] = 1.0 / V_new
     return out
 
 
