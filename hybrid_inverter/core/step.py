@@ -42,7 +42,7 @@ from .layer import chain, compose
 __all__ = ["Layout", "Ops", "Rows", "NUMPY_OPS", "make_step", "E_ROWS", "END", "IO_NOISE",
            "K_WIN", "N_STOP", "K_PREV", "trace_rows", "TRACE_AFTER", "stack_blocks",
            "unstack_blocks", "make_decide", "make_output_current", "make_vdot", "VDOT",
-           "CORE_SOURCES", "advance_writes", "event_writes"]
+           "CORE_SOURCES", "advance_writes", "event_writes", "inverse_amplitude"]
 
 #: The int64 rows of ``E``: the system's end (its last sample N, or where a layer stopped
 #: it), the tracking window's first sample, a layer's stop sample (else max), and
@@ -260,6 +260,14 @@ IO_NOISE = "noise_o_k"
 #: :meth:`hybrid_inverter.core.layer.Layer.sources`; an engine its own file).
 CORE_SOURCES = tuple(m.__file__ for m in (law_mod, metrics_mod)) + (
     __file__, __import__("hybrid_inverter.core.layer", fromlist=["Layer"]).__file__)
+
+
+def inverse_amplitude(V) -> np.ndarray:
+    """The row ``z_inv`` of a reference of amplitude ``V``: 1 / |V| (inf at 0: no phase, its
+    metrics NaN), set wherever the host sets or rescales the reference (the droop's update
+    sets it in the step)."""
+    with np.errstate(divide="ignore"):
+        return 1.0 / np.abs(np.asarray(V, np.float64))
 
 
 def trace_rows(layout: Layout) -> tuple[str, ...]:

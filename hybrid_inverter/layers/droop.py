@@ -59,7 +59,7 @@ import numpy as np
 
 from ..core.layer import Layer, chain
 from ..core.metrics import Metric, share_error
-from ..core.step import END, K_WIN, N_STOP, make_output_current
+from ..core.step import END, K_WIN, N_STOP, inverse_amplitude, make_output_current
 from ..core.verdict import kept_tracking
 from ..model import circuits
 from ..model.circuits import plant_margin
@@ -425,8 +425,7 @@ def x_values_all(K: dict[str, np.ndarray], layout) -> dict[str, np.ndarray]:
                        xi2=own["xv2"] * inv_R)
         out.update({f"{n}{sfx}": v for n, v in own.items()})
     if "z_inv" in layout.x:  # the first's reference starts at V_m(0) (< 0: stopped at once)
-        with np.errstate(divide="ignore"):
-            out["z_inv"] = 1.0 / np.abs(out["V_m"])
+        out["z_inv"] = inverse_amplitude(out["V_m"])
     return out
 
 

@@ -235,11 +235,9 @@ def build(params: Params, *, layout: Layout | None = None, metrics=None) -> Prog
             X[f"x{r}"] = np.where(on_ref, f.pi[:, r, 1] * V_m, X[f"x{r}"])
     if layout.lines:
         f.mirror_initial(X)
-    with np.errstate(divide="ignore"):  # V_m = 0: no phase (its metrics are NaN)
-        z_inv = 1.0 / V_m
     X.update({"z1": np.zeros(n), "z2": V_m.copy(), "cos": cos, "sin": sin})
     if "z_inv" in layout.x:
-        X["z_inv"] = z_inv
+        X["z_inv"] = step_mod.inverse_amplitude(V_m)
     certified_W0 = _certified_W0(f, X, ns)
     certified_window = _certified_window(p, f, certified_W0)
     for q, sfx in enumerate(layout.all_suffixes):  # (u_prev set from sigma_0 below)

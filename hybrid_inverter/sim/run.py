@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.step import END, K_PREV, K_WIN, NUMPY_OPS, Rows
+from ..core.step import END, K_PREV, K_WIN, NUMPY_OPS, Rows, inverse_amplitude
 from ..layers.droop import Droop, make_reevaluate
 from ..layers.estimator import (
     RESIDUAL_MAX,
@@ -170,8 +170,7 @@ def _carry(new: program.Program, old: program.Program, k0: int, V_old, V_new,
         out.X[lay.x["z1"]] = np.where(lost, V_new * np.sin(phase), z1 * ratio)
         out.X[lay.x["z2"]] = np.where(lost, V_new * np.cos(phase), z2 * ratio)
         if "z_inv" in lay.x:
-            with np.errstate(divide="ignore"):
-                out.X[lay.x["z_inv"]] = 1.0 / V_new
+            out.X[lay.x["z_inv"]] = inverse_amplitude(V_new)
     return out
 
 

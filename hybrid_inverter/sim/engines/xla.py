@@ -136,7 +136,7 @@ def _spilled(control, layout, K, X_all, spill):
     """The control hook as a step of the loop's carry (:func:`_wrap`), the carried rows
     with a cell in ``spill`` moved into it over the hook (:func:`run_rows`)."""
     kept = _carried(X_all)
-    cells = {i: spill[i] for i in kept if spill is not None and spill[i] is not None}
+    cells = {i: spill[i] for i in kept if spill[i] is not None} if spill else {}
     if not cells:
         return _wrap(control, layout, K, X_all)[0]
     inner, inside = _wrap(control, layout, K, [cells.get(i, r) for i, r in enumerate(X_all)])
