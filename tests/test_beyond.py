@@ -6,6 +6,7 @@ section (one function, one entry).  The quick run with every claim holding is in
 test_slow.py.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -169,14 +170,17 @@ def test_certified_claims_follow_their_criteria(tmp_path, monkeypatch):
     bound[2, 0] = 100.0  # below V_m (400 V) at one point
     ctx = Constructed(tmp_path, {"certified_r_vm": certified_ds(err, bound)})
     claims = run_section(ctx, title)
-    assert [c.holds for c in claims] == [True, True, True]
+    assert [c.holds for c in claims] == [True, True, True, True]
     assert ctx.numbers["certified"]["below_V_m"] == 1
+    band = ctx.numbers["certified"]["band"]  # the band's theorem, run at each point
+    assert band["check"]["holds"] and band["check"]["n_bounded"] > 0
+    assert band["below_V_m"] > 1
     # a violation: the check fails
     bad = bound.copy()
     bad[1, 1] = 0.4
     claims = run_section(Constructed(tmp_path, {"certified_r_vm": certified_ds(err, bad)}),
                          title)
-    assert [c.holds for c in claims] == [False, True, True]
+    assert [c.holds for c in claims] == [False, True, True, True]
     # no bound where the margin is below 1: existence fails; where it is above, none is due
     none = bound.copy()
     none[0, 0] = np.inf
@@ -186,12 +190,23 @@ def test_certified_claims_follow_their_criteria(tmp_path, monkeypatch):
         err, none, margin)}), title)[1].holds
     claims = run_section(Constructed(tmp_path, {"certified_r_vm": certified_ds(err, none)}),
                          title)
-    assert [c.holds for c in claims] == [True, False, True]
+    assert [c.holds for c in claims] == [True, False, True, True]
     # the witness within 10 times the simulated error, or a bound below the witness: fails
     monkeypatch.setattr(section, "simulate", lambda params: Run(20.0, 968.5))
-    assert not run_section(ctx, title)[2].holds
+    assert not run_section(ctx, title)[3].holds
     monkeypatch.setattr(section, "simulate", lambda params: Run(0.68, 100.0))
-    assert not run_section(ctx, title)[2].holds
+    assert not run_section(ctx, title)[3].holds
+    # a run above the band's bound at one point: the band's claim fails
+    real = section.band_check
+    calls = []
+
+    def one_bad(params, band):
+        c = real(params, band=band)
+        calls.append(c)
+        return dataclasses.replace(c, holds=False) if len(calls) == 2 else c
+
+    monkeypatch.setattr(section, "band_check", one_bad)
+    assert [c.holds for c in run_section(ctx, title)][2] is False
 
 
 def pareto_ds(rates, errors):

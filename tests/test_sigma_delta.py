@@ -54,7 +54,7 @@ def test_the_reference_response_solves_its_equation():
     params = Params.create()
     m = sampled_system(params, "test")
     n = m.A.shape[0]
-    D, Sd = sd._exact_input(m.A, m.B, m.sol.Gamma, m.omega, 1.0 / m.f_s)
+    D, Sd = sd.exact_input(m.A, m.B, m.sol.Gamma, m.omega, 1.0 / m.f_s)
     h = m.K @ (m.Ad - np.eye(n))
     Pi = sd.reference_response(m.Ad, m.Bd, D, Sd, m.K, h, m.g)
     rhs = m.Ad @ Pi + np.outer(m.Bd, m.K @ D - h @ Pi) @ np.linalg.inv(Sd) / m.g - D
@@ -68,11 +68,12 @@ def test_the_identity_check_fails_where_it_must():
     params = Params.create(t_end=0.01)
     m = sampled_system(params, "test")
     n = m.A.shape[0]
-    D, Sd = sd._exact_input(m.A, m.B, m.sol.Gamma, m.omega, 1.0 / m.f_s)
+    D, Sd = sd.exact_input(m.A, m.B, m.sol.Gamma, m.omega, 1.0 / m.f_s)
     h = m.K @ (m.Ad - np.eye(n))
     e0 = np.array([70.0, 0.0]) - m.sol.Pi @ np.array([0.0, m.V_m])
     out = nb.njit(sd._orbit)(m.Ad, m.Bd, D, m.K, h, 1.001 * m.g, e0, m.omega,
-                             1.0 / m.f_s, m.V_m, 10_000, m.period, np.zeros(2))
+                             1.0 / m.f_s, m.V_m, 10_000, m.period, np.zeros((2, 2)),
+                             sd.companion(m.Ad, m.Bd, h, m.g))
     assert out[3] / m.g > 1e-4
     # beyond the margin (V_m ||Gamma|| > 1) the modulator's input leaves (-1, 1): sigma
     # leaves the band and the identity's condition is reported as failing

@@ -199,11 +199,12 @@ def _format_sampled(r: dict) -> str:
     if r["error"] is None:
         return "\n".join(lines)
     g, s = r["ingredients"], r["sdp"]
-    lines += [f"  |v_C - v_C_ref| <= {r['error']:.4g} V once entered, whatever the start "
-              f"(V_m = {r['V_m']:g} V)",
-              f"    with the law's P {r['law_error']:.4g} V; with a P chosen by an SDP "
+    lines += [f"  |v_C - v_C_ref| <= {r['error']:.4g} V once entered (V_m = {r['V_m']:g} V)",
+              f"    with the law's P (whatever the start) {r['law_error']:.4g} V; with a P "
+              f"chosen by an SDP "
               f"{s['error']:.4g} V ({s['solves']} SDPs"
               + ("" if s["improved"] else ", none better") + ")",
+              _format_band(r["band"]),
               f"  from this run's start (W(0) = {g['W0']:.4g}): within "
               f"{100 * ((1 + r['eta']) ** 0.5 - 1):.2g} % of the law's P bound after "
               f"{r['entry_time']:.4g} s",
@@ -218,6 +219,17 @@ def _format_sampled(r: dict) -> str:
                      f"(hybrid_inverter.analysis.robust_floor, {f['t_end']:g} s)"
                      if f["floor"] is not None else f"  (no witness: {f['reason']})")
     return "\n".join(lines)
+
+
+def _format_band(b: dict) -> str:
+    if b["error"] is None:
+        return f"    from the quasi-sliding band: none ({b['reason']})"
+    s = b["sums"]
+    return (f"    from the quasi-sliding band (for a trajectory in it whose transient keeps "
+            f"|v| < 1) {b['error']:.4g} V = periodic "
+            f"{b['periodic']:.4g} V + rotation {b['rotation']:.4g} V (|v| <= "
+            f"{b['v_bar']:.4g}, g = {b['g']:.4g}, S = {s['S']:.4g}, S_h = {s['S_h']:.4g}; "
+            f"hybrid_inverter.analysis.band)")
 
 
 def _format_map_summary(s: dict) -> str:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis.band import band_bound
 from ..analysis.certify import DEFAULT_SOLVER, RESIDUAL_TOL, CertifyError, LyapunovSDP, sampled_P
 from ..analysis.robust_floor import robust_floor
 from ..model import circuits, plant, theory
@@ -145,7 +146,9 @@ def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
     """The certified ultimate bound of the sampled law for one system (``certify
     --sampled``): the theorem of :mod:`hybrid_inverter.model.certificate` with the law's P
     (what the ``certified_error_sampled`` metric is), sharpened by a P chosen by an SDP
-    (:func:`hybrid_inverter.analysis.certify.sampled_P`), the time to come within
+    (:func:`hybrid_inverter.analysis.certify.sampled_P`) and, for the plain law, the
+    quasi-sliding band's theorem (:func:`hybrid_inverter.analysis.band.band_bound`, often
+    the sharpest; ``error`` is the least of the three), the time to come within
     sqrt(1 + ``eta``) of it from the run's initial error, its ingredients, and with
     ``floor`` the witness below which no bound of this kind can go
     (:func:`hybrid_inverter.analysis.robust_floor.robust_floor`, the plain law only).
@@ -188,11 +191,16 @@ def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
         return {**out, "status": "not certified", "reason": reason, "error": None}
     sharp = sampled_P(A[0], B[0], P[0], K[0], b.u_bar[0], float(b.T[0]), b.band[0],
                       solver=solver)
-    best = min(error, sharp.error)
+    try:  # the quasi-sliding band's theorem (the plain law only)
+        band = band_bound(params).to_dict()
+    except ParameterError as exc:
+        band = {"status": "not covered", "reason": str(exc), "error": np.inf}
+    best = min(error, sharp.error, band["error"])
     out.update(status="certified" if best < V_m else "vacuous",
                reason=None if best < V_m else
                f"the bound {best:.4g} V is not below V_m = {V_m:.4g} V",
                error=best, law_error=error, sdp=sharp.to_dict(),
+               band={**band, "error": band["error"] if np.isfinite(band["error"]) else None},
                entry_time=float(b.entry(W0, eta)[0]), eta=eta)
     if floor:
         try:
