@@ -121,6 +121,24 @@ def test_the_bound_is_sharper_than_the_lyapunov_certificate_and_certifies_more()
     assert bd.band_bound(Params.create(f_s=1e7)).status == "certified"
 
 
+# a reviewer's counterexamples: an eigenvalue at -1.0000015 (behind the eigenvalue 1 in the
+# sorted moduli), and g = K B_d < 0; both were "certified" with a negative bound
+_UNSTABLE = dict(load="R", R=0.6495927943669765, L=4.986958728378778e-05,
+                 C=6.556180068420559e-05, f_s=908.2208857728311, alpha=0.14322716445927897,
+                 V_m=209.67598534838578)
+_NEGATIVE_G = dict(load="RL", R=440.52412786142196, L=1.4816945909489823e-05,
+                   C=0.00030067982011612175, f_s=2386.5364161745815,
+                   alpha=0.9669833179949968, V_m=64.73644565897266,
+                   L_o=0.0010763299706772827)
+
+
+@pytest.mark.parametrize("kw, why", [(_UNSTABLE, "not stable"), (_NEGATIVE_G, "not positive")])
+def test_no_certificate_where_the_recursion_is_unstable_or_g_is_negative(kw, why):
+    b = bd.band_bound(Params.create(**kw))
+    assert b.status == "not certified" and why in b.reason and not np.isfinite(b.error)
+    assert not bd.band_check(Params.create(**kw, t_end=0.05), band=b).certified
+
+
 @pytest.mark.parametrize("kw, field", [({"delay": 1}, "delay"), ({"dwell": 3}, "dwell"),
                                        ({"load": "rectifier"}, "load"),
                                        ({"R_hat": 40.0}, "R_hat")])

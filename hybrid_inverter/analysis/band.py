@@ -8,10 +8,11 @@ h e_k) / g and sigma_{k+1} = sigma_k - g sgn(sigma_k) - g v_k.  Let rho_k = sigm
 v_{k-1} (k >= 1), eps = e - Pi_s z (Pi_s the reduced recursion's periodic response to the
 reference), X_k = (eps_k, eps_{k-1}) and C the companion matrix of eps_{k+1} = A_d eps_k -
 (B_d / g) h eps_{k-1} + (B_d / g)(rho_{k+1} - rho_k) (exact for every k >= 1), b = (B_d / g,
-0).  G_m = r_m[0] and H_m = h r_m / g, where r_m is that recursion's response to rho =
-delta_0 (``sigma_delta.impulse_sums``); write S = sum_p |G_2p|, S' = sum_p |G_2p+1 - G_2p|,
-G* = sup_m |G_m|, and S_h, S'_h, H* the same of H; a = V_m ||K D - h Pi_s|| / g (the
-amplitude of v's periodic part) and P_1 = V_m ||Pi_s[0]|| (that of (Pi_s z)_1).
+0).  G_m = r_m[0] and H_m = h r_m, where r_m is that recursion's response to rho =
+delta_0 (``sigma_delta.impulse_sums``; H is the response of h eps / g to rho / g); write
+S = sum_p |G_2p|, S' = sum_p |G_2p+1 - G_2p|, G* = sup_m |G_m|, and S_h, S'_h, H* the
+same of H; a = V_m ||K D - h Pi_s|| / g (the amplitude of v's periodic part) and
+P_1 = V_m ||Pi_s[0]|| (that of (Pi_s z)_1).
 
 **Lemma 1 (the exact split).**  For any k0 >= 1 and k > k0,
 eps_k = Y_k[:n] + sum_{i=k0+1}^{k} r_{k-i} rho_i, with Y_k = C^{k-k0-1} (C X_k0 - b rho_k0),
@@ -45,18 +46,24 @@ the lags (2p, 2p + 1), i.e. rho_{a+1}, rho_a with a = k + 1 - 2p - 1 > k0: F_2p 
 F_2p+1 rho_a = F_2p (rho_a + rho_{a+1}) + (F_2p+1 - F_2p) rho_a, bounded by Lemma 2 and
 |rho_a| < g; an odd last lag adds at most g F*.  With F = H this gives |v_{k+1}| <= a +
 tau + (1 + V) S_h + S'_h + H* = V (V's definition), which closes the induction; with F = G
-the bound on e_1.  For the limsup, split the sum at a later sample k1: the part before it
-is bounded by the pair sums' tails beyond k - k1, which vanish, as does Y (C's other
-eigenvalues lie inside the unit circle); restarting the induction at k1 with tau -> 0 gives
-V(0).  Nothing here uses more than |rho| < g, the pair lemma and the sign of sigma: it
-holds for this modulator, not only for one trajectory of it, and it cannot be below the
-error the rotation's worst phase can hold (see theory.md).
+the bound on e_1.  For the limsup, keep k0 and split the sum at a later sample k1: as
+k -> infinity for fixed k1, Y_k and the terms with i <= k1 vanish (C's other eigenvalues lie
+inside the unit circle, the filters are summable), and the pair bound applied to the terms
+with i > k1 uses sup_{j >= k1} |v_j|.  So L = limsup |v| (<= V(tau) < 1) satisfies L <= a +
+(1 + L) S_h + S'_h + H*, i.e. L <= V(0), and the same split with G bounds limsup |e_1,k|
+by B.  The bounds are at the samples t_k (between samples v_C moves by
+about i_L dt / C: 1e-3 V at 1 MHz, not bounded here), and for a trajectory that reaches a
+sample k0 with V(tau) < 1 (not proved for every start: ``band_check`` finds k0 and tau for a
+given one).  The theorem needs g = K B_d > 0 and every eigenvalue of C but 1 inside the unit
+circle: otherwise there is no certificate.
 
 **Computed.**  The sums run over m < N (``impulse_sums``, N even, at least 60 time
 constants of C's second-slowest mode) and the tail from C's eigenvalues: the state
 (r_N, r_{N-1}) on C's eigenvectors (its eigenvalue-1 part is zero: Lemma 1, so it is
 dropped), |F_{N+j}| <= sum_i |d_i| |lambda_i|^j.  Every sum carries a relative MARGIN for
-float64 rounding.  Where S_h >= 1 or V(0) >= 1 there is no certificate: the status says so.
+float64 rounding (a margin, not interval arithmetic: an independent sum over 40 slow time
+constants differs by about 1e-9 relative).  Where S_h >= 1 or V(0) >= 1 there is no
+certificate: the status says so.
 """
 
 from __future__ import annotations
@@ -93,7 +100,7 @@ class Band:
     def v_at(self, tau: float) -> float:
         """V(tau): the bound on |v| from a start whose transient is tau (inf: none)."""
         s = self.sums
-        if not s["S_h"] < 1.0:
+        if not s or not s["S_h"] < 1.0:  # (no sums: no certificate)
             return np.inf
         return (self.a + tau + s["S_h"] + s["S'_h"] + s["H*"]) / (1.0 - s["S_h"]) * (1 + MARGIN)
 
@@ -118,8 +125,8 @@ class BandCheck:
     v_bar: float  # V(tau)
     bound: float  # P_1 + g ((1 + V(tau)) S + S' + G*): |e_1| - |Y_k[0]| never exceeds it
     excess: float  # the run's max |e_1,k| - |Y_k[0]| over k > k0
-    v_max: float  # the run's max |v_k| from its first sample in the band (<= V(tau))
-    exits: int  # samples that left the band after it (0)
+    v_max: float  # the run's max |v_k| over k >= k0 (<= V(tau))
+    exits: int  # samples after k0 outside the band (0)
     certified: bool  # a certificate from this start: V(tau) < 1
     holds: bool  # a certificate (V(tau) < 1), excess <= bound, v_max <= v_bar, no exit
     error: float  # max |e_1| over the run's last reference period
@@ -168,9 +175,12 @@ def band_bound(params) -> Band:
     a load Theorem 1 covers, the model the plant: ParameterError otherwise)."""
     m, D, h, Pi_s, C = reduction(params, "the band certificate")
     n = m.A.shape[0]
-    lam = np.abs(_modes(C)[0])
-    if np.sort(lam)[-2] >= 1.0:
-        return _none(m, Pi_s, D, h, "the reduced recursion is not stable")
+    lam, _, one = _modes(C)
+    if not m.g > 0.0:  # the band [-2g, 2g) and M need g = K B_d > 0
+        return _none(m, Pi_s, D, h, f"g = K B_d = {m.g:.4g} is not positive: no band")
+    if not np.max(np.abs(np.delete(lam, one))) < 1.0:
+        return _none(m, Pi_s, D, h, "the reduced recursion is not stable (an eigenvalue "
+                     "other than 1 is not inside the unit circle)")
     N = _horizon(C)
     head, state = jit(impulse_sums)(m.Ad, m.Bd, h, m.g, N)
     tail = _tail(C, state, h, n)
@@ -179,10 +189,12 @@ def band_bound(params) -> Band:
             "G*": max(head[0, 3], tail[0, 2]) * up,
             "S_h": (head[1, 1] + tail[1, 0]) * up, "S'_h": (head[1, 2] + tail[1, 1]) * up,
             "H*": max(head[1, 3], tail[1, 2]) * up}
+    if min(sums.values()) < 0.0:  # (cannot happen with every mode inside the circle)
+        return _none(m, Pi_s, D, h, "a filter sum came out negative in float64")
     base = _none(m, Pi_s, D, h, None)
     band = Band(**{**base.to_dict(), "sums": sums, "horizon": N})
     v = band.v_at(0.0)
-    if not v < 1.0:
+    if not 0.0 <= v < 1.0:
         why = (f"the modulator's input may reach |v| = {v:.4g} >= 1 (the pair sums of h's "
                f"filter S_h = {sums['S_h']:.4g}): the band is not proved to hold")
         return Band(**{**band.to_dict(), "status": "not certified", "reason": why,
@@ -209,8 +221,8 @@ def band_check(params, t_end: float | None = None, band: Band | None = None) -> 
     band = band_bound(params) if band is None else band
     (m, D, h, Pi_s, C), out, t_end = orbit(params, t_end, "the band check")
     n = m.A.shape[0]
-    exits, v_max, err, k0, tau, excess, Y = (out[1], out[2], out[6], out[8], out[9],
-                                             out[10], out[11])
+    err, k0, tau, excess, Y, v_max, exits = (out[6], out[8], out[9], out[10], out[11],
+                                             out[12], out[13])
     if k0 >= 0:  # the transient after the run: |h Y_j| <= sum_i |h V_i| |c_i|
         lam, V, one = _modes(C)
         c = np.linalg.solve(V, Y.astype(complex))

@@ -87,7 +87,7 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pi, C):  # p
     # k >= 1 with sigma_k in [-2g, 2g), the transient Y_k = C^(k - k0 - 1) (C X_k0 - b rho_k0)
     # of the reduced recursion (X_k = (eps_k, eps_k-1), eps = e - Pi z, b = (B_d / g, 0)):
     # tau = max |h Y_k| / g over k > k0 (and |h eps_k0| / g), excess = max |e_1| - |Y_k,1|
-    # over k > k0, and Y after the last sample
+    # over k > k0, Y after the last sample, and max |v_k| and the band's exits over k >= k0
     n = Ad.shape[0]
     e = e0.copy()
     y = np.zeros(n)
@@ -98,7 +98,7 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pi, C):  # p
     Yn = np.zeros(2 * n)
     entry, exits, k0 = -1, 0, -1
     v_max, resid, r_lo, r_hi = 0.0, 0.0, np.inf, -np.inf
-    tau, excess = 0.0, -np.inf
+    tau, excess, v0max, exits0 = 0.0, -np.inf, 0.0, 0
     err = np.zeros(n_steps // period + 1)
     saw = np.zeros(n_steps // period + 1)
     pending = False  # M(sigma_k + g) of the last sample, to compare with rho_{k+1}
@@ -128,6 +128,9 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pi, C):  # p
                 exits += 1
             v_max = max(v_max, abs(v))
         if k0 >= 0:  # the transient at k > k0, then one step of C
+            v0max = max(v0max, abs(v))
+            if not inside:
+                exits0 += 1
             hy = 0.0
             for r in range(n):
                 hy += h[r] * Y[r]
@@ -142,6 +145,7 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pi, C):  # p
                 Y[r] = Yn[r]
         elif k >= 1 and inside:  # k0: Y_{k0+1} = C X_k0 - b rho_k0
             k0 = k
+            v0max = abs(v)
             rho0 = s + g * v_prev
             he0 = 0.0
             for r in range(n):
@@ -167,7 +171,8 @@ def _orbit(Ad, Bd, D, K, h, g, e0, omega, dt, V_m, n_steps, period, Pi, C):  # p
         for r in range(n):
             eps_prev[r] = eps[r]
             e[r] = y[r]
-    return entry, exits, v_max, resid, r_lo, r_hi, err, saw, k0, tau, excess, Y
+    return (entry, exits, v_max, resid, r_lo, r_hi, err, saw, k0, tau, excess, Y, v0max,
+            exits0)
 
 
 def impulse_sums(Ad, Bd, h, g, N):  # pragma: no cover - compiled
