@@ -162,15 +162,20 @@ def test_certified_claims_follow_their_criteria(tmp_path, monkeypatch):
     class Floor:
         floor = 148.7
 
+    class DP:  # the DP's bound for Table I, without its 20 s
+        def __init__(self, error):
+            self.error, self.status, self.seconds = error, "certified", 0.0
+
     monkeypatch.setattr(section, "simulate", lambda params: Run(0.68, 968.5))
     monkeypatch.setattr(section, "robust_floor", lambda params: Floor())
+    monkeypatch.setattr(section, "band_dp", lambda params: DP(133.4))
     title = "A certified bound at finite f_s"
     err = np.full((3, 4), 0.5)
     bound = np.full((3, 4), 900.0)
     bound[2, 0] = 100.0  # below V_m (400 V) at one point
     ctx = Constructed(tmp_path, {"certified_r_vm": certified_ds(err, bound)})
     claims = run_section(ctx, title)
-    assert [c.holds for c in claims] == [True, True, True, True]
+    assert [c.holds for c in claims] == [True, True, True, True, True]
     assert ctx.numbers["certified"]["below_V_m"] == 1
     band = ctx.numbers["certified"]["band"]  # the band's theorem, run at each point
     assert band["check"]["holds"] and band["check"]["n_bounded"] > 0
@@ -180,7 +185,7 @@ def test_certified_claims_follow_their_criteria(tmp_path, monkeypatch):
     bad[1, 1] = 0.4
     claims = run_section(Constructed(tmp_path, {"certified_r_vm": certified_ds(err, bad)}),
                          title)
-    assert [c.holds for c in claims] == [False, True, True, True]
+    assert [c.holds for c in claims] == [False, True, True, True, True]
     # no bound where the margin is below 1: existence fails; where it is above, none is due
     none = bound.copy()
     none[0, 0] = np.inf
@@ -190,12 +195,17 @@ def test_certified_claims_follow_their_criteria(tmp_path, monkeypatch):
         err, none, margin)}), title)[1].holds
     claims = run_section(Constructed(tmp_path, {"certified_r_vm": certified_ds(err, none)}),
                          title)
-    assert [c.holds for c in claims] == [True, False, True, True]
+    assert [c.holds for c in claims] == [True, False, True, True, True]
+    # the DP's bound above V_m, or below the simulated error: its claim fails
+    for error in (180.0, 0.5):
+        monkeypatch.setattr(section, "band_dp", lambda params, e=error: DP(e))
+        assert not run_section(ctx, title)[3].holds
+    monkeypatch.setattr(section, "band_dp", lambda params: DP(133.4))
     # the witness within 10 times the simulated error, or a bound below the witness: fails
     monkeypatch.setattr(section, "simulate", lambda params: Run(20.0, 968.5))
-    assert not run_section(ctx, title)[3].holds
+    assert not run_section(ctx, title)[4].holds
     monkeypatch.setattr(section, "simulate", lambda params: Run(0.68, 100.0))
-    assert not run_section(ctx, title)[3].holds
+    assert not run_section(ctx, title)[4].holds
     # a run above the band's bound at one point: the band's claim fails
     real = section.band_check
     calls = []

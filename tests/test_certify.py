@@ -223,11 +223,13 @@ def test_cli_fixed_controller_beside_an_empirical_sweep(tmp_path):
 
 
 def test_certify_sampled_says_what_it_certifies_and_exits_by_it():
-    out = run_cli("--sampled")
+    out = run_cli("--sampled", "--no-dp")  # (the DP, certified: tests/test_band_dp.py)
     assert out.returncode == 1, out.stderr  # Table I: a bound, but not below V_m
     assert "status: vacuous" in out.stdout and "968.4 V" in out.stdout
+    assert "200.2 V" in out.stdout  # the band's bound, the least of them
     assert "148.7 V" in out.stdout  # the witness: no bound of its kind below it
-    ok = run_cli("--sampled", "--set", "R=2", "--json")
+    assert run_cli("--no-dp").returncode == 2  # only with --sampled
+    ok = run_cli("--sampled", "--no-dp", "--set", "R=2", "--json")
     assert ok.returncode == 0, ok.stderr
     r = json.loads(ok.stdout)
     assert r["status"] == "certified" and r["error"] < r["V_m"]

@@ -64,6 +64,9 @@ def register(sub) -> None:
                     help="certify every grid point of a sweep spec into --out")
     ce.add_argument("--out", default=None, metavar="DIR",
                     help="with --spec: the sweep store to add certificates to")
+    ce.add_argument("--no-dp", action="store_true",
+                    help="with --sampled: skip the band bound's refinement by dynamic "
+                         "programming (tens of seconds)")
     ce.add_argument("--sampled", action="store_true",
                     help="the certified ultimate bound of the sampled law at f_s (DESIGN.md "
                          "5.7)")
@@ -94,13 +97,15 @@ def _cmd_certify(args) -> int:
         raise UsageError("--empirical needs --fixed-controller R_hat=VALUE")
     if args.spec is not None and args.out is None:
         raise UsageError("--spec needs --out DIR (the sweep store to add certificates to)")
+    if args.no_dp and not args.sampled:
+        raise UsageError("--no-dp goes with --sampled")
     if args.sampled and (robust or args.largest_range or fixed_R_hat is not None
                          or args.spec is not None or args.empirical is not None):
         raise UsageError("--sampled certifies one system's sampled law: not with --robust, "
                          "--largest-range, --fixed-controller, --empirical or --spec")
     try:
         if args.sampled:
-            result = certify_sampled(params, solver=args.solver)
+            result = certify_sampled(params, solver=args.solver, dp=not args.no_dp)
             print(jsonio.dumps(result, indent=2) if args.json else _format_sampled(result))
             return 0 if result["status"] == "certified" else 1
         if args.spec is not None:
@@ -204,7 +209,7 @@ def _format_sampled(r: dict) -> str:
               f"chosen by an SDP "
               f"{s['error']:.4g} V ({s['solves']} SDPs"
               + ("" if s["improved"] else ", none better") + ")",
-              _format_band(r["band"]),
+              _format_band(r["band"]), _format_dp(r["dp"]),
               f"  from this run's start (W(0) = {g['W0']:.4g}): within "
               f"{100 * ((1 + r['eta']) ** 0.5 - 1):.2g} % of the law's P bound after "
               f"{r['entry_time']:.4g} s",
@@ -225,11 +230,20 @@ def _format_band(b: dict) -> str:
     if b["error"] is None:
         return f"    from the quasi-sliding band: none ({b['reason']})"
     s = b["sums"]
-    return (f"    from the quasi-sliding band (for a trajectory in it whose transient keeps "
-            f"|v| < 1) {b['error']:.4g} V = periodic "
+    return (f"    from the quasi-sliding band (at the samples, for a trajectory in it whose "
+            f"transient keeps |v| < 1) {b['error']:.4g} V = periodic "
             f"{b['periodic']:.4g} V + rotation {b['rotation']:.4g} V (|v| <= "
             f"{b['v_bar']:.4g}, g = {b['g']:.4g}, S = {s['S']:.4g}, S_h = {s['S_h']:.4g}; "
             f"hybrid_inverter.analysis.band)")
+
+
+def _format_dp(d: dict) -> str:
+    if d["error"] is None:
+        return f"    refined by the rotation's worst case (a DP): none ({d['reason']})"
+    return (f"    refined by the rotation's worst case (a DP over {d['period']:,} samples x "
+            f"{d['cells']} phase cells, {len(d['steps'])} steps, {d['seconds']:.0f} s) "
+            f"{d['error']:.4g} V (|v - v_ref| <= {d['delta']:.4g}; "
+            "hybrid_inverter.analysis.band_dp)")
 
 
 def _format_map_summary(s: dict) -> str:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis.band import band_bound
+from ..analysis.band_dp import band_dp
 from ..analysis.certify import DEFAULT_SOLVER, RESIDUAL_TOL, CertifyError, LyapunovSDP, sampled_P
 from ..analysis.robust_floor import robust_floor
 from ..model import circuits, plant, theory
@@ -142,13 +143,15 @@ def _not_covered(p, layout) -> str:
 
 
 def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
-                    eta: float = 0.01) -> dict[str, Any]:
+                    eta: float = 0.01, dp: bool = True) -> dict[str, Any]:
     """The certified ultimate bound of the sampled law for one system (``certify
     --sampled``): the theorem of :mod:`hybrid_inverter.model.certificate` with the law's P
     (what the ``certified_error_sampled`` metric is), sharpened by a P chosen by an SDP
     (:func:`hybrid_inverter.analysis.certify.sampled_P`) and, for the plain law, the
-    quasi-sliding band's theorem (:func:`hybrid_inverter.analysis.band.band_bound`, often
-    the sharpest; ``error`` is the least of the three), the time to come within
+    quasi-sliding band's theorem (:func:`hybrid_inverter.analysis.band.band_bound`) with,
+    where ``dp``, its refinement by the rotation's worst case
+    (:func:`hybrid_inverter.analysis.band_dp.band_dp`, often the sharpest: tens of
+    seconds; ``error`` is the least of them), the time to come within
     sqrt(1 + ``eta``) of it from the run's initial error, its ingredients, and with
     ``floor`` the witness below which no bound of this kind can go
     (:func:`hybrid_inverter.analysis.robust_floor.robust_floor`, the plain law only).
@@ -191,16 +194,21 @@ def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
         return {**out, "status": "not certified", "reason": reason, "error": None}
     sharp = sampled_P(A[0], B[0], P[0], K[0], b.u_bar[0], float(b.T[0]), b.band[0],
                       solver=solver)
-    try:  # the quasi-sliding band's theorem (the plain law only)
-        band = band_bound(params).to_dict()
+    try:  # the quasi-sliding band's theorem (the plain law only), and its DP refinement
+        b_band = band_bound(params)
+        band = b_band.to_dict()
+        dp = band_dp(params, band=b_band).to_dict() if dp else {
+            "status": "not computed", "reason": "dp=False", "error": np.inf}
     except ParameterError as exc:
         band = {"status": "not covered", "reason": str(exc), "error": np.inf}
-    best = min(error, sharp.error, band["error"])
+        dp = dict(band)
+    best = min(error, sharp.error, band["error"], dp["error"])
     out.update(status="certified" if best < V_m else "vacuous",
                reason=None if best < V_m else
                f"the bound {best:.4g} V is not below V_m = {V_m:.4g} V",
                error=best, law_error=error, sdp=sharp.to_dict(),
                band={**band, "error": band["error"] if np.isfinite(band["error"]) else None},
+               dp={**dp, "error": dp["error"] if np.isfinite(dp["error"]) else None},
                entry_time=float(b.entry(W0, eta)[0]), eta=eta)
     if floor:
         try:

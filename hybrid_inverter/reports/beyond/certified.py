@@ -10,6 +10,7 @@ import numpy as np
 from ... import plot
 from ...analysis import criteria
 from ...analysis.band import band_bound, band_check
+from ...analysis.band_dp import band_dp
 from ...analysis.robust_floor import robust_floor
 from ...model.params import Params
 from ...sim.simulate import simulate
@@ -96,6 +97,8 @@ def _certified(ctx: Context) -> list[Claim]:
     finite = ratio[np.isfinite(ratio)]
     band = _band_map(np.asarray(ds["R"].values), np.asarray(ds["V_m"].values), err)
     band_table = band_bound(table).error
+    dp = band_dp(Params.create())  # Table I at 1 MHz: the band's bound refined by the DP
+    V_m_table = float(table.flat().reference.V_m[0])
     ctx.numbers["certified"] = {
         "check": check, "exists_where_margin_below_one": everywhere,
         "points": int(bound.size), "below_V_m": says,
@@ -103,7 +106,7 @@ def _certified(ctx: Context) -> list[Claim]:
         "conservatism_min": float(finite.min()) if finite.size else None,
         "conservatism_median": float(np.median(finite)) if finite.size else None,
         "table_one": {"simulated": simulated, "certified": certified, "floor": floor,
-                      "band": band_table},
+                      "band": band_table, "dp": dp.error, "dp_status": dp.status},
         "band": band}
     ctx.note(f"Table I at 1 MHz: certified {certified:.4g} V against {simulated:.3g} V "
              f"simulated ({certified / simulated:.0f} times; the goal was {GOAL:g}); no bound "
@@ -111,7 +114,8 @@ def _certified(ctx: Context) -> list[Claim]:
              f"({floor / simulated:.0f} times).  The bound is below V_m at {says} of the "
              f"{bound.size} points of the map (small R, large V_m).  The quasi-sliding "
              f"band's bound: {band_table:.4g} V at Table I, below V_m at "
-             f"{band['below_V_m']} points.")
+             f"{band['below_V_m']} points; refined by the DP, {dp.error:.4g} V "
+             f"({dp.seconds:.0f} s).")
     lo = f"{finite.min():.3g}" if finite.size else "n/a"
     med = f"{np.median(finite):.3g}" if finite.size else "n/a"
     return [
@@ -143,6 +147,14 @@ def _certified(ctx: Context) -> list[Claim]:
               "no point above its bound, with no tolerance beyond float64 rounding "
               f"({criteria.ROUNDING:g} relative), and below V_m at more points than the "
               "Lyapunov bound", bool(band["check"]["holds"] and band["below_V_m"] > says),
+              "certified_r_vm.png"),
+        Claim("certified_r_vm", "Table I at 1 MHz is certified below V_m: the band's bound "
+              "refined by the rotation's worst case (hybrid_inverter.analysis.band_dp)",
+              f"{dp.error:.4g} V ({dp.status}) against V_m = {V_m_table:g} V; simulated "
+              f"{simulated:.3g} V ({dp.error / simulated:.0f} times); the band's bound "
+              f"{band_table:.4g} V, the Lyapunov bound {certified:.4g} V",
+              "below V_m, and not below the simulated error (there the theorem would be "
+              "wrong)", bool(dp.error < V_m_table and dp.error >= simulated),
               "certified_r_vm.png"),
         Claim("certified_r_vm", "but it is far from sharp, and no bound of its kind can be "
               f"sharp: within {GOAL:g} times of the simulated error is out of reach of any "

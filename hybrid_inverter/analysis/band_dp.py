@@ -1,0 +1,218 @@
+"""The band's bound sharpened: the rotation's worst case over the reference's own schedule,
+computed by dynamic programming (a computer-assisted refinement of
+:mod:`hybrid_inverter.analysis.band`).
+
+Setting and notation are :mod:`~hybrid_inverter.analysis.band`'s: rho_k = g (2 theta_k - 1)
+with theta on the circle [0, 1), theta_{k+1} = theta_k + (1 - v_{k-1}) / 2 (mod 1) once in
+the band, e_1 = (Pi_s z)_1 + Y[0] + g sum_{i>=0} G_i rho_i / g, and v = v_ref - h eps / g
+with v_ref,k = (K D - h Pi_s) z_k / g, a known sinusoid.
+
+**The slow mode.**  On C's eigenvectors the filter's state after the first lag, X_1 =
+C (b, 0) - (b, 0), has no eigenvalue-1 part (l X_1 = K r_1 - h r_0 = 0), so for i >= 1
+G_i = c_G lam^(i-1) + (the other modes) and H_i = h r_i = c_H lam^(i-1) + (...), lam the
+slowest eigenvalue (real, in (0, 1)).  Write R_G = |G_0| + sum_m |d_m| / (1 - |lam_m|) over
+the other modes (and R_H the same for H): then
+
+    |e_1,k - (Pi_s z_k)_1 - Y_k[0] - g c_G s_k| <= g R_G,
+    |h eps_k / g - c_H s_k - h Y_k / g| <= R_H,     s_k = sum_{i>=1} lam^(i-1) rho_{k-i} / g,
+
+so the slow part g c_G s_k carries the error and (c_H / (g c_G)) times it the feedback.
+
+**Lemma (the worst rotation).**  Let delta >= 0 and suppose that, from some sample on,
+|v_j - v_ref,j| <= delta.  Then limsup |s_k| <= D(delta), the value of the game in which an
+adversary picks every angle alpha_j in [(1 - v_ref,j-2 - delta) / 2, (1 - v_ref,j-2 +
+delta) / 2] and the start, to maximise (or minimise) sum_{i>=0} lam^i f(theta_{k-1-i}),
+f(theta) = 2 theta - 1.  D is computed exactly up to the discretisation, as an upper bound:
+theta in N cells, f by its supremum on a cell, the predecessors of a cell the cells that
+meet it minus the angle interval (an over-approximation), and the schedule periodic with
+P samples (the reference's period times q, P = q f_s / f an integer).  The forward
+recursion W_j(cell) = sup f + lam max(predecessors' W_{j-1}) is monotone and satisfies
+T(W + c) = T(W) + lam^P c over a period, so for any W, eps = max(T(W) - W) gives
+W* <= W + eps / (1 - lam^P) for the fixed point (the infinite past), and the largest W
+over the last pass plus eps / (1 - lam^P) bounds D.
+
+**Theorem.**  Start from the band's theorem: limsup |h eps / g| <= delta_0 = V(0) - a.
+Given delta_n, E_n = g |c_G| D(delta_n + eta) bounds limsup |g c_G s| (eta = 1e-9: the
+limsup's slack), and delta_{n+1} = |c_H / (g c_G)| E_n + R_H + eta bounds limsup |h eps / g|
+again.  Every E_n is a limsup bound, so
+
+    limsup |v_C - v_C,ref| <= B = P_1 + E_n + g R_G    for every n,
+
+and the iteration stops when delta no longer falls.  The angle intervals stay inside (0, 1)
+since a + delta_n <= V(0) < 1 (the band holds).  Nothing here uses the trajectory beyond the
+band's hypotheses; the DP replaces the pair lemma's worst phase by the worst of all phases
+and angles the reference's schedule allows.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .band import MARGIN, Band, _modes, band_bound
+from .sigma_delta import jit, reduction
+
+__all__ = ["BandDP", "band_dp", "P_MAX", "CELLS"]
+
+#: the longest schedule (samples) the DP runs over (q reference periods)
+P_MAX = 200_000
+#: the phase cells by default (the cells over-approximate the game: finer ones sharpen it)
+CELLS = 1024
+#: the limsup's slack added to every delta
+ETA = 1e-9
+
+
+@dataclass(frozen=True)
+class BandDP:
+    """The DP-sharpened band bound of one system (volts; delta dimensionless)."""
+
+    status: str  # "certified", "vacuous" or "not certified"
+    reason: str | None
+    error: float  # B: the ultimate bound on |v_C - v_C,ref| (inf: none)
+    band: float  # the band theorem's bound it starts from
+    periodic: float  # P_1
+    slow: float  # E_n: the slow mode's part
+    remainder: float  # g R_G: the other modes and lag 0
+    delta: float  # the last bound on |v - v_ref| used
+    steps: list = field(default_factory=list)  # (delta_n, E_n) per iteration
+    period: int = 0  # P: samples of the periodic schedule
+    cells: int = 0
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def _pass(W, alo, ahi, lam, fmax, ext, dq):  # pragma: no cover - compiled
+    # one period of W_j(m) = fmax[m] + lam max{W_{j-1}(m'): m' meets cell m - [alo, ahi]},
+    # in place; returns the largest W over the period (the window's maximum by a monotone
+    # deque over W_{j-1} laid out from cell lo on)
+    N = W.size
+    best = -np.inf
+    for j in range(alo.size):
+        lo = int(np.floor(-ahi[j] * N))  # the predecessors: cells m + lo .. m + hi
+        hi = int(np.floor(1.0 - alo[j] * N))
+        w = hi - lo + 1
+        if w >= N:
+            mx = W.max()
+            for m in range(N):
+                W[m] = fmax[m] + lam * mx
+        else:
+            start = lo % N
+            for t in range(N + w - 1):  # ext[t] = W_{j-1}(lo + t)
+                i = start + t
+                while i >= N:
+                    i -= N
+                ext[t] = W[i]
+            head = 0
+            tail = 0
+            for t in range(N + w - 1):
+                while tail > head and ext[dq[tail - 1]] <= ext[t]:
+                    tail -= 1
+                dq[tail] = t
+                tail += 1
+                m = t - w + 1  # the window of cell m is ext[m .. m + w - 1]
+                if m >= 0:
+                    while dq[head] < m:
+                        head += 1
+                    W[m] = fmax[m] + lam * ext[dq[head]]
+        mx = W.max()
+        if mx > best:
+            best = mx
+    return best
+
+
+def _value(alo, ahi, lam, cells, sign, rounds=2) -> float:
+    """An upper bound on the game's value (the module's Lemma) for f (sign +1) or -f."""
+    m = np.arange(cells)
+    fmax = 2.0 * (m + 1) / cells - 1.0 if sign > 0 else 1.0 - 2.0 * m / cells
+    ext, dq = np.empty(2 * cells), np.empty(2 * cells, np.int64)
+    lam_P = lam ** alo.size
+    run = jit(_pass)
+    W = np.zeros(cells)
+    for _ in range(rounds):  # towards the fixed point, its level extrapolated
+        before = W.copy()
+        run(W, alo, ahi, lam, fmax, ext, dq)
+        W += float(np.mean(W - before)) * lam_P / (1.0 - lam_P)
+    before = W.copy()
+    best = run(W, alo, ahi, lam, fmax, ext, dq)
+    eps = max(0.0, float(np.max(W - before)))
+    return best + eps / (1.0 - lam_P)
+
+
+def _period(f_s: float, omega: float) -> int | None:
+    """P = q f_s / f, the least whole number of samples that is q reference periods."""
+    per = f_s * 2.0 * math.pi / omega
+    for q in range(1, 1000):
+        P = round(q * per)
+        if P > P_MAX:
+            return None
+        if abs(q * per - P) <= 1e-9 * P:
+            return int(P)
+    return None
+
+
+def band_dp(params, cells: int = CELLS, band: Band | None = None,
+            max_steps: int = 12) -> BandDP:
+    """The DP-sharpened ultimate bound of one system of ``params`` (the band theorem's
+    scope: ParameterError outside it).  Seconds to a minute: the DP runs over the
+    reference's period in samples, times ``cells``, per iteration."""
+    t0 = time.perf_counter()
+    band = band_bound(params) if band is None else band
+    m, D, h, Pi_s, C = reduction(params, "the band certificate")
+    n = m.A.shape[0]
+
+    def none(reason):
+        return BandDP("not certified", reason, np.inf, band.error, band.periodic, np.inf,
+                      np.inf, np.inf, [], 0, cells, time.perf_counter() - t0)
+
+    if not np.isfinite(band.error):
+        return none(f"the band theorem gives no bound ({band.reason})")
+    P = _period(m.f_s, m.omega)
+    if P is None:
+        return none(f"no whole number of reference periods is a whole number of samples "
+                    f"within {P_MAX:,} (f_s / f = {m.f_s * 2 * math.pi / m.omega:.9g})")
+    lam, V, one = _modes(C)
+    order = [i for i in np.argsort(-np.abs(lam)) if i != one]
+    s = order[0]
+    if abs(lam[s].imag) > 0 or not 0.0 < lam[s].real < 1.0:
+        return none("the slowest mode is not real and in (0, 1)")
+    b = np.r_[m.Bd / m.g, np.zeros(n)]
+    X1 = C @ b - b
+    c = np.linalg.solve(V, X1.astype(complex))
+    c[one] = 0.0
+    others = order[1:]
+    cG = float((V[0, s] * c[s]).real)
+    cH = float((h @ V[:n, s] * c[s]).real)
+    mags = np.abs(lam[others])
+    up = 1.0 + MARGIN
+    R_G = (abs(b[0]) + float(np.sum(np.abs(V[0, others] * c[others]) / (1.0 - mags)))) * up
+    R_H = (abs(h @ b[:n]) + float(np.sum(np.abs(h @ V[:n, others] * c[others])
+                                         / (1.0 - mags)))) * up
+    kappa = abs(cH / (m.g * cG)) * up
+    j = np.arange(P) - 2  # the step into sample j turns by (1 - v_{j-2}) / 2
+    cv = (m.K @ D - h @ Pi_s) / m.g
+    vref = m.V_m * (cv[0] * np.sin(m.omega * j / m.f_s) + cv[1] * np.cos(m.omega * j / m.f_s))
+    lam_s = float(lam[s].real)
+    delta = band.v_bar - band.a  # the band theorem's limsup bound on |h eps / g|
+    steps, E = [], np.inf
+    for _ in range(max_steps):
+        d = delta + ETA
+        alo = (1.0 - vref - d) / 2.0 - 1e-12
+        ahi = (1.0 - vref + d) / 2.0 + 1e-12
+        value = max(_value(alo, ahi, lam_s, cells, 1), _value(alo, ahi, lam_s, cells, -1))
+        E_n = m.g * abs(cG) * value * up
+        steps.append((float(delta), float(E_n)))
+        E = min(E, E_n)
+        nxt = kappa * E + R_H + ETA
+        if not nxt < delta * (1.0 - 1e-3):
+            break
+        delta = nxt
+    B = (band.periodic + E + m.g * R_G) * up
+    return BandDP("certified" if B < m.V_m else "vacuous",
+                  None if B < m.V_m else f"the bound {B:.4g} V is not below V_m = {m.V_m:.4g} V",
+                  float(B), band.error, band.periodic, float(E), float(m.g * R_G),
+                  float(delta), steps, P, cells, time.perf_counter() - t0)
