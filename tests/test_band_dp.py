@@ -83,3 +83,29 @@ def test_where_the_band_gives_nothing_the_dp_says_so():
     assert r.status == "not certified" and "band theorem gives no bound" in r.reason
     odd = dp.band_dp(Params.create(omega=2 * math.pi * 61.234567, R=2.0))
     assert odd.status == "not certified" and "whole number" in odd.reason
+
+
+def test_the_slow_game_bounds_its_plays_and_lies_between_its_relaxations():
+    rng = np.random.default_rng(11)
+    lam, P, block = 0.95, 40, 10
+    centre = 0.5 + 0.1 * np.sin(2 * np.pi * np.arange(P) / P)
+    alo, ahi = centre - 0.004, centre + 0.004
+    shifts = np.array([-0.03, 0.0, 0.03])
+    slow = dp._value(alo, ahi, lam, 256, 1, shifts=shifts, block=block)
+    # one offset only: the plain game with the same intervals
+    one = dp._value(alo, ahi, lam, 256, 1, shifts=np.array([0.0]), block=block)
+    assert one == pytest.approx(dp._value(alo, ahi, lam, 256, 1), rel=1e-12)
+    # an offset free at every step (the plain game over the union) can only do better
+    free = dp._value(alo - 0.03, ahi + 0.03, lam, 256, 1)
+    assert one <= slow <= free
+    best = -np.inf
+    for _ in range(1500):  # plays: one offset a block, any angle within its interval
+        theta, total = rng.uniform(), 0.0
+        for j in range(6 * P):
+            k = j % P
+            if k % block == 0:
+                shift = rng.choice(shifts)
+            theta = (theta + rng.uniform(alo[k], ahi[k]) + shift) % 1.0
+            total = lam * total + 2.0 * theta - 1.0
+        best = max(best, total)
+    assert best <= slow

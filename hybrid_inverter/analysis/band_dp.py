@@ -38,7 +38,18 @@ again.  Every E_n is a limsup bound, so
 
     limsup |v_C - v_C,ref| <= B = P_1 + E_n + g R_G    for every n,
 
-and the iteration stops when delta no longer falls.  The angle intervals stay inside (0, 1)
+and the iteration stops when delta no longer falls.
+
+**Lemma (the slow feedback).**  The feedback's slow part u_j = c_H s_j moves slowly:
+s_{j+1} = lam s_j + f(theta_j), so |u_{j+1} - u_j| <= eps = |c_H| (1 + (1 - lam) s_bar)
+where |s| <= s_bar.  Cut the schedule into blocks of B samples (B divides P).  Over a
+block, u stays within B eps of its value at the block's start, which lies in one of the
+cells of width w covering [-U, U], U = limsup |u| <= |c_H / (g c_G)| E_n.  So, eventually,
+the true play is a play of the slow game: in each block the adversary picks one cell
+(offset c) and then every angle within hw = R_H + w / 2 + B eps of (1 - v_ref + c) / 2.
+Its value bounds limsup |s| again (the same DP, a maximum over the offsets at each block's
+end), and E_{n+1} = g |c_G| D_slow(E_n).  ``slow_feedback`` runs it after the iteration
+above, until E stops falling.  The angle intervals stay inside (0, 1)
 since a + delta_n <= V(0) < 1 (the band holds).  Nothing here uses the trajectory beyond the
 band's hypotheses; the DP replaces the pair lemma's worst phase by the worst of all phases
 and angles the reference's schedule allows.
@@ -81,6 +92,7 @@ class BandDP:
     period: int = 0  # P: samples of the periodic schedule
     cells: int = 0
     seconds: float = 0.0
+    feedback: list = field(default_factory=list)  # the slow game: (U, E, block, offsets)
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -125,20 +137,38 @@ def _pass(W, alo, ahi, lam, fmax, ext, dq):  # pragma: no cover - compiled
     return best
 
 
-def _value(alo, ahi, lam, cells, sign, rounds=2) -> float:
-    """An upper bound on the game's value (the module's Lemma) for f (sign +1) or -f."""
+def _value(alo, ahi, lam, cells, sign, rounds=2, shifts=None, block=0) -> float:
+    """An upper bound on the game's value (the module's Lemma) for f (sign +1) or -f.
+    With ``shifts`` (angle offsets) the slow game: in every block of ``block`` steps the
+    adversary takes one offset for the whole block, the angle intervals ``alo``, ``ahi``
+    shifted by it."""
     m = np.arange(cells)
     fmax = 2.0 * (m + 1) / cells - 1.0 if sign > 0 else 1.0 - 2.0 * m / cells
     ext, dq = np.empty(2 * cells), np.empty(2 * cells, np.int64)
     lam_P = lam ** alo.size
     run = jit(_pass)
+
+    def period(W):  # one period of the recursion, in place; the largest W over it
+        if shifts is None:
+            return run(W, alo, ahi, lam, fmax, ext, dq)
+        best = -np.inf
+        for start in range(0, alo.size, block):
+            lo, hi = alo[start:start + block], ahi[start:start + block]
+            out = np.full(cells, -np.inf)
+            for shift in shifts:
+                Wq = W.copy()
+                best = max(best, run(Wq, lo + shift, hi + shift, lam, fmax, ext, dq))
+                np.maximum(out, Wq, out=out)
+            W[:] = out
+        return best
+
     W = np.zeros(cells)
     for _ in range(rounds):  # towards the fixed point, its level extrapolated
         before = W.copy()
-        run(W, alo, ahi, lam, fmax, ext, dq)
+        period(W)
         W += float(np.mean(W - before)) * lam_P / (1.0 - lam_P)
     before = W.copy()
-    best = run(W, alo, ahi, lam, fmax, ext, dq)
+    best = period(W)
     eps = max(0.0, float(np.max(W - before)))
     return best + eps / (1.0 - lam_P)
 
@@ -155,11 +185,14 @@ def _period(f_s: float, omega: float) -> int | None:
     return None
 
 
-def band_dp(params, cells: int = CELLS, band: Band | None = None,
-            max_steps: int = 12) -> BandDP:
+def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int = 12,
+            slow_feedback: bool = False, slow_cells: int = 512,
+            slow_width: float = 0.004) -> BandDP:
     """The DP-sharpened ultimate bound of one system of ``params`` (the band theorem's
     scope: ParameterError outside it).  Seconds to a minute: the DP runs over the
-    reference's period in samples, times ``cells``, per iteration."""
+    reference's period in samples, times ``cells``, per iteration.  With
+    ``slow_feedback``, then the slow game (the module's last lemma: ``slow_cells`` phase
+    cells, offset cells at least ``slow_width`` wide): minutes."""
     t0 = time.perf_counter()
     band = band_bound(params) if band is None else band
     m, D, h, Pi_s, C = reduction(params, "the band certificate")
@@ -211,8 +244,28 @@ def band_dp(params, cells: int = CELLS, band: Band | None = None,
         if not nxt < delta * (1.0 - 1e-3):
             break
         delta = nxt
+    feedback = []
+    for _ in range(max_steps if slow_feedback else 0):  # the slow game
+        U = kappa * E + ETA  # limsup |c_H s|: the feedback's slow part
+        s_bar = E / (m.g * abs(cG)) * up + ETA  # limsup |s|
+        eps = abs(cH) * (1.0 + (1.0 - lam_s) * s_bar) * up  # |c_H (s_{j+1} - s_j)|
+        wc = max(slow_width, U / 10.0)
+        B = max(d for d in range(1, P + 1) if P % d == 0 and d <= max(1.0, wc / (4 * eps)))
+        nc = max(1, math.ceil(2.0 * U / wc))
+        shifts = (-U + wc * (np.arange(nc) + 0.5)) / 2.0  # the offsets' cells, as angles
+        hw = R_H + wc / 2.0 + B * eps + ETA  # a step's freedom around its block's offset
+        alo = (1.0 - vref - hw) / 2.0 - 1e-12
+        ahi = (1.0 - vref + hw) / 2.0 + 1e-12
+        value = max(_value(alo, ahi, lam_s, slow_cells, sign, shifts=shifts, block=B)
+                    for sign in (1, -1))
+        E_n = m.g * abs(cG) * value * up
+        feedback.append((float(U), float(E_n), int(B), int(nc)))
+        if not E_n < E * (1.0 - 5e-3):
+            E = min(E, E_n)
+            break
+        E = E_n
     B = (band.periodic + E + m.g * R_G) * up
     return BandDP("certified" if B < m.V_m else "vacuous",
                   None if B < m.V_m else f"the bound {B:.4g} V is not below V_m = {m.V_m:.4g} V",
                   float(B), band.error, band.periodic, float(E), float(m.g * R_G),
-                  float(delta), steps, P, cells, time.perf_counter() - t0)
+                  float(delta), steps, P, cells, time.perf_counter() - t0, feedback)
