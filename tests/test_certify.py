@@ -229,6 +229,7 @@ def test_certify_sampled_says_what_it_certifies_and_exits_by_it():
     assert "200.2 V" in out.stdout  # the band's bound, the least of them
     assert "148.7 V" in out.stdout  # the witness: no bound of its kind below it
     assert run_cli("--no-dp").returncode == 2  # only with --sampled
+    assert run_cli("--sampled", "--no-dp", "--slow-feedback").returncode == 2
     ok = run_cli("--sampled", "--no-dp", "--set", "R=2", "--json")
     assert ok.returncode == 0, ok.stderr
     r = json.loads(ok.stdout)

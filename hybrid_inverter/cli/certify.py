@@ -64,6 +64,9 @@ def register(sub) -> None:
                     help="certify every grid point of a sweep spec into --out")
     ce.add_argument("--out", default=None, metavar="DIR",
                     help="with --spec: the sweep store to add certificates to")
+    ce.add_argument("--slow-feedback", action="store_true",
+                    help="with --sampled: refine the DP by the slow-feedback game (minutes; "
+                         "Table I: 38.01 V)")
     ce.add_argument("--no-dp", action="store_true",
                     help="with --sampled: skip the band bound's refinement by dynamic "
                          "programming (tens of seconds)")
@@ -97,15 +100,18 @@ def _cmd_certify(args) -> int:
         raise UsageError("--empirical needs --fixed-controller R_hat=VALUE")
     if args.spec is not None and args.out is None:
         raise UsageError("--spec needs --out DIR (the sweep store to add certificates to)")
-    if args.no_dp and not args.sampled:
-        raise UsageError("--no-dp goes with --sampled")
+    if (args.no_dp or args.slow_feedback) and not args.sampled:
+        raise UsageError("--no-dp and --slow-feedback go with --sampled")
+    if args.no_dp and args.slow_feedback:
+        raise UsageError("--slow-feedback refines the DP: not with --no-dp")
     if args.sampled and (robust or args.largest_range or fixed_R_hat is not None
                          or args.spec is not None or args.empirical is not None):
         raise UsageError("--sampled certifies one system's sampled law: not with --robust, "
                          "--largest-range, --fixed-controller, --empirical or --spec")
     try:
         if args.sampled:
-            result = certify_sampled(params, solver=args.solver, dp=not args.no_dp)
+            result = certify_sampled(params, solver=args.solver, dp=not args.no_dp,
+                                     slow_feedback=args.slow_feedback)
             print(jsonio.dumps(result, indent=2) if args.json else _format_sampled(result))
             return 0 if result["status"] == "certified" else 1
         if args.spec is not None:
@@ -241,7 +247,9 @@ def _format_dp(d: dict) -> str:
     if d["error"] is None:
         return f"    refined by the rotation's worst case (a DP): none ({d['reason']})"
     return (f"    refined by the rotation's worst case (a DP over {d['period']:,} samples x "
-            f"{d['cells']} phase cells, {len(d['steps'])} steps, {d['seconds']:.0f} s) "
+            f"{d['cells']} phase cells, {len(d['steps'])} steps"
+            + (f", then {len(d['feedback'])} of the slow-feedback game" if d["feedback"] else "")
+            + f", {d['seconds']:.0f} s) "
             f"{d['error']:.4g} V (|v - v_ref| <= {d['delta']:.4g}; "
             "hybrid_inverter.analysis.band_dp)")
 

@@ -143,7 +143,8 @@ def _not_covered(p, layout) -> str:
 
 
 def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
-                    eta: float = 0.01, dp: bool = True) -> dict[str, Any]:
+                    eta: float = 0.01, dp: bool = True,
+                    slow_feedback: bool = False) -> dict[str, Any]:
     """The certified ultimate bound of the sampled law for one system (``certify
     --sampled``): the theorem of :mod:`hybrid_inverter.model.certificate` with the law's P
     (what the ``certified_error_sampled`` metric is), sharpened by a P chosen by an SDP
@@ -197,7 +198,7 @@ def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
     try:  # the quasi-sliding band's theorem (the plain law only), and its DP refinement
         b_band = band_bound(params)
         band = b_band.to_dict()
-        dp = band_dp(params, band=b_band).to_dict() if dp else {
+        dp = band_dp(params, band=b_band, slow_feedback=slow_feedback).to_dict() if dp else {
             "status": "not computed", "reason": "dp=False", "error": np.inf}
     except ParameterError as exc:
         band = {"status": "not covered", "reason": str(exc), "error": np.inf}
