@@ -40,10 +40,13 @@ def plot_certified_rate(ds, *, V_m=None, title=None):
 def plot_certified_map(ds, *, title=None):
     """A 2-D sweep with ``certified_error_sampled``, ``conservatism`` (the bound over the
     simulated error), ``certified_region`` (coded) and ``tracked``: four maps, the region
-    where a certificate says something beside the region that tracks.  Returns
+    where a certificate says something beside the region that tracks; with ``band_error``
+    and ``band_region`` (:mod:`hybrid_inverter.analysis.band`) two more.  Returns
     ``(figure, axes)``."""
-    fig, axes = _panels(4, 2, (3.4, 2.5))
     names = ("certified_error_sampled", "conservatism", "certified_region", "tracked")
+    if "band_error" in ds:  # the quasi-sliding band's bound beside it, where computed
+        names += ("band_error", "band_region")
+    fig, axes = _panels(len(names), 2, (3.4, 2.5))
     for ax, name in zip(axes, names, strict=True):
         plot_variable(ds, name, ax=ax)
     fig.suptitle(title or sweep_title(ds, "the certified bound at f_s",

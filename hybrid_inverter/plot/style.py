@@ -185,6 +185,7 @@ _VARIABLES = {
     "certified_error_sampled": "certified bound", "certified_error_window":
     "certified bound over the window", "conservatism": "certified bound / tracking error",
     "certified_region": "certificate",
+    "band_error": "band's certified bound", "band_region": "band's certificate",
     "sharing_error": "sharing error", "circulating_current": "circulating current",
     "circulating_rms": "circulating current (RMS)",
     "R_estimated": r"estimated $R$", "L_o_estimated": r"estimated $L_o$",

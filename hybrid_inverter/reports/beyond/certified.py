@@ -49,7 +49,7 @@ def _band_map(R, V_m, err) -> dict:
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = ultimate / err
     finite = ratio[np.isfinite(ratio)]
-    return {"check": check, "points": int(ultimate.size),
+    return {"ultimate": ultimate, "check": check, "points": int(ultimate.size),
             "certified": int(np.sum(np.isfinite(ultimate))),
             "below_V_m": int(np.sum(ultimate < np.asarray(V_m)[:, None])),
             "start_not_covered": int(np.sum(np.isfinite(ultimate) & np.isinf(bound))),
@@ -81,7 +81,6 @@ def _certified(ctx: Context) -> list[Claim]:
     shown = ds.transpose(*dims).assign(
         conservatism=(dims, ratio, {"units": "1"}),
         certified_region=(dims, region, REGION))
-    ctx.figure(plot.plot_certified_map(shown)[0], "certified_r_vm.png")
     check = criteria.bound_holds(err, window)
     exists = np.isfinite(bound)
     covered = margin < 1.0
@@ -96,6 +95,11 @@ def _certified(ctx: Context) -> list[Claim]:
     says = int(np.sum(region == 0))
     finite = ratio[np.isfinite(ratio)]
     band = _band_map(np.asarray(ds["R"].values), np.asarray(ds["V_m"].values), err)
+    ultimate = band.pop("ultimate")
+    shown = shown.assign(
+        band_error=(dims, ultimate, {"units": "V"}),
+        band_region=(dims, certified_region(ultimate, V_m), REGION))
+    ctx.figure(plot.plot_certified_map(shown)[0], "certified_r_vm.png")
     band_table = band_bound(table).error
     dp = band_dp(Params.create())  # Table I at 1 MHz: the band's bound refined by the DP
     V_m_table = float(table.flat().reference.V_m[0])
