@@ -264,6 +264,8 @@ def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int
             E = min(E, E_n)
             break
         E = E_n
+    if feedback:  # the slow game's bound on |h eps / g|: its slow part and the rest
+        delta = min(delta, feedback[-1][0] + R_H)
     B = (band.periodic + E + m.g * R_G) * up
     return BandDP("certified" if B < m.V_m else "vacuous",
                   None if B < m.V_m else f"the bound {B:.4g} V is not below V_m = {m.V_m:.4g} V",
