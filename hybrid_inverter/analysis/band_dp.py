@@ -4,13 +4,14 @@ computed by dynamic programming (a computer-assisted refinement of
 
 Setting and notation are :mod:`~hybrid_inverter.analysis.band`'s: rho_k = g (2 theta_k - 1)
 with theta on the circle [0, 1), theta_{k+1} = theta_k + (1 - v_{k-1}) / 2 (mod 1) once in
-the band, e_1 = (Pi_s z)_1 + Y[0] + g sum_{i>=0} G_i rho_i / g, and v = v_ref - h eps / g
+the band, e_1 = (Pi_s z)_1 + Y[0] + sum_{i>=0} G_i rho_{k-i}, and v = v_ref - h eps / g
 with v_ref,k = (K D - h Pi_s) z_k / g, a known sinusoid.
 
-**The slow mode.**  On C's eigenvectors the filter's state after the first lag, X_1 =
-C (b, 0) - (b, 0), has no eigenvalue-1 part (l X_1 = K r_1 - h r_0 = 0), so for i >= 1
-G_i = c_G lam^(i-1) + (the other modes) and H_i = h r_i = c_H lam^(i-1) + (...), lam the
-slowest eigenvalue (real, in (0, 1)).  Write R_G = |G_0| + sum_m |d_m| / (1 - |lam_m|) over
+**The slow mode.** On C's eigenvectors the filter's state after the first lag, X_1 = C b -
+b (b = (B_d / g, 0) has 2n entries), has no eigenvalue-1 part (l X_1 = K r_1 - h r_0 = 0),
+so for i >= 1 G_i = c_G lam^(i-1) + (the other modes) and H_i = h r_i = c_H lam^(i-1) +
+(...), lam the slowest eigenvalue (real, in (0, 1)). Write R_G = |G_0| + sum_m |d_m| / (1
+- |lam_m|) over
 the other modes (and R_H the same for H): then
 
     |e_1,k - (Pi_s z_k)_1 - Y_k[0] - g c_G s_k| <= g R_G,
@@ -31,7 +32,8 @@ T(W + c) = T(W) + lam^P c over a period, so for any W, eps = max(T(W) - W) gives
 W* <= W + eps / (1 - lam^P) for the fixed point (the infinite past), and the largest W
 over the last pass plus eps / (1 - lam^P) bounds D.
 
-**Theorem.**  Start from the band's theorem: limsup |h eps / g| <= delta_0 = V(0) - a.
+**Theorem.**  Start from the band's theorem: limsup |v| <= V(0) and the pair bound give
+limsup |h eps / g| <= (1 + V(0)) S_h + S'_h + H* = V(0) - a =: delta_0 (V's definition).
 Given delta_n, E_n = g |c_G| D(delta_n + eta) bounds limsup |g c_G s| (eta = 1e-9: the
 limsup's slack), and delta_{n+1} = |c_H / (g c_G)| E_n + R_H + eta bounds limsup |h eps / g|
 again.  Every E_n is a limsup bound, so
@@ -63,7 +65,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .band import MARGIN, Band, _modes, band_bound
+from .band import Band, _modes, band_bound
 from .sigma_delta import jit, reduction
 
 __all__ = ["BandDP", "band_dp", "P_MAX", "CELLS"]
@@ -74,6 +76,9 @@ P_MAX = 200_000
 CELLS = 1024
 #: the limsup's slack added to every delta
 ETA = 1e-9
+#: the DP's relative margin on its sums and bounds: float64's eigen-decomposition of C
+#: moves 1 - lam and c_G by up to 1e-8 relative (a reviewer's long-double check, 2 MHz)
+DP_MARGIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -105,8 +110,10 @@ def _pass(W, alo, ahi, lam, fmax, ext, dq):  # pragma: no cover - compiled
     N = W.size
     best = -np.inf
     for j in range(alo.size):
-        lo = int(np.floor(-ahi[j] * N))  # the predecessors: cells m + lo .. m + hi
-        hi = int(np.floor(1.0 - alo[j] * N))
+        # the predecessors: cells m + lo .. m + hi (widened by 1e-9 of a cell: a grid-aligned
+        # end rounded the wrong way must not drop one)
+        lo = int(np.floor(-ahi[j] * N - 1e-9))
+        hi = int(np.floor(1.0 - alo[j] * N + 1e-9))
         w = hi - lo + 1
         if w >= N:
             mx = W.max()
@@ -174,13 +181,15 @@ def _value(alo, ahi, lam, cells, sign, rounds=2, shifts=None, block=0) -> float:
 
 
 def _period(f_s: float, omega: float) -> int | None:
-    """P = q f_s / f, the least whole number of samples that is q reference periods."""
+    """P = q f_s / f, the least whole number of samples that is q reference periods: the
+    schedule is periodic only where f_s / f = P / q exactly (to float64's rounding; a
+    frequency off by 1e-9 would drift without bound, so None)."""
     per = f_s * 2.0 * math.pi / omega
     for q in range(1, 1000):
         P = round(q * per)
         if P > P_MAX:
             return None
-        if abs(q * per - P) <= 1e-9 * P:
+        if abs(q * per - P) <= 1e-12 * P:  # (float64's rounding of f_s / f, no more)
             return int(P)
     return None
 
@@ -221,7 +230,7 @@ def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int
     cG = float((V[0, s] * c[s]).real)
     cH = float((h @ V[:n, s] * c[s]).real)
     mags = np.abs(lam[others])
-    up = 1.0 + MARGIN
+    up = 1.0 + DP_MARGIN
     R_G = (abs(b[0]) + float(np.sum(np.abs(V[0, others] * c[others]) / (1.0 - mags)))) * up
     R_H = (abs(h @ b[:n]) + float(np.sum(np.abs(h @ V[:n, others] * c[others])
                                          / (1.0 - mags)))) * up
