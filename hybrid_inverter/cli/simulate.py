@@ -261,7 +261,8 @@ def _certified_line(s: dict, g) -> str:
     return (f"certified bound (proved) |v_C - v_C_ref| <= {g('certified_error_sampled', '.4g')}"
             f" V once entered; over the last period from this start <= "
             f"{g('certified_error_window', '.4g')} V"
-            + (" (vacuous: not below V_m)" if vacuous else ""))
+            + (" (vacuous: not below V_m)" if vacuous else "")
+            + "; the Lyapunov bound: certify --sampled adds sharper ones for the plain law")
 
 
 def _print_summary(s: dict, fh) -> None:
