@@ -12,10 +12,12 @@ from .maps import plot_variable
 __all__ = ["plot_certified_rate", "plot_certified_map"]
 
 
-def plot_certified_rate(ds, *, V_m=None, title=None):
+def plot_certified_rate(ds, *, V_m=None, band=None, title=None):
     """A 2-D sweep over f_s and delay: ``certified_error_sampled`` (solid) and
-    ``tracking_error`` (dashed) against f_s, one colour per delay, and ``V_m`` (dotted)
-    where given.  Returns ``(figure, axes)``."""
+    ``tracking_error`` (dashed) against f_s, one colour per delay, ``V_m`` (dotted)
+    where given, and ``band`` (the quasi-sliding band's bound per f_s at delay 0, inf
+    where it has none: :mod:`hybrid_inverter.analysis.band`) in black where given.
+    Returns ``(figure, axes)``."""
     fig, (ax,) = _panels(1, 1, (5.2, 3.4))
     f_s = np.asarray(ds["f_s"].values)
     for k, d in enumerate(np.asarray(ds["delay"].values)):
@@ -24,6 +26,10 @@ def plot_certified_rate(ds, *, V_m=None, title=None):
                 lw=1.2, marker=".", label=f"certified, $d$ = {d:g}")
         ax.plot(f_s, np.asarray(one["tracking_error"].values), color=f"C{k}", lw=1.0,
                 ls="--", marker="x", ms=3, label=f"simulated, $d$ = {d:g}")
+    if band is not None:
+        b = np.asarray(band, np.float64)
+        ax.plot(f_s, np.where(np.isfinite(b), b, np.nan), color="k", lw=1.2, marker="s",
+                ms=3, label="band's bound, $d$ = 0")
     if V_m is not None:
         ax.axhline(float(V_m), color="0.4", ls=":", lw=1.0, label="$V_m$")
     ax.set_xscale("log")

@@ -9,7 +9,9 @@ import numpy as np
 
 from ... import plot
 from ...analysis import criteria
+from ...analysis.band import band_bound
 from ...core.verdict import Verdict
+from ...model.params import Params
 from ..reproduce import Claim
 from .context import Context, _along, _hz, _monotone, _nearest, _pct, _V_m
 
@@ -38,7 +40,10 @@ def _sampling_delay(ctx: Context) -> list[Claim]:
         "fundamental_error_grows_with_delay": grows, "slope_against_f_s": slope,
         "fundamental_error": fe.tolist(), "switching_frequency": fsw.tolist(),
         "f_s": f_s.tolist(), "delay": delay.tolist()}
-    ctx.figure(plot.plot_certified_rate(ds, V_m=_V_m(run.spec))[0], "certified_sampling.png")
+    band = [band_bound(Params.create(f_s=float(f))).error for f in f_s]  # Table I, d = 0
+    ctx.numbers["sampling_delay"]["band"] = [b if math.isfinite(b) else None for b in band]
+    ctx.figure(plot.plot_certified_rate(ds, V_m=_V_m(run.spec), band=band)[0],
+               "certified_sampling.png")
     bound = _along(ds, "certified_error_sampled", dims)
     check = criteria.bound_holds(_along(ds, "tracking_error", dims),
                                  _along(ds, "certified_error_window", dims))
