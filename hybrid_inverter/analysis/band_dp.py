@@ -196,12 +196,12 @@ def _period(f_s: float, omega: float) -> int | None:
 
 def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int = 12,
             slow_feedback: bool = False, slow_cells: int = 512,
-            slow_width: float = 0.004) -> BandDP:
+            slow_width: float = 0.004, slow_offsets: int = 20) -> BandDP:
     """The DP-sharpened ultimate bound of one system of ``params`` (the band theorem's
     scope: ParameterError outside it).  Seconds to a minute: the DP runs over the
     reference's period in samples, times ``cells``, per iteration.  With
     ``slow_feedback``, then the slow game (the module's last lemma: ``slow_cells`` phase
-    cells, offset cells at least ``slow_width`` wide): minutes."""
+    cells, ``slow_offsets`` offset cells, each at least ``slow_width`` wide): minutes."""
     t0 = time.perf_counter()
     band = band_bound(params) if band is None else band
     m, D, h, Pi_s, C = reduction(params, "the band certificate")
@@ -258,7 +258,7 @@ def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int
         U = kappa * E + ETA  # limsup |c_H s|: the feedback's slow part
         s_bar = E / (m.g * abs(cG)) * up + ETA  # limsup |s|
         eps = abs(cH) * (1.0 + (1.0 - lam_s) * s_bar) * up  # |c_H (s_{j+1} - s_j)|
-        wc = max(slow_width, U / 10.0)
+        wc = max(slow_width, 2.0 * U / slow_offsets)
         B = max(d for d in range(1, P + 1) if P % d == 0 and d <= max(1.0, wc / (4 * eps)))
         nc = max(1, math.ceil(2.0 * U / wc))
         shifts = (-U + wc * (np.arange(nc) + 0.5)) / 2.0  # the offsets' cells, as angles
