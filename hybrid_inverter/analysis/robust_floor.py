@@ -137,7 +137,7 @@ def sampled_system(params, what: str) -> Sampled:
     sol = theory.solve(A, B, omega, float(p.controller.alpha[0]))
     if int(sol.status) != Status.OK:
         raise ParameterError("the plant has no controller (not Hurwitz, or the regulator "
-                             f"equations are singular): no {what}")
+                             f"equations are singular): {what} does not apply")
     f_s = float(p.run.f_s[0])
     Ad, Bd = (np.asarray(m, np.float64) for m in discretize.zoh(A, B, 1.0 / f_s))
     K, _ = sol.gains(B)  # the law's sigma = K e

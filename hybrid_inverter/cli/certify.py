@@ -210,7 +210,11 @@ def _format_sampled(r: dict) -> str:
     if r["error"] is None:
         return "\n".join(lines)
     g, s = r["ingredients"], r["sdp"]
-    lines += [f"  |v_C - v_C_ref| <= {r['error']:.4g} V once entered (V_m = {r['V_m']:g} V)",
+    lines += [(f"  |v_C - v_C_ref| <= {r['error']:.4g} V once entered, from any start"
+               if r["best_by"] in ("the law's P", "the SDP's P") else
+               f"  limsup |v_C - v_C_ref| at the samples <= {r['error']:.4g} V (by "
+               f"{r['best_by']}: for a trajectory that reaches the band)")
+              + f" (V_m = {r['V_m']:g} V)",
               f"    with the law's P (whatever the start) {r['law_error']:.4g} V; with a P "
               f"chosen by an SDP "
               f"{s['error']:.4g} V ({s['solves']} SDPs"
@@ -227,7 +231,8 @@ def _format_sampled(r: dict) -> str:
     if f is not None:
         lines.append(f"  no bound that knows the reference only by u_bar can be below "
                      f"{f['floor']:.4g} V: a disturbance within it holds the error there "
-                     f"(hybrid_inverter.analysis.robust_floor, {f['t_end']:g} s)"
+                     f"(hybrid_inverter.analysis.robust_floor, {f['t_end']:g} s; the band's "
+                     "bounds use the sinusoid itself, so they can)"
                      if f["floor"] is not None else f"  (no witness: {f['reason']})")
     return "\n".join(lines)
 

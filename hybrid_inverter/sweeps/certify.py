@@ -204,10 +204,12 @@ def certify_sampled(params, *, solver: str = DEFAULT_SOLVER, floor: bool = True,
         band = {"status": "not covered", "reason": str(exc), "error": np.inf}
         dp = dict(band)
     best = min(error, sharp.error, band["error"], dp["error"])
+    by = ("the DP" if best == dp["error"] else "the band" if best == band["error"]
+          else "the SDP's P" if best == sharp.error else "the law's P")
     out.update(status="certified" if best < V_m else "vacuous",
                reason=None if best < V_m else
                f"the bound {best:.4g} V is not below V_m = {V_m:.4g} V",
-               error=best, law_error=error, sdp=sharp.to_dict(),
+               error=best, best_by=by, law_error=error, sdp=sharp.to_dict(),
                band={**band, "error": band["error"] if np.isfinite(band["error"]) else None},
                dp={**dp, "error": dp["error"] if np.isfinite(dp["error"]) else None},
                entry_time=float(b.entry(W0, eta)[0]), eta=eta)
