@@ -143,13 +143,20 @@ def _modes(C):
     return lam, V, one
 
 
+def _on_modes(C, X):
+    """The state X on C's eigenvectors, its eigenvalue-1 part (zero in exact arithmetic:
+    Lemma 1) dropped: (eigenvalues, eigenvectors, coordinates)."""
+    lam, V, one = _modes(C)
+    c = np.linalg.solve(V, X.astype(complex))
+    c[one] = 0.0
+    return lam, V, c
+
+
 def _tail(C, state, h, n):
     """Bounds on the tail m >= N of the pair sums and the sup, from the companion state
     (r_N, r_{N-1}) on C's eigenvectors (the eigenvalue-1 part, zero in exact arithmetic,
     dropped): per filter (G, H) [even, odd - even, sup]."""
-    lam, V, one = _modes(C)
-    c = np.linalg.solve(V, state.astype(complex))
-    c[one] = 0.0
+    lam, V, c = _on_modes(C, state)
     mag = np.abs(lam)
     out = np.zeros((2, 3))
     for f, row in enumerate((V[0, :], h @ V[:n, :])):
@@ -224,9 +231,7 @@ def band_check(params, t_end: float | None = None, band: Band | None = None) -> 
     err, k0, tau, excess, Y, v_max, exits = (out[6], out[8], out[9], out[10], out[11],
                                              out[12], out[13])
     if k0 >= 0:  # the transient after the run: |h Y_j| <= sum_i |h V_i| |c_i|
-        lam, V, one = _modes(C)
-        c = np.linalg.solve(V, Y.astype(complex))
-        c[one] = 0.0
+        _, V, c = _on_modes(C, Y)
         tau = max(tau, float(np.sum(np.abs(h @ V[:n, :]) * np.abs(c))) / m.g)
     v_bar = band.v_at(tau) if k0 >= 0 else np.inf
     bound = band.error_at(tau) if k0 >= 0 else np.inf

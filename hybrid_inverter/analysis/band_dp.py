@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .band import Band, _modes, band_bound
+from .band import Band, _modes, _on_modes, band_bound
 from .sigma_delta import jit, reduction
 
 __all__ = ["BandDP", "band_dp", "P_MAX", "CELLS"]
@@ -180,6 +180,12 @@ def _value(alo, ahi, lam, cells, sign, rounds=2, shifts=None, block=0) -> float:
     return best + eps / (1.0 - lam_P)
 
 
+def _angles(vref, half):
+    """The angle intervals (1 - v) / 2 for v within ``half`` of ``vref``, widened by 1e-12
+    for float64's rounding."""
+    return (1.0 - vref - half) / 2.0 - 1e-12, (1.0 - vref + half) / 2.0 + 1e-12
+
+
 def _period(f_s: float, omega: float) -> int | None:
     """P = q f_s / f, the least whole number of samples that is q reference periods: the
     schedule is periodic only where f_s / f = P / q exactly (to float64's rounding; a
@@ -224,8 +230,7 @@ def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int
         return none("the slowest mode is not real and in (0, 1)")
     b = np.r_[m.Bd / m.g, np.zeros(n)]
     X1 = C @ b - b
-    c = np.linalg.solve(V, X1.astype(complex))
-    c[one] = 0.0
+    _, _, c = _on_modes(C, X1)
     others = order[1:]
     cG = float((V[0, s] * c[s]).real)
     cH = float((h @ V[:n, s] * c[s]).real)
@@ -243,8 +248,7 @@ def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int
     steps, E = [], np.inf
     for _ in range(max_steps):
         d = delta + ETA
-        alo = (1.0 - vref - d) / 2.0 - 1e-12
-        ahi = (1.0 - vref + d) / 2.0 + 1e-12
+        alo, ahi = _angles(vref, d)
         value = max(_value(alo, ahi, lam_s, cells, 1), _value(alo, ahi, lam_s, cells, -1))
         E_n = m.g * abs(cG) * value * up
         steps.append((float(delta), float(E_n)))
@@ -263,8 +267,7 @@ def band_dp(params, cells: int = CELLS, band: Band | None = None, max_steps: int
         nc = max(1, math.ceil(2.0 * U / wc))
         shifts = (-U + wc * (np.arange(nc) + 0.5)) / 2.0  # the offsets' cells, as angles
         hw = R_H + wc / 2.0 + B * eps + ETA  # a step's freedom around its block's offset
-        alo = (1.0 - vref - hw) / 2.0 - 1e-12
-        ahi = (1.0 - vref + hw) / 2.0 + 1e-12
+        alo, ahi = _angles(vref, hw)
         value = max(_value(alo, ahi, lam_s, slow_cells, sign, shifts=shifts, block=B)
                     for sign in (1, -1))
         E_n = m.g * abs(cG) * value * up
